@@ -1,0 +1,100 @@
+"""OpenEXR reading and writing of named float channels.
+
+Images are stored top row first (EXR convention); arrays here are
+``(H, W)`` with row 0 the top row.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import OpenEXR
+
+from .errors import InputError
+
+
+def write_exr(
+    path: str | os.PathLike,
+    channels: Mapping[str, np.ndarray],
+    *,
+    half: bool = False,
+    attributes: Mapping[str, str] | None = None,
+) -> None:
+    """Write ``channels`` (name -> ``(H, W)`` array) to a ZIP-compressed EXR.
+
+    Parameters
+    ----------
+    path
+        Destination. Written to a temporary file beside it first, then
+        renamed, so a crash never leaves a truncated image.
+    channels
+        Channel name to 2-D array; all arrays share one shape.
+    half
+        Store every channel as 16-bit half float. Boolean arrays (masks) are
+        always stored as half 0/1; others as 32-bit float unless ``half``.
+    attributes
+        Extra string header attributes (provenance, units).
+    """
+    path = Path(path)
+    shapes = {np.shape(a) for a in channels.values()}
+    if len(shapes) != 1 or len(next(iter(shapes))) != 2:
+        raise ValueError(f"{path}: channels must be 2-D arrays of one shape, got {sorted(shapes)}")
+    data = {
+        name: np.ascontiguousarray(
+            a, dtype=np.float16 if half or np.asarray(a).dtype == bool else np.float32
+        )
+        for name, a in channels.items()
+    }
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    for key, value in (attributes or {}).items():
+        header[key] = str(value)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        with OpenEXR.File(header, data) as exr:
+            exr.write(str(tmp))
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def read_exr(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Read every channel of an EXR as ``float32`` ``(H, W)`` arrays.
+
+    Raises
+    ------
+    InputError
+        When the file is missing or not a readable EXR.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such EXR file")
+    try:
+        with OpenEXR.File(str(path), separate_channels=True) as exr:
+            return {
+                name: np.asarray(ch.pixels, dtype=np.float32)
+                for name, ch in exr.channels().items()
+            }
+    except InputError:
+        raise
+    except Exception as exc:  # OpenEXR raises bare RuntimeError/OSError
+        raise InputError(f"{path}: not a readable EXR file ({exc})") from None
+
+
+def read_exr_channels(path: str | os.PathLike, names: tuple[str, ...]) -> np.ndarray:
+    """Read the named channels of an EXR, stacked last: ``(H, W, len(names))``.
+
+    Raises
+    ------
+    InputError
+        When a channel is missing.
+    """
+    channels = read_exr(path)
+    missing = [n for n in names if n not in channels]
+    if missing:
+        raise InputError(
+            f"{path}: missing channel(s) {', '.join(missing)} (has {', '.join(sorted(channels))})"
+        )
+    return np.stack([channels[n] for n in names], axis=-1)

@@ -1,0 +1,26 @@
+"""The five TSV-BRDF parameters of the paper's Eq. 1, in a fixed order.
+
+``Kd.R Kd.G Kd.B`` are the diffuse albedo (linear Rec.709, white-standard
+normalized, so a white Lambertian standard reads 1), ``Ks`` the specular
+intensity (HDR, up to ~30) and ``sigma`` the Gaussian lobe width in radians.
+"""
+
+PARAMETER_NAMES: tuple[str, ...] = ("Kd.R", "Kd.G", "Kd.B", "Ks", "sigma")
+N_PARAMETERS = len(PARAMETER_NAMES)
+
+#: Parameters that are colour (share a colour space); the others are raw data.
+COLOR_PARAMETERS: tuple[str, ...] = ("Kd.R", "Kd.G", "Kd.B")
+
+#: Physically meaningful lower bound of each parameter (inclusive unless the
+#: parameter must be strictly positive). Values below are invalid input.
+STRICTLY_POSITIVE: frozenset[str] = frozenset({"sigma"})
+
+
+def parameter_index(name: str) -> int:
+    """Index of parameter ``name`` in :data:`PARAMETER_NAMES`."""
+    try:
+        return PARAMETER_NAMES.index(name)
+    except ValueError:
+        raise KeyError(
+            f"unknown TSV-BRDF parameter {name!r}; expected one of {', '.join(PARAMETER_NAMES)}"
+        ) from None

@@ -1,0 +1,137 @@
+"""The temporal characteristic curve phi of the STAF model (paper Eq. 2-3).
+
+phi is stored as ``N`` samples evenly spaced over its domain ``J = [j0, j1]``
+and evaluated by linear interpolation, with the effective time clamped to J
+(Eq. 3, section 6 "Extrapolation"). This is exactly what a render-time lookup
+of the baked ``N x 1`` curve texture with linear filtering at texel centres
+computes, so the model, ``staf eval`` and shaders agree by construction.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import InputError
+
+
+@dataclass(frozen=True)
+class PhiCurve:
+    """A sampled temporal characteristic curve.
+
+    Attributes
+    ----------
+    domain
+        ``(j0, j1)``, the valid effective-time domain J with ``j1 > j0``.
+    samples
+        ``(N,)`` float64 values of phi at ``linspace(j0, j1, N)``, N >= 2.
+    poly
+        Optional polynomial coefficients (highest power first, as
+        ``numpy.polyval``) that the samples were taken from, kept for
+        provenance (the Columbia database stores phi this way).
+    """
+
+    domain: tuple[float, float]
+    samples: np.ndarray
+    poly: tuple[float, ...] | None = field(default=None)
+
+    def __post_init__(self) -> None:
+        j0, j1 = (float(v) for v in self.domain)
+        samples = np.asarray(self.samples, dtype=np.float64).reshape(-1)
+        if not (np.isfinite(j0) and np.isfinite(j1) and j1 > j0):
+            raise InputError(f"phi curve: invalid domain J = [{j0}, {j1}]")
+        if samples.size < 2:
+            raise InputError(f"phi curve: need at least 2 samples, got {samples.size}")
+        if not np.all(np.isfinite(samples)):
+            raise InputError("phi curve: non-finite sample values")
+        samples.setflags(write=False)
+        object.__setattr__(self, "domain", (j0, j1))
+        object.__setattr__(self, "samples", samples)
+        if self.poly is not None:
+            object.__setattr__(self, "poly", tuple(float(c) for c in self.poly))
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.samples.size)
+
+    @property
+    def step(self) -> float:
+        """Spacing of the samples in effective time."""
+        return (self.domain[1] - self.domain[0]) / (self.n_samples - 1)
+
+    def grid(self) -> np.ndarray:
+        """``(N,)`` effective times of the samples."""
+        return np.linspace(self.domain[0], self.domain[1], self.n_samples)
+
+    def _locate(self, effective_time):
+        j0, _ = self.domain
+        x = (np.asarray(effective_time, dtype=np.float64) - j0) / self.step
+        x = np.clip(x, 0.0, self.n_samples - 1)
+        finite = np.isfinite(x)
+        x = np.where(finite, x, 0.0)
+        k = np.minimum(x.astype(np.intp), self.n_samples - 2)
+        return finite, k, x - k
+
+    def __call__(self, effective_time) -> np.ndarray:
+        """phi(clamp_J(t')), any array shape; NaN input gives NaN."""
+        finite, k, frac = self._locate(effective_time)
+        s = self.samples
+        return np.where(finite, s[k] + frac * (s[k + 1] - s[k]), np.nan)
+
+    def derivative(self, effective_time) -> np.ndarray:
+        """d phi / d t' of the interpolant; 0 where t' is clamped (outside J)."""
+        t = np.asarray(effective_time, dtype=np.float64)
+        _, k, _ = self._locate(t)
+        slope = np.diff(self.samples) / self.step
+        inside = (t > self.domain[0]) & (t < self.domain[1])
+        return np.where(inside, slope[k], 0.0)
+
+    def reparametrized(
+        self, value_scale: float, value_shift: float, arg_scale: float, arg_shift: float
+    ) -> PhiCurve:
+        """The curve ``s -> value_scale * phi(arg_scale * s + arg_shift) + value_shift``.
+
+        Exact for the sampled representation: samples keep their relative
+        positions; only the domain and values change. Used by the STAF gauge
+        normalization (Eq. 7-8).
+        """
+        if not arg_scale > 0:
+            raise ValueError(f"arg_scale must be positive, got {arg_scale}")
+        j0, j1 = self.domain
+        domain = ((j0 - arg_shift) / arg_scale, (j1 - arg_shift) / arg_scale)
+        return PhiCurve(domain, value_scale * self.samples + value_shift)
+
+    def resampled(self, domain: tuple[float, float], n_samples: int | None = None) -> PhiCurve:
+        """Samples of this curve (clamped outside its domain) over another domain."""
+        n = n_samples or self.n_samples
+        return PhiCurve(domain, self(np.linspace(domain[0], domain[1], n)))
+
+    @classmethod
+    def from_function(
+        cls, func: Callable[[np.ndarray], np.ndarray], domain: tuple[float, float], n: int = 256
+    ) -> PhiCurve:
+        """Sample ``func`` at ``n`` points over ``domain``."""
+        return cls(domain, func(np.linspace(domain[0], domain[1], n)))
+
+    @classmethod
+    def from_polynomial(cls, coeffs, domain: tuple[float, float], n: int = 256) -> PhiCurve:
+        """Sample a polynomial (highest power first) over ``domain``."""
+        coeffs = tuple(float(c) for c in coeffs)
+        samples = np.polyval(coeffs, np.linspace(domain[0], domain[1], n))
+        return cls(domain, samples, poly=coeffs)
+
+    def to_json(self) -> dict:
+        out = {"domain": list(self.domain), "samples": [float(v) for v in self.samples]}
+        if self.poly is not None:
+            out["poly"] = list(self.poly)
+        return out
+
+    @classmethod
+    def from_json(cls, data: dict, source: str = "phi") -> PhiCurve:
+        try:
+            return cls(tuple(data["domain"]), np.asarray(data["samples"], dtype=np.float64),
+                       data.get("poly"))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"{source}: malformed phi curve ({exc})") from None

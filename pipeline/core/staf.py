@@ -1,0 +1,276 @@
+"""The Space-Time Appearance Factorization (paper Eq. 2-3, 7-8).
+
+For each of the five TSV-BRDF parameters::
+
+    p(x, y, t) = A(x, y) * phi(clamp_J(R(x, y) * t - O(x, y))) + D(x, y)
+
+Folder format (``docs/formats.md``)::
+
+    MODEL_DIR/
+      model.json        format, size, parameter order, phi curves, times, metadata
+      A.exr D.exr R.exr O.exr   float32, one channel per parameter (Kd.R ... sigma)
+      confidence.exr    float32 in [0, 1]: how well R and O are determined
+      valid.exr         half 0/1: A and D fitted from data at this pixel
+      identifiable.exr  half 0/1: R and O determined by the data at this pixel
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .errors import FitError, InputError
+from .exr import read_exr_channels, write_exr
+from .folders import atomic_output_dir, read_json_object
+from .params import N_PARAMETERS, PARAMETER_NAMES
+from .phi import PhiCurve
+from .times import TimeInfo
+
+MODEL_FORMAT = "staf-model"
+MODEL_VERSION = 1
+MAPS = ("A", "D", "R", "O")
+
+
+@dataclass
+class StafModel:
+    """STAF factors of all five parameters.
+
+    Attributes
+    ----------
+    A, D, R, O
+        ``(H, W, 5)`` float32 maps: amplitude, base, rate (> 0) and offset,
+        in white-standard-normalized units (A, D) and normalized time (R, O).
+    phi
+        Five :class:`PhiCurve`, one per parameter, in parameter order.
+    confidence
+        ``(H, W, 5)`` float32 in [0, 1]; 1 where R and O are well determined.
+    valid
+        ``(H, W, 5)`` bool; False where the pixel had no usable data and its
+        factors were filled in.
+    identifiable
+        ``(H, W, 5)`` bool; True where R and O are determined by the data
+        (False e.g. for pixels that never change, A ~ 0).
+    time
+        The acquisition's frame times (normalized global time and real clock).
+    metadata
+        Provenance (source, fit settings, process).
+    """
+
+    A: np.ndarray
+    D: np.ndarray
+    R: np.ndarray
+    O: np.ndarray
+    phi: tuple[PhiCurve, ...]
+    time: TimeInfo
+    confidence: np.ndarray | None = None
+    valid: np.ndarray | None = None
+    identifiable: np.ndarray | None = None
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in MAPS:
+            arr = np.asarray(getattr(self, name), dtype=np.float32)
+            if arr.ndim != 3 or arr.shape[-1] != N_PARAMETERS:
+                raise InputError(f"STAF model: map {name} must be (H, W, {N_PARAMETERS}), "
+                                 f"got {arr.shape}")
+            setattr(self, name, arr)
+        shape = self.A.shape
+        for name in MAPS:
+            if getattr(self, name).shape != shape:
+                raise InputError(f"STAF model: map {name} is {getattr(self, name).shape}, "
+                                 f"A is {shape}")
+        if len(self.phi) != N_PARAMETERS:
+            raise InputError(f"STAF model: need {N_PARAMETERS} phi curves, got {len(self.phi)}")
+        self.phi = tuple(self.phi)
+        if self.confidence is None:
+            self.confidence = np.ones(shape, np.float32)
+        if self.valid is None:
+            self.valid = np.ones(shape, bool)
+        if self.identifiable is None:
+            self.identifiable = np.ones(shape, bool)
+        self.confidence = np.asarray(self.confidence, np.float32)
+        self.valid = np.asarray(self.valid, bool)
+        self.identifiable = np.asarray(self.identifiable, bool)
+        for name in ("confidence", "valid", "identifiable"):
+            if getattr(self, name).shape != shape:
+                raise InputError(f"STAF model: {name} is {getattr(self, name).shape}, "
+                                 f"maps are {shape}")
+        bad = ~(self.R > 0)
+        if bad.any():
+            y, x, k = np.argwhere(bad)[0]
+            raise InputError(f"STAF model: rate R must be positive; pixel ({x}, {y}) of "
+                             f"{PARAMETER_NAMES[k]} has R = {self.R[y, x, k]}")
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(H, W)``."""
+        return tuple(self.A.shape[:2])
+
+    def domain(self, k: int) -> tuple[float, float]:
+        """Effective-time domain J of parameter ``k`` (its phi curve's domain)."""
+        return self.phi[k].domain
+
+    def effective_time(self, t: float) -> np.ndarray:
+        """``(H, W, 5)`` effective time ``R t - O`` (not clamped)."""
+        return self.R * np.float32(t) - self.O
+
+    def evaluate(self, t: float) -> np.ndarray:
+        """``(H, W, 5)`` float32 parameters at normalized global time ``t``.
+
+        ``t`` may lie outside [0, 1] (extrapolation); effective time is clamped
+        to each parameter's J as in the paper's section 6.
+        """
+        if not np.isfinite(t):
+            raise InputError(f"global time must be finite, got {t}")
+        tp = self.effective_time(t)
+        out = np.empty_like(self.A)
+        for k in range(N_PARAMETERS):
+            out[..., k] = self.A[..., k] * self.phi[k](tp[..., k]) + self.D[..., k]
+        return out
+
+    def evaluate_frames(self, times) -> np.ndarray:
+        """``(F, H, W, 5)`` for an array of global times."""
+        return np.stack([self.evaluate(float(t)) for t in np.asarray(times).reshape(-1)])
+
+    def normalized(self, mask: np.ndarray | None = None) -> StafModel:
+        """The same model in the paper's gauge (Eq. 7-8): <A> = 1, <D> = 0, <R> = 1, <O> = 0.
+
+        Averages run over ``mask`` (``(H, W, 5)`` bool, default ``valid``).
+        The transform is exact: every prediction ``evaluate(t)`` is unchanged.
+        Eq. 8 as printed subtracts ``R_i <O>`` from the offsets, which shifts
+        global time per pixel and changes predictions where R varies; here the
+        mean offset is removed from O and absorbed by shifting phi instead.
+
+        Raises
+        ------
+        FitError
+            When the mean amplitude of a parameter is ~0 (nothing to normalize by).
+        """
+        mask = self.valid if mask is None else np.asarray(mask, bool)
+        A, D, R, O = (m.astype(np.float64) for m in (self.A, self.D, self.R, self.O))
+        phi = list(self.phi)
+        for k in range(N_PARAMETERS):
+            m = mask[..., k]
+            if not m.any():
+                continue
+            try:
+                (A[..., k], D[..., k], R[..., k], O[..., k]), gauge = normalize_factors(
+                    A[..., k], D[..., k], R[..., k], O[..., k], m)
+            except FitError as exc:
+                raise FitError(f"parameter {PARAMETER_NAMES[k]}: {exc}") from None
+            phi[k] = phi[k].reparametrized(*gauge)
+        return replace(self, A=A, D=D, R=R, O=O, phi=tuple(phi))
+
+    # ------------------------------------------------------------------ I/O
+    def write(self, path: str | os.PathLike, *, overwrite: bool = False) -> Path:
+        """Write the model folder atomically; returns ``path``."""
+        path = Path(path)
+
+        def channels(arr):
+            return {p: arr[..., k] for k, p in enumerate(PARAMETER_NAMES)}
+
+        with atomic_output_dir(path, overwrite=overwrite) as staging:
+            for name in MAPS:
+                write_exr(staging / f"{name}.exr", channels(getattr(self, name)),
+                          attributes={"staf:map": name})
+            write_exr(staging / "confidence.exr", channels(self.confidence))
+            write_exr(staging / "valid.exr", channels(self.valid))
+            write_exr(staging / "identifiable.exr", channels(self.identifiable))
+            header = {
+                "format": MODEL_FORMAT,
+                "version": MODEL_VERSION,
+                "parameters": list(PARAMETER_NAMES),
+                "height": self.shape[0],
+                "width": self.shape[1],
+                "model": "p = A * phi(clamp(R * t - O, J)) + D",
+                "phi": {p: self.phi[k].to_json() for k, p in enumerate(PARAMETER_NAMES)},
+                "time": self.time.to_json(),
+                "metadata": self.metadata,
+            }
+            (staging / "model.json").write_text(json.dumps(header, indent=2) + "\n")
+        return path
+
+    @classmethod
+    def read(cls, path: str | os.PathLike) -> StafModel:
+        """Read a model folder.
+
+        Raises
+        ------
+        InputError
+            Naming the file that is missing, malformed or inconsistent.
+        """
+        path = Path(path)
+        header = read_json_object(path / "model.json")
+        if header.get("format") != MODEL_FORMAT:
+            raise InputError(f"{path / 'model.json'}: not a STAF model folder (format "
+                             f"{header.get('format')!r}, expected {MODEL_FORMAT!r})")
+        if header.get("version", 0) > MODEL_VERSION:
+            raise InputError(f"{path / 'model.json'}: format version {header['version']} is "
+                             f"newer than this reader ({MODEL_VERSION})")
+        phis = header.get("phi") or {}
+        missing = [p for p in PARAMETER_NAMES if p not in phis]
+        if missing:
+            raise InputError(f"{path / 'model.json'}: no phi curve for {', '.join(missing)}")
+        phi = tuple(PhiCurve.from_json(phis[p], f"{path / 'model.json'} phi {p}")
+                    for p in PARAMETER_NAMES)
+        maps = {n: read_exr_channels(path / f"{n}.exr", PARAMETER_NAMES) for n in MAPS}
+        extra = {}
+        for n in ("confidence", "valid", "identifiable"):
+            if (path / f"{n}.exr").is_file():
+                extra[n] = read_exr_channels(path / f"{n}.exr", PARAMETER_NAMES)
+        for n in ("valid", "identifiable"):
+            if n in extra:
+                extra[n] = extra[n] > 0.5
+        shape = (int(header["height"]), int(header["width"]), N_PARAMETERS)
+        for n, arr in {**maps, **extra}.items():
+            if arr.shape != shape:
+                raise InputError(f"{path / (n + '.exr')}: size {arr.shape[1]}x{arr.shape[0]} "
+                                 f"differs from model.json {shape[1]}x{shape[0]}")
+            if not np.all(np.isfinite(arr)):
+                y, x, k = np.argwhere(~np.isfinite(arr))[0]
+                raise InputError(f"{path / (n + '.exr')}: non-finite value at pixel ({x}, {y}) "
+                                 f"of {PARAMETER_NAMES[k]}")
+        time = TimeInfo.from_json(header.get("time") or {}, f"{path / 'model.json'} time")
+        return cls(**maps, phi=phi, time=time, metadata=header.get("metadata") or {}, **extra)
+
+
+def normalize_factors(A, D, R, O, mask):
+    """Apply the STAF gauge (Eq. 7-8) to one parameter's factors.
+
+    Parameters
+    ----------
+    A, D, R, O
+        Arrays of one shape (any), float64.
+    mask
+        Boolean array of that shape: the pixels the averages run over.
+
+    Returns
+    -------
+    (A, D, R, O), gauge
+        The normalized factors, and ``gauge = (value_scale, value_shift,
+        arg_scale, arg_shift)`` such that ``phi.reparametrized(*gauge)`` is the
+        matching curve: ``phi_new(s) = a phi(r s - r o) + d``.
+
+    Raises
+    ------
+    FitError
+        When the mean amplitude over ``mask`` is ~0 or a rate is not positive.
+    """
+    a = float(np.mean(A[mask]))
+    if not abs(a) > 1e-12:
+        raise FitError("mean amplitude A is 0; the STAF normalization <A> = 1 is undefined")
+    A = A / a
+    d = float(np.mean(D[mask]))
+    D = D - A * d
+    r = float(np.mean(R[mask]))
+    if not r > 0:
+        raise FitError(f"mean rate R is {r}; rates must be positive")
+    R = R / r
+    O = O / r
+    o = float(np.mean(O[mask]))
+    O = O - o
+    return (A, D, R, O), (a, d, r, -r * o)

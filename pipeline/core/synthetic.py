@@ -1,0 +1,229 @@
+"""Synthetic ground truth: STAF models of named physical processes.
+
+The simulator stands in for the physical world: it builds a known STAF model
+(textured A and D, spatially structured R and O, a process-specific phi per
+parameter), renders the TSV-BRDF stack from it at the frame times and adds
+noise. Fits are checked against the model it returns. Everything is seeded
+and deterministic.
+
+Process families (values in white-standard-normalized units):
+
+``drying``
+    Wet wood dries: Kd lightens along a sigmoid, the wet sheen (Ks) vanishes
+    earlier along a steeper sigmoid and the lobe (sigma) widens.
+``decay``
+    A polished coating decays: Ks falls exponentially from ~30 (HDR) while
+    sigma grows from 0.03; Kd darkens slightly.
+``rusting``
+    Steel rusts: red diffuse first rises then falls (non-monotonic cubic
+    phi), green/blue darken, specular fades and widens.
+``charring``
+    Wood chars: Kd falls steeply to near black, a weak glossy char appears.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import gaussian_filter
+
+from .errors import InputError
+from .params import N_PARAMETERS, PARAMETER_NAMES
+from .phi import PhiCurve
+from .staf import StafModel
+from .times import TimeInfo
+from .tsv import TsvBrdf
+
+PROCESSES = ("drying", "decay", "rusting", "charring")
+
+
+def _sigmoid(center: float, width: float) -> Callable[[np.ndarray], np.ndarray]:
+    return lambda s: 1.0 / (1.0 + np.exp(-(s - center) / width))
+
+
+def _exp_decay(scale: float) -> Callable[[np.ndarray], np.ndarray]:
+    return lambda s: np.exp(-s / scale)
+
+
+@dataclass(frozen=True)
+class _Term:
+    """One parameter of a process: p = base + amplitude * curve(t')."""
+
+    curve: Callable[[np.ndarray], np.ndarray]
+    base: float | tuple[float, float, float]
+    amplitude: float | tuple[float, float, float]
+    texture: float  # relative spatial variation of A and D (0 = uniform)
+
+
+# Per process: terms for (Kd, Ks, sigma); Kd's base/amplitude are RGB.
+_PROCESS_TERMS: dict[str, tuple[_Term, _Term, _Term]] = {
+    "drying": (
+        _Term(_sigmoid(0.45, 0.09), (0.30, 0.20, 0.11), (0.25, 0.17, 0.10), 0.35),
+        _Term(_sigmoid(0.35, 0.06), 1.3, -1.15, 0.25),
+        _Term(_sigmoid(0.40, 0.08), 0.06, 0.24, 0.15),
+    ),
+    "decay": (
+        _Term(_exp_decay(0.30), (0.42, 0.40, 0.38), (0.08, 0.08, 0.07), 0.25),
+        _Term(_exp_decay(0.18), 2.0, 24.0, 0.12),
+        _Term(_exp_decay(0.25), 0.20, -0.17, 0.10),
+    ),
+    "rusting": (
+        # Red is the non-monotonic cubic of the paper's rust (Fig. 7, 9).
+        _Term(lambda s: 2.2 * s - 2.5 * s**2 + 0.6 * s**3, (0.30, 0.38, 0.40),
+              (0.45, -0.22, -0.25), 0.30),
+        _Term(_exp_decay(0.35), 0.5, 7.5, 0.20),
+        _Term(_sigmoid(0.5, 0.15), 0.05, 0.30, 0.15),
+    ),
+    "charring": (
+        _Term(_sigmoid(0.5, 0.07), (0.58, 0.40, 0.24), (-0.54, -0.37, -0.22), 0.30),
+        _Term(_sigmoid(0.6, 0.10), 0.10, 0.60, 0.20),
+        _Term(_sigmoid(0.55, 0.10), 0.25, -0.13, 0.10),
+    ),
+}
+
+
+def smooth_field(shape: tuple[int, int], scale: float, rng: np.random.Generator) -> np.ndarray:
+    """Zero-mean, unit-variance smooth random field of correlation length ``scale`` (pixels)."""
+    field = gaussian_filter(rng.standard_normal(shape), sigma=max(scale, 0.5), mode="wrap")
+    field -= field.mean()
+    std = field.std()
+    return field / std if std > 0 else field
+
+
+def wood_grain(shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    """Grain-like texture in [-1, 1]: warped stripes along x."""
+    h, w = shape
+    y, x = np.mgrid[0:h, 0:w] / max(h, w)
+    warp = smooth_field(shape, max(h, w) / 8, rng) * 0.08
+    return np.sin(2 * np.pi * (7.0 * y + warp) + 1.5 * np.sin(2 * np.pi * x))
+
+
+@dataclass
+class SyntheticSample:
+    """A simulated acquisition and the model it was made from.
+
+    Attributes
+    ----------
+    truth
+        The ground-truth :class:`StafModel` in the paper's gauge (Eq. 7-8).
+    tsv
+        The rendered, noisy TSV-BRDF stack.
+    clean
+        ``(F, H, W, 5)`` float32, the stack before noise.
+    noise_sigma
+        ``(5,)`` standard deviation of the added Gaussian noise per parameter.
+    """
+
+    truth: StafModel
+    tsv: TsvBrdf
+    clean: np.ndarray
+    noise_sigma: np.ndarray
+
+
+def make_truth(
+    process: str = "drying",
+    shape: tuple[int, int] = (64, 64),
+    *,
+    rate_spread: float = 0.3,
+    offset_spread: float = 0.12,
+    seed: int = 0,
+    phi_samples: int = 1024,
+) -> StafModel:
+    """Ground-truth STAF model of a named process.
+
+    Parameters
+    ----------
+    process
+        One of :data:`PROCESSES`.
+    shape
+        ``(H, W)`` in pixels.
+    rate_spread
+        Standard deviation of log R (R is log-normal around 1, spatially smooth:
+        a puddle pattern).
+    offset_spread
+        Amplitude of the offset O (a left-to-right gradient plus smooth noise).
+    seed
+        Random seed; equal seeds give equal models.
+    """
+    if process not in _PROCESS_TERMS:
+        raise InputError(f"unknown process {process!r}; expected one of {', '.join(PROCESSES)}")
+    h, w = shape
+    if h < 1 or w < 1:
+        raise InputError(f"synthetic sample: invalid size {w}x{h}")
+    rng = np.random.default_rng(seed)
+    grain = wood_grain(shape, rng)
+    texture = 0.6 * grain + 0.4 * smooth_field(shape, max(h, w) / 20, rng)
+    puddle = smooth_field(shape, max(h, w) / 6, rng)
+    gradient = np.linspace(-1.0, 1.0, w)[None, :] * np.ones((h, 1))
+    R_field = np.exp(rate_spread * puddle)
+    O_field = offset_spread * (0.6 * gradient + 0.4 * smooth_field(shape, max(h, w) / 5, rng))
+
+    kd, ks, sg = _PROCESS_TERMS[process]
+    terms = [(kd, c) for c in range(3)] + [(ks, None), (sg, None)]
+    A = np.empty((h, w, N_PARAMETERS))
+    D = np.empty_like(A)
+    for k, (term, c) in enumerate(terms):
+        base = term.base[c] if c is not None else term.base
+        amp = term.amplitude[c] if c is not None else term.amplitude
+        A[..., k] = amp * (1.0 + term.texture * 0.5 * texture)
+        D[..., k] = base * (1.0 + term.texture * 0.3 * texture)
+    R = np.repeat(R_field[..., None], N_PARAMETERS, axis=-1)
+    O = np.repeat(O_field[..., None], N_PARAMETERS, axis=-1)
+    # Eq. 3: the union of the per-pixel effective-time ranges.
+    domain = (float((-O).min()), float((R - O).max()))
+    phi = tuple(PhiCurve.from_function(term.curve, domain, phi_samples) for term, _ in terms)
+    model = StafModel(A, D, R, O, phi, TimeInfo.uniform(2),
+                      metadata={"source": "synthetic", "process": process, "seed": seed})
+    return model.normalized()
+
+
+def render_tsv(
+    truth: StafModel,
+    times,
+    *,
+    noise: float = 0.01,
+    seed: int = 0,
+    duration_s: float = 0.0,
+) -> SyntheticSample:
+    """Render the TSV-BRDF stack of ``truth`` at normalized ``times`` and add noise.
+
+    Parameters
+    ----------
+    times
+        ``(F,)`` normalized global times in [0, 1] (irregular and duplicate
+        times allowed).
+    noise
+        Gaussian noise standard deviation as a fraction of each parameter's
+        peak absolute value over the clean stack (0.01 is "1% noise").
+    """
+    time = TimeInfo(np.asarray(times, dtype=np.float64), duration_s)
+    clean = truth.evaluate_frames(time.times).astype(np.float32)
+    peak = np.abs(clean).reshape(-1, N_PARAMETERS).max(axis=0)
+    noise_sigma = noise * peak
+    rng = np.random.default_rng(seed + 1)
+    values = clean + (rng.standard_normal(clean.shape) * noise_sigma).astype(np.float32)
+    meta = dict(truth.metadata)
+    meta.update({"noise": noise, "noise_sigma": dict(zip(PARAMETER_NAMES,
+                                                         map(float, noise_sigma), strict=True))})
+    tsv = TsvBrdf.from_values(values, time, meta)
+    truth = StafModel(truth.A, truth.D, truth.R, truth.O, truth.phi, time,
+                      metadata=truth.metadata)
+    return SyntheticSample(truth, tsv, clean, noise_sigma)
+
+
+def synthesize(
+    process: str = "drying",
+    shape: tuple[int, int] = (64, 64),
+    n_frames: int = 30,
+    *,
+    noise: float = 0.01,
+    seed: int = 0,
+    times=None,
+    **truth_options,
+) -> SyntheticSample:
+    """Ground truth of ``process`` rendered at ``n_frames`` evenly spaced times (or ``times``)."""
+    truth = make_truth(process, shape, seed=seed, **truth_options)
+    times = np.linspace(0.0, 1.0, n_frames) if times is None else times
+    return render_tsv(truth, times, noise=noise, seed=seed)

@@ -1,0 +1,152 @@
+"""The TSV-BRDF stack: per-frame, per-pixel BRDF parameters (paper section 4.2).
+
+Folder format (``docs/formats.md``)::
+
+    TSV_DIR/
+      tsv.json                 format, size, parameter order, frame files, metadata
+      times.json               normalized global times, duration, start
+      frames/frame_0000.exr    channels Kd.R Kd.G Kd.B Ks sigma (float32)
+                               and mask.Kd.R ... mask.sigma (half, 1 = valid)
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .exr import read_exr, write_exr
+from .folders import atomic_output_dir, read_json_object
+from .params import N_PARAMETERS, PARAMETER_NAMES
+from .times import TimeInfo
+
+TSV_FORMAT = "staf-tsvbrdf"
+TSV_VERSION = 1
+
+
+@dataclass
+class TsvBrdf:
+    """A time-varying spatially-varying BRDF, one parametric BRDF per pixel and frame.
+
+    Attributes
+    ----------
+    values
+        ``(F, H, W, 5)`` float32, parameters in :data:`PARAMETER_NAMES` order,
+        white-standard-normalized units. May hold NaN where ``valid`` is False.
+    valid
+        ``(F, H, W, 5)`` bool, True where a parameter was determined by the
+        measurements (False: missing, saturated, unfittable).
+    time
+        Frame times; ``time.n_frames == F``.
+    metadata
+        Free-form provenance (source, process, capture settings).
+    """
+
+    values: np.ndarray
+    valid: np.ndarray
+    time: TimeInfo
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.values = np.asarray(self.values, dtype=np.float32)
+        if self.values.ndim != 4 or self.values.shape[-1] != N_PARAMETERS:
+            raise InputError(
+                f"TSV-BRDF: values must be (frames, H, W, {N_PARAMETERS}), got {self.values.shape}"
+            )
+        self.valid = np.asarray(self.valid, dtype=bool)
+        if self.valid.shape != self.values.shape:
+            raise InputError(
+                f"TSV-BRDF: mask shape {self.valid.shape} != values shape {self.values.shape}"
+            )
+        if self.time.n_frames != self.values.shape[0]:
+            raise InputError(
+                f"TSV-BRDF: {self.values.shape[0]} frames but {self.time.n_frames} frame times"
+            )
+
+    @classmethod
+    def from_values(cls, values, time: TimeInfo, metadata: dict | None = None) -> TsvBrdf:
+        """Stack whose mask is True wherever a value is finite."""
+        values = np.asarray(values, dtype=np.float32)
+        return cls(values, np.isfinite(values), time, dict(metadata or {}))
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.values.shape[0])
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(H, W)``."""
+        return tuple(self.values.shape[1:3])
+
+    def write(self, path: str | os.PathLike, *, overwrite: bool = False) -> Path:
+        """Write the folder format atomically; returns ``path``."""
+        path = Path(path)
+        with atomic_output_dir(path, overwrite=overwrite) as staging:
+            (staging / "frames").mkdir()
+            frames = []
+            for f in range(self.n_frames):
+                name = f"frames/frame_{f:04d}.exr"
+                channels = {p: self.values[f, ..., k] for k, p in enumerate(PARAMETER_NAMES)}
+                for k, p in enumerate(PARAMETER_NAMES):
+                    channels[f"mask.{p}"] = self.valid[f, ..., k]
+                write_exr(staging / name, channels)
+                frames.append(name)
+            header = {
+                "format": TSV_FORMAT,
+                "version": TSV_VERSION,
+                "parameters": list(PARAMETER_NAMES),
+                "height": self.shape[0],
+                "width": self.shape[1],
+                "frames": frames,
+                "metadata": self.metadata,
+            }
+            (staging / "tsv.json").write_text(json.dumps(header, indent=2) + "\n")
+            (staging / "times.json").write_text(json.dumps(self.time.to_json(), indent=2) + "\n")
+        return path
+
+    @classmethod
+    def read(cls, path: str | os.PathLike) -> TsvBrdf:
+        """Read a TSV-BRDF folder.
+
+        Non-finite values are marked invalid whatever the stored mask says.
+
+        Raises
+        ------
+        InputError
+            Naming the file (and frame) that is missing or inconsistent.
+        """
+        path = Path(path)
+        header = read_json_object(path / "tsv.json")
+        if header.get("format") != TSV_FORMAT:
+            raise InputError(f"{path / 'tsv.json'}: not a TSV-BRDF folder (format "
+                             f"{header.get('format')!r}, expected {TSV_FORMAT!r})")
+        if header.get("version", 0) > TSV_VERSION:
+            raise InputError(f"{path / 'tsv.json'}: format version {header['version']} is newer "
+                             f"than this reader ({TSV_VERSION})")
+        time = TimeInfo.from_json(read_json_object(path / "times.json"), str(path / "times.json"))
+        frames = header.get("frames") or []
+        if len(frames) != time.n_frames:
+            raise InputError(f"{path}: tsv.json lists {len(frames)} frames, times.json "
+                             f"{time.n_frames}")
+        h, w = int(header["height"]), int(header["width"])
+        values = np.empty((len(frames), h, w, N_PARAMETERS), np.float32)
+        valid = np.empty(values.shape, bool)
+        for f, name in enumerate(frames):
+            file = path / name
+            channels = read_exr(file)
+            for k, p in enumerate(PARAMETER_NAMES):
+                if p not in channels:
+                    raise InputError(f"{file}: frame {f} has no channel {p}")
+                if channels[p].shape != (h, w):
+                    raise InputError(f"{file}: frame {f} is {channels[p].shape[1]}x"
+                                     f"{channels[p].shape[0]}, tsv.json says {w}x{h}")
+                values[f, ..., k] = channels[p]
+                mask = channels.get(f"mask.{p}", channels.get("mask"))
+                valid[f, ..., k] = True if mask is None else mask > 0.5
+        valid &= np.isfinite(values)
+        return cls(values, valid, time, header.get("metadata") or {})
+

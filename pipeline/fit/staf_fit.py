@@ -1,0 +1,538 @@
+"""Fitting the STAF model to a TSV-BRDF stack (paper section 5.3).
+
+Per parameter:
+
+1. screen the input (non-finite and physically impossible values are
+   excluded and counted), estimate the noise level, and find the pixels that
+   change at all;
+2. kernel-smooth the curves of a random subset of changing pixels and run
+   the two-step iteration: phi from Eq. 4-5 with A, D, R, O fixed, then
+   Eq. 6 per pixel with phi fixed, then the Eq. 7-8 normalization;
+3. fit phi as a smooth curve over the whole domain J;
+4. solve Eq. 6 for every pixel at full resolution with that phi;
+5. decide per pixel what the data determines: pixels that do not change
+   significantly get neutral R = 1, O = 0 (R and O are unidentifiable when
+   A ~ 0); standard errors of log R and O give the confidence map; pixels
+   without data are filled from the nearest valid pixel and flagged;
+6. normalize the full-resolution factors (Eq. 7-8, exact gauge).
+
+A parameter that does not change anywhere gets a flat phi, A = 1 and
+D = per-pixel mean: the normalization holds and nothing is invented.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from types import SimpleNamespace
+
+import numpy as np
+from scipy.ndimage import distance_transform_edt
+from scipy.stats import chi2
+
+from ..core.errors import FitError, InputError
+from ..core.params import N_PARAMETERS, PARAMETER_NAMES, STRICTLY_POSITIVE
+from ..core.phi import PhiCurve
+from ..core.staf import StafModel, normalize_factors
+from ..core.tsv import TsvBrdf
+from .eq6 import solve_eq6
+from .phi_estimate import fit_smooth_phi, phi_from_curves
+from .smoothing import default_bandwidth, smooth_curves
+
+
+@dataclass
+class FitOptions:
+    """Knobs of the STAF fit; every one has a default that works.
+
+    Attributes
+    ----------
+    subset_size
+        Pixels in the random subset the iteration runs on (paper: 400).
+    iterations
+        Two-step iterations on the subset (paper: 5).
+    solver_iterations
+        Levenberg-Marquardt iterations per pixel in Eq. 6.
+    grid
+        Points per side of the candidate effective-interval grid that gives
+        every pixel a global start (``grid*(grid-1)/2`` starts).
+    bandwidth
+        Gasser-Mueller kernel bandwidth in normalized time; default the
+        median frame spacing.
+    phi_samples
+        Samples of the stored phi curve over J.
+    phi_segments
+        B-spline knot intervals of the final smooth phi.
+    rate_tolerance
+        Largest standard error of log R for R to count as identifiable.
+    offset_tolerance
+        Largest standard error of O, as a fraction of the length of J.
+    significance
+        A pixel changes significantly when the model explains more than this
+        many noise variances beyond a constant.
+    negative_tolerance
+        Values below ``-negative_tolerance * scale`` (scale: the parameter's
+        99th percentile magnitude) are impossible and excluded.
+    seed
+        Seed of the subset selection.
+    parameters
+        Names of the parameters to fit; the others get a flat model.
+    """
+
+    subset_size: int = 400
+    iterations: int = 5
+    solver_iterations: int = 20
+    grid: int = 10
+    bandwidth: float | None = None
+    phi_samples: int = 256
+    phi_segments: int = 48
+    rate_tolerance: float = 0.1
+    offset_tolerance: float = 0.05
+    significance: float = 25.0
+    negative_tolerance: float = 0.05
+    seed: int = 0
+    parameters: tuple[str, ...] = PARAMETER_NAMES
+    chunk_pixels: int = 32768
+
+    def __post_init__(self) -> None:
+        positive_ints = ("subset_size", "solver_iterations", "phi_samples", "phi_segments",
+                         "chunk_pixels")
+        for name in positive_ints:
+            if int(getattr(self, name)) < 1:
+                raise InputError(f"fit option {name} must be >= 1, got {getattr(self, name)}")
+        if self.iterations < 0:
+            raise InputError(f"fit option iterations must be >= 0, got {self.iterations}")
+        if self.phi_samples < 2:
+            raise InputError("fit option phi_samples must be >= 2")
+        if self.bandwidth is not None and not self.bandwidth > 0:
+            raise InputError(f"fit option bandwidth must be positive, got {self.bandwidth}")
+        for name in ("rate_tolerance", "offset_tolerance", "significance"):
+            if not getattr(self, name) > 0:
+                raise InputError(f"fit option {name} must be positive")
+        unknown = [p for p in self.parameters if p not in PARAMETER_NAMES]
+        if unknown:
+            raise InputError(f"fit option parameters: unknown {', '.join(unknown)}")
+        self.parameters = tuple(self.parameters)
+
+
+@dataclass
+class ParameterReport:
+    """What the fit of one parameter measured."""
+
+    name: str
+    rms: float = 0.0
+    noise_sigma: float = 0.0
+    rms_over_noise: float = 0.0
+    flat: bool = False
+    domain: tuple[float, float] = (0.0, 1.0)
+    phi_smoothing: float = 0.0
+    n_observations: int = 0
+    excluded_nonfinite: int = 0
+    excluded_impossible: int = 0
+    first_excluded: str | None = None
+    pixels_valid: int = 0
+    pixels_filled: int = 0
+    pixels_changing: int = 0
+    pixels_identifiable: int = 0
+    pixels_clamped: int = 0
+    subset_pixels: int = 0
+    trace: list[tuple[float, float]] = field(default_factory=list)
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class FitReport:
+    """The JSON report of ``staf fit staf``."""
+
+    parameters: list[ParameterReport]
+    options: FitOptions
+    frames: int
+    height: int
+    width: int
+    wall_s: float = 0.0
+
+    @property
+    def rms(self) -> float:
+        """Overall RMS reconstruction error over all parameters and observations."""
+        n = sum(p.n_observations for p in self.parameters)
+        sq = sum(p.rms**2 * p.n_observations for p in self.parameters)
+        return float(np.sqrt(sq / n)) if n else 0.0
+
+    def phase_timings(self) -> dict[str, float]:
+        total: dict[str, float] = {}
+        for p in self.parameters:
+            for phase, s in p.timings_s.items():
+                total[phase] = total.get(phase, 0.0) + s
+        return total
+
+    def to_json(self) -> dict:
+        return {
+            "input": {"frames": self.frames, "height": self.height, "width": self.width},
+            "rms": self.rms,
+            "wall_s": self.wall_s,
+            "timings_s": self.phase_timings(),
+            "parameters": {p.name: asdict(p) for p in self.parameters},
+            "options": asdict(self.options),
+        }
+
+
+@dataclass
+class _Factors:
+    A: np.ndarray
+    D: np.ndarray
+    R: np.ndarray
+    O: np.ndarray
+    phi: PhiCurve
+    confidence: np.ndarray
+    valid: np.ndarray
+    identifiable: np.ndarray
+
+
+def screen_observations(name: str, values: np.ndarray, valid: np.ndarray, negative_tolerance):
+    """Exclude non-finite and physically impossible observations.
+
+    Returns ``(valid, n_nonfinite, n_impossible, first)`` where ``first`` is
+    ``(pixel_index, frame)`` of the first excluded observation or ``None``.
+    """
+    finite = np.isfinite(values)
+    nonfinite = valid & ~finite
+    ok = valid & finite
+    if name in STRICTLY_POSITIVE:
+        impossible = ok & ~(values > 0)
+    else:
+        mags = np.abs(values[ok])
+        scale = float(np.percentile(mags, 99)) if mags.size else 1.0
+        impossible = ok & (values < -negative_tolerance * max(scale, 1e-12))
+    bad = nonfinite | impossible
+    first = None
+    if bad.any():
+        i, j = np.argwhere(bad)[0]
+        first = (int(i), int(j))
+    return ok & ~impossible, int(nonfinite.sum()), int(impossible.sum()), first
+
+
+def estimate_noise(values: np.ndarray, weights: np.ndarray, times: np.ndarray,
+                   rng: np.random.Generator, max_pixels: int = 20000) -> float:
+    """Robust noise standard deviation from differences of time-adjacent frames.
+
+    The median of squared differences is insensitive to the few frames where
+    the signal itself jumps (stiff transitions).
+    """
+    n_pix = values.shape[0]
+    rows = rng.choice(n_pix, size=min(n_pix, max_pixels), replace=False)
+    order = np.argsort(times, kind="stable")
+    v = values[rows][:, order]
+    w = weights[rows][:, order] > 0
+    if v.shape[1] < 2:
+        return 0.0
+    d = v[:, 1:] - v[:, :-1]
+    ok = w[:, 1:] & w[:, :-1]
+    if not ok.any():
+        return 0.0
+    # median of chi-square(1) is 0.4549; a difference carries twice the variance.
+    return float(np.sqrt(np.median(d[ok].astype(np.float64) ** 2) / (2 * 0.45494)))
+
+
+def _neutral_solution(times, values, weights, phi):
+    """A, D and residual for R = 1, O = 0 (closed form, every pixel at once)."""
+    g = phi(np.asarray(times, np.float64))[None, :]
+    w = weights.astype(np.float64)
+    p = np.where(w > 0, values, 0.0).astype(np.float64)
+    sw, sg, sgg = w.sum(1), (w * g).sum(1), (w * g * g).sum(1)
+    sp, sgp, spp = (w * p).sum(1), (w * g * p).sum(1), (w * p * p).sum(1)
+    det = sw * sgg - sg * sg
+    ok = det > 1e-12 * (sw * sgg + 1e-300)
+    A = np.where(ok, (sw * sgp - sg * sp) / np.where(ok, det, 1.0), 0.0)
+    D = np.where(sw > 0, (sp - A * sg) / np.maximum(sw, 1e-300), 0.0)
+    cost = np.maximum(spp - A * sgp - D * sp, 0.0)
+    return A, D, cost
+
+
+def _fill_from_nearest(maps: list[np.ndarray], valid: np.ndarray, shape) -> None:
+    """Give pixels without data the factors of the nearest valid pixel, in place."""
+    if valid.all():
+        return
+    grid_valid = valid.reshape(shape)
+    _, (iy, ix) = distance_transform_edt(~grid_valid, return_indices=True)
+    src = (iy * shape[1] + ix).reshape(-1)
+    for m in maps:
+        m[:] = m[src]
+
+
+def _flat_factors(times, values, weights, n_obs, shape) -> _Factors:
+    w = weights.astype(np.float64)
+    mean = (np.where(w > 0, values, 0.0) * w).sum(1) / np.maximum(w.sum(1), 1e-300)
+    valid = n_obs >= 1
+    c = float(mean[valid].mean())
+    D = mean - c
+    zeros = np.zeros(values.shape[0])
+    _fill_from_nearest([D], valid, shape)
+    return _Factors(np.ones_like(D), D, np.ones_like(D), zeros.copy(),
+                    PhiCurve((0.0, 1.0), [c, c]), zeros.copy(), valid, np.zeros_like(valid))
+
+
+def fit_parameter(
+    name: str,
+    times: np.ndarray,
+    values: np.ndarray,
+    valid: np.ndarray,
+    shape: tuple[int, int],
+    options: FitOptions,
+    progress: Callable[[int], None] | None = None,
+) -> tuple[_Factors, ParameterReport]:
+    """Fit the STAF factors of one parameter.
+
+    Parameters
+    ----------
+    values, valid
+        ``(P, F)`` observations and validity, pixel-major (P = H * W).
+    shape
+        ``(H, W)`` of the image (for filling pixels without data).
+    progress
+        Called with the number of pixels finished in the full-resolution step.
+    """
+    clock = time.perf_counter
+    report = ParameterReport(name)
+    t_start = clock()
+    rng = np.random.default_rng(options.seed)
+    n_pix, n_frames = values.shape
+    ok, report.excluded_nonfinite, report.excluded_impossible, first = screen_observations(
+        name, values, valid, options.negative_tolerance)
+    if first is not None:
+        y, x = divmod(first[0], shape[1])
+        report.first_excluded = f"pixel ({x}, {y}) frame {first[1]}"
+    weights = ok.astype(np.float32)
+    n_obs = ok.sum(axis=1)
+    if not (n_obs >= 1).any():
+        raise FitError(f"parameter {name}: no valid observation in any pixel or frame")
+    if np.unique(times[ok.any(axis=0)]).size < 2:
+        raise FitError(f"parameter {name}: valid observations exist at only one time; "
+                       "a time-varying model needs at least two distinct frame times")
+    sigma = estimate_noise(values, weights, times, rng)
+    w64 = weights.astype(np.float64)
+    pv = np.where(ok, values, 0.0).astype(np.float64)
+    mean = (pv * w64).sum(1) / np.maximum(w64.sum(1), 1e-300)
+    cost_const = (w64 * (pv - mean[:, None]) ** 2).sum(1)
+    scale = float(np.percentile(np.abs(mean[n_obs > 0]), 99)) or 1.0
+    noise_var = max(sigma, 1e-6 * scale, 1e-12) ** 2
+    report.noise_sigma = sigma
+    dof = np.maximum(n_obs - 1, 1)
+    changing = (n_obs >= 2) & (cost_const / noise_var > chi2.isf(1e-3, dof))
+    report.pixels_changing = int(changing.sum())
+    report.n_observations = int(n_obs.sum())
+    report.timings_s["prepare"] = clock() - t_start
+
+    if report.pixels_changing < 3:
+        factors = _flat_factors(times, values, weights, n_obs, shape)
+        report.flat = True
+        report.pixels_valid = int(factors.valid.sum())
+        report.pixels_filled = n_pix - report.pixels_valid
+        report.rms = float(np.sqrt(cost_const.sum() / max(report.n_observations, 1)))
+        report.rms_over_noise = report.rms / max(sigma, 1e-300) if sigma > 0 else 0.0
+        if progress:
+            progress(n_pix)
+        return factors, report
+
+    # --- subset iteration (Eq. 4-8) -------------------------------------
+    t0 = clock()
+    min_obs = 3 if n_frames >= 3 else 2
+    pool = np.flatnonzero(changing & (n_obs >= min_obs))
+    if pool.size < 3:
+        pool = np.flatnonzero(changing)
+    subset = np.sort(rng.choice(pool, size=min(options.subset_size, pool.size), replace=False))
+    report.subset_pixels = int(subset.size)
+    sv, sw = values[subset], weights[subset]
+    tau = np.linspace(0.0, 1.0, 101)
+    bandwidth = options.bandwidth or default_bandwidth(times)
+    curves = smooth_curves(sv, sw, times, tau, bandwidth)
+    m = subset.size
+    A, D, R, O = np.ones(m), np.zeros(m), np.ones(m), np.zeros(m)
+    reliable = np.ones(m, bool)
+    for it in range(options.iterations):
+        domain = _domain(R[reliable], O[reliable])
+        phi = phi_from_curves(curves, tau, A, D, R, O, domain)
+        res = solve_eq6(times, sv, sw, phi, max_iter=options.solver_iterations,
+                        grid=options.grid, init=(R, O) if it else None)
+        reliable = _reliable(res, n_obs[subset], noise_var, domain, options)
+        if reliable.sum() < 2:
+            raise FitError(f"parameter {name}: the subset iteration lost every changing pixel "
+                           f"(iteration {it + 1}); the data may be too noisy to fit")
+        (A, D, R, O), _ = normalize_factors(res.A, res.D, res.R, res.O, reliable)
+        report.trace.append((clock() - t0,
+                             float(np.sqrt(res.cost.sum() / max(res.n_obs.sum(), 1)))))
+    report.timings_s["subset_iteration"] = clock() - t0
+
+    # --- smooth phi over the whole J -------------------------------------
+    t0 = clock()
+    if options.iterations == 0:
+        domain = (0.0, 1.0)
+        phi = phi_from_curves(curves, tau, A, D, R, O, domain)
+        res = solve_eq6(times, sv, sw, phi, max_iter=options.solver_iterations,
+                        grid=options.grid)
+        reliable = _reliable(res, n_obs[subset], noise_var, domain, options)
+        if reliable.sum() < 2:
+            raise FitError(f"parameter {name}: no subset pixel changes significantly")
+        (A, D, R, O), _ = normalize_factors(res.A, res.D, res.R, res.O, reliable)
+    domain = _domain(R[reliable], O[reliable])
+    s_eff = R[reliable, None] * times[None, :] - O[reliable, None]
+    a = A[reliable, None]
+    target = (sv[reliable] - D[reliable, None]) / a
+    wt = sw[reliable] * a**2
+    phi, report.phi_smoothing = fit_smooth_phi(
+        s_eff.ravel(), target.ravel(), wt.ravel(), domain,
+        n_segments=options.phi_segments, n_samples=options.phi_samples)
+    report.timings_s["phi_fit"] = clock() - t0
+
+    # --- Eq. 6 at full resolution ----------------------------------------
+    t0 = clock()
+    out = {k: np.empty(n_pix) for k in ("A", "D", "R", "O", "cost", "var_logR", "var_O")}
+    for start in range(0, n_pix, options.chunk_pixels):
+        sl = slice(start, min(start + options.chunk_pixels, n_pix))
+        res = solve_eq6(times, values[sl], weights[sl], phi,
+                        max_iter=options.solver_iterations, grid=options.grid)
+        for k in out:
+            out[k][sl] = getattr(res, k)
+        if progress:
+            progress(sl.stop - sl.start)
+    report.timings_s["full_resolution"] = clock() - t0
+
+    # --- what the data determines ----------------------------------------
+    t0 = clock()
+    valid_px = n_obs >= 2
+    span = domain[1] - domain[0]
+    res_full = SimpleNamespace(**out)
+    significant, identifiable, confidence = _assess(res_full, cost_const, n_obs, noise_var,
+                                                    span, options)
+    neutral = valid_px & ~significant
+    if neutral.any():
+        nA, nD, ncost = _neutral_solution(times, values[neutral], weights[neutral], phi)
+        out["A"][neutral], out["D"][neutral], out["cost"][neutral] = nA, nD, ncost
+        out["R"][neutral], out["O"][neutral] = 1.0, 0.0
+    if not significant.any():
+        raise FitError(f"parameter {name}: no pixel changes significantly at full resolution")
+    report.rms = float(np.sqrt(out["cost"][valid_px].sum() / max(n_obs[valid_px].sum(), 1)))
+    report.rms_over_noise = report.rms / sigma if sigma > 0 else 0.0
+    maps = [out["A"], out["D"], out["R"], out["O"]]
+    _fill_from_nearest(maps, valid_px, shape)
+    (A, D, R, O), gauge = normalize_factors(*maps, valid_px)
+    phi = phi.reparametrized(*gauge)
+    j0, j1 = phi.domain
+    tol = 0.01 * (j1 - j0)
+    report.domain = phi.domain
+    report.pixels_clamped = int((valid_px & significant & ((-O < j0 - tol) | (R - O > j1 + tol))
+                                 ).sum())
+    report.pixels_valid = int(valid_px.sum())
+    report.pixels_filled = int(n_pix - valid_px.sum())
+    report.pixels_identifiable = int(identifiable.sum())
+    report.timings_s["masks"] = clock() - t0
+    return _Factors(A, D, R, O, phi, confidence, valid_px, identifiable), report
+
+
+def _assess(res, cost_const, n_obs, noise_var, span, options):
+    """Per-pixel significance, identifiability of R and O, and confidence.
+
+    A pixel changes significantly when the model explains more than
+    ``options.significance`` noise variances beyond a constant. Standard
+    errors of log R and O come from the Gauss-Newton covariance scaled by
+    the larger of the pixel's residual variance and the noise variance.
+    """
+    significant = (n_obs >= 2) & ((cost_const - res.cost) > options.significance * noise_var)
+    resid_var = np.where(n_obs > 4, res.cost / np.maximum(n_obs - 4, 1), noise_var)
+    s2 = np.maximum(resid_var, noise_var)
+    with np.errstate(invalid="ignore", over="ignore"):
+        z_rate = np.sqrt(res.var_logR * s2) / options.rate_tolerance
+        z_off = np.sqrt(res.var_O * s2) / (options.offset_tolerance * span)
+        confidence = np.where(significant, np.exp(-0.5 * (z_rate**2 + z_off**2)), 0.0)
+    confidence = np.nan_to_num(confidence, nan=0.0)
+    identifiable = significant & (z_rate <= 1.0) & (z_off <= 1.0)
+    return significant, identifiable, confidence
+
+
+def _reliable(res, n_obs, noise_var, domain, options):
+    """Subset pixels that define J and phi: identifiable ones, else significant ones.
+
+    Pixels whose R and O the data does not pin down would stretch J (Eq. 3
+    takes a min and max) and blur phi with misaligned observations.
+    """
+    significant, identifiable, _ = _assess(res, res.cost_const, n_obs, noise_var,
+                                           domain[1] - domain[0], options)
+    return identifiable if identifiable.sum() >= max(2, significant.sum() // 4) else significant
+
+
+def _domain(R: np.ndarray, O: np.ndarray) -> tuple[float, float]:
+    """Eq. 3: the union of per-pixel effective-time ranges [-O, R - O]."""
+    j0, j1 = float(np.min(-O)), float(np.max(R - O))
+    if not j1 - j0 > 1e-6:
+        j0, j1 = j0 - 0.5, j1 + 0.5
+    return j0, j1
+
+
+def fit_staf(
+    tsv: TsvBrdf,
+    options: FitOptions | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> tuple[StafModel, FitReport]:
+    """Fit the STAF model of every parameter of a TSV-BRDF stack.
+
+    Parameters
+    ----------
+    tsv
+        The input stack.
+    options
+        Fit settings; defaults follow the paper where it gives them.
+    progress
+        Optional ``progress(parameter, pixels_done, pixels_total)`` callback.
+
+    Returns
+    -------
+    (model, report)
+
+    Raises
+    ------
+    FitError
+        When a parameter cannot be fitted (no valid data, a single distinct
+        frame time); the message names the parameter.
+    """
+    options = options or FitOptions()
+    start = time.perf_counter()
+    h, w = tsv.shape
+    n_pix = h * w
+    times = np.asarray(tsv.time.times, np.float64)
+    maps = {k: np.empty((h, w, N_PARAMETERS), np.float64) for k in ("A", "D", "R", "O")}
+    confidence = np.zeros((h, w, N_PARAMETERS), np.float32)
+    valid = np.zeros((h, w, N_PARAMETERS), bool)
+    identifiable = np.zeros((h, w, N_PARAMETERS), bool)
+    phis, reports = [], []
+    for k, name in enumerate(PARAMETER_NAMES):
+        values = np.ascontiguousarray(tsv.values[..., k].reshape(tsv.n_frames, n_pix).T)
+        ok = np.ascontiguousarray(tsv.valid[..., k].reshape(tsv.n_frames, n_pix).T)
+        done = [0]
+
+        def tick(n, name=name, done=done):
+            done[0] += n
+            if progress:
+                progress(name, done[0], n_pix)
+
+        if name in options.parameters:
+            f, rep = fit_parameter(name, times, values, ok, (h, w), options, tick)
+        else:
+            f = _flat_factors(times, values, ok.astype(np.float32), ok.sum(1), (h, w))
+            rep = ParameterReport(name, flat=True)
+            tick(n_pix)
+        del values, ok
+        for key in maps:
+            maps[key][..., k] = getattr(f, key).reshape(h, w)
+        confidence[..., k] = f.confidence.reshape(h, w)
+        valid[..., k] = f.valid.reshape(h, w)
+        identifiable[..., k] = f.identifiable.reshape(h, w)
+        phis.append(f.phi)
+        reports.append(rep)
+    report = FitReport(reports, options, tsv.n_frames, h, w, time.perf_counter() - start)
+    model = StafModel(
+        **maps, phi=tuple(phis), time=tsv.time, confidence=confidence, valid=valid,
+        identifiable=identifiable,
+        metadata={"source": tsv.metadata.get("source", "tsv"),
+                  "process": tsv.metadata.get("process"),
+                  "fit": {"rms": report.rms, "options": asdict(options)}},
+    )
+    return model, report
