@@ -66,8 +66,8 @@ _PROCESS_TERMS: dict[str, tuple[_Term, _Term, _Term]] = {
     ),
     "decay": (
         _Term(_exp_decay(0.30), (0.42, 0.40, 0.38), (0.08, 0.08, 0.07), 0.25),
-        _Term(_exp_decay(0.18), 2.0, 24.0, 0.12),
-        _Term(_exp_decay(0.25), 0.20, -0.17, 0.10),
+        _Term(_exp_decay(0.18), 2.0, 12.0, 0.12),
+        _Term(_sigmoid(0.15, 0.12), 0.03, 0.17, 0.10),
     ),
     "rusting": (
         # Red is the non-monotonic cubic of the paper's rust (Fig. 7, 9).

@@ -148,7 +148,7 @@ def _cholesky_solve(M, rhs, out, L, y):
 
 @numba.njit(parallel=True, fastmath=True, cache=True)
 def _eq6_kernel(t, values, weights, samples, j0, step, cand_logr, cand_o, cand_g,
-                init_logr, init_o, use_init, max_iter, rel_tol, out):
+                init_logr, init_o, use_init, max_iter, rel_tol, a_max, out):
     n_pix = values.shape[0]
     last = samples.size - 1
     inv_step = 1.0 / step
@@ -168,13 +168,14 @@ def _eq6_kernel(t, values, weights, samples, j0, step, cand_logr, cand_o, cand_g
         var = np.empty(2)
         for i in range(chunk * n_pix // n_chunks, (chunk + 1) * n_pix // n_chunks):
             _solve_pixel(i, t, values, weights, samples, j0, inv_step, last, cand_logr,
-                         cand_o, cand_g, init_logr, init_o, use_init, max_iter, rel_tol, out,
+                         cand_o, cand_g, init_logr, init_o, use_init, max_iter, rel_tol,
+                         a_max, out,
                          theta, H, b, M, delta, trial, jac, L, y, e, var)
 
 
 @numba.njit(fastmath=True)
 def _solve_pixel(i, t, values, weights, samples, j0, inv_step, last, cand_logr, cand_o,
-                 cand_g, init_logr, init_o, use_init, max_iter, rel_tol, out,
+                 cand_g, init_logr, init_o, use_init, max_iter, rel_tol, a_max, out,
                  theta, H, b, M, delta, trial, jac, L, y, e, var):
         n_frames = t.size
         n_cand = cand_logr.size
@@ -240,7 +241,7 @@ def _solve_pixel(i, t, values, weights, samples, j0, inv_step, last, cand_logr, 
             a = (sw * sgp - sg * sp) / det
             d = (sp - a * sg) / sw
             ssr = spp - a * sgp - d * sp
-            if ssr < best:
+            if ssr < best and abs(a) <= a_max:
                 best = ssr
                 best_a = a
                 best_d = d
@@ -274,7 +275,7 @@ def _solve_pixel(i, t, values, weights, samples, j0, inv_step, last, cand_logr, 
                     # step (or flat) and log R only drifts.
                     trial[2] = min(max(trial[2], -12.0), 12.0)
                     new_cost = _cost(trial, t, p, w, samples, j0, inv_step, last)
-                    if new_cost <= cost:
+                    if new_cost <= cost and abs(trial[0]) <= a_max:
                         accepted = True
                         break
                     lam *= 10.0
@@ -348,6 +349,7 @@ def solve_eq6(
     grid: int = 12,
     init: tuple[np.ndarray, np.ndarray] | None = None,
     rel_tol: float = 1e-7,
+    a_max: float = np.inf,
 ) -> Eq6Result:
     """Solve Eq. 6 for every pixel.
 
@@ -371,6 +373,10 @@ def solve_eq6(
     init
         Optional ``(R, O)`` arrays of shape ``(P,)``, tried as one more start
         (warm start between iterations).
+    a_max
+        Bound on ``|A|``. Without it a pixel can sit on a nearly flat stretch
+        of phi and amplify its small wiggles with a huge A: a spurious minimum
+        that fits noise, not the process.
     """
     times = np.ascontiguousarray(times, dtype=np.float64)
     weights = np.ascontiguousarray(weights, dtype=np.float32)
@@ -395,7 +401,7 @@ def solve_eq6(
     out = np.empty((n_pix, _N_OUT))
     _eq6_kernel(times, values, weights, np.ascontiguousarray(phi.samples), phi.domain[0],
                 phi.step, logr, offset, np.ascontiguousarray(g), init_logr, init_o,
-                init is not None, int(max_iter), float(rel_tol), out)
+                init is not None, int(max_iter), float(rel_tol), float(a_max), out)
     return Eq6Result(
         A=out[:, _A], D=out[:, _D], R=np.exp(out[:, _LOGR]), O=out[:, _O],
         cost=out[:, _COST], cost_const=out[:, _COST_CONST],

@@ -56,6 +56,10 @@ class FitOptions:
     grid
         Points per side of the candidate effective-interval grid that gives
         every pixel a global start (``grid*(grid-1)/2`` starts).
+    amplitude_bound
+        A pixel's change over the whole of J, ``|A| (max phi - min phi)``, may
+        be at most this multiple of the range of all observations of the
+        parameter (0.1 to 99.9 percentile).
     bandwidth
         Gasser-Mueller kernel bandwidth in normalized time; default the
         median frame spacing.
@@ -83,6 +87,7 @@ class FitOptions:
     iterations: int = 5
     solver_iterations: int = 20
     grid: int = 10
+    amplitude_bound: float = 2.0
     bandwidth: float | None = None
     phi_samples: int = 256
     phi_segments: int = 48
@@ -213,24 +218,40 @@ def screen_observations(name: str, values: np.ndarray, valid: np.ndarray, negati
 
 def estimate_noise(values: np.ndarray, weights: np.ndarray, times: np.ndarray,
                    rng: np.random.Generator, max_pixels: int = 20000) -> float:
-    """Robust noise standard deviation from differences of time-adjacent frames.
+    """Robust noise standard deviation, model-free.
 
-    The median of squared differences is insensitive to the few frames where
-    the signal itself jumps (stiff transitions).
+    Each interior frame (in time order) is predicted by linear interpolation
+    of its two neighbours; the residual removes linear trends and carries the
+    variance ``sigma^2 (1 + l^2 + (1 - l)^2)``. The median of the squared,
+    variance-normalized residuals is insensitive to the few frames where the
+    signal itself jumps (stiff transitions). With two frames, plain
+    differences are used.
+
+    Returns
+    -------
+    float, >= 0 (0 when no pair of valid neighbouring observations exists).
     """
     n_pix = values.shape[0]
     rows = rng.choice(n_pix, size=min(n_pix, max_pixels), replace=False)
     order = np.argsort(times, kind="stable")
-    v = values[rows][:, order]
+    t = np.asarray(times, np.float64)[order]
+    v = values[rows][:, order].astype(np.float64)
     w = weights[rows][:, order] > 0
     if v.shape[1] < 2:
         return 0.0
-    d = v[:, 1:] - v[:, :-1]
-    ok = w[:, 1:] & w[:, :-1]
-    if not ok.any():
+    if v.shape[1] == 2:
+        e, var, ok = v[:, 1] - v[:, 0], 2.0, w[:, 1] & w[:, 0]
+    else:
+        gap = t[2:] - t[:-2]
+        lam = np.where(gap > 0, (t[2:] - t[1:-1]) / np.where(gap > 0, gap, 1.0), 0.5)
+        e = v[:, 1:-1] - (lam * v[:, :-2] + (1 - lam) * v[:, 2:])
+        var = np.broadcast_to(1 + lam**2 + (1 - lam) ** 2, e.shape)
+        ok = w[:, 1:-1] & w[:, :-2] & w[:, 2:]
+        var = var[ok]
+    if not np.any(ok):
         return 0.0
-    # median of chi-square(1) is 0.4549; a difference carries twice the variance.
-    return float(np.sqrt(np.median(d[ok].astype(np.float64) ** 2) / (2 * 0.45494)))
+    # The median of chi-square(1) is 0.45494.
+    return float(np.sqrt(np.median(e[ok] ** 2 / var) / 0.45494))
 
 
 def _neutral_solution(times, values, weights, phi):
@@ -382,6 +403,9 @@ def fit_parameter(
         s_eff.ravel(), target.ravel(), wt.ravel(), domain,
         n_segments=options.phi_segments, n_samples=options.phi_samples)
     report.timings_s["phi_fit"] = clock() - t0
+    lo, hi = np.percentile(values[ok], [0.1, 99.9])
+    phi_range = float(np.ptp(phi.samples))
+    a_max = (options.amplitude_bound * float(hi - lo) / phi_range) if phi_range > 0 else np.inf
 
     # --- Eq. 6 at full resolution ----------------------------------------
     t0 = clock()
@@ -389,7 +413,7 @@ def fit_parameter(
     for start in range(0, n_pix, options.chunk_pixels):
         sl = slice(start, min(start + options.chunk_pixels, n_pix))
         res = solve_eq6(times, values[sl], weights[sl], phi,
-                        max_iter=options.solver_iterations, grid=options.grid)
+                        max_iter=options.solver_iterations, grid=options.grid, a_max=a_max)
         for k in out:
             out[k][sl] = getattr(res, k)
         if progress:
