@@ -166,8 +166,18 @@ class StafModel:
         return replace(self, A=A, D=D, R=R, O=O, phi=tuple(phi))
 
     # ------------------------------------------------------------------ I/O
-    def write(self, path: str | os.PathLike, *, overwrite: bool = False) -> Path:
-        """Write the model folder atomically; returns ``path``."""
+    def write(
+        self,
+        path: str | os.PathLike,
+        *,
+        overwrite: bool = False,
+        extra_files: dict[str, str] | None = None,
+    ) -> Path:
+        """Write the model folder atomically; returns ``path``.
+
+        ``extra_files`` (relative name -> text) are written into the folder
+        before it appears, e.g. the fit report.
+        """
         path = Path(path)
 
         def channels(arr):
@@ -192,6 +202,8 @@ class StafModel:
                 "metadata": self.metadata,
             }
             (staging / "model.json").write_text(json.dumps(header, indent=2) + "\n")
+            for name, text in (extra_files or {}).items():
+                (staging / name).write_text(text)
         return path
 
     @classmethod

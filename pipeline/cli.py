@@ -1,0 +1,248 @@
+"""The ``staf`` command line. It parses arguments and calls stage APIs; no logic lives here.
+
+Exit status: 0 on success, 1 with a one-line reason on stderr for a user
+error (bad input, impossible fit), 2 for bad usage, 130 when interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .core.errors import StafError
+
+
+def _progress_bar(desc: str, total: int):
+    """A tqdm bar on stderr, silent when stderr is not a terminal."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="px", unit_scale=True, leave=False,
+                disable=None, file=sys.stderr)
+
+
+def _fit_progress():
+    bars = {}
+
+    def update(name: str, done: int, total: int) -> None:
+        bar = bars.get(name)
+        if bar is None:
+            bar = bars[name] = _progress_bar(f"fit {name}", total)
+        bar.update(done - bar.n)
+        if done >= total:
+            bar.close()
+
+    return update
+
+
+def _fit_options(args):
+    from .fit import FitOptions
+
+    return FitOptions(
+        subset_size=args.subset, iterations=args.iterations,
+        solver_iterations=args.solver_iterations, grid=args.grid, seed=args.seed,
+    )
+
+
+def _print_json(data) -> None:
+    print(json.dumps(data, indent=2, default=str))
+
+
+# ---------------------------------------------------------------- commands
+def cmd_fit_staf(args) -> int:
+    from .core.folders import write_text_atomic
+    from .core.tsv import TsvBrdf
+    from .fit import fit_staf
+    from .fit.report import format_fit_table
+
+    tsv = TsvBrdf.read(args.tsv_dir)
+    model, report = fit_staf(tsv, _fit_options(args), progress=_fit_progress())
+    text = json.dumps(report.to_json(), indent=2) + "\n"
+    model.write(args.out, overwrite=args.overwrite, extra_files={"fit_report.json": text})
+    if args.report:
+        write_text_atomic(args.report, text)
+    if args.json:
+        _print_json({"model": str(args.out), **report.to_json()})
+    else:
+        print(format_fit_table(report))
+        print(f"model written to {args.out}")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from .core.exr import write_exr
+    from .core.params import PARAMETER_NAMES
+    from .core.staf import StafModel
+
+    out = Path(args.out)
+    if out.exists() and not args.overwrite:
+        raise StafError(f"{out}: exists (pass --overwrite)")
+    model = StafModel.read(args.model_dir)
+    values = model.evaluate(args.time)
+    write_exr(out, {p: values[..., k] for k, p in enumerate(PARAMETER_NAMES)},
+              attributes={"staf:globalTime": f"{args.time:.9g}"})
+    if args.json:
+        _print_json({"out": str(out), "time": args.time, "height": model.shape[0],
+                     "width": model.shape[1], "channels": list(PARAMETER_NAMES)})
+    else:
+        print(out)
+    return 0
+
+
+def cmd_import_cave(args) -> int:
+    from .core.cave import read_cave_sample
+
+    sample = read_cave_sample(args.src)
+    sample.tsv.write(args.out, overwrite=args.overwrite)
+    result = {"sample": sample.name, "tsv": str(args.out), "frames": sample.tsv.n_frames,
+              "height": sample.tsv.shape[0], "width": sample.tsv.shape[1]}
+    if args.model_out:
+        if sample.model is None:
+            raise StafError(f"{args.src}: no SIM/ folder, so there is no STAF model to import")
+        sample.model.write(args.model_out, overwrite=args.overwrite)
+        result["model"] = str(args.model_out)
+    if args.json:
+        _print_json(result)
+    else:
+        print(f"imported {sample.name}: {sample.tsv.n_frames} frames "
+              f"{sample.tsv.shape[1]}x{sample.tsv.shape[0]} -> {args.out}"
+              + (f", model -> {args.model_out}" if args.model_out else ""))
+    return 0
+
+
+def cmd_synth(args) -> int:
+    from .core.synthetic import synthesize
+
+    sample = synthesize(args.process, (args.size, args.size), args.frames, noise=args.noise,
+                        seed=args.seed)
+    sample.tsv.write(args.out, overwrite=args.overwrite)
+    if args.truth_out:
+        sample.truth.write(args.truth_out, overwrite=args.overwrite)
+    print(args.out)
+    return 0
+
+
+def cmd_bench_fit(args) -> int:
+    from .fit.bench import run_fit_sweep
+
+    result = run_fit_sweep(Path(args.out), size=args.size, frames=args.frames,
+                           process=args.process, quick=args.quick)
+    if args.json:
+        _print_json(result)
+    else:
+        print((Path(args.out) / "fit_sweep.md").read_text())
+        print(f"wrote {args.out}/fit_sweep.json, fit_sweep.md, fit_sweep.png")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from .demo import run_demo
+
+    summary = run_demo(Path(args.out), size=args.size, frames=args.frames,
+                       process=args.process, seed=args.seed, overwrite=args.overwrite,
+                       progress=_fit_progress())
+    if args.json:
+        _print_json(summary)
+    else:
+        print(summary["table"])
+        print(f"picture: {summary['picture']}")
+    return 0
+
+
+# ------------------------------------------------------------------ parser
+def _add_fit_knobs(p) -> None:
+    from .fit import FitOptions
+
+    d = FitOptions()
+    p.add_argument("--subset", type=int, default=d.subset_size,
+                   help=f"pixels in the random subset of the iteration (default {d.subset_size})")
+    p.add_argument("--iterations", type=int, default=d.iterations,
+                   help=f"two-step iterations on the subset (default {d.iterations})")
+    p.add_argument("--solver-iterations", type=int, default=d.solver_iterations,
+                   help="Levenberg-Marquardt iterations per pixel "
+                        f"(default {d.solver_iterations})")
+    p.add_argument("--grid", type=int, default=d.grid,
+                   help=f"candidate-interval grid points per side (default {d.grid})")
+    p.add_argument("--seed", type=int, default=d.seed, help="subset seed (default 0)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="staf", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def common(p):
+        p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+        p.add_argument("--overwrite", action="store_true",
+                       help="replace existing outputs (atomically)")
+        return p
+
+    fit = sub.add_parser("fit", help="fit models").add_subparsers(dest="what", required=True)
+    p = common(fit.add_parser("staf", help="fit the STAF model to a TSV-BRDF folder"))
+    p.add_argument("tsv_dir", type=Path)
+    p.add_argument("--out", type=Path, required=True, help="model folder to write")
+    p.add_argument("--report", type=Path, help="also write the JSON fit report here")
+    _add_fit_knobs(p)
+    p.set_defaults(func=cmd_fit_staf)
+
+    p = common(sub.add_parser("eval", help="evaluate a STAF model at a global time"))
+    p.add_argument("model_dir", type=Path)
+    p.add_argument("--time", type=float, required=True,
+                   help="normalized global time (0 = start, 1 = end; outside extrapolates)")
+    p.add_argument("--out", type=Path, required=True, help="EXR file to write")
+    p.set_defaults(func=cmd_eval)
+
+    imp = sub.add_parser("import", help="import external data").add_subparsers(
+        dest="what", required=True)
+    p = common(imp.add_parser("cave", help="import a Columbia STAF database sample"))
+    p.add_argument("src", type=Path, help="sample folder (tvBTFss-info.txt, TSparamNew/, SIM/)")
+    p.add_argument("--out", type=Path, required=True, help="TSV-BRDF folder to write")
+    p.add_argument("--model-out", type=Path, help="also import the SIM/ STAF model here")
+    p.set_defaults(func=cmd_import_cave)
+
+    from .core.synthetic import PROCESSES
+
+    p = common(sub.add_parser("synth", help="write a synthetic TSV-BRDF sample"))
+    p.add_argument("--process", choices=PROCESSES, default="drying")
+    p.add_argument("--size", type=int, default=64)
+    p.add_argument("--frames", type=int, default=30)
+    p.add_argument("--noise", type=float, default=0.01,
+                   help="noise as a fraction of each parameter's peak (default 0.01)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--truth-out", type=Path, help="also write the ground-truth model")
+    p.set_defaults(func=cmd_synth)
+
+    bench = sub.add_parser("bench", help="benchmarks").add_subparsers(dest="what", required=True)
+    p = common(bench.add_parser("fit", help="sweep the fit's speed/accuracy knobs"))
+    p.add_argument("--out", type=Path, default=Path("build/bench-fit"))
+    p.add_argument("--size", type=int, default=200)
+    p.add_argument("--frames", type=int, default=30)
+    p.add_argument("--process", choices=PROCESSES, default="drying")
+    p.add_argument("--quick", action="store_true", help="small sweep (seconds)")
+    p.set_defaults(func=cmd_bench_fit)
+
+    p = common(sub.add_parser("demo", help="synthetic sample -> STAF fit -> report"))
+    p.add_argument("--out", type=Path, default=Path("build/demo"))
+    p.add_argument("--size", type=int, default=200)
+    p.add_argument("--frames", type=int, default=30)
+    p.add_argument("--process", choices=PROCESSES, default="drying")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except StafError as exc:
+        print(f"staf: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("staf: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
