@@ -71,8 +71,9 @@ _PROCESS_TERMS: dict[str, tuple[_Term, _Term, _Term]] = {
     ),
     "rusting": (
         # Red is the non-monotonic cubic of the paper's rust (Fig. 7, 9).
-        _Term(lambda s: 2.2 * s - 2.5 * s**2 + 0.6 * s**3, (0.30, 0.38, 0.40),
-              (0.45, -0.22, -0.25), 0.30),
+        # phi' = 3 (s - 0.5)(s - 1.6): a bump at 0.5, a trough at 1.6.
+        _Term(lambda s: 2.4 * s - 3.15 * s**2 + s**3, (0.30, 0.38, 0.40),
+              (0.30, -0.22, -0.25), 0.30),
         _Term(_exp_decay(0.35), 0.5, 7.5, 0.20),
         _Term(_sigmoid(0.5, 0.15), 0.05, 0.30, 0.15),
     ),

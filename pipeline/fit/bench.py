@@ -437,6 +437,10 @@ def _write_plot(path: Path, result: dict) -> None:
             label=f"scipy LM baseline (Eq. 6 only, {b['pixels']} px/param, scaled)")
     ax.annotate("baseline", (b["wall_s"], b["rms"]), textcoords="offset points", xytext=(6, -10),
                 fontsize=8)
+    # The baseline's RMS is over its pixel sample; the default fit on the same pixels:
+    ax.plot([b["project_wall_s"]], [b["project_rms_same_pixels"]], marker="*", markersize=12,
+            markerfacecolor="none", color="black", linestyle="none",
+            label="default fit, RMS on the baseline's pixels")
     ax.set_xscale("log")
     ax.set_xlabel("wall time for the full image [s] (log)")
     ax.set_ylabel("RMS reconstruction error vs. noisy input")

@@ -13,12 +13,16 @@ pixels. Each pixel gets
    projection) and the candidate with the least residual wins. This is what
    keeps pixels of a non-monotonic phi (rust) from the wrong side of a bump,
    where a local method started at R = 1, O = 0 gets trapped;
-2. Levenberg-Marquardt refinement of (A, D, log R, O) from that start. Rate is
-   optimized as log R so it stays positive and rates from 0.05 to 20 are
-   equally well conditioned.
+2. Levenberg-Marquardt refinement of (log R, O) from the best few starts,
+   with A and D eliminated exactly at every trial point (variable projection,
+   Kaufman's Jacobian), which converges in a few steps along the long A-R-O
+   valleys where a joint 4-parameter method crawls. Rate is optimized as
+   log R so it stays positive and rates from 0.05 to 20 are equally well
+   conditioned.
 
-The kernel also returns the unscaled inverse Gauss-Newton Hessian diagonal
-for log R and O, from which the caller forms standard errors (identifiability
+The kernel also returns the diagonal of the unscaled inverse reduced
+Gauss-Newton Hessian for log R and O (their covariance with A, D profiled
+out), from which the caller forms standard errors (identifiability
 of R and O) with its own noise estimate.
 """
 
@@ -28,6 +32,7 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+from scipy.ndimage import gaussian_filter1d
 
 from ..core.phi import PhiCurve
 
@@ -84,242 +89,290 @@ def _phi_eval(s, samples, j0, inv_step, last):
 
 
 @numba.njit(fastmath=True)
-def _cost(theta, t, p, w, samples, j0, inv_step, last):
-    rate = np.exp(theta[2])
-    c = 0.0
+def _varpro_cost(u, off, t, p, w, samples, j0, inv_step, last, sw, sp, spp):
+    """Residual of the best (A, D) for fixed (log R, O): variable projection.
+
+    Returns (cost, A, D); A = 0 when phi is constant over the pixel's frames.
+    """
+    rate = np.exp(u)
+    sg = 0.0
+    sgg = 0.0
+    sgp = 0.0
     for j in range(t.size):
         if w[j] > 0.0:
-            g, _ = _phi_eval(rate * t[j] - theta[3], samples, j0, inv_step, last)
-            r = p[j] - theta[0] * g - theta[1]
-            c += w[j] * r * r
-    return c
+            g, _ = _phi_eval(rate * t[j] - off, samples, j0, inv_step, last)
+            sg += w[j] * g
+            sgg += w[j] * g * g
+            sgp += w[j] * g * p[j]
+    det = sw * sgg - sg * sg
+    if det <= 1e-12 * (sw * sgg + 1e-300):
+        return max(spp - sp * sp / sw, 0.0), 0.0, sp / sw
+    a = (sw * sgp - sg * sp) / det
+    d = (sp - a * sg) / sw
+    return max(spp - a * sgp - d * sp, 0.0), a, d
 
 
 @numba.njit(fastmath=True)
-def _normal_equations(theta, t, p, w, samples, j0, inv_step, last, H, b, jac):
-    rate = np.exp(theta[2])
-    for a in range(4):
-        b[a] = 0.0
-        for c in range(4):
-            H[a, c] = 0.0
+def _reduced_normal_equations(u, off, a, d, t, p, w, samples, j0, inv_step, last, sw, out):
+    """Gauss-Newton system of the projected problem in (log R, O).
+
+    With A, D eliminated (Kaufman's variable projection), the Jacobian
+    columns ``dm/dlogR = A phi' R t`` and ``dm/dO = -A phi'`` are projected
+    onto the complement of span{phi, 1}. Writes (h11, h12, h22, b1, b2) to
+    ``out``; returns False when phi is constant over the frames.
+    """
+    rate = np.exp(u)
+    sg = 0.0
+    sgg = 0.0
+    se1 = 0.0
+    se2 = 0.0
+    sge1 = 0.0
+    sge2 = 0.0
+    s11 = 0.0
+    s12 = 0.0
+    s22 = 0.0
+    spe1 = 0.0
+    spe2 = 0.0
     for j in range(t.size):
-        if w[j] > 0.0:
-            g, dg = _phi_eval(rate * t[j] - theta[3], samples, j0, inv_step, last)
-            r = p[j] - theta[0] * g - theta[1]
-            jac[0] = g
-            jac[1] = 1.0
-            jac[2] = theta[0] * dg * rate * t[j]
-            jac[3] = -theta[0] * dg
-            for a in range(4):
-                b[a] += w[j] * jac[a] * r
-                for c in range(a + 1):
-                    H[a, c] += w[j] * jac[a] * jac[c]
-    for a in range(4):
-        for c in range(a + 1, 4):
-            H[a, c] = H[c, a]
-
-
-@numba.njit(fastmath=True)
-def _cholesky_solve(M, rhs, out, L, y):
-    """Solve M x = rhs for a 4x4 SPD M (workspaces L, y); False if not SPD."""
-    for i in range(4):
-        for j in range(i + 1):
-            s = M[i, j]
-            for k in range(j):
-                s -= L[i, k] * L[j, k]
-            if i == j:
-                if s <= 0.0:
-                    return False
-                L[i, i] = np.sqrt(s)
-            else:
-                L[i, j] = s / L[j, j]
-    for i in range(4):
-        s = rhs[i]
-        for k in range(i):
-            s -= L[i, k] * y[k]
-        y[i] = s / L[i, i]
-    for i in range(3, -1, -1):
-        s = y[i]
-        for k in range(i + 1, 4):
-            s -= L[k, i] * out[k]
-        out[i] = s / L[i, i]
+        wj = w[j]
+        if wj > 0.0:
+            g, dg = _phi_eval(rate * t[j] - off, samples, j0, inv_step, last)
+            e1 = dg * rate * t[j]
+            e2 = -dg
+            sg += wj * g
+            sgg += wj * g * g
+            se1 += wj * e1
+            se2 += wj * e2
+            sge1 += wj * g * e1
+            sge2 += wj * g * e2
+            s11 += wj * e1 * e1
+            s12 += wj * e1 * e2
+            s22 += wj * e2 * e2
+            spe1 += wj * p[j] * e1
+            spe2 += wj * p[j] * e2
+    det = sgg * sw - sg * sg
+    if det <= 1e-12 * (sw * sgg + 1e-300):
+        return False
+    # q_a^T M^-1 q_b with q_a = (sum g e_a, sum e_a), M = [[sgg, sg], [sg, sw]].
+    q11 = (sge1 * (sw * sge1 - sg * se1) + se1 * (sgg * se1 - sg * sge1)) / det
+    q12 = (sge1 * (sw * sge2 - sg * se2) + se1 * (sgg * se2 - sg * sge2)) / det
+    q22 = (sge2 * (sw * sge2 - sg * se2) + se2 * (sgg * se2 - sg * sge2)) / det
+    a2 = a * a
+    out[0] = max(a2 * (s11 - q11), 0.0)
+    out[1] = a2 * (s12 - q12)
+    out[2] = max(a2 * (s22 - q22), 0.0)
+    out[3] = a * (spe1 - a * sge1 - d * se1)
+    out[4] = a * (spe2 - a * sge2 - d * se2)
     return True
 
 
+@numba.njit(fastmath=True)
+def _levenberg_marquardt(u, off, t, p, w, samples, j0, inv_step, last, sw, sp, spp,
+                         max_iter, rel_tol, a_max, sys):
+    """Minimize the projected Eq. 6 residual over (log R, O) from one start.
+
+    Returns (cost, A, D, log R, O).
+    """
+    cost, a, d = _varpro_cost(u, off, t, p, w, samples, j0, inv_step, last, sw, sp, spp)
+    lam = 1e-3
+    for _ in range(max_iter):
+        if not _reduced_normal_equations(u, off, a, d, t, p, w, samples, j0, inv_step, last,
+                                         sw, sys):
+            break
+        h11, h12, h22, b1, b2 = sys[0], sys[1], sys[2], sys[3], sys[4]
+        eps = 1e-12 * max(h11, h22) + 1e-300
+        accepted = False
+        for _try in range(10):
+            m11 = h11 * (1.0 + lam) + eps
+            m22 = h22 * (1.0 + lam) + eps
+            det = m11 * m22 - h12 * h12
+            if det <= 0.0:
+                lam *= 10.0
+                continue
+            nu = u + (m22 * b1 - h12 * b2) / det
+            # Beyond e^+-12 the pixel is a step (or flat) and log R only drifts.
+            nu = min(max(nu, -12.0), 12.0)
+            no = off + (m11 * b2 - h12 * b1) / det
+            c, na, nd = _varpro_cost(nu, no, t, p, w, samples, j0, inv_step, last, sw, sp, spp)
+            if c <= cost and abs(na) <= a_max:
+                accepted = True
+                break
+            lam *= 10.0
+        if not accepted:
+            break
+        improvement = cost - c
+        u, off, cost, a, d = nu, no, c, na, nd
+        lam = max(lam * 0.3, 1e-12)
+        if improvement <= rel_tol * cost + 1e-300:
+            break
+    return cost, a, d, u, off
+
+
 @numba.njit(parallel=True, fastmath=True, cache=True)
-def _eq6_kernel(t, values, weights, samples, j0, step, cand_logr, cand_o, cand_g,
-                init_logr, init_o, use_init, max_iter, rel_tol, a_max, out):
+def _eq6_kernel(t, values, weights, samples, j0, step, cand_logr, cand_o, cand_g, cand_sg,
+                cand_sgg, init_logr, init_o, use_init, n_starts, max_iter, rel_tol, a_max,
+                good_fit, out):
     n_pix = values.shape[0]
-    last = samples.size - 1
-    inv_step = 1.0 / step
     n_chunks = min(n_pix, 256)
     for chunk in numba.prange(n_chunks):
         # Per-chunk workspaces: allocating them per pixel costs more than the maths.
-        theta = np.empty(4)
-        H = np.empty((4, 4))
-        b = np.empty(4)
-        M = np.empty((4, 4))
-        delta = np.empty(4)
-        trial = np.empty(4)
-        jac = np.empty(4)
-        L = np.zeros((4, 4))
-        y = np.empty(4)
-        e = np.empty(4)
-        var = np.empty(2)
+        best_cost = np.empty(n_starts)
+        best_u = np.empty(n_starts)
+        best_o = np.empty(n_starts)
+        sys = np.empty(5)
         for i in range(chunk * n_pix // n_chunks, (chunk + 1) * n_pix // n_chunks):
-            _solve_pixel(i, t, values, weights, samples, j0, inv_step, last, cand_logr,
-                         cand_o, cand_g, init_logr, init_o, use_init, max_iter, rel_tol,
-                         a_max, out,
-                         theta, H, b, M, delta, trial, jac, L, y, e, var)
+            _solve_pixel(i, t, values[i], weights[i], samples, j0, 1.0 / step,
+                         samples.size - 1, cand_logr, cand_o, cand_g, cand_sg, cand_sgg,
+                         init_logr[i], init_o[i], use_init, max_iter, rel_tol, a_max,
+                         good_fit, out[i], best_cost, best_u, best_o, sys)
 
 
 @numba.njit(fastmath=True)
-def _solve_pixel(i, t, values, weights, samples, j0, inv_step, last, cand_logr, cand_o,
-                 cand_g, init_logr, init_o, use_init, max_iter, rel_tol, a_max, out,
-                 theta, H, b, M, delta, trial, jac, L, y, e, var):
-        n_frames = t.size
-        n_cand = cand_logr.size
-        p = values[i]
-        w = weights[i]
-        sw = 0.0
-        sp = 0.0
-        spp = 0.0
-        n = 0
-        for j in range(n_frames):
-            if w[j] > 0.0:
-                sw += w[j]
-                sp += w[j] * p[j]
-                spp += w[j] * p[j] * p[j]
-                n += 1
-        o = out[i]
-        o[_NOBS] = n
-        if n == 0:
-            o[_A] = 0.0
-            o[_D] = 0.0
-            o[_LOGR] = 0.0
-            o[_O] = 0.0
-            o[_COST] = 0.0
-            o[_COST_CONST] = 0.0
-            o[_VAR_LOGR] = np.inf
-            o[_VAR_O] = np.inf
-            return
-        mean = sp / sw
-        cost_const = max(spp - sp * mean, 0.0)
-        o[_COST_CONST] = cost_const
-        # Global start: variable projection over the candidate grid.
-        best = np.inf
-        best_a = 0.0
-        best_d = mean
-        best_u = 0.0
-        best_o = 0.0
-        n_try = n_cand + (1 if use_init else 0)
-        for c in range(n_try):
-            sg = 0.0
-            sgg = 0.0
+def _solve_pixel(i, t, p, w, samples, j0, inv_step, last, cand_logr, cand_o, cand_g, cand_sg,
+                 cand_sgg, init_u, init_o, use_init, max_iter, rel_tol, a_max, good_fit, o,
+                 best_cost, best_u, best_o, sys):
+    n_frames = t.size
+    n_cand = cand_logr.size
+    n_starts = best_cost.size
+    sw = 0.0
+    sp = 0.0
+    spp = 0.0
+    n = 0
+    for j in range(n_frames):
+        if w[j] > 0.0:
+            sw += w[j]
+            sp += w[j] * p[j]
+            spp += w[j] * p[j] * p[j]
+            n += 1
+    o[_NOBS] = n
+    o[_VAR_LOGR] = np.inf
+    o[_VAR_O] = np.inf
+    o[_LOGR] = 0.0
+    o[_O] = 0.0
+    o[_A] = 0.0
+    if n == 0:
+        o[_D] = 0.0
+        o[_COST] = 0.0
+        o[_COST_CONST] = 0.0
+        return
+    full = n == n_frames and sw == n_frames
+    mean = sp / sw
+    cost_const = max(spp - sp * mean, 0.0)
+    o[_COST_CONST] = cost_const
+    o[_D] = mean
+    o[_COST] = cost_const
+    # Global starts: variable projection over the candidate grid; keep the best few.
+    for k in range(n_starts):
+        best_cost[k] = np.inf
+    for c in range(n_cand + (1 if use_init else 0)):
+        if c < n_cand:
+            u = cand_logr[c]
+            off = cand_o[c]
             sgp = 0.0
-            if c < n_cand:
+            if full:
+                # All frames valid with unit weight: the sums over g alone are
+                # shared by every such pixel, only the cross term is per pixel.
+                sg = cand_sg[c]
+                sgg = cand_sgg[c]
+                for j in range(n_frames):
+                    sgp += cand_g[c, j] * p[j]
+            else:
+                sg = 0.0
+                sgg = 0.0
                 for j in range(n_frames):
                     g = cand_g[c, j]
                     sg += w[j] * g
                     sgg += w[j] * g * g
                     sgp += w[j] * g * p[j]
-                u = cand_logr[c]
-                off = cand_o[c]
-            else:
-                u = init_logr[i]
-                off = init_o[i]
-                rate = np.exp(u)
-                for j in range(n_frames):
-                    if w[j] > 0.0:
-                        g, _ = _phi_eval(rate * t[j] - off, samples, j0, inv_step, last)
-                        sg += w[j] * g
-                        sgg += w[j] * g * g
-                        sgp += w[j] * g * p[j]
             det = sw * sgg - sg * sg
             if det <= 1e-12 * (sw * sgg + 1e-300):
                 continue
             a = (sw * sgp - sg * sp) / det
-            d = (sp - a * sg) / sw
-            ssr = spp - a * sgp - d * sp
-            if ssr < best and abs(a) <= a_max:
-                best = ssr
-                best_a = a
-                best_d = d
-                best_u = u
-                best_o = off
-        theta[0] = best_a
-        theta[1] = best_d
-        theta[2] = best_u
-        theta[3] = best_o
-        cost = _cost(theta, t, p, w, samples, j0, inv_step, last)
-        lam = 1e-3
-        if n >= 2:
-            for _ in range(max_iter):
-                _normal_equations(theta, t, p, w, samples, j0, inv_step, last, H, b, jac)
-                scale = 0.0
-                for a in range(4):
-                    scale = max(scale, H[a, a])
-                accepted = False
-                new_cost = cost
-                for _try in range(8):
-                    for a in range(4):
-                        for c in range(4):
-                            M[a, c] = H[a, c]
-                        M[a, a] += lam * H[a, a] + 1e-12 * scale + 1e-300
-                    if not _cholesky_solve(M, b, delta, L, y):
-                        lam *= 10.0
-                        continue
-                    for a in range(4):
-                        trial[a] = theta[a] + delta[a]
-                    # Keep the rate within [e^-12, e^12]: beyond it the pixel is a
-                    # step (or flat) and log R only drifts.
-                    trial[2] = min(max(trial[2], -12.0), 12.0)
-                    new_cost = _cost(trial, t, p, w, samples, j0, inv_step, last)
-                    if new_cost <= cost and abs(trial[0]) <= a_max:
-                        accepted = True
-                        break
-                    lam *= 10.0
-                if not accepted:
-                    break
-                improvement = cost - new_cost
-                for a in range(4):
-                    theta[a] = trial[a]
-                cost = new_cost
-                lam = max(lam * 0.3, 1e-9)
-                if improvement <= rel_tol * cost + 1e-30:
-                    break
-        o[_A] = theta[0]
-        o[_D] = theta[1]
-        o[_LOGR] = theta[2]
-        o[_O] = theta[3]
-        o[_COST] = cost
-        # Unscaled covariance diagonal for log R and O.
-        _normal_equations(theta, t, p, w, samples, j0, inv_step, last, H, b, jac)
-        scale = 0.0
-        for a in range(4):
-            scale = max(scale, H[a, a])
-        for a in range(4):
-            for c in range(4):
-                M[a, c] = H[a, c]
-            M[a, a] += 1e-10 * scale + 1e-300
-        for col in range(2):
-            for a in range(4):
-                e[a] = 0.0
-            e[2 + col] = 1.0
-            if _cholesky_solve(M, e, delta, L, y):
-                var[col] = delta[2 + col]
-            else:
-                var[col] = np.inf
-        o[_VAR_LOGR] = var[0] if var[0] < 1e-4 / (1e-10 * scale + 1e-300) else np.inf
-        o[_VAR_O] = var[1] if var[1] < 1e-4 / (1e-10 * scale + 1e-300) else np.inf
+            ssr = spp - a * sgp - (sp - a * sg) / sw * sp
+        else:
+            u = init_u
+            off = init_o
+            ssr, a, _ = _varpro_cost(u, off, t, p, w, samples, j0, inv_step, last, sw, sp, spp)
+        if abs(a) > a_max or not ssr < best_cost[n_starts - 1]:
+            continue
+        k = n_starts - 1
+        while k > 0 and best_cost[k - 1] > ssr:
+            best_cost[k] = best_cost[k - 1]
+            best_u[k] = best_u[k - 1]
+            best_o[k] = best_o[k - 1]
+            k -= 1
+        best_cost[k] = ssr
+        best_u[k] = u
+        best_o[k] = off
+    if n < 2:
+        return
+    # Levenberg-Marquardt from each start; the lowest residual wins.
+    final = np.inf
+    for k in range(n_starts):
+        if not best_cost[k] < np.inf:
+            break
+        cost, a, d, u, off = _levenberg_marquardt(best_u[k], best_o[k], t, p, w, samples, j0,
+                                                  inv_step, last, sw, sp, spp, max_iter,
+                                                  rel_tol, a_max, sys)
+        if cost < final:
+            final = cost
+            o[_A] = a
+            o[_D] = d
+            o[_LOGR] = u
+            o[_O] = off
+            o[_COST] = cost
+        if final <= good_fit * n:
+            break  # consistent with the noise: no other start can do much better
+    if not final < np.inf:
+        return
+    # Covariance of (log R, O) with A, D profiled out: the inverse reduced Hessian.
+    if _reduced_normal_equations(o[_LOGR], o[_O], o[_A], o[_D], t, p, w, samples, j0, inv_step,
+                                 last, sw, sys):
+        h11, h12, h22 = sys[0], sys[1], sys[2]
+        det = h11 * h22 - h12 * h12
+        if det > 1e-12 * (h11 * h22 + 1e-300):
+            o[_VAR_LOGR] = h22 / det
+            o[_VAR_O] = h11 / det
 
 
-def candidate_grid(phi: PhiCurve, times: np.ndarray, size: int = 12):
+def coarse_phi(phi: PhiCurve, grid: int) -> PhiCurve | None:
+    """A blurred phi for the first stage of a stiff fit, or None when phi is smooth.
+
+    The candidate grid places effective-time intervals with a spacing of
+    about ``1.5 |J| / grid``. Where phi jumps within less than that (a step
+    inside one frame interval), the residual is flat in (R, O) between grid
+    points and a local method cannot find the jump. Fitting first against
+    phi blurred to the grid spacing, then against phi itself from there
+    (graduated optimization), places every pixel's transition.
+    """
+    j0, j1 = phi.domain
+    spacing = 1.5 * (j1 - j0) / max(grid - 1, 1)
+    width = 0.5 * spacing / phi.step  # blur in samples
+    span = float(np.ptp(phi.samples))
+    if span == 0 or width < 1:
+        return None
+    window = max(round(width), 1)
+    jumps = np.abs(phi.samples[window:] - phi.samples[:-window])
+    if jumps.max() <= 0.25 * span:
+        return None
+    blurred = gaussian_filter1d(phi.samples, width, mode="nearest")
+    return PhiCurve(phi.domain, blurred)
+
+
+def candidate_grid(phi: PhiCurve, times: np.ndarray, size: int = 12, *, extreme: bool = True):
     """Candidate (log R, O) starts and their phi values at the frame times.
 
-    The candidates are all effective-time intervals ``[a, b]`` with ``a < b``
-    on a ``size``-point grid spanning J widened by a quarter of its length on
-    each side (so pixels may start before J or end after it).
+    Two families of effective-time intervals ``[a, a + R]`` (``O = -a``):
+
+    - all intervals ``[a, b]``, ``a < b``, with ends on a ``size``-point grid
+      spanning J widened by a quarter of its length on each side (pixels
+      that start before J or end after it);
+    - with ``extreme``: fast intervals that jump along phi at the first
+      frame, between each pair of consecutive frames, or at the last frame
+      (a step from phi(j0) to phi(j1), or a crossing of the steepest point
+      of phi in about half a frame interval); and slow ones (R =
+      1/10 and 1/40 of the grid spacing, from each grid start: pixels that
+      hardly move along phi).
 
     Returns
     -------
@@ -331,12 +384,31 @@ def candidate_grid(phi: PhiCurve, times: np.ndarray, size: int = 12):
     ends = np.linspace(j0 - 0.25 * span, j1 + 0.25 * span, max(size, 2))
     a, b = np.meshgrid(ends, ends, indexing="ij")
     keep = b > a
-    a, b = a[keep], b[keep]
-    rate = b - a
-    logr = np.log(rate)
-    offset = -a
+    starts = [a[keep]]
+    rates = [(b - a)[keep]]
+    spacing = ends[1] - ends[0]
+    if extreme:
+        # Fast pixels jump along phi between two frames; what matters is
+        # between which, so one start per gap between frame times. The
+        # fastest cross all of J (clamped at both ends: a step from phi(j0) to
+        # phi(j1)); the others cross the steepest point of phi in about half
+        # a frame interval.
+        frames = np.unique(np.asarray(times, np.float64))
+        crossing = np.concatenate(([frames[0]], 0.5 * (frames[1:] + frames[:-1]),
+                                   [frames[-1]]))
+        gap = float(np.median(np.diff(frames))) if frames.size > 1 else 1.0
+        steepest = phi.grid()[np.argmax(np.abs(np.diff(phi.samples)))] + 0.5 * phi.step
+        for rate, through in ((2 * span / gap, steepest), (50 * span / gap, 0.5 * (j0 + j1))):
+            starts.append(through - rate * crossing)
+            rates.append(np.full(crossing.size, rate))
+        for rate in (spacing / 10, spacing / 40):
+            starts.append(ends)
+            rates.append(np.full(ends.size, rate))
+    start = np.concatenate(starts)
+    rate = np.concatenate(rates)
+    offset = -start
     g = phi(rate[:, None] * np.asarray(times, np.float64)[None, :] - offset[:, None])
-    return logr, offset, g
+    return np.log(rate), offset, g
 
 
 def solve_eq6(
@@ -346,10 +418,13 @@ def solve_eq6(
     phi: PhiCurve,
     *,
     max_iter: int = 20,
-    grid: int = 12,
+    grid: int = 16,
+    starts: int = 3,
+    extreme_starts: bool = True,
     init: tuple[np.ndarray, np.ndarray] | None = None,
     rel_tol: float = 1e-7,
     a_max: float = np.inf,
+    good_fit: float = 0.0,
 ) -> Eq6Result:
     """Solve Eq. 6 for every pixel.
 
@@ -373,6 +448,14 @@ def solve_eq6(
     init
         Optional ``(R, O)`` arrays of shape ``(P,)``, tried as one more start
         (warm start between iterations).
+    extreme_starts
+        Include very fast and very slow candidates (see :func:`candidate_grid`).
+    starts
+        Levenberg-Marquardt runs per pixel, from the best grid candidates;
+        more starts escape more local minima of non-monotonic phi.
+    good_fit
+        Residual per observation below which a start's result is accepted
+        without trying the other starts (e.g. 1.2 x the noise variance).
     a_max
         Bound on ``|A|``. Without it a pixel can sit on a nearly flat stretch
         of phi and amplify its small wiggles with a huge A: a spurious minimum
@@ -386,22 +469,34 @@ def solve_eq6(
     if not np.all(weights >= 0):
         raise ValueError("weights must be non-negative")
     # Zero-weight entries may be NaN; the kernel multiplies, so sanitize them.
-    values = np.where(weights > 0, values, 0.0).astype(np.float32)
+    # float64: sums of squares in float32 would lose the residual to rounding.
+    values = np.where(weights > 0, values, 0.0).astype(np.float64)
     n_pix = values.shape[0]
-    if grid >= 2:
-        logr, offset, g = candidate_grid(phi, times, grid)
-    else:
-        logr, offset, g = np.zeros(1), np.zeros(1), phi(times)[None, :]
     if init is not None:
         init_logr = np.log(np.ascontiguousarray(init[0], np.float64))
         init_o = np.ascontiguousarray(init[1], np.float64)
     else:
         init_logr = np.zeros(n_pix)
         init_o = np.zeros(n_pix)
+    use_init = init is not None
+    stages = [phi]
+    if grid >= 2:
+        coarse = coarse_phi(phi, grid)
+        if coarse is not None:
+            stages.insert(0, coarse)
     out = np.empty((n_pix, _N_OUT))
-    _eq6_kernel(times, values, weights, np.ascontiguousarray(phi.samples), phi.domain[0],
-                phi.step, logr, offset, np.ascontiguousarray(g), init_logr, init_o,
-                init is not None, int(max_iter), float(rel_tol), float(a_max), out)
+    for stage in stages:
+        if grid >= 2:
+            logr, offset, g = candidate_grid(stage, times, grid, extreme=extreme_starts)
+        else:
+            logr, offset, g = np.zeros(1), np.zeros(1), stage(times)[None, :]
+        _eq6_kernel(times, values, weights, np.ascontiguousarray(stage.samples),
+                    stage.domain[0], stage.step, logr, offset, np.ascontiguousarray(g),
+                    g.sum(axis=1), (g * g).sum(axis=1), init_logr, init_o, use_init,
+                    max(int(starts), 1), int(max_iter), float(rel_tol), float(a_max),
+                    float(good_fit), out)
+        # The next (sharper) stage starts where this one ended.
+        init_logr, init_o, use_init = out[:, _LOGR].copy(), out[:, _O].copy(), True
     return Eq6Result(
         A=out[:, _A], D=out[:, _D], R=np.exp(out[:, _LOGR]), O=out[:, _O],
         cost=out[:, _COST], cost_const=out[:, _COST_CONST],

@@ -66,7 +66,7 @@ def _design(x: np.ndarray, domain: tuple[float, float], n_segments: int, degree:
     inner = np.linspace(j0, j1, n_segments + 1)
     knots = np.concatenate(([j0] * degree, inner, [j1] * degree))
     xc = np.clip(x, j0, j1)
-    return BSpline.design_matrix(xc, knots, degree).toarray(), knots
+    return BSpline.design_matrix(xc, knots, degree).tocsr(), knots
 
 
 def fit_smooth_phi(
@@ -75,7 +75,7 @@ def fit_smooth_phi(
     weights: np.ndarray,
     domain: tuple[float, float],
     *,
-    n_segments: int = 48,
+    n_segments: int = 128,
     n_samples: int = 256,
 ) -> tuple[PhiCurve, float]:
     """Fit phi as a penalized cubic B-spline over ``domain`` and sample it.
@@ -102,8 +102,8 @@ def fit_smooth_phi(
     if x.size < 4:
         raise FitError(f"phi estimation: only {x.size} usable observations")
     B, knots = _design(x, domain, n_segments)
-    BtW = B.T * w
-    G = BtW @ B
+    BtW = B.T.multiply(w[None, :]).tocsr()
+    G = (BtW @ B).toarray()
     rhs = BtW @ y
     n_basis = G.shape[0]
     Dm = np.diff(np.eye(n_basis), n=2, axis=0)

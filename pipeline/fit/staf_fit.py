@@ -56,6 +56,9 @@ class FitOptions:
     grid
         Points per side of the candidate effective-interval grid that gives
         every pixel a global start (``grid*(grid-1)/2`` starts).
+    starts
+        Levenberg-Marquardt runs per pixel from the best grid candidates; a
+        run whose residual is consistent with the noise ends the search.
     amplitude_bound
         A pixel's change over the whole of J, ``|A| (max phi - min phi)``, may
         be at most this multiple of the range of all observations of the
@@ -86,11 +89,12 @@ class FitOptions:
     subset_size: int = 400
     iterations: int = 5
     solver_iterations: int = 20
-    grid: int = 10
+    grid: int = 16
+    starts: int = 3
     amplitude_bound: float = 2.0
     bandwidth: float | None = None
     phi_samples: int = 256
-    phi_segments: int = 48
+    phi_segments: int = 128
     rate_tolerance: float = 0.1
     offset_tolerance: float = 0.05
     significance: float = 25.0
@@ -217,41 +221,62 @@ def screen_observations(name: str, values: np.ndarray, valid: np.ndarray, negati
 
 
 def estimate_noise(values: np.ndarray, weights: np.ndarray, times: np.ndarray,
-                   rng: np.random.Generator, max_pixels: int = 20000) -> float:
+                   shape: tuple[int, int], rng: np.random.Generator,
+                   max_pixels: int = 20000) -> float:
     """Robust noise standard deviation, model-free.
 
-    Each interior frame (in time order) is predicted by linear interpolation
-    of its two neighbours; the residual removes linear trends and carries the
-    variance ``sigma^2 (1 + l^2 + (1 - l)^2)``. The median of the squared,
-    variance-normalized residuals is insensitive to the few frames where the
-    signal itself jumps (stiff transitions). With two frames, plain
-    differences are used.
+    Two estimates, each an upper bound (noise plus some signal), of which the
+    smaller is returned:
+
+    - temporal: each interior frame (in time order) is predicted by linear
+      interpolation of its two neighbours, which removes linear trends;
+    - spatial: each pixel is predicted by the mean of its four neighbours,
+      which removes smooth texture (and is the only one left with 2 frames).
+
+    Residuals are normalized by their variance factor and summarized by the
+    median of their squares (the median of chi-square(1) is 0.45494), which
+    the few frames or pixels where the signal jumps do not move.
 
     Returns
     -------
-    float, >= 0 (0 when no pair of valid neighbouring observations exists).
+    float, >= 0 (0 when no estimate can be formed).
     """
-    n_pix = values.shape[0]
-    rows = rng.choice(n_pix, size=min(n_pix, max_pixels), replace=False)
+    estimates = [_temporal_noise(values, weights, times, rng, max_pixels),
+                 _spatial_noise(values, weights, shape)]
+    estimates = [e for e in estimates if e is not None]
+    return float(min(estimates)) if estimates else 0.0
+
+
+def _temporal_noise(values, weights, times, rng, max_pixels):
+    if values.shape[1] < 3:
+        return None
+    rows = rng.choice(values.shape[0], size=min(values.shape[0], max_pixels), replace=False)
     order = np.argsort(times, kind="stable")
     t = np.asarray(times, np.float64)[order]
     v = values[rows][:, order].astype(np.float64)
     w = weights[rows][:, order] > 0
-    if v.shape[1] < 2:
-        return 0.0
-    if v.shape[1] == 2:
-        e, var, ok = v[:, 1] - v[:, 0], 2.0, w[:, 1] & w[:, 0]
-    else:
-        gap = t[2:] - t[:-2]
-        lam = np.where(gap > 0, (t[2:] - t[1:-1]) / np.where(gap > 0, gap, 1.0), 0.5)
-        e = v[:, 1:-1] - (lam * v[:, :-2] + (1 - lam) * v[:, 2:])
-        var = np.broadcast_to(1 + lam**2 + (1 - lam) ** 2, e.shape)
-        ok = w[:, 1:-1] & w[:, :-2] & w[:, 2:]
-        var = var[ok]
-    if not np.any(ok):
-        return 0.0
-    # The median of chi-square(1) is 0.45494.
-    return float(np.sqrt(np.median(e[ok] ** 2 / var) / 0.45494))
+    gap = t[2:] - t[:-2]
+    lam = np.where(gap > 0, (t[2:] - t[1:-1]) / np.where(gap > 0, gap, 1.0), 0.5)
+    e = v[:, 1:-1] - (lam * v[:, :-2] + (1 - lam) * v[:, 2:])
+    var = np.broadcast_to(1 + lam**2 + (1 - lam) ** 2, e.shape)
+    ok = w[:, 1:-1] & w[:, :-2] & w[:, 2:]
+    if not ok.any():
+        return None
+    return np.sqrt(np.median(e[ok] ** 2 / var[ok]) / 0.45494)
+
+
+def _spatial_noise(values, weights, shape):
+    h, w = shape
+    if h < 3 or w < 3:
+        return None
+    v = values.reshape(h, w, -1).astype(np.float64)
+    ok = weights.reshape(h, w, -1) > 0
+    centre = v[1:-1, 1:-1]
+    e = centre - 0.25 * (v[:-2, 1:-1] + v[2:, 1:-1] + v[1:-1, :-2] + v[1:-1, 2:])
+    good = (ok[1:-1, 1:-1] & ok[:-2, 1:-1] & ok[2:, 1:-1] & ok[1:-1, :-2] & ok[1:-1, 2:])
+    if not good.any():
+        return None
+    return np.sqrt(np.median(e[good] ** 2 / 1.25) / 0.45494)
 
 
 def _neutral_solution(times, values, weights, phi):
@@ -329,7 +354,7 @@ def fit_parameter(
     if np.unique(times[ok.any(axis=0)]).size < 2:
         raise FitError(f"parameter {name}: valid observations exist at only one time; "
                        "a time-varying model needs at least two distinct frame times")
-    sigma = estimate_noise(values, weights, times, rng)
+    sigma = estimate_noise(values, weights, times, shape, rng)
     w64 = weights.astype(np.float64)
     pv = np.where(ok, values, 0.0).astype(np.float64)
     mean = (pv * w64).sum(1) / np.maximum(w64.sum(1), 1e-300)
@@ -341,6 +366,8 @@ def fit_parameter(
     changing = (n_obs >= 2) & (cost_const / noise_var > chi2.isf(1e-3, dof))
     report.pixels_changing = int(changing.sum())
     report.n_observations = int(n_obs.sum())
+    # A residual per observation this close to the noise needs no second start.
+    good_fit = 1.2 * noise_var
     report.timings_s["prepare"] = clock() - t_start
 
     if report.pixels_changing < 3:
@@ -368,17 +395,20 @@ def fit_parameter(
     curves = smooth_curves(sv, sw, times, tau, bandwidth)
     m = subset.size
     A, D, R, O = np.ones(m), np.zeros(m), np.ones(m), np.zeros(m)
-    reliable = np.ones(m, bool)
+    reliable = aligned = np.ones(m, bool)
+    # The subset iteration keeps to ordinary starts: a pixel jumping to a
+    # 100x rate while phi is still blurred would stretch J (Eq. 3) for all.
     for it in range(options.iterations):
-        domain = _domain(R[reliable], O[reliable])
+        domain = _domain(R[aligned], O[aligned])
         phi = phi_from_curves(curves, tau, A, D, R, O, domain)
         res = solve_eq6(times, sv, sw, phi, max_iter=options.solver_iterations,
-                        grid=options.grid, init=(R, O) if it else None)
-        reliable = _reliable(res, n_obs[subset], noise_var, domain, options)
+                        grid=options.grid, starts=options.starts, good_fit=good_fit,
+                        init=(R, O) if it else None, extreme_starts=False)
+        reliable, aligned = _subset_masks(res, n_obs[subset], noise_var, domain, options)
         if reliable.sum() < 2:
             raise FitError(f"parameter {name}: the subset iteration lost every changing pixel "
                            f"(iteration {it + 1}); the data may be too noisy to fit")
-        (A, D, R, O), _ = normalize_factors(res.A, res.D, res.R, res.O, reliable)
+        (A, D, R, O), _ = normalize_factors(res.A, res.D, res.R, res.O, aligned)
         report.trace.append((clock() - t0,
                              float(np.sqrt(res.cost.sum() / max(res.n_obs.sum(), 1)))))
     report.timings_s["subset_iteration"] = clock() - t0
@@ -389,16 +419,18 @@ def fit_parameter(
         domain = (0.0, 1.0)
         phi = phi_from_curves(curves, tau, A, D, R, O, domain)
         res = solve_eq6(times, sv, sw, phi, max_iter=options.solver_iterations,
-                        grid=options.grid)
-        reliable = _reliable(res, n_obs[subset], noise_var, domain, options)
+                        grid=options.grid, starts=options.starts, good_fit=good_fit,
+                        extreme_starts=False)
+        reliable, aligned = _subset_masks(res, n_obs[subset], noise_var, domain, options)
         if reliable.sum() < 2:
             raise FitError(f"parameter {name}: no subset pixel changes significantly")
-        (A, D, R, O), _ = normalize_factors(res.A, res.D, res.R, res.O, reliable)
-    domain = _domain(R[reliable], O[reliable])
-    s_eff = R[reliable, None] * times[None, :] - O[reliable, None]
-    a = A[reliable, None]
-    target = (sv[reliable] - D[reliable, None]) / a
-    wt = sw[reliable] * a**2
+        (A, D, R, O), _ = normalize_factors(res.A, res.D, res.R, res.O, aligned)
+    domain = _domain(R[aligned], O[aligned])
+    s_eff = R[aligned, None] * times[None, :] - O[aligned, None]
+    a = A[aligned, None]
+    target = (sv[aligned] - D[aligned, None]) / a
+    # Observations of trimmed pixels outside J would pile up on its ends.
+    wt = sw[aligned] * a**2 * ((s_eff >= domain[0]) & (s_eff <= domain[1]))
     phi, report.phi_smoothing = fit_smooth_phi(
         s_eff.ravel(), target.ravel(), wt.ravel(), domain,
         n_segments=options.phi_segments, n_samples=options.phi_samples)
@@ -413,7 +445,8 @@ def fit_parameter(
     for start in range(0, n_pix, options.chunk_pixels):
         sl = slice(start, min(start + options.chunk_pixels, n_pix))
         res = solve_eq6(times, values[sl], weights[sl], phi,
-                        max_iter=options.solver_iterations, grid=options.grid, a_max=a_max)
+                        max_iter=options.solver_iterations, grid=options.grid,
+                        starts=options.starts, good_fit=good_fit, a_max=a_max)
         for k in out:
             out[k][sl] = getattr(res, k)
         if progress:
@@ -472,20 +505,31 @@ def _assess(res, cost_const, n_obs, noise_var, span, options):
     return significant, identifiable, confidence
 
 
-def _reliable(res, n_obs, noise_var, domain, options):
-    """Subset pixels that define J and phi: identifiable ones, else significant ones.
+def _subset_masks(res, n_obs, noise_var, domain, options):
+    """Subset pixels that change significantly, and those that align phi.
 
-    Pixels whose R and O the data does not pin down would stretch J (Eq. 3
-    takes a min and max) and blur phi with misaligned observations.
+    J (Eq. 3), the gauge (Eq. 7-8) and the fit of phi use the pixels whose
+    R and O the data pins down, when there are enough of them: the others
+    (steps inside a frame interval, pixels on a flat stretch) sit at
+    arbitrary effective times; they would blur phi and, with arbitrary large
+    rates, stretch J until the informative part of phi gets few samples.
+    They still evaluate correctly with their effective time clamped to J.
     """
     significant, identifiable, _ = _assess(res, res.cost_const, n_obs, noise_var,
                                            domain[1] - domain[0], options)
-    return identifiable if identifiable.sum() >= max(2, significant.sum() // 4) else significant
+    enough = identifiable.sum() >= max(2, significant.sum() // 4)
+    return significant, identifiable if enough else significant
 
 
-def _domain(R: np.ndarray, O: np.ndarray) -> tuple[float, float]:
-    """Eq. 3: the union of per-pixel effective-time ranges [-O, R - O]."""
-    j0, j1 = float(np.min(-O)), float(np.max(R - O))
+def _domain(R: np.ndarray, O: np.ndarray, trim: float = 0.005) -> tuple[float, float]:
+    """Eq. 3: the union of per-pixel effective-time ranges [-O, R - O].
+
+    The outermost ``trim`` fraction of pixels at each end is left out: a
+    min/max over noisy per-pixel fits is decided by its worst pixel. Pixels
+    beyond J evaluate with clamped effective time, as Eq. 3 prescribes.
+    """
+    j0 = float(np.quantile(-O, trim))
+    j1 = float(np.quantile(R - O, 1 - trim))
     if not j1 - j0 > 1e-6:
         j0, j1 = j0 - 0.5, j1 + 0.5
     return j0, j1

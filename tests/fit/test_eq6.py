@@ -1,0 +1,91 @@
+"""The batched per-pixel Eq. 6 solver against known answers."""
+
+import numpy as np
+import pytest
+
+from pipeline.core.phi import PhiCurve
+from pipeline.fit.eq6 import solve_eq6
+
+
+def sigmoid_phi():
+    return PhiCurve.from_function(lambda s: 1 / (1 + np.exp(-(s - 0.5) / 0.1)), (-0.6, 1.8), 512)
+
+
+def rust_phi():
+    return PhiCurve.from_function(lambda s: 2.4 * s - 3.15 * s**2 + s**3, (-0.3, 2.0), 512)
+
+
+def pixels(phi, t, A, D, R, O):
+    return (A[:, None] * phi(R[:, None] * t[None, :] - O[:, None]) + D[:, None]).astype(
+        np.float32)
+
+
+@pytest.mark.parametrize("make_phi", [sigmoid_phi, rust_phi])
+def test_recovers_factors_of_noise_free_pixels(make_phi):
+    phi = make_phi()
+    rng = np.random.default_rng(1)
+    n = 500
+    t = np.linspace(0, 1, 30)
+    A = rng.uniform(0.5, 2.0, n) * rng.choice([-1, 1], n)
+    D = rng.uniform(-0.5, 0.5, n)
+    R = np.exp(rng.uniform(-0.5, 0.5, n))
+    O = rng.uniform(-0.2, 0.2, n)
+    p = pixels(phi, t, A, D, R, O)
+    res = solve_eq6(t, p, np.ones_like(p), phi)
+    fit = pixels(phi, t, res.A, res.D, res.R, res.O)
+    # float32 data: residuals at the float32 rounding level of values ~O(1).
+    assert np.sqrt(np.mean((fit - p) ** 2)) < 1e-5
+    np.testing.assert_allclose(res.R, R, rtol=2e-3)
+    np.testing.assert_allclose(res.O, O, atol=2e-3)
+
+
+def test_global_start_avoids_the_wrong_side_of_a_bump():
+    """Started at R = 1, O = 0 alone, pixels past the bump of a rust curve get trapped."""
+    phi = rust_phi()
+    t = np.linspace(0, 1, 30)
+    n = 400
+    rng = np.random.default_rng(2)
+    R = rng.uniform(0.5, 0.9, n)
+    O = rng.uniform(-1.1, -0.9, n)  # effective time ~[1.0, 1.9]: past the bump
+    A = np.ones(n)
+    D = np.zeros(n)
+    p = pixels(phi, t, A, D, R, O)
+    w = np.ones_like(p)
+    good = solve_eq6(t, p, w, phi)
+    naive = solve_eq6(t, p, w, phi, grid=0)
+    rms = lambda r: np.sqrt(r.cost / r.n_obs)  # noqa: E731
+    assert np.percentile(rms(good), 99) < 1e-4
+    assert np.mean(rms(naive) > 1e-3) > 0.2
+
+
+def test_weights_exclude_observations_and_nan_is_ignored():
+    phi = sigmoid_phi()
+    t = np.linspace(0, 1, 20)
+    p = pixels(phi, t, np.array([1.0]), np.array([0.2]), np.array([1.1]), np.array([0.05]))
+    w = np.ones_like(p)
+    p[0, 3] = np.nan
+    p[0, 7] = 1e6
+    w[0, [3, 7]] = 0
+    res = solve_eq6(t, p, w, phi)
+    assert res.n_obs[0] == 18
+    assert res.R[0] == pytest.approx(1.1, rel=1e-3)
+    assert np.isfinite([res.A[0], res.D[0], res.R[0], res.O[0]]).all()
+
+
+def test_constant_pixel_has_undetermined_rate_and_offset():
+    phi = sigmoid_phi()
+    t = np.linspace(0, 1, 20)
+    p = np.full((1, 20), 0.4, np.float32)
+    res = solve_eq6(t, p, np.ones_like(p), phi)
+    assert res.cost[0] < 1e-10
+    assert np.isfinite([res.A[0], res.D[0], res.R[0], res.O[0]]).all()
+    assert np.isinf(res.var_logR[0]) or res.var_logR[0] * 1e-12 > 1e-3 or abs(res.A[0]) < 1e-6
+
+
+def test_pixel_without_observations():
+    phi = sigmoid_phi()
+    t = np.linspace(0, 1, 5)
+    p = np.full((2, 5), np.nan, np.float32)
+    res = solve_eq6(t, p, np.zeros_like(p), phi)
+    assert res.n_obs.tolist() == [0, 0]
+    assert np.isinf(res.var_O).all()

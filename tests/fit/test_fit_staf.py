@@ -1,0 +1,107 @@
+"""The section 5.3 fit against simulator ground truth."""
+
+import json
+
+import numpy as np
+import pytest
+
+from pipeline.core.errors import InputError
+from pipeline.core.params import PARAMETER_NAMES
+from pipeline.core.synthetic import PROCESSES, synthesize
+from pipeline.fit import FitOptions, fit_staf
+from pipeline.fit.report import compare_to_truth, format_fit_table
+
+# With F frames and 4 unknowns per pixel, the least-squares residual of a correct
+# model is sigma * sqrt((F - 4) / F) ~ 0.93 sigma (F = 30); the error against the
+# noise-free stack is sigma * sqrt(4 / F) ~ 0.37 sigma. The bounds leave room
+# for phi being estimated too, nothing more.
+RESIDUAL_BOUND = 1.05
+CLEAN_BOUND = 0.6
+
+
+def errors_of(sample, model):
+    return compare_to_truth(model, sample.truth, sample.clean, sample.tsv.values,
+                            sample.tsv.valid, sample.tsv.time.times)
+
+
+@pytest.mark.parametrize("process", PROCESSES)
+def test_reconstruction_is_at_the_noise_level(process):
+    s = synthesize(process, (64, 64), 30, noise=0.01, seed=1)
+    model, report = fit_staf(s.tsv)
+    err = errors_of(s, model)
+    for k, name in enumerate(PARAMETER_NAMES):
+        sigma = s.noise_sigma[k]
+        assert err[name]["rms_observed"] <= RESIDUAL_BOUND * sigma, (name, err[name])
+        assert err[name]["rms_clean"] <= CLEAN_BOUND * sigma, (name, err[name])
+        assert np.isfinite(model.A[..., k]).all() and np.isfinite(model.O[..., k]).all()
+        assert report.parameters[k].noise_sigma == pytest.approx(sigma, rel=0.2)
+
+
+def test_rate_and_offset_are_recovered_where_identifiable():
+    s = synthesize("drying", (64, 64), 30, noise=0.01, seed=2)
+    model, _ = fit_staf(s.tsv)
+    err = errors_of(s, model)
+    for name in PARAMETER_NAMES:
+        assert err[name]["identifiable"] > 0.8
+        # Standard errors of log R below 0.1 bound the typical rate error at ~0.1 R.
+        assert err[name]["rate_error"] < 0.1
+        assert err[name]["offset_error"] < 0.05
+
+
+def test_fitted_model_is_in_the_paper_gauge():
+    s = synthesize("rusting", (40, 40), 20, seed=3)
+    model, _ = fit_staf(s.tsv)
+    for k in range(5):
+        v = model.valid[..., k]
+        assert model.A[..., k][v].mean() == pytest.approx(1.0, abs=1e-5)
+        assert model.D[..., k][v].mean() == pytest.approx(0.0, abs=1e-5)
+        assert model.R[..., k][v].mean() == pytest.approx(1.0, abs=1e-5)
+        assert model.O[..., k][v].mean() == pytest.approx(0.0, abs=1e-5)
+        j0, j1 = model.phi[k].domain
+        assert j0 < 0.1 and j1 > 0.9
+
+
+def test_full_size_sample_reconstructs_within_1_2x_noise():
+    """The issue's figure: 400x400, 30 frames, all 5 parameters, 1% noise."""
+    s = synthesize("drying", (400, 400), 30, noise=0.01, seed=0)
+    model, report = fit_staf(s.tsv)
+    for k, p in enumerate(report.parameters):
+        assert p.rms <= 1.2 * s.noise_sigma[k], p.name
+    assert report.rms <= 1.2 * np.sqrt(np.mean(s.noise_sigma**2))
+
+
+def test_report_json_has_rms_timings_and_trace(sample):
+    s = sample("drying", size=32, frames=12)
+    model, report = fit_staf(s.tsv, FitOptions(iterations=4))
+    data = json.loads(json.dumps(report.to_json()))
+    assert set(data["parameters"]) == set(PARAMETER_NAMES)
+    assert data["rms"] > 0 and data["wall_s"] > 0
+    for p in data["parameters"].values():
+        assert len(p["trace"]) == 4
+        times = [t for t, _ in p["trace"]]
+        assert times == sorted(times)
+        assert {"prepare", "subset_iteration", "phi_fit", "full_resolution"} <= set(
+            p["timings_s"])
+    assert "overall RMS" in format_fit_table(report)
+
+
+def test_fit_is_deterministic(sample):
+    s = sample("charring", size=24, frames=10)
+    a, _ = fit_staf(s.tsv)
+    b, _ = fit_staf(s.tsv)
+    np.testing.assert_array_equal(a.R, b.R)
+
+
+def test_single_parameter_fit_leaves_the_others_flat(sample):
+    s = sample("drying", size=24, frames=10)
+    model, report = fit_staf(s.tsv, FitOptions(parameters=("Ks",)))
+    assert [p.flat for p in report.parameters] == [True, True, True, False, True]
+    np.testing.assert_allclose(model.evaluate(0.3)[..., 0], s.tsv.values[..., 0].mean(0),
+                               atol=1e-5)
+
+
+@pytest.mark.parametrize(("option", "value"), [("subset_size", 0), ("iterations", -1),
+                                               ("bandwidth", -0.1), ("parameters", ("Kd",))])
+def test_invalid_options_are_refused(option, value):
+    with pytest.raises(InputError, match=option):
+        FitOptions(**{option: value})

@@ -1,0 +1,250 @@
+"""Numerical stability of the STAF fit on stiff and extreme cases.
+
+Each case asserts finite outputs, a correct mask and an error bound. Bounds
+are in units of the noise sigma of the parameter: a correct model leaves a
+residual of about sigma * sqrt((F - 4) / F) against the data.
+"""
+
+import numpy as np
+import pytest
+
+from pipeline.core.errors import FitError
+from pipeline.core.params import PARAMETER_NAMES
+from pipeline.core.phi import PhiCurve
+from pipeline.core.staf import StafModel
+from pipeline.core.synthetic import make_truth, render_tsv, smooth_field, synthesize
+from pipeline.core.times import TimeInfo
+from pipeline.core.tsv import TsvBrdf
+from pipeline.fit import fit_staf
+
+SHAPE = (32, 32)
+
+
+def case_model(curve, domain, A, D, R, O):
+    """Same factors for all 5 parameters (values stay positive, so sigma is valid)."""
+
+    def stack(m):
+        return np.repeat(np.broadcast_to(m, SHAPE)[..., None], 5, axis=-1)
+
+    phi = PhiCurve.from_function(curve, domain, 4096)
+    return StafModel(stack(A), stack(D), stack(R), stack(O), (phi,) * 5, TimeInfo.uniform(2))
+
+
+def fields(seed=0):
+    rng = np.random.default_rng(seed)
+    tex = smooth_field(SHAPE, 3, rng)
+    blob = smooth_field(SHAPE, 8, rng)
+    ramp = np.linspace(-1, 1, SHAPE[1])[None, :] * np.ones((SHAPE[0], 1))
+    return tex, blob, ramp
+
+
+def sigmoid(center, width):
+    return lambda s: 1 / (1 + np.exp(-(s - center) / width))
+
+
+def residual_rms(model, sample, k, mask=None):
+    pred = model.evaluate_frames(sample.tsv.time.times)[..., k]
+    diff = pred - sample.tsv.values[..., k]
+    valid = sample.tsv.valid[..., k]
+    if mask is not None:
+        valid = valid & mask[None]
+    return float(np.sqrt(np.mean(diff[valid] ** 2)))
+
+
+def assert_finite(model):
+    for name in ("A", "D", "R", "O", "confidence"):
+        assert np.isfinite(getattr(model, name)).all(), name
+    assert (model.R > 0).all()
+    assert ((model.confidence >= 0) & (model.confidence <= 1)).all()
+    for phi in model.phi:
+        assert np.isfinite(phi.samples).all()
+
+
+def assert_at_noise_level(model, sample, bound=1.1, mask=None):
+    for k, name in enumerate(PARAMETER_NAMES):
+        rms = residual_rms(model, sample, k, mask)
+        assert rms <= bound * sample.noise_sigma[k], (name, rms / sample.noise_sigma[k])
+
+
+def test_step_inside_one_frame_interval():
+    tex, blob, ramp = fields(1)
+    truth = case_model(sigmoid(0.5, 0.001), (-1.0, 2.0), 0.5 * (1 + 0.2 * tex), 0.2,
+                       np.exp(0.25 * blob), 0.15 * ramp)
+    s = render_tsv(truth, np.linspace(0, 1, 30), noise=0.01)
+    model, _ = fit_staf(s.tsv)
+    assert_finite(model)
+    assert model.valid.all()
+    assert_at_noise_level(model, s)
+    # Frames are on the right side of the step: no error beyond 5 sigma,
+    # except at frames that caught the true step mid-way (its value there is
+    # not predictable from frames on either side) and, at most once in 10^4,
+    # next to such a frame at the very end of the sequence, where two frames
+    # are all that constrain the pixel.
+    pred = model.evaluate_frames(s.tsv.time.times)
+    level = truth.phi[0](truth.effective_time(0)[None] + truth.R[None] * (
+        s.tsv.time.times[:, None, None, None]))
+    off_ramp = (level < 0.05) | (level > 0.95)
+    assert off_ramp.mean() > 0.98
+    wrong = np.abs(pred - s.clean)[off_ramp] > 5 * s.noise_sigma.max()
+    assert wrong.mean() < 1e-4
+
+
+def test_exponential_decay_complete_in_the_first_frame():
+    tex, _, ramp = fields(2)
+    truth = case_model(lambda s: np.exp(-s / 0.004), (-0.05, 1.5), 0.4 * (1 + 0.2 * tex), 0.3,
+                       1.0, 0.002 * ramp)
+    s = render_tsv(truth, np.linspace(0, 1, 30), noise=0.01)
+    model, _ = fit_staf(s.tsv)
+    assert_finite(model)
+    assert_at_noise_level(model, s)
+    # One frame sees the decay: A and O trade off, so R and O are not determined.
+    assert model.identifiable.mean() < 0.05
+
+
+def test_constant_pixels_are_flagged_and_reconstructed():
+    tex, blob, ramp = fields(3)
+    constant = np.zeros(SHAPE, bool)
+    constant[:, : SHAPE[1] // 2] = True
+    A = np.where(constant, 0.0, 0.5 * (1 + 0.2 * tex))
+    truth = case_model(sigmoid(0.5, 0.1), (-0.5, 1.8), A, 0.3 + 0.05 * tex,
+                       np.exp(0.2 * blob), 0.1 * ramp)
+    s = render_tsv(truth, np.linspace(0, 1, 30), noise=0.01)
+    model, report = fit_staf(s.tsv)
+    assert_finite(model)
+    assert model.valid.all()
+    assert not model.identifiable[constant].any()
+    assert (model.confidence[constant] == 0).all()
+    assert model.identifiable[~constant].mean() > 0.8
+    assert_at_noise_level(model, s)
+    for p in report.parameters:
+        assert p.pixels_changing <= (~constant).sum() + 0.01 * constant.sum()
+
+
+def test_extreme_rates_and_offsets_beyond_the_sampled_range():
+    tex, blob, ramp = fields(4)
+    quarter = (np.arange(SHAPE[1])[None, :] * 4 // SHAPE[1]) * np.ones((SHAPE[0], 1), int)
+    R = np.choose(quarter, [np.exp(0.2 * blob), 0.05, 20.0, 1.0])
+    O = np.choose(quarter, [0.1 * ramp, 0.0, 0.0, np.where(np.arange(SHAPE[0])[:, None] % 2,
+                                                          3.0, -3.0) * np.ones(SHAPE)])
+    truth = case_model(sigmoid(0.5, 0.08), (-3.0, 20.0), 0.5 * (1 + 0.2 * tex), 0.2, R, O)
+    s = render_tsv(truth, np.linspace(0, 1, 30), noise=0.01)
+    model, _ = fit_staf(s.tsv)
+    assert_finite(model)
+    assert model.valid.all()
+    assert_at_noise_level(model, s, bound=1.1)
+    # R = 0.05 moves phi by < noise, and |O| = 3 sits on the clamped ends: nothing to identify.
+    assert not model.identifiable[quarter == 1].any()
+    assert not model.identifiable[quarter == 3].any()
+    assert model.identifiable[quarter == 0].mean() > 0.7
+
+
+def test_hdr_specular_up_to_30_and_sigma_down_to_0_01():
+    truth = make_truth("decay", SHAPE, seed=5)
+    times = np.linspace(0, 1, 30)
+    clean = truth.evaluate_frames(times)
+    A, D = truth.A.copy(), truth.D.copy()
+    ks = 30.0 / clean[..., 3].max()
+    A[..., 3] *= ks
+    D[..., 3] *= ks
+    lo, hi = clean[..., 4].min(), clean[..., 4].max()
+    scale = (0.2 - 0.01) / (hi - lo)
+    A[..., 4] *= scale
+    D[..., 4] = (D[..., 4] - lo) * scale + 0.01
+    truth = StafModel(A, D, truth.R, truth.O, truth.phi, truth.time)
+    s = render_tsv(truth, times, noise=0.01)
+    assert s.clean[..., 3].max() == pytest.approx(30.0, rel=1e-4)
+    assert s.clean[..., 4].min() == pytest.approx(0.01, rel=1e-3)
+    model, report = fit_staf(s.tsv)
+    assert_finite(model)
+    assert_at_noise_level(model, s, bound=1.05)
+    assert report.parameters[4].excluded_impossible == (s.tsv.values[..., 4] <= 0).sum()
+
+
+def test_non_monotonic_phi():
+    s = synthesize("rusting", SHAPE, 30, noise=0.01, seed=6)
+    model, _ = fit_staf(s.tsv)
+    assert_finite(model)
+    assert_at_noise_level(model, s, bound=1.05)
+    pred = model.evaluate_frames(s.tsv.time.times)
+    for k in range(3):
+        assert np.sqrt(np.mean((pred[..., k] - s.clean[..., k]) ** 2)) < 0.6 * s.noise_sigma[k]
+
+
+def test_nan_inf_and_negative_inputs_are_excluded_and_counted():
+    s = synthesize("drying", SHAPE, 30, noise=0.01, seed=7)
+    values = s.tsv.values.copy()
+    values[3, 5, 7, 0] = np.nan
+    values[4, 6, 8, 3] = np.inf
+    values[5, 1, 2, 1] = -5.0  # impossible albedo
+    values[6, 2, 3, 4] = -0.1  # impossible lobe width
+    values[7, 2, 3, 4] = 0.0
+    values[:, 10, 11, :] = np.nan  # a dead pixel
+    tsv = TsvBrdf(values, np.ones(values.shape, bool), s.tsv.time)
+    model, report = fit_staf(tsv)
+    assert_finite(model)
+    by_name = {p.name: p for p in report.parameters}
+    assert by_name["Kd.R"].excluded_nonfinite == 1 + 30
+    assert by_name["Kd.R"].first_excluded == "pixel (7, 5) frame 3"
+    assert by_name["Ks"].excluded_nonfinite == 1 + 30
+    assert by_name["Kd.G"].excluded_impossible == 1
+    assert by_name["sigma"].excluded_impossible == 2
+    assert not model.valid[10, 11].any()
+    assert model.valid.sum() == model.valid.size - 5
+    alive = np.ones(SHAPE, bool)
+    alive[10, 11] = False
+    clean_tsv = TsvBrdf(values, np.isfinite(values) & (values > -1) & ~((values <= 0) & (
+        np.arange(5) == 4)), s.tsv.time)
+    s.tsv = clean_tsv
+    assert_at_noise_level(model, s, mask=alive)
+
+
+@pytest.mark.parametrize("frames", [2, 3])
+def test_very_few_frames(frames):
+    s = synthesize("drying", SHAPE, frames, noise=0.01, seed=8)
+    model, _ = fit_staf(s.tsv)
+    assert_finite(model)
+    assert model.valid.all()
+    assert_at_noise_level(model, s, bound=1.2)
+    if frames == 2:
+        # Two observations cannot pin down four factors.
+        assert not model.identifiable.any()
+
+
+def test_irregular_and_duplicate_timestamps():
+    rng = np.random.default_rng(9)
+    times = np.sort(np.concatenate([[0.0, 1.0], rng.uniform(0, 1, 26)]))
+    times = np.concatenate([times, times[[5, 12]]])  # two repeated exposures
+    truth = make_truth("drying", SHAPE, seed=9)
+    s = render_tsv(truth, times, noise=0.01, seed=9)
+    model, _ = fit_staf(s.tsv)
+    assert_finite(model)
+    assert_at_noise_level(model, s, bound=1.05)
+    pred = model.evaluate_frames(times)
+    for k in range(5):
+        assert np.sqrt(np.mean((pred[..., k] - s.clean[..., k]) ** 2)) < 0.6 * s.noise_sigma[k]
+
+
+@pytest.mark.parametrize("noise", [0.01, 0.0])
+def test_whole_image_that_does_not_change(noise):
+    tex, _, _ = fields(10)
+    truth = case_model(sigmoid(0.5, 0.1), (0.0, 1.0), 0.0, 0.4 + 0.1 * tex, 1.0, 0.0)
+    s = render_tsv(truth, np.linspace(0, 1, 20), noise=noise)
+    model, report = fit_staf(s.tsv)
+    assert_finite(model)
+    assert all(p.flat for p in report.parameters)
+    assert not model.identifiable.any()
+    mean = s.tsv.values.mean(axis=0)
+    for t in (-1.0, 0.0, 0.5, 2.0):
+        np.testing.assert_allclose(model.evaluate(t), mean, atol=1e-5)
+
+
+def test_impossible_fits_raise_clear_errors():
+    s = synthesize("drying", (8, 8), 5, seed=11)
+    values = s.tsv.values.copy()
+    values[..., 4] = np.nan
+    with pytest.raises(FitError, match="parameter sigma: no valid observation"):
+        fit_staf(TsvBrdf.from_values(values, s.tsv.time))
+    valid = np.ones(values.shape, bool)
+    valid[1:] = False
+    with pytest.raises(FitError, match="only one time"):
+        fit_staf(TsvBrdf(s.tsv.values, valid, s.tsv.time))
