@@ -26,7 +26,7 @@ def test_exr_keeps_top_row_first_and_is_not_transposed(tmp_path):
 def test_unreadable_exr_names_the_file(tmp_path):
     bad = tmp_path / "broken.exr"
     bad.write_bytes(b"not an exr")
-    with pytest.raises(InputError, match="broken.exr"):
+    with pytest.raises(InputError, match=r"broken\.exr"):
         read_exr(bad)
 
 
@@ -87,10 +87,10 @@ def test_corrupt_folder_errors_name_the_file(tmp_path, sample):
     s = sample("drying", size=8, frames=3)
     s.tsv.write(tmp_path / "tsv")
     (tmp_path / "tsv" / "frames" / "frame_0001.exr").write_bytes(b"junk")
-    with pytest.raises(InputError, match="frame_0001.exr"):
+    with pytest.raises(InputError, match=r"frame_0001\.exr"):
         TsvBrdf.read(tmp_path / "tsv")
     (tmp_path / "tsv" / "times.json").write_text("{")
-    with pytest.raises(InputError, match="times.json"):
+    with pytest.raises(InputError, match=r"times\.json"):
         TsvBrdf.read(tmp_path / "tsv")
 
 

@@ -64,7 +64,7 @@ def test_fitted_model_is_in_the_paper_gauge():
 def test_full_size_sample_reconstructs_within_1_2x_noise():
     """The issue's figure: 400x400, 30 frames, all 5 parameters, 1% noise."""
     s = synthesize("drying", (400, 400), 30, noise=0.01, seed=0)
-    model, report = fit_staf(s.tsv)
+    _, report = fit_staf(s.tsv)
     for k, p in enumerate(report.parameters):
         assert p.rms <= 1.2 * s.noise_sigma[k], p.name
     assert report.rms <= 1.2 * np.sqrt(np.mean(s.noise_sigma**2))
@@ -72,7 +72,7 @@ def test_full_size_sample_reconstructs_within_1_2x_noise():
 
 def test_report_json_has_rms_timings_and_trace(sample):
     s = sample("drying", size=32, frames=12)
-    model, report = fit_staf(s.tsv, FitOptions(iterations=4))
+    _, report = fit_staf(s.tsv, FitOptions(iterations=4))
     data = json.loads(json.dumps(report.to_json()))
     assert set(data["parameters"]) == set(PARAMETER_NAMES)
     assert data["rms"] > 0 and data["wall_s"] > 0

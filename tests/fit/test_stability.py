@@ -7,6 +7,7 @@ residual of about sigma * sqrt((F - 4) / F) against the data.
 
 import numpy as np
 import pytest
+from scipy.special import expit
 
 from pipeline.core.errors import FitError
 from pipeline.core.params import PARAMETER_NAMES
@@ -39,7 +40,7 @@ def fields(seed=0):
 
 
 def sigmoid(center, width):
-    return lambda s: 1 / (1 + np.exp(-(s - center) / width))
+    return lambda s: expit((s - center) / width)
 
 
 def residual_rms(model, sample, k, mask=None):
