@@ -209,8 +209,8 @@ def _levenberg_marquardt(u, off, t, p, w, samples, j0, inv_step, last, sw, sp, s
 
 
 @numba.njit(parallel=True, fastmath=True, cache=True)
-def _eq6_kernel(t, values, weights, samples, j0, step, cand_logr, cand_o, cand_g, cand_sg,
-                cand_sgg, init_logr, init_o, use_init, n_starts, max_iter, rel_tol, a_max,
+def _eq6_kernel(t, values, weights, samples, j0, step, cand_logr, cand_o, cand_g, top_idx,
+                top_ssr, init_logr, init_o, use_init, n_starts, max_iter, rel_tol, a_max,
                 good_fit, out):
     n_pix = values.shape[0]
     n_chunks = min(n_pix, 256)
@@ -221,15 +221,32 @@ def _eq6_kernel(t, values, weights, samples, j0, step, cand_logr, cand_o, cand_g
         best_o = np.empty(n_starts)
         sys = np.empty(5)
         for i in range(chunk * n_pix // n_chunks, (chunk + 1) * n_pix // n_chunks):
-            _solve_pixel(i, t, values[i], weights[i], samples, j0, 1.0 / step,
-                         samples.size - 1, cand_logr, cand_o, cand_g, cand_sg, cand_sgg,
-                         init_logr[i], init_o[i], use_init, max_iter, rel_tol, a_max,
-                         good_fit, out[i], best_cost, best_u, best_o, sys)
+            _solve_pixel(t, values[i], weights[i], samples, j0, 1.0 / step, samples.size - 1,
+                         cand_logr, cand_o, cand_g, top_idx[i], top_ssr[i], init_logr[i],
+                         init_o[i], use_init, max_iter, rel_tol, a_max, good_fit, out[i],
+                         best_cost, best_u, best_o, sys)
 
 
 @numba.njit(fastmath=True)
-def _solve_pixel(i, t, p, w, samples, j0, inv_step, last, cand_logr, cand_o, cand_g, cand_sg,
-                 cand_sgg, init_u, init_o, use_init, max_iter, rel_tol, a_max, good_fit, o,
+def _keep_best(ssr, u, off, best_cost, best_u, best_o):
+    """Insert a start into the sorted list of the best few."""
+    n_starts = best_cost.size
+    if not ssr < best_cost[n_starts - 1]:
+        return
+    k = n_starts - 1
+    while k > 0 and best_cost[k - 1] > ssr:
+        best_cost[k] = best_cost[k - 1]
+        best_u[k] = best_u[k - 1]
+        best_o[k] = best_o[k - 1]
+        k -= 1
+    best_cost[k] = ssr
+    best_u[k] = u
+    best_o[k] = off
+
+
+@numba.njit(fastmath=True)
+def _solve_pixel(t, p, w, samples, j0, inv_step, last, cand_logr, cand_o, cand_g, top_idx,
+                 top_ssr, init_u, init_o, use_init, max_iter, rel_tol, a_max, good_fit, o,
                  best_cost, best_u, best_o, sys):
     n_frames = t.size
     n_cand = cand_logr.size
@@ -261,49 +278,37 @@ def _solve_pixel(i, t, p, w, samples, j0, inv_step, last, cand_logr, cand_o, can
     o[_COST_CONST] = cost_const
     o[_D] = mean
     o[_COST] = cost_const
-    # Global starts: variable projection over the candidate grid; keep the best few.
     for k in range(n_starts):
         best_cost[k] = np.inf
-    for c in range(n_cand + (1 if use_init else 0)):
-        if c < n_cand:
-            u = cand_logr[c]
-            off = cand_o[c]
+    if full:
+        # Fully observed pixels were screened for all pixels at once (BLAS).
+        for k in range(top_idx.size):
+            c = top_idx[k]
+            if c >= 0:
+                _keep_best(top_ssr[k], cand_logr[c], cand_o[c], best_cost, best_u, best_o)
+    else:
+        # Variable projection over the candidate grid with this pixel's weights.
+        for c in range(n_cand):
+            sg = 0.0
+            sgg = 0.0
             sgp = 0.0
-            if full:
-                # All frames valid with unit weight: the sums over g alone are
-                # shared by every such pixel, only the cross term is per pixel.
-                sg = cand_sg[c]
-                sgg = cand_sgg[c]
-                for j in range(n_frames):
-                    sgp += cand_g[c, j] * p[j]
-            else:
-                sg = 0.0
-                sgg = 0.0
-                for j in range(n_frames):
-                    g = cand_g[c, j]
-                    sg += w[j] * g
-                    sgg += w[j] * g * g
-                    sgp += w[j] * g * p[j]
+            for j in range(n_frames):
+                g = cand_g[c, j]
+                sg += w[j] * g
+                sgg += w[j] * g * g
+                sgp += w[j] * g * p[j]
             det = sw * sgg - sg * sg
             if det <= 1e-12 * (sw * sgg + 1e-300):
                 continue
             a = (sw * sgp - sg * sp) / det
-            ssr = spp - a * sgp - (sp - a * sg) / sw * sp
-        else:
-            u = init_u
-            off = init_o
-            ssr, a, _ = _varpro_cost(u, off, t, p, w, samples, j0, inv_step, last, sw, sp, spp)
-        if abs(a) > a_max or not ssr < best_cost[n_starts - 1]:
-            continue
-        k = n_starts - 1
-        while k > 0 and best_cost[k - 1] > ssr:
-            best_cost[k] = best_cost[k - 1]
-            best_u[k] = best_u[k - 1]
-            best_o[k] = best_o[k - 1]
-            k -= 1
-        best_cost[k] = ssr
-        best_u[k] = u
-        best_o[k] = off
+            if abs(a) <= a_max:
+                _keep_best(spp - a * sgp - (sp - a * sg) / sw * sp, cand_logr[c], cand_o[c],
+                           best_cost, best_u, best_o)
+    if use_init:
+        ssr, a, _ = _varpro_cost(init_u, init_o, t, p, w, samples, j0, inv_step, last, sw, sp,
+                                 spp)
+        if abs(a) <= a_max:
+            _keep_best(ssr, init_u, init_o, best_cost, best_u, best_o)
     if n < 2:
         return
     # Levenberg-Marquardt from each start; the lowest residual wins.
@@ -343,7 +348,8 @@ def coarse_phi(phi: PhiCurve, grid: int) -> PhiCurve | None:
     inside one frame interval), the residual is flat in (R, O) between grid
     points and a local method cannot find the jump. Fitting first against
     phi blurred to the grid spacing, then against phi itself from there
-    (graduated optimization), places every pixel's transition.
+    (graduated optimization), places every pixel's transition. phi counts as
+    stiff when it covers a quarter of its range within half a grid spacing.
     """
     j0, j1 = phi.domain
     spacing = 1.5 * (j1 - j0) / max(grid - 1, 1)
@@ -351,12 +357,78 @@ def coarse_phi(phi: PhiCurve, grid: int) -> PhiCurve | None:
     span = float(np.ptp(phi.samples))
     if span == 0 or width < 1:
         return None
-    window = max(round(width), 1)
+    window = max(round(width), 1)  # half a grid spacing
     jumps = np.abs(phi.samples[window:] - phi.samples[:-window])
     if jumps.max() <= 0.25 * span:
         return None
     blurred = gaussian_filter1d(phi.samples, width, mode="nearest")
     return PhiCurve(phi.domain, blurred)
+
+
+def screen_candidates(values: np.ndarray, g: np.ndarray, n_best: int, a_max: float = np.inf):
+    """The best few candidates of every fully observed pixel, by one matrix product.
+
+    With all frames observed at unit weight, the variable-projection residual
+    of candidate c is ``sum (p - mean p)^2 - (p . u_c)^2`` where ``u_c`` is
+    ``phi(R_c t - O_c)`` centred and scaled to unit length, and the amplitude
+    is ``A_c = (p . u_c) / |g_c - mean g_c|``. Screening all candidates of all
+    pixels is then one GEMM instead of a loop per pixel.
+
+    Parameters
+    ----------
+    values
+        ``(P, F)`` observations (rows with missing frames get nonsense here;
+        the kernel screens those itself).
+    g
+        ``(C, F)`` candidate curves at the frame times.
+
+    Returns
+    -------
+    top_idx : ``(P, K)`` int64, candidate indices (-1 where none qualifies)
+    top_ssr : ``(P, K)`` float64, their residuals
+    """
+    centred = g - g.mean(axis=1, keepdims=True)
+    norm = np.sqrt((centred**2).sum(axis=1))
+    # Same test as the per-pixel path: phi must vary over the frames by more
+    # than rounding, or the candidate only amplifies noise.
+    usable = norm > 1e-6 * np.sqrt((g**2).sum(axis=1)) + 1e-300
+    unit = np.zeros_like(centred)
+    unit[usable] = centred[usable] / norm[usable, None]
+    proj = values @ unit.T  # (P, C)
+    centred_values = values - values.mean(axis=1, keepdims=True)
+    total = np.einsum("ij,ij->i", centred_values, centred_values)
+    k = min(n_best, g.shape[0])
+    top_idx = np.empty((values.shape[0], k), np.int64)
+    top_ssr = np.empty((values.shape[0], k))
+    amp_limit = a_max * np.where(usable, norm, 0.0) if np.isfinite(a_max) else np.where(
+        usable, np.inf, 0.0)
+    _select_top(proj, amp_limit, total, top_idx, top_ssr)
+    return top_idx, top_ssr
+
+
+@numba.njit(parallel=True, fastmath=True, cache=True)
+def _select_top(proj, amp_limit, total, top_idx, top_ssr):
+    """Per row, the K columns of largest proj^2 with |proj| <= amp_limit."""
+    n_pix, n_cand = proj.shape
+    k_best = top_idx.shape[1]
+    for i in numba.prange(n_pix):
+        gains = np.full(k_best, -1.0)
+        idx = np.full(k_best, -1)
+        for c in range(n_cand):
+            v = proj[i, c]
+            gain = v * v
+            if gain <= gains[k_best - 1] or abs(v) > amp_limit[c]:
+                continue
+            k = k_best - 1
+            while k > 0 and gains[k - 1] < gain:
+                gains[k] = gains[k - 1]
+                idx[k] = idx[k - 1]
+                k -= 1
+            gains[k] = gain
+            idx[k] = c
+        for k in range(k_best):
+            top_idx[i, k] = idx[k]
+            top_ssr[i, k] = max(total[i] - gains[k], 0.0)
 
 
 def candidate_grid(phi: PhiCurve, times: np.ndarray, size: int = 12, *, extreme: bool = True):
@@ -485,15 +557,17 @@ def solve_eq6(
         if coarse is not None:
             stages.insert(0, coarse)
     out = np.empty((n_pix, _N_OUT))
+    n_starts = max(int(starts), 1)
     for stage in stages:
         if grid >= 2:
             logr, offset, g = candidate_grid(stage, times, grid, extreme=extreme_starts)
         else:
             logr, offset, g = np.zeros(1), np.zeros(1), stage(times)[None, :]
+        g = np.ascontiguousarray(g)
+        top_idx, top_ssr = screen_candidates(values, g, n_starts, a_max)
         _eq6_kernel(times, values, weights, np.ascontiguousarray(stage.samples),
-                    stage.domain[0], stage.step, logr, offset, np.ascontiguousarray(g),
-                    g.sum(axis=1), (g * g).sum(axis=1), init_logr, init_o, use_init,
-                    max(int(starts), 1), int(max_iter), float(rel_tol), float(a_max),
+                    stage.domain[0], stage.step, logr, offset, g, top_idx, top_ssr, init_logr,
+                    init_o, use_init, n_starts, int(max_iter), float(rel_tol), float(a_max),
                     float(good_fit), out)
         # The next (sharper) stage starts where this one ended.
         init_logr, init_o, use_init = out[:, _LOGR].copy(), out[:, _O].copy(), True

@@ -30,6 +30,7 @@ from types import SimpleNamespace
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 from scipy.stats import chi2
+from threadpoolctl import threadpool_limits
 
 from ..core.errors import FitError, InputError
 from ..core.params import N_PARAMETERS, PARAMETER_NAMES, STRICTLY_POSITIVE
@@ -210,6 +211,7 @@ def screen_observations(name: str, values: np.ndarray, valid: np.ndarray, negati
         impossible = ok & ~(values > 0)
     else:
         mags = np.abs(values[ok])
+        mags = mags[:: max(1, mags.size // 200000)]  # a percentile needs no 5M-value sort
         scale = float(np.percentile(mags, 99)) if mags.size else 1.0
         impossible = ok & (values < -negative_tolerance * max(scale, 1e-12))
     bad = nonfinite | impossible
@@ -363,9 +365,12 @@ def fit_parameter(
     noise_var = max(sigma, 1e-6 * scale, 1e-12) ** 2
     report.noise_sigma = sigma
     dof = np.maximum(n_obs - 1, 1)
-    changing = (n_obs >= 2) & (cost_const / noise_var > chi2.isf(1e-3, dof))
+    threshold = chi2.isf(1e-3, np.arange(n_frames + 1).clip(1))  # per dof, not per pixel
+    changing = (n_obs >= 2) & (cost_const / noise_var > threshold[dof])
     report.pixels_changing = int(changing.sum())
     report.n_observations = int(n_obs.sum())
+    lo, hi = np.percentile(values[ok][:: max(1, int(ok.sum()) // 200000)], [0.1, 99.9])
+    data_range = float(hi - lo)
     # A residual per observation this close to the noise needs no second start.
     good_fit = 1.2 * noise_var
     report.timings_s["prepare"] = clock() - t_start
@@ -435,9 +440,7 @@ def fit_parameter(
         s_eff.ravel(), target.ravel(), wt.ravel(), domain,
         n_segments=options.phi_segments, n_samples=options.phi_samples)
     report.timings_s["phi_fit"] = clock() - t0
-    lo, hi = np.percentile(values[ok], [0.1, 99.9])
-    phi_range = float(np.ptp(phi.samples))
-    a_max = (options.amplitude_bound * float(hi - lo) / phi_range) if phi_range > 0 else np.inf
+    a_max = _amplitude_bound(data_range, phi, options)
 
     # --- Eq. 6 at full resolution ----------------------------------------
     t0 = clock()
@@ -521,6 +524,14 @@ def _subset_masks(res, n_obs, noise_var, domain, options):
     return significant, identifiable if enough else significant
 
 
+def _amplitude_bound(data_range: float, phi: PhiCurve, options: FitOptions) -> float:
+    """Largest |A| whose change over all of J stays within the bound on the data's range."""
+    phi_range = float(np.ptp(phi.samples))
+    if not phi_range > 0 or not data_range > 0:
+        return np.inf
+    return options.amplitude_bound * data_range / phi_range
+
+
 def _domain(R: np.ndarray, O: np.ndarray, trim: float = 0.005) -> tuple[float, float]:
     """Eq. 3: the union of per-pixel effective-time ranges [-O, R - O].
 
@@ -562,6 +573,15 @@ def fit_staf(
         frame time); the message names the parameter.
     """
     options = options or FitOptions()
+    # The hot loops run in the compiled kernels' own threads; BLAS is left with
+    # small products (2x2 to 150x150 systems, one GEMM per chunk), where
+    # multi-threaded OpenBLAS spends its time waking threads (30x slower
+    # measured on this project's 2-core machines).
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _fit_staf(tsv, options, progress)
+
+
+def _fit_staf(tsv, options, progress):
     start = time.perf_counter()
     h, w = tsv.shape
     n_pix = h * w
