@@ -1,0 +1,129 @@
+"""The ``staf`` command line end to end, through its real entry point."""
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.cli import main
+from pipeline.core.exr import read_exr
+from pipeline.core.params import PARAMETER_NAMES
+from pipeline.core.staf import StafModel
+
+
+def run(*args):
+    """Run ``python -m pipeline`` as a user would; returns the completed process."""
+    return subprocess.run([sys.executable, "-m", "pipeline", *map(str, args)],
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cli")
+    assert main(["synth", "--process", "rusting", "--size", "24", "--frames", "12",
+                 "--out", str(root / "tsv"), "--truth-out", str(root / "truth")]) == 0
+    assert main(["fit", "staf", str(root / "tsv"), "--out", str(root / "model"),
+                 "--report", str(root / "report.json")]) == 0
+    return root
+
+
+def test_fit_writes_model_and_report(fitted):
+    report = json.loads((fitted / "report.json").read_text())
+    assert report == json.loads((fitted / "model" / "fit_report.json").read_text())
+    assert set(report["parameters"]) == set(PARAMETER_NAMES)
+    assert {"prepare", "subset_iteration", "phi_fit", "full_resolution"} <= set(
+        report["timings_s"])
+    assert StafModel.read(fitted / "model").shape == (24, 24)
+
+
+@pytest.mark.parametrize("t", [-0.5, 0.0, 0.37, 1.0, 1.8])
+def test_eval_writes_the_model_at_a_global_time(fitted, tmp_path, t):
+    out = tmp_path / f"eval_{t}.exr"
+    assert main(["eval", str(fitted / "model"), "--time", str(t), "--out", str(out)]) == 0
+    channels = read_exr(out)
+    assert sorted(channels) == sorted(PARAMETER_NAMES)
+    model = StafModel.read(fitted / "model")
+    expected = model.evaluate(t)
+    for k, name in enumerate(PARAMETER_NAMES):
+        np.testing.assert_array_equal(channels[name], expected[..., k])
+    # p = A phi(clamp_J(R t - O)) + D, spelled out for one pixel and parameter.
+    k, y, x = 0, 5, 17
+    tp = np.clip(model.R[y, x, k] * t - model.O[y, x, k], *model.phi[k].domain)
+    value = model.A[y, x, k] * np.interp(tp, model.phi[k].grid(), model.phi[k].samples) \
+        + model.D[y, x, k]
+    assert channels["Kd.R"][y, x] == pytest.approx(value, abs=1e-5)
+
+
+def test_json_summary_is_machine_readable(fitted, tmp_path):
+    proc = run("eval", fitted / "model", "--time", 0.5, "--out", tmp_path / "e.exr", "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["channels"] == list(PARAMETER_NAMES)
+
+
+def test_existing_outputs_are_not_overwritten(fitted):
+    before = (fitted / "model" / "model.json").read_bytes()
+    proc = run("fit", "staf", fitted / "tsv", "--out", fitted / "model")
+    assert proc.returncode == 1
+    assert proc.stderr.startswith("staf: error: ") and proc.stderr.count("\n") == 1
+    assert "--overwrite" in proc.stderr
+    assert (fitted / "model" / "model.json").read_bytes() == before
+
+
+def test_bad_input_gives_one_line_naming_the_file_and_leaves_nothing(tmp_path, fitted):
+    bad = tmp_path / "tsv"
+    bad.mkdir()
+    (bad / "tsv.json").write_text("{ not json")
+    proc = run("fit", "staf", bad, "--out", tmp_path / "model")
+    assert proc.returncode == 1
+    assert "tsv.json" in proc.stderr and proc.stderr.count("\n") == 1
+    assert not (tmp_path / "model").exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["tsv"]
+    proc = run("eval", tmp_path / "nowhere", "--time", 0.5, "--out", tmp_path / "x.exr")
+    assert proc.returncode == 1 and "model.json" in proc.stderr
+    assert not (tmp_path / "x.exr").exists()
+
+
+def test_impossible_fit_fails_cleanly(tmp_path):
+    from pipeline.core.synthetic import synthesize
+    from pipeline.core.tsv import TsvBrdf
+
+    s = synthesize("drying", (8, 8), 5)
+    values = s.tsv.values.copy()
+    values[..., 3] = np.nan
+    TsvBrdf.from_values(values, s.tsv.time).write(tmp_path / "tsv")
+    proc = run("fit", "staf", tmp_path / "tsv", "--out", tmp_path / "model")
+    assert proc.returncode == 1
+    assert "parameter Ks" in proc.stderr
+    assert not (tmp_path / "model").exists()
+
+
+def test_bad_option_values_are_refused(fitted, tmp_path):
+    proc = run("fit", "staf", fitted / "tsv", "--out", tmp_path / "m", "--subset", 0)
+    assert proc.returncode == 1 and "subset_size" in proc.stderr
+    proc = run("eval", fitted / "model", "--time", "nan", "--out", tmp_path / "n.exr")
+    assert proc.returncode == 1 and "finite" in proc.stderr
+
+
+def test_demo_prints_the_stage_table_and_writes_a_picture(tmp_path):
+    proc = run("demo", "--out", tmp_path / "demo", "--size", 32, "--frames", 12)
+    assert proc.returncode == 0, proc.stderr
+    for stage in ("synthesize sample", "STAF fit", "RMS vs clean"):
+        assert stage in proc.stdout
+    assert (tmp_path / "demo" / "staf_fit.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert StafModel.read(tmp_path / "demo" / "model").shape == (32, 32)
+
+
+def test_import_cave_round_trip(tmp_path):
+    # The fixture writer of the CAVE reader's tests writes the database layout.
+    spec = importlib.util.spec_from_file_location(
+        "cave_fixtures", Path(__file__).parent / "core" / "test_cave.py")
+    cave = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cave)
+    src = cave.write_sample(tmp_path / "cave", sim=True)
+    proc = run("import", "cave", src, "--out", tmp_path / "tsv", "--model-out", tmp_path / "m")
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "tsv" / "tsv.json").is_file() and (tmp_path / "m" / "model.json").is_file()
