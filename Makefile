@@ -19,14 +19,18 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/staf demo --out build/demo
+	$(VENV)/bin/staf demo --out build/demo --overwrite
 
+# pytest's exit code 5 (no tests collected) is a failure, not a pass.
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q; rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "make test: pytest collected no tests" >&2; exit 1; fi; \
+	exit $$rc
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_eq6.py
+	$(VENV)/bin/staf bench fit --out build/bench-fit
 
 clean:
 	rm -rf $(VENV) build
