@@ -36,6 +36,12 @@ from scipy.ndimage import gaussian_filter1d
 
 from ..core.phi import PhiCurve
 
+# No fast-math: with it, LLVM may contract and reorder the sums differently in
+# a fresh compile and in the cached object code, and a pixel on the edge
+# between two local minima then lands in different ones (measured: different
+# fits of the same data before and after caching). Strict IEEE costs ~8%.
+_FASTMATH = False
+
 # Columns of the kernel's per-pixel output.
 _A, _D, _LOGR, _O, _COST, _COST_CONST, _NOBS, _VAR_LOGR, _VAR_O = range(9)
 _N_OUT = 9
@@ -71,7 +77,7 @@ class Eq6Result:
     var_O: np.ndarray
 
 
-@numba.njit(inline="always", fastmath=True)
+@numba.njit(inline="always", fastmath=_FASTMATH)
 def _phi_eval(s, samples, j0, inv_step, last):
     """phi and dphi/dt' of the clamped linear interpolant at effective time s."""
     x = (s - j0) * inv_step
@@ -88,7 +94,7 @@ def _phi_eval(s, samples, j0, inv_step, last):
     return lo + f * (hi - lo), (hi - lo) * inv_step
 
 
-@numba.njit(fastmath=True)
+@numba.njit(fastmath=_FASTMATH)
 def _varpro_cost(u, off, t, p, w, samples, j0, inv_step, last, sw, sp, spp):
     """Residual of the best (A, D) for fixed (log R, O): variable projection.
 
@@ -112,7 +118,7 @@ def _varpro_cost(u, off, t, p, w, samples, j0, inv_step, last, sw, sp, spp):
     return max(spp - a * sgp - d * sp, 0.0), a, d
 
 
-@numba.njit(fastmath=True)
+@numba.njit(fastmath=_FASTMATH)
 def _reduced_normal_equations(u, off, a, d, t, p, w, samples, j0, inv_step, last, sw, out):
     """Gauss-Newton system of the projected problem in (log R, O).
 
@@ -166,7 +172,7 @@ def _reduced_normal_equations(u, off, a, d, t, p, w, samples, j0, inv_step, last
     return True
 
 
-@numba.njit(fastmath=True)
+@numba.njit(fastmath=_FASTMATH)
 def _levenberg_marquardt(u, off, t, p, w, samples, j0, inv_step, last, sw, sp, spp,
                          max_iter, rel_tol, a_max, sys):
     """Minimize the projected Eq. 6 residual over (log R, O) from one start.
@@ -208,18 +214,21 @@ def _levenberg_marquardt(u, off, t, p, w, samples, j0, inv_step, last, sw, sp, s
     return cost, a, d, u, off
 
 
-@numba.njit(parallel=True, fastmath=True, cache=True)
+@numba.njit(parallel=True, fastmath=_FASTMATH, cache=True)
 def _eq6_kernel(t, values, weights, samples, j0, step, cand_logr, cand_o, cand_g, top_idx,
                 top_ssr, init_logr, init_o, use_init, n_starts, max_iter, rel_tol, a_max,
-                good_fit, out):
+                good_fit, workspace, out):
     n_pix = values.shape[0]
-    n_chunks = min(n_pix, 256)
+    n_chunks = workspace.shape[0]
     for chunk in numba.prange(n_chunks):
-        # Per-chunk workspaces: allocating them per pixel costs more than the maths.
-        best_cost = np.empty(n_starts)
-        best_u = np.empty(n_starts)
-        best_o = np.empty(n_starts)
-        sys = np.empty(5)
+        # Each chunk owns a row of the caller's workspace. Arrays allocated inside
+        # a prange body may be hoisted out of it by numba and then shared
+        # between threads; passing them in keeps every thread on its own.
+        ws = workspace[chunk]
+        best_cost = ws[0, :n_starts]
+        best_u = ws[1, :n_starts]
+        best_o = ws[2, :n_starts]
+        sys = ws[3, :5]
         for i in range(chunk * n_pix // n_chunks, (chunk + 1) * n_pix // n_chunks):
             _solve_pixel(t, values[i], weights[i], samples, j0, 1.0 / step, samples.size - 1,
                          cand_logr, cand_o, cand_g, top_idx[i], top_ssr[i], init_logr[i],
@@ -227,7 +236,7 @@ def _eq6_kernel(t, values, weights, samples, j0, step, cand_logr, cand_o, cand_g
                          best_cost, best_u, best_o, sys)
 
 
-@numba.njit(fastmath=True)
+@numba.njit(fastmath=_FASTMATH)
 def _keep_best(ssr, u, off, best_cost, best_u, best_o):
     """Insert a start into the sorted list of the best few."""
     n_starts = best_cost.size
@@ -244,7 +253,7 @@ def _keep_best(ssr, u, off, best_cost, best_u, best_o):
     best_o[k] = off
 
 
-@numba.njit(fastmath=True)
+@numba.njit(fastmath=_FASTMATH)
 def _solve_pixel(t, p, w, samples, j0, inv_step, last, cand_logr, cand_o, cand_g, top_idx,
                  top_ssr, init_u, init_o, use_init, max_iter, rel_tol, a_max, good_fit, o,
                  best_cost, best_u, best_o, sys):
@@ -406,14 +415,18 @@ def screen_candidates(values: np.ndarray, g: np.ndarray, n_best: int, a_max: flo
     return top_idx, top_ssr
 
 
-@numba.njit(parallel=True, fastmath=True, cache=True)
+@numba.njit(parallel=True, fastmath=_FASTMATH, cache=True)
 def _select_top(proj, amp_limit, total, top_idx, top_ssr):
     """Per row, the K columns of largest proj^2 with |proj| <= amp_limit."""
     n_pix, n_cand = proj.shape
     k_best = top_idx.shape[1]
     for i in numba.prange(n_pix):
-        gains = np.full(k_best, -1.0)
-        idx = np.full(k_best, -1)
+        # Work in this pixel's own output rows (no allocation in the prange body).
+        gains = top_ssr[i]
+        idx = top_idx[i]
+        for k in range(k_best):
+            gains[k] = -1.0
+            idx[k] = -1
         for c in range(n_cand):
             v = proj[i, c]
             gain = v * v
@@ -427,8 +440,7 @@ def _select_top(proj, amp_limit, total, top_idx, top_ssr):
             gains[k] = gain
             idx[k] = c
         for k in range(k_best):
-            top_idx[i, k] = idx[k]
-            top_ssr[i, k] = max(total[i] - gains[k], 0.0)
+            gains[k] = max(total[i] - gains[k], 0.0) if idx[k] >= 0 else np.inf
 
 
 def candidate_grid(phi: PhiCurve, times: np.ndarray, size: int = 12, *, extreme: bool = True):
@@ -565,10 +577,11 @@ def solve_eq6(
             logr, offset, g = np.zeros(1), np.zeros(1), stage(times)[None, :]
         g = np.ascontiguousarray(g)
         top_idx, top_ssr = screen_candidates(values, g, n_starts, a_max)
+        workspace = np.empty((max(min(n_pix, 256), 1), 4, max(n_starts, 5)))
         _eq6_kernel(times, values, weights, np.ascontiguousarray(stage.samples),
                     stage.domain[0], stage.step, logr, offset, g, top_idx, top_ssr, init_logr,
-                    init_o, use_init, n_starts, int(max_iter), float(rel_tol), float(a_max),
-                    float(good_fit), out)
+                    init_o, bool(use_init), n_starts, int(max_iter), float(rel_tol),
+                    float(a_max), float(good_fit), workspace, out)
         # The next (sharper) stage starts where this one ended.
         init_logr, init_o, use_init = out[:, _LOGR].copy(), out[:, _O].copy(), True
     return Eq6Result(

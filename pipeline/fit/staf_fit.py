@@ -52,6 +52,12 @@ class FitOptions:
         Pixels in the random subset the iteration runs on (paper: 400).
     iterations
         Two-step iterations on the subset (paper: 5).
+    max_iterations
+        Further iterations are run, up to this many in all, while each still
+        lowers the subset RMS by more than ``convergence`` (relative): five
+        are not enough when stiff and ordinary pixels mix.
+    convergence
+        Relative RMS decrease below which the iteration has converged.
     solver_iterations
         Levenberg-Marquardt iterations per pixel in Eq. 6.
     grid
@@ -89,6 +95,8 @@ class FitOptions:
 
     subset_size: int = 400
     iterations: int = 5
+    max_iterations: int = 20
+    convergence: float = 0.005
     solver_iterations: int = 20
     grid: int = 16
     starts: int = 3
@@ -403,13 +411,23 @@ def fit_parameter(
     reliable = aligned = np.ones(m, bool)
     # The subset iteration keeps to ordinary starts: a pixel jumping to a
     # 100x rate while phi is still blurred would stretch J (Eq. 3) for all.
-    for it in range(options.iterations):
+    max_iterations = max(options.iterations, options.max_iterations)
+    for it in range(max_iterations):
+        if it >= options.iterations:
+            # Past the paper's count, go on only while the subset RMS still drops.
+            if len(report.trace) >= 2:
+                (_, prev), (_, last) = report.trace[-2], report.trace[-1]
+                if not last < (1.0 - options.convergence) * prev:
+                    break
         domain = _domain(R[aligned], O[aligned])
-        phi = phi_from_curves(curves, tau, A, D, R, O, domain)
+        # Step 1 (Eq. 5) from the aligned pixels only: a misaligned step would
+        # put its jump into phi wherever its arbitrary offset lands.
+        phi = phi_from_curves(curves[aligned], tau, A[aligned], D[aligned], R[aligned],
+                              O[aligned], domain)
         res = solve_eq6(times, sv, sw, phi, max_iter=options.solver_iterations,
                         grid=options.grid, starts=options.starts, good_fit=good_fit,
                         init=(R, O) if it else None, extreme_starts=False)
-        reliable, aligned = _subset_masks(res, n_obs[subset], noise_var, domain, options)
+        reliable, aligned = _subset_masks(res, n_obs[subset], noise_var, domain, times, options)
         if reliable.sum() < 2:
             raise FitError(f"parameter {name}: the subset iteration lost every changing pixel "
                            f"(iteration {it + 1}); the data may be too noisy to fit")
@@ -426,7 +444,7 @@ def fit_parameter(
         res = solve_eq6(times, sv, sw, phi, max_iter=options.solver_iterations,
                         grid=options.grid, starts=options.starts, good_fit=good_fit,
                         extreme_starts=False)
-        reliable, aligned = _subset_masks(res, n_obs[subset], noise_var, domain, options)
+        reliable, aligned = _subset_masks(res, n_obs[subset], noise_var, domain, times, options)
         if reliable.sum() < 2:
             raise FitError(f"parameter {name}: no subset pixel changes significantly")
         (A, D, R, O), _ = normalize_factors(res.A, res.D, res.R, res.O, aligned)
@@ -439,6 +457,15 @@ def fit_parameter(
     phi, report.phi_smoothing = fit_smooth_phi(
         s_eff.ravel(), target.ravel(), wt.ravel(), domain,
         n_segments=options.phi_segments, n_samples=options.phi_samples)
+    # One robust pass: pixels the smooth curve does not explain (a misaligned
+    # step, an outlier) are left out and phi is fitted again without them.
+    resid = np.sqrt((wt * (target - phi(s_eff)) ** 2).sum(1) / np.maximum(sw[aligned].sum(1), 1))
+    outlier = resid > max(2.5 * np.sqrt(noise_var), 3.0 * float(np.median(resid)))
+    if outlier.any() and (~outlier).sum() >= 2:
+        wt[outlier] = 0.0
+        phi, report.phi_smoothing = fit_smooth_phi(
+            s_eff.ravel(), target.ravel(), wt.ravel(), domain,
+            n_segments=options.phi_segments, n_samples=options.phi_samples)
     report.timings_s["phi_fit"] = clock() - t0
     a_max = _amplitude_bound(data_range, phi, options)
 
@@ -508,20 +535,24 @@ def _assess(res, cost_const, n_obs, noise_var, span, options):
     return significant, identifiable, confidence
 
 
-def _subset_masks(res, n_obs, noise_var, domain, options):
+def _subset_masks(res, n_obs, noise_var, domain, times, options):
     """Subset pixels that change significantly, and those that align phi.
 
     J (Eq. 3), the gauge (Eq. 7-8) and the fit of phi use the pixels whose
-    R and O the data pins down, when there are enough of them: the others
-    (steps inside a frame interval, pixels on a flat stretch) sit at
-    arbitrary effective times; they would blur phi and, with arbitrary large
-    rates, stretch J until the informative part of phi gets few samples.
-    They still evaluate correctly with their effective time clamped to J.
+    R and O the data pins down and that spend several frames inside J (when
+    there are enough of them). The others - steps inside a frame interval,
+    pixels on a flat stretch, pixels that race through J within a frame or
+    two - sit at arbitrary effective times: they would blur phi and, with
+    arbitrary large rates, stretch J until the informative part of phi gets
+    few samples. They still evaluate correctly with effective time clamped.
     """
     significant, identifiable, _ = _assess(res, res.cost_const, n_obs, noise_var,
                                            domain[1] - domain[0], options)
-    enough = identifiable.sum() >= max(2, significant.sum() // 4)
-    return significant, identifiable if enough else significant
+    tp = res.R[:, None] * times[None, :] - res.O[:, None]
+    inside = ((tp > domain[0]) & (tp < domain[1])).sum(axis=1)
+    informative = identifiable & (inside >= np.maximum(3, 0.2 * n_obs))
+    enough = informative.sum() >= max(2, significant.sum() // 4)
+    return significant, informative if enough else significant
 
 
 def _amplitude_bound(data_range: float, phi: PhiCurve, options: FitOptions) -> float:

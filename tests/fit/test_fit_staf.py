@@ -72,7 +72,7 @@ def test_full_size_sample_reconstructs_within_1_2x_noise():
 
 def test_report_json_has_rms_timings_and_trace(sample):
     s = sample("drying", size=32, frames=12)
-    _, report = fit_staf(s.tsv, FitOptions(iterations=4))
+    _, report = fit_staf(s.tsv, FitOptions(iterations=4, max_iterations=4))
     data = json.loads(json.dumps(report.to_json()))
     assert set(data["parameters"]) == set(PARAMETER_NAMES)
     assert data["rms"] > 0 and data["wall_s"] > 0
