@@ -49,6 +49,7 @@ import tracemalloc
 
 import numba
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from pipeline.core.params import PARAMETER_NAMES
 from pipeline.core.synthetic import synthesize
@@ -60,7 +61,7 @@ from pipeline.fit.bench import (
     random_pixels,
     squared_errors,
 )
-from pipeline.fit.eq6 import solve_eq6
+from pipeline.fit.eq6 import Eq6Result, solve_eq6
 from pipeline.fit.staf_fit import FitOptions, fit_staf
 
 FLOOR_FULL_RES_S = 10.0
@@ -91,6 +92,17 @@ def _parse(argv):
     ap.add_argument("--json", metavar="FILE", help="write all figures as JSON to FILE")
     ap.add_argument("--strict", action="store_true", help="exit with status 1 if a floor fails")
     return ap.parse_args(argv)
+
+
+def _solve_like_fit_staf(times, values, weights, phi, kwargs, chunk):
+    """``solve_eq6`` over all pixels as ``fit_staf`` runs it: in chunks, BLAS single-threaded."""
+    parts = []
+    with threadpool_limits(limits=1, user_api="blas"):
+        for start in range(0, values.shape[0], chunk):
+            sl = slice(start, start + chunk)
+            parts.append(solve_eq6(times, values[sl], weights[sl], phi, **kwargs))
+    return Eq6Result(**{f: np.concatenate([getattr(r, f) for r in parts])
+                        for f in Eq6Result.__dataclass_fields__})
 
 
 def _full_resolution_kwargs(values, weights, phi, options, noise_sigma) -> dict:
@@ -203,7 +215,8 @@ def main(argv=None) -> int:
         solve_s = float("inf")
         for _ in range(max(args.repeat, 1)):
             t0 = clock()
-            res = solve_eq6(times, values, weights, phis[k], **kwargs)
+            res = _solve_like_fit_staf(times, values, weights, phis[k], kwargs,
+                                       options.chunk_pixels)
             solve_s = min(solve_s, clock() - t0)
         clean = parameter_series(sample.clean, k)
         e_full = squared_errors(times, phis[k], res.A, res.D, res.R, res.O, values, weights,

@@ -459,7 +459,8 @@ def fit_parameter(
         n_segments=options.phi_segments, n_samples=options.phi_samples)
     # One robust pass: pixels the smooth curve does not explain (a misaligned
     # step, an outlier) are left out and phi is fitted again without them.
-    sq = np.where(wt > 0, wt * (target - phi(s_eff)) ** 2, 0.0)  # invalid entries may be NaN
+    with np.errstate(invalid="ignore"):  # invalid entries may hold NaN; their weight is 0
+        sq = np.where(wt > 0, wt * (target - phi(s_eff)) ** 2, 0.0)
     resid = np.sqrt(sq.sum(1) / np.maximum(sw[aligned].sum(1), 1))
     outlier = resid > max(2.5 * np.sqrt(noise_var), 3.0 * float(np.median(resid)))
     if outlier.any() and (~outlier).sum() >= 2:
