@@ -100,7 +100,7 @@ class FitOptions:
     solver_iterations: int = 20
     grid: int = 16
     starts: int = 3
-    amplitude_bound: float = 2.0
+    amplitude_bound: float = 3.0
     bandwidth: float | None = None
     phi_samples: int = 256
     phi_segments: int = 128
