@@ -315,7 +315,7 @@ def _fill_from_nearest(maps: list[np.ndarray], valid: np.ndarray, shape) -> None
         m[:] = m[src]
 
 
-def _flat_factors(times, values, weights, n_obs, shape) -> _Factors:
+def _flat_factors(values, weights, n_obs, shape) -> _Factors:
     w = weights.astype(np.float64)
     mean = (np.where(w > 0, values, 0.0) * w).sum(1) / np.maximum(w.sum(1), 1e-300)
     valid = n_obs >= 1
@@ -325,6 +325,17 @@ def _flat_factors(times, values, weights, n_obs, shape) -> _Factors:
     _fill_from_nearest([D], valid, shape)
     return _Factors(np.ones_like(D), D, np.ones_like(D), zeros.copy(),
                     PhiCurve((0.0, 1.0), [c, c]), zeros.copy(), valid, np.zeros_like(valid))
+
+
+def _flat_result(report, values, weights, n_obs, cost_const, sigma, shape):
+    """Flat factors of a parameter that does not change, with its report filled in."""
+    factors = _flat_factors(values, weights, n_obs, shape)
+    report.flat = True
+    report.pixels_valid = int(factors.valid.sum())
+    report.pixels_filled = values.shape[0] - report.pixels_valid
+    report.rms = float(np.sqrt(cost_const.sum() / max(report.n_observations, 1)))
+    report.rms_over_noise = report.rms / sigma if sigma > 0 else 0.0
+    return factors, report
 
 
 def fit_parameter(
@@ -383,16 +394,13 @@ def fit_parameter(
     good_fit = 1.2 * noise_var
     report.timings_s["prepare"] = clock() - t_start
 
-    if report.pixels_changing < 3:
-        factors = _flat_factors(times, values, weights, n_obs, shape)
-        report.flat = True
-        report.pixels_valid = int(factors.valid.sum())
-        report.pixels_filled = n_pix - report.pixels_valid
-        report.rms = float(np.sqrt(cost_const.sum() / max(report.n_observations, 1)))
-        report.rms_over_noise = report.rms / max(sigma, 1e-300) if sigma > 0 else 0.0
+    # The change test has a 1e-3 false-positive rate: a large image that does
+    # not change still shows ~1e-3 of its pixels "changing".
+    false_alarms = 1e-3 * int((n_obs >= 2).sum())
+    if report.pixels_changing < max(3.0, 2.0 * false_alarms + 5.0 * np.sqrt(false_alarms)):
         if progress:
             progress(n_pix)
-        return factors, report
+        return _flat_result(report, values, weights, n_obs, cost_const, sigma, shape)
 
     # --- subset iteration (Eq. 4-8) -------------------------------------
     t0 = clock()
@@ -492,13 +500,15 @@ def fit_parameter(
     res_full = SimpleNamespace(**out)
     significant, identifiable, confidence = _assess(res_full, cost_const, n_obs, noise_var,
                                                     span, options)
+    if not significant.any():
+        # The change test let a few noise pixels through; the model finds none.
+        report.timings_s["masks"] = clock() - t0
+        return _flat_result(report, values, weights, n_obs, cost_const, sigma, shape)
     neutral = valid_px & ~significant
     if neutral.any():
         nA, nD, ncost = _neutral_solution(times, values[neutral], weights[neutral], phi)
         out["A"][neutral], out["D"][neutral], out["cost"][neutral] = nA, nD, ncost
         out["R"][neutral], out["O"][neutral] = 1.0, 0.0
-    if not significant.any():
-        raise FitError(f"parameter {name}: no pixel changes significantly at full resolution")
     report.rms = float(np.sqrt(out["cost"][valid_px].sum() / max(n_obs[valid_px].sum(), 1)))
     report.rms_over_noise = report.rms / sigma if sigma > 0 else 0.0
     maps = [out["A"], out["D"], out["R"], out["O"]]
@@ -637,7 +647,7 @@ def _fit_staf(tsv, options, progress):
         if name in options.parameters:
             f, rep = fit_parameter(name, times, values, ok, (h, w), options, tick)
         else:
-            f = _flat_factors(times, values, ok.astype(np.float32), ok.sum(1), (h, w))
+            f = _flat_factors(values, ok.astype(np.float32), ok.sum(1), (h, w))
             rep = ParameterReport(name, flat=True)
             tick(n_pix)
         del values, ok

@@ -225,10 +225,16 @@ def test_irregular_and_duplicate_timestamps():
         assert np.sqrt(np.mean((pred[..., k] - s.clean[..., k]) ** 2)) < 0.6 * s.noise_sigma[k]
 
 
-@pytest.mark.parametrize("noise", [0.01, 0.0])
-def test_whole_image_that_does_not_change(noise):
-    tex, _, _ = fields(10)
-    truth = case_model(sigmoid(0.5, 0.1), (0.0, 1.0), 0.0, 0.4 + 0.1 * tex, 1.0, 0.0)
+@pytest.mark.parametrize(("noise", "size"), [(0.01, 32), (0.0, 32), (0.01, 160)])
+def test_whole_image_that_does_not_change(noise, size):
+    """Also at a size where chance alone makes ~25 pixels pass the change test."""
+    global SHAPE
+    saved, SHAPE = SHAPE, (size, size)
+    try:
+        tex, _, _ = fields(10)
+        truth = case_model(sigmoid(0.5, 0.1), (0.0, 1.0), 0.0, 0.4 + 0.1 * tex, 1.0, 0.0)
+    finally:
+        SHAPE = saved
     s = render_tsv(truth, np.linspace(0, 1, 20), noise=noise)
     model, report = fit_staf(s.tsv)
     assert_finite(model)
