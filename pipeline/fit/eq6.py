@@ -358,7 +358,7 @@ def coarse_phi(phi: PhiCurve, grid: int) -> PhiCurve | None:
     points and a local method cannot find the jump. Fitting first against
     phi blurred to the grid spacing, then against phi itself from there
     (graduated optimization), places every pixel's transition. phi counts as
-    stiff when it covers a quarter of its range within half a grid spacing.
+    stiff when it covers half its range within half a grid spacing.
     """
     j0, j1 = phi.domain
     spacing = 1.5 * (j1 - j0) / max(grid - 1, 1)
@@ -368,7 +368,7 @@ def coarse_phi(phi: PhiCurve, grid: int) -> PhiCurve | None:
         return None
     window = max(round(width), 1)  # half a grid spacing
     jumps = np.abs(phi.samples[window:] - phi.samples[:-window])
-    if jumps.max() <= 0.25 * span:
+    if jumps.max() <= 0.5 * span:
         return None
     blurred = gaussian_filter1d(phi.samples, width, mode="nearest")
     return PhiCurve(phi.domain, blurred)
