@@ -279,8 +279,11 @@ def _spatial_noise(values, weights, shape):
     h, w = shape
     if h < 3 or w < 3:
         return None
-    v = values.reshape(h, w, -1).astype(np.float64)
-    ok = weights.reshape(h, w, -1) > 0
+    # A few frames spread over the sequence hold millions of residuals already.
+    frames = np.unique(np.linspace(0, values.shape[1] - 1, min(values.shape[1], 6)).round()
+                       .astype(int))
+    v = values[:, frames].reshape(h, w, -1).astype(np.float64)
+    ok = weights[:, frames].reshape(h, w, -1) > 0
     centre = v[1:-1, 1:-1]
     e = centre - 0.25 * (v[:-2, 1:-1] + v[2:, 1:-1] + v[1:-1, :-2] + v[1:-1, 2:])
     good = (ok[1:-1, 1:-1] & ok[:-2, 1:-1] & ok[2:, 1:-1] & ok[1:-1, :-2] & ok[1:-1, 2:])
