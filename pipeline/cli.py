@@ -39,9 +39,12 @@ def _fit_progress():
 def _fit_options(args):
     from .fit import FitOptions
 
+    extra = {}
+    if getattr(args, "parameters", None):
+        extra["parameters"] = tuple(p.strip() for p in args.parameters.split(",") if p.strip())
     return FitOptions(
         subset_size=args.subset, iterations=args.iterations,
-        solver_iterations=args.solver_iterations, grid=args.grid, seed=args.seed,
+        solver_iterations=args.solver_iterations, grid=args.grid, seed=args.seed, **extra,
     )
 
 
@@ -165,6 +168,9 @@ def _add_fit_knobs(p) -> None:
     p.add_argument("--grid", type=int, default=d.grid,
                    help=f"candidate-interval grid points per side (default {d.grid})")
     p.add_argument("--seed", type=int, default=d.seed, help="subset seed (default 0)")
+    p.add_argument("--parameters", metavar="LIST",
+                   help="comma-separated parameters to fit (default all: "
+                        "Kd.R,Kd.G,Kd.B,Ks,sigma); the others get a flat model")
 
 
 def build_parser() -> argparse.ArgumentParser:

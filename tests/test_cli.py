@@ -127,3 +127,13 @@ def test_import_cave_round_trip(tmp_path):
     proc = run("import", "cave", src, "--out", tmp_path / "tsv", "--model-out", tmp_path / "m")
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "tsv" / "tsv.json").is_file() and (tmp_path / "m" / "model.json").is_file()
+
+
+def test_fit_only_some_parameters(fitted, tmp_path):
+    proc = run("fit", "staf", fitted / "tsv", "--out", tmp_path / "m", "--parameters", "Ks,sigma",
+               "--json")
+    assert proc.returncode == 0, proc.stderr
+    flat = {name: p["flat"] for name, p in json.loads(proc.stdout)["parameters"].items()}
+    assert flat == {"Kd.R": True, "Kd.G": True, "Kd.B": True, "Ks": False, "sigma": False}
+    proc = run("fit", "staf", fitted / "tsv", "--out", tmp_path / "n", "--parameters", "Kd")
+    assert proc.returncode == 1 and "unknown Kd" in proc.stderr
