@@ -15,3 +15,7 @@ class InputError(StafError):
 
 class FitError(StafError):
     """A model cannot be fitted to otherwise well-formed data."""
+
+
+class DeviceError(StafError):
+    """Capture hardware (or its simulator) failed or stopped answering."""

@@ -1,0 +1,16 @@
+"""Capture stage: the light/camera dome and its serial controller (paper section 4.1).
+
+Modules
+-------
+``protocol``
+    The framed binary protocol spoken on the controller's serial line
+    (see ``docs/controller-protocol.md``); pure, no I/O.
+``controller``
+    The ``Controller`` interface and ``SerialController``, the driver that
+    speaks the protocol over pyserial.
+``sim_controller``
+    ``SimulatedDomeController``: a simulated controller on a pseudo-terminal,
+    with fault injection, for tests and ``--sim`` sessions.
+
+Import the submodules directly; this package imports nothing heavy.
+"""
