@@ -19,7 +19,8 @@ noise, all five parameters):
    the input stack's ``tsv.values.nbytes`` (floor: <= 3x), and ``ru_maxrss``;
 4. the project's step: ``solve_eq6`` on all pixels of all 5 parameters with
    that phi and the keywords of the fit's own full-resolution call
-   (``max_iter``, ``grid``, ``starts``, amplitude bound ``a_max``,
+   (:func:`pipeline.fit.staf_fit.full_resolution_settings`:
+   ``max_iter``, ``grid``, ``starts``, amplitude bound ``a_max``,
    ``good_fit``; floor: <= 10 s for 400x400x30);
 5. the baseline (:func:`pipeline.fit.bench.baseline_point`):
    ``scipy.optimize.least_squares(method="lm")`` per pixel on
@@ -39,7 +40,6 @@ is 0 unless ``--strict`` is given and a floor fails.
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import os
 import resource
@@ -62,7 +62,7 @@ from pipeline.fit.bench import (
     squared_errors,
 )
 from pipeline.fit.eq6 import Eq6Result, solve_eq6
-from pipeline.fit.staf_fit import FitOptions, fit_staf
+from pipeline.fit.staf_fit import FitOptions, data_range, fit_staf, full_resolution_settings
 
 FLOOR_FULL_RES_S = 10.0
 FLOOR_SPEEDUP = 200.0
@@ -103,32 +103,6 @@ def _solve_like_fit_staf(times, values, weights, phi, kwargs, chunk):
             parts.append(solve_eq6(times, values[sl], weights[sl], phi, **kwargs))
     return Eq6Result(**{f: np.concatenate([getattr(r, f) for r in parts])
                         for f in Eq6Result.__dataclass_fields__})
-
-
-def _full_resolution_kwargs(values, weights, phi, options, noise_sigma) -> dict:
-    """Keywords of the ``solve_eq6`` call of ``fit_staf``'s full-resolution step.
-
-    Mirrors ``fit_parameter``: ``max_iter`` and ``grid`` (and ``starts`` where
-    the solver has it) from the options; the amplitude bound ``a_max``:
-    ``|A| (max phi - min phi)`` at most ``options.amplitude_bound`` times the
-    0.1-99.9th percentile range of the observations (gauge-invariant, so the
-    fitted, normalized phi gives the fit's bound); ``good_fit``, 1.2 x the
-    noise variance the fit estimated (``noise_sigma``). Keywords the current
-    ``solve_eq6`` does not take are left out.
-    """
-    accepted = inspect.signature(solve_eq6).parameters
-    kwargs = {"max_iter": options.solver_iterations, "grid": options.grid}
-    if "starts" in accepted and hasattr(options, "starts"):
-        kwargs["starts"] = options.starts
-    bound = getattr(options, "amplitude_bound", None)
-    ok = (weights > 0) & np.isfinite(values)
-    phi_range = float(np.ptp(phi.samples))
-    if "a_max" in accepted and bound is not None and ok.any() and phi_range > 0:
-        lo, hi = np.percentile(values[ok], [0.1, 99.9])
-        kwargs["a_max"] = bound * float(hi - lo) / phi_range
-    if "good_fit" in accepted and noise_sigma > 0:
-        kwargs["good_fit"] = 1.2 * noise_sigma**2
-    return kwargs
 
 
 def _mib(n_bytes: float) -> float:
@@ -210,8 +184,8 @@ def main(argv=None) -> int:
         weights = np.ascontiguousarray(
             tsv.valid[..., k].reshape(tsv.n_frames, n_pix).T, dtype=np.float32)
         layout_s = clock() - t0
-        kwargs = _full_resolution_kwargs(values, weights, phis[k], options,
-                                         report.parameters[k].noise_sigma)
+        kwargs = full_resolution_settings(phis[k], options, data_range(values, weights > 0),
+                                          report.parameters[k].noise_floor ** 2)
         solve_s = float("inf")
         for _ in range(max(args.repeat, 1)):
             t0 = clock()

@@ -140,6 +140,7 @@ class ParameterReport:
     name: str
     rms: float = 0.0
     noise_sigma: float = 0.0
+    noise_floor: float = 0.0
     rms_over_noise: float = 0.0
     flat: bool = False
     domain: tuple[float, float] = (0.0, 1.0)
@@ -386,13 +387,13 @@ def fit_parameter(
     scale = float(np.percentile(np.abs(mean[n_obs > 0]), 99)) or 1.0
     noise_var = max(sigma, 1e-6 * scale, 1e-12) ** 2
     report.noise_sigma = sigma
+    report.noise_floor = float(np.sqrt(noise_var))  # sigma, floored for noise-free data
     dof = np.maximum(n_obs - 1, 1)
     threshold = chi2.isf(1e-3, np.arange(n_frames + 1).clip(1))  # per dof, not per pixel
     changing = (n_obs >= 2) & (cost_const / noise_var > threshold[dof])
     report.pixels_changing = int(changing.sum())
     report.n_observations = int(n_obs.sum())
-    lo, hi = np.percentile(values[ok][:: max(1, int(ok.sum()) // 200000)], [0.1, 99.9])
-    data_range = float(hi - lo)
+    value_range = data_range(values, ok)
     # A residual per observation this close to the noise needs no second start.
     good_fit = 1.2 * noise_var
     report.timings_s["prepare"] = clock() - t_start
@@ -480,16 +481,14 @@ def fit_parameter(
             s_eff.ravel(), target.ravel(), wt.ravel(), domain,
             n_segments=options.phi_segments, n_samples=options.phi_samples)
     report.timings_s["phi_fit"] = clock() - t0
-    a_max = _amplitude_bound(data_range, phi, options)
+    settings = full_resolution_settings(phi, options, value_range, noise_var)
 
     # --- Eq. 6 at full resolution ----------------------------------------
     t0 = clock()
     out = {k: np.empty(n_pix) for k in ("A", "D", "R", "O", "cost", "var_logR", "var_O")}
     for start in range(0, n_pix, options.chunk_pixels):
         sl = slice(start, min(start + options.chunk_pixels, n_pix))
-        res = solve_eq6(times, values[sl], weights[sl], phi,
-                        max_iter=options.solver_iterations, grid=options.grid,
-                        starts=options.starts, good_fit=good_fit, a_max=a_max)
+        res = solve_eq6(times, values[sl], weights[sl], phi, **settings)
         for k in out:
             out[k][sl] = getattr(res, k)
         if progress:
@@ -568,6 +567,27 @@ def _subset_masks(res, n_obs, noise_var, domain, times, options):
     informative = identifiable & (inside >= np.maximum(3, 0.2 * n_obs))
     enough = informative.sum() >= max(2, significant.sum() // 4)
     return significant, informative if enough else significant
+
+
+def data_range(values: np.ndarray, valid: np.ndarray) -> float:
+    """0.1 to 99.9 percentile range of the valid observations (a subsample suffices)."""
+    v = values[valid]
+    if v.size == 0:
+        return 0.0
+    lo, hi = np.percentile(v[:: max(1, v.size // 200000)], [0.1, 99.9])
+    return float(hi - lo)
+
+
+def full_resolution_settings(phi: PhiCurve, options: FitOptions, value_range: float,
+                             noise_var: float) -> dict:
+    """Keywords of the full-resolution ``solve_eq6`` call of ``fit_staf``.
+
+    ``good_fit``: a residual per observation this close to the noise needs no
+    second start; ``a_max``: see ``FitOptions.amplitude_bound``.
+    """
+    return {"max_iter": options.solver_iterations, "grid": options.grid,
+            "starts": options.starts, "good_fit": 1.2 * noise_var,
+            "a_max": _amplitude_bound(value_range, phi, options)}
 
 
 def _amplitude_bound(data_range: float, phi: PhiCurve, options: FitOptions) -> float:
