@@ -342,6 +342,30 @@ def _flat_result(report, values, weights, n_obs, cost_const, sigma, shape):
     return factors, report
 
 
+def _two_frame_result(report, times, values, weights, n_obs, shape) -> _Factors:
+    """Two distinct frame times: interpolate between them (the paper's R = 1, O = 0 case).
+
+    Two observations per pixel cannot separate A, D, R and O, and the subset
+    iteration would settle on arbitrary rates (and a J a hair wide). With R = 1,
+    O = 0 and phi linear over [0, 1], each pixel's two frames are reproduced
+    exactly and the model interpolates between them, clamped outside.
+    """
+    phi = PhiCurve((0.0, 1.0), [0.0, 1.0])
+    A, D, cost = _neutral_solution(times, values, weights, phi)
+    valid = n_obs >= 2
+    R, O = np.ones_like(A), np.zeros_like(A)
+    _fill_from_nearest([A, D], valid, shape)
+    (A, D, R, O), gauge = normalize_factors(A, D, R, O, valid)
+    report.rms = float(np.sqrt(cost[valid].sum() / max(report.n_observations, 1)))
+    report.rms_over_noise = report.rms / report.noise_sigma if report.noise_sigma > 0 else 0.0
+    report.pixels_valid = int(valid.sum())
+    report.pixels_filled = int(valid.size - valid.sum())
+    phi = phi.reparametrized(*gauge)
+    report.domain = phi.domain
+    zeros = np.zeros(A.shape)
+    return _Factors(A, D, R, O, phi, zeros, valid, zeros.astype(bool))
+
+
 def fit_parameter(
     name: str,
     times: np.ndarray,
@@ -405,6 +429,11 @@ def fit_parameter(
         if progress:
             progress(n_pix)
         return _flat_result(report, values, weights, n_obs, cost_const, sigma, shape)
+
+    if np.unique(times[ok.any(axis=0)]).size == 2:
+        if progress:
+            progress(n_pix)
+        return _two_frame_result(report, times, values, weights, n_obs, shape), report
 
     # --- subset iteration (Eq. 4-8) -------------------------------------
     t0 = clock()

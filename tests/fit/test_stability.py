@@ -207,8 +207,13 @@ def test_very_few_frames(frames):
     assert model.valid.all()
     assert_at_noise_level(model, s, bound=1.2)
     if frames == 2:
-        # Two observations cannot pin down four factors.
+        # Two observations cannot pin down four factors: the model interpolates
+        # between the two frames (R = 1, O = 0, linear phi) and clamps outside.
         assert not model.identifiable.any()
+        first, last = s.tsv.values[0], s.tsv.values[1]
+        np.testing.assert_allclose(model.evaluate(0.25), 0.75 * first + 0.25 * last, atol=1e-5)
+        np.testing.assert_allclose(model.evaluate(-1.0), first, atol=1e-5)
+        np.testing.assert_allclose(model.evaluate(2.0), last, atol=1e-5)
 
 
 def test_irregular_and_duplicate_timestamps():
