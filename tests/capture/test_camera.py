@@ -1,0 +1,118 @@
+import numpy as np
+import pytest
+
+from pipeline.capture.camera import Camera, FlatSample, PinholeCamera, SimulatedCamera
+from pipeline.capture.controller import SerialController
+from pipeline.capture.hdr import SensorResponse, merge_exposures
+from pipeline.capture.sim_controller import SimulatedDomeController
+from pipeline.core.errors import DeviceError
+
+LEDS = np.array([[0.3, 0.0, 1.0], [-0.5, 0.2, 0.6], [0.0, 0.0, -1.0]])
+
+
+def white(x, y):
+    """A white Lambertian sample: Kd = 1, no specular lobe."""
+    p = np.zeros((*np.shape(x), 5))
+    p[..., :3] = 1.0
+    p[..., 4] = 0.1
+    return p
+
+
+def camera(sample=None, **kw):
+    pin = PinholeCamera.look_at((0.0, 0.0, 0.8), width=40, height=30, fov_deg=20.0)
+    return SimulatedCamera("cam0", 0, pin, sample or FlatSample(0.1, white), LEDS, **kw)
+
+
+def test_projection_and_rays_agree():
+    pin = PinholeCamera.look_at((0.4, -0.3, 0.5), width=64, height=48, fov_deg=30)
+    uv = pin.project(np.zeros((1, 3)))
+    np.testing.assert_allclose(uv[0], pin.principal, atol=1e-9)
+    rays = pin.pixel_rays()
+    pts = pin.center + 0.7 * rays[::7, ::5].reshape(-1, 3)
+    v, u = np.mgrid[0:48:7, 0:64:5] + 0.5
+    np.testing.assert_allclose(pin.project(pts), np.stack([u.ravel(), v.ravel()], 1), atol=1e-9)
+
+
+def test_white_lambertian_radiance_is_cos_over_d2_over_pi():
+    cam = camera()
+    L = cam.radiance({0})
+    rays = cam.pinhole.pixel_rays()
+    hit = cam.pinhole.center + (-cam.pinhole.center[2] / rays[..., 2])[..., None] * rays
+    to_led = LEDS[0] - hit
+    d2 = (to_led**2).sum(-1)
+    expected = (to_led[..., 2] / np.sqrt(d2)) / d2 / np.pi
+    inside = (np.abs(hit[..., :2]) <= 0.05).all(-1)
+    assert inside.mean() > 0.1
+    np.testing.assert_allclose(L[inside], expected[inside], rtol=1e-12)
+    assert (L[~inside] == 0).all()
+    assert (cam.radiance({2}) == 0).all()  # an LED below the sample lights nothing
+    np.testing.assert_allclose(cam.radiance({0, 1}), L + cam.radiance({1}), rtol=1e-12)
+
+
+def test_sensor_noise_black_level_and_saturation():
+    cam = camera(read_noise=2.0, sensor=SensorResponse(gain=2e5))
+    cam.open()
+    signal = cam.sensor.gain * cam.radiance({0}) * 0.002
+    frames = []
+    for trigger in range(200):
+        cam.expose(trigger, {0}, 0.002)
+        frames.append(cam.read_frame().astype(np.float64))
+    frames = np.array(frames)
+    inside = signal > 0
+    mean, var = frames.mean(0), frames.var(0)
+    # Poisson shot noise plus read noise around gain L t + black level.
+    np.testing.assert_allclose(mean[inside], signal[inside] + 64, rtol=0.01)
+    np.testing.assert_allclose(var[inside].mean(), (signal[inside] + 4).mean(), rtol=0.05)
+    cam.expose(999, {0}, 10.0)
+    assert (cam.read_frame()[inside] == 4095).all()
+
+
+def test_trigger_protocol_of_the_camera():
+    cam = camera()
+    assert isinstance(cam, Camera)
+    with pytest.raises(DeviceError, match="cam0: not open"):
+        cam.wait_for_trigger(0.01)
+    with cam:
+        with pytest.raises(DeviceError, match=r"cam0: no trigger within 0\.01 s"):
+            cam.wait_for_trigger(0.01)
+        with pytest.raises(DeviceError, match="no triggered frame"):
+            cam.read_frame()
+        with pytest.raises(DeviceError, match="exposure must be positive"):
+            cam.set_exposure(0.0)
+        cam.expose(5, {0})
+        assert cam.wait_for_trigger(0.01) == 5
+        assert cam.read_frame().dtype == np.uint16
+        with pytest.raises(DeviceError):
+            cam.read_frame()  # each trigger gives one frame
+
+
+def test_dome_controller_triggers_the_simulated_cameras():
+    """Driver -> serial bytes -> simulated controller -> simulated camera, and HDR."""
+    # Gain chosen so that the long exposure stays below saturation here.
+    cams = [camera(seed=1, radiance_gain=1e5), camera(seed=1, channel=1, radiance_gain=1e5)]
+    cams[1].index = 1
+
+    def on_trigger(event):
+        for cam in cams:
+            if cam.index in event.cameras:
+                exposure = event.exposures_us[event.cameras.index(cam.index)] * 1e-6
+                cam.expose(event.trigger_id, event.lights_on, exposure)
+
+    raw = {}
+    with SimulatedDomeController(led_count=3, camera_count=2, on_trigger=on_trigger) as sim:
+        with SerialController(sim.port, timeout=5.0) as ctl:
+            for cam in cams:
+                cam.open()
+            ctl.light_on(0)
+            for t_us in (2_000, 82_000):
+                ctl.set_exposure([0, 1], t_us)
+                info = ctl.trigger([0, 1])
+                for cam in cams:
+                    assert cam.wait_for_trigger(5.0) == info.trigger_id
+                    raw[cam.index, t_us] = cam.read_frame()
+    hdr = merge_exposures([raw[0, 2_000], raw[0, 82_000]], (0.002, 0.082), cams[0].sensor)
+    L = cams[0].radiance({0})
+    inside = L > 0
+    # ~2200 DN in the long exposure: 2% shot noise per pixel, far less on average.
+    np.testing.assert_allclose(hdr.radiance[inside], L[inside], rtol=0.1)
+    assert hdr.radiance[inside].mean() == pytest.approx(L[inside].mean(), rel=0.01)
