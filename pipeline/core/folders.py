@@ -73,3 +73,22 @@ def write_text_atomic(path: str | os.PathLike, text: str, *, overwrite: bool = T
     finally:
         tmp.unlink(missing_ok=True)
     return path
+
+
+def read_header(file: Path, fmt: str, version: int, what: str) -> dict:
+    """Read a folder's JSON header and check its format name and version.
+
+    Raises
+    ------
+    InputError
+        Naming ``file`` when it is not a ``what`` header or is newer than
+        this reader.
+    """
+    header = read_json_object(file)
+    if header.get("format") != fmt:
+        raise InputError(f"{file}: not a {what} folder (format {header.get('format')!r}, "
+                         f"expected {fmt!r})")
+    if header.get("version", 0) > version:
+        raise InputError(f"{file}: format version {header['version']} is newer than this "
+                         f"reader ({version})")
+    return header

@@ -25,7 +25,7 @@ import numpy as np
 
 from .errors import FitError, InputError
 from .exr import read_exr_channels, write_exr
-from .folders import atomic_output_dir, read_json_object
+from .folders import atomic_output_dir, read_header
 from .params import N_PARAMETERS, PARAMETER_NAMES
 from .phi import PhiCurve
 from .times import TimeInfo
@@ -216,13 +216,7 @@ class StafModel:
             Naming the file that is missing, malformed or inconsistent.
         """
         path = Path(path)
-        header = read_json_object(path / "model.json")
-        if header.get("format") != MODEL_FORMAT:
-            raise InputError(f"{path / 'model.json'}: not a STAF model folder (format "
-                             f"{header.get('format')!r}, expected {MODEL_FORMAT!r})")
-        if header.get("version", 0) > MODEL_VERSION:
-            raise InputError(f"{path / 'model.json'}: format version {header['version']} is "
-                             f"newer than this reader ({MODEL_VERSION})")
+        header = read_header(path / "model.json", MODEL_FORMAT, MODEL_VERSION, "STAF model")
         phis = header.get("phi") or {}
         missing = [p for p in PARAMETER_NAMES if p not in phis]
         if missing:

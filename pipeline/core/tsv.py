@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import InputError
 from .exr import read_exr, write_exr
-from .folders import atomic_output_dir, read_json_object
+from .folders import atomic_output_dir, read_header, read_json_object
 from .params import N_PARAMETERS, PARAMETER_NAMES
 from .times import TimeInfo
 
@@ -120,13 +120,7 @@ class TsvBrdf:
             Naming the file (and frame) that is missing or inconsistent.
         """
         path = Path(path)
-        header = read_json_object(path / "tsv.json")
-        if header.get("format") != TSV_FORMAT:
-            raise InputError(f"{path / 'tsv.json'}: not a TSV-BRDF folder (format "
-                             f"{header.get('format')!r}, expected {TSV_FORMAT!r})")
-        if header.get("version", 0) > TSV_VERSION:
-            raise InputError(f"{path / 'tsv.json'}: format version {header['version']} is newer "
-                             f"than this reader ({TSV_VERSION})")
+        header = read_header(path / "tsv.json", TSV_FORMAT, TSV_VERSION, "TSV-BRDF")
         time = TimeInfo.from_json(read_json_object(path / "times.json"), str(path / "times.json"))
         frames = header.get("frames") or []
         if len(frames) != time.n_frames:

@@ -452,7 +452,8 @@ def fit_parameter(
     reliable = aligned = np.ones(m, bool)
     # The subset iteration keeps to ordinary starts: a pixel jumping to a
     # 100x rate while phi is still blurred would stretch J (Eq. 3) for all.
-    max_iterations = max(options.iterations, options.max_iterations)
+    # At least one iteration: phi needs the aligned factors of one Eq. 6 pass.
+    max_iterations = max(options.iterations, options.max_iterations, 1)
     for it in range(max_iterations):
         if it >= options.iterations:
             # Past the paper's count, go on only while the subset RMS still drops.
@@ -479,16 +480,6 @@ def fit_parameter(
 
     # --- smooth phi over the whole J -------------------------------------
     t0 = clock()
-    if options.iterations == 0:
-        domain = (0.0, 1.0)
-        phi = phi_from_curves(curves, tau, A, D, R, O, domain)
-        res = solve_eq6(times, sv, sw, phi, max_iter=options.solver_iterations,
-                        grid=options.grid, starts=options.starts, good_fit=good_fit,
-                        extreme_starts=False)
-        reliable, aligned = _subset_masks(res, n_obs[subset], noise_var, domain, times, options)
-        if reliable.sum() < 2:
-            raise FitError(f"parameter {name}: no subset pixel changes significantly")
-        (A, D, R, O), _ = normalize_factors(res.A, res.D, res.R, res.O, aligned)
     domain = _domain(R[aligned], O[aligned])
     s_eff = R[aligned, None] * times[None, :] - O[aligned, None]
     a = A[aligned, None]
