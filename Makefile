@@ -30,6 +30,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_eq6.py
+	$(PY) benchmarks/bench_capture.py
 	$(VENV)/bin/staf bench fit --out build/bench-fit
 
 clean:

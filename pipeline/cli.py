@@ -11,7 +11,7 @@ import json
 import sys
 from pathlib import Path
 
-from .core.errors import StafError
+from .core.errors import InputError, StafError
 
 
 def _progress_bar(desc: str, total: int):
@@ -139,6 +139,67 @@ def cmd_bench_fit(args) -> int:
     return 0
 
 
+def cmd_capture(args) -> int:
+    from .capture.run import run_capture
+    from .capture.sim_controller import FaultPlan
+
+    faults = None
+    if args.sim_fault_rate or args.sim_failed_lamp or args.sim_failed_camera:
+        rate = args.sim_fault_rate
+        faults = FaultPlan(seed=args.seed, drop_rx=rate, corrupt_rx=rate, drop_tx=rate,
+                           corrupt_tx=rate, failed_lamps=frozenset(args.sim_failed_lamp),
+                           failed_cameras=frozenset(args.sim_failed_camera))
+    leds = [int(v) for v in args.leds.split(",")] if args.leds else None
+    width, _, height = args.resolution.partition("x")
+    try:
+        resolution = (int(width), int(height))
+    except ValueError:
+        raise InputError(f"--resolution: expected WIDTHxHEIGHT, got {args.resolution!r}") \
+            from None
+    manifest = run_capture(
+        args.out, frames=args.frames, interval_s=args.interval, sim=args.sim, port=args.port,
+        camera_adapter=args.camera_adapter, dome_file=args.dome, resume=args.resume,
+        realtime=args.realtime, seed=args.seed, resolution=resolution, fov_deg=args.fov,
+        texels=args.texels, leds=leds, min_elevation_deg=args.min_elevation,
+        white_shots=args.white_shots, calibration=not args.no_calibration, faults=faults,
+        progress=sys.stderr.isatty())
+    units = manifest["units"]
+    summary = {"out": str(args.out), "units": len(units),
+               "images": sum(u["images"] for u in units),
+               "faults": sorted({f for u in units for f in u["faults"]})}
+    if args.json:
+        _print_json(summary)
+    else:
+        print(f"captured {summary['units']} units ({summary['images']} images) into {args.out}")
+        for fault in summary["faults"]:
+            print(f"  fault: {fault}")
+    return 0
+
+
+def cmd_calibrate(args) -> int:
+    from .capture.calibration import calibrate_capture
+
+    calibration = calibrate_capture(args.capture_dir)
+    report = calibration.report
+    if args.json:
+        _print_json(report)
+    else:
+        cams = report["cameras"]
+        if isinstance(cams, dict):
+            print(f"cameras: RMS reprojection {cams['rms_reprojection_px']:.3f} px over "
+                  f"{sum(cams['observations'])} wand observations, {cams['outliers']} outliers")
+        else:
+            print(f"cameras: {cams}")
+        leds = report["leds"]
+        if isinstance(leds, dict):
+            print(f"LEDs: {leds['located']} of {leds['of']} located, worst ray RMS "
+                  f"{leds['max_ray_rms_mm']:.3f} mm")
+        else:
+            print(f"LEDs: {leds}")
+        print(f"wrote {Path(args.capture_dir) / 'calibration.json'}")
+    return 0
+
+
 def cmd_demo(args) -> int:
     from .demo import run_demo
 
@@ -227,6 +288,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--process", choices=PROCESSES, default="drying")
     p.add_argument("--quick", action="store_true", help="small sweep (seconds)")
     p.set_defaults(func=cmd_bench_fit)
+
+    p = sub.add_parser("capture", help="run a time-lapse capture session")
+    p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--sim", choices=PROCESSES, help="simulated dome with this sample family")
+    src.add_argument("--port", help="serial device of the dome controller (hardware)")
+    p.add_argument("--camera-adapter", help="hardware cameras: MODULE:FUNCTION returning them")
+    p.add_argument("--frames", type=int, required=True, help="time frames to capture")
+    p.add_argument("--interval", type=float, required=True,
+                   help="seconds between the starts of consecutive frames")
+    p.add_argument("--out", type=Path, required=True, help="capture folder")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted session (same command line)")
+    p.add_argument("--realtime", action="store_true",
+                   help="simulated sessions wait for real time between frames")
+    p.add_argument("--dome", type=Path, help="dome description (JSON/TOML; default: the paper's)")
+    p.add_argument("--leds", help="comma-separated LED indices (default: upper hemisphere)")
+    p.add_argument("--min-elevation", type=float, default=0.0,
+                   help="lowest LED elevation used, degrees (default 0)")
+    p.add_argument("--white-shots", type=int, default=4,
+                   help="shots of the white standard averaged per pair (default 4)")
+    p.add_argument("--no-calibration", action="store_true",
+                   help="skip the wand and mirror-ball captures")
+    p.add_argument("--seed", type=int, default=0, help="simulation seed")
+    p.add_argument("--resolution", default="128x96", help="simulated camera WIDTHxHEIGHT")
+    p.add_argument("--fov", type=float, default=16.0, help="simulated cameras' field of view")
+    p.add_argument("--texels", type=int, default=64, help="simulated sample texture size")
+    p.add_argument("--sim-fault-rate", type=float, default=0.0,
+                   help="per-byte drop and corruption probability on the simulated line")
+    p.add_argument("--sim-failed-lamp", type=int, action="append", default=[],
+                   help="an LED of the simulated dome that fails (repeatable)")
+    p.add_argument("--sim-failed-camera", type=int, action="append", default=[],
+                   help="a camera of the simulated dome that fails (repeatable)")
+    p.set_defaults(func=cmd_capture)
+
+    p = sub.add_parser("calibrate", help="geometric calibration of a capture folder")
+    p.add_argument("--json", action="store_true", help="print the calibration report as JSON")
+    p.add_argument("capture_dir", type=Path)
+    p.set_defaults(func=cmd_calibrate)
 
     p = common(sub.add_parser("demo", help="synthetic sample -> STAF fit -> report"))
     p.add_argument("--out", type=Path, default=Path("build/demo"))

@@ -137,3 +137,40 @@ def test_fit_only_some_parameters(fitted, tmp_path):
     assert flat == {"Kd.R": True, "Kd.G": True, "Kd.B": True, "Ks": False, "sigma": False}
     proc = run("fit", "staf", fitted / "tsv", "--out", tmp_path / "n", "--parameters", "Kd")
     assert proc.returncode == 1 and "unknown Kd" in proc.stderr
+
+
+def test_capture_and_calibrate_through_the_command_line(tmp_path):
+    out = tmp_path / "capture"
+    args = ["capture", "--sim", "charring", "--frames", "2", "--interval", "30", "--out", out,
+            "--resolution", "40x30", "--leds", "80,84", "--white-shots", "1",
+            "--texels", "8", "--sim-failed-lamp", "84", "--json"]
+    done = run(*args)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    assert summary["faults"] == ["lamp failed: LED 84"]
+    assert summary["units"] == 5  # wand, mirror ball, white standard, two frames
+    # A second run refuses the used folder; --resume with the same line is a no-op.
+    again = run(*args)
+    assert again.returncode == 1 and "--resume" in again.stderr
+    assert len(again.stderr.strip().splitlines()) == 1
+    assert run(*args, "--resume").returncode == 0
+    cal = run("calibrate", out, "--json")
+    assert cal.returncode == 0, cal.stderr
+    report = json.loads(cal.stdout)
+    assert report["cameras"]["rms_reprojection_px"] < 0.5
+    assert report["leds"]["located"] == 1  # LED 84 failed, so only LED 80 was seen
+
+
+def test_capture_usage_errors(tmp_path):
+    both = run("capture", "--sim", "drying", "--port", "/dev/null", "--frames", "1",
+               "--interval", "1", "--out", tmp_path / "x")
+    assert both.returncode == 2
+    hw = run("capture", "--port", "/dev/null", "--frames", "1", "--interval", "1",
+             "--out", tmp_path / "x")
+    assert hw.returncode == 1 and "--camera-adapter" in hw.stderr
+    res = run("capture", "--sim", "drying", "--frames", "1", "--interval", "1",
+              "--out", tmp_path / "x", "--resolution", "big")
+    assert res.returncode == 1 and "WIDTHxHEIGHT" in res.stderr
+    assert not (tmp_path / "x").exists()
+    cal = run("calibrate", tmp_path / "nowhere")
+    assert cal.returncode == 1 and "no such capture folder" in cal.stderr

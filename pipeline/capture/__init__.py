@@ -11,6 +11,17 @@ Modules
 ``sim_controller``
     ``SimulatedDomeController``: a simulated controller on a pseudo-terminal,
     with fault injection, for tests and ``--sim`` sessions.
+``dome``, ``camera``, ``hdr``, ``photometric``
+    Dome geometry; the ``Camera`` interface and the simulated camera; the
+    HDR merge of exposures; white-standard normalization.
+``calibration``
+    Spot detection, bundle adjustment, mirror-ball LED location, and
+    ``calibrate_capture`` (``staf calibrate``).
+``session``, ``clock``, ``run``
+    The time-lapse ``CaptureSession``, its clocks, and ``run_capture``
+    (``staf capture``).
+``sim_dome``
+    ``SimulatedDome``: the physical world of a simulated session.
 
 Import the submodules directly; this package imports nothing heavy.
 """

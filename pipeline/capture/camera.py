@@ -14,19 +14,24 @@ from __future__ import annotations
 import threading
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
 from ..core.brdf import rho_normalized
 from ..core.errors import DeviceError
+from ..core.geometry import PinholeCamera
 from .hdr import SensorResponse
+
+POISSON_LIMIT = 30.0
+"""Electrons above which the simulated shot noise is drawn from its Gaussian limit."""
 
 
 class Camera(ABC):
     """One camera as the capture loop drives it (the shape of a hardware-trigger SDK)."""
 
     name: str
+    sensor: SensorResponse
+    """Black level, saturation and gain of its raw values (for the HDR merge)."""
 
     @abstractmethod
     def open(self) -> None:
@@ -48,7 +53,8 @@ class Camera(ABC):
 
     @abstractmethod
     def read_frame(self) -> np.ndarray:
-        """The ready frame, ``(H, W)`` uint16 raw digital numbers, top row first."""
+        """The ready frame, ``(H, W, 3)`` RGB (or ``(H, W)`` monochrome) uint16 raw
+        digital numbers, top row first."""
 
     @abstractmethod
     def close(self) -> None:
@@ -62,80 +68,96 @@ class Camera(ABC):
         self.close()
 
 
-@dataclass(frozen=True)
-class PinholeCamera:
-    """Intrinsics and pose of a pinhole camera, dome frame (metres, z up).
+class Scene(ABC):
+    """What a simulated camera looks at (the physical world, not capture code)."""
 
-    Attributes
-    ----------
-    width, height
-        Image size in pixels.
-    focal_px
-        Focal length in pixels (square pixels).
-    principal
-        ``(cx, cy)`` principal point in pixels (pixel centres at integer + 0.5).
-    rotation
-        ``(3, 3)`` world-to-camera rotation; camera axes x right, y down,
-        z forward (OpenCV convention).
-    center
-        ``(3,)`` camera centre in the dome frame.
-    """
-
-    width: int
-    height: int
-    focal_px: float
-    principal: tuple[float, float]
-    rotation: np.ndarray
-    center: np.ndarray
-
-    @classmethod
-    def look_at(cls, center, target=(0.0, 0.0, 0.0), *, width: int = 64, height: int = 48,
-                fov_deg: float = 20.0, up=(0.0, 0.0, 1.0)) -> PinholeCamera:
-        """A camera at ``center`` looking at ``target``, horizontal field of view ``fov_deg``."""
-        center = np.asarray(center, np.float64)
-        forward = np.asarray(target, np.float64) - center
-        forward /= np.linalg.norm(forward)
-        up = np.asarray(up, np.float64)
-        if abs(np.dot(up, forward)) > 0.999:  # looking straight down: any other up will do
-            up = np.array([0.0, 1.0, 0.0])
-        right = np.cross(forward, up)
-        right /= np.linalg.norm(right)
-        down = np.cross(forward, right)
-        rotation = np.stack([right, down, forward])
-        focal = 0.5 * width / np.tan(np.radians(fov_deg) / 2)
-        return cls(width, height, float(focal), (width / 2, height / 2), rotation, center)
-
-    def project(self, points: np.ndarray) -> np.ndarray:
-        """``(N, 3)`` dome points -> ``(N, 2)`` pixel coordinates (u right, v down)."""
-        cam = (np.asarray(points, np.float64) - self.center) @ self.rotation.T
-        with np.errstate(divide="ignore", invalid="ignore"):
-            uv = cam[:, :2] / cam[:, 2:3]
-        return uv * self.focal_px + np.asarray(self.principal)
-
-    def pixel_rays(self) -> np.ndarray:
-        """``(H, W, 3)`` unit ray directions (dome frame) through the pixel centres."""
-        v, u = np.mgrid[0:self.height, 0:self.width] + 0.5
-        cam = np.stack([(u - self.principal[0]) / self.focal_px,
-                        (v - self.principal[1]) / self.focal_px, np.ones_like(u)], axis=-1)
-        rays = cam @ self.rotation
-        return rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+    @abstractmethod
+    def radiance(self, camera: SimulatedCamera, lights) -> np.ndarray:
+        """``(H, W, 3)`` noise-free RGB radiance seen by ``camera`` with ``lights`` on."""
 
 
-@dataclass(frozen=True)
-class FlatSample:
+class FlatSample(Scene):
     """A flat sample on the plane z = 0, centred at the origin.
 
-    ``params(x, y)`` returns ``(..., 5)`` TSV-BRDF parameters (Kd RGB, Ks,
-    sigma) at sample-plane points (metres); points outside the square of
-    side ``size_m`` are not part of the sample (they render black).
+    Parameters
+    ----------
+    size_m
+        Side of the square sample (metres); points outside it render black.
+    params
+        ``params(x, y)`` returns ``(..., 5)`` TSV-BRDF parameters (Kd RGB,
+        Ks, sigma) at sample-plane points (metres).
+
+    The per-camera geometry (ray hits, parameters there) is computed once per
+    camera and reused for every LED, so rendering an LED costs one BRDF
+    evaluation per pixel.
     """
 
-    size_m: float
-    params: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    def __init__(self, size_m: float, params: Callable[[np.ndarray, np.ndarray], np.ndarray]):
+        if not size_m > 0:
+            raise ValueError(f"sample size must be positive, got {size_m}")
+        self.size_m = float(size_m)
+        self.params = params
+        self._geometry: dict[int, tuple] = {}
+
+    def _view(self, pinhole: PinholeCamera):
+        key = id(pinhole)
+        cached = self._geometry.get(key)
+        if cached is not None and cached[0] is pinhole:
+            return cached[1:]
+        rays = pinhole.pixel_rays()
+        c = pinhole.center
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dist = -c[2] / rays[..., 2]
+        hit = c + dist[..., None] * rays
+        half = self.size_m / 2
+        on = (dist > 0) & (np.abs(hit[..., 0]) <= half) & (np.abs(hit[..., 1]) <= half)
+        hit, wo = hit[on], -rays[on]
+        params = self.params(hit[:, 0], hit[:, 1])
+        self._geometry[key] = (pinhole, on, hit, wo, params)
+        return on, hit, wo, params
+
+    def radiance(self, camera: SimulatedCamera, lights) -> np.ndarray:
+        on, hit, wo, params = self._view(camera.pinhole)
+        total = np.zeros((hit.shape[0], 3))
+        for led in sorted(lights):
+            to_led = camera.leds[led] - hit
+            d2 = np.sum(to_led**2, axis=-1)
+            wi = to_led / np.sqrt(d2)[:, None]
+            irradiance = camera.led_intensity * np.clip(wi[:, 2], 0, None) / d2
+            rho = rho_normalized(params[:, :3], params[:, 3], params[:, 4], wi, wo)
+            total += rho * (irradiance / np.pi)[:, None]
+        out = np.zeros((*on.shape, 3))
+        out[on] = total
+        return out
+
+
+def render_spots(pinhole: PinholeCamera, uv: np.ndarray, amplitude, sigma_px: float):
+    """``(H, W)`` image of Gaussian spots, integrated over every pixel's area.
+
+    Parameters
+    ----------
+    uv
+        ``(N, 2)`` spot centres in pixels (pixel centres at integer + 0.5).
+    amplitude
+        ``(N,)`` or scalar integrated intensity of each spot.
+    sigma_px
+        Standard deviation of the point-spread function (pixels).
+    """
+    from scipy.special import erf
+
+    uv = np.atleast_2d(np.asarray(uv, np.float64))
+    amplitude = np.broadcast_to(np.asarray(amplitude, np.float64), uv.shape[:1])
+    scale = 1.0 / (np.sqrt(2.0) * sigma_px)
+    edges_u = np.arange(pinhole.width + 1, dtype=np.float64)
+    edges_v = np.arange(pinhole.height + 1, dtype=np.float64)
+    # Separable: the pixel integral of a 2-D Gaussian is a product of 1-D integrals.
+    cu = 0.5 * np.diff(erf((edges_u[None] - uv[:, :1]) * scale), axis=1)  # (N, W)
+    cv = 0.5 * np.diff(erf((edges_v[None] - uv[:, 1:]) * scale), axis=1)  # (N, H)
+    return np.einsum("n,nh,nw->hw", amplitude, cv, cu)
 
 
 class SimulatedCamera(Camera):
-    """A camera that renders a :class:`FlatSample` under point-source LEDs.
+    """A camera that renders a :class:`Scene` (e.g. a :class:`FlatSample`) under point LEDs.
 
     Parameters
     ----------
@@ -145,8 +167,8 @@ class SimulatedCamera(Camera):
         Its index on the controller's trigger lines.
     pinhole
         Intrinsics and pose.
-    sample
-        What it looks at.
+    scene
+        What it looks at (a :class:`Scene`; may be replaced between triggers).
     led_positions
         ``(L, 3)`` LED positions (metres); an LED of ``led_intensity`` gives
         irradiance ``led_intensity * cos / d^2`` (white-standard units: a
@@ -155,30 +177,28 @@ class SimulatedCamera(Camera):
         12-bit sensor response; ``read_noise`` in digital numbers.
     seed
         Seed of the noise; frames are reproducible per (seed, trigger id).
-    channel
-        Which diffuse colour channel (0 R, 1 G, 2 B) the monochrome sensor
-        sees behind its filter.
+
+    Frames are RGB: ``(H, W, 3)``, each channel with its own shot and read
+    noise (an ideal demosaiced colour sensor).
     """
 
-    def __init__(self, name: str, index: int, pinhole: PinholeCamera, sample: FlatSample,
+    def __init__(self, name: str, index: int, pinhole: PinholeCamera, scene: Scene,
                  led_positions: np.ndarray, *, sensor: SensorResponse | None = None,
                  led_intensity: float = 1.0, read_noise: float = 2.0, seed: int = 0,
-                 radiance_gain: float = 2.0e5, channel: int = 0):
+                 radiance_gain: float = 2.0e5):
         self.name = name
         self.index = index
         self.pinhole = pinhole
-        self.sample = sample
+        self.scene = scene
         self.leds = np.asarray(led_positions, np.float64)
         self.sensor = sensor or SensorResponse(gain=radiance_gain)
         self.led_intensity = led_intensity
         self.read_noise = read_noise
         self.seed = seed
-        if channel not in (0, 1, 2):
-            raise ValueError(f"channel must be 0, 1 or 2, got {channel}")
-        self.channel = channel
         self.exposure_s = 0.002
         self._ready = threading.Event()
         self._frame: np.ndarray | None = None
+        self._radiance: tuple | None = None
         self._trigger_id = -1
         self._open = False
 
@@ -194,37 +214,40 @@ class SimulatedCamera(Camera):
         self.exposure_s = float(seconds)
 
     def radiance(self, lights) -> np.ndarray:
-        """``(H, W)`` noise-free radiance (white-standard units / pi) under ``lights``."""
-        rays = self.pinhole.pixel_rays()
-        c = self.pinhole.center
-        with np.errstate(divide="ignore", invalid="ignore"):
-            dist = -c[2] / rays[..., 2]
-        hit = c + dist[..., None] * rays
-        half = self.sample.size_m / 2
-        on = (dist > 0) & (np.abs(hit[..., 0]) <= half) & (np.abs(hit[..., 1]) <= half)
-        params = self.sample.params(hit[..., 0], hit[..., 1])
-        wo = -rays
-        out = np.zeros(rays.shape[:2])
-        for led in sorted(lights):
-            to_led = self.leds[led] - hit
-            d2 = np.sum(to_led**2, axis=-1)
-            wi = to_led / np.sqrt(d2)[..., None]
-            irradiance = self.led_intensity * np.clip(wi[..., 2], 0, None) / d2
-            rho = rho_normalized(params[..., self.channel], params[..., 3], params[..., 4],
-                                 wi, wo)
-            out += rho / np.pi * irradiance
-        return np.where(on, out, 0.0)
+        """``(H, W, 3)`` noise-free radiance (white-standard units / pi) under ``lights``.
 
-    def expose(self, trigger_id: int, lights, exposure_s: float | None = None) -> None:
-        """Called at a hardware trigger: integrate and digitize one frame."""
+        The latest image is kept: the exposures of one light/camera pair
+        see the same radiance, so only the first renders it.
+        """
+        key = (id(self.scene), frozenset(lights))
+        if self._radiance is None or self._radiance[0] is not self.scene or \
+                self._radiance[1] != key:
+            self._radiance = (self.scene, key, self.scene.radiance(self, lights))
+        return self._radiance[2]
+
+    def expose(self, trigger_id: int, lights, exposure_s: float | None = None, *,
+               noise_key=None) -> None:
+        """Called at a hardware trigger: integrate and digitize one frame.
+
+        ``noise_key`` (a sequence of non-negative ints) seeds the frame's noise
+        instead of the trigger id, so that a simulation can make a frame's
+        noise depend on what is captured rather than on when.
+        """
         if not self._open:
             return
         t = self.exposure_s if exposure_s is None else exposure_s
-        rng = np.random.default_rng([self.seed, self.index, trigger_id])
-        signal = self.sensor.gain * self.radiance(lights) * t
-        counts = rng.poisson(np.clip(signal, 0, None)).astype(np.float64)
-        counts += rng.normal(0.0, self.read_noise, counts.shape) + self.sensor.black_level
-        self._frame = np.clip(np.round(counts), 0, 4095).astype(np.uint16)
+        key = [trigger_id] if noise_key is None else list(noise_key)
+        rng = np.random.default_rng([self.seed, self.index, *key])
+        signal = np.clip(self.sensor.gain * t * self.radiance(lights), 0, None).astype(np.float32)
+        # Shot noise is Poisson; above POISSON_LIMIT electrons (and at 0) its Gaussian
+        # limit - same mean and variance, far cheaper - joins the read noise in one draw.
+        z = rng.standard_normal(signal.shape, dtype=np.float32)
+        counts = signal + np.sqrt(signal + np.float32(self.read_noise**2)) * z
+        dim = (signal > 0) & (signal < POISSON_LIMIT)
+        if dim.any():
+            counts[dim] = rng.poisson(signal[dim]) + self.read_noise * z[dim]
+        counts += np.float32(self.sensor.black_level + 0.5)  # round half up in the cast
+        self._frame = np.clip(counts, 0, 4095).astype(np.uint16)
         self._trigger_id = trigger_id
         self._ready.set()
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from ..core.errors import InputError
 from ..core.folders import write_text_atomic
+from ..core.geometry import PinholeCamera
 
 LEDS_PER_STRUT = 5
 
@@ -104,6 +105,16 @@ class DomeGeometry:
         """
         limit = np.sin(np.radians(min_elevation_deg)) - 1e-9
         return np.flatnonzero(self.light_directions[:, 2] >= limit)
+
+    def nominal_cameras(self, width: int = 128, height: int = 96,
+                        fov_deg: float = 16.0) -> list[PinholeCamera]:
+        """The design's cameras: at their positions, aimed at the sample centre.
+
+        What calibration starts from; the built dome differs by its build
+        tolerances.
+        """
+        return [PinholeCamera.look_at(c, width=width, height=height, fov_deg=fov_deg)
+                for c in self.cameras]
 
     # ------------------------------------------------------------- files
     def to_dict(self) -> dict:

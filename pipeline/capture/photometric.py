@@ -40,24 +40,26 @@ class WhiteStandard:
         Parameters
         ----------
         shots
-            Sequence of ``(H, W)`` merged radiance images of the standard (one
-            or more exposures of the same pair; they are averaged).
+            Sequence of ``(H, W)`` or ``(H, W, 3)`` merged radiance images of
+            the standard (one or more shots of the same pair; they are averaged).
         """
         stack = np.stack([np.asarray(s, np.float64) for s in shots])
-        if stack.ndim != 3:
+        if stack.ndim not in (3, 4):
             raise InputError(f"white standard: shots of LED {led}, camera {camera} must be "
-                             f"(H, W) images, got {stack.shape[1:]}")
+                             f"(H, W) or (H, W, 3) images, got {stack.shape[1:]}")
         self._reference[(led, camera)] = np.nanmean(stack, axis=0)
 
     def pairs(self) -> list[tuple[int, int]]:
         return sorted(self._reference)
 
     def normalize(self, led: int, camera: int, radiance: np.ndarray):
-        """``rho_n`` of a sample's ``(H, W)`` radiance under ``led`` from ``camera``.
+        """``rho_n`` of a sample's radiance image under ``led`` from ``camera``.
 
         Returns
         -------
-        (rho_n, valid) : float32 ``(H, W)`` (NaN where not valid) and bool mask.
+        (rho_n, valid) : float32 image of the radiance's shape (NaN where not
+        valid) and a bool mask of that shape. The darkness threshold is per
+        colour channel.
 
         Raises
         ------
@@ -71,7 +73,9 @@ class WhiteStandard:
         if radiance.shape != ref.shape:
             raise InputError(f"white standard: LED {led}, camera {camera}: image is "
                              f"{radiance.shape}, calibration {ref.shape}")
-        bright = np.nanmax(ref) if np.isfinite(ref).any() else 0.0
+        axes = tuple(range(ref.ndim if ref.ndim == 2 else 2))
+        with np.errstate(invalid="ignore"):
+            bright = np.nan_to_num(np.nanmax(np.where(np.isfinite(ref), ref, np.nan), axis=axes))
         valid = np.isfinite(ref) & (ref > self.min_fraction * bright) & np.isfinite(radiance)
         with np.errstate(divide="ignore", invalid="ignore"):
             rho = np.where(valid, radiance / ref, np.nan)

@@ -22,6 +22,7 @@ def write_exr(
     *,
     half: bool = False,
     attributes: Mapping[str, str] | None = None,
+    compression: str = "zip",
 ) -> None:
     """Write ``channels`` (name -> ``(H, W)`` array) to a ZIP-compressed EXR.
 
@@ -33,10 +34,14 @@ def write_exr(
     channels
         Channel name to 2-D array; all arrays share one shape.
     half
-        Store every channel as 16-bit half float. Boolean arrays (masks) are
-        always stored as half 0/1; others as 32-bit float unless ``half``.
+        Store every channel as 16-bit half float. Boolean arrays (masks) and
+        float16 arrays are always stored as half (masks as 0/1); others as
+        32-bit float unless ``half``.
     attributes
         Extra string header attributes (provenance, units).
+    compression
+        Lossless ``"zip"`` (smooth data: maps, curves) or ``"piz"`` (noisy
+        photographs: smaller and about 3x faster there).
     """
     path = Path(path)
     shapes = {np.shape(a) for a in channels.values()}
@@ -44,11 +49,15 @@ def write_exr(
         raise ValueError(f"{path}: channels must be 2-D arrays of one shape, got {sorted(shapes)}")
     data = {
         name: np.ascontiguousarray(
-            a, dtype=np.float16 if half or np.asarray(a).dtype == bool else np.float32
+            a, dtype=np.float16 if half or np.asarray(a).dtype in (bool, np.float16)
+            else np.float32
         )
         for name, a in channels.items()
     }
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    codecs = {"zip": OpenEXR.ZIP_COMPRESSION, "piz": OpenEXR.PIZ_COMPRESSION}
+    if compression not in codecs:
+        raise ValueError(f"{path}: unknown compression {compression!r}")
+    header = {"compression": codecs[compression], "type": OpenEXR.scanlineimage}
     for key, value in (attributes or {}).items():
         header[key] = str(value)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")

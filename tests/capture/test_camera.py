@@ -1,11 +1,12 @@
 import numpy as np
 import pytest
 
-from pipeline.capture.camera import Camera, FlatSample, PinholeCamera, SimulatedCamera
+from pipeline.capture.camera import Camera, FlatSample, SimulatedCamera
 from pipeline.capture.controller import SerialController
 from pipeline.capture.hdr import SensorResponse, merge_exposures
 from pipeline.capture.sim_controller import SimulatedDomeController
 from pipeline.core.errors import DeviceError
+from pipeline.core.geometry import PinholeCamera
 
 LEDS = np.array([[0.3, 0.0, 1.0], [-0.5, 0.2, 0.6], [0.0, 0.0, -1.0]])
 
@@ -43,7 +44,8 @@ def test_white_lambertian_radiance_is_cos_over_d2_over_pi():
     expected = (to_led[..., 2] / np.sqrt(d2)) / d2 / np.pi
     inside = (np.abs(hit[..., :2]) <= 0.05).all(-1)
     assert inside.mean() > 0.1
-    np.testing.assert_allclose(L[inside], expected[inside], rtol=1e-12)
+    assert L.shape == (30, 40, 3)
+    np.testing.assert_allclose(L[inside], np.repeat(expected[inside, None], 3, 1), rtol=1e-12)
     assert (L[~inside] == 0).all()
     assert (cam.radiance({2}) == 0).all()  # an LED below the sample lights nothing
     np.testing.assert_allclose(cam.radiance({0, 1}), L + cam.radiance({1}), rtol=1e-12)
@@ -61,7 +63,9 @@ def test_sensor_noise_black_level_and_saturation():
     inside = signal > 0
     mean, var = frames.mean(0), frames.var(0)
     # Poisson shot noise plus read noise around gain L t + black level.
-    np.testing.assert_allclose(mean[inside], signal[inside] + 64, rtol=0.01)
+    # 5 standard errors of a 200-frame mean of Poisson(signal) + N(0, 2^2).
+    tol = 5 * np.sqrt((signal[inside] + 4) / len(frames))
+    assert (np.abs(mean[inside] - signal[inside] - 64) < tol).all()
     np.testing.assert_allclose(var[inside].mean(), (signal[inside] + 4).mean(), rtol=0.05)
     cam.expose(999, {0}, 10.0)
     assert (cam.read_frame()[inside] == 4095).all()
@@ -89,7 +93,7 @@ def test_trigger_protocol_of_the_camera():
 def test_dome_controller_triggers_the_simulated_cameras():
     """Driver -> serial bytes -> simulated controller -> simulated camera, and HDR."""
     # Gain chosen so that the long exposure stays below saturation here.
-    cams = [camera(seed=1, radiance_gain=1e5), camera(seed=1, channel=1, radiance_gain=1e5)]
+    cams = [camera(seed=1, radiance_gain=1e5), camera(seed=2, radiance_gain=1e5)]
     cams[1].index = 1
 
     def on_trigger(event):

@@ -1,11 +1,12 @@
 import numpy as np
 import pytest
 
-from pipeline.capture.camera import FlatSample, PinholeCamera, SimulatedCamera
+from pipeline.capture.camera import FlatSample, SimulatedCamera
 from pipeline.capture.dome import default_dome
 from pipeline.capture.hdr import SensorResponse, merge_exposures
 from pipeline.capture.photometric import WhiteStandard
 from pipeline.core.errors import InputError
+from pipeline.core.geometry import PinholeCamera
 
 EXPOSURES = (0.002, 0.082)
 # Gain such that the long exposure of a white standard 0.5 m from an LED stays

@@ -1,7 +1,7 @@
 import numpy as np
 
-from pipeline.capture.camera import FlatSample, PinholeCamera, SimulatedCamera
-from pipeline.capture.resample import TexelGrid, resample_view
+from pipeline.capture.camera import FlatSample, SimulatedCamera
+from pipeline.core.geometry import PinholeCamera, TexelGrid, resample_view
 
 
 def asymmetric(x, y):
@@ -29,8 +29,10 @@ def test_resampled_oblique_view_recovers_the_texture():
     cam = SimulatedCamera("c", 0, pin, FlatSample(0.06, asymmetric), led)
     radiance = cam.radiance({0})
     grid = TexelGrid(12, 0.05)
-    values, ok = resample_view(radiance, pin, grid)
-    assert ok.all()
+    rgb, ok = resample_view(radiance, pin, grid)
+    assert ok.all() and rgb.shape == (12, 12, 3)
+    values = rgb[..., 0]
+    np.testing.assert_array_equal(resample_view(radiance[..., 0], pin, grid)[0], values)
     # Expected: albedo / pi * cos / d^2 at the texel centres.
     pts = grid.points()
     to_led = led[0] - pts

@@ -1,0 +1,151 @@
+"""``staf capture``: a time-lapse session against hardware or the simulated dome.
+
+:func:`run_capture` assembles the devices and hands them to a
+:class:`~pipeline.capture.session.CaptureSession`. With ``sim`` it builds a
+:class:`~pipeline.capture.sim_dome.SimulatedDome` around a synthetic sample
+of that family and its simulated controller on a pseudo-terminal, and writes
+the simulator's truth (the dome as built, the sample's STAF model) under
+``truth/`` so every later stage can be checked against it. With ``port`` it
+opens the real controller and takes the cameras from a camera adapter.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+from dataclasses import asdict
+from pathlib import Path
+
+from ..core.errors import InputError
+from ..core.folders import write_text_atomic
+from .clock import SimulatedClock, WallClock
+from .controller import SerialController
+from .dome import DomeGeometry, default_dome
+from .session import CapturePlan, CaptureSession, PromptOperator, wand_positions
+from .sim_controller import FaultPlan
+
+SIM_START = 1_798_761_600.0  # 2027-01-01T00:00:00Z: simulated sessions start here
+
+
+def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
+                sim: str | None = None, port: str | None = None,
+                camera_adapter: str | None = None, dome_file: str | os.PathLike | None = None,
+                resume: bool = False, realtime: bool = False, seed: int = 0,
+                resolution: tuple[int, int] = (128, 96), fov_deg: float = 16.0,
+                texels: int = 64, leds: list[int] | None = None, min_elevation_deg: float = 0.0,
+                white_shots: int = 4, calibration: bool = True,
+                faults: FaultPlan | None = None, progress: bool = False) -> dict:
+    """Run (or resume) a capture session into ``out``; the final manifest.
+
+    Parameters
+    ----------
+    sim
+        Synthetic sample family (``drying``, ``rusting`` ...) for a simulated
+        dome; exclusive with ``port``.
+    port, camera_adapter
+        Hardware: the controller's serial device, and ``"module:function"``
+        returning the :class:`~pipeline.capture.camera.Camera` list, one per
+        dome camera in trigger-line order.
+    resume
+        Continue an interrupted session (the same command line plus ``resume``).
+    realtime
+        Simulated sessions wait real time between frames and expose in real time.
+    resolution, fov_deg, texels
+        Simulated cameras' image size and field of view; the sample texture's size.
+    leds, min_elevation_deg
+        LEDs to use (default: every LED at least ``min_elevation_deg`` above the sample).
+    calibration
+        Capture the wand and mirror-ball calibration units (the white standard
+        is always captured: the BRDF fit needs it).
+    faults
+        Faults of the simulated controller.
+    """
+    if (sim is None) == (port is None):
+        raise InputError("capture: give exactly one of --sim FAMILY or --port DEVICE")
+    dome = DomeGeometry.read(dome_file) if dome_file else default_dome()
+    chosen = tuple(int(i) for i in (leds if leds is not None
+                                    else dome.upper_hemisphere_leds(min_elevation_deg)))
+    bad = [i for i in chosen if not 0 <= i < len(dome.leds)]
+    if bad:
+        raise InputError(f"capture: LED {bad[0]} is not in the dome (0..{len(dome.leds) - 1})")
+    plan = CapturePlan(
+        frames=frames, interval_s=interval_s, leds=chosen,
+        cameras=tuple(range(len(dome.cameras))), white_shots=white_shots,
+        wand=tuple(tuple(map(float, p)) for p in wand_positions()) if calibration else (),
+        **({} if calibration else {"mirror_ball": None}))
+    out = Path(out)
+    if sim is None:
+        return _hardware(out, plan, dome, port, camera_adapter, resume, progress)
+
+    from ..core.synthetic import make_truth
+    from .sim_dome import SimulatedDome
+
+    truth = make_truth(sim, (texels, texels), seed=seed)
+    clock = WallClock() if realtime else SimulatedClock(SIM_START)
+    start = SIM_START
+    if resume and realtime and (out / "capture.json").is_file():
+        start = float(json.loads((out / "capture.json").read_text())["start"])
+    elif realtime:
+        start = clock.now()
+    world = SimulatedDome(truth, clock, start=start,
+                          duration_s=max(frames - 1, 1) * interval_s, dome=dome,
+                          width=resolution[0], height=resolution[1], fov_deg=fov_deg,
+                          seed=seed, mirror_ball=plan.mirror_ball,
+                          time_scale=1.0 if realtime else 1000.0)
+    info = {"simulation": {"family": sim, "seed": seed, "resolution": list(resolution),
+                           "fov_deg": fov_deg, "texels": texels, "realtime": realtime,
+                           "sample_size_m": world.sample_size_m,
+                           "faults": None if faults is None else _faults_dict(faults)}}
+    try:
+        with world.controller(faults) as sim_ctl, \
+                SerialController(sim_ctl.port, timeout=2.0) as controller:
+            session = CaptureSession(out, controller, world.cameras, world, clock, plan,
+                                     dome=dome, nominal_cameras=world.nominal_cameras,
+                                     info=info, progress=progress)
+            manifest = session.run(resume=resume)
+    finally:
+        world.close()
+        if (out / "capture.json").is_file():
+            _write_truth(out, world, truth, plan)
+    return manifest
+
+
+def _faults_dict(faults: FaultPlan) -> dict:
+    d = asdict(faults)
+    d["failed_lamps"] = sorted(d["failed_lamps"])
+    d["failed_cameras"] = sorted(d["failed_cameras"])
+    return d
+
+
+def _write_truth(out: Path, world, truth, plan: CapturePlan) -> None:
+    """The simulator's truth, for checking calibration and fits (not used by them)."""
+    world.truth.write(out / "truth" / "calibration.json")
+    stage = {"commanded": [list(p) for p in plan.wand],
+             "actual": [world.wand_position(p).tolist() for p in plan.wand]}
+    write_text_atomic(out / "truth" / "wand.json", json.dumps(stage) + "\n")
+    model_dir = out / "truth" / "model"
+    if not model_dir.exists():
+        truth.write(model_dir)
+
+
+def _hardware(out, plan, dome, port, camera_adapter, resume, progress) -> dict:
+    if not camera_adapter:
+        raise InputError("capture: --port needs --camera-adapter MODULE:FUNCTION returning "
+                         "the dome's Camera objects (see pipeline.capture.camera.Camera)")
+    module, _, name = camera_adapter.partition(":")
+    try:
+        factory = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError, ValueError) as exc:
+        raise InputError(f"capture: cannot load camera adapter {camera_adapter!r} ({exc})") \
+            from None
+    cameras = list(factory())
+    with SerialController(port) as controller:
+        nominal = dome.nominal_cameras(cameras[0].width, cameras[0].height) \
+            if hasattr(cameras[0], "width") else dome.nominal_cameras()
+        session = CaptureSession(out, controller, cameras, PromptOperator(), WallClock(), plan,
+                                 dome=dome, nominal_cameras=nominal,
+                                 info={"hardware": {"port": str(port),
+                                                    "camera_adapter": camera_adapter}},
+                                 progress=progress)
+        return session.run(resume=resume)

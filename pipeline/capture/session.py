@@ -1,0 +1,517 @@
+"""The time-lapse capture session (paper section 4.1).
+
+A session drives a :class:`~pipeline.capture.controller.Controller` and a set
+of :class:`~pipeline.capture.camera.Camera` objects through a plan:
+
+1. calibration captures, once: the wand LED at every stage position
+   (``calibration/wand``), the mirror ball under every LED
+   (``calibration/mirror_ball``) and the white standard under every
+   light/camera pair, averaged over several shots (``calibration/white``);
+2. one unit per time frame (``frames/0000`` ...), at its scheduled time: every
+   LED of the plan in turn, all cameras triggered together, at each exposure.
+
+Every light/camera image is the HDR merge of the plan's exposures. A unit is
+written to a staging folder (one EXR per camera, a ``unit.json`` entry with
+times, exposures, the controller's exchange summary and the faults seen) and
+renamed into place only when complete, so an interrupted session leaves only
+whole units behind; ``resume`` continues after the last of them. The session
+manifest ``capture.json`` holds the plan and the devices and is rewritten
+(atomically) after every unit.
+
+Faults the session works around, and records: a lamp that fails (its
+images are skipped), a camera that fails or misses a trigger twice (it is
+dropped from the rest of the session). Anything else (the controller stops
+answering) stops the session with a one-line :class:`DeviceError`; what was
+complete stays.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from abc import ABC, abstractmethod
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..core.capture_folder import (
+    CHANNELS,
+    FORMAT,
+    MANIFEST,
+    UNIT_ENTRY,
+    VERSION,
+    camera_file,
+    frame_unit,
+    led_channel,
+)
+from ..core.errors import DeviceError, InputError
+from ..core.exr import write_exr
+from ..core.folders import read_header, write_text_atomic
+from ..core.geometry import PinholeCamera
+from .camera import Camera
+from .clock import SessionClock
+from .controller import Controller, ControllerError
+from .dome import DomeGeometry
+from .hdr import DEFAULT_EXPOSURES_S, merge_exposures
+from .protocol import ErrorCode
+
+
+class Operator(ABC):
+    """What a person (or a robot) does at the dome during a session."""
+
+    @abstractmethod
+    def mount(self, fixture: str) -> None:
+        """Put ``fixture`` on the sample holder: ``"wand"``, ``"mirror_ball"``,
+        ``"white_standard"`` or ``"sample"``."""
+
+    @abstractmethod
+    def move_wand(self, position_m: Sequence[float]) -> None:
+        """Move the calibration wand's LED to ``position_m`` (dome frame, metres)."""
+
+
+class PromptOperator(Operator):
+    """An operator asked on the terminal (for hardware sessions)."""
+
+    def __init__(self, ask=input):
+        self._ask = ask
+        self._fixture: str | None = None
+
+    def mount(self, fixture: str) -> None:
+        if fixture != self._fixture:
+            self._ask(f"mount the {fixture.replace('_', ' ')} and press Enter ")
+            self._fixture = fixture
+
+    def move_wand(self, position_m: Sequence[float]) -> None:
+        x, y, z = (1000 * float(v) for v in position_m)
+        self._ask(f"move the wand to ({x:.1f}, {y:.1f}, {z:.1f}) mm and press Enter ")
+
+
+def wand_positions(half_width_m: float = 0.05, height_m: float = 0.1, steps: int = 6):
+    """``(steps**3, 3)`` stage positions filling the working volume above the sample."""
+    xy = np.linspace(-half_width_m, half_width_m, steps)
+    z = np.linspace(0.0, height_m, steps)
+    return np.stack(np.meshgrid(xy, xy, z, indexing="ij"), -1).reshape(-1, 3)
+
+
+@dataclass(frozen=True)
+class MirrorBallSpec:
+    """The mirror ball on the sample holder: centre and radius (metres)."""
+
+    center: tuple[float, float, float] = (0.0, 0.0, 0.02)
+    radius_m: float = 0.02
+
+
+@dataclass(frozen=True)
+class CapturePlan:
+    """What a session captures.
+
+    Attributes
+    ----------
+    frames, interval_s
+        Time frames and the time between their starts (seconds).
+    leds, cameras
+        LED and camera indices used (default: the upper hemisphere, all).
+    exposures_us
+        Exposures of every light/camera image (merged to HDR).
+    white_shots
+        Shots of the white standard averaged per light/camera pair.
+    wand
+        ``(P, 3)`` stage positions of the wand; empty for no geometric calibration.
+    mirror_ball
+        The ball used to locate the LEDs, or ``None`` to skip that capture.
+    """
+
+    frames: int
+    interval_s: float
+    leds: tuple[int, ...]
+    cameras: tuple[int, ...]
+    exposures_us: tuple[int, ...] = tuple(round(t * 1e6) for t in DEFAULT_EXPOSURES_S)
+    white_shots: int = 4
+    wand: tuple[tuple[float, float, float], ...] = ()
+    mirror_ball: MirrorBallSpec | None = MirrorBallSpec()
+
+    def __post_init__(self) -> None:
+        if self.frames < 1:
+            raise InputError(f"capture plan: frames must be at least 1, got {self.frames}")
+        if not self.interval_s >= 0:
+            raise InputError(f"capture plan: interval must be >= 0 s, got {self.interval_s}")
+        if not self.leds or not self.cameras:
+            raise InputError("capture plan: needs at least one LED and one camera")
+        if not self.exposures_us or min(self.exposures_us) < 1:
+            raise InputError("capture plan: exposures must be positive microseconds")
+        if self.white_shots < 1:
+            raise InputError("capture plan: white_shots must be at least 1")
+
+    @property
+    def units(self) -> list[str]:
+        """Unit names in capture order."""
+        names = []
+        if self.wand:
+            names.append("calibration/wand")
+        if self.mirror_ball is not None:
+            names.append("calibration/mirror_ball")
+        names.append("calibration/white")
+        return names + [frame_unit(k) for k in range(self.frames)]
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["wand"] = [list(p) for p in self.wand]
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> CapturePlan:
+        ball = d.get("mirror_ball")
+        return cls(int(d["frames"]), float(d["interval_s"]), tuple(d["leds"]),
+                   tuple(d["cameras"]), tuple(d["exposures_us"]), int(d["white_shots"]),
+                   tuple(tuple(map(float, p)) for p in d["wand"]),
+                   None if ball is None else MirrorBallSpec(tuple(ball["center"]),
+                                                            float(ball["radius_m"])))
+
+
+@dataclass
+class _UnitLog:
+    """What happened while one unit was captured (its ``unit.json``)."""
+
+    unit: str
+    scheduled: float | None = None
+    started: float = 0.0
+    finished: float = 0.0
+    images: int = 0
+    cameras: list[int] = field(default_factory=list)
+    skipped_leds: list[int] = field(default_factory=list)
+    faults: list[str] = field(default_factory=list)
+    controller: dict = field(default_factory=dict)
+
+
+class CaptureSession:
+    """Runs a :class:`CapturePlan` into a capture folder.
+
+    Parameters
+    ----------
+    out
+        The capture folder.
+    controller, cameras, operator, clock
+        The devices (``cameras[i]`` is the camera on trigger line
+        ``plan.cameras[i]``), whoever mounts fixtures, and the session clock.
+    dome
+        Nominal dome geometry (written to the manifest).
+    nominal_cameras
+        The design's pinhole cameras, one per camera (where calibration starts).
+    info
+        Extra manifest entries (the sample, the simulation's settings).
+    progress
+        Show a progress bar (frames, images, ETA) on stderr.
+    """
+
+    def __init__(self, out, controller: Controller, cameras: Sequence[Camera],
+                 operator: Operator, clock: SessionClock, plan: CapturePlan, *,
+                 dome: DomeGeometry, nominal_cameras: Sequence[PinholeCamera],
+                 info: dict | None = None, progress: bool = False):
+        if len(cameras) != len(plan.cameras):
+            raise InputError(f"capture: {len(cameras)} cameras for {len(plan.cameras)} "
+                             "trigger lines in the plan")
+        self.out = Path(out)
+        self.controller = controller
+        self.cameras = dict(zip(plan.cameras, cameras, strict=True))
+        self.operator = operator
+        self.clock = clock
+        self.plan = plan
+        self.dome = dome
+        self.nominal_cameras = dict(zip(plan.cameras, nominal_cameras, strict=True))
+        self.info = dict(info or {})
+        self.progress = progress
+        self._active = list(plan.cameras)
+        self._exposure: dict[int, int] = {}
+        self._bar = None
+
+    # ------------------------------------------------------------------ manifest
+    def _manifest(self, start: float, done: list[dict]) -> dict:
+        device = getattr(self.controller, "info", None)
+        return {
+            "format": FORMAT, "version": VERSION, "start": start, "plan": self.plan.to_dict(),
+            "dome": self.dome.to_dict(),
+            "cameras": [{"index": i, "name": cam.name, "sensor": asdict(cam.sensor),
+                         "nominal": self.nominal_cameras[i].to_dict()}
+                        for i, cam in self.cameras.items()],
+            "controller": None if device is None else asdict(device),
+            "info": self.info, "units": done,
+        }
+
+    def run(self, *, resume: bool = False) -> dict:
+        """Capture every unit not yet in the folder; the final manifest.
+
+        Raises
+        ------
+        InputError
+            When the folder exists without ``resume``, or holds another plan.
+        DeviceError
+            When the devices fail in a way the session cannot work around.
+        """
+        done: list[dict] = []
+        manifest_path = self.out / MANIFEST
+        if resume:
+            if not manifest_path.is_file():
+                raise InputError(f"{self.out}: nothing to resume (no {MANIFEST})")
+            old = read_header(manifest_path, FORMAT, VERSION, "capture")
+            plan = _as_json(self.plan.to_dict())
+            if old["plan"] != plan:
+                diff = sorted(k for k in plan if old["plan"].get(k) != plan[k])
+                raise InputError(f"{manifest_path}: resuming needs the same plan "
+                                 f"(differs in {', '.join(diff)})")
+            if old.get("info", {}) != _as_json(self.info):
+                raise InputError(f"{manifest_path}: resuming needs the same settings "
+                                 f"(the session was started with {old.get('info')})")
+            start = float(old["start"])
+            for unit in self.plan.units:
+                entry = self.out / unit / UNIT_ENTRY
+                if entry.is_file():
+                    done.append(json.loads(entry.read_text()))
+            for staging in self.out.glob(".staging-*"):
+                shutil.rmtree(staging)
+        else:
+            if self.out.exists() and any(self.out.iterdir()):
+                raise InputError(f"{self.out}: exists and is not empty (pass --resume to "
+                                 "continue a session)")
+            self.out.mkdir(parents=True, exist_ok=True)
+            start = self.clock.now()
+        finished = {d["unit"] for d in done}
+        for d in done:  # cameras dropped earlier stay dropped
+            self._active = [c for c in self._active if c in d["cameras"]]
+        write_text_atomic(manifest_path, json.dumps(self._manifest(start, done), indent=1))
+        todo = [u for u in self.plan.units if u not in finished]
+        self._open_bar(todo)
+        try:
+            for cam in self.cameras.values():
+                cam.open()
+            for unit in todo:
+                entry = self._capture_unit(unit, start)
+                done.append(entry)
+                write_text_atomic(manifest_path,
+                                  json.dumps(self._manifest(start, done), indent=1))
+        finally:
+            for staging in self.out.glob(".staging-*"):
+                shutil.rmtree(staging, ignore_errors=True)
+            for cam in self.cameras.values():
+                cam.close()
+            if self._bar is not None:
+                self._bar.close()
+        return self._manifest(start, done)
+
+    def _open_bar(self, todo: list[str]) -> None:
+        if not self.progress:
+            return
+        from tqdm import tqdm
+
+        total = sum(self._images_in(u) for u in todo)
+        self._bar = tqdm(total=total, unit="img", desc="capture", dynamic_ncols=True)
+
+    def _images_in(self, unit: str) -> int:
+        plan, cams, exps = self.plan, len(self._active), len(self.plan.exposures_us)
+        if unit == "calibration/wand":
+            return len(plan.wand) * cams * exps
+        if unit == "calibration/white":
+            return len(plan.leds) * cams * exps * plan.white_shots
+        return len(plan.leds) * cams * exps
+
+    # --------------------------------------------------------------------- units
+    def _capture_unit(self, unit: str, start: float) -> dict:
+        log = _UnitLog(unit)
+        exchanges = getattr(self.controller, "log", None)
+        if exchanges is not None:
+            exchanges.clear()
+        if unit.startswith("frames/"):
+            index = int(unit.split("/")[1])
+            log.scheduled = start + index * self.plan.interval_s
+            self.operator.mount("sample")
+            self.clock.sleep_until(log.scheduled)
+        log.started = self.clock.now()
+        if self._bar is not None:
+            self._bar.set_postfix_str(unit)
+        self.controller.light_off()
+        if unit == "calibration/wand":
+            self.operator.mount("wand")
+            images = {}
+            for p, position in enumerate(self.plan.wand):
+                self.operator.move_wand(position)
+                for cam, hdr in self._shoot(log).items():
+                    images.setdefault(cam, {})[f"pos{p:03d}"] = _storage(hdr.mean(axis=-1))
+        else:
+            fixture = {"calibration/mirror_ball": "mirror_ball",
+                       "calibration/white": "white_standard"}.get(unit)
+            if fixture is not None:
+                self.operator.mount(fixture)
+            shots = self.plan.white_shots if unit == "calibration/white" else 1
+            images = self._lit_images(log, shots, mono=unit == "calibration/mirror_ball")
+        log.finished = self.clock.now()
+        log.cameras = list(self._active)
+        log.faults = sorted(set(log.faults) | {f.text for f in self._faults()})
+        if exchanges is not None:
+            log.controller = _summarize(exchanges)
+        self._write_unit(unit, images, asdict(log))
+        return asdict(log)
+
+    def _faults(self):
+        try:
+            return self.controller.faults()
+        except ControllerError:
+            return ()
+
+    def _lit_images(self, log: _UnitLog, shots: int, *, mono: bool) -> dict:
+        images: dict[int, dict[str, np.ndarray]] = {}
+        for led in self.plan.leds:
+            try:
+                self.controller.light_on(led)
+            except ControllerError as exc:
+                if exc.error != ErrorCode.LAMP_FAILED:
+                    raise
+                log.skipped_leds.append(led)
+                log.faults.append(f"lamp failed: LED {led}")
+                if self._bar is not None:
+                    self._bar.update(len(self._active) * len(self.plan.exposures_us) * shots)
+                continue
+            merged: dict[int, list[np.ndarray]] = {}
+            for _ in range(shots):
+                for cam, hdr in self._shoot(log).items():
+                    merged.setdefault(cam, []).append(hdr)
+            self.controller.light_off(led)
+            for cam, shots_of_cam in merged.items():
+                hdr = np.mean(shots_of_cam, axis=0) if len(shots_of_cam) > 1 else shots_of_cam[0]
+                name = led_channel(led)
+                if mono:
+                    images.setdefault(cam, {})[name] = _storage(hdr.mean(axis=-1))
+                else:
+                    hdr = _storage(hdr)
+                    for k, ch in enumerate(CHANNELS):
+                        images.setdefault(cam, {})[f"{name}.{ch}"] = hdr[..., k]
+        return images
+
+    def _shoot(self, log: _UnitLog) -> dict[int, np.ndarray]:
+        """Every active camera at every exposure, merged: camera -> ``(H, W, 3)`` radiance."""
+        raw: dict[int, list[np.ndarray]] = {c: [] for c in self._active}
+        # Alternate the exposure order so each light needs one SET_EXPOSURE less.
+        order = list(self.plan.exposures_us)
+        if self._exposure and next(iter(self._exposure.values())) == order[-1]:
+            order.reverse()
+        for us in order:
+            self._trigger(us, raw, log)
+        out = {}
+        for cam, frames in raw.items():
+            if cam not in self._active or len(frames) != len(order):
+                continue
+            pairs = sorted(zip(order, frames, strict=True))
+            sensor = self.cameras[cam].sensor
+            hdr = merge_exposures([f for _, f in pairs], [t * 1e-6 for t, _ in pairs], sensor)
+            radiance = np.where(hdr.saturated, np.nan, hdr.radiance)
+            out[cam] = radiance if radiance.ndim == 3 else np.repeat(radiance[..., None], 3, -1)
+        return out
+
+    def _trigger(self, us: int, raw: dict, log: _UnitLog) -> None:
+        """One exposure of every active camera; a camera that misses it gets one retry."""
+        pending, attempts = list(self._active), 0
+        while pending and attempts < 2:
+            pending = [c for c in pending if c in self._active]
+            if not pending:
+                break
+            if any(self._exposure.get(c) != us for c in pending):
+                self._set_exposure(pending, us, log)
+                pending = [c for c in pending if c in self._active]
+            try:
+                info = self.controller.trigger(pending)
+            except ControllerError as exc:
+                if exc.error != ErrorCode.CAMERA_FAILED:
+                    raise
+                self._drop(exc.detail, log, "camera failed")
+                continue
+            attempts += 1
+            missed = []
+            for c in pending:
+                cam = self.cameras[c]
+                try:
+                    ok = cam.wait_for_trigger(us * 1e-6 + 2.0) == info.trigger_id
+                    frame = cam.read_frame()
+                except DeviceError:
+                    ok = False
+                if not ok:
+                    missed.append(c)
+                    continue
+                raw[c].append(frame.astype(np.float64))
+                log.images += 1
+            if self._bar is not None:
+                self._bar.update(len(pending) - len(missed))
+            pending = missed
+        for c in pending:
+            self._drop(c, log, "no frame after two triggers")
+        if not self._active:
+            raise DeviceError("capture: every camera has failed")
+
+    def _set_exposure(self, cams: list[int], us: int, log: _UnitLog) -> None:
+        while True:
+            if not cams:
+                raise DeviceError("capture: every camera has failed")
+            try:
+                self.controller.set_exposure(cams, us)
+                break
+            except ControllerError as exc:
+                if exc.error != ErrorCode.CAMERA_FAILED:
+                    raise
+                self._drop(exc.detail, log, "camera failed")
+                cams = [c for c in cams if c != exc.detail]
+        for c in cams:
+            self.cameras[c].set_exposure(us * 1e-6)
+            self._exposure[c] = us
+
+    def _drop(self, camera: int, log: _UnitLog, why: str) -> None:
+        if camera in self._active:
+            self._active.remove(camera)
+            log.faults.append(f"{why}: camera {camera}")
+
+    def _write_unit(self, unit: str, images: dict, entry: dict) -> None:
+        staging = self.out / f".staging-{unit.replace('/', '-')}"
+        if staging.exists():
+            shutil.rmtree(staging)
+        staging.mkdir(parents=True)
+        for cam, channels in sorted(images.items()):
+            write_exr(staging / camera_file(cam), channels, compression="piz",
+                      attributes={"staf:unit": unit, "staf:camera": self.cameras[cam].name})
+        (staging / UNIT_ENTRY).write_text(json.dumps(entry, indent=1) + "\n")
+        target = self.out / unit
+        target.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(staging, target)
+
+
+HALF_MAX = 65504.0
+
+
+def _storage(image: np.ndarray) -> np.ndarray:
+    """``image`` as stored: half float when its finite values fit (they usually do, in
+    the sensor's units), float32 otherwise. Holding it so halves a frame's memory."""
+    finite = image[np.isfinite(image)]
+    if finite.size and np.abs(finite).max() >= HALF_MAX:
+        return image.astype(np.float32)
+    return image.astype(np.float16)
+
+
+def _as_json(data):
+    """``data`` as it reads back from JSON (tuples become lists)."""
+    return json.loads(json.dumps(data))
+
+
+def _summarize(exchanges) -> dict:
+    """The controller's exchanges of one unit, in brief, with every troubled one in full."""
+    events: Counter[str] = Counter()
+    troubled = []
+    retries = ignored = 0
+    for ex in exchanges:
+        retries += max(ex.tries - 1, 0)
+        ignored += ex.ignored_frames
+        for e in ex.events:
+            events[e.split(" ")[0] if e.startswith("busy") else e] += 1
+        if ex.events or ex.outcome != "ok":
+            troubled.append(ex.to_dict())
+    return {"exchanges": len(exchanges), "retries": retries, "ignored_frames": ignored,
+            "events": dict(events), "troubled": troubled[:100]}
+

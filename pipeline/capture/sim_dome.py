@@ -1,0 +1,286 @@
+"""The simulated physical world of a dome: what the capture code cannot see.
+
+:class:`SimulatedDome` is the dome as built (camera poses and intrinsics,
+LED positions, all off the design by its build tolerances), the fixtures on
+its sample holder (calibration wand on a stage, mirror ball, white standard,
+the evolving sample) and the wiring that makes its
+:class:`~pipeline.capture.camera.SimulatedCamera` objects expose when the
+:class:`~pipeline.capture.sim_controller.SimulatedDomeController` fires them.
+It also plays the :class:`~pipeline.capture.session.Operator`. The capture
+code drives it through the same interfaces as real hardware.
+
+Noise is keyed on what is captured (fixture, its state, the lit LEDs, the
+exposure and how often that exact image was taken), not on when or in which
+process, so a simulated session interrupted and resumed produces the same
+bytes as one that ran through.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import map_coordinates
+
+from ..core.geometry import GeometricCalibration, PinholeCamera
+from ..core.staf import StafModel
+from .calibration import MirrorBall, rotation_exp
+from .camera import FlatSample, Scene, SimulatedCamera, render_spots
+from .clock import SessionClock
+from .dome import DomeGeometry, default_dome
+from .hdr import SensorResponse
+from .session import MirrorBallSpec, Operator
+from .sim_controller import FaultPlan, SimulatedDomeController, TriggerEvent
+
+_FIXTURES = {"wand": 1, "mirror_ball": 2, "white_standard": 3, "sample": 4}
+
+
+@dataclass(frozen=True)
+class BuildTolerances:
+    """Standard deviations of the built dome from its design.
+
+    Attributes
+    ----------
+    camera_center_m, camera_rotation_deg
+        Camera placement and aim.
+    focal_fraction, principal_px
+        Intrinsics: relative focal length error, principal point offset.
+    led_position_m
+        LED placement.
+    stage_repeatability_m
+        Of the wand's positioning stage.
+    """
+
+    camera_center_m: float = 0.003
+    camera_rotation_deg: float = 0.5
+    focal_fraction: float = 0.02
+    principal_px: float = 2.0
+    led_position_m: float = 0.003
+    stage_repeatability_m: float = 2e-5
+
+
+class _Dark(Scene):
+    def radiance(self, camera, lights):
+        return np.zeros((camera.pinhole.height, camera.pinhole.width, 3))
+
+
+class WandSpot(Scene):
+    """The wand's LED: a point source imaged as a Gaussian spot (dome LEDs ignored)."""
+
+    def __init__(self, position, intensity: float, psf_sigma_px: float):
+        self.position = np.asarray(position, np.float64)
+        self.intensity = intensity
+        self.psf_sigma_px = psf_sigma_px
+
+    def radiance(self, camera, lights):
+        pin = camera.pinhole
+        depth = (self.position - pin.center) @ pin.rotation[2]
+        if depth <= 0:
+            return np.zeros((pin.height, pin.width, 3))
+        uv = pin.project(self.position[None])
+        # Brightness falls with the square of the distance, relative to 0.5 m.
+        spot = render_spots(pin, uv, self.intensity * (0.5 / depth) ** 2, self.psf_sigma_px)
+        return np.repeat(spot[..., None], 3, -1)
+
+
+class MirrorBallScene(Scene):
+    """A mirror ball: each lit LED appears as a small highlight."""
+
+    def __init__(self, ball: MirrorBall, intensity: float, psf_sigma_px: float):
+        self.ball = ball
+        self.intensity = intensity
+        self.psf_sigma_px = psf_sigma_px
+
+    def radiance(self, camera, lights):
+        pin = camera.pinhole
+        out = np.zeros((pin.height, pin.width))
+        lit = sorted(lights)
+        if lit:
+            leds = camera.leds[lit]
+            points = self.ball.highlight_points(pin.center, leds)
+            normal = (points - np.asarray(self.ball.center)) / self.ball.radius_m
+            facing = np.sum(normal * (pin.center - points), axis=-1) > 0
+            uv = pin.project(points[facing])
+            out = render_spots(pin, uv, self.intensity, self.psf_sigma_px) if facing.any() \
+                else out
+        return np.repeat(out[..., None], 3, -1)
+
+
+def _white(x, y):
+    p = np.zeros((*np.shape(x), 5))
+    p[..., :3] = 1.0
+    p[..., 4] = 0.1
+    return p
+
+
+class SimulatedDome(Operator):
+    """A built dome with its fixtures, its simulated cameras and controller wiring.
+
+    Parameters
+    ----------
+    sample
+        Ground-truth STAF model of the sample (its texel grid covers the
+        sample square), evaluated at the session clock's normalized time.
+    clock
+        The session clock; with ``start`` and ``duration_s`` it gives the
+        sample's normalized time ``(now - start) / duration_s`` (clamped to [0, 1]).
+    dome
+        The design (default :func:`~pipeline.capture.dome.default_dome`).
+    width, height, fov_deg
+        Camera image size and horizontal field of view.
+    sample_size_m
+        Side of the square sample.
+    tolerances
+        How far the built dome is off the design.
+    seed
+        Seeds the build errors and all sensor noise.
+    gain
+        Sensor gain: digital numbers per unit radiance and second.
+    time_scale
+        How much faster than real time the controller's exposures run
+        (1 for real time).
+    """
+
+    def __init__(self, sample: StafModel, clock: SessionClock, *, start: float,
+                 duration_s: float, dome: DomeGeometry | None = None, width: int = 128,
+                 height: int = 96, fov_deg: float = 16.0, sample_size_m: float = 0.1,
+                 tolerances: BuildTolerances | None = None, seed: int = 0,
+                 gain: float = 3.0e4, psf_sigma_px: float = 1.0,
+                 mirror_ball: MirrorBallSpec | None = None, time_scale: float = 1000.0):
+        self.design = dome or default_dome()
+        self.sample_model = sample
+        self.clock = clock
+        self.start = float(start)
+        self.duration_s = float(duration_s)
+        self.sample_size_m = float(sample_size_m)
+        self.tolerances = tol = tolerances or BuildTolerances()
+        self.seed = int(seed)
+        self.time_scale = float(time_scale)
+        spec = mirror_ball or MirrorBallSpec()
+        self.mirror_ball = MirrorBall(spec.center, spec.radius_m)
+        self.nominal_cameras = self.design.nominal_cameras(width, height, fov_deg)
+
+        rng = np.random.default_rng([self.seed, 1])
+        built = []
+        for cam in self.nominal_cameras:
+            spin = rotation_exp(rng.normal(0.0, np.radians(tol.camera_rotation_deg), 3))
+            built.append(PinholeCamera(
+                cam.width, cam.height, cam.focal_px * (1 + rng.normal(0.0, tol.focal_fraction)),
+                tuple(np.asarray(cam.principal) + rng.normal(0.0, tol.principal_px, 2)),
+                spin @ cam.rotation, cam.center + rng.normal(0.0, tol.camera_center_m, 3)))
+        leds = self.design.leds + rng.normal(0.0, tol.led_position_m, self.design.leds.shape)
+        self.truth = GeometricCalibration(built, leds, np.ones(len(leds), bool),
+                                          {"source": "simulated dome as built"})
+        self.sensor = SensorResponse(gain=gain)
+        self.cameras = [SimulatedCamera(f"cam{c:02d}", c, pin, _Dark(), leds,
+                                        sensor=self.sensor, seed=self.seed)
+                        for c, pin in enumerate(built)]
+        # Spot brightness: a peak of about 3/4 of full scale in the long exposure.
+        peak = 0.75 * (self.sensor.saturation - self.sensor.black_level) / (gain * 0.082)
+        self._spot_intensity = 2 * np.pi * psf_sigma_px**2 * peak
+        self._psf = psf_sigma_px
+        self._white = FlatSample(sample_size_m, _white)
+        self._fixture = "sample"
+        self._state: tuple[int, ...] = ()
+        self._scene: Scene = _Dark()
+        self._sample_cache: tuple[int, FlatSample] | None = None
+        self._shots: Counter = Counter()
+        self._pool = ThreadPoolExecutor(max_workers=min(len(self.cameras), os.cpu_count() or 1),
+                                        thread_name_prefix="sim-camera")
+
+    # ----------------------------------------------------------------- operator
+    def mount(self, fixture: str) -> None:
+        if fixture not in _FIXTURES:
+            raise ValueError(f"unknown fixture {fixture!r}")
+        self._fixture = fixture
+        if fixture == "white_standard":
+            self._scene, self._state = self._white, ()
+        elif fixture == "mirror_ball":
+            self._scene = MirrorBallScene(self.mirror_ball, self._spot_intensity, self._psf)
+            self._state = ()
+        elif fixture == "wand":
+            self._scene, self._state = _Dark(), ()
+
+    def move_wand(self, position_m) -> None:
+        actual = self.wand_position(position_m)
+        self._scene = WandSpot(actual, self._spot_intensity, self._psf)
+        self._state = tuple(_micrometres(position_m))
+
+    def wand_position(self, commanded) -> np.ndarray:
+        """Where the stage really puts the wand when sent to ``commanded`` (repeatable)."""
+        error = np.random.default_rng([self.seed, 2, *_micrometres(commanded)]).normal(
+            0.0, self.tolerances.stage_repeatability_m, 3)
+        return np.asarray(commanded, np.float64) + error
+
+    def close(self) -> None:
+        """Stop the camera threads."""
+        self._pool.shutdown(wait=True)
+
+    def __enter__(self) -> SimulatedDome:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -------------------------------------------------------------------- sample
+    def sample_time(self) -> float:
+        """Normalized time of the sample now."""
+        if self.duration_s <= 0:
+            return 0.0
+        return float(np.clip((self.clock.now() - self.start) / self.duration_s, 0.0, 1.0))
+
+    def _sample_scene(self) -> tuple[tuple[int, ...], FlatSample]:
+        t = self.sample_time()
+        key = round(t * 1e9)
+        if self._sample_cache is None or self._sample_cache[0] != key:
+            params = self.sample_model.evaluate(t).astype(np.float64)
+            self._sample_cache = (key, FlatSample(self.sample_size_m, _texture(params,
+                                                                             self.sample_size_m)))
+        return (key,), self._sample_cache[1]
+
+    # ------------------------------------------------------------------- wiring
+    def on_trigger(self, event: TriggerEvent) -> None:
+        """Expose the triggered cameras (called in the controller's thread)."""
+        if self._fixture == "sample":
+            self._state, self._scene = self._sample_scene()
+        lights = tuple(sorted(event.lights_on))
+        jobs = []
+        for cam_index, us in zip(event.cameras, event.exposures_us, strict=True):
+            cam = self.cameras[cam_index]
+            cam.scene = self._scene
+            what = (_FIXTURES[self._fixture], len(self._state), *self._state, len(lights),
+                    *lights, us)
+            self._shots[cam_index, what] += 1
+            jobs.append((cam, us, [*what, self._shots[cam_index, what]]))
+        # numpy releases the GIL in the rendering and the noise: cameras in parallel.
+        list(self._pool.map(lambda job: job[0].expose(event.trigger_id, event.lights_on,
+                                                      job[1] * 1e-6, noise_key=job[2]), jobs))
+
+    def controller(self, faults: FaultPlan | None = None) -> SimulatedDomeController:
+        """A simulated controller wired to these cameras (close it when done)."""
+        scale = self.time_scale
+        return SimulatedDomeController(
+            led_count=len(self.design.leds), camera_count=len(self.cameras), faults=faults,
+            clock=lambda: time.monotonic() * scale, on_trigger=self.on_trigger)
+
+
+def _micrometres(position) -> list[int]:
+    """Non-negative integer keys of a position (micrometres, offset by 10 m)."""
+    return [round(float(v) * 1e6) + 10**7 for v in position]
+
+
+def _texture(params: np.ndarray, size_m: float):
+    """``params(x, y)`` bilinear in an ``(H, W, 5)`` texel grid covering the sample."""
+    h, w = params.shape[:2]
+
+    def lookup(x, y):
+        cols = (np.asarray(x) + size_m / 2) / size_m * w - 0.5
+        rows = (size_m / 2 - np.asarray(y)) / size_m * h - 0.5
+        return np.stack([map_coordinates(params[..., k], [rows, cols], order=1, mode="nearest")
+                         for k in range(params.shape[-1])], axis=-1)
+
+    return lookup

@@ -1,0 +1,224 @@
+"""Camera and sample geometry shared by the stages: pinhole cameras, the texel grid.
+
+Capture produces these (calibration), the BRDF fit consumes them
+(resampling every camera view onto the sample's texel grid, with per-texel
+light and view directions), so they live in core with their file format.
+
+The texel grid covers the sample square (side ``size_m``, centred at the
+origin of the plane z = 0) with ``n x n`` texels, row 0 at +y (the top row of
+an image, as EXR stores it), column 0 at -x.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.ndimage import map_coordinates
+
+from .errors import InputError
+from .folders import read_header, write_text_atomic
+
+
+@dataclass(frozen=True)
+class PinholeCamera:
+    """Intrinsics and pose of a pinhole camera, dome frame (metres, z up).
+
+    Attributes
+    ----------
+    width, height
+        Image size in pixels.
+    focal_px
+        Focal length in pixels (square pixels).
+    principal
+        ``(cx, cy)`` principal point in pixels (pixel centres at integer + 0.5).
+    rotation
+        ``(3, 3)`` world-to-camera rotation; camera axes x right, y down,
+        z forward (OpenCV convention).
+    center
+        ``(3,)`` camera centre in the dome frame.
+    """
+
+    width: int
+    height: int
+    focal_px: float
+    principal: tuple[float, float]
+    rotation: np.ndarray
+    center: np.ndarray
+
+    @classmethod
+    def look_at(cls, center, target=(0.0, 0.0, 0.0), *, width: int = 64, height: int = 48,
+                fov_deg: float = 20.0, up=(0.0, 0.0, 1.0)) -> PinholeCamera:
+        """A camera at ``center`` looking at ``target``, horizontal field of view ``fov_deg``."""
+        center = np.asarray(center, np.float64)
+        forward = np.asarray(target, np.float64) - center
+        forward /= np.linalg.norm(forward)
+        up = np.asarray(up, np.float64)
+        if abs(np.dot(up, forward)) > 0.999:  # looking straight down: any other up will do
+            up = np.array([0.0, 1.0, 0.0])
+        right = np.cross(forward, up)
+        right /= np.linalg.norm(right)
+        down = np.cross(forward, right)
+        rotation = np.stack([right, down, forward])
+        focal = 0.5 * width / np.tan(np.radians(fov_deg) / 2)
+        return cls(width, height, float(focal), (width / 2, height / 2), rotation, center)
+
+    def to_dict(self) -> dict:
+        """JSON-ready form (see :meth:`from_dict`)."""
+        return {"width": self.width, "height": self.height, "focal_px": self.focal_px,
+                "principal": [float(v) for v in self.principal],
+                "rotation": np.asarray(self.rotation).tolist(),
+                "center": np.asarray(self.center).tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict, what: str = "camera") -> PinholeCamera:
+        """Inverse of :meth:`to_dict`; :class:`InputError` naming ``what`` when malformed."""
+        try:
+            cam = cls(int(d["width"]), int(d["height"]), float(d["focal_px"]),
+                      tuple(float(v) for v in d["principal"]),
+                      np.asarray(d["rotation"], np.float64), np.asarray(d["center"], np.float64))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"{what}: malformed ({exc!r})") from None
+        if cam.rotation.shape != (3, 3) or cam.center.shape != (3,) or len(cam.principal) != 2 \
+                or not (np.isfinite(cam.rotation).all() and np.isfinite(cam.center).all()) \
+                or not cam.focal_px > 0 or cam.width < 1 or cam.height < 1:
+            raise InputError(f"{what}: malformed pinhole camera")
+        return cam
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """``(N, 3)`` dome points -> ``(N, 2)`` pixel coordinates (u right, v down)."""
+        cam = (np.asarray(points, np.float64) - self.center) @ self.rotation.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = cam[:, :2] / cam[:, 2:3]
+        return uv * self.focal_px + np.asarray(self.principal)
+
+    def pixel_rays(self) -> np.ndarray:
+        """``(H, W, 3)`` unit ray directions (dome frame) through the pixel centres."""
+        v, u = np.mgrid[0:self.height, 0:self.width] + 0.5
+        cam = np.stack([(u - self.principal[0]) / self.focal_px,
+                        (v - self.principal[1]) / self.focal_px, np.ones_like(u)], axis=-1)
+        rays = cam @ self.rotation
+        return rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+
+
+
+@dataclass(frozen=True)
+class TexelGrid:
+    """Centres of the ``n x n`` texels of a sample of side ``size_m``."""
+
+    n: int
+    size_m: float
+
+    def __post_init__(self) -> None:
+        if self.n < 1 or not self.size_m > 0:
+            raise ValueError(f"texel grid needs n >= 1 and a positive size, got {self}")
+
+    def points(self) -> np.ndarray:
+        """``(n, n, 3)`` texel centres in the dome frame (z = 0)."""
+        step = self.size_m / self.n
+        coords = (np.arange(self.n) + 0.5) * step - self.size_m / 2
+        y, x = np.meshgrid(coords[::-1], coords, indexing="ij")  # row 0 at +y
+        return np.stack([x, y, np.zeros_like(x)], axis=-1)
+
+    def directions_to(self, position) -> np.ndarray:
+        """``(n, n, 3)`` unit vectors from every texel to ``position`` (an LED, a camera)."""
+        d = np.asarray(position, np.float64) - self.points()
+        return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def resample_view(image: np.ndarray, camera: PinholeCamera, grid: TexelGrid,
+                  valid: np.ndarray | None = None):
+    """Bilinear samples of a camera image at every texel of the grid.
+
+    Parameters
+    ----------
+    image
+        ``(H, W)`` or ``(H, W, C)`` image of that camera (e.g. merged
+        radiance), top row first; NaN marks unusable values.
+    valid
+        Optional ``(H, W)`` bool mask of usable pixels.
+
+    Returns
+    -------
+    (values, ok) : ``(n, n)`` or ``(n, n, C)`` float32 samples and an ``(n, n)``
+    bool mask, False where the texel projects outside the image, behind the
+    camera, or next to an unusable pixel (in any channel).
+    """
+    image = np.asarray(image, np.float64)
+    planes = image[..., None] if image.ndim == 2 else image
+    h, w = planes.shape[:2]
+    points = grid.points().reshape(-1, 3)
+    uv = camera.project(points)
+    in_front = ((points - camera.center) @ camera.rotation[2]) > 0
+    # Pixel centres sit at integer + 0.5: array index = coordinate - 0.5.
+    rows, cols = uv[:, 1] - 0.5, uv[:, 0] - 0.5
+    inside = in_front & (rows >= 0) & (rows <= h - 1) & (cols >= 0) & (cols <= w - 1)
+    coords = [np.where(inside, rows, 0), np.where(inside, cols, 0)]
+    # A texel is usable only if all four pixels it interpolates are.
+    usable = np.isfinite(planes).all(axis=-1)
+    if valid is not None:
+        usable &= np.asarray(valid, bool)
+    spoiled = map_coordinates((~usable).astype(np.float64), coords, order=1, mode="nearest")
+    ok = inside & (spoiled == 0)
+    values = np.stack([map_coordinates(np.nan_to_num(planes[..., k]), coords, order=1,
+                                       mode="nearest") for k in range(planes.shape[-1])], -1)
+    values = np.where(ok[:, None], values, np.nan).reshape(grid.n, grid.n, -1)
+    if image.ndim == 2:
+        values = values[..., 0]
+    return values.astype(np.float32), ok.reshape(grid.n, grid.n)
+
+
+@dataclass
+class GeometricCalibration:
+    """Calibrated cameras and LEDs of a dome, with the figures that qualify them.
+
+    Attributes
+    ----------
+    cameras
+        One :class:`PinholeCamera` per camera index.
+    leds
+        ``(L, 3)`` LED positions (metres, dome frame).
+    led_located
+        ``(L,)`` bool: positions measured (True) or nominal (False).
+    report
+        JSON-ready figures: reprojection RMS overall and per camera,
+        observations, outliers, LED views and ray residuals.
+    """
+
+    cameras: list[PinholeCamera]
+    leds: np.ndarray
+    led_located: np.ndarray
+    report: dict = field(default_factory=dict)
+
+    FORMAT = "staf-calibration"
+    VERSION = 1
+
+    def to_dict(self) -> dict:
+        return {
+            "format": self.FORMAT, "version": self.VERSION,
+            "cameras": [c.to_dict() for c in self.cameras],
+            "leds": self.leds.tolist(), "led_located": self.led_located.tolist(),
+            "report": self.report,
+        }
+
+    def write(self, path: str | os.PathLike) -> Path:
+        return write_text_atomic(path, json.dumps(self.to_dict(), indent=1) + "\n")
+
+    @classmethod
+    def read(cls, path: str | os.PathLike) -> GeometricCalibration:
+        """Read a calibration file; :class:`InputError` naming the file when malformed."""
+        path = Path(path)
+        data = read_header(path, cls.FORMAT, cls.VERSION, "calibration")
+        try:
+            cameras = [PinholeCamera.from_dict(c, f"{path}: camera {i}")
+                       for i, c in enumerate(data["cameras"])]
+            leds = np.asarray(data["leds"], np.float64)
+            located = np.asarray(data["led_located"], bool)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(f"{path}: malformed calibration ({exc!r})") from None
+        if leds.ndim != 2 or leds.shape[1] != 3 or located.shape != leds.shape[:1]:
+            raise InputError(f"{path}: leds must be (L, 3) with one led_located flag each")
+        return cls(cameras, leds, located, dict(data.get("report", {})))
