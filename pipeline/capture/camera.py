@@ -174,7 +174,8 @@ class SimulatedCamera(Camera):
         irradiance ``led_intensity * cos / d^2`` (white-standard units: a
         white Lambertian sample 1 m from an LED straight above reads 1).
     sensor
-        12-bit sensor response; ``read_noise`` in digital numbers.
+        12-bit sensor response; ``read_noise`` in digital numbers (default the
+        sensor's).
     seed
         Seed of the noise; frames are reproducible per (seed, trigger id).
 
@@ -184,7 +185,7 @@ class SimulatedCamera(Camera):
 
     def __init__(self, name: str, index: int, pinhole: PinholeCamera, scene: Scene,
                  led_positions: np.ndarray, *, sensor: SensorResponse | None = None,
-                 led_intensity: float = 1.0, read_noise: float = 2.0, seed: int = 0,
+                 led_intensity: float = 1.0, read_noise: float | None = None, seed: int = 0,
                  radiance_gain: float = 2.0e5):
         self.name = name
         self.index = index
@@ -193,7 +194,7 @@ class SimulatedCamera(Camera):
         self.leds = np.asarray(led_positions, np.float64)
         self.sensor = sensor or SensorResponse(gain=radiance_gain)
         self.led_intensity = led_intensity
-        self.read_noise = read_noise
+        self.read_noise = self.sensor.read_noise if read_noise is None else read_noise
         self.seed = seed
         self.exposure_s = 0.002
         self._ready = threading.Event()

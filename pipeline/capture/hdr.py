@@ -36,11 +36,18 @@ class SensorResponse:
     saturation
         Digital number at and above which a pixel is saturated (the ADC
         maximum, or the start of the sensor's non-linear knee).
+    read_noise
+        Standard deviation of a dark pixel, digital numbers.
     """
 
     gain: float = 1.0
     black_level: float = 64.0
     saturation: float = 4000.0
+    read_noise: float = 2.0
+
+    def dark_noise(self, exposure_s: float) -> float:
+        """Standard deviation of a dark pixel's radiance at ``exposure_s`` (radiance units)."""
+        return self.read_noise / (self.gain * exposure_s)
 
     def __post_init__(self) -> None:
         if not self.gain > 0:

@@ -29,9 +29,15 @@ class WhiteStandard:
     min_fraction
         Reference texels darker than this fraction of the pair's brightest
         texel (grazing or unlit) do not normalize: the ratio would be noise.
+    min_radiance
+        Nor do reference texels below this absolute radiance: a pair that lights
+        nothing (a grazing LED) has only noise, whose brightest texel is noise
+        too. Use a few times the sensor's dark noise
+        (:meth:`~pipeline.capture.hdr.SensorResponse.dark_noise`).
     """
 
     min_fraction: float = 0.02
+    min_radiance: float = 0.0
     _reference: dict[tuple[int, int], np.ndarray] = field(default_factory=dict, repr=False)
 
     def add(self, led: int, camera: int, shots) -> None:
@@ -76,7 +82,8 @@ class WhiteStandard:
         axes = tuple(range(ref.ndim if ref.ndim == 2 else 2))
         with np.errstate(invalid="ignore"):
             bright = np.nan_to_num(np.nanmax(np.where(np.isfinite(ref), ref, np.nan), axis=axes))
-        valid = np.isfinite(ref) & (ref > self.min_fraction * bright) & np.isfinite(radiance)
+        valid = (np.isfinite(ref) & (ref > self.min_fraction * bright) &
+                 (ref > self.min_radiance) & np.isfinite(radiance))
         with np.errstate(divide="ignore", invalid="ignore"):
             rho = np.where(valid, radiance / ref, np.nan)
         return rho.astype(np.float32), valid

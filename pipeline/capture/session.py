@@ -330,7 +330,10 @@ class CaptureSession:
             self.clock.sleep_until(log.scheduled)
         log.started = self.clock.now()
         if self._bar is not None:
-            self._bar.set_postfix_str(unit)
+            label = unit
+            if unit.startswith("frames/"):
+                label = f"frame {int(unit.split('/')[1]) + 1}/{self.plan.frames}"
+            self._bar.set_postfix_str(label)
         self.controller.light_off()
         if unit == "calibration/wand":
             self.operator.mount("wand")

@@ -72,3 +72,48 @@ def test_grey_sample_reads_its_albedo_and_errors_name_the_pair():
         standard.normalize(3, 0, rho)
     with pytest.raises(InputError, match="image is"):
         standard.normalize(led, 0, np.zeros((2, 2)))
+
+
+def test_white_sample_reads_one_at_every_pair_of_a_captured_session(tmp_path):
+    """Through the whole capture path: a white Lambertian sample in place of the sample,
+    normalized by the session's own white-standard unit, at all 16 x 80 pairs."""
+    from pipeline.capture.clock import SimulatedClock
+    from pipeline.capture.controller import SerialController
+    from pipeline.capture.run import SIM_START
+    from pipeline.capture.session import CapturePlan, CaptureSession
+    from pipeline.capture.sim_dome import SimulatedDome
+    from pipeline.core.capture_folder import CaptureFolder
+    from pipeline.core.synthetic import make_truth
+
+    class WhiteSampleDome(SimulatedDome):
+        def mount(self, fixture):
+            super().mount("white_standard" if fixture == "sample" else fixture)
+
+    clock = SimulatedClock(SIM_START)
+    world = WhiteSampleDome(make_truth("drying", (4, 4)), clock, start=SIM_START,
+                            duration_s=1.0, width=32, height=24, seed=5)
+    leds = tuple(int(i) for i in world.design.upper_hemisphere_leds())
+    plan = CapturePlan(frames=1, interval_s=1.0, leds=leds, cameras=tuple(range(16)),
+                       white_shots=4, mirror_ball=None)
+    with world, world.controller() as sim, SerialController(sim.port) as ctl:
+        CaptureSession(tmp_path, ctl, world.cameras, world, clock, plan, dome=world.design,
+                       nominal_cameras=world.nominal_cameras).run()
+    folder = CaptureFolder(tmp_path)
+    horizon = set(np.flatnonzero(np.abs(world.design.light_directions[:, 2]) < 1e-9).tolist())
+    assert len(horizon) == 10
+    worst, pairs = 0.0, 0
+    for cam in range(16):
+        white, sample = folder.images("calibration/white", cam), folder.images("frames/0000", cam)
+        # Ten dark-noise deviations of the long exposure (averaged shots are quieter).
+        standard = WhiteStandard(min_radiance=10 * world.sensor.dark_noise(0.082))
+        for led in leds:
+            channels = [f"led{led:03d}.{c}" for c in "RGB"]
+            standard.add(led, cam, [np.stack([white[c] for c in channels], -1)])
+            rho, valid = standard.normalize(led, cam, np.stack([sample[c] for c in channels], -1))
+            if led in horizon:  # at most a degree above the plane as built: noise, no claim
+                continue
+            assert valid.any(axis=-1).mean() > 0.1, (cam, led)
+            worst = max(worst, abs(float(np.nanmean(rho[valid])) - 1.0))
+            pairs += 1
+    assert pairs == 16 * 70
+    assert worst < 0.01
