@@ -31,6 +31,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/bench_eq6.py
 	$(PY) benchmarks/bench_capture.py
+	$(PY) benchmarks/bench_brdf.py
 	$(VENV)/bin/staf bench fit --out build/bench-fit
 
 clean:

@@ -73,6 +73,38 @@ def cmd_fit_staf(args) -> int:
     return 0
 
 
+def cmd_fit_brdf(args) -> int:
+    from .fit.brdf_fit import BrdfOptions, fit_brdf, write_brdf
+
+    bar = {}
+
+    def progress(done, total):
+        if "bar" not in bar:
+            from tqdm import tqdm
+
+            bar["bar"] = tqdm(total=total, desc="fit brdf", unit="frame", leave=False,
+                              disable=None, file=sys.stderr)
+        bar["bar"].update(done - bar["bar"].n)
+
+    options = BrdfOptions(texels=args.texels, sample_size_m=args.sample_size,
+                          mirror_exclusion_deg=args.mirror_exclusion)
+    tsv, report = fit_brdf(args.capture_dir, options, progress=progress)
+    if "bar" in bar:
+        bar["bar"].close()
+    write_brdf(tsv, report, args.out, overwrite=args.overwrite)
+    summary = {"out": str(args.out), "frames": tsv.n_frames, "texels": report["texels"],
+               "wall_s": report["wall_s"],
+               "kd_valid": float(tsv.valid[..., 0].mean()),
+               "specular_determined": float(tsv.valid[..., 3].mean())}
+    if args.json:
+        _print_json(summary)
+    else:
+        print(f"fitted {summary['frames']} frames at {summary['texels']}x{summary['texels']} "
+              f"texels in {summary['wall_s']:.1f} s: Kd valid {summary['kd_valid']:.1%}, "
+              f"Ks/sigma determined {summary['specular_determined']:.1%} -> {args.out}")
+    return 0
+
+
 def cmd_eval(args) -> int:
     from .core.exr import write_exr
     from .core.params import PARAMETER_NAMES
@@ -203,9 +235,11 @@ def cmd_calibrate(args) -> int:
 def cmd_demo(args) -> int:
     from .demo import run_demo
 
-    summary = run_demo(Path(args.out), size=args.size, frames=args.frames,
-                       process=args.process, seed=args.seed, overwrite=args.overwrite,
-                       progress=_fit_progress())
+    width, _, height = args.resolution.partition("x")
+    summary = run_demo(Path(args.out), frames=args.frames, texels=args.texels,
+                       resolution=(int(width), int(height)), process=args.process,
+                       seed=args.seed, overwrite=args.overwrite, progress=_fit_progress(),
+                       capture_progress=sys.stderr.isatty())
     if args.json:
         _print_json(summary)
     else:
@@ -251,6 +285,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report", type=Path, help="also write the JSON fit report here")
     _add_fit_knobs(p)
     p.set_defaults(func=cmd_fit_staf)
+
+    p = common(fit.add_parser("brdf", help="fit the TSV-BRDF of a calibrated capture folder"))
+    p.add_argument("capture_dir", type=Path)
+    p.add_argument("--out", type=Path, required=True, help="TSV-BRDF folder to write")
+    p.add_argument("--texels", type=int, help="texel grid size (default: the capture's)")
+    p.add_argument("--sample-size", type=float, help="sample side in metres (default 0.1)")
+    p.add_argument("--mirror-exclusion", type=float, default=30.0,
+                   help="frontal lights this close to the mirror direction are not used for "
+                        "Kd (degrees, default 30)")
+    p.set_defaults(func=cmd_fit_brdf)
 
     p = common(sub.add_parser("eval", help="evaluate a STAF model at a global time"))
     p.add_argument("model_dir", type=Path)
@@ -328,10 +372,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("capture_dir", type=Path)
     p.set_defaults(func=cmd_calibrate)
 
-    p = common(sub.add_parser("demo", help="synthetic sample -> STAF fit -> report"))
+    p = common(sub.add_parser("demo", help="simulated capture -> calibration -> BRDF fit -> "
+                                           "STAF fit -> report"))
     p.add_argument("--out", type=Path, default=Path("build/demo"))
-    p.add_argument("--size", type=int, default=200)
-    p.add_argument("--frames", type=int, default=30)
+    p.add_argument("--frames", type=int, default=12)
+    p.add_argument("--texels", type=int, default=32, help="sample texture and texel grid size")
+    p.add_argument("--resolution", default="96x72", help="simulated camera WIDTHxHEIGHT")
     p.add_argument("--process", choices=PROCESSES, default="drying")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_demo)

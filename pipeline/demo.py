@@ -1,9 +1,9 @@
 """``staf demo``: the main job on its built-in synthetic sample.
 
-Synthetic sample -> TSV-BRDF folder -> STAF fit -> model folder -> evaluation,
-with a table of error against run time per stage (against simulator truth)
-and a picture of the fitted maps and phi curves. Later stages (capture in
-front, publish and render behind) extend it.
+Simulated capture -> calibration -> TSV-BRDF fit -> STAF fit -> model folder
+-> evaluation, with a table of error against run time per stage (against the
+simulator's truth) and a picture of the fitted maps and phi curves. Later
+stages (publish and render) extend it.
 """
 
 from __future__ import annotations
@@ -14,75 +14,127 @@ from pathlib import Path
 
 import numpy as np
 
+from .core.errors import InputError
 from .core.folders import write_text_atomic
 from .core.params import PARAMETER_NAMES
 from .core.staf import StafModel
-from .core.synthetic import synthesize
 from .core.tsv import TsvBrdf
 from .fit import FitOptions, fit_staf
-from .fit.report import compare_to_truth, format_fit_table
+from .fit.report import format_fit_table
 
 
-def run_demo(out: Path, *, size: int = 200, frames: int = 30, process: str = "drying",
-             seed: int = 0, overwrite: bool = False, progress=None) -> dict:
-    """Run the demo into ``out``; returns a JSON-able summary (with a ``table``)."""
+def run_demo(out: Path, *, frames: int = 12, texels: int = 32,
+             resolution: tuple[int, int] = (96, 72), process: str = "drying", seed: int = 0,
+             overwrite: bool = False, progress=None, capture_progress: bool = False) -> dict:
+    """The main job end to end into ``out``; returns a JSON-able summary (with a ``table``).
+
+    Simulated capture (16 cameras, the upper-hemisphere LEDs, 2 exposures,
+    ``frames`` frames) -> ``staf calibrate`` -> ``staf fit brdf`` ->
+    ``staf fit staf`` -> model folder -> evaluation, each stage timed and
+    checked against the simulator's truth.
+    """
+    import shutil
+
+    from .capture.calibration import calibrate_capture
+    from .capture.run import run_capture
+    from .core.geometry import GeometricCalibration
+    from .fit.brdf_fit import fit_brdf, write_brdf
+
     out = Path(out)
+    if out.exists():
+        if not overwrite:
+            raise InputError(f"{out}: exists (pass --overwrite)")
+        shutil.rmtree(out)
     stages = []
     clock = time.perf_counter
 
     t0 = clock()
-    sample = synthesize(process, (size, size), frames, noise=0.01, seed=seed)
-    stages.append(("synthesize sample", clock() - t0, None))
+    manifest = run_capture(out / "capture", frames=frames, interval_s=1800.0, sim=process,
+                           seed=seed, texels=texels, resolution=resolution,
+                           progress=capture_progress)
+    images = sum(u["images"] for u in manifest["units"])
+    seconds = clock() - t0
+    stages.append(("capture (simulated dome)", seconds,
+                   f"{images} images, {images / seconds:.0f} images/s"))
 
     t0 = clock()
-    sample.tsv.write(out / "tsv", overwrite=overwrite)
+    calibration = calibrate_capture(out / "capture")
+    seconds = clock() - t0
+    truth_geometry = GeometricCalibration.read(out / "capture" / "truth" / "calibration.json")
+    centre = max(np.linalg.norm(a.center - b.center)
+                 for a, b in zip(calibration.cameras, truth_geometry.cameras, strict=True))
+    located = np.flatnonzero(calibration.led_located)
+    led_err = _angle_deg(calibration.leds[located], truth_geometry.leds[located]).max()
+    stages.append(("calibrate (wand + mirror ball)", seconds,
+                   f"RMS {calibration.report['cameras']['rms_reprojection_px']:.3f} px, "
+                   f"centres {1e3 * centre:.2f} mm, LEDs {led_err:.2f} deg"))
+
+    t0 = clock()
+    tsv, brdf_report = fit_brdf(out / "capture")
+    write_brdf(tsv, brdf_report, out / "tsv")
+    seconds = clock() - t0
+    truth = StafModel.read(out / "capture" / "truth" / "model")
+    clean = truth.evaluate_frames(tsv.time.times)
+    brdf_err = _median_rel(tsv.values, clean, tsv.valid)
+    stages.append(("fit brdf (TSV-BRDF per frame)", seconds,
+                   "median |rel err| " + " ".join(f"{p} {e:.1%}" for p, e in
+                                                  zip(("Kd", "Ks", "sigma"), brdf_err,
+                                                      strict=True))))
+
+    t0 = clock()
     tsv = TsvBrdf.read(out / "tsv")
-    stages.append(("write + read TSV-BRDF", clock() - t0, None))
-
-    t0 = clock()
     model, report = fit_staf(tsv, FitOptions(seed=seed), progress=progress)
-    fit_s = clock() - t0
-    errors = compare_to_truth(model, sample.truth, sample.clean, tsv.values, tsv.valid,
-                              tsv.time.times)
-    rel = np.mean([errors[p]["rms_observed"] / s
-                   for p, s in zip(PARAMETER_NAMES, sample.noise_sigma, strict=True)])
-    stages.append(("STAF fit (all 5 parameters)", fit_s, f"RMS/noise {rel:.3f}"))
+    seconds = clock() - t0
+    staf_err = _median_rel(model.evaluate_frames(tsv.time.times), clean, tsv.valid)
+    stages.append(("STAF fit (all 5 parameters)", seconds,
+                   "median |rel err| vs truth " + " ".join(
+                       f"{p} {e:.1%}" for p, e in zip(("Kd", "Ks", "sigma"), staf_err,
+                                                      strict=True))))
 
     t0 = clock()
     report_text = json.dumps(report.to_json(), indent=2) + "\n"
-    model.write(out / "model", overwrite=overwrite, extra_files={"fit_report.json": report_text})
+    model.write(out / "model", extra_files={"fit_report.json": report_text})
     back = StafModel.read(out / "model")
-    t_mid = float(tsv.time.times[frames // 2])
-    mid = back.evaluate(t_mid)
-    eval_err = float(np.sqrt(np.mean((mid - sample.clean[frames // 2]) ** 2 /
-                                     sample.noise_sigma**2)))
+    t_mid = float(tsv.time.times[len(tsv.time.times) // 2])
+    mid_err = _median_rel(back.evaluate(t_mid)[None], truth.evaluate(t_mid)[None],
+                          np.ones((1, *back.A.shape), bool))
     stages.append((f"write + read model, eval t={t_mid:.2f}", clock() - t0,
-                   f"RMS/noise vs clean {eval_err:.3f}"))
+                   f"median |rel err| Kd {mid_err[0]:.1%}"))
 
     picture = out / "staf_fit.png"
-    save_fit_picture(back, sample.truth, picture)
-
-    lines = [f"staf demo: synthetic '{process}' sample, {size}x{size}, {frames} frames, "
-             "1% noise", "", f"{'stage':<34}{'time [s]':>10}  error vs truth",
-             "-" * 66]
-    for name, seconds, err in stages:
-        lines.append(f"{name:<34}{seconds:>10.2f}  {err or ''}")
-    lines += ["", format_fit_table(report), "",
-              f"{'parameter':<10}{'RMS vs data':>13}{'RMS vs clean':>14}{'noise':>10}"
-              f"{'|R err|':>9}{'|O err|':>9}{'ident.':>8}"]
-    for p, s in zip(PARAMETER_NAMES, sample.noise_sigma, strict=True):
-        e = errors[p]
-        lines.append(f"{p:<10}{e['rms_observed']:>13.4g}{e['rms_clean']:>14.4g}{s:>10.4g}"
-                     f"{e['rate_error']:>9.3f}{e['offset_error']:>9.3f}"
-                     f"{e['identifiable']:>8.1%}")
+    save_fit_picture(back, truth, picture)
+    total = sum(s for _, s, _ in stages)
+    lines = [f"staf demo: simulated '{process}' sample, {frames} frames, 16 cameras x "
+             f"{len(manifest['plan']['leds'])} LEDs at {resolution[0]}x{resolution[1]}, "
+             f"{texels}x{texels} texels", "",
+             f"{'stage':<34}{'time [s]':>10}  error vs simulator truth", "-" * 96]
+    for name, sec, err in stages:
+        lines.append(f"{name:<34}{sec:>10.2f}  {err or ''}")
+    lines += [f"{'total':<34}{total:>10.2f}", "", format_fit_table(report)]
     table = "\n".join(lines)
     write_text_atomic(out / "demo_report.txt", table + "\n")
     return {"out": str(out), "picture": str(picture), "table": table,
             "stages": [{"stage": n, "seconds": s, "error": e} for n, s, e in stages],
-            "errors": errors, "noise_sigma": dict(zip(PARAMETER_NAMES,
-                                                      map(float, sample.noise_sigma),
-                                                      strict=True)),
+            "brdf_median_rel_error": dict(zip(("Kd", "Ks", "sigma"), brdf_err, strict=True)),
+            "staf_median_rel_error": dict(zip(("Kd", "Ks", "sigma"), staf_err, strict=True)),
             "fit": report.to_json()}
+
+
+def _angle_deg(a, b):
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    return np.degrees(np.arccos(np.clip(np.sum(a * b, -1), -1.0, 1.0)))
+
+
+def _median_rel(values, truth, valid):
+    """Median relative error of Kd (3 channels pooled), Ks and sigma where valid."""
+    out = []
+    for ks in ((0, 1, 2), (3,), (4,)):
+        m = valid[..., ks]
+        v, t = values[..., ks][m], truth[..., ks][m]
+        keep = np.abs(t) > 1e-6
+        out.append(float(np.median(np.abs(v[keep] / t[keep] - 1))) if keep.any() else np.nan)
+    return out
 
 
 def save_fit_picture(model: StafModel, truth: StafModel | None, path: Path) -> Path:

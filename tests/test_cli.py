@@ -109,12 +109,34 @@ def test_bad_option_values_are_refused(fitted, tmp_path):
 
 
 def test_demo_prints_the_stage_table_and_writes_a_picture(tmp_path):
-    proc = run("demo", "--out", tmp_path / "demo", "--size", 32, "--frames", 12)
+    proc = run("demo", "--out", tmp_path / "demo", "--frames", 3, "--texels", 12,
+               "--resolution", "48x36")
     assert proc.returncode == 0, proc.stderr
-    for stage in ("synthesize sample", "STAF fit", "RMS vs clean"):
+    for stage in ("capture (simulated dome)", "calibrate", "fit brdf", "STAF fit",
+                  "median |rel err|"):
         assert stage in proc.stdout
     assert (tmp_path / "demo" / "staf_fit.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert StafModel.read(tmp_path / "demo" / "model").shape == (32, 32)
+    assert StafModel.read(tmp_path / "demo" / "model").shape == (12, 12)
+    again = run("demo", "--out", tmp_path / "demo", "--frames", 3)
+    assert again.returncode == 1 and "--overwrite" in again.stderr
+
+
+def test_fit_brdf_needs_a_calibrated_capture(tmp_path):
+    out = tmp_path / "capture"
+    assert main(["capture", "--sim", "drying", "--frames", "2", "--interval", "60", "--out",
+                 str(out), "--resolution", "48x36", "--texels", "8", "--no-calibration",
+                 "--white-shots", "1"]) == 0
+    missing = run("fit", "brdf", out, "--out", tmp_path / "tsv")
+    assert missing.returncode == 1 and "run staf calibrate" in missing.stderr
+    assert not (tmp_path / "tsv").exists()
+    # Without wand and mirror ball, calibration keeps the design: the fit still runs.
+    assert run("calibrate", out).returncode == 0
+    done = run("fit", "brdf", out, "--out", tmp_path / "tsv", "--json")
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["frames"] == 2
+    assert (tmp_path / "tsv" / "brdf_report.json").is_file()
+    fit = run("fit", "staf", tmp_path / "tsv", "--out", tmp_path / "model")
+    assert fit.returncode == 0, fit.stderr
 
 
 def test_import_cave_round_trip(tmp_path):

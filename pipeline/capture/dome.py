@@ -107,7 +107,7 @@ class DomeGeometry:
         return np.flatnonzero(self.light_directions[:, 2] >= limit)
 
     def nominal_cameras(self, width: int = 128, height: int = 96,
-                        fov_deg: float = 16.0) -> list[PinholeCamera]:
+                        fov_deg: float = 20.0) -> list[PinholeCamera]:
         """The design's cameras: at their positions, aimed at the sample centre.
 
         What calibration starts from; the built dome differs by its build

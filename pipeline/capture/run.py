@@ -32,10 +32,10 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
                 sim: str | None = None, port: str | None = None,
                 camera_adapter: str | None = None, dome_file: str | os.PathLike | None = None,
                 resume: bool = False, realtime: bool = False, seed: int = 0,
-                resolution: tuple[int, int] = (128, 96), fov_deg: float = 16.0,
+                resolution: tuple[int, int] = (128, 96), fov_deg: float = 20.0,
                 texels: int = 64, leds: list[int] | None = None, min_elevation_deg: float = 0.0,
                 white_shots: int = 4, calibration: bool = True,
-                faults: FaultPlan | None = None, progress: bool = False) -> dict:
+                faults: FaultPlan | None = None, sample=None, progress: bool = False) -> dict:
     """Run (or resume) a capture session into ``out``; the final manifest.
 
     Parameters
@@ -60,6 +60,9 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
         is always captured: the BRDF fit needs it).
     faults
         Faults of the simulated controller.
+    sample
+        A :class:`~pipeline.core.staf.StafModel` to simulate instead of the
+        synthetic ``sim`` family (its texel grid covers the sample).
     """
     if (sim is None) == (port is None):
         raise InputError("capture: give exactly one of --sim FAMILY or --port DEVICE")
@@ -81,7 +84,7 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
     from ..core.synthetic import make_truth
     from .sim_dome import SimulatedDome
 
-    truth = make_truth(sim, (texels, texels), seed=seed)
+    truth = make_truth(sim, (texels, texels), seed=seed) if sample is None else sample
     clock = WallClock() if realtime else SimulatedClock(SIM_START)
     start = SIM_START
     if resume and realtime and (out / "capture.json").is_file():
@@ -96,6 +99,7 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
     info = {"simulation": {"family": sim, "seed": seed, "resolution": list(resolution),
                            "fov_deg": fov_deg, "texels": texels, "realtime": realtime,
                            "sample_size_m": world.sample_size_m,
+                           "sample": "synthetic" if sample is None else "given",
                            "faults": None if faults is None else _faults_dict(faults)}}
     try:
         with world.controller(faults) as sim_ctl, \

@@ -147,7 +147,7 @@ class SimulatedDome(Operator):
 
     def __init__(self, sample: StafModel, clock: SessionClock, *, start: float,
                  duration_s: float, dome: DomeGeometry | None = None, width: int = 128,
-                 height: int = 96, fov_deg: float = 16.0, sample_size_m: float = 0.1,
+                 height: int = 96, fov_deg: float = 20.0, sample_size_m: float = 0.1,
                  tolerances: BuildTolerances | None = None, seed: int = 0,
                  gain: float = 3.0e4, psf_sigma_px: float = 1.0,
                  mirror_ball: MirrorBallSpec | None = None, time_scale: float = 1000.0):

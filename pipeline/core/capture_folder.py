@@ -96,3 +96,38 @@ class CaptureFolder:
             self.unit(unit)  # a missing unit is an error; a missing camera is not
             return {}
         return read_exr(file)
+
+
+def radiance_variance(radiance: np.ndarray, sensor: dict, exposures_s) -> np.ndarray:
+    """Variance of merged HDR radiance, from the sensor's noise model.
+
+    The capture merges its exposures with weights ``t_k`` over the unsaturated
+    ones (``pipeline.capture.hdr``); each estimate ``L_k = (I_k - b) / (g t_k)``
+    has variance ``(L g t_k + read_noise^2) / (g t_k)^2`` (shot plus read
+    noise), so the merge has ``sum t_k^2 var_k / (sum t_k)^2``. Where the long
+    exposure saturates only the short one counts: the variance jumps there,
+    which is why fits weigh observations by it.
+
+    Parameters
+    ----------
+    radiance
+        Merged radiance, any shape; NaN stays NaN.
+    sensor
+        ``{"gain", "black_level", "saturation", "read_noise"}`` as in the manifest.
+    exposures_s
+        The exposures merged.
+    """
+    gain = float(sensor.get("gain", 1.0))
+    black = float(sensor.get("black_level", 0.0))
+    saturation = float(sensor.get("saturation", np.inf))
+    read2 = float(sensor.get("read_noise", 0.0)) ** 2
+    L = np.clip(np.asarray(radiance, np.float64), 0.0, None)
+    num = np.zeros_like(L)
+    den = np.zeros_like(L)
+    for t in np.asarray(exposures_s, np.float64):
+        used = L * gain * t + black < saturation
+        var_k = (L * gain * t + read2) / (gain * t) ** 2
+        num += np.where(used, t * t * var_k, 0.0)
+        den += np.where(used, t, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(den > 0, num / den**2, np.inf)

@@ -17,7 +17,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.ndimage import map_coordinates
 
 from .errors import InputError
 from .folders import read_header, write_text_atomic
@@ -129,6 +128,69 @@ class TexelGrid:
         return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
 
+class TexelResampler:
+    """Bilinear resampling of one camera's images onto a texel grid.
+
+    The four neighbouring pixels and their weights are found once per camera
+    (``__init__``), so resampling a stack of images is one gather.
+
+    Parameters
+    ----------
+    camera
+        The (calibrated) camera; its image size is the images' size.
+    grid
+        The texel grid.
+
+    Attributes
+    ----------
+    inside
+        ``(n * n,)`` bool: the texel projects into the image, in front of the camera.
+    """
+
+    def __init__(self, camera: PinholeCamera, grid: TexelGrid):
+        self.camera, self.grid = camera, grid
+        h, w = camera.height, camera.width
+        points = grid.points().reshape(-1, 3)
+        uv = camera.project(points)
+        in_front = ((points - camera.center) @ camera.rotation[2]) > 0
+        # Pixel centres sit at integer + 0.5: array index = coordinate - 0.5.
+        rows, cols = uv[:, 1] - 0.5, uv[:, 0] - 0.5
+        self.inside = in_front & (rows >= 0) & (rows <= h - 1) & (cols >= 0) & (cols <= w - 1)
+        rows, cols = np.where(self.inside, rows, 0.0), np.where(self.inside, cols, 0.0)
+        r0 = np.clip(np.floor(rows), 0, max(h - 2, 0)).astype(np.intp)
+        c0 = np.clip(np.floor(cols), 0, max(w - 2, 0)).astype(np.intp)
+        fr, fc = rows - r0, cols - c0
+        r1, c1 = np.minimum(r0 + 1, h - 1), np.minimum(c0 + 1, w - 1)
+        self.index = np.stack([r0 * w + c0, r0 * w + c1, r1 * w + c0, r1 * w + c1])
+        self.weight = np.stack([(1 - fr) * (1 - fc), (1 - fr) * fc, fr * (1 - fc), fr * fc])
+
+    def __call__(self, images: np.ndarray) -> np.ndarray:
+        """``(..., H, W)`` images -> ``(..., n * n)`` float32 texel values.
+
+        NaN where the texel is outside the view or any pixel it interpolates
+        (with a non-zero weight) is NaN.
+        """
+        images = np.asarray(images)
+        h, w = images.shape[-2:]
+        if (h, w) != (self.camera.height, self.camera.width):
+            raise InputError(f"resampling: image is {w}x{h}, the camera "
+                             f"{self.camera.width}x{self.camera.height}")
+        flat = images.reshape(*images.shape[:-2], h * w)
+        gathered = flat[..., self.index].astype(np.float32)  # (..., 4, n*n)
+        weight = self.weight.astype(np.float32)
+        # A zero weight must not let a NaN neighbour through (0 * NaN is NaN).
+        gathered = np.where(weight > 0, gathered, np.float32(0))
+        values = np.einsum("...kt,kt->...t", gathered, weight)
+        values[..., ~self.inside] = np.nan
+        return values
+
+    @property
+    def weight_energy(self) -> np.ndarray:
+        """``(n * n,)`` sum of squared weights: a resampled value's variance is that
+        times its pixels' (common) variance."""
+        return (self.weight**2).sum(0)
+
+
 def resample_view(image: np.ndarray, camera: PinholeCamera, grid: TexelGrid,
                   valid: np.ndarray | None = None):
     """Bilinear samples of a camera image at every texel of the grid.
@@ -149,23 +211,13 @@ def resample_view(image: np.ndarray, camera: PinholeCamera, grid: TexelGrid,
     """
     image = np.asarray(image, np.float64)
     planes = image[..., None] if image.ndim == 2 else image
-    h, w = planes.shape[:2]
-    points = grid.points().reshape(-1, 3)
-    uv = camera.project(points)
-    in_front = ((points - camera.center) @ camera.rotation[2]) > 0
-    # Pixel centres sit at integer + 0.5: array index = coordinate - 0.5.
-    rows, cols = uv[:, 1] - 0.5, uv[:, 0] - 0.5
-    inside = in_front & (rows >= 0) & (rows <= h - 1) & (cols >= 0) & (cols <= w - 1)
-    coords = [np.where(inside, rows, 0), np.where(inside, cols, 0)]
-    # A texel is usable only if all four pixels it interpolates are.
     usable = np.isfinite(planes).all(axis=-1)
     if valid is not None:
         usable &= np.asarray(valid, bool)
-    spoiled = map_coordinates((~usable).astype(np.float64), coords, order=1, mode="nearest")
-    ok = inside & (spoiled == 0)
-    values = np.stack([map_coordinates(np.nan_to_num(planes[..., k]), coords, order=1,
-                                       mode="nearest") for k in range(planes.shape[-1])], -1)
-    values = np.where(ok[:, None], values, np.nan).reshape(grid.n, grid.n, -1)
+    planes = np.where(usable[..., None], planes, np.nan)
+    values = TexelResampler(camera, grid)(np.moveaxis(planes, -1, 0))  # (C, n*n)
+    ok = np.isfinite(values).all(axis=0)
+    values = np.where(ok, values, np.nan).T.reshape(grid.n, grid.n, -1)
     if image.ndim == 2:
         values = values[..., 0]
     return values.astype(np.float32), ok.reshape(grid.n, grid.n)

@@ -228,3 +228,20 @@ def synthesize(
     truth = make_truth(process, shape, seed=seed, **truth_options)
     times = np.linspace(0.0, 1.0, n_frames) if times is None else times
     return render_tsv(truth, times, noise=noise, seed=seed)
+
+
+def static_sample(params: np.ndarray, metadata: dict | None = None) -> StafModel:
+    """A sample that does not change: ``(H, W, 5)`` parameters at every time.
+
+    ``A = 0``, ``D = params``: every time evaluates to ``params`` (for tests
+    of the BRDF stages, which need a known sample, not an evolving one).
+    """
+    params = np.asarray(params, np.float32)
+    if params.ndim != 3 or params.shape[-1] != N_PARAMETERS:
+        raise InputError(f"static sample: parameters must be (H, W, {N_PARAMETERS}), "
+                         f"got {params.shape}")
+    flat = PhiCurve.from_function(lambda t: t, (0.0, 1.0), 2)
+    shape = params.shape
+    return StafModel(np.zeros(shape), params, np.ones(shape), np.zeros(shape),
+                     (flat,) * N_PARAMETERS, TimeInfo.uniform(2),
+                     metadata={"source": "static", **(metadata or {})})

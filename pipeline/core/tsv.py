@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -82,10 +83,28 @@ class TsvBrdf:
         """``(H, W)``."""
         return tuple(self.values.shape[1:3])
 
-    def write(self, path: str | os.PathLike, *, overwrite: bool = False) -> Path:
-        """Write the folder format atomically; returns ``path``."""
+    def write(self, path: str | os.PathLike, *, overwrite: bool = False,
+              frame_channels: Mapping[str, np.ndarray] | None = None,
+              files: Mapping[str, str] | None = None) -> Path:
+        """Write the folder format atomically; returns ``path``.
+
+        Parameters
+        ----------
+        frame_channels
+            Extra per-frame channels, name -> ``(F, H, W)`` array, stored in
+            each frame's EXR beside the parameters (readers ignore them).
+        files
+            Extra text files, name -> content (a fit's report).
+        """
         path = Path(path)
+        extra = dict(frame_channels or {})
+        for name, arr in extra.items():
+            if np.shape(arr) != self.values.shape[:3]:
+                raise InputError(f"TSV-BRDF: extra channel {name} is {np.shape(arr)}, "
+                                 f"expected {self.values.shape[:3]}")
         with atomic_output_dir(path, overwrite=overwrite) as staging:
+            for name, text in (files or {}).items():
+                (staging / name).write_text(text)
             (staging / "frames").mkdir()
             frames = []
             for f in range(self.n_frames):
@@ -93,6 +112,8 @@ class TsvBrdf:
                 channels = {p: self.values[f, ..., k] for k, p in enumerate(PARAMETER_NAMES)}
                 for k, p in enumerate(PARAMETER_NAMES):
                     channels[f"mask.{p}"] = self.valid[f, ..., k]
+                for extra_name, arr in extra.items():
+                    channels[extra_name] = np.asarray(arr[f], np.float32)
                 write_exr(staging / name, channels)
                 frames.append(name)
             header = {

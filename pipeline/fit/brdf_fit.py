@@ -1,0 +1,596 @@
+"""TSV-BRDF fitting from a capture folder (paper section 4.2): ``staf fit brdf``.
+
+Per frame, every light/camera image of the sample is resampled onto the
+texel grid with the calibrated cameras and divided by the white standard's
+image of the same pair (``rho_n``, DESIGN.md section 2). Per texel then:
+
+1. **Specular** (all lights and views): for each sigma on a geometric grid,
+   the linear least-squares problem ``rho_c = Kd_c + Ks g(sigma)`` with
+   ``g = exp(-(theta_h / sigma)^2) / (4 cos_i cos_o)`` is solved in closed
+   form for ``(Kd_R, Kd_G, Kd_B, Ks)`` (one grey Ks shared by the channels,
+   ``Ks >= 0``); the sigma of least error is kept (the paper's exhaustive
+   search) and refined by a parabola through its neighbours in log sigma.
+   All of it is sums over observations, vectorized over texels.
+2. **Diffuse** from the frontal (highest-resolution) view, lights at least
+   30 degrees from the mirror direction: the interquartile mean of
+   ``rho - Ks g`` (a robust average; subtracting the fitted lobe keeps wide,
+   bright lobes - Ks 30, sigma 0.5 - from leaking into Kd), rescaled per
+   channel by the average ratio of the joint Kd to the frontal Kd, as the
+   paper does.
+3. **Confidence**: the count of observations inside the lobe
+   (``theta_h < sigma``) and the standard errors of Ks and sigma (from the
+   covariance of all five unknowns); Ks and sigma are *determined* with at
+   least ``min_lobe_samples`` inside the lobe and both relative standard
+   errors at most ``max_rel_se``. Elsewhere the
+   TSV mask marks Ks and sigma invalid and the STAF fit fills them from
+   determined pixels.
+
+Saturated and missing observations (NaN in the capture), pairs the white
+standard does not light, and grazing geometry (``cos < min_cos``) are
+excluded, never averaged in. Frames are streamed: one frame of observations
+is in memory at a time.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..core.brdf import half_angle
+from ..core.capture_folder import (
+    CALIBRATION,
+    CHANNELS,
+    CaptureFolder,
+    led_channel,
+    radiance_variance,
+)
+from ..core.errors import FitError, InputError
+from ..core.geometry import GeometricCalibration, TexelGrid, TexelResampler
+from ..core.params import N_PARAMETERS
+from ..core.times import TimeInfo
+from ..core.tsv import TsvBrdf
+
+
+@dataclass(frozen=True)
+class BrdfOptions:
+    """Settings of :func:`fit_brdf`.
+
+    Attributes
+    ----------
+    texels
+        Texel grid size (``n x n``); default the simulated sample's texture
+        size, else 64.
+    sample_size_m
+        Side of the sample square; default from the capture (0.1 m otherwise).
+    sigma_min, sigma_max, sigma_steps
+        The geometric sigma search grid (radians).
+    mirror_exclusion_deg
+        Frontal-view lights closer than this to the mirror direction are not
+        used for Kd.
+    min_cos
+        Observations with ``cos_i`` or ``cos_o`` below this are excluded.
+    frontal_max_lobe_share
+        Where the fitted lobe at the frontal lights exceeds this fraction of
+        Kd (their median), Kd comes from the joint fit instead.
+    min_lobe_samples, max_rel_se
+        When Ks and sigma count as determined: that many observations inside
+        the lobe, and both standard errors at most this fraction of the value
+        (0.025: a 10% error is four standard errors).
+    white_min_fraction, white_dark_sigmas
+        White-standard texels darker than this fraction of the pair's
+        brightest, or than this many dark-noise deviations, do not normalize.
+    """
+
+    texels: int | None = None
+    sample_size_m: float | None = None
+    sigma_min: float = 0.01
+    sigma_max: float = 1.0
+    sigma_steps: int = 33
+    mirror_exclusion_deg: float = 30.0
+    min_cos: float = 0.1
+    frontal_max_lobe_share: float = 0.5
+    min_lobe_samples: int = 3
+    max_rel_se: float = 0.025
+    white_min_fraction: float = 0.02
+    white_dark_sigmas: float = 10.0
+
+    def __post_init__(self) -> None:
+        if not 0 < self.sigma_min < self.sigma_max or self.sigma_steps < 3:
+            raise InputError("BRDF fit: need 0 < sigma_min < sigma_max and >= 3 sigma steps")
+        if self.texels is not None and self.texels < 1:
+            raise InputError(f"BRDF fit: texels must be positive, got {self.texels}")
+
+    @property
+    def sigma_grid(self) -> np.ndarray:
+        return np.geomspace(self.sigma_min, self.sigma_max, self.sigma_steps)
+
+
+# ---------------------------------------------------------------------- the estimator
+@dataclass
+class SpecularFit:
+    """Per-texel outcome of :func:`fit_specular` (arrays over texels ``T``).
+
+    Attributes
+    ----------
+    kd : ``(T, 3)`` joint diffuse estimate.
+    ks, sigma : ``(T,)`` specular intensity and lobe width.
+    lobe_samples : ``(T,)`` observations with ``theta_h < sigma``.
+    ks_rel_se, sigma_rel_se : ``(T,)`` standard errors relative to the value
+        (inf where not determined).
+    observations : ``(T,)`` usable observations.
+    rms : ``(T,)`` residual RMS.
+    """
+
+    kd: np.ndarray
+    ks: np.ndarray
+    sigma: np.ndarray
+    lobe_samples: np.ndarray
+    ks_rel_se: np.ndarray
+    sigma_rel_se: np.ndarray
+    observations: np.ndarray
+    rms: np.ndarray
+
+
+def _moments(weight, wrho, lobe):
+    """Weighted sums of the normal equations, per channel: S_g, S_gg, S_grho, ``(T, 3)``.
+
+    Batched matrix products (BLAS): several times faster than ``einsum`` here.
+    """
+    g = lobe.astype(np.float64)[:, None, :]
+    return (np.matmul(g, weight)[:, 0], np.matmul(g * g, weight)[:, 0],
+            np.matmul(g, wrho)[:, 0])
+
+
+def _solve(S_w, S_r, S_rr, S_g, S_gg, S_gr):
+    """Closed-form weighted (Kd_c, Ks >= 0) and the weighted squared error.
+
+    All sums are ``(T, 3)`` (per channel: the weights differ by channel); Ks
+    is shared by the channels. Returns ``kd (T, 3)``, ``ks (T,)``, ``sse (T,)``.
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        var_g = (S_gg - S_g**2 / S_w).sum(-1)
+        cov = (S_gr - S_r * S_g / S_w).sum(-1)
+        ks = np.where(var_g > 0, np.clip(cov / var_g, 0.0, None), 0.0)
+        kd = (S_r - ks[:, None] * S_g) / S_w
+        k = ks[:, None]
+        sse = (S_rr - 2 * kd * S_r - 2 * k * S_gr + S_w * kd**2 + 2 * kd * k * S_g
+               + k**2 * S_gg).sum(-1)
+    return kd, ks, np.maximum(np.nan_to_num(sse, nan=np.inf), 0.0)
+
+
+def _argmin_finite(sse: np.ndarray) -> np.ndarray:
+    return np.argmin(np.where(np.isfinite(sse), sse, np.inf), axis=0)
+
+
+def fit_specular(rho: np.ndarray, theta_h: np.ndarray, inv4cc: np.ndarray, valid: np.ndarray,
+                 sigmas: np.ndarray, variance: np.ndarray | None = None) -> SpecularFit:
+    """Exhaustive sigma search with the linear (Kd, Ks) solve, refined in log sigma.
+
+    The grid is searched, then 9 points a quarter grid step apart around the
+    best grid point, then a parabola through the best of those and its
+    neighbours gives sigma. Observations are weighted by their inverse
+    variance when it is given (least squares otherwise).
+
+    Parameters
+    ----------
+    rho
+        ``(T, P, 3)`` normalized BRDF observations (RGB) of P light/view pairs.
+    theta_h, inv4cc
+        ``(T, P)`` half angle (radians) and ``1 / (4 cos_i cos_o)`` of each pair.
+    valid
+        ``(T, P)`` bool, usable observations.
+    sigmas
+        ``(S,)`` ascending search grid (radians), at least 3.
+    variance
+        Optional ``(T, P, 3)`` variance of each observation (inf: unusable).
+    """
+    valid = valid & np.isfinite(rho).all(-1)
+    if variance is None:
+        weight = valid[..., None].astype(np.float32) * np.ones(3, np.float32)
+    else:
+        with np.errstate(divide="ignore"):
+            weight = np.where(valid[..., None], 1.0 / np.asarray(variance, np.float32), 0)
+        weight = np.where(np.isfinite(weight), weight, 0).astype(np.float32)
+    valid = valid & (weight > 0).all(-1)
+    weight = (weight * valid[..., None]).astype(np.float64)
+    rho0 = np.where(valid[..., None], rho, 0.0).astype(np.float64)
+    wrho = weight * rho0
+    th2 = (theta_h.astype(np.float32)) ** 2
+    inv4cc = inv4cc.astype(np.float32)
+    S_w = weight.sum(1)
+    S_r = wrho.sum(1)
+    S_rr = (wrho * rho0).sum(1)
+
+    def errors(sigma_t):
+        """Weighted squared error of every texel at its own sigma, ``(T,)``."""
+        inv_s2 = np.float32(-1.0) / np.asarray(sigma_t, np.float32) ** 2
+        lobe = np.exp(th2 * (inv_s2[:, None] if np.ndim(inv_s2) else inv_s2)) * inv4cc
+        return _solve(S_w, S_r, S_rr, *_moments(weight, wrho, lobe))[2]
+
+    # Coarse: the whole grid. Fine: 9 points over the best coarse cell's neighbours.
+    log_s = np.log(sigmas)
+    centre = log_s[_argmin_finite(np.stack([errors(s) for s in sigmas]))]
+    step = (log_s[1] - log_s[0]) / 4
+    offsets = np.arange(-4, 5) * step
+    fine = np.stack([errors(np.exp(centre + d)) for d in offsets])
+    best = _argmin_finite(fine)
+    k = np.clip(best, 1, len(offsets) - 2)
+    t = np.arange(fine.shape[1])
+    y0, y1, y2 = fine[k - 1, t], fine[k, t], fine[k + 1, t]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = y0 - 2 * y1 + y2
+        shift = np.where((denom > 0) & np.isfinite(denom), 0.5 * (y0 - y2) / denom, 0.0)
+    refined = centre + offsets[k] + np.clip(shift, -1, 1) * step
+    sigma = np.exp(np.clip(refined, log_s[0], log_s[-1]))
+    lobe = np.exp(-th2 / (sigma.astype(np.float32) ** 2)[:, None]) * inv4cc
+    kd, ks, sse = _solve(S_w, S_r, S_rr, *_moments(weight, wrho, lobe))
+    n_obs = valid.sum(1)
+    rel_se = _relative_errors(lobe, th2, weight, S_w, ks, sigma, sse, n_obs)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rms = np.sqrt(sse / S_w.sum(-1))  # weighted: ~1 when the noise model holds
+    lobe_samples = (valid & (theta_h < sigma[:, None])).sum(1)
+    none = n_obs == 0
+    kd[none] = np.nan
+    ks, sigma = np.where(none, np.nan, ks), np.where(none, np.nan, sigma)
+    return SpecularFit(kd, ks, sigma, lobe_samples, rel_se[:, 0], rel_se[:, 1], n_obs, rms)
+
+
+def _relative_errors(lobe, th2, weight, S_w, ks, sigma, sse, n_obs):
+    """``(T, 2)`` standard errors of Ks and sigma relative to their values.
+
+    From the Gauss-Newton covariance ``s^2 (J^T W J)^-1`` of all five unknowns
+    (Kd RGB, Ks, sigma), so the strong Ks-sigma correlation (a wider lobe
+    trades for a weaker one) is in it; ``s^2`` is the weighted residual
+    variance (about 1 when the noise model holds). Infinite where Ks is 0
+    (sigma is then not determined at all) or the system is singular.
+    """
+    dg = lobe * (2 * th2 / (sigma.astype(np.float32) ** 3)[:, None])  # d g / d sigma
+    def wsum(x):
+        return np.matmul(x.astype(np.float64)[:, None, :], weight)[:, 0]
+
+    S_g, S_gg, S_d = wsum(lobe), wsum(lobe * lobe), wsum(dg)
+    S_gd, S_dd = wsum(lobe * dg).sum(-1), wsum(dg * dg).sum(-1)
+    T = len(S_w)
+    JtJ = np.zeros((T, 5, 5))
+    for c in range(3):
+        JtJ[:, c, c] = S_w[:, c]
+        JtJ[:, c, 3] = JtJ[:, 3, c] = S_g[:, c]
+        JtJ[:, c, 4] = JtJ[:, 4, c] = ks * S_d[:, c]
+    JtJ[:, 3, 3] = S_gg.sum(-1)
+    JtJ[:, 3, 4] = JtJ[:, 4, 3] = ks * S_gd
+    JtJ[:, 4, 4] = ks**2 * S_dd
+    out = np.full((T, 2), np.inf)
+    diagonal = np.diagonal(JtJ, axis1=1, axis2=2)
+    ok = (ks > 0) & (n_obs > 5) & np.isfinite(JtJ).all(axis=(1, 2)) & (diagonal > 0).all(-1)
+    if ok.any():
+        scale = np.sqrt(diagonal[ok])  # equilibrate before inverting
+        A = JtJ[ok] / scale[:, :, None] / scale[:, None, :]
+        good = np.linalg.cond(A) < 1e12
+        cov_diag = np.full((ok.sum(), 5), np.inf)
+        cov_diag[good] = np.diagonal(np.linalg.inv(A[good]), axis1=1, axis2=2) / scale[good]**2
+        s2 = sse[ok] / np.maximum(3 * n_obs[ok] - 5, 1)
+        var = s2[:, None] * cov_diag[:, 3:]
+        se = np.sqrt(np.where(var >= 0, var, np.inf))  # < 0: round-off of a singular system
+        out[ok] = se / np.stack([ks[ok], sigma[ok]], 1)
+    return out
+
+
+def frontal_diffuse(rho: np.ndarray, specular: np.ndarray, allowed: np.ndarray,
+                    variance: np.ndarray | None = None):
+    """Robust average of ``rho - specular`` over the allowed frontal-view lights.
+
+    With ``variance``: the inverse-variance weighted mean of the observations
+    within 4 standard deviations of the median (outliers: shadows, stray
+    highlights the lobe model misses). Without: the interquartile mean (as
+    robust as the median, a third less variance for Gaussian noise).
+
+    Parameters
+    ----------
+    rho
+        ``(T, L, 3)`` frontal-view observations.
+    specular
+        ``(T, L)`` the fitted lobe's value ``Ks g`` at each observation.
+    allowed
+        ``(T, L)`` bool: far enough from the mirror direction, usable.
+    variance
+        Optional ``(T, L, 3)`` variance of ``rho``.
+
+    Returns
+    -------
+    (kd, count) : ``(T, 3)`` (NaN without observations) and ``(T,)``.
+    """
+    ok = allowed & np.isfinite(rho).all(-1) & np.isfinite(specular)
+    if variance is not None:
+        ok &= np.isfinite(variance).all(-1)
+    diffuse = np.where(ok[..., None], rho - specular[..., None], np.inf)
+    ordered = np.sort(diffuse, axis=1)  # unusable (inf) last
+    count = ok.sum(1)
+    lo, hi = count // 4, count - count // 4
+    rank = np.arange(rho.shape[1])[None, :, None]
+    middle = (rank >= lo[:, None, None]) & (rank < hi[:, None, None])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        kd = np.where(middle, ordered, 0.0).sum(1) / (hi - lo)[:, None]
+        if variance is not None:
+            median = np.take_along_axis(ordered, ((count - 1) // 2)[:, None, None]
+                                        * np.ones((1, 1, 3), int), axis=1)[:, 0]
+            w = np.where(ok[..., None], 1.0 / variance, 0.0)
+            keep = ok[..., None] & (np.abs(diffuse - median[:, None]) <= 4 * np.sqrt(variance))
+            w = np.where(keep, w, 0.0)
+            kd = (w * np.where(keep, diffuse, 0.0)).sum(1) / w.sum(1)
+    kd[count == 0] = np.nan
+    return kd.astype(np.float32), count
+
+
+# ---------------------------------------------------------------- capture folders
+@dataclass
+class _Geometry:
+    pairs: list[tuple[int, int]]      # (camera, led), in observation order
+    theta_h: np.ndarray               # (T, P)
+    inv4cc: np.ndarray                # (T, P)
+    usable: np.ndarray                # (T, P) geometric usability
+    frontal: np.ndarray               # (Pf,) indices into pairs of the frontal camera
+    frontal_allowed: np.ndarray       # (T, Pf) far from the mirror direction
+
+
+def _geometry(calibration: GeometricCalibration, cameras: list[int], leds: list[int],
+              grid: TexelGrid, options: BrdfOptions) -> _Geometry:
+    points = grid.points().reshape(-1, 3)
+    normal = np.array([0.0, 0.0, 1.0])
+    pairs = [(c, led) for c in cameras for led in leds]
+    wi_all = {}
+    for led in leds:
+        d = calibration.leds[led] - points
+        wi_all[led] = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    theta, inv, usable = [], [], []
+    view_z = []
+    for c in cameras:
+        d = calibration.cameras[c].center - points
+        wo = d / np.linalg.norm(d, axis=-1, keepdims=True)
+        view_z.append(float(np.mean(wo[:, 2])))
+        for led in leds:
+            wi = wi_all[led]
+            cos_i, cos_o = wi[:, 2], wo[:, 2]
+            ok = (cos_i >= options.min_cos) & (cos_o >= options.min_cos)
+            theta.append(half_angle(wi, wo, normal))
+            with np.errstate(divide="ignore"):
+                inv.append(np.where(ok, 1.0 / (4 * cos_i * cos_o), 0.0))
+            usable.append(ok)
+    frontal_cam = cameras[int(np.argmax(view_z))]
+    frontal = np.array([p for p, (c, _) in enumerate(pairs) if c == frontal_cam])
+    d = calibration.cameras[frontal_cam].center - points
+    wo = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    mirror = 2 * wo[:, 2:3] * normal - wo
+    limit = np.cos(np.radians(options.mirror_exclusion_deg))
+    allowed = np.stack([np.sum(wi_all[pairs[p][1]] * mirror, -1) <= limit for p in frontal], 1)
+    return _Geometry(pairs, np.stack(theta, 1).astype(np.float32),
+                     np.stack(inv, 1).astype(np.float32), np.stack(usable, 1), frontal, allowed)
+
+
+def _stack(folder: CaptureFolder, unit: str, cameras, leds, resamplers, grid, sensors,
+           exposures_s, masks: dict | None = None, mask_from=None):
+    """``(T, P, 3)`` resampled images of a unit and their variances (NaN / inf where missing).
+
+    ``masks`` (camera -> ``(L, H, W)`` bool) blanks pixels before resampling, so a
+    texel next to one is dropped rather than averaged with it. ``mask_from``,
+    when given, is called with each camera's ``(L, 3, H, W)`` planes and fills
+    ``masks`` (the white standard's pass).
+    """
+    shape = (grid.n * grid.n, len(cameras) * len(leds), 3)
+    out = np.full(shape, np.nan, np.float32)
+    var = np.full(shape, np.inf, np.float32)
+    for ci, c in enumerate(cameras):
+        images = folder.images(unit, c)
+        if not images:
+            continue
+        cam = resamplers[ci].camera
+        planes = np.full((len(leds), 3, cam.height, cam.width), np.nan, np.float32)
+        for li, led in enumerate(leds):
+            name = led_channel(led)
+            for k, ch in enumerate(CHANNELS):
+                image = images.get(f"{name}.{ch}")
+                if image is not None:
+                    planes[li, k] = image
+        if mask_from is not None:
+            masks[c] = mask_from(planes, c)
+        if masks is not None and c in masks:
+            planes = np.where(masks[c][:, None], planes, np.nan)
+        cols = slice(ci * len(leds), (ci + 1) * len(leds))
+        values = resamplers[ci](planes)  # (L, 3, T)
+        out[:, cols] = np.transpose(values, (2, 0, 1))
+        # The noise model at the resampled value, times sum(w^2): the four pixels of
+        # a texel have nearly the same radiance, so this is sum(w_k^2 var_k).
+        texel_var = radiance_variance(values, sensors[c], exposures_s) * \
+            resamplers[ci].weight_energy
+        var[:, cols] = np.transpose(texel_var, (2, 0, 1))
+    return out, var
+
+
+class CaptureObservations:
+    """A calibrated capture folder, ready to give every frame's observations per texel.
+
+    Setting up reads the calibration, builds the texel grid, the light/view
+    geometry of every pair at every texel and the white standard's resampled
+    reference (once); :meth:`frame` then resamples and normalizes one frame.
+
+    Attributes
+    ----------
+    folder, calibration, grid, geometry
+        The capture, its calibration, the texel grid and the pair geometry.
+    frames
+        Names of the complete frame units, in time order.
+    """
+
+    def __init__(self, capture_dir: str | os.PathLike, options: BrdfOptions):
+        folder = CaptureFolder(capture_dir)
+        calib_file = folder.path / CALIBRATION
+        if not calib_file.is_file():
+            raise InputError(f"{calib_file}: missing (run staf calibrate {folder.path} first)")
+        self.folder, self.options = folder, options
+        self.calibration = calibration = GeometricCalibration.read(calib_file)
+        self.frames = folder.frames()
+        if not self.frames:
+            raise InputError(f"{folder.path}: the capture has no complete frame")
+        self.simulation = folder.manifest.get("info", {}).get("simulation") or {}
+        n = options.texels or int(self.simulation.get("texels", 64))
+        self.sample_size_m = options.sample_size_m or float(
+            self.simulation.get("sample_size_m", 0.1))
+        self.grid = TexelGrid(n, self.sample_size_m)
+        self.cameras = [c for c in folder.camera_indices if c < len(calibration.cameras)]
+        self.leds = [int(i) for i in folder.plan["leds"]]
+        self.geometry = _geometry(calibration, self.cameras, self.leds, self.grid, options)
+        self.resamplers = [TexelResampler(calibration.cameras[c], self.grid)
+                           for c in self.cameras]
+        self.sensors = {int(c["index"]): c.get("sensor", {}) for c in folder.manifest["cameras"]}
+        self.exposures = [us * 1e-6 for us in folder.plan["exposures_us"]]
+        self.masks: dict[int, np.ndarray] = {}
+        shots = int(folder.plan.get("white_shots", 1))
+        self.white, self.white_var = self._stack("calibration/white", self._lit)
+        self.white_var /= shots  # the unit holds the mean of that many shots
+        if not np.isfinite(self.white).any():
+            raise InputError(f"{folder.path}: the white-standard unit has no usable image")
+
+    def _lit(self, planes, camera):
+        """Pixels the white standard measures: bright enough against the pair's brightest
+        pixel and the dark noise. The rest (off the standard, grazing) blank the
+        sample too, before resampling."""
+        sensor, opts = self.sensors[camera], self.options
+        shots = int(self.folder.plan.get("white_shots", 1))
+        floor = opts.white_dark_sigmas * float(sensor.get("read_noise", 2.0)) / (
+            float(sensor.get("gain", 1.0)) * max(self.exposures)) / np.sqrt(shots)
+        with np.errstate(invalid="ignore"):
+            bright = np.nanmax(np.where(np.isfinite(planes), planes, -np.inf), axis=(2, 3))
+            ok = (planes > opts.white_min_fraction * bright[..., None, None]) & (planes > floor)
+        return ok.all(axis=1)
+
+    def _stack(self, unit: str, mask_from=None):
+        return _stack(self.folder, unit, self.cameras, self.leds, self.resamplers, self.grid,
+                      self.sensors, self.exposures, self.masks, mask_from)
+
+    def frame(self, unit: str):
+        """``(rho, rho_var, usable)`` of one frame: ``(T, P, 3)``, ``(T, P, 3)``, ``(T, P)``."""
+        sample, sample_var = self._stack(unit)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rho = sample / self.white
+            rho_var = rho**2 * (sample_var / sample**2 + self.white_var / self.white**2)
+        rho_var = np.where(np.isfinite(rho_var) & (rho_var > 0), rho_var, np.inf)
+        return rho, rho_var, self.geometry.usable & np.isfinite(rho).all(-1)
+
+
+def estimate_frame(rho, rho_var, usable, geometry: _Geometry, options: BrdfOptions):
+    """The TSV-BRDF of one frame from its observations (see the module docstring).
+
+    Returns
+    -------
+    (values, valid, lobe_samples, entry) : ``(T, 5)`` float32, ``(T, 5)`` bool,
+    ``(T,)`` and the frame's report entry.
+    """
+    spec = fit_specular(rho, geometry.theta_h, geometry.inv4cc, usable, options.sigma_grid,
+                        rho_var)
+    fr = geometry.frontal
+    lobe = spec.ks[:, None] * np.exp(-(geometry.theta_h[:, fr] / spec.sigma[:, None]) ** 2) \
+        * geometry.inv4cc[:, fr]
+    kd_front, count = frontal_diffuse(rho[:, fr], lobe,
+                                      geometry.frontal_allowed & usable[:, fr],
+                                      rho_var[:, fr])
+    determined = (spec.lobe_samples >= options.min_lobe_samples) & \
+        (spec.ks_rel_se <= options.max_rel_se) & \
+        (spec.sigma_rel_se <= options.max_rel_se) & np.isfinite(spec.sigma)
+    both = determined & (count >= 3) & (kd_front > 0).all(-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.nanmean(np.where(both[:, None], spec.kd / kd_front, np.nan), axis=0) \
+            if both.any() else np.ones(3)
+    kd = kd_front * ratio
+    # The paper's premise - lights 30 degrees off the mirror direction see only the
+    # diffuse term - fails under wide, bright lobes (Ks 30, sigma 0.5): there Kd is a
+    # small residual of a large fitted lobe, and the joint estimate, which weighs
+    # every observation, is the better one.
+    with np.errstate(invalid="ignore", divide="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # texels without frontal data
+        lobe_share = np.nanmedian(np.where(geometry.frontal_allowed, lobe, np.nan), axis=1) \
+            / np.nanmean(kd_front, axis=1)
+    use_joint = determined & (lobe_share > options.frontal_max_lobe_share)
+    kd[use_joint] = spec.kd[use_joint]
+    values = np.concatenate([kd, spec.ks[:, None], spec.sigma[:, None]], axis=1)
+    valid = np.zeros(values.shape, bool)
+    valid[:, :3] = ((count >= 3) & np.isfinite(kd).all(-1))[:, None]
+    valid[:, 3] = valid[:, 4] = determined
+    entry = {
+        "kd_ratio_joint_over_frontal": [float(v) for v in ratio],
+        "kd_valid": float(valid[:, 0].mean()), "kd_from_joint_fit": float(use_joint.mean()),
+        "specular_determined": float(determined.mean()),
+        "median_observations": float(np.median(spec.observations))}
+    return values.astype(np.float32), valid, spec.lobe_samples, entry
+
+
+def fit_brdf(capture_dir: str | os.PathLike, options: BrdfOptions | None = None, *,
+             progress=None) -> tuple[TsvBrdf, dict]:
+    """Fit the TSV-BRDF of every frame of a capture folder.
+
+    Needs ``calibration.json`` (``staf calibrate``) beside the capture.
+
+    Parameters
+    ----------
+    progress
+        Optional ``progress(done_frames, total_frames)`` callback.
+
+    Returns
+    -------
+    (tsv, report) : the TSV-BRDF stack (with a per-frame ``lobe_samples``
+    count in ``report["lobe_samples"]``) and a JSON-ready report.
+
+    Raises
+    ------
+    InputError
+        When the capture has no frames, no white standard or no calibration.
+    """
+    t_start = time.perf_counter()
+    options = options or BrdfOptions()
+    obs = CaptureObservations(capture_dir, options)
+    folder, geometry, frames = obs.folder, obs.geometry, obs.frames
+    n, size, sim = obs.grid.n, obs.sample_size_m, obs.simulation
+    F, T = len(frames), n * n
+    values = np.full((F, T, N_PARAMETERS), np.nan, np.float32)
+    valid = np.zeros((F, T, N_PARAMETERS), bool)
+    lobe_counts = np.zeros((F, T), np.float32)
+    frame_report = []
+    for f, unit in enumerate(frames):
+        t0 = time.perf_counter()
+        rho, rho_var, usable = obs.frame(unit)
+        out, ok, lobe_counts[f], entry = estimate_frame(rho, rho_var, usable, geometry, options)
+        values[f], valid[f] = out, ok
+        entry["unit"], entry["seconds"] = unit, round(time.perf_counter() - t0, 3)
+        frame_report.append(entry)
+        if progress is not None:
+            progress(f + 1, F)
+    if not valid.any():
+        raise FitError(f"{folder.path}: no texel of any frame could be fitted")
+
+    entries = [folder.unit(u) for u in frames]
+    seconds = [float(e["scheduled"] if e.get("scheduled") is not None else e["started"])
+               for e in entries]
+    start_iso = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(seconds[0]))
+    tsv = TsvBrdf(values.reshape(F, n, n, N_PARAMETERS), valid.reshape(F, n, n, N_PARAMETERS),
+                  TimeInfo.from_seconds(seconds, start_iso),
+                  {"source": "staf fit brdf", "capture": str(folder.path),
+                   "sample_size_m": size, **({"simulation": sim} if sim else {})})
+    report = {"format": "staf-brdf-report", "version": 1, "options": asdict(options),
+              "texels": n, "sample_size_m": size, "pairs": len(geometry.pairs),
+              "frontal_camera": geometry.pairs[geometry.frontal[0]][0],
+              "frames": frame_report, "wall_s": round(time.perf_counter() - t_start, 3),
+              "lobe_samples": lobe_counts.reshape(F, n, n)}
+    return tsv, report
+
+
+def write_brdf(tsv: TsvBrdf, report: dict, out: str | os.PathLike, *,
+               overwrite: bool = False) -> Path:
+    """Write the TSV-BRDF folder with ``brdf_report.json`` and per-frame ``lobe_samples``."""
+    lobe = report["lobe_samples"]
+    text = json.dumps({k: v for k, v in report.items() if k != "lobe_samples"}, indent=1)
+    return tsv.write(out, overwrite=overwrite, frame_channels={"lobe_samples": lobe},
+                     files={"brdf_report.json": text + "\n"})

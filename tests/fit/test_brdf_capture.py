@@ -1,0 +1,78 @@
+"""Must show: the BRDF fit from a simulated capture against the simulator's truth."""
+
+import numpy as np
+import pytest
+
+from pipeline.capture.calibration import calibrate_capture
+from pipeline.capture.run import run_capture
+from pipeline.core.synthetic import static_sample
+from pipeline.fit.brdf_fit import fit_brdf
+
+BLOCK = 5
+N = 5 * BLOCK
+KS = (0.0, 1.0, 3.0, 10.0, 30.0)        # by block column
+SIGMA = (0.03, 0.06, 0.12, 0.25, 0.5)   # by block row
+
+
+def known_sample():
+    """Smooth Kd (RGB) under 5 x 5 blocks of constant (Ks, sigma): every combination of
+    Ks in [0, 30] and sigma in [0.03, 0.5]. Blocks, because a measurement averages the
+    BRDF over a pixel's footprint: only where it is constant nearby is the truth at a
+    texel centre what the cameras saw."""
+    y, x = np.mgrid[0:N, 0:N] / (N - 1)
+    p = np.empty((N, N, 5))
+    p[..., 0] = 0.55 + 0.25 * np.sin(2.0 * x + 1.0 * y)
+    p[..., 1] = 0.45 + 0.2 * np.cos(1.5 * y - 0.5 * x)
+    p[..., 2] = 0.35 + 0.15 * (x * y)
+    rows, cols = np.mgrid[0:N, 0:N] // BLOCK
+    p[..., 3] = np.asarray(KS)[cols]
+    p[..., 4] = np.asarray(SIGMA)[rows]
+    return p
+
+
+def interior():
+    """Texels at least one texel inside their block (and so inside the sample)."""
+    r = np.arange(N) % BLOCK
+    inner = (r > 0) & (r < BLOCK - 1)
+    return inner[:, None] & inner[None, :]
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("brdf") / "capture"
+    truth = known_sample()
+    run_capture(out, frames=1, interval_s=60.0, sim="drying", texels=N,
+                sample=static_sample(truth))
+    calibrate_capture(out)
+    tsv, report = fit_brdf(out)
+    return tsv, report, truth
+
+
+def test_kd_within_two_percent(fitted):
+    tsv, _, truth = fitted
+    ok = tsv.valid[0, ..., 0]
+    assert ok[interior()].all() and ok.mean() > 0.95
+    rel = np.abs(tsv.values[0, ..., :3] / truth[..., :3] - 1)[ok & interior()]
+    assert rel.max() < 0.02
+
+
+def test_ks_and_sigma_within_ten_percent_where_determined(fitted):
+    tsv, _, truth = fitted
+    det = tsv.valid[0, ..., 3]
+    assert (det == tsv.valid[0, ..., 4]).all()
+    inner = interior()
+    no_lobe = truth[..., 3] == 0
+    assert not det[inner & no_lobe].any()  # Ks = 0: sigma cannot be determined
+    # Most blocks with a lobe are determined (not all: a 0.03 rad lobe of Ks 1 is
+    # seen by too few light/view pairs).
+    assert det[inner & ~no_lobe].mean() > 0.7
+    for k in (3, 4):
+        sel = det & inner
+        rel = np.abs(tsv.values[0, ..., k][sel] / truth[..., k][sel] - 1)
+        assert rel.max() < 0.10, k
+
+
+def test_hdr_lobes_and_grazing_geometry_stay_finite(fitted):
+    tsv, report, _ = fitted
+    assert np.isfinite(tsv.values[tsv.valid]).all()
+    assert report["frames"][0]["median_observations"] > 500
