@@ -1,0 +1,243 @@
+"""MaterialX documents for time-varying materials: the library, materials, flattening, codegen.
+
+The library is ``mtlx/staf_defs.mtlx`` (nodedefs) and ``mtlx/staf_ng.mtlx``
+(their stdlib nodegraphs). A material document binds a STAF model's baked
+textures (:func:`bake_textures`) to ``ND_staf_color3`` (Kd) and
+``ND_staf_float`` (Ks, sigma) nodes feeding ``ND_staf_surface_surfaceshader``;
+the global time is the ``time`` input of every ``staf`` node (a plain float,
+driven by the host: DESIGN.md section 5). :func:`flatten` inlines the
+library's nodegraphs so the document needs the standard libraries only.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..core.errors import InputError, StafError
+from ..core.exr import write_exr
+from ..core.params import PARAMETER_NAMES
+from ..core.staf import StafModel
+from .library import DEFS_FILE, LIBRARY_DIR, NG_FILE
+
+TARGETS = ("genglsl", "genosl", "genmdl", "genmsl")
+
+
+def _mx():
+    try:
+        import MaterialX as mx
+    except ImportError:  # pragma: no cover - a dependency of the project
+        raise StafError("MaterialX is not installed (pip install materialx)") from None
+    return mx
+
+
+def standard_libraries():
+    """The MaterialX standard libraries, as one document."""
+    mx = _mx()
+    lib = mx.createDocument()
+    mx.loadLibraries(mx.getDefaultDataLibraryFolders(), mx.getDefaultDataSearchPath(), lib)
+    return lib
+
+
+def staf_library():
+    """The standard libraries plus the STAF library (``mtlx/``), validated."""
+    mx = _mx()
+    lib = standard_libraries()
+    for file in (DEFS_FILE, NG_FILE):
+        doc = mx.createDocument()
+        mx.readFromXmlFile(doc, str(file))
+        lib.importLibrary(doc)
+    ok, message = lib.validate()
+    if not ok:
+        raise StafError(f"{LIBRARY_DIR}: the STAF MaterialX library does not validate: "
+                        f"{message.splitlines()[0]}")
+    return lib
+
+
+# --------------------------------------------------------------------------- textures
+def bake_textures(model: StafModel, folder: str | os.PathLike) -> dict[str, dict]:
+    """Write a model's factors as the textures the material reads.
+
+    Per parameter group (``Kd`` RGB, ``Ks``, ``sigma``): ``<group>_A.exr``,
+    ``_D``, ``_R``, ``_O`` (``H x W``, top row first; Kd's as RGB) and
+    ``<group>_phi.exr``, an ``N x 1`` curve texture holding phi's own N
+    samples over J (channel c for Kd channel c), so a linear texture lookup
+    at texel centres is exactly the model's linear interpolation.
+
+    Returns
+    -------
+    ``{group: {"A": path, "D": ..., "R": ..., "O": ..., "phi": path,
+    "samples": N, "j_min": [...], "j_max": [...]}}``
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    groups = {"Kd": (0, 1, 2), "Ks": (3,), "sigma": (4,)}
+    out = {}
+    for group, ks in groups.items():
+        names = ("R", "G", "B") if len(ks) == 3 else ("Y",)
+        entry: dict = {}
+        for factor in ("A", "D", "R", "O"):
+            maps = getattr(model, factor)
+            path = folder / f"{group}_{factor}.exr"
+            write_exr(path, {n: maps[..., k] for n, k in zip(names, ks, strict=True)})
+            entry[factor] = str(path)
+        counts = {len(model.phi[k].samples) for k in ks}
+        if len(counts) != 1:
+            raise InputError(f"bake: the {group} channels' phi curves have different sample "
+                             f"counts {sorted(counts)}")
+        n = counts.pop()
+        path = folder / f"{group}_phi.exr"
+        write_exr(path, {c: np.asarray(model.phi[k].samples, np.float32)[None, :]
+                         for c, k in zip(names, ks, strict=True)})
+        entry.update(phi=str(path), samples=n,
+                     j_min=[float(model.phi[k].domain[0]) for k in ks],
+                     j_max=[float(model.phi[k].domain[1]) for k in ks])
+        out[group] = entry
+    return out
+
+
+# --------------------------------------------------------------------------- documents
+def _image(parent, name, typ, file, colorspace=None):
+    node = parent.addNode("image", name, typ)
+    node.setInputValue("file", file, "filename")
+    if colorspace:
+        node.getInput("file").setColorSpace(colorspace)
+    return node
+
+
+def _staf_node(mx, parent, group, textures, typ, time):
+    t = textures[group]
+    color = typ == "color3"
+    factor_type = {"A": typ, "D": typ, "R": "vector3" if color else "float",
+                   "O": "vector3" if color else "float"}
+    node = parent.addNode("staf", f"{group}_staf", typ)
+    for factor in ("A", "D", "R", "O"):
+        # Kd's A and D are colour (linear Rec.709); rates and offsets are raw data.
+        space = "lin_rec709" if color and factor in ("A", "D") else None
+        img = _image(parent, f"{group}_{factor}", factor_type[factor], t[factor], space)
+        node.addInput(factor, factor_type[factor]).setConnectedNode(img)
+    node.setInputValue("time", float(time), "float")
+    node.setInputValue("phi", t["phi"], "filename")
+    node.setInputValue("phi_samples", int(t["samples"]), "integer")
+    if color:
+        node.setInputValue("j_min", mx.Vector3(*t["j_min"]), "vector3")
+        node.setInputValue("j_max", mx.Vector3(*t["j_max"]), "vector3")
+    else:
+        node.setInputValue("j_min", float(t["j_min"][0]), "float")
+        node.setInputValue("j_max", float(t["j_max"][0]), "float")
+    return node
+
+
+def material_document(textures: dict, *, time: float = 0.0, name: str = "STAF",
+                      unlit: str | None = None):
+    """A document with one material evaluating the model at global ``time``.
+
+    Parameters
+    ----------
+    textures
+        :func:`bake_textures`' result.
+    unlit
+        ``None`` for the paper's BRDF (``ND_staf_surface_surfaceshader``); a
+        parameter group (``"Kd"``, ``"Ks"``, ``"sigma"``) for an unlit
+        material whose emission is that parameter's value (for checking the
+        ``staf`` nodes against ``staf eval``).
+
+    Returns
+    -------
+    (doc, material) : the document (keep it alive: MaterialX elements hold it
+    weakly) and its material node.
+    """
+    mx = _mx()
+    doc = mx.createDocument()
+    doc.importLibrary(staf_library())
+    nodes = {"Kd": _staf_node(mx, doc, "Kd", textures, "color3", time),
+             "Ks": _staf_node(mx, doc, "Ks", textures, "float", time),
+             "sigma": _staf_node(mx, doc, "sigma", textures, "float", time)}
+    if unlit is None:
+        shader = doc.addNode("staf_surface", f"{name}_surface", "surfaceshader")
+        shader.addInput("Kd", "color3").setConnectedNode(nodes["Kd"])
+        shader.addInput("Ks", "float").setConnectedNode(nodes["Ks"])
+        shader.addInput("sigma", "float").setConnectedNode(nodes["sigma"])
+    else:
+        if unlit not in nodes:
+            raise InputError(f"unlit: unknown parameter group {unlit!r}")
+        value = nodes[unlit]
+        if unlit != "Kd":
+            value = doc.addNode("convert", f"{unlit}_color", "color3")
+            value.addInput("in", "float").setConnectedNode(nodes[unlit])
+        shader = doc.addNode("surface_unlit", f"{name}_unlit", "surfaceshader")
+        shader.addInput("emission_color", "color3").setConnectedNode(value)
+    for group, node in nodes.items():  # only the used ones stay
+        if unlit is not None and group != unlit:
+            for inp in node.getInputs():
+                if inp.getConnectedNode() is not None:
+                    doc.removeNode(inp.getConnectedNode().getName())
+            doc.removeNode(node.getName())
+    material = doc.addMaterialNode(name, shader)
+    validate(doc)
+    return doc, material
+
+
+def validate(doc) -> None:
+    """Raise :class:`StafError` with MaterialX's first message when ``doc`` is invalid."""
+    ok, message = doc.validate()
+    if not ok:
+        raise StafError(f"MaterialX document does not validate: {message.splitlines()[0]}")
+
+
+def flatten(doc):
+    """A copy of ``doc`` with every STAF node replaced by its stdlib nodegraph.
+
+    The copy references the standard libraries only, so a renderer without
+    the STAF library on its search path (``PXR_MTLX_PLUGIN_SEARCH_PATHS``)
+    renders it the same.
+    """
+    mx = _mx()
+    flat = mx.createDocument()
+    flat.copyContentFrom(doc)
+    flat.importLibrary(staf_library())
+    flat.flattenSubgraphs()
+    out = mx.createDocument()
+    out.copyContentFrom(flat)
+    out.importLibrary(standard_libraries())
+    leftover = [n.getName() for n in out.getNodes() if n.getCategory() in ("staf", "staf_surface")]
+    if leftover:
+        raise StafError(f"flatten: STAF nodes left after flattening: {', '.join(leftover)}")
+    validate(out)
+    return out
+
+
+def generate(material, target: str):
+    """Shader source of ``material`` for a MaterialX code generator target.
+
+    Returns
+    -------
+    dict of stage name -> source text.
+    """
+    mx = _mx()
+    import MaterialX.PyMaterialXGenShader as gs
+
+    if target == "genglsl":
+        from MaterialX.PyMaterialXGenGlsl import GlslShaderGenerator as Gen
+    elif target == "genosl":
+        from MaterialX.PyMaterialXGenOsl import OslShaderGenerator as Gen
+    elif target == "genmdl":
+        from MaterialX.PyMaterialXGenMdl import MdlShaderGenerator as Gen
+    elif target == "genmsl":
+        from MaterialX.PyMaterialXGenMsl import MslShaderGenerator as Gen
+    else:
+        raise InputError(f"unknown MaterialX target {target!r}; expected one of "
+                         f"{', '.join(TARGETS)}")
+    gen = Gen.create()
+    ctx = gs.GenContext(gen)
+    ctx.registerSourceCodeSearchPath(mx.getDefaultDataSearchPath())
+    ctx.getOptions().fileTextureVerticalFlip = target in ("genglsl", "genmsl")
+    shader = gen.generate(material.getName(), material, ctx)
+    stages = [shader.getStage(i) for i in range(shader.numStages())]
+    return {s.getName(): s.getSourceCode() for s in stages}
+
+
+__all__ = ["PARAMETER_NAMES", "TARGETS", "bake_textures", "flatten", "generate",
+           "material_document", "staf_library", "standard_libraries", "validate"]

@@ -1,0 +1,129 @@
+"""The MaterialX library: validation, documentation, flattening, code generation."""
+
+import json
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from pipeline.core.exr import read_exr
+from pipeline.core.synthetic import make_truth
+from pipeline.render import ggx
+from pipeline.render import materialx as mtx
+from pipeline.render.library import DEFS_FILE, NG_FILE, nodegraph_xml
+
+NODEDEFS = ("ND_staf_float", "ND_staf_color3", "ND_staf_surface_surfaceshader")
+
+
+@pytest.fixture(scope="module")
+def textures(tmp_path_factory):
+    model = make_truth("rusting", (6, 9), seed=2)  # non-square, non-monotonic phi
+    return model, mtx.bake_textures(model, tmp_path_factory.mktemp("tex"))
+
+
+def test_library_validates_and_documents_every_input():
+    lib = mtx.staf_library()
+    for name in NODEDEFS:
+        nd = lib.getNodeDef(name)
+        assert nd is not None and nd.getImplementation() is not None, name
+        assert nd.getAttribute("doc"), name
+        for inp in nd.getInputs():
+            assert inp.getAttribute("doc"), f"{name}.{inp.getName()} has no doc"
+            assert inp.getAttribute("uiname"), f"{name}.{inp.getName()} has no uiname"
+    assert lib.getNodeDef("ND_staf_float").getNodeGroup() == "texture2d"
+    # Time is a plain input, never MaterialX's <time> node (Storm does not drive it).
+    assert "<time " not in NG_FILE.read_text() and "<time " not in DEFS_FILE.read_text()
+
+
+def test_nodegraph_file_is_what_the_generator_writes():
+    assert NG_FILE.read_text() == nodegraph_xml()
+
+
+def test_ggx_constants_are_a_fresh_fit_and_the_report_is_current():
+    fit = ggx.fit_mapping()
+    np.testing.assert_allclose(ggx.ALPHA_COEFFS, fit["alpha_coeffs"], atol=1e-5)
+    np.testing.assert_allclose(ggx.SCALE_COEFFS, fit["scale_coeffs"], atol=1e-5)
+    report = json.loads((DEFS_FILE.parent / "staf_ggx_mapping.json").read_text())
+    fresh = ggx.mapping_report()
+    assert report["errors"] == fresh["errors"]
+    assert report["alpha_coeffs"] == list(ggx.ALPHA_COEFFS)
+    # The nodegraph carries the same constants.
+    text = NG_FILE.read_text()
+    for v in (*ggx.ALPHA_COEFFS, *ggx.SCALE_COEFFS):
+        assert f'value="{v:.6g}"' in text
+
+
+def test_mapped_lobe_peak_and_width_follow_sigma():
+    for sigma in (0.03, 0.1, 0.3):
+        alpha, scale = ggx.mapped(sigma)
+        peak = scale * ggx.ggx_ndf(0.0, alpha)
+        assert peak == pytest.approx(ggx.gaussian_lobe(0.0, sigma), rel=0.2)
+        half = scale * ggx.ggx_ndf(sigma, alpha) / peak  # exact: exp(-1)
+        assert half == pytest.approx(np.exp(-1), abs=0.12)
+
+
+def test_baked_textures_keep_orientation_and_phi_samples(textures):
+    model, tex = textures
+    kd_a = read_exr(tex["Kd"]["A"])
+    np.testing.assert_array_equal(kd_a["G"], model.A[..., 1])
+    assert kd_a["G"].shape == (6, 9)
+    phi = read_exr(tex["Ks"]["phi"])["Y"]
+    np.testing.assert_array_equal(phi[0], np.asarray(model.phi[3].samples, np.float32))
+    assert tex["Kd"]["j_min"][0] == pytest.approx(model.phi[0].domain[0])
+
+
+def test_material_validates_and_flattens_to_stdlib_only(textures):
+    _, tex = textures
+    doc, _ = mtx.material_document(tex, time=1.3)
+    categories = {n.getCategory() for n in doc.getNodes()}
+    assert {"staf", "staf_surface"} <= categories
+    flat = mtx.flatten(doc)
+    categories = {n.getCategory() for n in flat.getNodes()}
+    assert not categories & {"staf", "staf_surface"}
+    assert {"image", "clamp", "generalized_schlick_bsdf", "oren_nayar_diffuse_bsdf"} <= categories
+    # The flattened document needs no STAF library: it validates against stdlib alone.
+    import MaterialX as mx
+
+    alone = mx.createDocument()
+    alone.copyContentFrom(flat)
+    alone.importLibrary(mtx.standard_libraries())
+    assert alone.validate()[0]
+
+
+@pytest.mark.parametrize("target", mtx.TARGETS)
+def test_code_generates_for_every_target(textures, target):
+    _, tex = textures
+    doc, material = mtx.material_document(tex, time=0.4)
+    flat = mtx.flatten(doc)
+    for m in (material, flat.getNode(material.getName())):
+        stages = mtx.generate(m, target)
+        assert stages and all(len(src) > 1000 for src in stages.values())
+        # The time input reaches the shader as a uniform, not the <time> node.
+        joined = "\n".join(stages.values())
+        assert "time" in joined
+
+
+def test_generated_glsl_compiles(textures, tmp_path):
+    if shutil.which("glslangValidator") is None:
+        pytest.skip("glslangValidator not installed (Debian glslang-tools; set-up installs it "
+                    "as root)")
+    _, tex = textures
+    doc, material = mtx.material_document(tex, time=0.4)
+    flat = mtx.flatten(doc)  # keep it alive: MaterialX elements hold their document weakly
+    for m in (material, flat.getNode(material.getName())):
+        for stage, src in mtx.generate(m, "genglsl").items():
+            path = tmp_path / f"{stage}.{'vert' if stage == 'vertex' else 'frag'}"
+            path.write_text(src)
+            done = subprocess.run(["glslangValidator", str(path)], capture_output=True,
+                                  text=True)
+            assert done.returncode == 0, done.stdout[-2000:]
+
+
+def test_unlit_documents_and_bad_groups(textures):
+    _, tex = textures
+    for group in ("Kd", "Ks", "sigma"):
+        doc, _ = mtx.material_document(tex, time=-0.5, unlit=group)
+        assert {n.getCategory() for n in doc.getNodes()} >= {"staf", "surface_unlit"}
+    with pytest.raises(Exception, match="unknown parameter group"):
+        mtx.material_document(tex, unlit="Kx")
