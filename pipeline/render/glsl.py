@@ -6,13 +6,15 @@ returns what the shader computed at every texel centre of a texture of a
 given size, top row first like an EXR.
 
 Known limit (measured, open in issue 5): MaterialX 1.39.5's GL texture handler
-always mipmaps minification, magnifies linearly and sets 16x anisotropy, and
-the renderer filters what it draws; an image lookup comes back as the texture
-blurred by about a tenth of a texel, whatever the oversampling. Linear ramps
-read back exactly at interior texels (``tests/render/test_glsl.py``); textured
-maps deviate by up to ~12% of their local slope change, so renders are not yet
-within 1e-3 of ``staf eval``. Reading the middle of ``oversample`` pixels per
-texel keeps the sample position itself exact.
+sets ``GL_TEXTURE_MAX_ANISOTROPY`` 16 on every texture, and Mesa llvmpipe's
+anisotropic (filter-table) sampling then blurs every lookup with a fixed
+texel-space kernel of about [0.11, 0.80, 0.11] per axis - a single bright
+texel reads 0.643 at its centre and 0.089 at its four neighbours - whatever
+the oversampling, the filter type or ``LP_PERF=no_mipmap``. Linear ramps are
+unaffected and read back exactly at interior texels
+(``tests/render/test_glsl.py``); textured maps are not yet within 1e-3 of
+``staf eval``. Reading the middle of ``oversample`` pixels per texel keeps
+the sample position itself exact.
 """
 
 from __future__ import annotations
