@@ -232,6 +232,29 @@ def cmd_calibrate(args) -> int:
     return 0
 
 
+def cmd_render_glsl(args) -> int:
+    from .core.staf import StafModel
+    from .render.glsl import render_model
+
+    try:
+        times = [float(v) for v in args.times.split(",") if v.strip()]
+    except ValueError:
+        raise InputError(f"--times: expected comma-separated numbers, got {args.times!r}") \
+            from None
+    if not times:
+        raise InputError("--times: give at least one global time")
+    model = StafModel.read(args.model_dir)
+    if args.out.exists() and any(args.out.iterdir()) and not args.overwrite:
+        raise InputError(f"{args.out}: exists and is not empty (pass --overwrite)")
+    files = render_model(model, args.out, times, lit_size=args.size,
+                         incidence_deg=args.incidence)
+    if args.json:
+        _print_json({"out": str(args.out), "files": [str(f) for f in files]})
+    else:
+        print(f"rendered {len(times)} times with MaterialX GLSL into {args.out}")
+    return 0
+
+
 def cmd_demo(args) -> int:
     from .demo import run_demo
 
@@ -371,6 +394,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the calibration report as JSON")
     p.add_argument("capture_dir", type=Path)
     p.set_defaults(func=cmd_calibrate)
+
+    render = sub.add_parser("render", help="render models").add_subparsers(dest="what",
+                                                                          required=True)
+    p = common(render.add_parser("glsl", help="render a STAF model with the MaterialX library "
+                                              "(GlslRenderer under Xvfb) to EXR images"))
+    p.add_argument("model_dir", type=Path)
+    p.add_argument("--out", type=Path, required=True, help="folder for the images")
+    p.add_argument("--times", default="0,0.5,1", help="global times (default 0,0.5,1)")
+    p.add_argument("--size", type=int, default=256, help="lit image size (default 256)")
+    p.add_argument("--incidence", type=float, default=30.0,
+                   help="light incidence, degrees from the normal (default 30)")
+    p.set_defaults(func=cmd_render_glsl)
 
     p = common(sub.add_parser("demo", help="simulated capture -> calibration -> BRDF fit -> "
                                            "STAF fit -> report"))

@@ -196,3 +196,27 @@ def test_capture_usage_errors(tmp_path):
     assert not (tmp_path / "x").exists()
     cal = run("calibrate", tmp_path / "nowhere")
     assert cal.returncode == 1 and "no such capture folder" in cal.stderr
+
+
+def test_render_glsl_writes_unlit_and_lit_images_matching_eval(fitted, tmp_path):
+    import shutil
+
+    if shutil.which("Xvfb") is None:
+        pytest.skip("no X server can be started: Xvfb is not installed")
+    out = tmp_path / "render"
+    done = run("render", "glsl", fitted / "truth", "--out", out, "--times=-0.25,0.5,1.5",
+               "--size", "32", "--json")
+    assert done.returncode == 0, done.stderr
+    assert len(json.loads(done.stdout)["files"]) == 6
+    truth = StafModel.read(fitted / "truth")
+    for t in (-0.25, 0.5, 1.5):
+        unlit = read_exr(out / f"unlit_t{t:+.3f}.exr")
+        ref = truth.evaluate(t)
+        for k, name in enumerate(PARAMETER_NAMES):
+            assert np.abs(unlit[name] - ref[..., k]).max() <= 1e-3, (t, name)
+        lit = read_exr(out / f"lit_t{t:+.3f}.exr")
+        assert lit["R"].shape == (32, 32) and np.isfinite(lit["R"]).all()
+    again = run("render", "glsl", fitted / "truth", "--out", out)
+    assert again.returncode == 1 and "--overwrite" in again.stderr
+    bad = run("render", "glsl", fitted / "truth", "--out", tmp_path / "x", "--times", "a,b")
+    assert bad.returncode == 1 and "--times" in bad.stderr

@@ -5,16 +5,17 @@ renders a material in texture space (the UV square fills the image) and
 returns what the shader computed at every texel centre of a texture of a
 given size, top row first like an EXR.
 
-Known limit (measured, open in issue 5): MaterialX 1.39.5's GL texture handler
-sets ``GL_TEXTURE_MAX_ANISOTROPY`` 16 on every texture, and Mesa llvmpipe's
-anisotropic (filter-table) sampling then blurs every lookup with a fixed
-texel-space kernel of about [0.11, 0.80, 0.11] per axis - a single bright
-texel reads 0.643 at its centre and 0.089 at its four neighbours - whatever
-the oversampling, the filter type or ``LP_PERF=no_mipmap``. Linear ramps are
-unaffected and read back exactly at interior texels
-(``tests/render/test_glsl.py``); textured maps are not yet within 1e-3 of
-``staf eval``. Reading the middle of ``oversample`` pixels per texel keeps
-the sample position itself exact.
+Texture sampling is made exact for validation, before any GL context exists
+(:func:`exact_sampling`): Mesa is told to hide the anisotropic-filtering
+extensions (``MESA_EXTENSION_OVERRIDE``) and llvmpipe to sample mip level 0
+only (``LP_PERF=no_mipmap``). MaterialX 1.39.5's texture handler asks for
+16x anisotropy and mipmapped minification on every texture; llvmpipe's
+anisotropic sampling then blurs each lookup with a fixed texel-space kernel
+of about [0.11, 0.80, 0.11] per axis (a single bright texel read back as
+0.643), and a curve lookup whose coordinate jumps between neighbouring texels
+gets a high, derivative-chosen mip level. Both are properties of screen-space
+filtering, not of the material. Reading the middle of ``oversample`` pixels
+per texel keeps each sample at its texel centre.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ def virtual_display():
     StafError
         When Xvfb is not installed or does not start.
     """
+    exact_sampling()
     if shutil.which("Xvfb") is None:
         raise StafError("Xvfb is not installed (Debian: xvfb; set-up installs it as root)")
     old = os.environ.get("DISPLAY")
@@ -68,6 +70,23 @@ def virtual_display():
             os.environ.pop("DISPLAY", None)
         else:
             os.environ["DISPLAY"] = old
+
+
+_ANISOTROPY = "-GL_ARB_texture_filter_anisotropic -GL_EXT_texture_filter_anisotropic"
+
+
+def exact_sampling() -> None:
+    """Plain bilinear level-0 texture lookups in Mesa llvmpipe, for this process.
+
+    Mesa reads both settings once, at the first GL context: call this (or
+    :func:`virtual_display`, which does) before any.
+    """
+    current = os.environ.get("MESA_EXTENSION_OVERRIDE", "")
+    if _ANISOTROPY not in current:
+        os.environ["MESA_EXTENSION_OVERRIDE"] = f"{current} {_ANISOTROPY}".strip()
+    perf = os.environ.get("LP_PERF", "")
+    if "no_mipmap" not in perf:
+        os.environ["LP_PERF"] = ",".join(p for p in (perf, "no_mipmap") if p)
 
 
 def _oiio_loader():
@@ -116,6 +135,7 @@ class GlslRender:
         import MaterialX.PyMaterialXRender as mr
         import MaterialX.PyMaterialXRenderGlsl as rg
 
+        exact_sampling()
         if oversample < 1 or oversample % 2 == 0:
             raise ValueError(f"oversample must be odd and positive, got {oversample}")
         self.rows, self.cols, self.k = rows, cols, oversample
@@ -176,3 +196,156 @@ class GlslRender:
                 color = image.getTexelColor(x, y)
                 out[r, c] = (color[0], color[1], color[2])
         return out
+
+
+def directional_light_document(direction, intensity: float = 1.0):
+    """A document with one ``directional_light`` (``direction``: where the light travels)."""
+    import MaterialX as mx
+
+    from .materialx import standard_libraries
+
+    doc = mx.createDocument()
+    doc.importLibrary(standard_libraries())
+    light = doc.addNode("directional_light", "sun", "lightshader")
+    light.setInputValue("direction", mx.Vector3(*map(float, direction)))
+    light.setInputValue("color", mx.Color3(1.0, 1.0, 1.0))
+    light.setInputValue("intensity", float(intensity))
+    return doc, light
+
+
+class LitRender:
+    """Perspective renders of the unit quad (z = 0, normal +z) under one directional light.
+
+    :meth:`render` returns the image and, from a second render of the world
+    position, the surface point of every pixel (NaN off the quad), so that an
+    exact BRDF can be evaluated per pixel.
+    """
+
+    def __init__(self, size: int, eye, light_direction, *, fov_deg: float = 40.0):
+        import MaterialX as mx
+        import MaterialX.PyMaterialXRender as mr
+
+        self.base = GlslRender(size, size, oversample=1)
+        self.size = size
+        r = self.base.renderer
+        r.setSize(size, size)
+        self._light_doc, light = directional_light_document(light_direction)
+        handler = mr.LightHandler.create()
+        handler.registerLights(self._light_doc, [light], self.base.context)
+        handler.setLightSources([light])
+        handler.setDirectLighting(True)
+        handler.setIndirectLighting(False)
+        r.setLightHandler(handler)
+        import MaterialX.PyMaterialXGenShader as gs
+
+        options = self.base.context.getOptions()
+        options.hwMaxActiveLightSources = 1
+        # NONE leaves a transmission uniform undeclared in 1.39.5's GLSL; FIS with the
+        # indirect lighting switched off adds nothing.
+        options.hwSpecularEnvironmentMethod = \
+            gs.HwSpecularEnvironmentMethod.SPECULAR_ENVIRONMENT_FIS
+        options.hwShadowMap = False
+        options.hwAmbientOcclusion = False
+        self.eye = np.asarray(eye, np.float64)
+        cam = r.getCamera()
+        cam.setWorldMatrix(mx.Matrix44.IDENTITY)
+        cam.setViewMatrix(mr.Camera.createViewMatrix(mx.Vector3(*self.eye),
+                                                     mx.Vector3(0.5, 0.5, 0.0),
+                                                     mx.Vector3(0.0, 1.0, 0.0)))
+        half = 0.05 * np.tan(np.radians(fov_deg) / 2)  # frustum at the near plane
+        cam.setProjectionMatrix(mr.Camera.createPerspectiveMatrix(-half, half, -half, half,
+                                                                  0.05, 20.0))
+        self._position = None
+
+    def _draw(self, material) -> np.ndarray:
+        base = self.base
+        shader = base.generator.generate(material.getName(), material, base.context)
+        base.renderer.createProgram(shader)
+        base.renderer.validateInputs()
+        base.renderer.render()
+        image = base.renderer.captureImage(None)
+        n = self.size
+        return np.array([[list(image.getTexelColor(x, y))[:3] for x in range(n)]
+                         for y in range(n)], np.float64)
+
+    def positions(self) -> np.ndarray:
+        """``(size, size, 3)`` world position of each pixel's surface point (NaN: background)."""
+        if self._position is None:
+            import MaterialX as mx
+
+            from .materialx import standard_libraries
+
+            doc = mx.createDocument()
+            doc.importLibrary(standard_libraries())
+            pos = doc.addNode("position", "p", "vector3")
+            pos.setInputValue("space", "world")
+            color = doc.addNode("convert", "c", "color3")
+            color.addInput("in", "vector3").setConnectedNode(pos)
+            # Offset so that the background (cleared to 0) cannot pass for a position.
+            shifted = doc.addNode("add", "s", "color3")
+            shifted.addInput("in1", "color3").setConnectedNode(color)
+            shifted.setInputValue("in2", mx.Color3(10.0, 10.0, 10.0))
+            shader = doc.addNode("surface_unlit", "u", "surfaceshader")
+            shader.addInput("emission_color", "color3").setConnectedNode(shifted)
+            material = doc.addMaterialNode("P", shader)
+            raw = self._draw(material)
+            self._position = np.where((raw > 5).all(-1, keepdims=True), raw - 10.0, np.nan)
+        return self._position
+
+    def render(self, material) -> np.ndarray:
+        """``(size, size, 3)`` radiance of ``material`` lit by the light."""
+        return self._draw(material)
+
+    def close(self) -> None:
+        self.base.close()
+
+
+def render_model(model, out_dir, times, *, lit_size: int = 256,
+                 incidence_deg: float = 30.0) -> list[Path]:
+    """Render a STAF model with the MaterialX library at global ``times``, to EXR images.
+
+    Per time: ``unlit_t<T>.exr`` (channels ``Kd.R Kd.G Kd.B Ks sigma``: the
+    ``staf`` nodes evaluated at every texel, the model's own grid, top row
+    first - what ``staf eval`` writes) and ``lit_t<T>.exr`` (RGB: the flat
+    sample, ``lit_size`` square, seen from its mirror direction under one
+    directional light at ``incidence_deg``).
+
+    Returns the written paths. Raises :class:`StafError` when no X server starts.
+    """
+    from ..core.exr import write_exr
+    from ..core.params import PARAMETER_NAMES
+    from .materialx import bake_textures, material_document
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    rows, cols = model.shape
+    with tempfile.TemporaryDirectory(prefix="staf-textures-") as tmp, virtual_display():
+        textures = bake_textures(model, tmp)
+        unlit = GlslRender(rows, cols)
+        ti = np.radians(incidence_deg)
+        wi = np.array([np.sin(ti), 0.0, np.cos(ti)])
+        eye = np.array([0.5, 0.5, 0.0]) + 1.5 * np.array([-np.sin(ti), 0.0, np.cos(ti)])
+        lit = LitRender(lit_size, eye, -wi)
+        try:
+            for t in times:
+                planes = []
+                for group in ("Kd", "Ks", "sigma"):
+                    _doc, material = material_document(textures, time=t, unlit=group)
+                    value = unlit.unlit(material)
+                    planes.extend(value[..., k] for k in range(3 if group == "Kd" else 1))
+                path = out_dir / f"unlit_t{t:+.3f}.exr"
+                write_exr(path, dict(zip(PARAMETER_NAMES, planes, strict=True)),
+                          attributes={"staf:time": f"{t:g}"})
+                written.append(path)
+                _doc, material = material_document(textures, time=t)
+                image = lit.render(material)[::-1]  # GL rows start at the bottom
+                path = out_dir / f"lit_t{t:+.3f}.exr"
+                write_exr(path, {c: image[..., k] for k, c in enumerate("RGB")},
+                          attributes={"staf:time": f"{t:g}",
+                                      "staf:light_incidence_deg": f"{incidence_deg:g}"})
+                written.append(path)
+        finally:
+            unlit.close()
+            lit.close()
+    return written

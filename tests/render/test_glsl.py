@@ -5,9 +5,10 @@ import pytest
 
 from pipeline.core.errors import StafError
 from pipeline.core.exr import write_exr
+from pipeline.core.synthetic import make_truth
 from pipeline.render import materialx as mtx
 
-ROWS, COLS = 6, 8
+ROWS, COLS = 12, 16  # non-square: a transpose cannot pass
 
 
 @pytest.fixture(scope="module")
@@ -43,14 +44,116 @@ def image_material(path):
 
 def test_unlit_render_reads_an_asymmetric_exr_the_right_way_round(renderer, tmp_path):
     """Row r, column c of the EXR (top row first) comes back at [r, c]: no flip, no
-    transpose. A linear ramp so that the renderer's texture filtering cannot blur it
-    (interior texels; the outer ring is excluded: see the module's docstring)."""
+    transpose, no blur (a single bright texel stays a single texel)."""
     rows, cols = np.mgrid[0:ROWS, 0:COLS]
-    ramp = (rows * 10 + cols).astype(np.float32)
+    ramp = (rows * 100 + cols).astype(np.float32)
+    ramp[3, 5] = 5000.0
     write_exr(tmp_path / "ramp.exr", {"Y": ramp})
     _doc, material = image_material(tmp_path / "ramp.exr")  # _doc: keeps it alive
     out = renderer.unlit(material)[..., 0]
-    inner = (slice(1, -1), slice(1, -1))
-    np.testing.assert_allclose(out[inner], ramp[inner], atol=1e-3)
-    assert np.abs(out[::-1][inner] - ramp[inner]).max() > 5  # a flip would show
-    np.testing.assert_allclose(out, renderer.unlit(material)[..., 0])  # repeatable
+    # A texel centre lands within ~1e-6 texel in float32, so a neighbour leaks in by
+    # about that fraction of the jump to it.
+    np.testing.assert_allclose(out, ramp, atol=2e-6 * np.abs(ramp).max())
+    np.testing.assert_array_equal(out, renderer.unlit(material)[..., 0])  # repeatable
+
+
+@pytest.fixture(scope="module")
+def model_and_textures(tmp_path_factory):
+    model = make_truth("rusting", (ROWS, COLS), seed=3)
+    # Rust reddens then darkens: some phi is not monotonic (the case the paper's
+    # smooth-monotonic assumption breaks).
+    assert any((np.diff(p.samples) > 0).any() and (np.diff(p.samples) < 0).any()
+               for p in model.phi)
+    return model, mtx.bake_textures(model, tmp_path_factory.mktemp("textures"))
+
+
+GROUPS = {"Kd": [0, 1, 2], "Ks": [3], "sigma": [4]}
+
+
+@pytest.mark.parametrize("t", [-0.3, 0.0, 0.45, 1.0, 1.6])
+def test_unlit_staf_nodes_match_staf_eval_within_1e3(renderer, model_and_textures, t):
+    """Must show: the ND_staf_* nodes rendered by GLSL against StafModel.evaluate (what
+    `staf eval` writes) at every texel, inside and outside [0, 1] (clamped to J)."""
+    model, textures = model_and_textures
+    reference = model.evaluate(t)
+    for group, ks in GROUPS.items():
+        _doc, material = mtx.material_document(textures, time=t, unlit=group)
+        got = renderer.unlit(material)[..., :len(ks)]
+        err = np.abs(got - reference[..., ks]).max()
+        assert err <= 1e-3, (group, t, err)
+
+
+def test_flattened_network_renders_identically(renderer, model_and_textures):
+    _, textures = model_and_textures
+    for group in GROUPS:
+        doc, material = mtx.material_document(textures, time=0.7, unlit=group)
+        flat = mtx.flatten(doc)
+        custom = renderer.unlit(material)
+        flattened = renderer.unlit(flat.getNode(material.getName()))
+        np.testing.assert_allclose(flattened, custom, rtol=0, atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def lit_results(renderer):
+    """Lit GLSL renders of ND_staf_surface_surfaceshader against the exact BRDF, per pixel.
+
+    A 48x48 perspective view of the flat unit patch from its mirror direction (so the
+    pixels span the specular lobe: half angles 0 to ~15 degrees) under one directional
+    light at each incidence; Kd 0.5, Ks 1. Returns {(incidence, sigma): mean rel err}.
+    """
+    import MaterialX as mx
+
+    from pipeline.core.brdf import rho_normalized
+    from pipeline.render.glsl import LitRender
+
+    lib = mtx.staf_library()
+    out = {}
+    for incidence in (0, 30, 60):
+        ti = np.radians(incidence)
+        wi = np.array([np.sin(ti), 0.0, np.cos(ti)])
+        eye = np.array([0.5, 0.5, 0.0]) + 1.5 * np.array([-np.sin(ti), 0.0, np.cos(ti)])
+        lit = LitRender(48, eye, -wi)
+        points = lit.positions()
+        on = np.isfinite(points).all(-1)
+        wo = eye - points
+        wo /= np.linalg.norm(wo, axis=-1, keepdims=True)
+        for sigma in (0.05, 0.1, 0.2):
+            doc = mx.createDocument()
+            doc.importLibrary(lib)
+            shader = doc.addNode("staf_surface", "s", "surfaceshader")
+            shader.setInputValue("Kd", mx.Color3(0.5, 0.5, 0.5))
+            shader.setInputValue("Ks", 1.0)
+            shader.setInputValue("sigma", sigma)
+            image = lit.render(doc.addMaterialNode("S", shader))[..., 0]
+            # Radiance of a unit directional light: f = rho_n / pi, times cos(theta_i).
+            exact = rho_normalized(np.full(3, 0.5), 1.0, sigma, np.broadcast_to(wi, wo.shape),
+                                   wo)[..., 0] / np.pi * np.cos(ti)
+            out[incidence, sigma] = float(np.mean(np.abs(image[on] / exact[on] - 1)))
+            assert on.sum() > 500
+        lit.close()
+    return out
+
+
+def test_lit_surface_matches_the_exact_brdf_within_5_percent(lit_results):
+    """Must show: mean relative error under 5% for sigma <= 0.2 at incidence <= 60 deg."""
+    for (incidence, sigma), err in sorted(lit_results.items()):
+        print(f"incidence {incidence:2d} deg, sigma {sigma:.2f}: mean relative error {err:.2%}")
+        assert err < 0.05, (incidence, sigma, err)
+
+
+def test_lit_surface_without_a_lobe_is_lambertian(renderer):
+    import MaterialX as mx
+
+    from pipeline.render.glsl import LitRender
+
+    lit = LitRender(24, (0.5, 0.5, 1.5), (0.0, 0.0, -1.0))
+    doc = mx.createDocument()
+    doc.importLibrary(mtx.staf_library())
+    shader = doc.addNode("staf_surface", "s", "surfaceshader")
+    shader.setInputValue("Kd", mx.Color3(0.2, 0.5, 0.8))
+    shader.setInputValue("Ks", 0.0)
+    image = lit.render(doc.addMaterialNode("S", shader))
+    on = np.isfinite(lit.positions()).all(-1)
+    expected = np.broadcast_to(np.array([0.2, 0.5, 0.8]) / np.pi, image[on].shape)
+    np.testing.assert_allclose(image[on], expected, rtol=1e-4)  # normal incidence: cos 1
+    lit.close()
