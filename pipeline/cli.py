@@ -255,6 +255,18 @@ def cmd_render_glsl(args) -> int:
     return 0
 
 
+def cmd_env(args) -> int:
+    from .publish.schema import environment
+
+    env = environment()
+    if args.json:
+        _print_json(env)
+    else:
+        for name, value in env.items():
+            print(f"export {name}={value}")
+    return 0
+
+
 def cmd_demo(args) -> int:
     from .demo import run_demo
 
@@ -406,6 +418,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--incidence", type=float, default=30.0,
                    help="light incidence, degrees from the normal (default 30)")
     p.set_defaults(func=cmd_render_glsl)
+
+    p = sub.add_parser("env", help="print the environment other tools need (USD plugin, "
+                                   "MaterialX library)")
+    p.add_argument("--json", action="store_true", help="print them as JSON")
+    p.set_defaults(func=cmd_env)
 
     p = common(sub.add_parser("demo", help="simulated capture -> calibration -> BRDF fit -> "
                                            "STAF fit -> report"))

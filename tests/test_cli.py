@@ -220,3 +220,10 @@ def test_render_glsl_writes_unlit_and_lit_images_matching_eval(fitted, tmp_path)
     assert again.returncode == 1 and "--overwrite" in again.stderr
     bad = run("render", "glsl", fitted / "truth", "--out", tmp_path / "x", "--times", "a,b")
     assert bad.returncode == 1 and "--times" in bad.stderr
+
+
+def test_env_prints_the_plugin_paths():
+    done = run("env")
+    assert done.returncode == 0
+    assert "export PXR_PLUGINPATH_NAME=" in done.stdout
+    assert "usd_schemas" in done.stdout and "PXR_MTLX_PLUGIN_SEARCH_PATHS" in done.stdout

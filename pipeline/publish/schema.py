@@ -1,0 +1,85 @@
+"""The codeless ``StafTimeVaryingMaterialAPI`` schema: generation and registration.
+
+``usd_schemas/schema.usda`` is the source. :func:`generate` runs usd-core's
+``usdGenSchema`` on it and makes the generated ``plugInfo.json`` loadable as
+a resource-only plugin (no library, resource path and root "."), as
+DESIGN.md section 5 describes; the generated files are committed and a test
+checks they are current (``python -m pipeline.publish.schema`` rewrites them).
+:func:`register` registers the plugin before USD's schema registry is first
+used; :func:`environment` gives the variables other tools need to find it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from ..core.errors import StafError
+
+SCHEMA_DIR = Path(__file__).resolve().parents[2] / "usd_schemas"
+SCHEMA_SOURCE = SCHEMA_DIR / "schema.usda"
+API_NAME = "StafTimeVaryingMaterialAPI"
+GENERATED = ("generatedSchema.usda", "plugInfo.json")
+
+_registered = False
+
+
+def generate(out_dir: str | os.PathLike) -> list[Path]:
+    """Run usdGenSchema on ``schema.usda`` into ``out_dir``; the files written."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        done = subprocess.run([sys.executable, "-m", "pxr.Usd.usdGenSchema", str(SCHEMA_SOURCE),
+                               tmp], capture_output=True, text=True)
+        if done.returncode != 0:
+            raise StafError(f"usdGenSchema failed: {done.stderr.strip().splitlines()[-1:]}")
+        info_path = Path(tmp) / "plugInfo.json"
+        lines = [ln for ln in info_path.read_text().splitlines() if not ln.startswith("#")]
+        info = json.loads("\n".join(lines))
+        for plugin in info["Plugins"]:
+            plugin.pop("LibraryPath", None)
+            plugin["ResourcePath"] = "."
+            plugin["Root"] = "."
+        info_path.write_text(json.dumps(info, indent=4, sort_keys=True) + "\n")
+        written = []
+        for name in GENERATED:
+            shutil.copyfile(Path(tmp) / name, out_dir / name)
+            written.append(out_dir / name)
+    return written
+
+
+def register() -> None:
+    """Register the schema plugin with USD (idempotent; call before using the schema)."""
+    global _registered
+    if _registered:
+        return
+    try:
+        from pxr import Plug
+    except ImportError:  # pragma: no cover - a dependency of the project
+        raise StafError("usd-core is not installed (pip install usd-core)") from None
+    Plug.Registry().RegisterPlugins(str(SCHEMA_DIR))
+    _registered = True
+
+
+def environment() -> dict[str, str]:
+    """Environment variables that let other tools and renderers find the project's
+    USD schema plugin and MaterialX library."""
+    from ..render.library import LIBRARY_DIR
+
+    def joined(name, path):
+        current = os.environ.get(name, "")
+        parts = [p for p in current.split(os.pathsep) if p]
+        return os.pathsep.join([str(path)] + [p for p in parts if p != str(path)])
+
+    return {"PXR_PLUGINPATH_NAME": joined("PXR_PLUGINPATH_NAME", SCHEMA_DIR),
+            "PXR_MTLX_PLUGIN_SEARCH_PATHS": joined("PXR_MTLX_PLUGIN_SEARCH_PATHS", LIBRARY_DIR)}
+
+
+if __name__ == "__main__":
+    for path in generate(SCHEMA_DIR):
+        print(f"wrote {path}")

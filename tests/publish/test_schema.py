@@ -1,0 +1,61 @@
+"""The codeless StafTimeVaryingMaterialAPI schema."""
+
+import pytest
+
+import pipeline.publish  # noqa: F401  (registers the schema plugin)
+from pipeline.publish.schema import API_NAME, GENERATED, SCHEMA_DIR, environment, generate
+
+
+def test_generated_files_are_current(tmp_path):
+    for path in generate(tmp_path):
+        committed = SCHEMA_DIR / path.name
+        assert committed.read_text() == path.read_text(), (
+            f"{committed} is stale: run python -m pipeline.publish.schema")
+    assert {p.name for p in tmp_path.iterdir()} == set(GENERATED)
+
+
+def test_api_applies_to_materials_only_and_every_property_is_documented():
+    from pxr import Usd, UsdShade
+
+    stage = Usd.Stage.CreateInMemory()
+    material = UsdShade.Material.Define(stage, "/M")
+    shader = UsdShade.Shader.Define(stage, "/S")
+    ok, why = shader.GetPrim().CanApplyAPI(API_NAME)
+    assert not ok and "Material" in why
+    assert material.GetPrim().ApplyAPI(API_NAME)
+    definition = Usd.SchemaRegistry().FindAppliedAPIPrimDefinition(API_NAME)
+    names = definition.GetPropertyNames()
+    assert len(names) >= 30
+    for name in names:
+        assert definition.GetPropertyDefinition(name).GetDocumentation().strip(), name
+        assert name.startswith("staf:"), name  # namespaced
+    for group in ("Kd", "Ks", "sigma"):
+        for prop in ("A", "D", "R", "O", "phiTexture", "phiSamples", "jMin", "jMax"):
+            assert f"staf:{group}:{prop}" in names
+    time = material.GetPrim().GetAttribute("staf:time")
+    assert time.Get() == pytest.approx(0.0)  # the schema's fallback
+    time.Set(0.25, 1001.0)
+    time.Set(0.75, 1010.0)
+    assert time.Get(1005.5) == pytest.approx(0.5)  # time-sampled, interpolated
+
+
+def test_a_material_with_the_api_validates():
+    from pxr import Usd, UsdGeom, UsdShade, UsdValidation
+
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageUpAxis(stage, "Y")
+    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
+    root = UsdGeom.Xform.Define(stage, "/Asset")
+    stage.SetDefaultPrim(root.GetPrim())
+    Usd.ModelAPI(root).SetKind("component")
+    material = UsdShade.Material.Define(stage, "/Asset/M")
+    material.GetPrim().ApplyAPI(API_NAME)
+    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+    errors = UsdValidation.ValidationContext(validators).Validate(stage)
+    assert not errors, [e.GetMessage() for e in errors]
+
+
+def test_environment_names_the_plugin_and_the_materialx_library():
+    env = environment()
+    assert str(SCHEMA_DIR) in env["PXR_PLUGINPATH_NAME"].split(":")
+    assert env["PXR_MTLX_PLUGIN_SEARCH_PATHS"].split(":")[0].endswith("mtlx")
