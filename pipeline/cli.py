@@ -255,6 +255,28 @@ def cmd_render_glsl(args) -> int:
     return 0
 
 
+def cmd_publish(args) -> int:
+    from .publish.asset import publish
+
+    entry = publish(args.model_dir, args.name, args.root)
+    if args.json:
+        _print_json({"entry": str(entry), "version": entry.parent.name})
+    else:
+        print(entry)
+    return 0
+
+
+def cmd_verify(args) -> int:
+    from .publish.asset import verify
+
+    result = verify(args.asset)
+    if args.json:
+        _print_json(result)
+    else:
+        print(f"{args.asset}: {result['version']} intact ({result['files']} files)")
+    return 0
+
+
 def cmd_env(args) -> int:
     from .publish.schema import environment
 
@@ -418,6 +440,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--incidence", type=float, default=30.0,
                    help="light incidence, degrees from the normal (default 30)")
     p.set_defaults(func=cmd_render_glsl)
+
+    p = sub.add_parser("publish", help="publish a model folder as the next version of a USD "
+                                       "asset")
+    p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    p.add_argument("model_dir", type=Path)
+    p.add_argument("--name", required=True, help="asset name (letters, digits, _)")
+    p.add_argument("--root", type=Path, required=True, help="asset root folder")
+    p.set_defaults(func=cmd_publish)
+
+    p = sub.add_parser("verify", help="re-check a published version against its manifest")
+    p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    p.add_argument("asset", type=Path, help="a version folder or its entry layer")
+    p.set_defaults(func=cmd_verify)
 
     p = sub.add_parser("env", help="print the environment other tools need (USD plugin, "
                                    "MaterialX library)")

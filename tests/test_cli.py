@@ -227,3 +227,19 @@ def test_env_prints_the_plugin_paths():
     assert done.returncode == 0
     assert "export PXR_PLUGINPATH_NAME=" in done.stdout
     assert "usd_schemas" in done.stdout and "PXR_MTLX_PLUGIN_SEARCH_PATHS" in done.stdout
+
+
+def test_publish_and_verify_through_the_command_line(fitted, tmp_path):
+    done = run("publish", fitted / "model", "--name", "rust_tile", "--root", tmp_path)
+    assert done.returncode == 0, done.stderr
+    entry = Path(done.stdout.strip())
+    assert entry == tmp_path / "rust_tile" / "v001" / "rust_tile.usda" and entry.is_file()
+    ok = run("verify", entry.parent, "--json")
+    assert ok.returncode == 0 and json.loads(ok.stdout)["version"] == "v001"
+    (entry.parent / "textures" / "Kd_D.exr").write_bytes(b"garbage")
+    bad = run("verify", entry)
+    assert bad.returncode == 1 and "Kd_D.exr" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
+    name = run("publish", fitted / "model", "--name", "../up", "--root", tmp_path / "r")
+    assert name.returncode == 1 and "asset name" in name.stderr
+    assert not (tmp_path / "r").exists()

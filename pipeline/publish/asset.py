@@ -1,0 +1,234 @@
+"""Versioned USD assets of STAF models: publish, verify (DESIGN.md section 6).
+
+``ROOT/NAME/vNNN/`` holds the entry layer ``NAME.usda`` (defaultPrim
+``/NAME``, kind ``component``, assetInfo, upAxis, metersPerUnit), the
+textures (tiled, mip-mapped EXR written by OpenImageIO), ``manifest.json``
+(sha256 of every file) and ``report.json``. ``ROOT/NAME/NAME.usda`` always
+references the latest version and is replaced atomically.
+
+Publishing validates first (name, model), extracts everything into a staging
+folder beside the versions, then claims the next free version with one
+``rename`` (which fails when another publisher claimed it first: it then
+takes the next), so a crash leaves no partial version and nothing published
+is ever overwritten. All paths in the layers are anchored relative paths.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+from ..core.errors import InputError, StafError
+from ..core.folders import write_text_atomic
+from ..core.staf import StafModel
+from .schema import API_NAME, register
+
+NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
+VERSION_RE = re.compile(r"^v(\d{3,})$")
+MANIFEST = "manifest.json"
+GROUPS = {"Kd": (0, 1, 2), "Ks": (3,), "sigma": (4,)}
+
+
+def check_name(name: str) -> str:
+    """An asset name USD and file systems both take: a USD identifier, no path parts."""
+    if not isinstance(name, str) or not NAME_RE.fullmatch(name):
+        raise InputError(f"asset name {name!r}: use letters, digits and _ (not first a digit, "
+                         "at most 64), no path separators")
+    return name
+
+
+def versions(asset_dir: Path) -> list[int]:
+    """Published version numbers under ``ROOT/NAME``, ascending."""
+    if not asset_dir.is_dir():
+        return []
+    return sorted(int(m.group(1)) for p in asset_dir.iterdir()
+                  if p.is_dir() and (m := VERSION_RE.fullmatch(p.name)))
+
+
+def _write_texture(path: Path, planes: list[np.ndarray]) -> None:
+    import OpenImageIO as oiio
+
+    pixels = np.ascontiguousarray(np.stack(planes, axis=-1).astype(np.float32))
+    spec = oiio.ImageSpec()
+    spec.attribute("compression", "zip")
+    if not oiio.ImageBufAlgo.make_texture(oiio.MakeTxTexture, oiio.ImageBuf(pixels), str(path),
+                                          spec):
+        raise StafError(f"{path}: OpenImageIO could not write the texture ({oiio.geterror()})")
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _entry_layer(path: Path, name: str, version: int, model: StafModel,
+                 textures: dict[str, dict[str, str]]) -> None:
+    from pxr import Kind, Sdf, Usd, UsdGeom, UsdShade
+
+    register()
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    root = UsdGeom.Xform.Define(stage, f"/{name}")
+    stage.SetDefaultPrim(root.GetPrim())
+    model_api = Usd.ModelAPI(root)
+    model_api.SetKind(Kind.Tokens.component)
+    model_api.SetAssetName(name)
+    model_api.SetAssetVersion(f"v{version:03d}")
+    model_api.SetAssetIdentifier(Sdf.AssetPath(f"./{name}.usda"))
+    material = UsdShade.Material.Define(stage, f"/{name}/mtl/STAF")
+    prim = material.GetPrim()
+    prim.ApplyAPI(API_NAME)
+    for group, ks in GROUPS.items():
+        for factor in ("A", "D", "R", "O", "phiTexture"):
+            attr = prim.GetAttribute(f"staf:{group}:{factor}")
+            attr.Set(Sdf.AssetPath(textures[group][factor]))
+            colour = group == "Kd" and factor in ("A", "D")
+            attr.SetColorSpace("lin_rec709" if colour else "raw")
+        samples = np.stack([np.asarray(model.phi[k].samples, np.float32) for k in ks], -1)
+        lo = [float(model.phi[k].domain[0]) for k in ks]
+        hi = [float(model.phi[k].domain[1]) for k in ks]
+        if len(ks) == 3:
+            from pxr import Gf, Vt
+
+            prim.GetAttribute(f"staf:{group}:phiSamples").Set(Vt.Vec3fArray.FromNumpy(samples))
+            prim.GetAttribute(f"staf:{group}:jMin").Set(Gf.Vec3f(*lo))
+            prim.GetAttribute(f"staf:{group}:jMax").Set(Gf.Vec3f(*hi))
+        else:
+            from pxr import Vt
+
+            prim.GetAttribute(f"staf:{group}:phiSamples").Set(Vt.FloatArray.FromNumpy(
+                samples[:, 0]))
+            prim.GetAttribute(f"staf:{group}:jMin").Set(lo[0])
+            prim.GetAttribute(f"staf:{group}:jMax").Set(hi[0])
+    meta = model.metadata or {}
+    prim.GetAttribute("staf:sample:process").Set(str(meta.get("process", "")))
+    prim.GetAttribute("staf:sample:source").Set(str(meta.get("source", "")))
+    prim.GetAttribute("staf:capture:start").Set(str(model.time.start or ""))
+    prim.GetAttribute("staf:capture:durationSeconds").Set(float(model.time.duration_s))
+    from pxr import Vt
+
+    prim.GetAttribute("staf:capture:frameTimes").Set(Vt.DoubleArray.FromNumpy(
+        np.asarray(model.time.times, np.float64)))
+    stage.GetRootLayer().Save()
+
+
+def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
+            _before_rename=None) -> Path:
+    """Publish a model folder as the next version of ``ROOT/NAME``; the entry layer.
+
+    Raises
+    ------
+    InputError
+        Bad name or model folder (nothing is written).
+    """
+    t0 = time.time()
+    check_name(name)
+    model = StafModel.read(model_dir)  # validates the model before anything is written
+    root = Path(root)
+    asset_dir = root / name
+    asset_dir.mkdir(parents=True, exist_ok=True)
+    staging = asset_dir / f".staging-{uuid.uuid4().hex}"
+    staging.mkdir()
+    try:
+        tex_dir = staging / "textures"
+        tex_dir.mkdir()
+        textures: dict[str, dict[str, str]] = {}
+        for group, ks in GROUPS.items():
+            textures[group] = {}
+            for factor in ("A", "D", "R", "O"):
+                file = f"{group}_{factor}.exr"
+                _write_texture(tex_dir / file, [getattr(model, factor)[..., k] for k in ks])
+                textures[group][factor] = f"./textures/{file}"
+            file = f"{group}_phi.exr"
+            _write_texture(tex_dir / file, [np.asarray(model.phi[k].samples,
+                                                       np.float32)[None, :] for k in ks])
+            textures[group]["phiTexture"] = f"./textures/{file}"
+        version = max(versions(asset_dir), default=0) + 1
+        while True:
+            _entry_layer(staging / f"{name}.usda", name, version, model, textures)
+            payload = sorted(p for p in staging.rglob("*") if p.is_file())
+            (staging / "report.json").write_text(json.dumps({
+                "format": "staf-publish-report", "version": 1, "asset": name,
+                "asset_version": f"v{version:03d}", "model": str(Path(model_dir).resolve()),
+                "files": len(payload), "bytes": sum(p.stat().st_size for p in payload),
+                "seconds": round(time.time() - t0, 3)}, indent=1) + "\n")
+            files = sorted(p for p in staging.rglob("*") if p.is_file() and p.name != MANIFEST)
+            manifest = {"format": "staf-asset-manifest", "version": 1, "asset": name,
+                        "asset_version": f"v{version:03d}",
+                        "files": {str(p.relative_to(staging)): _sha256(p) for p in files}}
+            (staging / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
+            if _before_rename is not None:
+                _before_rename(staging, version)
+            target = asset_dir / f"v{version:03d}"
+            try:
+                os.rename(staging, target)  # atomic; fails if another publish took it
+                break
+            except OSError:
+                if not target.exists():
+                    raise
+                version = max(versions(asset_dir), default=version) + 1
+        _update_latest(asset_dir, name)
+        return target / f"{name}.usda"
+    finally:
+        if staging.exists():
+            shutil.rmtree(staging, ignore_errors=True)
+
+
+def _update_latest(asset_dir: Path, name: str) -> None:
+    """``ROOT/NAME/NAME.usda`` referencing the highest published version (atomic)."""
+    latest = max(versions(asset_dir))
+    text = f"""#usda 1.0
+(
+    defaultPrim = "{name}"
+    doc = "Latest published version of {name}; rewritten atomically by staf publish."
+    metersPerUnit = 1
+    upAxis = "Y"
+)
+
+def "{name}" (
+    prepend references = @./v{latest:03d}/{name}.usda@
+)
+{{
+}}
+"""
+    write_text_atomic(asset_dir / f"{name}.usda", text)
+
+
+def verify(version_dir: str | os.PathLike) -> dict:
+    """Re-check a published version against its manifest.
+
+    Raises
+    ------
+    InputError
+        Naming the first missing, extra or altered file.
+    """
+    version_dir = Path(version_dir)
+    if version_dir.is_file():  # an entry layer
+        version_dir = version_dir.parent
+    manifest_path = version_dir / MANIFEST
+    if not manifest_path.is_file():
+        raise InputError(f"{version_dir}: not a published version (no {MANIFEST})")
+    manifest = json.loads(manifest_path.read_text())
+    for rel, digest in manifest["files"].items():
+        path = version_dir / rel
+        if not path.is_file():
+            raise InputError(f"{path}: missing from the published version")
+        if _sha256(path) != digest:
+            raise InputError(f"{path}: checksum differs from the manifest (altered or corrupt)")
+    present = {str(p.relative_to(version_dir)) for p in version_dir.rglob("*") if p.is_file()}
+    extra = sorted(present - set(manifest["files"]) - {MANIFEST})
+    if extra:
+        raise InputError(f"{version_dir / extra[0]}: not in the manifest")
+    return {"version": manifest["asset_version"], "files": len(manifest["files"])}

@@ -1,0 +1,169 @@
+"""Publishing versioned USD assets: layout, atomicity, concurrency, verification."""
+
+import json
+import threading
+
+import numpy as np
+import pytest
+
+import pipeline.publish  # noqa: F401  (registers the schema plugin)
+from pipeline.core.errors import InputError
+from pipeline.core.synthetic import make_truth
+from pipeline.publish.asset import check_name, publish, verify, versions
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory):
+    path = tmp_path_factory.mktemp("model") / "model"
+    make_truth("charring", (8, 10), seed=1).write(path)
+    return path
+
+
+def validate(path):
+    from pxr import Usd, UsdValidation
+
+    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+    stage = Usd.Stage.Open(str(path))
+    return [e.GetMessage() for e in UsdValidation.ValidationContext(validators).Validate(stage)]
+
+
+def test_publish_writes_a_valid_versioned_asset(model_dir, tmp_path):
+    from pxr import Sdf, Usd, UsdGeom
+
+    first = publish(model_dir, "char_board", tmp_path)
+    second = publish(model_dir, "char_board", tmp_path)
+    assert first == tmp_path / "char_board" / "v001" / "char_board.usda"
+    assert second.parent.name == "v002" and versions(tmp_path / "char_board") == [1, 2]
+    stage = Usd.Stage.Open(str(first))
+    root = stage.GetDefaultPrim()
+    assert root.GetName() == "char_board"
+    assert Usd.ModelAPI(root).GetKind() == "component"
+    assert Usd.ModelAPI(root).GetAssetVersion() == "v001"
+    assert UsdGeom.GetStageUpAxis(stage) == "Y" and UsdGeom.GetStageMetersPerUnit(stage) == 1
+    material = stage.GetPrimAtPath("/char_board/mtl/STAF")
+    assert "StafTimeVaryingMaterialAPI" in material.GetAppliedSchemas()
+    kd_a = material.GetAttribute("staf:Kd:A")
+    assert kd_a.Get().path.startswith("./textures/") and kd_a.GetColorSpace() == "lin_rec709"
+    assert material.GetAttribute("staf:Ks:R").GetColorSpace() == "raw"
+    resolved = kd_a.Get().resolvedPath
+    assert resolved and (first.parent / "textures" / "Kd_A.exr").samefile(resolved)
+    assert not validate(first)
+    # The latest pointer references v002 and composes to the same prims.
+    latest = Usd.Stage.Open(str(tmp_path / "char_board" / "char_board.usda"))
+    assert latest.GetPrimAtPath("/char_board/mtl/STAF").IsValid()
+    refs = latest.GetRootLayer().GetPrimAtPath("/char_board").referenceList.prependedItems
+    assert refs[0].assetPath == "./v002/char_board.usda"
+    assert not validate(tmp_path / "char_board" / "char_board.usda")
+    report = json.loads((second.parent / "report.json").read_text())
+    assert report["asset_version"] == "v002" and report["bytes"] > 0
+    assert Sdf.Layer.FindOrOpen(str(first)).GetFileFormat().formatId == "usda"
+
+
+def test_textures_hold_the_model_exactly(model_dir, tmp_path):
+    import OpenImageIO as oiio
+
+    from pipeline.core.staf import StafModel
+
+    entry = publish(model_dir, "tex", tmp_path)
+    model = StafModel.read(model_dir)
+    inp = oiio.ImageInput.open(str(entry.parent / "textures" / "Kd_R.exr"))
+    spec = inp.spec()
+    assert spec.tile_width > 0 and inp.seek_subimage(0, 1)  # tiled and mip-mapped
+    inp.seek_subimage(0, 0)
+    pixels = np.asarray(inp.read_image(0, 0, 0, 3, "float")).reshape(8, 10, 3)
+    inp.close()
+    np.testing.assert_array_equal(pixels, model.R[..., :3])
+
+
+def test_a_crash_before_the_rename_leaves_no_partial_version(model_dir, tmp_path):
+    publish(model_dir, "safe", tmp_path)
+    before = (tmp_path / "safe" / "v001" / "manifest.json").read_bytes()
+
+    def crash(staging, version):
+        raise KeyboardInterrupt  # the process dies between staging and rename
+
+    with pytest.raises(KeyboardInterrupt):
+        publish(model_dir, "safe", tmp_path, _before_rename=crash)
+    assert versions(tmp_path / "safe") == [1]
+    assert not list((tmp_path / "safe").glob(".staging-*"))
+    assert (tmp_path / "safe" / "v001" / "manifest.json").read_bytes() == before
+    assert verify(tmp_path / "safe" / "v001")["version"] == "v001"
+
+
+def test_concurrent_publishes_get_distinct_versions(model_dir, tmp_path):
+    barrier = threading.Barrier(2)
+    first_try = threading.local()
+
+    def wait(staging, version):
+        if not getattr(first_try, "done", False):  # the loser retries alone
+            first_try.done = True
+            barrier.wait(timeout=30)  # both have staged the same version number
+
+    results = []
+    threads = [threading.Thread(target=lambda: results.append(
+        publish(model_dir, "race", tmp_path, _before_rename=wait))) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=120)
+    assert sorted(p.parent.name for p in results) == ["v001", "v002"]
+    for p in results:
+        assert verify(p.parent)["version"] == p.parent.name
+        assert json.loads((p.parent / "manifest.json").read_text())["asset_version"] == \
+            p.parent.name
+
+
+def test_verify_detects_a_corrupted_texture(model_dir, tmp_path):
+    entry = publish(model_dir, "check", tmp_path)
+    texture = entry.parent / "textures" / "Ks_A.exr"
+    data = bytearray(texture.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    texture.write_bytes(bytes(data))
+    with pytest.raises(InputError, match=r"Ks_A\.exr: checksum differs"):
+        verify(entry)
+    texture.unlink()
+    with pytest.raises(InputError, match="missing"):
+        verify(entry.parent)
+
+
+@pytest.mark.parametrize("name", ["../escape", "a/b", "", "9lives", "has space", "x" * 65,
+                                  "semi;colon"])
+def test_bad_names_are_rejected_and_nothing_is_written(model_dir, tmp_path, name):
+    with pytest.raises(InputError, match="asset name"):
+        publish(model_dir, name, tmp_path / "root")
+    assert not (tmp_path / "root").exists()
+    assert check_name("Good_name_1") == "Good_name_1"
+
+
+def test_a_bad_model_folder_is_rejected_and_nothing_is_written(tmp_path):
+    (tmp_path / "broken").mkdir()
+    (tmp_path / "broken" / "model.json").write_text("{not json")
+    with pytest.raises(InputError):
+        publish(tmp_path / "broken", "fine", tmp_path / "root")
+    assert not (tmp_path / "root").exists()
+
+
+def test_a_shot_binding_the_material_to_its_mesh_composes_and_validates(model_dir, tmp_path):
+    from pxr import Usd, UsdGeom, UsdShade
+
+    publish(model_dir, "plank", tmp_path / "assets")
+    shot = tmp_path / "shot.usda"
+    stage = Usd.Stage.CreateNew(str(shot))
+    UsdGeom.SetStageUpAxis(stage, "Y")
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    world = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(world.GetPrim())
+    asset = stage.DefinePrim("/World/plank")
+    asset.GetReferences().AddReference("./assets/plank/plank.usda")
+    mesh = UsdGeom.Mesh.Define(stage, "/World/board")
+    mesh.CreatePointsAttr([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)])
+    mesh.CreateFaceVertexCountsAttr([4])
+    mesh.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    mesh.CreateExtentAttr([(0, 0, 0), (1, 1, 0)])
+    material = UsdShade.Material(stage.GetPrimAtPath("/World/plank/mtl/STAF"))
+    assert material and material.GetPrim().HasAPI("StafTimeVaryingMaterialAPI")
+    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
+    stage.GetRootLayer().Save()
+    assert not validate(shot)
+    bound = UsdShade.MaterialBindingAPI(mesh.GetPrim()).ComputeBoundMaterial()[0]
+    assert bound.GetPath() == material.GetPath()
