@@ -113,7 +113,13 @@ def cmd_eval(args) -> int:
     out = Path(args.out)
     if out.exists() and not args.overwrite:
         raise StafError(f"{out}: exists (pass --overwrite)")
-    model = StafModel.read(args.model_dir)
+    source = Path(args.model_dir)
+    if source.suffix in (".usda", ".usd", ".usdc") or (source / "manifest.json").is_file():
+        from .publish.asset import read_asset
+
+        model = read_asset(source)  # a published asset: its layer and textures alone
+    else:
+        model = StafModel.read(source)
     values = model.evaluate(args.time)
     write_exr(out, {p: values[..., k] for k, p in enumerate(PARAMETER_NAMES)},
               attributes={"staf:globalTime": f"{args.time:.9g}"})
@@ -353,8 +359,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "Kd (degrees, default 30)")
     p.set_defaults(func=cmd_fit_brdf)
 
-    p = common(sub.add_parser("eval", help="evaluate a STAF model at a global time"))
-    p.add_argument("model_dir", type=Path)
+    p = common(sub.add_parser("eval", help="evaluate a STAF model (folder or published asset) "
+                                           "at a global time"))
+    p.add_argument("model_dir", type=Path, help="model folder, or a published asset's layer "
+                                                 "or version folder")
     p.add_argument("--time", type=float, required=True,
                    help="normalized global time (0 = start, 1 = end; outside extrapolates)")
     p.add_argument("--out", type=Path, required=True, help="EXR file to write")

@@ -243,3 +243,15 @@ def test_publish_and_verify_through_the_command_line(fitted, tmp_path):
     name = run("publish", fitted / "model", "--name", "../up", "--root", tmp_path / "r")
     assert name.returncode == 1 and "asset name" in name.stderr
     assert not (tmp_path / "r").exists()
+
+
+def test_eval_reads_a_published_asset(fitted, tmp_path):
+    entry = Path(run("publish", fitted / "model", "--name", "evaluated", "--root",
+                     tmp_path).stdout.strip())
+    for source, name in ((fitted / "model", "model.exr"), (entry, "asset.exr")):
+        done = run("eval", source, "--time", "0.35", "--out", tmp_path / name)
+        assert done.returncode == 0, done.stderr
+    a, b = read_exr(tmp_path / "model.exr"), read_exr(tmp_path / "asset.exr")
+    for p in PARAMETER_NAMES:  # float32 storage: a few ulps
+        np.testing.assert_allclose(b[p], a[p], rtol=0,
+                                   atol=4 * np.finfo(np.float32).eps * np.abs(a[p]).max())

@@ -112,6 +112,7 @@ def _entry_layer(path: Path, name: str, version: int, model: StafModel,
                 samples[:, 0]))
             prim.GetAttribute(f"staf:{group}:jMin").Set(lo[0])
             prim.GetAttribute(f"staf:{group}:jMax").Set(hi[0])
+    _mtlx_network(stage, material, model, textures)
     meta = model.metadata or {}
     prim.GetAttribute("staf:sample:process").Set(str(meta.get("process", "")))
     prim.GetAttribute("staf:sample:source").Set(str(meta.get("source", "")))
@@ -122,6 +123,62 @@ def _entry_layer(path: Path, name: str, version: int, model: StafModel,
     prim.GetAttribute("staf:capture:frameTimes").Set(Vt.DoubleArray.FromNumpy(
         np.asarray(model.time.times, np.float64)))
     stage.GetRootLayer().Save()
+
+
+_USD_TYPES = {"float": "Float", "color3": "Color3f", "vector3": "Float3", "vector2": "Float2",
+              "integer": "Int", "filename": "Asset", "string": "String", "boolean": "Bool"}
+
+
+def _mtlx_network(stage, material, model: StafModel, textures: dict) -> None:
+    """The material's MaterialX network as UsdShade shaders (``outputs:mtlx:surface``).
+
+    Built from the same document :func:`pipeline.render.materialx.material_document`
+    validates against the MaterialX libraries; every ``time`` input connects to
+    the material's ``inputs:staf:time`` (the schema's interface input).
+    """
+    from pxr import Gf, Sdf, UsdShade
+
+    from ..render.materialx import material_document
+
+    spec = {g: {**t, "samples": len(model.phi[GROUPS[g][0]].samples),
+                "j_min": [float(model.phi[k].domain[0]) for k in GROUPS[g]],
+                "j_max": [float(model.phi[k].domain[1]) for k in GROUPS[g]],
+                "phi": t["phiTexture"]} for g, t in textures.items()}
+    doc, mx_material = material_document(spec, name="STAF")
+    time_input = material.CreateInput("staf:time", Sdf.ValueTypeNames.Float)
+    shaders = {}
+    base = material.GetPath()
+    nodes = [n for n in doc.getNodes() if n.getCategory() != "surfacematerial"]
+    for node in nodes:
+        shader = UsdShade.Shader.Define(stage, base.AppendChild(node.getName()))
+        shader.CreateIdAttr(node.getNodeDef().getName())
+        output_type = _USD_TYPES.get(node.getType())
+        shader.CreateOutput("out", getattr(Sdf.ValueTypeNames, output_type)
+                            if output_type else Sdf.ValueTypeNames.Token)
+        shaders[node.getName()] = shader
+    for node in nodes:
+        shader = shaders[node.getName()]
+        for inp in node.getInputs():
+            typ = getattr(Sdf.ValueTypeNames, _USD_TYPES.get(inp.getType(), "Token"))
+            usd_in = shader.CreateInput(inp.getName(), typ)
+            upstream = inp.getConnectedNode()
+            if upstream is not None:
+                usd_in.ConnectToSource(shaders[upstream.getName()].ConnectableAPI(), "out")
+            elif inp.getName() == "time" and node.getCategory() == "staf":
+                usd_in.ConnectToSource(time_input)
+            else:
+                value = inp.getValue()
+                if inp.getType() == "filename":
+                    value = Sdf.AssetPath(str(value))
+                elif inp.getType() == "color3":
+                    value = Gf.Vec3f(*value.asTuple())
+                elif inp.getType() == "vector3":
+                    value = Gf.Vec3f(*value.asTuple())
+                usd_in.Set(value)
+                if inp.getColorSpace():
+                    usd_in.GetAttr().SetColorSpace(inp.getColorSpace())
+    surface = shaders[mx_material.getInput("surfaceshader").getConnectedNode().getName()]
+    material.CreateSurfaceOutput("mtlx").ConnectToSource(surface.ConnectableAPI(), "out")
 
 
 def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
@@ -232,3 +289,72 @@ def verify(version_dir: str | os.PathLike) -> dict:
     if extra:
         raise InputError(f"{version_dir / extra[0]}: not in the manifest")
     return {"version": manifest["asset_version"], "files": len(manifest["files"])}
+
+
+def _read_texture(path: str, channels: int) -> np.ndarray:
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(path)
+    if inp is None:
+        raise InputError(f"{path}: cannot read the texture ({oiio.geterror()})")
+    spec = inp.spec()
+    pixels = np.asarray(inp.read_image(0, 0, 0, spec.nchannels, "float"), np.float32)
+    inp.close()
+    pixels = pixels.reshape(spec.height, spec.width, spec.nchannels)
+    if spec.nchannels < channels:
+        raise InputError(f"{path}: {spec.nchannels} channels, expected {channels}")
+    return pixels[..., :channels]
+
+
+def read_asset(path: str | os.PathLike) -> StafModel:
+    """The STAF model of a published asset, from its USD layer and textures alone.
+
+    ``path`` is an entry layer (a version's or the latest pointer ``NAME.usda``)
+    or a version folder.
+
+    Raises
+    ------
+    InputError
+        When it is not a STAF asset or a texture is missing.
+    """
+    from pxr import Usd
+
+    from ..core.phi import PhiCurve
+    from ..core.times import TimeInfo
+
+    register()
+    path = Path(path)
+    if path.is_dir():
+        layers = sorted(path.glob("*.usda"))
+        if len(layers) != 1:
+            raise InputError(f"{path}: expected one entry layer, found {len(layers)}")
+        path = layers[0]
+    if not path.is_file():
+        raise InputError(f"{path}: no such asset layer")
+    stage = Usd.Stage.Open(str(path))
+    prims = [p for p in stage.Traverse() if p.HasAPI(API_NAME)]
+    if not prims:
+        raise InputError(f"{path}: no material with {API_NAME}")
+    prim = prims[0]
+    maps = {f: [] for f in ("A", "D", "R", "O")}
+    phi = []
+    for group, ks in GROUPS.items():
+        for factor in maps:
+            asset = prim.GetAttribute(f"staf:{group}:{factor}").Get()
+            if asset is None or not asset.resolvedPath:
+                raise InputError(f"{path}: staf:{group}:{factor} does not resolve "
+                                 f"({asset.path if asset else 'unset'})")
+            maps[factor].append(_read_texture(asset.resolvedPath, len(ks)))
+        samples = np.asarray(prim.GetAttribute(f"staf:{group}:phiSamples").Get(), np.float64)
+        samples = samples.reshape(len(samples), -1)
+        lo = np.atleast_1d(np.asarray(prim.GetAttribute(f"staf:{group}:jMin").Get(), float))
+        hi = np.atleast_1d(np.asarray(prim.GetAttribute(f"staf:{group}:jMax").Get(), float))
+        for c in range(len(ks)):
+            phi.append(PhiCurve((float(lo[c]), float(hi[c])), samples[:, c]))
+    A, D, R, O = (np.concatenate(maps[f], axis=-1) for f in ("A", "D", "R", "O"))
+    times = np.asarray(prim.GetAttribute("staf:capture:frameTimes").Get() or [0.0, 1.0], float)
+    start = prim.GetAttribute("staf:capture:start").Get() or None
+    duration = float(prim.GetAttribute("staf:capture:durationSeconds").Get() or 0.0)
+    return StafModel(A, D, R, O, tuple(phi), TimeInfo(times, duration, start),
+                     metadata={"source": f"asset {path}",
+                               "process": prim.GetAttribute("staf:sample:process").Get()})

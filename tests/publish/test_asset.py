@@ -20,11 +20,25 @@ def model_dir(tmp_path_factory):
 
 
 def validate(path):
-    from pxr import Usd, UsdValidation
+    """Every UsdValidation validator's errors on the stage at ``path``.
+
+    usd-core's Sdr knows no MaterialX nodedefs, so MissingShaderIdInRegistry is
+    allowed - but only for shader ids that the MaterialX libraries (the project's
+    mtlx/ included) define, checked here one by one.
+    """
+    from pxr import Usd, UsdShade, UsdValidation
+
+    from pipeline.render.materialx import staf_library
 
     validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
     stage = Usd.Stage.Open(str(path))
-    return [e.GetMessage() for e in UsdValidation.ValidationContext(validators).Validate(stage)]
+    errors = UsdValidation.ValidationContext(validators).Validate(stage)
+    library = staf_library()
+    ids = {UsdShade.Shader(p).GetIdAttr().Get() for p in stage.Traverse()
+           if p.IsA(UsdShade.Shader)}
+    unknown = sorted(i for i in ids if library.getNodeDef(i) is None)
+    assert not unknown, f"shader ids not in the MaterialX libraries: {unknown}"
+    return [e.GetMessage() for e in errors if e.GetName() != "MissingShaderIdInRegistry"]
 
 
 def test_publish_writes_a_valid_versioned_asset(model_dir, tmp_path):
@@ -48,6 +62,17 @@ def test_publish_writes_a_valid_versioned_asset(model_dir, tmp_path):
     resolved = kd_a.Get().resolvedPath
     assert resolved and (first.parent / "textures" / "Kd_A.exr").samefile(resolved)
     assert not validate(first)
+    # The MaterialX network: outputs:mtlx:surface -> ND_staf_surface_surfaceshader, and
+    # every staf node's time reads the material's inputs:staf:time.
+    from pxr import UsdShade
+
+    mat = UsdShade.Material(material)
+    surface = mat.GetSurfaceOutput("mtlx").GetConnectedSources()[0][0].source
+    assert UsdShade.Shader(surface.GetPrim()).GetIdAttr().Get() == "ND_staf_surface_surfaceshader"
+    for name in ("Kd_staf", "Ks_staf", "sigma_staf"):
+        shader = UsdShade.Shader(stage.GetPrimAtPath(f"/char_board/mtl/STAF/{name}"))
+        source = shader.GetInput("time").GetConnectedSources()[0][0]
+        assert source.source.GetPath() == material.GetPath() and source.sourceName == "staf:time"
     # The latest pointer references v002 and composes to the same prims.
     latest = Usd.Stage.Open(str(tmp_path / "char_board" / "char_board.usda"))
     assert latest.GetPrimAtPath("/char_board/mtl/STAF").IsValid()
@@ -167,3 +192,28 @@ def test_a_shot_binding_the_material_to_its_mesh_composes_and_validates(model_di
     assert not validate(shot)
     bound = UsdShade.MaterialBindingAPI(mesh.GetPrim()).ComputeBoundMaterial()[0]
     assert bound.GetPath() == material.GetPath()
+
+
+@pytest.mark.parametrize("t", [-0.4, 0.0, 0.3, 1.0, 1.7])
+def test_the_asset_alone_evaluates_like_the_model(model_dir, tmp_path, t):
+    """Must show: eval from the published layer + textures equals the model within the
+    storage precision (float32 textures and curve samples: a few float32 ulps)."""
+    from pipeline.core.staf import StafModel
+    from pipeline.publish.asset import read_asset
+
+    entry = publish(model_dir, "evaluable", tmp_path)
+    model = StafModel.read(model_dir)
+    for source in (entry, entry.parent, tmp_path / "evaluable" / "evaluable.usda"):
+        expected = model.evaluate(t)
+        ulps = 4 * np.finfo(np.float32).eps * np.abs(expected).max()
+        np.testing.assert_allclose(read_asset(source).evaluate(t), expected, rtol=0, atol=ulps)
+
+
+def test_read_asset_refuses_what_is_not_an_asset(tmp_path):
+    from pipeline.publish.asset import read_asset
+
+    with pytest.raises(InputError, match="no such asset layer"):
+        read_asset(tmp_path / "none.usda")
+    (tmp_path / "empty.usda").write_text("#usda 1.0\n")
+    with pytest.raises(InputError, match="no material with"):
+        read_asset(tmp_path / "empty.usda")

@@ -28,11 +28,12 @@ def test_api_applies_to_materials_only_and_every_property_is_documented():
     assert len(names) >= 30
     for name in names:
         assert definition.GetPropertyDefinition(name).GetDocumentation().strip(), name
-        assert name.startswith("staf:"), name  # namespaced
+        assert name.startswith(("staf:", "inputs:staf:")), name  # namespaced
     for group in ("Kd", "Ks", "sigma"):
         for prop in ("A", "D", "R", "O", "phiTexture", "phiSamples", "jMin", "jMax"):
             assert f"staf:{group}:{prop}" in names
-    time = material.GetPrim().GetAttribute("staf:time")
+    time = material.GetInput("staf:time")  # a Material interface input
+    assert time
     assert time.Get() == pytest.approx(0.0)  # the schema's fallback
     time.Set(0.25, 1001.0)
     time.Set(0.75, 1010.0)
