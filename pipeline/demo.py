@@ -1,9 +1,9 @@
 """``staf demo``: the main job on its built-in synthetic sample.
 
 Simulated capture -> calibration -> TSV-BRDF fit -> STAF fit -> model folder
--> evaluation, with a table of error against run time per stage (against the
-simulator's truth) and a picture of the fitted maps and phi curves. Later
-stages (publish and render) extend it.
+-> evaluation -> published USD asset, with a table of error against run time
+per stage (against the simulator's truth) and a picture of the fitted maps
+and phi curves.
 """
 
 from __future__ import annotations
@@ -101,6 +101,14 @@ def run_demo(out: Path, *, frames: int = 12, texels: int = 32,
     stages.append((f"write + read model, eval t={t_mid:.2f}", clock() - t0,
                    f"median |rel err| Kd {mid_err[0]:.1%}"))
 
+    from .publish.asset import publish, read_asset
+
+    t0 = clock()
+    entry = publish(out / "model", f"demo_{process}", out / "assets")
+    asset_diff = float(np.abs(read_asset(entry).evaluate(t_mid) - back.evaluate(t_mid)).max())
+    stages.append(("publish USD asset, eval from it", clock() - t0,
+                   f"{entry.parent.name}, max |asset - model| {asset_diff:.1e}"))
+
     picture = out / "staf_fit.png"
     save_fit_picture(back, truth, picture)
     total = sum(s for _, s, _ in stages)
@@ -113,7 +121,7 @@ def run_demo(out: Path, *, frames: int = 12, texels: int = 32,
     lines += [f"{'total':<34}{total:>10.2f}", "", format_fit_table(report)]
     table = "\n".join(lines)
     write_text_atomic(out / "demo_report.txt", table + "\n")
-    return {"out": str(out), "picture": str(picture), "table": table,
+    return {"out": str(out), "picture": str(picture), "table": table, "asset": str(entry),
             "stages": [{"stage": n, "seconds": s, "error": e} for n, s, e in stages],
             "brdf_median_rel_error": dict(zip(("Kd", "Ks", "sigma"), brdf_err, strict=True)),
             "staf_median_rel_error": dict(zip(("Kd", "Ks", "sigma"), staf_err, strict=True)),

@@ -113,10 +113,11 @@ def test_demo_prints_the_stage_table_and_writes_a_picture(tmp_path):
                "--resolution", "48x36")
     assert proc.returncode == 0, proc.stderr
     for stage in ("capture (simulated dome)", "calibrate", "fit brdf", "STAF fit",
-                  "median |rel err|"):
+                  "median |rel err|", "publish USD asset"):
         assert stage in proc.stdout
     assert (tmp_path / "demo" / "staf_fit.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert StafModel.read(tmp_path / "demo" / "model").shape == (12, 12)
+    assert (tmp_path / "demo" / "assets" / "demo_drying" / "v001" / "demo_drying.usda").is_file()
     again = run("demo", "--out", tmp_path / "demo", "--frames", 3)
     assert again.returncode == 1 and "--overwrite" in again.stderr
 

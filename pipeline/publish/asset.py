@@ -113,6 +113,7 @@ def _entry_layer(path: Path, name: str, version: int, model: StafModel,
             prim.GetAttribute(f"staf:{group}:jMin").Set(lo[0])
             prim.GetAttribute(f"staf:{group}:jMax").Set(hi[0])
     _mtlx_network(stage, material, model, textures)
+    _preview_geometry(stage, name, material, model)
     meta = model.metadata or {}
     prim.GetAttribute("staf:sample:process").Set(str(meta.get("process", "")))
     prim.GetAttribute("staf:sample:source").Set(str(meta.get("source", "")))
@@ -123,6 +124,28 @@ def _entry_layer(path: Path, name: str, version: int, model: StafModel,
     prim.GetAttribute("staf:capture:frameTimes").Set(Vt.DoubleArray.FromNumpy(
         np.asarray(model.time.times, np.float64)))
     stage.GetRootLayer().Save()
+
+
+def _preview_geometry(stage, name: str, material, model: StafModel) -> None:
+    """A flat square the size of the sample, bound to the material, for lookdev."""
+    from pxr import Gf, Sdf, UsdGeom, UsdShade, Vt
+
+    size = float((model.metadata or {}).get("sample_size_m", 0.1))
+    h = size / 2
+    mesh = UsdGeom.Mesh.Define(stage, f"/{name}/geo/preview")
+    mesh.CreatePointsAttr([Gf.Vec3f(-h, 0, h), Gf.Vec3f(h, 0, h), Gf.Vec3f(h, 0, -h),
+                           Gf.Vec3f(-h, 0, -h)])
+    mesh.CreateFaceVertexCountsAttr([4])
+    mesh.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    mesh.CreateNormalsAttr([Gf.Vec3f(0, 1, 0)] * 4)
+    mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    mesh.CreateExtentAttr([Gf.Vec3f(-h, 0, -h), Gf.Vec3f(h, 0, h)])
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    # st (0, 0) at the texture's bottom-left (USD/MaterialX convention), v away from +z.
+    st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                                 UsdGeom.Tokens.vertex)
+    st.Set(Vt.Vec2fArray([Gf.Vec2f(0, 0), Gf.Vec2f(1, 0), Gf.Vec2f(1, 1), Gf.Vec2f(0, 1)]))
+    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
 
 
 _USD_TYPES = {"float": "Float", "color3": "Color3f", "vector3": "Float3", "vector2": "Float2",
