@@ -37,6 +37,32 @@ MANIFEST = "manifest.json"
 GROUPS = {"Kd": (0, 1, 2), "Ks": (3,), "sigma": (4,)}
 
 
+COLOR_SPACES = {"colour": "lin_rec709", "data": "raw"}
+
+
+def ocio_config():
+    """The OpenColorIO config colour-space names are checked against: ``$OCIO`` when
+    set (the studio's), else OCIO's built-in CG config."""
+    import PyOpenColorIO as ocio
+
+    if os.environ.get("OCIO"):
+        return ocio.Config.CreateFromEnv()
+    return ocio.Config.CreateFromBuiltinConfig("cg-config-latest")
+
+
+def check_color_spaces(config=None) -> dict[str, str]:
+    """The publish colour spaces, each resolved in the OCIO config (name -> its canonical
+    name); :class:`InputError` when the config lacks one."""
+    config = config or ocio_config()
+    out = {}
+    for role, name in COLOR_SPACES.items():
+        space = config.getColorSpace(name)
+        if space is None:
+            raise InputError(f"OCIO config has no colour space {name!r} (for {role} textures)")
+        out[name] = space.getName()
+    return out
+
+
 def check_name(name: str) -> str:
     """An asset name USD and file systems both take: a USD identifier, no path parts."""
     if not isinstance(name, str) or not NAME_RE.fullmatch(name):
@@ -95,7 +121,7 @@ def _entry_layer(path: Path, name: str, version: int, model: StafModel,
             attr = prim.GetAttribute(f"staf:{group}:{factor}")
             attr.Set(Sdf.AssetPath(textures[group][factor]))
             colour = group == "Kd" and factor in ("A", "D")
-            attr.SetColorSpace("lin_rec709" if colour else "raw")
+            attr.SetColorSpace(COLOR_SPACES["colour" if colour else "data"])
         samples = np.stack([np.asarray(model.phi[k].samples, np.float32) for k in ks], -1)
         lo = [float(model.phi[k].domain[0]) for k in ks]
         hi = [float(model.phi[k].domain[1]) for k in ks]
@@ -215,6 +241,7 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
     """
     t0 = time.time()
     check_name(name)
+    check_color_spaces()
     model = StafModel.read(model_dir)  # validates the model before anything is written
     root = Path(root)
     asset_dir = root / name

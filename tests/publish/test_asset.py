@@ -217,3 +217,19 @@ def test_read_asset_refuses_what_is_not_an_asset(tmp_path):
     (tmp_path / "empty.usda").write_text("#usda 1.0\n")
     with pytest.raises(InputError, match="no material with"):
         read_asset(tmp_path / "empty.usda")
+
+
+def test_every_texture_colour_space_resolves_in_opencolorio(model_dir, tmp_path):
+    from pxr import Usd
+
+    from pipeline.publish.asset import check_color_spaces, ocio_config
+
+    entry = publish(model_dir, "colours", tmp_path)
+    config = ocio_config()
+    stage = Usd.Stage.Open(str(entry))
+    spaces = {a.GetColorSpace() for p in stage.Traverse() for a in p.GetAttributes()
+              if a.HasColorSpace()}
+    assert spaces == {"lin_rec709", "raw"}
+    for name in spaces:
+        assert config.getColorSpace(name) is not None, name
+    assert check_color_spaces()["lin_rec709"] == "Linear Rec.709 (sRGB)"
