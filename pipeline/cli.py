@@ -264,7 +264,8 @@ def cmd_render_glsl(args) -> int:
 def cmd_publish(args) -> int:
     from .publish.asset import publish
 
-    entry = publish(args.model_dir, args.name, args.root)
+    entry = publish(args.model_dir, args.name, args.root, for_scene=args.for_scene,
+                    resolution=args.resolution)
     if args.json:
         _print_json({"entry": str(entry), "version": entry.parent.name})
     else:
@@ -455,6 +456,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("model_dir", type=Path)
     p.add_argument("--name", required=True, help="asset name (letters, digits, _)")
     p.add_argument("--root", type=Path, required=True, help="asset root folder")
+    p.add_argument("--for-scene", type=Path,
+                   help="publish only what this shot (USD) drives the material through")
+    p.add_argument("--resolution", type=int,
+                   help="largest texture size the shot needs (maps are box-filtered down)")
     p.set_defaults(func=cmd_publish)
 
     p = sub.add_parser("verify", help="re-check a published version against its manifest")

@@ -256,3 +256,31 @@ def test_eval_reads_a_published_asset(fitted, tmp_path):
     for p in PARAMETER_NAMES:  # float32 storage: a few ulps
         np.testing.assert_allclose(b[p], a[p], rtol=0,
                                    atol=4 * np.finfo(np.float32).eps * np.abs(a[p]).max())
+
+
+def test_publish_for_a_scene_through_the_command_line(fitted, tmp_path):
+    from pxr import Usd
+
+    import pipeline.publish  # noqa: F401  (a shot author needs the schema: staf env)
+
+    full = Path(run("publish", fitted / "model", "--name", "shotted", "--root",
+                    tmp_path).stdout.strip())
+    stage = Usd.Stage.CreateNew(str(tmp_path / "shot.usda"))
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(4)
+    prim = stage.DefinePrim("/a")
+    prim.GetReferences().AddReference(str(full))
+    attr = stage.GetPrimAtPath("/a/mtl/STAF").GetAttribute("inputs:staf:time")
+    for f in range(1, 5):
+        attr.Set(0.1 * f, f)
+    stage.GetRootLayer().Save()
+    done = run("publish", fitted / "model", "--name", "shotted", "--root", tmp_path,
+               "--for-scene", tmp_path / "shot.usda", "--resolution", "12", "--json")
+    assert done.returncode == 0, done.stderr
+    entry = Path(json.loads(done.stdout)["entry"])
+    trim = json.loads((entry.parent / "report.json").read_text())["trim"]
+    assert trim["time_range"] == pytest.approx([0.1, 0.4]) and trim["bytes_left_out"] > 0
+    assert trim["shape"] == [12, 12]
+    bad = run("publish", fitted / "model", "--name", "shotted", "--root", tmp_path,
+              "--for-scene", tmp_path / "nope.usda")
+    assert bad.returncode == 1 and "no such scene" in bad.stderr

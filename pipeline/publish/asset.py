@@ -231,8 +231,14 @@ def _mtlx_network(stage, material, model: StafModel, textures: dict) -> None:
 
 
 def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
+            for_scene: str | os.PathLike | None = None, resolution: int | None = None,
             _before_rename=None) -> Path:
     """Publish a model folder as the next version of ``ROOT/NAME``; the entry layer.
+
+    With ``for_scene``, only what that shot needs is published
+    (:mod:`pipeline.publish.trim`: the curve samples its frames reach, constant
+    parameters folded to maps, maps no larger than ``resolution``); the report
+    says what was left out.
 
     Raises
     ------
@@ -243,6 +249,16 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
     check_name(name)
     check_color_spaces()
     model = StafModel.read(model_dir)  # validates the model before anything is written
+    trim_report = None
+    if for_scene is not None or resolution is not None:
+        from .trim import scene_times, trim_model
+
+        times = scene_times(for_scene) if for_scene is not None else \
+            np.asarray(model.time.times, np.float64)
+        full = model
+        model, trim_report = trim_model(model, times, resolution=resolution)
+        trim_report["scene"] = None if for_scene is None else str(Path(for_scene).resolve())
+        trim_report["bytes_left_out"] = _raw_bytes(full) - _raw_bytes(model)
     root = Path(root)
     asset_dir = root / name
     asset_dir.mkdir(parents=True, exist_ok=True)
@@ -270,7 +286,7 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
                 "format": "staf-publish-report", "version": 1, "asset": name,
                 "asset_version": f"v{version:03d}", "model": str(Path(model_dir).resolve()),
                 "files": len(payload), "bytes": sum(p.stat().st_size for p in payload),
-                "seconds": round(time.time() - t0, 3)}, indent=1) + "\n")
+                "seconds": round(time.time() - t0, 3), "trim": trim_report}, indent=1) + "\n")
             files = sorted(p for p in staging.rglob("*") if p.is_file() and p.name != MANIFEST)
             manifest = {"format": "staf-asset-manifest", "version": 1, "asset": name,
                         "asset_version": f"v{version:03d}",
@@ -291,6 +307,13 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
     finally:
         if staging.exists():
             shutil.rmtree(staging, ignore_errors=True)
+
+
+def _raw_bytes(model: StafModel) -> int:
+    """Uncompressed float32 bytes of a model's maps and curves (what trimming saves)."""
+    maps = 4 * model.A.size * 4
+    curves = sum(len(p.samples) for p in model.phi) * 4
+    return int(maps + curves)
 
 
 def _update_latest(asset_dir: Path, name: str) -> None:
