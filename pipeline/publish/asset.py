@@ -286,7 +286,8 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
                 "format": "staf-publish-report", "version": 1, "asset": name,
                 "asset_version": f"v{version:03d}", "model": str(Path(model_dir).resolve()),
                 "files": len(payload), "bytes": sum(p.stat().st_size for p in payload),
-                "seconds": round(time.time() - t0, 3), "trim": trim_report}, indent=1) + "\n")
+                "seconds": round(time.time() - t0, 3), "trim": trim_report, "ok": True},
+                indent=1) + "\n")
             files = sorted(p for p in staging.rglob("*") if p.is_file() and p.name != MANIFEST)
             manifest = {"format": "staf-asset-manifest", "version": 1, "asset": name,
                         "asset_version": f"v{version:03d}",
@@ -304,6 +305,17 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
                 version = max(versions(asset_dir), default=version) + 1
         _update_latest(asset_dir, name)
         return target / f"{name}.usda"
+    except BaseException as exc:
+        # The failure report: what was tried and why it stopped (no version was made).
+        failures = asset_dir / "publish-failures"
+        failures.mkdir(exist_ok=True)
+        write_text_atomic(failures / f"{time.strftime('%Y%m%dT%H%M%S')}-{staging.name[9:17]}"
+                          ".json", json.dumps({
+                              "format": "staf-publish-report", "version": 1, "asset": name,
+                              "model": str(Path(model_dir).resolve()), "ok": False,
+                              "error": f"{type(exc).__name__}: {exc}",
+                              "seconds": round(time.time() - t0, 3)}, indent=1) + "\n")
+        raise
     finally:
         if staging.exists():
             shutil.rmtree(staging, ignore_errors=True)

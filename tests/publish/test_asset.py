@@ -111,6 +111,9 @@ def test_a_crash_before_the_rename_leaves_no_partial_version(model_dir, tmp_path
         publish(model_dir, "safe", tmp_path, _before_rename=crash)
     assert versions(tmp_path / "safe") == [1]
     assert not list((tmp_path / "safe").glob(".staging-*"))
+    failures = list((tmp_path / "safe" / "publish-failures").glob("*.json"))
+    assert len(failures) == 1
+    assert json.loads(failures[0].read_text())["error"].startswith("KeyboardInterrupt")
     assert (tmp_path / "safe" / "v001" / "manifest.json").read_bytes() == before
     assert verify(tmp_path / "safe" / "v001")["version"] == "v001"
 
