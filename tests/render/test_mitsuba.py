@@ -1,0 +1,100 @@
+"""The exact time-varying BSDF in Mitsuba 3 against the numpy BRDF (DESIGN.md section 2)."""
+
+import numpy as np
+import pytest
+
+from pipeline.core.brdf import rho_normalized
+from pipeline.core.synthetic import make_truth
+
+mi = pytest.importorskip("mitsuba")
+
+ROWS, COLS = 12, 16
+
+
+@pytest.fixture(scope="module")
+def scene_and_model():
+    from pipeline.render.mitsuba_bsdf import _mi, model_key, register
+
+    mi_ = _mi()
+    register()
+    model = make_truth("rusting", (ROWS, COLS), seed=3)  # non-monotonic Kd phi, textured
+    wi = np.array([np.sin(np.radians(35)), 0.2, np.cos(np.radians(35))])
+    wi /= np.linalg.norm(wi)
+    T = mi_.ScalarTransform4f
+    scene = mi_.load_dict({
+        "type": "scene",
+        "integrator": {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0},
+        "sensor": {"type": "orthographic",
+                   "to_world": T().look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": COLS, "height": ROWS,
+                            "rfilter": {"type": "box"}, "pixel_format": "rgb"},
+                   "sampler": {"type": "independent", "sample_count": 4}},
+        # The plane fills the orthographic view: one pixel per texel.
+        "plane": {"type": "rectangle", "to_world": T().scale([1, ROWS / COLS, 1]),
+                  "bsdf": {"type": "staf", "model": model_key(model), "filter_type": "nearest"}},
+        "sun": {"type": "directional", "direction": (-wi).tolist(),
+                "irradiance": {"type": "rgb", "value": 1.0}},
+    })
+    return mi_, scene, model, wi
+
+
+@pytest.mark.parametrize("t", [-0.2, 0.45, 1.3])
+def test_flat_plane_matches_the_exact_brdf(scene_and_model, t):
+    """Must show: a flat textured plane, orthographic camera, directional light.
+
+    With a delta light and texel-sized pixels there is no Monte Carlo noise left
+    (every sample of a pixel sees the same texel and the same directions), so the
+    tolerance is float32 rounding."""
+    mi_, scene, model, wi = scene_and_model
+    bsdf = scene.shapes()[0].bsdf()
+    bsdf.set_time(t)
+    image = np.array(mi_.render(scene))
+    p = model.evaluate(t)
+    wo = np.broadcast_to([0.0, 0.0, 1.0], (ROWS, COLS, 3))
+    exact = rho_normalized(p[..., :3], p[..., 3], p[..., 4], np.broadcast_to(wi, wo.shape),
+                           wo) / np.pi * wi[2]
+    np.testing.assert_allclose(image, exact, rtol=1e-5, atol=1e-6)
+    assert np.abs(image[::-1] - exact).max() > 1e-3  # orientation matters: a flip fails
+
+
+def _uniform_key(kd, ks, sigma):
+    from pipeline.core.synthetic import static_sample
+    from pipeline.render.mitsuba_bsdf import model_key
+
+    p = np.zeros((2, 2, 5))
+    p[..., :3], p[..., 3], p[..., 4] = kd, ks, sigma
+    return model_key(static_sample(p))
+
+
+@pytest.mark.parametrize("kd, ks, sigma", [(0.4, 1.0, 0.2), (0.2, 5.0, 0.1), (0.5, 0.0, 0.3),
+                                           (0.1, 20.0, 0.5)])
+def test_importance_sampling_passes_the_chi_square_test(scene_and_model, kd, ks, sigma):
+    from mitsuba import chi2
+
+    sample, pdf = chi2.BSDFAdapter("staf", f'<string name="model" '
+                                           f'value="{_uniform_key(kd, ks, sigma)}"/>')
+    test = chi2.ChiSquareTest(domain=chi2.SphericalDomain(), sample_func=sample, pdf_func=pdf,
+                              sample_dim=3)
+    assert test.run()
+
+
+def test_grazing_angles_and_sigma_near_zero_stay_finite(scene_and_model):
+    mi_ = scene_and_model[0]
+    import drjit as dr
+
+    key = _uniform_key(0.3, 30.0, 1e-7)  # below the floor: sigma is clamped to 1e-4
+    bsdf = mi_.load_dict({"type": "staf", "model": key})
+    si = dr.zeros(mi_.SurfaceInteraction3f)
+    si.uv = mi_.Point2f(0.5, 0.5)
+    angles = np.radians([0.0, 89.999, 90.0])
+    for a in angles:
+        si.wi = mi_.Vector3f(float(np.sin(a)), 0.0, float(np.cos(a)))
+        for b in angles:
+            wo = mi_.Vector3f(float(-np.sin(b)), 0.0, float(np.cos(b)))
+            ctx = mi_.BSDFContext()
+            value = np.array(bsdf.eval(ctx, si, wo))
+            pdf = np.array(bsdf.pdf(ctx, si, wo))
+            assert np.isfinite(value).all() and np.isfinite(pdf).all(), (a, b)
+            sampled, weight = bsdf.sample(ctx, si, 0.7, mi_.Point2f(0.3, 0.6))
+            assert np.isfinite(np.array(weight)).all()
+            assert np.isfinite(np.array(sampled.wo)).all() and np.isfinite(sampled.pdf)
