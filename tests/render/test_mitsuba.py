@@ -98,3 +98,24 @@ def test_grazing_angles_and_sigma_near_zero_stay_finite(scene_and_model):
             sampled, weight = bsdf.sample(ctx, si, 0.7, mi_.Point2f(0.3, 0.6))
             assert np.isfinite(np.array(weight)).all()
             assert np.isfinite(np.array(sampled.wo)).all() and np.isfinite(sampled.pdf)
+
+
+def test_changing_the_time_does_not_recompile(scene_and_model):
+    import drjit as dr
+
+    mi_, scene, _, _ = scene_and_model
+    bsdf = scene.shapes()[0].bsdf()
+    bsdf.set_time(0.1)
+    first = np.array(mi_.render(scene))
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        images = []
+        for t in (0.5, 0.9):
+            bsdf.set_time(t)
+            images.append(np.array(mi_.render(scene)))
+            misses = [h for h in dr.kernel_history() if h.get("type") == dr.KernelType.JIT
+                      and not h.get("cache_hit", True)]
+            assert not misses, f"time {t}: {len(misses)} kernels compiled"
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert np.abs(images[0] - first).max() > 1e-4  # and the time did change the image
