@@ -32,6 +32,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_eq6.py
 	$(PY) benchmarks/bench_capture.py
 	$(PY) benchmarks/bench_brdf.py
+	$(PY) benchmarks/bench_mitsuba.py
 	$(VENV)/bin/staf bench fit --out build/bench-fit
 
 clean:
