@@ -11,6 +11,9 @@ N_PARAMETERS = len(PARAMETER_NAMES)
 #: Parameters that are colour (share a colour space); the others are raw data.
 COLOR_PARAMETERS: tuple[str, ...] = ("Kd.R", "Kd.G", "Kd.B")
 
+#: Parameter indices by the groups a renderer sees: Kd (RGB), Ks, sigma.
+PARAMETER_GROUPS: dict[str, tuple[int, ...]] = {"Kd": (0, 1, 2), "Ks": (3,), "sigma": (4,)}
+
 #: Physically meaningful lower bound of each parameter (inclusive unless the
 #: parameter must be strictly positive). Values below are invalid input.
 STRICTLY_POSITIVE: frozenset[str] = frozenset({"sigma"})

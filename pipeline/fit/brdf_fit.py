@@ -229,9 +229,10 @@ def fit_specular(rho: np.ndarray, theta_h: np.ndarray, inv4cc: np.ndarray, valid
     refined = centre + offsets[k] + np.clip(shift, -1, 1) * step
     sigma = np.exp(np.clip(refined, log_s[0], log_s[-1]))
     lobe = np.exp(-th2 / (sigma.astype(np.float32) ** 2)[:, None]) * inv4cc
-    kd, ks, sse = _solve(S_w, S_r, S_rr, *_moments(weight, wrho, lobe))
+    S_g, S_gg, S_gr = _moments(weight, wrho, lobe)
+    kd, ks, sse = _solve(S_w, S_r, S_rr, S_g, S_gg, S_gr)
     n_obs = valid.sum(1)
-    rel_se = _relative_errors(lobe, th2, weight, S_w, ks, sigma, sse, n_obs)
+    rel_se = _relative_errors(lobe, th2, weight, S_w, S_g, S_gg, ks, sigma, sse, n_obs)
     with np.errstate(divide="ignore", invalid="ignore"):
         rms = np.sqrt(sse / S_w.sum(-1))  # weighted: ~1 when the noise model holds
     lobe_samples = (valid & (theta_h < sigma[:, None])).sum(1)
@@ -241,7 +242,7 @@ def fit_specular(rho: np.ndarray, theta_h: np.ndarray, inv4cc: np.ndarray, valid
     return SpecularFit(kd, ks, sigma, lobe_samples, rel_se[:, 0], rel_se[:, 1], n_obs, rms)
 
 
-def _relative_errors(lobe, th2, weight, S_w, ks, sigma, sse, n_obs):
+def _relative_errors(lobe, th2, weight, S_w, S_g, S_gg, ks, sigma, sse, n_obs):
     """``(T, 2)`` standard errors of Ks and sigma relative to their values.
 
     From the Gauss-Newton covariance ``s^2 (J^T W J)^-1`` of all five unknowns
@@ -254,7 +255,7 @@ def _relative_errors(lobe, th2, weight, S_w, ks, sigma, sse, n_obs):
     def wsum(x):
         return np.matmul(x.astype(np.float64)[:, None, :], weight)[:, 0]
 
-    S_g, S_gg, S_d = wsum(lobe), wsum(lobe * lobe), wsum(dg)
+    S_d = wsum(dg)
     S_gd, S_dd = wsum(lobe * dg).sum(-1), wsum(dg * dg).sum(-1)
     T = len(S_w)
     JtJ = np.zeros((T, 5, 5))
@@ -311,17 +312,17 @@ def frontal_diffuse(rho: np.ndarray, specular: np.ndarray, allowed: np.ndarray,
     diffuse = np.where(ok[..., None], rho - specular[..., None], np.inf)
     ordered = np.sort(diffuse, axis=1)  # unusable (inf) last
     count = ok.sum(1)
-    lo, hi = count // 4, count - count // 4
-    rank = np.arange(rho.shape[1])[None, :, None]
-    middle = (rank >= lo[:, None, None]) & (rank < hi[:, None, None])
     with np.errstate(invalid="ignore", divide="ignore"):
-        kd = np.where(middle, ordered, 0.0).sum(1) / (hi - lo)[:, None]
-        if variance is not None:
+        if variance is None:
+            lo, hi = count // 4, count - count // 4
+            rank = np.arange(rho.shape[1])[None, :, None]
+            middle = (rank >= lo[:, None, None]) & (rank < hi[:, None, None])
+            kd = np.where(middle, ordered, 0.0).sum(1) / (hi - lo)[:, None]
+        else:
             median = np.take_along_axis(ordered, ((count - 1) // 2)[:, None, None]
                                         * np.ones((1, 1, 3), int), axis=1)[:, 0]
-            w = np.where(ok[..., None], 1.0 / variance, 0.0)
             keep = ok[..., None] & (np.abs(diffuse - median[:, None]) <= 4 * np.sqrt(variance))
-            w = np.where(keep, w, 0.0)
+            w = np.where(keep, 1.0 / variance, 0.0)
             kd = (w * np.where(keep, diffuse, 0.0)).sum(1) / w.sum(1)
     kd[count == 0] = np.nan
     return kd.astype(np.float32), count

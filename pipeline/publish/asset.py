@@ -28,13 +28,13 @@ import numpy as np
 
 from ..core.errors import InputError, StafError
 from ..core.folders import write_text_atomic
+from ..core.params import PARAMETER_GROUPS as GROUPS
 from ..core.staf import StafModel
 from .schema import API_NAME, register
 
 NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
 VERSION_RE = re.compile(r"^v(\d{3,})$")
 MANIFEST = "manifest.json"
-GROUPS = {"Kd": (0, 1, 2), "Ks": (3,), "sigma": (4,)}
 
 
 COLOR_SPACES = {"colour": "lin_rec709", "data": "raw"}

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..core.errors import InputError
 from ..core.params import N_PARAMETERS, PARAMETER_NAMES
+from ..core.params import PARAMETER_GROUPS as GROUPS
 from ..core.phi import PhiCurve
 from ..core.staf import StafModel
 
@@ -116,9 +117,6 @@ def trim_model(model: StafModel, times, *, resolution: int | None = None):
                         metadata={**(model.metadata or {}), "trimmed_for": [t0, t1]})
     report["shape"] = list(trimmed.A.shape[:2])
     return trimmed, report
-
-
-GROUPS = {"Kd": (0, 1, 2), "Ks": (3,), "sigma": (4,)}
 
 
 def _reached_samples(curve: PhiCurve, R, O, t0: float, t1: float) -> tuple[int, int]:

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..core.errors import InputError, StafError
 from ..core.exr import write_exr
-from ..core.params import PARAMETER_NAMES
+from ..core.params import PARAMETER_GROUPS
 from ..core.staf import StafModel
 from .library import DEFS_FILE, LIBRARY_DIR, NG_FILE
 
@@ -73,9 +73,8 @@ def bake_textures(model: StafModel, folder: str | os.PathLike) -> dict[str, dict
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    groups = {"Kd": (0, 1, 2), "Ks": (3,), "sigma": (4,)}
     out = {}
-    for group, ks in groups.items():
+    for group, ks in PARAMETER_GROUPS.items():
         names = ("R", "G", "B") if len(ks) == 3 else ("Y",)
         entry: dict = {}
         for factor in ("A", "D", "R", "O"):
@@ -239,5 +238,5 @@ def generate(material, target: str):
     return {s.getName(): s.getSourceCode() for s in stages}
 
 
-__all__ = ["PARAMETER_NAMES", "TARGETS", "bake_textures", "flatten", "generate",
+__all__ = ["TARGETS", "bake_textures", "flatten", "generate",
            "material_document", "staf_library", "standard_libraries", "validate"]
