@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.color import RENDER_SPACE, ocio_config
 from ..core.errors import InputError, StafError
 from ..core.folders import write_text_atomic
 from ..core.params import PARAMETER_GROUPS as GROUPS
@@ -37,17 +38,7 @@ VERSION_RE = re.compile(r"^v(\d{3,})$")
 MANIFEST = "manifest.json"
 
 
-COLOR_SPACES = {"colour": "lin_rec709", "data": "raw"}
-
-
-def ocio_config():
-    """The OpenColorIO config colour-space names are checked against: ``$OCIO`` when
-    set (the studio's), else OCIO's built-in CG config."""
-    import PyOpenColorIO as ocio
-
-    if os.environ.get("OCIO"):
-        return ocio.Config.CreateFromEnv()
-    return ocio.Config.CreateFromBuiltinConfig("cg-config-latest")
+COLOR_SPACES = {"colour": RENDER_SPACE, "data": "raw"}
 
 
 def check_color_spaces(config=None) -> dict[str, str]:
@@ -404,9 +395,6 @@ def read_asset(path: str | os.PathLike) -> StafModel:
     """
     from pxr import Usd
 
-    from ..core.phi import PhiCurve
-    from ..core.times import TimeInfo
-
     register()
     path = Path(path)
     if path.is_dir():
@@ -420,14 +408,33 @@ def read_asset(path: str | os.PathLike) -> StafModel:
     prims = [p for p in stage.Traverse() if p.HasAPI(API_NAME)]
     if not prims:
         raise InputError(f"{path}: no material with {API_NAME}")
-    prim = prims[0]
+    return read_material(prims[0], source=f"asset {path}")
+
+
+def read_material(prim, *, source: str | None = None) -> StafModel:
+    """The STAF model of one material prim with the TimeVaryingMaterial API.
+
+    Reads only that material's textures (what a renderer needs for a bound
+    material). ``prim``: a ``Usd.Prim`` on an open stage.
+
+    Raises
+    ------
+    InputError
+        When the prim lacks the API or a texture is missing or unreadable.
+    """
+    from ..core.phi import PhiCurve
+    from ..core.times import TimeInfo
+
+    where = f"{prim.GetStage().GetRootLayer().identifier}:{prim.GetPath()}"
+    if not prim.HasAPI(API_NAME):
+        raise InputError(f"{where}: not a material with {API_NAME}")
     maps = {f: [] for f in ("A", "D", "R", "O")}
     phi = []
     for group, ks in GROUPS.items():
         for factor in maps:
             asset = prim.GetAttribute(f"staf:{group}:{factor}").Get()
             if asset is None or not asset.resolvedPath:
-                raise InputError(f"{path}: staf:{group}:{factor} does not resolve "
+                raise InputError(f"{where}: staf:{group}:{factor} does not resolve "
                                  f"({asset.path if asset else 'unset'})")
             maps[factor].append(_read_texture(asset.resolvedPath, len(ks)))
         samples = np.asarray(prim.GetAttribute(f"staf:{group}:phiSamples").Get(), np.float64)
@@ -436,10 +443,13 @@ def read_asset(path: str | os.PathLike) -> StafModel:
         hi = np.atleast_1d(np.asarray(prim.GetAttribute(f"staf:{group}:jMax").Get(), float))
         for c in range(len(ks)):
             phi.append(PhiCurve((float(lo[c]), float(hi[c])), samples[:, c]))
+    shapes = {a.shape[:2] for m in maps.values() for a in m}
+    if len(shapes) != 1:
+        raise InputError(f"{where}: the factor textures differ in size {sorted(shapes)}")
     A, D, R, O = (np.concatenate(maps[f], axis=-1) for f in ("A", "D", "R", "O"))
     times = np.asarray(prim.GetAttribute("staf:capture:frameTimes").Get() or [0.0, 1.0], float)
     start = prim.GetAttribute("staf:capture:start").Get() or None
     duration = float(prim.GetAttribute("staf:capture:durationSeconds").Get() or 0.0)
     return StafModel(A, D, R, O, tuple(phi), TimeInfo(times, duration, start),
-                     metadata={"source": f"asset {path}",
+                     metadata={"source": source or f"material {where}",
                                "process": prim.GetAttribute("staf:sample:process").Get()})

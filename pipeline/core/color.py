@@ -1,0 +1,72 @@
+"""Colour through OpenColorIO: the config, and display-referred images of renders.
+
+Renders are linear Rec.709 (``lin_rec709``, the colour space published
+colour textures carry); :func:`display_image` takes them through the config's
+display/view transform (by default its default display and view: for the
+built-in CG config, ACES 2.0 SDR on an sRGB display).
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from .errors import InputError
+
+RENDER_SPACE = "lin_rec709"
+
+
+def ocio_config():
+    """``$OCIO`` when set (the studio's config), else OCIO's built-in CG config."""
+    import PyOpenColorIO as ocio
+
+    if os.environ.get("OCIO"):
+        return ocio.Config.CreateFromEnv()
+    return ocio.Config.CreateFromBuiltinConfig("cg-config-latest")
+
+
+def display_view(config=None, display: str | None = None, view: str | None = None):
+    """The ``(display, view)`` pair to use, checked against the config."""
+    config = config or ocio_config()
+    display = display or config.getDefaultDisplay()
+    if display not in config.getDisplays():
+        raise InputError(f"OCIO config has no display {display!r} "
+                         f"(has {', '.join(config.getDisplays())})")
+    view = view or config.getDefaultView(display)
+    if view not in config.getViews(display):
+        raise InputError(f"OCIO display {display!r} has no view {view!r} "
+                         f"(has {', '.join(config.getViews(display))})")
+    return display, view
+
+
+def display_image(rgb: np.ndarray, *, config=None, display: str | None = None,
+                  view: str | None = None, source: str = RENDER_SPACE) -> np.ndarray:
+    """8-bit display-referred RGB of a scene-linear image.
+
+    Parameters
+    ----------
+    rgb : (H, W, 3) array
+        Scene-linear values in ``source`` (HDR allowed; NaN is an error).
+
+    Returns
+    -------
+    (H, W, 3) uint8
+        The display/view transform's output, quantized; values the transform
+        puts outside [0, 1] (e.g. with the ``Raw`` view) saturate, as on a display.
+    """
+    import PyOpenColorIO as ocio
+
+    rgb = np.asarray(rgb, np.float32)
+    if rgb.ndim != 3 or rgb.shape[-1] != 3:
+        raise InputError(f"display_image needs an (H, W, 3) image, got shape {rgb.shape}")
+    if not np.isfinite(rgb).all():
+        bad = np.argwhere(~np.isfinite(rgb).all(-1))[0]
+        raise InputError(f"pixel (row {bad[0]}, column {bad[1]}) is NaN or Inf")
+    config = config or ocio_config()
+    display, view = display_view(config, display, view)
+    transform = ocio.DisplayViewTransform(src=source, display=display, view=view)
+    cpu = config.getProcessor(transform).getDefaultCPUProcessor()
+    out = np.ascontiguousarray(rgb.copy())
+    cpu.applyRGB(out)
+    return np.round(np.clip(out, 0.0, 1.0) * 255.0).astype(np.uint8)
