@@ -35,14 +35,20 @@ def model_key(model: StafModel) -> str:
     return key
 
 
+VARIANT_WARNINGS: list[str] = []  # why the variant is not the LLVM one, once per process
+
+
 def _mi():
     import mitsuba as mi
 
     if not mi.variant():
         try:
             mi.set_variant("llvm_ad_rgb")
-        except (ImportError, AttributeError):  # no LLVM: the slow but exact fallback
+        except (ImportError, AttributeError) as exc:  # no LLVM: the slow but exact fallback
             mi.set_variant("scalar_rgb")
+            VARIANT_WARNINGS.append(
+                f"Mitsuba's llvm_ad_rgb variant is unavailable ({str(exc).splitlines()[0]}); "
+                "rendering with scalar_rgb, about 300x slower (Debian: install libllvm19)")
     return mi
 
 
@@ -68,7 +74,10 @@ def register(model_textures_filter: str = "bilinear"):
                     # bottom row (DESIGN.md section 4): flip.
                     "data": mi.TensorXf(np.ascontiguousarray(data[::-1, :, k:k + 1]))})
                     for k in range(N_PARAMETERS)]
-            self.curves = [(mi.Float(np.asarray(p.samples, np.float32)),
+            # A dynamic array to gather from: mi.Float in the JIT variants, a plain
+            # float in scalar ones.
+            array = mi.Float if dr.is_jit_v(mi.Float) else dr.scalar.ArrayXf
+            self.curves = [(array(np.asarray(p.samples, np.float32)),
                             float(p.domain[0]), float(p.domain[1]), len(p.samples))
                            for p in model.phi]
             self.m_components = [mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide,
@@ -86,10 +95,16 @@ def register(model_textures_filter: str = "bilinear"):
                 s = dr.clip((r * self.time - o - j0) / (j1 - j0), 0.0, 1.0) * (n - 1)
                 i0 = dr.minimum(mi.UInt32(dr.floor(s)), n - 2)
                 frac = s - mi.Float(i0)
-                phi = dr.lerp(dr.gather(mi.Float, samples, i0, active),
-                              dr.gather(mi.Float, samples, i0 + 1, active), frac)
+                phi = dr.lerp(self._gather(samples, i0, active),
+                              self._gather(samples, i0 + 1, active), frac)
                 out.append(a * phi + d)
             return out
+
+        @staticmethod
+        def _gather(samples, index, active):
+            if dr.is_jit_v(mi.Float):
+                return dr.gather(mi.Float, samples, index, active)
+            return mi.Float(samples[int(index)])  # scalar variants: one lookup
 
         def _rho(self, params, wi, wo):
             kd = mi.Color3f(params[0], params[1], params[2])

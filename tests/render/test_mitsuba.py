@@ -67,15 +67,43 @@ def _uniform_key(kd, ks, sigma):
 
 
 @pytest.mark.parametrize("kd, ks, sigma", [(0.4, 1.0, 0.2), (0.2, 5.0, 0.1), (0.5, 0.0, 0.3),
-                                           (0.1, 20.0, 0.5)])
+                                           (0.1, 20.0, 0.5), (0.2, 5.0, 0.05)])
 def test_importance_sampling_passes_the_chi_square_test(scene_and_model, kd, ks, sigma):
+    """For sigma 0.05 the test's own PDF quadrature (4 points per cell side by default)
+    cannot integrate the narrow lobe (its PDF sum reads 1.12): 16 per side."""
     from mitsuba import chi2
 
     sample, pdf = chi2.BSDFAdapter("staf", f'<string name="model" '
                                            f'value="{_uniform_key(kd, ks, sigma)}"/>')
     test = chi2.ChiSquareTest(domain=chi2.SphericalDomain(), sample_func=sample, pdf_func=pdf,
-                              sample_dim=3)
+                              sample_dim=3, ires=16 if sigma < 0.1 else 4)
     assert test.run()
+
+
+@pytest.mark.parametrize("sigma", [0.02, 0.05, 0.2])
+def test_the_sampling_pdf_integrates_to_one_over_the_hemisphere(scene_and_model, sigma):
+    """Midpoint quadrature, 3000 x 2000 cells: 1 at normal incidence; below 1 towards
+    grazing, by the share of lobe samples that fall under the horizon (given zero weight)."""
+    import drjit as dr
+
+    mi_ = scene_and_model[0]
+    bsdf = mi_.load_dict({"type": "staf", "model": _uniform_key(0.2, 5.0, sigma)})
+    th = (np.arange(3000) + 0.5) / 3000 * (np.pi / 2)
+    ph = (np.arange(2000) + 0.5) / 2000 * 2 * np.pi
+    T, P = np.meshgrid(th, ph, indexing="ij")
+    wo = [np.ravel(c).astype(np.float32) for c in (np.sin(T) * np.cos(P),
+                                                   np.sin(T) * np.sin(P), np.cos(T))]
+    area = (np.pi / 2 / 3000) * (2 * np.pi / 2000) * np.sin(T).ravel()
+    totals = []
+    for incidence in (0.0, 45.0, 80.0):
+        si = dr.zeros(mi_.SurfaceInteraction3f)
+        si.uv = mi_.Point2f(0.5, 0.5)
+        a = np.radians(incidence)
+        si.wi = mi_.Vector3f(float(np.sin(a)), 0.0, float(np.cos(a)))
+        pdf = np.array(bsdf.pdf(mi_.BSDFContext(), si, mi_.Vector3f(*wo)), np.float64)
+        totals.append(float((pdf * area).sum()))
+    assert totals[0] == pytest.approx(1.0, abs=2e-3)
+    assert totals[2] <= totals[1] + 1e-3 <= 1.0 + 2e-3
 
 
 def test_grazing_angles_and_sigma_near_zero_stay_finite(scene_and_model):
