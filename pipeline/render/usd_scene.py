@@ -1,0 +1,474 @@
+"""What a renderer needs from a USD stage at one time code, as plain arrays.
+
+:func:`read_scene` walks the stage once and returns a :class:`SceneDescription`:
+triangle meshes in world space (positions, normals and ``st`` per corner,
+split by material-binding subsets), spheres, the render camera, UsdLux
+lights and the bound materials. Both renderers (Mitsuba and MaterialX GLSL)
+build from it, so they see the same geometry.
+
+Only what the frame needs is read: prims the default predicate keeps (active,
+loaded payloads, defined, not abstract), instance proxies included, with
+visibility not ``invisible`` and purpose ``default`` or ``render``; a
+material's textures are read only when a visible prim binds it.
+
+Conventions: USD matrices are row-vector (``p' = p M``); every matrix here is
+column-vector (``p' = M p``), the transpose, as Mitsuba and numpy use.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from .. import publish as _publish  # noqa: F401  (registers the schema: before any stage)
+from ..core.errors import InputError
+from ..core.staf import StafModel
+
+GREY = (0.18, 0.18, 0.18)  # unbound or unsupported surfaces: a mid grey diffuse
+
+
+@dataclasses.dataclass
+class Material:
+    """A bound material. ``kind``: ``"staf"`` (the exact time-varying BRDF,
+    ``model`` set), ``"preview"`` (UsdPreviewSurface, ``params``) or ``"default"``.
+
+    ``time_attribute`` is the ``Usd.Attribute`` that produces the material's
+    ``inputs:staf:time`` (through connections), or None when nothing authors it.
+    """
+
+    path: str
+    kind: str
+    model: StafModel | None = None
+    time_attribute: object = None
+    params: dict = dataclasses.field(default_factory=dict)
+
+    def staf_time(self, code: float) -> float:
+        """The material's global time at USD time ``code`` (0 when unauthored)."""
+        if self.time_attribute is None:
+            return 0.0
+        value = self.time_attribute.Get(code)
+        return 0.0 if value is None else float(value)
+
+
+@dataclasses.dataclass
+class Mesh:
+    """Triangles in world space, unrolled: corner ``k`` of triangle ``i`` is row ``3 i + k``.
+
+    ``positions``/``normals``: ``(3 T, 3)`` float32; ``normals`` None for
+    faceted shading; ``uvs``: ``(3 T, 2)`` float32 ``st`` (None when absent).
+    """
+
+    path: str
+    positions: np.ndarray
+    normals: np.ndarray | None
+    uvs: np.ndarray | None
+    material: str
+
+
+@dataclasses.dataclass
+class Sphere:
+    path: str
+    to_world: np.ndarray  # (4, 4): the prim's transform times its radius
+    material: str
+
+
+@dataclasses.dataclass
+class Camera:
+    """``to_world``: camera-to-world (USD camera space: looks down -z, +y up)."""
+
+    path: str
+    to_world: np.ndarray
+    projection: str  # "perspective" | "orthographic"
+    fov_x_deg: float
+    width: float  # orthographic: the view's width in scene units
+    aspect: float  # aperture width / height
+    near: float
+    far: float
+
+
+@dataclasses.dataclass
+class Light:
+    """A UsdLux light. ``kind``: distant, sphere, rect, disk or dome.
+
+    ``color``: intensity x 2^exposure x color (RGB; radiance for area and dome
+    lights, after ``normalize``; irradiance for distant lights).
+    """
+
+    path: str
+    kind: str
+    to_world: np.ndarray
+    color: np.ndarray
+    size: tuple = ()
+    texture: str | None = None
+
+
+@dataclasses.dataclass
+class SceneDescription:
+    meshes: list
+    spheres: list
+    lights: list
+    materials: dict  # path -> Material
+    camera: Camera
+    resolution: tuple | None  # (width, height) from UsdRenderSettings, else None
+    animated: bool  # any translated transform, point or camera varies in time
+    warnings: list
+    stage: object = None  # the Usd.Stage, kept open: materials read their time from it
+
+    def staf_materials(self) -> list[Material]:
+        return [m for m in self.materials.values() if m.kind == "staf"]
+
+
+def _matrix(gf_matrix) -> np.ndarray:
+    return np.array(gf_matrix, dtype=np.float64).T
+
+
+def _corners(counts: np.ndarray, where: str):
+    """Fan triangulation: per triangle corner, its face-vertex index and its face."""
+    if counts.size and counts.min() < 3:
+        bad = int(np.argmin(counts))
+        raise InputError(f"{where}: face {bad} has {counts[bad]} vertices (needs >= 3)")
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    tri_face = np.repeat(np.arange(len(counts)), counts - 2)
+    k = np.arange(len(tri_face)) - np.repeat(np.cumsum(counts - 2) - (counts - 2), counts - 2)
+    first = starts[tri_face]
+    fv = np.stack([first, first + k + 1, first + k + 2], 1)
+    return fv, tri_face
+
+
+def _primvar(api, name, code, n_points, n_face_vertices, n_faces, where):
+    """``(values, interpolation)`` of a primvar, flattened (indices applied)."""
+    primvar = api.GetPrimvar(name)
+    if not primvar or not primvar.HasValue():
+        return None, None
+    values = primvar.ComputeFlattened(code)
+    if values is None:
+        return None, None
+    values = np.asarray(values, np.float64)
+    interp = primvar.GetInterpolation()
+    need = {"vertex": n_points, "varying": n_points, "faceVarying": n_face_vertices,
+            "uniform": n_faces, "constant": 1}[interp]
+    if len(values) != need:
+        raise InputError(f"{where}: primvars:{name} has {len(values)} values, {interp} "
+                         f"interpolation needs {need}")
+    return values, interp
+
+
+def _gather(values, interp, fv, tri_face, indices):
+    if interp in ("vertex", "varying"):
+        return values[indices[fv]]
+    if interp == "faceVarying":
+        return values[fv]
+    if interp == "uniform":
+        return np.repeat(values[tri_face][:, None], 3, 1)
+    return np.broadcast_to(values[0], fv.shape + values.shape[1:])
+
+
+def _smooth_normals(points, indices, fv):
+    """Area-weighted vertex normals of the triangulated mesh, per corner."""
+    tri = indices[fv]
+    p0, p1, p2 = points[tri[:, 0]], points[tri[:, 1]], points[tri[:, 2]]
+    face_n = np.cross(p1 - p0, p2 - p0)  # length = 2 x area: area weighting
+    acc = np.zeros_like(points)
+    for k in range(3):
+        np.add.at(acc, tri[:, k], face_n)
+    length = np.linalg.norm(acc, axis=1, keepdims=True)
+    acc = np.divide(acc, length, out=np.zeros_like(acc), where=length > 0)
+    return acc[tri]
+
+
+def _read_mesh(prim, code, world, material_of, where) -> list[Mesh]:
+    from pxr import UsdGeom, UsdShade
+
+    mesh = UsdGeom.Mesh(prim)
+    points = np.asarray(mesh.GetPointsAttr().Get(code) or [], np.float64).reshape(-1, 3)
+    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(code) or [], np.int64)
+    indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(code) or [], np.int64)
+    if counts.sum() != len(indices):
+        raise InputError(f"{where}: faceVertexCounts sum to {counts.sum()}, "
+                         f"faceVertexIndices has {len(indices)}")
+    if len(indices) and (indices.min() < 0 or indices.max() >= len(points)):
+        raise InputError(f"{where}: a face vertex index is outside the {len(points)} points")
+    if not np.isfinite(points).all():
+        raise InputError(f"{where}: points hold NaN or Inf")
+    if len(counts) == 0:
+        return []
+    fv, tri_face = _corners(counts, where)
+    api = UsdGeom.PrimvarsAPI(prim)
+    n_args = (len(points), len(indices), len(counts), where)
+    normals, n_interp = _primvar(api, "normals", code, *n_args)
+    if normals is None and mesh.GetNormalsAttr().HasValue():
+        normals = np.asarray(mesh.GetNormalsAttr().Get(code), np.float64)
+        n_interp = mesh.GetNormalsInterpolation()
+        need = {"vertex": len(points), "varying": len(points), "faceVarying": len(indices),
+                "uniform": len(counts), "constant": 1}[n_interp]
+        if len(normals) != need:
+            raise InputError(f"{where}: normals has {len(normals)} values, {n_interp} "
+                             f"interpolation needs {need}")
+    st, st_interp = _primvar(api, "st", code, *n_args)
+    left = mesh.GetOrientationAttr().Get(code) == UsdGeom.Tokens.leftHanded
+    if left:  # USD's leftHanded winding is clockwise; Mitsuba/GL front faces are CCW
+        fv = fv[:, ::-1]
+    corner_n = None
+    if normals is not None:
+        corner_n = _gather(normals, n_interp, fv, tri_face, indices)
+    elif mesh.GetSubdivisionSchemeAttr().Get(code) != UsdGeom.Tokens.none:
+        corner_n = _smooth_normals(points, indices, fv)  # a subdivision surface is smooth
+    corner_st = None if st is None else _gather(st[:, :2], st_interp, fv, tri_face, indices)
+    linear = world[:3, :3]
+    positions = points[indices[fv]] @ linear.T + world[:3, 3]
+    if corner_n is not None:
+        corner_n = corner_n @ np.linalg.inv(linear)  # normals: inverse transpose
+        length = np.linalg.norm(corner_n, axis=-1, keepdims=True)
+        corner_n = np.divide(corner_n, length, out=np.zeros_like(corner_n), where=length > 0)
+    # Faces bound by GeomSubsets go to their own material; the rest keep the mesh's.
+    face_material = np.full(len(counts), material_of(prim), dtype=object)
+    for subset in UsdShade.MaterialBindingAPI(prim).GetMaterialBindSubsets():
+        faces = np.asarray(subset.GetIndicesAttr().Get(code) or [], np.int64)
+        if len(faces) and (faces.min() < 0 or faces.max() >= len(counts)):
+            raise InputError(f"{subset.GetPrim().GetPath()}: a face index is outside the "
+                             f"{len(counts)} faces of {prim.GetPath()}")
+        face_material[faces] = material_of(subset.GetPrim())
+    out = []
+    tri_material = face_material[tri_face]
+    for material in dict.fromkeys(tri_material):
+        keep = np.repeat(tri_material == material, 3)
+        out.append(Mesh(f"{prim.GetPath()}:{material}", _rows(positions, keep),
+                        _rows(corner_n, keep), _rows(corner_st, keep), material))
+    return out
+
+
+def _rows(corners, keep):
+    if corners is None:
+        return None
+    return np.ascontiguousarray(corners.reshape(-1, corners.shape[-1])[keep], np.float32)
+
+
+def _light_color(light, code) -> np.ndarray:
+    intensity = float(light.GetIntensityAttr().Get(code) or 0.0)
+    exposure = float(light.GetExposureAttr().Get(code) or 0.0)
+    color = np.asarray(light.GetColorAttr().Get(code) or (1.0, 1.0, 1.0), np.float64)
+    return intensity * 2.0**exposure * color
+
+
+def _read_light(prim, code, world, warnings) -> Light | None:
+    from pxr import UsdLux
+
+    where = str(prim.GetPath())
+    light = UsdLux.LightAPI(prim)
+    color = _light_color(light, code)
+    normalize = bool(light.GetNormalizeAttr().Get(code))
+    if light.GetEnableColorTemperatureAttr().Get(code):
+        warnings.append(f"{where}: colour temperature is not translated (colour used as is)")
+    if prim.IsA(UsdLux.DistantLight):
+        return Light(where, "distant", world, color)
+    if prim.IsA(UsdLux.SphereLight):
+        s = UsdLux.SphereLight(prim)
+        radius = float(s.GetRadiusAttr().Get(code)) * np.cbrt(abs(np.linalg.det(world[:3, :3])))
+        if normalize and radius > 0:
+            color = color / (4 * np.pi * radius**2)
+        point = bool(s.GetTreatAsPointAttr().Get(code)) or radius <= 0
+        return Light(where, "point" if point else "sphere", world, color, (radius,))
+    if prim.IsA(UsdLux.RectLight):
+        r = UsdLux.RectLight(prim)
+        w, h = float(r.GetWidthAttr().Get(code)), float(r.GetHeightAttr().Get(code))
+        if r.GetTextureFileAttr().Get(code):
+            warnings.append(f"{where}: rect light textures are not translated")
+        if normalize:
+            color = color / max(w * h, 1e-12)
+        return Light(where, "rect", world, color, (w, h))
+    if prim.IsA(UsdLux.DiskLight):
+        radius = float(UsdLux.DiskLight(prim).GetRadiusAttr().Get(code))
+        if normalize:
+            color = color / max(np.pi * radius**2, 1e-12)
+        return Light(where, "disk", world, color, (radius,))
+    if prim.IsA(UsdLux.DomeLight):
+        d = UsdLux.DomeLight(prim)
+        asset = d.GetTextureFileAttr().Get(code)
+        texture = None
+        if asset is not None and asset.path:
+            if not asset.resolvedPath:
+                raise InputError(f"{where}: inputs:texture:file {asset.path} does not resolve")
+            fmt = d.GetTextureFormatAttr().Get(code)
+            if fmt not in ("automatic", "latlong"):
+                raise InputError(f"{where}: dome texture format {fmt!r} is not supported "
+                                 "(latlong only)")
+            texture = asset.resolvedPath
+        return Light(where, "dome", world, color, (), texture)
+    warnings.append(f"{where}: light type {prim.GetTypeName()} is not translated")
+    return None
+
+
+def _read_material(material_prim, code, warnings) -> Material:
+    from pxr import UsdShade
+
+    from ..publish.asset import read_material
+    from ..publish.schema import API_NAME
+
+    where = str(material_prim.GetPath())
+    material = UsdShade.Material(material_prim)
+    if material_prim.HasAPI(API_NAME):
+        source = None
+        time_input = material.GetInput("staf:time")
+        if time_input:
+            producing = time_input.GetValueProducingAttributes()
+            source = producing[0] if producing else None
+        return Material(where, "staf", model=read_material(material_prim),
+                        time_attribute=source)
+    shader = material.ComputeSurfaceSource()[0]
+    if shader and shader.GetIdAttr().Get() == "UsdPreviewSurface":
+        params = {}
+        for name, default in (("diffuseColor", GREY), ("roughness", 0.5), ("metallic", 0.0)):
+            inp = shader.GetInput(name)
+            value, texture = default, None
+            if inp:
+                if inp.HasConnectedSource():
+                    up = inp.GetConnectedSources()[0][0].source
+                    up_shader = UsdShade.Shader(up.GetPrim())
+                    if up_shader.GetIdAttr().Get() == "UsdUVTexture":
+                        asset = up_shader.GetInput("file").Get(code)
+                        if asset is not None and asset.resolvedPath:
+                            texture = asset.resolvedPath
+                        else:
+                            raise InputError(f"{up.GetPath()}: inputs:file does not resolve")
+                    else:
+                        warnings.append(f"{where}: {name} from {up.GetPath()} is not "
+                                        "translated (constant used)")
+                else:
+                    got = inp.Get(code)
+                    value = default if got is None else got
+            params[name] = (texture if texture else
+                            (tuple(map(float, value)) if name == "diffuseColor" else float(value)))
+        return Material(where, "preview", params=params)
+    warnings.append(f"{where}: no UsdPreviewSurface or STAF material (grey diffuse used)")
+    return Material(where, "default")
+
+
+def _render_settings(stage):
+    from pxr import UsdRender
+
+    settings = UsdRender.Settings.GetStageRenderSettings(stage)
+    if not settings:
+        return None, None
+    targets = settings.GetCameraRel().GetTargets()
+    res = settings.GetResolutionAttr().Get()
+    return (str(targets[0]) if targets else None), (tuple(res) if res else None)
+
+
+def _read_camera(stage, path, code, where) -> tuple[Camera, bool]:
+    from pxr import Gf, UsdGeom
+
+    if path is None:
+        cameras = [p for p in stage.Traverse() if p.IsA(UsdGeom.Camera)]
+        if not cameras:
+            raise InputError(f"{where}: no camera on the stage (pass --camera or add one)")
+        prim = cameras[0]
+    else:
+        prim = stage.GetPrimAtPath(path)
+        if not prim or not prim.IsA(UsdGeom.Camera):
+            raise InputError(f"{where}: no camera at {path}")
+    camera = UsdGeom.Camera(prim)
+    gf = camera.GetCamera(code)
+    focal = float(gf.focalLength)
+    h_ap, v_ap = float(gf.horizontalAperture), float(gf.verticalAperture)
+    if focal <= 0 or h_ap <= 0 or v_ap <= 0:
+        raise InputError(f"{prim.GetPath()}: focal length and apertures must be positive")
+    ortho = gf.projection == Gf.Camera.Orthographic
+    near, far = gf.clippingRange.min, gf.clippingRange.max
+    animated = any(a.ValueMightBeTimeVarying() for a in prim.GetAttributes())
+    return Camera(str(prim.GetPath()), _matrix(gf.transform),
+                  "orthographic" if ortho else "perspective",
+                  float(np.degrees(2 * np.arctan(h_ap / (2 * focal)))),
+                  h_ap / 10.0,  # USD apertures are in tenths of a scene unit
+                  h_ap / v_ap, float(near), float(far)), animated
+
+
+def read_scene(stage, code: float = 0.0, *, camera: str | None = None) -> SceneDescription:
+    """The renderable content of ``stage`` (a ``Usd.Stage``) at time ``code``.
+
+    ``camera``: a camera prim path; default the render settings' camera, else
+    the first camera on the stage.
+
+    Raises
+    ------
+    InputError
+        For a malformed mesh, an unresolvable texture or no camera, naming the prim.
+    """
+    from pxr import Usd, UsdGeom, UsdLux, UsdShade
+
+    where = stage.GetRootLayer().identifier
+    settings_camera, resolution = _render_settings(stage)
+    cam, animated = _read_camera(stage, camera or settings_camera, code, where)
+    warnings: list[str] = []
+    materials: dict[str, Material] = {}
+    cache = UsdGeom.XformCache(code)
+
+    def material_of(prim) -> str:
+        bound = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()[0]
+        if not bound:
+            materials.setdefault("", Material("", "default"))
+            return ""
+        key = str(bound.GetPath())
+        if key not in materials:
+            materials[key] = _read_material(bound.GetPrim(), code, warnings)
+        return key
+
+    meshes, spheres, lights, skipped = [], [], [], set()
+    predicate = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
+    it = iter(Usd.PrimRange(stage.GetPseudoRoot(), predicate))
+    for prim in it:
+        imageable = UsdGeom.Imageable(prim)
+        if imageable and (imageable.ComputeVisibility(code) == UsdGeom.Tokens.invisible or
+                          imageable.ComputePurpose() not in (UsdGeom.Tokens.default_,
+                                                             UsdGeom.Tokens.render)):
+            it.PruneChildren()
+            continue
+        if not (prim.IsA(UsdGeom.Gprim) or prim.HasAPI(UsdLux.LightAPI)):
+            continue
+        world = _matrix(cache.GetLocalToWorldTransform(prim))
+        if any(UsdGeom.Xformable(p).TransformMightBeTimeVarying()
+               for p in (prim, *_ancestors(prim)) if p.IsA(UsdGeom.Xformable)):
+            animated = True
+        if prim.HasAPI(UsdLux.LightAPI):
+            light = _read_light(prim, code, world, warnings)
+            if light is not None:
+                lights.append(light)
+        elif prim.IsA(UsdGeom.Mesh):
+            animated |= UsdGeom.Mesh(prim).GetPointsAttr().ValueMightBeTimeVarying()
+            meshes.extend(_read_mesh(prim, code, world, material_of, str(prim.GetPath())))
+        elif prim.IsA(UsdGeom.Sphere):
+            radius = float(UsdGeom.Sphere(prim).GetRadiusAttr().Get(code))
+            spheres.append(Sphere(str(prim.GetPath()), world @ np.diag([radius] * 3 + [1.0]),
+                                  material_of(prim)))
+        else:
+            skipped.add(str(prim.GetTypeName()))
+    warnings.extend(f"{where}: {t} prims are not translated" for t in sorted(skipped))
+    if not meshes and not spheres:
+        warnings.append(f"{where}: nothing visible to render")
+    return SceneDescription(meshes, spheres, lights, materials, cam, resolution, animated,
+                            warnings, stage)
+
+
+def _ancestors(prim):
+    parent = prim.GetParent()
+    while parent and not parent.IsPseudoRoot():
+        yield parent
+        parent = parent.GetParent()
+
+
+def open_stage(path: str | Path):
+    """Open a USD layer (all payloads loaded), with a one-line error when it cannot."""
+    from pxr import Tf, Usd
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such USD file")
+    try:
+        stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
+    except Tf.ErrorException as exc:
+        reason = str(exc).strip().splitlines()[-1]
+        raise InputError(f"{path}: cannot open as USD ({reason})") from None
+    if stage is None:
+        raise InputError(f"{path}: cannot open as USD")
+    return stage
