@@ -238,18 +238,77 @@ def cmd_calibrate(args) -> int:
     return 0
 
 
-def cmd_render_glsl(args) -> int:
+def _render_times(args) -> list[float]:
+    from .render.shot import parse_frames
+
+    if args.frames is not None:
+        return parse_frames(args.frames)
+    if args.time is not None:
+        return [args.time]
+    return [0.0, 0.5, 1.0]
+
+
+def _frame_progress(total: int):
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc="render", unit="frame", leave=False, disable=None,
+               file=sys.stderr)
+
+    def update(done: int, _total: int) -> None:
+        bar.update(done - bar.n)
+        if done >= total:
+            bar.close()
+
+    return update
+
+
+def cmd_render(args) -> int:
+    from .render.shot import parse_resolution, render
+
+    times = _render_times(args)
+    resolution = parse_resolution(args.res)
+    if (args.path / "model.json").is_file():
+        return _render_model_folder(args, times)
+    args.renderer = args.renderer or "mitsuba"
+    if args.compare:
+        from .render.crosscheck import crosscheck
+
+        report = crosscheck(args.path, args.out, times, resolution=resolution or (256, 256),
+                            spp=args.spp)
+        if args.json:
+            _print_json(report)
+        else:
+            print("time   mean rel. diff   p95     GGX mapping predicts   residual")
+            for row in report["times"]:
+                print(f"{row['time']:<6g} {row['mean_relative_difference']:>14.2%}   "
+                      f"{row['p95_relative_difference']:>6.2%}  "
+                      f"{row['mapping_predicted_mean']:>20.2%}   {row['residual_mean']:>8.2%}")
+            print(f"wrote {args.out / 'crosscheck.json'}")
+        return 0
+    report = render(args.path, args.out, times, renderer=args.renderer, spp=args.spp,
+                    resolution=resolution, camera=args.camera, display=args.display,
+                    view=args.view, progress=_frame_progress(len(times)))
+    for warning in report["warnings"]:
+        print(f"staf: warning: {warning}", file=sys.stderr)
+    if args.json:
+        _print_json(report)
+    else:
+        seconds = [f["seconds"] for f in report["frames"]]
+        print(f"rendered {len(seconds)} frames ({report['renderer']}, "
+              f"{report['resolution'][0]}x{report['resolution'][1]}, {report['spp']} spp) "
+              f"into {args.out}: {sum(seconds):.1f} s, {seconds[-1]:.2f} s for the last frame")
+    return 0
+
+
+def _render_model_folder(args, times) -> int:
+    """An unpublished model folder: the MaterialX validation renders (issue 5)."""
     from .core.staf import StafModel
     from .render.glsl import render_model
 
-    try:
-        times = [float(v) for v in args.times.split(",") if v.strip()]
-    except ValueError:
-        raise InputError(f"--times: expected comma-separated numbers, got {args.times!r}") \
-            from None
-    if not times:
-        raise InputError("--times: give at least one global time")
-    model = StafModel.read(args.model_dir)
+    if args.renderer not in (None, "glsl"):
+        raise InputError(f"{args.path}: a model folder renders with --renderer glsl only "
+                         "(publish it for Mitsuba: staf publish)")
+    model = StafModel.read(args.path)
     if args.out.exists() and any(args.out.iterdir()) and not args.overwrite:
         raise InputError(f"{args.out}: exists and is not empty (pass --overwrite)")
     files = render_model(model, args.out, times, lit_size=args.size,
@@ -309,6 +368,7 @@ def cmd_demo(args) -> int:
     else:
         print(summary["table"])
         print(f"picture: {summary['picture']}")
+        print(f"frames: {summary['frames']} (contact sheet {summary['contact_sheet']})")
     return 0
 
 
@@ -438,17 +498,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("capture_dir", type=Path)
     p.set_defaults(func=cmd_calibrate)
 
-    render = sub.add_parser("render", help="render models").add_subparsers(dest="what",
-                                                                          required=True)
-    p = common(render.add_parser("glsl", help="render a STAF model with the MaterialX library "
-                                              "(GlslRenderer under Xvfb) to EXR images"))
-    p.add_argument("model_dir", type=Path)
-    p.add_argument("--out", type=Path, required=True, help="folder for the images")
-    p.add_argument("--times", default="0,0.5,1", help="global times (default 0,0.5,1)")
-    p.add_argument("--size", type=int, default=256, help="lit image size (default 256)")
+    p = common(sub.add_parser(
+        "render", help="render a USD shot, or a published asset in the lookdev scene",
+        description="Render a USD shot (a stage with a camera) or a published asset "
+                    "(entry layer or version folder: rendered in the built-in lookdev scene) "
+                    "to EXR and display-referred PNG frames; for frame ranges also a contact "
+                    "sheet and an animated GIF. An unpublished model folder renders the "
+                    "MaterialX validation images (--renderer glsl)."))
+    p.add_argument("path", type=Path, help="USD shot, published asset or model folder")
+    when = p.add_mutually_exclusive_group()
+    when.add_argument("--time", type=float, help="one time code (an asset: global time)")
+    when.add_argument("--frames", metavar="A:B:STEP",
+                      help="time codes A to B (included) in steps of STEP")
+    p.add_argument("--out", type=Path, required=True, help="folder for the frames")
+    p.add_argument("--spp", type=int, default=64, help="Mitsuba samples per pixel (default 64)")
+    p.add_argument("--res", metavar="WxH",
+                   help="image size (default: render settings, else 512 wide)")
+    p.add_argument("--renderer", choices=("mitsuba", "glsl"),
+                   help="default mitsuba (a model folder: glsl)")
+    p.add_argument("--camera", help="camera prim path (default: render settings, else first)")
+    p.add_argument("--display", help="OCIO display for the PNGs (default: the config's)")
+    p.add_argument("--view", help="OCIO view for the PNGs (default: the display's)")
+    p.add_argument("--compare", action="store_true",
+                   help="an asset: Mitsuba against GLSL on the lookdev sphere, with the "
+                        "difference the GGX mapping explains")
+    p.add_argument("--size", type=int, default=256,
+                   help="model folder: lit image size (default 256)")
     p.add_argument("--incidence", type=float, default=30.0,
-                   help="light incidence, degrees from the normal (default 30)")
-    p.set_defaults(func=cmd_render_glsl)
+                   help="model folder: light incidence, degrees (default 30)")
+    p.set_defaults(func=cmd_render)
 
     p = sub.add_parser("publish", help="publish a model folder as the next version of a USD "
                                        "asset")

@@ -108,16 +108,19 @@ def test_bad_option_values_are_refused(fitted, tmp_path):
     assert proc.returncode == 1 and "finite" in proc.stderr
 
 
-def test_demo_prints_the_stage_table_and_writes_a_picture(tmp_path):
+def test_demo_prints_the_stage_table_and_writes_a_picture_and_frames(tmp_path):
     proc = run("demo", "--out", tmp_path / "demo", "--frames", 3, "--texels", 12,
                "--resolution", "48x36")
     assert proc.returncode == 0, proc.stderr
     for stage in ("capture (simulated dome)", "calibrate", "fit brdf", "STAF fit",
-                  "median |rel err|", "publish USD asset"):
+                  "median |rel err|", "publish USD asset", "render lookdev frames",
+                  "Mitsuba vs GLSL"):
         assert stage in proc.stdout
     assert (tmp_path / "demo" / "staf_fit.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert StafModel.read(tmp_path / "demo" / "model").shape == (12, 12)
     assert (tmp_path / "demo" / "assets" / "demo_drying" / "v001" / "demo_drying.usda").is_file()
+    frames = tmp_path / "demo" / "render"
+    assert len(list(frames.glob("frame_*.exr"))) == 9 and (frames / "contact_sheet.png").is_file()
     again = run("demo", "--out", tmp_path / "demo", "--frames", 3)
     assert again.returncode == 1 and "--overwrite" in again.stderr
 
@@ -199,28 +202,32 @@ def test_capture_usage_errors(tmp_path):
     assert cal.returncode == 1 and "no such capture folder" in cal.stderr
 
 
-def test_render_glsl_writes_unlit_and_lit_images_matching_eval(fitted, tmp_path):
+def test_render_of_a_model_folder_writes_unlit_and_lit_glsl_images_matching_eval(fitted,
+                                                                                 tmp_path):
     import shutil
 
     if shutil.which("Xvfb") is None:
         pytest.skip("no X server can be started: Xvfb is not installed")
     out = tmp_path / "render"
-    done = run("render", "glsl", fitted / "truth", "--out", out, "--times=-0.25,0.5,1.5",
+    done = run("render", fitted / "truth", "--out", out, "--frames=-0.25:1.5:0.875",
                "--size", "32", "--json")
     assert done.returncode == 0, done.stderr
     assert len(json.loads(done.stdout)["files"]) == 6
     truth = StafModel.read(fitted / "truth")
-    for t in (-0.25, 0.5, 1.5):
+    for t in (-0.25, 0.625, 1.5):
         unlit = read_exr(out / f"unlit_t{t:+.3f}.exr")
         ref = truth.evaluate(t)
         for k, name in enumerate(PARAMETER_NAMES):
             assert np.abs(unlit[name] - ref[..., k]).max() <= 1e-3, (t, name)
         lit = read_exr(out / f"lit_t{t:+.3f}.exr")
         assert lit["R"].shape == (32, 32) and np.isfinite(lit["R"]).all()
-    again = run("render", "glsl", fitted / "truth", "--out", out)
+    again = run("render", fitted / "truth", "--out", out)
     assert again.returncode == 1 and "--overwrite" in again.stderr
-    bad = run("render", "glsl", fitted / "truth", "--out", tmp_path / "x", "--times", "a,b")
-    assert bad.returncode == 1 and "--times" in bad.stderr
+    bad = run("render", fitted / "truth", "--out", tmp_path / "x", "--frames", "a:b")
+    assert bad.returncode == 1 and "--frames" in bad.stderr
+    mitsuba = run("render", fitted / "truth", "--out", tmp_path / "y", "--renderer", "mitsuba")
+    assert mitsuba.returncode == 1 and "staf publish" in mitsuba.stderr
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
 
 
 def test_env_prints_the_plugin_paths():

@@ -92,6 +92,33 @@ def smith_g2(theta_i, theta_o, alpha):
     return 1.0 / (1.0 + lam(theta_i) + lam(theta_o))
 
 
+def mapped_rho(kd, ks, sigma, wi, wo, normal=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """The BRDF the MaterialX network renders, in the paper's normalized units.
+
+    ``Kd + pi Ks scale(sigma) D(theta_h; alpha(sigma)) G2 / (4 cos_i cos_o)``:
+    the GGX-mapped counterpart of :func:`pipeline.core.brdf.rho_normalized`
+    (same arguments and shapes), for attributing renderer differences to the
+    mapping. MaterialX's multiple-scattering energy compensation (under 2% for
+    alpha <= 0.2) is not included.
+    """
+    from ..core.brdf import MIN_COSINE, half_angle
+
+    wi, wo, n = (np.asarray(v, np.float64) for v in (wi, wo, normal))
+    cos_i, cos_o = np.sum(wi * n, axis=-1), np.sum(wo * n, axis=-1)
+    visible = (cos_i > 0) & (cos_o > 0)
+    alpha, scale = mapped(np.maximum(np.asarray(sigma, np.float64), 1e-4))
+    theta_h = half_angle(wi, wo, n)
+    g2 = smith_g2(np.arccos(np.clip(cos_i, 0, 1)), np.arccos(np.clip(cos_o, 0, 1)), alpha)
+    with np.errstate(over="ignore", invalid="ignore"):
+        lobe = np.pi * np.asarray(ks, np.float64) * scale * ggx_ndf(theta_h, alpha) * g2
+    lobe = np.nan_to_num(lobe) / (4.0 * np.maximum(cos_i, MIN_COSINE) *
+                                  np.maximum(cos_o, MIN_COSINE))
+    kd = np.asarray(kd, np.float64)
+    if kd.ndim and kd.shape[-1] == 3:
+        lobe, visible = lobe[..., None], visible[..., None]
+    return np.where(visible, kd + lobe, 0.0)
+
+
 def lobe_errors(sigma: float, incidence_deg: float, alpha_coeffs=None, scale_coeffs=None):
     """Mapped GGX lobe against the exact Gaussian lobe for light at ``incidence_deg``.
 

@@ -20,6 +20,7 @@ per texel keeps each sample at its texel centre.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import os
 import shutil
@@ -32,20 +33,15 @@ import numpy as np
 
 from ..core.errors import StafError
 
+_XVFB: dict = {}  # the process's Xvfb: {"proc": Popen, "display": ":N"}
 
-@contextlib.contextmanager
-def virtual_display():
-    """An Xvfb display for this process (``DISPLAY`` set inside the block).
 
-    Raises
-    ------
-    StafError
-        When Xvfb is not installed or does not start.
-    """
-    exact_sampling()
+def _start_xvfb() -> str:
+    proc = _XVFB.get("proc")
+    if proc is not None and proc.poll() is None:
+        return _XVFB["display"]
     if shutil.which("Xvfb") is None:
         raise StafError("Xvfb is not installed (Debian: xvfb; set-up installs it as root)")
-    old = os.environ.get("DISPLAY")
     for number in range(90, 190):
         if os.path.exists(f"/tmp/.X11-unix/X{number}") or os.path.exists(f"/tmp/.X{number}-lock"):
             continue
@@ -60,12 +56,38 @@ def virtual_display():
             break
     else:
         raise StafError("could not start Xvfb on any display :90-:189")
-    os.environ["DISPLAY"] = f":{number}"
-    try:
-        yield f":{number}"
-    finally:
+    _XVFB.update(proc=proc, display=f":{number}")
+    atexit.register(_stop_xvfb)
+    return _XVFB["display"]
+
+
+def _stop_xvfb() -> None:
+    proc = _XVFB.pop("proc", None)
+    if proc is not None and proc.poll() is None:
         proc.terminate()
         proc.wait(timeout=10)
+
+
+@contextlib.contextmanager
+def virtual_display():
+    """An Xvfb display for this process (``DISPLAY`` set inside the block).
+
+    One server serves the whole process and stops when it exits: MaterialX's
+    GL context keeps its X connection for the process's lifetime, so a second
+    server on the same display number would break the next renderer.
+
+    Raises
+    ------
+    StafError
+        When Xvfb is not installed or does not start.
+    """
+    exact_sampling()
+    old = os.environ.get("DISPLAY")
+    display = _start_xvfb()
+    os.environ["DISPLAY"] = display
+    try:
+        yield display
+    finally:
         if old is None:
             os.environ.pop("DISPLAY", None)
         else:
@@ -349,3 +371,170 @@ def render_model(model, out_dir, times, *, lit_size: int = 256,
             unlit.close()
             lit.close()
     return written
+
+
+class SceneGlslRender:
+    """A :class:`~pipeline.render.usd_scene.SceneDescription` drawn by MaterialX's GlslRenderer.
+
+    What the GLSL path can draw: the meshes bound to the scene's STAF material
+    (through its MaterialX network, the GGX-mapped lobe) under the distant
+    lights, seen by the scene's camera; no shadows, no other materials, no area
+    or dome lights (each left out with a warning). One sample at each pixel
+    centre. Use inside :func:`virtual_display`.
+    """
+
+    def __init__(self, description, resolution, *, texture_dir):
+        import MaterialX as mx
+        import MaterialX.PyMaterialXRender as mr
+
+        from .materialx import bake_textures
+
+        width, height = map(int, resolution)
+        self.width, self.height = width, height
+        self.warnings = []
+        staf = description.staf_materials()
+        if not staf:
+            raise StafError("GLSL render: the scene binds no STAF material")
+        self.material = staf[0]
+        if len(staf) > 1:
+            self.warnings.append(f"GLSL render: only {staf[0].path} is drawn "
+                                 f"({len(staf) - 1} more STAF materials left out)")
+        meshes = [m for m in description.meshes if m.material == self.material.path]
+        left = len(description.meshes) - len(meshes) + len(description.spheres)
+        if left:
+            self.warnings.append(f"GLSL render: {left} shapes without the STAF material "
+                                 "left out")
+        if not meshes:
+            raise StafError(f"GLSL render: no mesh is bound to {self.material.path}")
+        distant = [light for light in description.lights if light.kind == "distant"]
+        if len(distant) < len(description.lights):
+            self.warnings.append(f"GLSL render: {len(description.lights) - len(distant)} "
+                                 "non-distant lights left out")
+        self.base = GlslRender(height, width, oversample=1)
+        r = self.base.renderer
+        r.setSize(width, height)
+        obj = self.base._tmp / "scene.obj"
+        _write_obj(obj, meshes)
+        geometry = mr.GeometryHandler.create()
+        geometry.addLoader(mr.TinyObjLoader.create())
+        if not geometry.loadGeometry(mx.FilePath(str(obj)), False):
+            raise StafError("GLSL render: could not load the scene geometry")
+        r.setGeometryHandler(geometry)
+        self._light_doc = mx.createDocument()
+        from .materialx import standard_libraries
+
+        self._light_doc.importLibrary(standard_libraries())
+        lights = []
+        for i, light in enumerate(distant):
+            node = self._light_doc.addNode("directional_light", f"light{i}", "lightshader")
+            direction = light.to_world[:3, :3] @ np.array([0.0, 0.0, -1.0])
+            node.setInputValue("direction", mx.Vector3(*map(float, direction)))
+            peak = float(np.max(light.color))
+            color = light.color / peak if peak > 0 else np.ones(3)
+            node.setInputValue("color", mx.Color3(*map(float, color)))
+            node.setInputValue("intensity", peak)
+            lights.append(node)
+        handler = mr.LightHandler.create()
+        handler.registerLights(self._light_doc, lights, self.base.context)
+        handler.setLightSources(lights)
+        handler.setDirectLighting(True)
+        handler.setIndirectLighting(False)
+        r.setLightHandler(handler)
+        import MaterialX.PyMaterialXGenShader as gs
+
+        options = self.base.context.getOptions()
+        options.hwMaxActiveLightSources = max(1, len(lights))
+        options.hwSpecularEnvironmentMethod = \
+            gs.HwSpecularEnvironmentMethod.SPECULAR_ENVIRONMENT_FIS
+        options.hwShadowMap = False
+        options.hwAmbientOcclusion = False
+        self._set_camera(mr, mx, description.camera)
+        self.textures = bake_textures(self.material.model, texture_dir)
+        self.coverage = self._coverage()
+
+    def _coverage(self) -> np.ndarray:
+        """``(height, width)`` 1 where the geometry covers the pixel centre, else 0.
+
+        The Python binding cannot set the renderer's clear colour, so a constant
+        emission far above it marks the geometry; the background becomes 0 (as
+        in Mitsuba)."""
+        import MaterialX as mx
+
+        from .materialx import standard_libraries
+
+        doc = mx.createDocument()
+        doc.importLibrary(standard_libraries())
+        shader = doc.addNode("surface_unlit", "u", "surfaceshader")
+        shader.setInputValue("emission_color", mx.Color3(10.0, 10.0, 10.0))
+        material = doc.addMaterialNode("Coverage", shader)
+        return (self._draw(material) > 5).all(-1).astype(np.float32)
+
+    def _set_camera(self, mr, mx, camera):
+        m = camera.to_world
+        eye = m[:3, 3]
+        forward = m[:3, :3] @ np.array([0.0, 0.0, -1.0])
+        up = m[:3, :3] @ np.array([0.0, 1.0, 0.0])
+        cam = self.base.renderer.getCamera()
+        cam.setWorldMatrix(mx.Matrix44.IDENTITY)
+        cam.setViewMatrix(mr.Camera.createViewMatrix(mx.Vector3(*map(float, eye)),
+                                                     mx.Vector3(*map(float, eye + forward)),
+                                                     mx.Vector3(*map(float, up))))
+        near, far = max(camera.near, 1e-4), camera.far
+        aspect = self.width / self.height
+        if camera.projection == "orthographic":
+            half_w = camera.width / 2
+            cam.setProjectionMatrix(mr.Camera.createOrthographicMatrix(
+                -half_w, half_w, -half_w / aspect, half_w / aspect, near, far))
+        else:
+            half_w = near * np.tan(np.radians(camera.fov_x_deg) / 2)
+            cam.setProjectionMatrix(mr.Camera.createPerspectiveMatrix(
+                -half_w, half_w, -half_w / aspect, half_w / aspect, near, far))
+
+    def _draw(self, material) -> np.ndarray:
+        base = self.base
+        shader = base.generator.generate(material.getName(), material, base.context)
+        try:
+            base.renderer.createProgram(shader)
+            base.renderer.validateInputs()
+            base.renderer.render()
+        except Exception as exc:
+            log = getattr(exc, "errorLog", lambda: [])()
+            raise StafError(f"GLSL render failed: {exc} {' '.join(log)[:500]}") from None
+        image = base.renderer.captureImage(None)
+        rows = [[list(image.getTexelColor(x, y))[:3] for x in range(self.width)]
+                for y in range(self.height)]
+        return np.array(rows, np.float32)[::-1]  # GL rows start at the bottom
+
+    def render(self, code: float) -> np.ndarray:
+        """``(height, width, 4)`` linear RGBA at USD time ``code`` (alpha: coverage)."""
+        from .materialx import material_document
+
+        _doc, material = material_document(self.textures,
+                                           time=self.material.staf_time(code))
+        rgb = self._draw(material) * self.coverage[..., None]
+        return np.concatenate([rgb, self.coverage[..., None]], -1)
+
+    def close(self) -> None:
+        self.base.close()
+
+
+def _write_obj(path: Path, meshes) -> None:
+    """Unrolled triangle meshes as one OBJ (v/vt/vn per corner, faces in order)."""
+    lines, offset = [], 0
+    for mesh in meshes:
+        n = len(mesh.positions)
+        normals = mesh.normals
+        if normals is None:  # faceted: each corner takes its triangle's normal
+            tri = mesh.positions.reshape(-1, 3, 3)
+            face = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            face /= np.maximum(np.linalg.norm(face, axis=1, keepdims=True), 1e-30)
+            normals = np.repeat(face, 3, axis=0)
+        uvs = mesh.uvs if mesh.uvs is not None else np.zeros((n, 2), np.float32)
+        lines += [f"v {x:.7g} {y:.7g} {z:.7g}" for x, y, z in mesh.positions]
+        lines += [f"vt {u:.7g} {v:.7g}" for u, v in uvs]
+        lines += [f"vn {x:.7g} {y:.7g} {z:.7g}" for x, y, z in normals]
+        lines += [" ".join(["f"] + [f"{k}/{k}/{k}" for k in range(offset + i + 1,
+                                                                   offset + i + 4)])
+                  for i in range(0, n, 3)]
+        offset += n
+    path.write_text("\n".join(lines) + "\n")

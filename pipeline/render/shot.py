@@ -1,0 +1,291 @@
+"""``staf render``: frames of a USD shot or of a published asset in the lookdev scene.
+
+:func:`render` decides what it was given: a stage with a camera is a shot; a
+stage without one that holds a TimeVaryingMaterial (a published asset: its
+entry layer or version folder) is rendered in the built-in lookdev scene
+(:mod:`pipeline.render.lookdev`, written into the output as ``lookdev.usda``).
+Per frame it writes ``frame_NNNN.exr`` (linear Rec.709 RGBA, the time code and
+the STAF time in the header) and ``frame_NNNN.png`` (display-referred through
+OpenColorIO); for more than one frame a labelled ``contact_sheet.png`` and an
+``animation.gif``; and ``render.json`` (renderer, variant, samples, the
+display/view, per-frame seconds, warnings).
+
+Frames are rendered into a staging folder beside the output and moved in
+only when all succeeded: a failed render leaves the output as it was. A
+render into the folder of an earlier one replaces it: that render's files
+(listed by its ``render.json``) that the new one does not write are removed;
+anything else in the folder is left alone.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+from ..core.errors import InputError
+from ..core.folders import write_text_atomic
+
+RENDERERS = ("mitsuba", "glsl")
+DEFAULT_WIDTH = 512
+
+
+def parse_frames(text: str) -> list[float]:
+    """``"A:B:STEP"`` (B included when the steps land on it) or ``"A:B"`` (step 1)."""
+    parts = text.split(":")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise InputError(f"--frames {text!r}: expected A:B:STEP with numbers") from None
+    if len(values) not in (2, 3):
+        raise InputError(f"--frames {text!r}: expected A:B:STEP")
+    start, stop, step = (*values, 1.0) if len(values) == 2 else values
+    if not np.isfinite(values).all() or step <= 0 or stop < start:
+        raise InputError(f"--frames {text!r}: needs A <= B and STEP > 0")
+    count = int(np.floor((stop - start) / step + 1e-9)) + 1
+    if count > 100000:
+        raise InputError(f"--frames {text!r}: {count} frames is too many")
+    return [round(start + i * step, 10) for i in range(count)]
+
+
+def parse_resolution(text: str | None):
+    if text is None:
+        return None
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise InputError(f"--res {text!r}: expected WIDTHxHEIGHT, e.g. 512x512") from None
+    if w < 1 or h < 1 or w * h > 16384 * 16384:
+        raise InputError(f"--res {text!r}: width and height must be positive")
+    return w, h
+
+
+def _is_asset(stage) -> bool:
+    from pxr import UsdGeom
+
+    from ..publish.schema import API_NAME
+
+    prims = list(stage.Traverse())
+    return (not any(p.IsA(UsdGeom.Camera) for p in prims)
+            and any(p.HasAPI(API_NAME) for p in prims))
+
+
+def _entry_layer(path: Path) -> Path:
+    if path.is_dir():
+        layers = sorted(path.glob("*.usd*"))
+        if len(layers) != 1:
+            raise InputError(f"{path}: expected one USD layer in the folder, "
+                             f"found {len(layers)}")
+        return layers[0]
+    return path
+
+
+def _contact_sheet(images, labels, path: Path, columns: int | None = None) -> None:
+    from PIL import Image, ImageDraw
+
+    h, w = images[0].shape[:2]
+    columns = columns or int(np.ceil(np.sqrt(len(images))))
+    rows = int(np.ceil(len(images) / columns))
+    label_h = 14
+    sheet = Image.new("RGB", (columns * w, rows * (h + label_h)), (24, 24, 24))
+    draw = ImageDraw.Draw(sheet)
+    for i, (image, label) in enumerate(zip(images, labels, strict=True)):
+        x, y = (i % columns) * w, (i // columns) * (h + label_h)
+        sheet.paste(Image.fromarray(image), (x, y))
+        draw.text((x + 3, y + h + 1), label, fill=(220, 220, 220))
+    sheet.save(path)
+
+
+def _animation(images, path: Path, fps: float) -> None:
+    from PIL import Image
+
+    frames = [Image.fromarray(i) for i in images]
+    frames[0].save(path, save_all=True, append_images=frames[1:], loop=0,
+                   duration=max(20, round(1000 / fps)), optimize=False)
+
+
+def _write_png(path: Path, image: np.ndarray, meta: dict) -> None:
+    import OpenImageIO as oiio
+
+    spec = oiio.ImageSpec(image.shape[1], image.shape[0], 3, "uint8")
+    for key, value in meta.items():
+        spec.attribute(key, str(value))
+    out = oiio.ImageOutput.create(str(path))
+    if out is None or not out.open(str(path), spec):
+        raise InputError(f"{path}: cannot write PNG ({oiio.geterror()})")
+    out.write_image(np.ascontiguousarray(image))
+    out.close()
+
+
+def render(path: str | os.PathLike, out_dir: str | os.PathLike, codes, *,
+           renderer: str = "mitsuba", spp: int = 64, resolution=None,
+           camera: str | None = None, display: str | None = None, view: str | None = None,
+           layout: str = "full", fps: float = 12.0, progress=None) -> dict:
+    """Render frames of a shot or an asset; returns the report written as ``render.json``.
+
+    Parameters
+    ----------
+    path : path
+        A USD shot (a stage with a camera) or a published asset (entry layer
+        or version folder), rendered in the lookdev scene.
+    codes : sequence of float
+        USD time codes (for an asset: global times).
+    renderer : {"mitsuba", "glsl"}
+    resolution : (int, int) or None
+        Default: the stage's render settings, else 512 wide at the camera's aspect.
+    progress : callable(done, total) or None
+
+    Raises
+    ------
+    InputError
+        For an unreadable stage, a bad option or a failing frame; the output
+        is left as it was.
+    """
+    from ..core.color import display_image, display_view, ocio_config
+    from ..core.exr import write_exr
+    from .usd_scene import open_stage, read_scene
+
+    if renderer not in RENDERERS:
+        raise InputError(f"--renderer must be one of {RENDERERS}, got {renderer!r}")
+    codes = [float(c) for c in codes]
+    if not codes:
+        raise InputError("no frames to render")
+    path = _entry_layer(Path(path))
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"{out_dir}: exists and is not a folder")
+    config = ocio_config()
+    display, view = display_view(config, display, view)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    staging = out_dir.parent / f".{out_dir.name}.staging-{uuid.uuid4().hex[:8]}"
+    staging.mkdir()
+    try:
+        stage = open_stage(path)
+        source = {"input": str(path)}
+        if _is_asset(stage):
+            lookdev = staging / "lookdev.usda"
+            from .lookdev import lookdev_stage
+
+            lookdev_stage(path, lookdev, codes, layout=layout)
+            stage = open_stage(lookdev)
+            source.update(lookdev=lookdev.name, layout=layout)
+        description = read_scene(stage, codes[0], camera=camera)
+        if resolution is None:
+            resolution = description.resolution or (
+                DEFAULT_WIDTH, max(1, round(DEFAULT_WIDTH / description.camera.aspect)))
+        width, height = resolution
+        frames, pngs, labels = [], [], []
+        with _renderer(renderer, description, resolution, spp) as (draw, rebuild, info):
+            for i, code in enumerate(codes):
+                start = time.perf_counter()
+                if i and description.animated:
+                    description = read_scene(stage, code, camera=camera)
+                    rebuild(description)
+                rgba = draw(code)
+                seconds = time.perf_counter() - start
+                if not np.isfinite(rgba).all():
+                    bad = np.argwhere(~np.isfinite(rgba).all(-1))[0]
+                    raise InputError(f"frame {i} (time code {code:g}): pixel (row {bad[0]}, "
+                                     f"column {bad[1]}) is NaN or Inf")
+                staf_times = {m.path: m.staf_time(code) for m in description.staf_materials()}
+                name = f"frame_{i:04d}"
+                attrs = {"staf:timeCode": f"{code:g}", "staf:renderer": info["renderer"],
+                         "staf:times": json.dumps(staf_times)}
+                write_exr(staging / f"{name}.exr",
+                          {c: rgba[..., k] for k, c in enumerate("RGBA"[:rgba.shape[-1]])},
+                          attributes=attrs)
+                image = display_image(rgba[..., :3], config=config, display=display, view=view)
+                _write_png(staging / f"{name}.png", image,
+                           {"Software": "staf render", "staf:timeCode": f"{code:g}",
+                            "oiio:ColorSpace": f"{display} / {view}"})
+                pngs.append(image)
+                labels.append(f"t {code:g}")
+                frames.append({"file": f"{name}.exr", "png": f"{name}.png", "time_code": code,
+                               "staf_time": staf_times, "seconds": round(seconds, 3)})
+                if progress:
+                    progress(i + 1, len(codes))
+            warnings = info["warnings"]
+        if len(pngs) > 1:
+            _contact_sheet(pngs, labels, staging / "contact_sheet.png")
+            _animation(pngs, staging / "animation.gif", fps)
+        report = {**source, "renderer": info["renderer"], "camera": description.camera.path,
+                  "resolution": [width, height], "spp": spp if renderer == "mitsuba" else 1,
+                  "ocio": {"display": display, "view": view, "source": "lin_rec709"},
+                  "frames": frames, "animated_scene": description.animated,
+                  "warnings": sorted(set(warnings))}
+        write_text_atomic(staging / "render.json", json.dumps(report, indent=1) + "\n")
+        out_dir.mkdir(exist_ok=True)
+        stale = _previous_outputs(out_dir) - {p.name for p in staging.iterdir()}
+        for item in sorted(staging.iterdir()):
+            os.replace(item, out_dir / item.name)
+        for name in sorted(stale):  # an earlier, longer render's frames would mislead
+            (out_dir / name).unlink(missing_ok=True)
+        return report
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _previous_outputs(out_dir: Path) -> set[str]:
+    """The files an earlier ``staf render`` into ``out_dir`` wrote (from its render.json)."""
+    try:
+        previous = json.loads((out_dir / "render.json").read_text())
+    except (OSError, ValueError):
+        return set()
+    names = {"contact_sheet.png", "animation.gif", "lookdev.usda", "lookdev_sky.exr"}
+    for frame in previous.get("frames", []):
+        names.update(str(frame.get(k, "")) for k in ("file", "png"))
+    return {n for n in names if n and "/" not in n and not n.startswith(".")}
+
+
+class _renderer:
+    """The chosen renderer as ``(draw(code) -> rgba, rebuild(description), info)``."""
+
+    def __init__(self, name, description, resolution, spp):
+        self.name, self.description, self.resolution, self.spp = \
+            name, description, resolution, spp
+        self._stack = []
+
+    def __enter__(self):
+        if self.name == "mitsuba":
+            from .mitsuba_scene import MitsubaScene
+
+            state = {"scene": MitsubaScene(self.description, self.resolution, self.spp)}
+            info = {"renderer": f"mitsuba {state['scene'].mi.variant()}",
+                    "warnings": state["scene"].warnings}
+
+            def rebuild(description):
+                state["scene"] = MitsubaScene(description, self.resolution, self.spp)
+
+            return (lambda code: state["scene"].render(code)), rebuild, info
+        from .glsl import SceneGlslRender, virtual_display
+
+        try:
+            display = virtual_display()
+            display.__enter__()
+            self._stack.append(lambda: display.__exit__(None, None, None))
+            tmp = tempfile.mkdtemp(prefix="staf-glsl-textures-")
+            self._stack.append(lambda: shutil.rmtree(tmp, ignore_errors=True))
+            glsl = SceneGlslRender(self.description, self.resolution, texture_dir=tmp)
+            self._stack.append(glsl.close)
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
+        info = {"renderer": "materialx glsl", "warnings": glsl.warnings}
+        draw = glsl.render
+
+        def rebuild(description):
+            raise InputError("the GLSL renderer draws static scenes only (transforms or "
+                             "points vary in time); use --renderer mitsuba")
+
+        return draw, rebuild, info
+
+    def __exit__(self, *exc):
+        for undo in reversed(self._stack):
+            undo()
+        return False
