@@ -13,7 +13,11 @@ BSDF sampling matters and there is Monte Carlo noise):
    kernels compiled after the first frame (must be 0: time is ``dr.opaque``);
 2. error against run time: RMSE against a 1024 spp reference at 4, 16, 64
    and 256 spp with the time of each, printed as a table and plotted
-   (``--out``/mitsuba_rmse.png). RMSE should fall as 1/sqrt(spp).
+   (``--out``/mitsuba_rmse.png). RMSE should fall as 1/sqrt(spp);
+3. the same time-lapse the way a user gets it, ``staf render`` of a published
+   asset in the lookdev scene (sphere, teapot, ground, key and dome light; the
+   USD stage translated once), with EXR + PNG written per frame: seconds per
+   frame and kernels compiled after the first frame.
 """
 
 from __future__ import annotations
@@ -109,7 +113,45 @@ def main(argv=None) -> int:
     fig.tight_layout()
     fig.savefig(args.out / "mitsuba_rmse.png", dpi=90)
     print(f"plot: {args.out / 'mitsuba_rmse.png'}")
-    return 0 if compiled_after_first == 0 else 1
+
+    lookdev = lookdev_timelapse(args.size, args.frames, args.out)
+    print(f"staf render (lookdev scene, USD -> Mitsuba, EXR + PNG): {args.frames} frames at "
+          f"{args.size}x{args.size}, 64 spp: first {lookdev['first']:.2f} s, then "
+          f"{lookdev['median']:.2f} s per frame (median); kernels compiled: "
+          f"{lookdev['compiled_first']} in the first frame, "
+          f"{lookdev['compiled_after_first']} after it")
+    ok = compiled_after_first == 0 and lookdev["compiled_after_first"] == 0
+    return 0 if ok else 1
+
+
+def lookdev_timelapse(size: int, frames: int, out: Path) -> dict:
+    import shutil
+
+    import drjit as dr
+
+    from pipeline.core.synthetic import make_truth
+    from pipeline.publish.asset import publish
+    from pipeline.render.shot import render
+
+    work = out / "lookdev"
+    shutil.rmtree(work, ignore_errors=True)
+    make_truth("rusting", (64, 64), seed=3).write(work / "model")
+    layer = publish(work / "model", "bench", work / "assets")
+    misses = []
+
+    def count(done, total):
+        misses.append(sum(1 for h in dr.kernel_history() if h.get("type") == dr.KernelType.JIT
+                          and not h.get("cache_hit", True)))
+
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        report = render(layer, work / "frames", list(np.linspace(0.0, 1.0, frames)), spp=64,
+                        resolution=(size, size), progress=count)
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    seconds = [f["seconds"] for f in report["frames"]]
+    return {"first": seconds[0], "median": float(np.median(seconds[1:])),
+            "compiled_first": misses[0], "compiled_after_first": sum(misses[1:])}
 
 
 if __name__ == "__main__":

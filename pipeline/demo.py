@@ -1,9 +1,10 @@
 """``staf demo``: the main job on its built-in synthetic sample.
 
 Simulated capture -> calibration -> TSV-BRDF fit -> STAF fit -> model folder
--> evaluation -> published USD asset, with a table of error against run time
-per stage (against the simulator's truth) and a picture of the fitted maps
-and phi curves.
+-> evaluation -> published USD asset -> Mitsuba frames of it in the lookdev
+scene (and Mitsuba against MaterialX GLSL on the lookdev sphere), with a
+table of error against run time per stage (against the simulator's truth)
+and a picture of the fitted maps and phi curves.
 """
 
 from __future__ import annotations
@@ -109,6 +110,18 @@ def run_demo(out: Path, *, frames: int = 12, texels: int = 32,
     stages.append(("publish USD asset, eval from it", clock() - t0,
                    f"{entry.parent.name}, max |asset - model| {asset_diff:.1e}"))
 
+    from .render.shot import render
+
+    t0 = clock()
+    times = [i / 8 for i in range(9)]
+    lookdev = render(entry, out / "render", times, spp=32, resolution=(320, 200))
+    seconds = clock() - t0
+    per_frame = np.median([f["seconds"] for f in lookdev["frames"][1:]])
+    stages.append(("render lookdev frames (Mitsuba)", seconds,
+                   f"{len(times)} frames t=0..1 at 320x200, 32 spp, {per_frame:.2f} s/frame "
+                   f"({lookdev['renderer']})"))
+    crosscheck_row = _crosscheck(entry, out / "crosscheck", t_mid, stages, clock)
+
     picture = out / "staf_fit.png"
     save_fit_picture(back, truth, picture)
     total = sum(s for _, s, _ in stages)
@@ -122,10 +135,31 @@ def run_demo(out: Path, *, frames: int = 12, texels: int = 32,
     table = "\n".join(lines)
     write_text_atomic(out / "demo_report.txt", table + "\n")
     return {"out": str(out), "picture": str(picture), "table": table, "asset": str(entry),
+            "frames": str(out / "render"), "contact_sheet": str(out / "render" /
+                                                                 "contact_sheet.png"),
+            "mitsuba_vs_glsl": crosscheck_row,
             "stages": [{"stage": n, "seconds": s, "error": e} for n, s, e in stages],
             "brdf_median_rel_error": dict(zip(("Kd", "Ks", "sigma"), brdf_err, strict=True)),
             "staf_median_rel_error": dict(zip(("Kd", "Ks", "sigma"), staf_err, strict=True)),
             "fit": report.to_json()}
+
+
+def _crosscheck(entry, out, t, stages, clock):
+    """Mitsuba against GLSL on the lookdev sphere (skipped, with the reason, without Xvfb)."""
+    import shutil
+
+    if shutil.which("Xvfb") is None:
+        stages.append(("Mitsuba vs GLSL (lookdev sphere)", 0.0, "skipped: Xvfb not installed"))
+        return None
+    from .render.crosscheck import crosscheck
+
+    t0 = clock()
+    [row] = crosscheck(entry, out, [t], resolution=(128, 128), spp=32)["times"]
+    stages.append(("Mitsuba vs GLSL (lookdev sphere)", clock() - t0,
+                   f"mean |rel diff| {row['mean_relative_difference']:.1%} at t={t:.2f}, GGX "
+                   f"mapping predicts {row['mapping_predicted_mean']:.1%}, residual "
+                   f"{row['residual_mean']:.1%}"))
+    return row
 
 
 def _angle_deg(a, b):
