@@ -320,6 +320,77 @@ def _render_model_folder(args, times) -> int:
     return 0
 
 
+def cmd_edit(args) -> int:
+    from .core.color import read_image
+    from .edit import edits
+    from .edit.quilting import synthesize
+
+    model = edits.load_model(args.source)
+    parameters = ([p.strip() for p in args.parameters.split(",") if p.strip()]
+                  if getattr(args, "parameters", None) else None)
+    report: dict = {}
+    if args.edit == "normalize":
+        edited = edits.normalize(model, parameters)
+    elif args.edit == "extrapolate":
+        t0, _, t1 = args.range.partition(":")
+        try:
+            t0, t1 = float(t0), float(t1)
+        except ValueError:
+            raise InputError(f"--range {args.range!r}: expected T0:T1") from None
+        edited, report = edits.extrapolate(model, t0, t1)
+        maps = {k: report.pop(k) for k in ("enters", "leaves")}
+        if args.clamp_map:
+            from .core.exr import write_exr
+            from .core.params import PARAMETER_NAMES
+
+            write_exr(args.clamp_map, {f"{m}.{p}": maps[m][..., k] for m in maps
+                                       for k, p in enumerate(PARAMETER_NAMES)})
+    elif args.edit == "control":
+        sources = [s for s in ("mask", "rate_image", "heat_source", "mesh")
+                   if getattr(args, s) is not None]
+        if len(sources) != 1:
+            raise InputError("control: give exactly one of --mask, --rate-image, "
+                             "--heat-source, --mesh")
+        if args.mask is not None:
+            field = edits.rates_from_mask(read_image(args.mask, linearize=False)[..., 0] > 0.5,
+                                          scale=args.scale)
+        elif args.rate_image is not None:
+            field = read_image(args.rate_image, linearize=False)[..., 0]
+        elif args.heat_source is not None:
+            try:
+                u, v, radius = (float(x) for x in args.heat_source.split(","))
+            except ValueError:
+                raise InputError(f"--heat-source {args.heat_source!r}: expected U,V,RADIUS") \
+                    from None
+            field = edits.rates_from_heat_source(model.shape, u, v, radius)
+        else:
+            from .edit.mesh_rates import rates_from_mesh
+
+            field = rates_from_mesh(model, args.mesh, prim=args.mesh_prim)
+        offset = (read_image(args.offset_image, linearize=False)[..., 0]
+                  if args.offset_image else None)
+        edited = edits.control_rates(model, field, min_rate=args.min_rate,
+                                     max_rate=args.max_rate, offset=offset,
+                                     parameters=parameters, source=sources[0])
+    elif args.edit == "transfer":
+        edited, report = edits.transfer(model, read_image(args.photo), align=args.align,
+                                        match_brightness=not args.absolute)
+    else:
+        from .render.shot import parse_resolution
+
+        size = parse_resolution(args.size)
+        edited, report = synthesize(model, (size[1], size[0]), patch=args.patch,
+                                    overlap=args.overlap, seed=args.seed)
+    text = json.dumps({"edit": args.edit, "source": str(args.source), **report}, indent=2)
+    edited.write(args.out, overwrite=args.overwrite,
+                 extra_files={"edit_report.json": text + "\n"})
+    if args.json:
+        print(text)
+    else:
+        print(f"staf edit {args.edit}: wrote {args.out}")
+    return 0
+
+
 def cmd_publish(args) -> int:
     from .publish.asset import publish
 
@@ -527,6 +598,53 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--incidence", type=float, default=30.0,
                    help="model folder: light incidence, degrees (default 30)")
     p.set_defaults(func=cmd_render)
+
+    edit = sub.add_parser("edit", help="time-varying edits of a model or published asset "
+                                       "(the paper's section 6); the input is left untouched"
+                          ).add_subparsers(dest="edit", required=True)
+
+    def edit_parser(name, text):
+        q = common(edit.add_parser(name, help=text, description=text))
+        q.add_argument("source", type=Path, help="model folder or published asset")
+        q.add_argument("--out", type=Path, required=True, help="model folder to write")
+        q.set_defaults(func=cmd_edit)
+        return q
+
+    q = edit_parser("normalize", "uniform evolution: R = 1, O = 0 (every pixel follows phi)")
+    q.add_argument("--parameters", help="comma-separated parameters or groups (default all)")
+    q = edit_parser("extrapolate", "re-time so that [0, 1] spans global times T0..T1 of the "
+                                   "input (effective time clamped to J outside the capture)")
+    q.add_argument("--range", required=True, metavar="T0:T1")
+    q.add_argument("--clamp-map", type=Path,
+                   help="also write EXR maps of when each pixel enters and leaves J")
+    q = edit_parser("control", "new rate (and offset) maps from a mask (distance transform), "
+                               "a rate image, a virtual heat source or a mesh's curvature")
+    q.add_argument("--mask", type=Path, help="image: where change starts (drying footprints)")
+    q.add_argument("--scale", type=float, default=4.0,
+                   help="mask: distance in texels at which the rate halves (default 4)")
+    q.add_argument("--rate-image", type=Path, help="image: the rate field itself")
+    q.add_argument("--heat-source", metavar="U,V,RADIUS", help="texture point and radius (st)")
+    q.add_argument("--mesh", type=Path, help="USD layer: rate from curvature x edge map")
+    q.add_argument("--mesh-prim", help="the mesh prim (default the first mesh)")
+    q.add_argument("--offset-image", type=Path, help="image: offsets (default 0)")
+    q.add_argument("--min-rate", type=float, default=0.25)
+    q.add_argument("--max-rate", type=float, default=2.0)
+    q.add_argument("--parameters", help="comma-separated parameters or groups (default all)")
+    q = edit_parser("transfer", "carry the time variation onto a new photograph "
+                                "(A, D scaled by I_new / I_0)")
+    q.add_argument("--photo", type=Path, required=True, help="the new static photograph")
+    q.add_argument("--align", action="store_true",
+                   help="undo a shift between the photograph and the first frame")
+    q.add_argument("--absolute", action="store_true",
+                   help="take the photograph's values as they are (default: match the first "
+                        "frame's mean brightness)")
+    q = edit_parser("synthesize", "a larger time-varying texture (image quilting of the "
+                                  "first and last frames)")
+    q.add_argument("--size", required=True, metavar="WxH")
+    q.add_argument("--patch", type=int, help="patch size in texels (default a quarter of "
+                                             "the input)")
+    q.add_argument("--overlap", type=int, help="patch overlap (default a sixth of the patch)")
+    q.add_argument("--seed", type=int, default=0)
 
     p = sub.add_parser("publish", help="publish a model folder as the next version of a USD "
                                        "asset")

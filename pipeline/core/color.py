@@ -70,3 +70,45 @@ def display_image(rgb: np.ndarray, *, config=None, display: str | None = None,
     out = np.ascontiguousarray(rgb.copy())
     cpu.applyRGB(out)
     return np.round(np.clip(out, 0.0, 1.0) * 255.0).astype(np.uint8)
+
+
+def read_image(path, *, linearize: bool = True) -> np.ndarray:
+    """Any image OpenImageIO reads, as ``(H, W, C)`` float64, row 0 the top.
+
+    ``linearize``: convert colour to linear Rec.709 through OpenColorIO, from
+    the file's ``oiio:ColorSpace`` when it names a space of the config, else
+    sRGB for integer formats (PNG, JPEG, 8/16-bit TIFF) and linear for float
+    ones (EXR, HDR). Without it the values are taken as data (masks, maps):
+    integers scaled to [0, 1].
+
+    Raises
+    ------
+    InputError
+        When the file is missing or unreadable.
+    """
+    from pathlib import Path
+
+    import OpenImageIO as oiio
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such image")
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise InputError(f"{path}: cannot read the image ({oiio.geterror().strip()})")
+    spec = inp.spec()
+    pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
+    inp.close()
+    if pixels is None:
+        raise InputError(f"{path}: cannot read the image pixels")
+    image = np.asarray(pixels, np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    if linearize and spec.nchannels >= 3:
+        config = ocio_config()
+        named = spec.get_string_attribute("oiio:ColorSpace", "")
+        integer = spec.format.basetype not in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)
+        source = named if named and config.getColorSpace(named) is not None else (
+            "srgb_tx" if integer else RENDER_SPACE)
+        rgb = np.ascontiguousarray(image[..., :3])
+        config.getProcessor(source, RENDER_SPACE).getDefaultCPUProcessor().applyRGB(rgb)
+        image = np.concatenate([rgb, image[..., 3:]], -1)
+    return image.astype(np.float64)

@@ -368,17 +368,11 @@ def verify(version_dir: str | os.PathLike) -> dict:
 
 
 def _read_texture(path: str, channels: int) -> np.ndarray:
-    import OpenImageIO as oiio
+    from ..core.color import read_image
 
-    inp = oiio.ImageInput.open(path)
-    if inp is None:
-        raise InputError(f"{path}: cannot read the texture ({oiio.geterror()})")
-    spec = inp.spec()
-    pixels = np.asarray(inp.read_image(0, 0, 0, spec.nchannels, "float"), np.float32)
-    inp.close()
-    pixels = pixels.reshape(spec.height, spec.width, spec.nchannels)
-    if spec.nchannels < channels:
-        raise InputError(f"{path}: {spec.nchannels} channels, expected {channels}")
+    pixels = read_image(path, linearize=False).astype(np.float32)  # data, as stored
+    if pixels.shape[-1] < channels:
+        raise InputError(f"{path}: {pixels.shape[-1]} channels, expected {channels}")
     return pixels[..., :channels]
 
 

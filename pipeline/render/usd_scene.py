@@ -24,6 +24,7 @@ import numpy as np
 
 from .. import publish as _publish  # noqa: F401  (registers the schema: before any stage)
 from ..core.errors import InputError
+from ..core.mesh import fan_triangles, vertex_normals
 from ..core.staf import StafModel
 
 GREY = (0.18, 0.18, 0.18)  # unbound or unsupported surfaces: a mid grey diffuse
@@ -124,19 +125,6 @@ def _matrix(gf_matrix) -> np.ndarray:
     return np.array(gf_matrix, dtype=np.float64).T
 
 
-def _corners(counts: np.ndarray, where: str):
-    """Fan triangulation: per triangle corner, its face-vertex index and its face."""
-    if counts.size and counts.min() < 3:
-        bad = int(np.argmin(counts))
-        raise InputError(f"{where}: face {bad} has {counts[bad]} vertices (needs >= 3)")
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    tri_face = np.repeat(np.arange(len(counts)), counts - 2)
-    k = np.arange(len(tri_face)) - np.repeat(np.cumsum(counts - 2) - (counts - 2), counts - 2)
-    first = starts[tri_face]
-    fv = np.stack([first, first + k + 1, first + k + 2], 1)
-    return fv, tri_face
-
-
 def _primvar(api, name, code, n_points, n_face_vertices, n_faces, where):
     """``(values, interpolation)`` of a primvar, flattened (indices applied)."""
     primvar = api.GetPrimvar(name)
@@ -165,19 +153,6 @@ def _gather(values, interp, fv, tri_face, indices):
     return np.broadcast_to(values[0], fv.shape + values.shape[1:])
 
 
-def _smooth_normals(points, indices, fv):
-    """Area-weighted vertex normals of the triangulated mesh, per corner."""
-    tri = indices[fv]
-    p0, p1, p2 = points[tri[:, 0]], points[tri[:, 1]], points[tri[:, 2]]
-    face_n = np.cross(p1 - p0, p2 - p0)  # length = 2 x area: area weighting
-    acc = np.zeros_like(points)
-    for k in range(3):
-        np.add.at(acc, tri[:, k], face_n)
-    length = np.linalg.norm(acc, axis=1, keepdims=True)
-    acc = np.divide(acc, length, out=np.zeros_like(acc), where=length > 0)
-    return acc[tri]
-
-
 def _read_mesh(prim, code, world, material_of, where) -> list[Mesh]:
     from pxr import UsdGeom, UsdShade
 
@@ -194,7 +169,7 @@ def _read_mesh(prim, code, world, material_of, where) -> list[Mesh]:
         raise InputError(f"{where}: points hold NaN or Inf")
     if len(counts) == 0:
         return []
-    fv, tri_face = _corners(counts, where)
+    fv, tri_face = fan_triangles(counts, where)
     api = UsdGeom.PrimvarsAPI(prim)
     n_args = (len(points), len(indices), len(counts), where)
     normals, n_interp = _primvar(api, "normals", code, *n_args)
@@ -214,7 +189,8 @@ def _read_mesh(prim, code, world, material_of, where) -> list[Mesh]:
     if normals is not None:
         corner_n = _gather(normals, n_interp, fv, tri_face, indices)
     elif mesh.GetSubdivisionSchemeAttr().Get(code) != UsdGeom.Tokens.none:
-        corner_n = _smooth_normals(points, indices, fv)  # a subdivision surface is smooth
+        # A subdivision surface is smooth.
+        corner_n = vertex_normals(points, indices[fv])[indices[fv]]
     corner_st = None if st is None else _gather(st[:, :2], st_interp, fv, tri_face, indices)
     linear = world[:3, :3]
     positions = points[indices[fv]] @ linear.T + world[:3, 3]
