@@ -60,15 +60,31 @@ def cmd_fit_staf(args) -> int:
     from .fit.report import format_fit_table
 
     tsv = TsvBrdf.read(args.tsv_dir)
-    model, report = fit_staf(tsv, _fit_options(args), progress=_fit_progress())
-    text = json.dumps(report.to_json(), indent=2) + "\n"
+    if args.curves == "1":
+        model, report = fit_staf(tsv, _fit_options(args), progress=_fit_progress())
+        data = report.to_json()
+    else:
+        from .fit.multi import curves_json, fit_staf_curves
+
+        try:
+            curves = args.curves if args.curves == "auto" else int(args.curves)
+        except ValueError:
+            raise InputError(f"--curves {args.curves!r}: expected auto or a number") from None
+        model, multi = fit_staf_curves(tsv, curves, _fit_options(args),
+                                       progress=_fit_progress())
+        report = multi["fit"]
+        full = curves_json(multi)
+        data = {**full.pop("fit"), "curves": full}
+    text = json.dumps(data, indent=2) + "\n"
     model.write(args.out, overwrite=args.overwrite, extra_files={"fit_report.json": text})
     if args.report:
         write_text_atomic(args.report, text)
     if args.json:
-        _print_json({"model": str(args.out), **report.to_json()})
+        _print_json({"model": str(args.out), **data})
     else:
         print(format_fit_table(report))
+        if "curves" in data:
+            print(f"curve sets: {data['curves']['curves']} ({data['curves']['reason']})")
         print(f"model written to {args.out}")
     return 0
 
@@ -478,6 +494,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("tsv_dir", type=Path)
     p.add_argument("--out", type=Path, required=True, help="model folder to write")
     p.add_argument("--report", type=Path, help="also write the JSON fit report here")
+    p.add_argument("--curves", default="1",
+                   help="temporal curve sets: 1 (the paper's model, default), a number, or "
+                        "auto (2 when one set does not explain the data)")
     _add_fit_knobs(p)
     p.set_defaults(func=cmd_fit_staf)
 

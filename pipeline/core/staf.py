@@ -12,6 +12,7 @@ Folder format (``docs/formats.md``)::
       confidence.exr    float32 in [0, 1]: how well R and O are determined
       valid.exr         half 0/1: A and D fitted from data at this pixel
       identifiable.exr  half 0/1: R and O determined by the data at this pixel
+      labels.exr        (several curve sets only) channel "curve": each pixel's set
 """
 
 from __future__ import annotations
@@ -58,6 +59,13 @@ class StafModel:
         The acquisition's frame times (normalized global time and real clock).
     metadata
         Provenance (source, fit settings, process).
+    labels
+        ``(H, W)`` uint8 or None: which curve set each pixel follows, for
+        samples with more than one process (the paper's future work); None is
+        one set, ``phi``.
+    extra_phi
+        Curve sets 1..K-1, each five :class:`PhiCurve` in parameter order
+        (set 0 is ``phi``).
     """
 
     A: np.ndarray
@@ -70,6 +78,8 @@ class StafModel:
     valid: np.ndarray | None = None
     identifiable: np.ndarray | None = None
     metadata: dict = field(default_factory=dict)
+    labels: np.ndarray | None = None
+    extra_phi: tuple = ()
 
     def __post_init__(self) -> None:
         for name in MAPS:
@@ -99,6 +109,21 @@ class StafModel:
             if getattr(self, name).shape != shape:
                 raise InputError(f"STAF model: {name} is {getattr(self, name).shape}, "
                                  f"maps are {shape}")
+        self.extra_phi = tuple(tuple(c) for c in self.extra_phi)
+        for c, curves in enumerate(self.extra_phi, start=1):
+            if len(curves) != N_PARAMETERS:
+                raise InputError(f"STAF model: curve set {c} has {len(curves)} curves, "
+                                 f"needs {N_PARAMETERS}")
+        if self.labels is not None or self.extra_phi:
+            labels = np.zeros(shape[:2]) if self.labels is None else np.asarray(self.labels)
+            if labels.shape != shape[:2]:
+                raise InputError(f"STAF model: labels are {labels.shape}, maps {shape[:2]}")
+            if not np.isfinite(labels).all() or labels.min() < 0 or \
+                    labels.max() > len(self.extra_phi) or (labels != np.round(labels)).any():
+                y, x = np.argwhere(~np.isin(labels, np.arange(self.n_curves)))[0]
+                raise InputError(f"STAF model: pixel ({x}, {y}) has curve label "
+                                 f"{labels[y, x]}; there are {self.n_curves} curve sets")
+            self.labels = labels.astype(np.uint8)
         bad = ~(self.R > 0)
         if bad.any():
             y, x, k = np.argwhere(bad)[0]
@@ -110,9 +135,30 @@ class StafModel:
         """``(H, W)``."""
         return tuple(self.A.shape[:2])
 
+    @property
+    def n_curves(self) -> int:
+        """Number of curve sets K (1 for the paper's model)."""
+        return 1 + len(self.extra_phi)
+
+    @property
+    def curve_sets(self) -> tuple[tuple[PhiCurve, ...], ...]:
+        """``(phi, *extra_phi)``: K sets of five curves."""
+        return (self.phi, *self.extra_phi)
+
+    def label_map(self) -> np.ndarray:
+        """``(H, W)`` curve set of every pixel (zeros for a one-curve model)."""
+        return np.zeros(self.shape, np.uint8) if self.labels is None else self.labels
+
     def domain(self, k: int) -> tuple[float, float]:
-        """Effective-time domain J of parameter ``k`` (its phi curve's domain)."""
+        """Effective-time domain J of parameter ``k`` (its phi curve's domain; curve set 0)."""
         return self.phi[k].domain
+
+    def phi_values(self, k: int, effective_time: np.ndarray) -> np.ndarray:
+        """phi of parameter ``k`` at ``(H, W)`` effective times, each pixel by its own curve."""
+        if self.n_curves == 1:
+            return self.phi[k](effective_time)
+        values = [curves[k](effective_time) for curves in self.curve_sets]
+        return np.choose(self.labels, values)
 
     def effective_time(self, t: float) -> np.ndarray:
         """``(H, W, 5)`` effective time ``R t - O`` (not clamped)."""
@@ -129,7 +175,7 @@ class StafModel:
         tp = self.effective_time(t)
         out = np.empty_like(self.A)
         for k in range(N_PARAMETERS):
-            out[..., k] = self.A[..., k] * self.phi[k](tp[..., k]) + self.D[..., k]
+            out[..., k] = self.A[..., k] * self.phi_values(k, tp[..., k]) + self.D[..., k]
         return out
 
     def evaluate_frames(self, times) -> np.ndarray:
@@ -152,18 +198,24 @@ class StafModel:
         """
         mask = self.valid if mask is None else np.asarray(mask, bool)
         A, D, R, O = (m.astype(np.float64) for m in (self.A, self.D, self.R, self.O))
-        phi = list(self.phi)
-        for k in range(N_PARAMETERS):
-            m = mask[..., k]
-            if not m.any():
-                continue
-            try:
-                (A[..., k], D[..., k], R[..., k], O[..., k]), gauge = normalize_factors(
-                    A[..., k], D[..., k], R[..., k], O[..., k], m)
-            except FitError as exc:
-                raise FitError(f"parameter {PARAMETER_NAMES[k]}: {exc}") from None
-            phi[k] = phi[k].reparametrized(*gauge)
-        return replace(self, A=A, D=D, R=R, O=O, phi=tuple(phi))
+        sets = [list(c) for c in self.curve_sets]
+        labels = self.label_map()
+        for c, curves in enumerate(sets):  # each curve set has its own gauge
+            member = labels == c
+            for k in range(N_PARAMETERS):
+                m = mask[..., k] & member
+                if not m.any():
+                    continue
+                sel = member  # transform every pixel of the set, average over the mask
+                try:
+                    (a, d, r, o), gauge = normalize_factors(
+                        A[sel, k], D[sel, k], R[sel, k], O[sel, k], m[sel])
+                except FitError as exc:
+                    raise FitError(f"parameter {PARAMETER_NAMES[k]}: {exc}") from None
+                A[sel, k], D[sel, k], R[sel, k], O[sel, k] = a, d, r, o
+                curves[k] = curves[k].reparametrized(*gauge)
+        return replace(self, A=A, D=D, R=R, O=O, phi=tuple(sets[0]),
+                       extra_phi=tuple(tuple(c) for c in sets[1:]))
 
     # ------------------------------------------------------------------ I/O
     def write(
@@ -190,6 +242,8 @@ class StafModel:
             write_exr(staging / "confidence.exr", channels(self.confidence))
             write_exr(staging / "valid.exr", channels(self.valid))
             write_exr(staging / "identifiable.exr", channels(self.identifiable))
+            if self.n_curves > 1:
+                write_exr(staging / "labels.exr", {"curve": self.labels.astype(np.float32)})
             header = {
                 "format": MODEL_FORMAT,
                 "version": MODEL_VERSION,
@@ -198,6 +252,8 @@ class StafModel:
                 "width": self.shape[1],
                 "model": "p = A * phi(clamp(R * t - O, J)) + D",
                 "phi": {p: self.phi[k].to_json() for k, p in enumerate(PARAMETER_NAMES)},
+                **({"phi_sets": [{p: c[k].to_json() for k, p in enumerate(PARAMETER_NAMES)}
+                                 for c in self.extra_phi]} if self.extra_phi else {}),
                 "time": self.time.to_json(),
                 "metadata": self.metadata,
             }
@@ -241,6 +297,17 @@ class StafModel:
                 raise InputError(f"{path / (n + '.exr')}: non-finite value at pixel ({x}, {y}) "
                                  f"of {PARAMETER_NAMES[k]}")
         time = TimeInfo.from_json(header.get("time") or {}, f"{path / 'model.json'} time")
+        sets = header.get("phi_sets") or []
+        if sets:
+            extra["extra_phi"] = tuple(
+                tuple(PhiCurve.from_json(c.get(p) or {}, f"{path / 'model.json'} phi_sets[{i}] "
+                                         f"{p}") for p in PARAMETER_NAMES)
+                for i, c in enumerate(sets))
+            labels = read_exr_channels(path / "labels.exr", ("curve",))[..., 0]
+            if labels.shape != shape[:2]:
+                raise InputError(f"{path / 'labels.exr'}: size {labels.shape[1]}x"
+                                 f"{labels.shape[0]} differs from model.json")
+            extra["labels"] = labels
         return cls(**maps, phi=phi, time=time, metadata=header.get("metadata") or {}, **extra)
 
 

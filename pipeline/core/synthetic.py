@@ -210,8 +210,24 @@ def render_tsv(
                                                          map(float, noise_sigma), strict=True))})
     tsv = TsvBrdf.from_values(values, time, meta)
     truth = StafModel(truth.A, truth.D, truth.R, truth.O, truth.phi, time,
-                      metadata=truth.metadata)
+                      metadata=truth.metadata, labels=truth.labels, extra_phi=truth.extra_phi)
     return SyntheticSample(truth, tsv, clean, noise_sigma)
+
+
+def two_process_truth(shape: tuple[int, int] = (48, 48), *, outer: str = "drying",
+                      inner: str = "rusting", radius: float = 0.3, seed: int = 0) -> StafModel:
+    """A sample with two processes (an apple's flesh and core): ``inner`` inside a disc of
+    ``radius`` (a fraction of the size) at the centre, ``outer`` around it; two curve sets."""
+    a = make_truth(outer, shape, seed=seed)
+    b = make_truth(inner, shape, seed=seed + 1)
+    h, w = shape
+    yy, xx = np.mgrid[0:h, 0:w]
+    core = np.hypot((yy + 0.5) / h - 0.5, (xx + 0.5) / w - 0.5) < radius
+    pick = core[..., None]
+    maps = {n: np.where(pick, getattr(b, n), getattr(a, n)) for n in ("A", "D", "R", "O")}
+    return StafModel(**maps, phi=a.phi, time=a.time, labels=core.astype(np.uint8),
+                     extra_phi=(b.phi,), metadata={"source": "synthetic",
+                                                  "process": f"{outer} + {inner} core"})
 
 
 def synthesize(

@@ -1,0 +1,114 @@
+"""Several temporal curves with a per-pixel assignment (issue 8, item 6)."""
+
+import numpy as np
+import pytest
+
+from pipeline.core.phi import PhiCurve
+from pipeline.core.staf import StafModel
+from pipeline.core.synthetic import render_tsv, synthesize, two_process_truth
+from pipeline.core.times import TimeInfo
+from pipeline.fit import fit_staf
+from pipeline.fit.multi import fit_staf_curves
+
+
+def _two_processes(shape=(32, 32), seed=0):
+    """A core that rises and falls back (a bump) inside flesh that only rises (a step):
+    no single curve, shifted and scaled per pixel, follows both."""
+    rng = np.random.default_rng(seed)
+    h, w = shape
+    yy, xx = np.mgrid[0:h, 0:w]
+    core = np.hypot((yy + 0.5) / h - 0.5, (xx + 0.5) / w - 0.5) < 0.3
+    base = 0.3 + 0.05 * rng.random(shape)
+    A = np.stack([0.3 + 0 * base, 0.2 + 0 * base, 0.1 + 0 * base, 3 + 0 * base,
+                  0.1 + 0 * base], -1)
+    D = np.stack([base, 0.8 * base, 0.5 * base, 1 + 0 * base, 0.05 + 0 * base], -1)
+    R = 1 + 0.15 * np.sin(3 * xx / w)[..., None].repeat(5, -1)
+    O = 0.05 * np.cos(2 * yy / h)[..., None].repeat(5, -1)
+    step = PhiCurve.from_function(lambda s: 1 / (1 + np.exp(-12 * (s - 0.5))), (-0.2, 1.3), 128)
+    bump = PhiCurve.from_function(lambda s: np.exp(-((s - 0.5) / 0.18) ** 2), (-0.2, 1.3), 128)
+    return StafModel(A, D, R, O, (step,) * 5, TimeInfo.uniform(2),
+                     labels=core.astype(np.uint8), extra_phi=((bump,) * 5,))
+
+
+def _error(model, sample):
+    """RMS error against the clean truth, over the noise, all parameters pooled."""
+    pred = model.evaluate_frames(sample.tsv.time.times)
+    e = np.sqrt(((pred - sample.clean) ** 2).reshape(-1, 5).mean(0)) / sample.noise_sigma
+    return float(np.sqrt(np.mean(e**2)))
+
+
+def test_two_curve_sets_at_least_halve_the_error_on_a_two_process_sample():
+    truth = _two_processes()
+    sample = render_tsv(truth, np.linspace(0, 1, 24), noise=0.01, seed=1)
+    one, _ = fit_staf(sample.tsv)
+    two, report = fit_staf_curves(sample.tsv, "auto")
+    assert report["curves"] == 2 and two.n_curves == 2
+    assert _error(two, sample) <= 0.5 * _error(one, sample)
+    agree = (two.labels == truth.labels).mean()
+    assert max(agree, 1 - agree) > 0.97  # the core is found (up to which set is which)
+
+
+def test_a_one_process_sample_keeps_one_curve_set():
+    sample = synthesize("drying", (32, 32), 20, noise=0.01, seed=4)
+    model, report = fit_staf_curves(sample.tsv, "auto")
+    assert report["curves"] == 1 and model.n_curves == 1 and model.labels is None
+    assert "explains the data" in report["reason"] or "cuts RMS/noise only" in report["reason"]
+
+
+def test_a_family_pair_also_separates():
+    """The synthetic rusting flesh with a drying core: the second set still pays."""
+    truth = two_process_truth((40, 40), outer="rusting", inner="drying", seed=2)
+    sample = render_tsv(truth, np.linspace(0, 1, 20), noise=0.01, seed=3)
+    one, _ = fit_staf(sample.tsv)
+    two, _report = fit_staf_curves(sample.tsv, 2)
+    assert two.n_curves == 2
+    assert _error(two, sample) < 0.5 * _error(one, sample)
+
+
+def test_multi_curve_models_round_trip_and_evaluate_per_label(tmp_path):
+    truth = _two_processes((8, 10))
+    truth.write(tmp_path / "m")
+    back = StafModel.read(tmp_path / "m")
+    assert back.n_curves == 2
+    np.testing.assert_array_equal(back.labels, truth.labels)
+    for t in (-0.2, 0.5, 1.3):
+        np.testing.assert_allclose(back.evaluate(t), truth.evaluate(t), atol=1e-6)
+    # The core pixel follows the bump: up then down again.
+    y, x = 4, 5
+    assert truth.labels[y, x] == 1
+    series = [truth.evaluate(t)[y, x, 0] for t in (0.0, 0.5, 1.0)]
+    assert series[1] > series[0] and series[1] > series[2]
+    normalized = truth.normalized()
+    for t in (0.1, 0.9):
+        np.testing.assert_allclose(normalized.evaluate(t), truth.evaluate(t), atol=1e-5)
+
+
+def test_bad_labels_are_refused():
+    truth = _two_processes((4, 4))
+    from pipeline.core.errors import InputError
+
+    with pytest.raises(InputError, match="curve label 3"):
+        StafModel(truth.A, truth.D, truth.R, truth.O, truth.phi, truth.time,
+                  labels=np.full((4, 4), 3), extra_phi=truth.extra_phi)
+    with pytest.raises(InputError, match="curves must be"):
+        fit_staf_curves(None, 0)
+
+
+def test_fit_staf_command_line_with_curves(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    truth = _two_processes((24, 24))
+    sample = render_tsv(truth, np.linspace(0, 1, 16), noise=0.01, seed=2)
+    sample.tsv.write(tmp_path / "tsv")
+    done = subprocess.run([sys.executable, "-m", "pipeline", "fit", "staf", tmp_path / "tsv",
+                           "--out", tmp_path / "model", "--curves", "auto", "--json"],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["curves"]["curves"] == 2
+    assert StafModel.read(tmp_path / "model").n_curves == 2
+    bad = subprocess.run([sys.executable, "-m", "pipeline", "fit", "staf", tmp_path / "tsv",
+                          "--out", tmp_path / "x", "--curves", "many"],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 1 and "--curves" in bad.stderr
