@@ -261,3 +261,22 @@ def static_sample(params: np.ndarray, metadata: dict | None = None) -> StafModel
     return StafModel(np.zeros(shape), params, np.ones(shape), np.zeros(shape),
                      (flat,) * N_PARAMETERS, TimeInfo.uniform(2),
                      metadata={"source": "static", **(metadata or {})})
+
+
+def step_and_bump_truth(shape: tuple[int, int] = (32, 32), seed: int = 0) -> StafModel:
+    """A core that rises and falls back (a bump) inside flesh that only rises (a step):
+    no single curve, shifted and scaled per pixel, follows both."""
+    rng = np.random.default_rng(seed)
+    h, w = shape
+    yy, xx = np.mgrid[0:h, 0:w]
+    core = np.hypot((yy + 0.5) / h - 0.5, (xx + 0.5) / w - 0.5) < 0.3
+    base = 0.3 + 0.05 * rng.random(shape)
+    A = np.stack([0.3 + 0 * base, 0.2 + 0 * base, 0.1 + 0 * base, 3 + 0 * base,
+                  0.1 + 0 * base], -1)
+    D = np.stack([base, 0.8 * base, 0.5 * base, 1 + 0 * base, 0.05 + 0 * base], -1)
+    R = 1 + 0.15 * np.sin(3 * xx / w)[..., None].repeat(5, -1)
+    O = 0.05 * np.cos(2 * yy / h)[..., None].repeat(5, -1)
+    step = PhiCurve.from_function(lambda s: 1 / (1 + np.exp(-12 * (s - 0.5))), (-0.2, 1.3), 128)
+    bump = PhiCurve.from_function(lambda s: np.exp(-((s - 0.5) / 0.18) ** 2), (-0.2, 1.3), 128)
+    return StafModel(A, D, R, O, (step,) * 5, TimeInfo.uniform(2),
+                     labels=core.astype(np.uint8), extra_phi=((bump,) * 5,))

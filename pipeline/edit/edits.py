@@ -62,8 +62,10 @@ def clamp_report(model: StafModel, t0: float, t1: float) -> dict:
     the global time at which each pixel's effective time enters J from below
     and leaves it above (R > 0, so effective time grows with t).
     """
-    lo = np.array([p.domain[0] for p in model.phi], np.float64)
-    hi = np.array([p.domain[1] for p in model.phi], np.float64)
+    # Each pixel's J is its own curve set's.
+    domains = np.array([[p.domain for p in curves] for curves in model.curve_sets])  # (K, 5, 2)
+    per_pixel = domains[model.label_map()]  # (H, W, 5, 2)
+    lo, hi = per_pixel[..., 0], per_pixel[..., 1]
     R, O = model.R.astype(np.float64), model.O.astype(np.float64)
     enters, leaves = (lo + O) / R, (hi + O) / R
     tol = 1e-9

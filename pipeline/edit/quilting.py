@@ -107,6 +107,9 @@ def synthesize(model: StafModel, out_shape, *, patch: int | None = None,
 
     oh, ow = map(int, out_shape)
     h, w = model.shape
+    if model.n_curves > 1:
+        raise InputError(f"synthesize: the model has {model.n_curves} curve sets; quilting "
+                         "their labels is not supported yet")
     if oh < 1 or ow < 1:
         raise InputError(f"synthesize: output size must be positive, got {ow}x{oh}")
     patch = patch or max(8, min(h, w) // 4)

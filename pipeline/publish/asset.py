@@ -129,6 +129,8 @@ def _entry_layer(path: Path, name: str, version: int, model: StafModel,
                 samples[:, 0]))
             prim.GetAttribute(f"staf:{group}:jMin").Set(lo[0])
             prim.GetAttribute(f"staf:{group}:jMax").Set(hi[0])
+    if model.n_curves > 1:
+        _curve_sets(prim, model, textures)
     _mtlx_network(stage, material, model, textures)
     _preview_geometry(stage, name, material, model)
     meta = model.metadata or {}
@@ -141,6 +143,42 @@ def _entry_layer(path: Path, name: str, version: int, model: StafModel,
     prim.GetAttribute("staf:capture:frameTimes").Set(Vt.DoubleArray.FromNumpy(
         np.asarray(model.time.times, np.float64)))
     stage.GetRootLayer().Save()
+
+
+def _curve_sets(prim, model: StafModel, textures) -> None:
+    """Curve sets 1..K-1 and the label texture (see the schema's staf:curveCount)."""
+    from pxr import Gf, Sdf, Vt
+
+    prim.GetAttribute("staf:curveCount").Set(model.n_curves)
+    labels = prim.GetAttribute("staf:curveLabels")
+    labels.Set(Sdf.AssetPath(textures["Kd"]["labels"]))
+    labels.SetColorSpace(COLOR_SPACES["data"])
+    for c, curves in enumerate(model.extra_phi, start=1):
+        for group, ks in GROUPS.items():
+            base = f"staf:curve{c}:{group}"
+            color = len(ks) == 3
+            tex = prim.CreateAttribute(f"{base}:phiTexture", Sdf.ValueTypeNames.Asset,
+                                       custom=True)
+            tex.Set(Sdf.AssetPath(textures[group]["sets"][c - 1]))
+            tex.SetColorSpace(COLOR_SPACES["data"])
+            tex.SetDocumentation(f"Curve set {c}: as staf:{group}:phiTexture.")
+            samples = np.stack([np.asarray(curves[k].samples, np.float32) for k in ks], -1)
+            lo = [float(curves[k].domain[0]) for k in ks]
+            hi = [float(curves[k].domain[1]) for k in ks]
+            if color:
+                attrs = [("phiSamples", Sdf.ValueTypeNames.Float3Array,
+                          Vt.Vec3fArray.FromNumpy(samples)),
+                         ("jMin", Sdf.ValueTypeNames.Float3, Gf.Vec3f(*lo)),
+                         ("jMax", Sdf.ValueTypeNames.Float3, Gf.Vec3f(*hi))]
+            else:
+                attrs = [("phiSamples", Sdf.ValueTypeNames.FloatArray,
+                          Vt.FloatArray.FromNumpy(samples[:, 0])),
+                         ("jMin", Sdf.ValueTypeNames.Float, lo[0]),
+                         ("jMax", Sdf.ValueTypeNames.Float, hi[0])]
+            for name, typ, value in attrs:
+                attr = prim.CreateAttribute(f"{base}:{name}", typ, custom=True)
+                attr.Set(value)
+                attr.SetDocumentation(f"Curve set {c}: as staf:{group}:{name}.")
 
 
 def _preview_geometry(stage, name: str, material, model: StafModel) -> None:
@@ -183,7 +221,13 @@ def _mtlx_network(stage, material, model: StafModel, textures: dict) -> None:
     spec = {g: {**t, "samples": len(model.phi[GROUPS[g][0]].samples),
                 "j_min": [float(model.phi[k].domain[0]) for k in GROUPS[g]],
                 "j_max": [float(model.phi[k].domain[1]) for k in GROUPS[g]],
-                "phi": t["phiTexture"]} for g, t in textures.items()}
+                "phi": t["phiTexture"],
+                "sets": [{"phi": file, "samples": len(curves[GROUPS[g][0]].samples),
+                          "j_min": [float(curves[k].domain[0]) for k in GROUPS[g]],
+                          "j_max": [float(curves[k].domain[1]) for k in GROUPS[g]]}
+                         for file, curves in zip(t.get("sets", []), model.extra_phi,
+                                                 strict=True)]}
+            for g, t in textures.items()}
     doc, mx_material = material_document(spec, name="STAF")
     time_input = material.CreateInput("staf:time", Sdf.ValueTypeNames.Float)
     shaders = {}
@@ -269,6 +313,15 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
             _write_texture(tex_dir / file, [np.asarray(model.phi[k].samples,
                                                        np.float32)[None, :] for k in ks])
             textures[group]["phiTexture"] = f"./textures/{file}"
+            for c, curves in enumerate(model.extra_phi, start=1):  # several curve sets
+                file = f"{group}_phi{c}.exr"
+                _write_texture(tex_dir / file, [np.asarray(curves[k].samples,
+                                                           np.float32)[None, :] for k in ks])
+                textures[group].setdefault("sets", []).append(f"./textures/{file}")
+        if model.n_curves > 1:
+            _write_texture(tex_dir / "curve_labels.exr", [model.labels.astype(np.float32)])
+            for group in textures:
+                textures[group]["labels"] = "./textures/curve_labels.exr"
         version = max(versions(asset_dir), default=0) + 1
         while True:
             _entry_layer(staging / f"{name}.usda", name, version, model, textures)
@@ -416,14 +469,12 @@ def read_material(prim, *, source: str | None = None) -> StafModel:
     InputError
         When the prim lacks the API or a texture is missing or unreadable.
     """
-    from ..core.phi import PhiCurve
     from ..core.times import TimeInfo
 
     where = f"{prim.GetStage().GetRootLayer().identifier}:{prim.GetPath()}"
     if not prim.HasAPI(API_NAME):
         raise InputError(f"{where}: not a material with {API_NAME}")
     maps = {f: [] for f in ("A", "D", "R", "O")}
-    phi = []
     for group, ks in GROUPS.items():
         for factor in maps:
             asset = prim.GetAttribute(f"staf:{group}:{factor}").Get()
@@ -431,19 +482,48 @@ def read_material(prim, *, source: str | None = None) -> StafModel:
                 raise InputError(f"{where}: staf:{group}:{factor} does not resolve "
                                  f"({asset.path if asset else 'unset'})")
             maps[factor].append(_read_texture(asset.resolvedPath, len(ks)))
-        samples = np.asarray(prim.GetAttribute(f"staf:{group}:phiSamples").Get(), np.float64)
-        samples = samples.reshape(len(samples), -1)
-        lo = np.atleast_1d(np.asarray(prim.GetAttribute(f"staf:{group}:jMin").Get(), float))
-        hi = np.atleast_1d(np.asarray(prim.GetAttribute(f"staf:{group}:jMax").Get(), float))
-        for c in range(len(ks)):
-            phi.append(PhiCurve((float(lo[c]), float(hi[c])), samples[:, c]))
+    phi = _read_curves(prim, "staf:")
     shapes = {a.shape[:2] for m in maps.values() for a in m}
     if len(shapes) != 1:
         raise InputError(f"{where}: the factor textures differ in size {sorted(shapes)}")
     A, D, R, O = (np.concatenate(maps[f], axis=-1) for f in ("A", "D", "R", "O"))
+    extra = _read_curve_sets(prim, where, A.shape[:2])
     times = np.asarray(prim.GetAttribute("staf:capture:frameTimes").Get() or [0.0, 1.0], float)
     start = prim.GetAttribute("staf:capture:start").Get() or None
     duration = float(prim.GetAttribute("staf:capture:durationSeconds").Get() or 0.0)
     return StafModel(A, D, R, O, tuple(phi), TimeInfo(times, duration, start),
                      metadata={"source": source or f"material {where}",
-                               "process": prim.GetAttribute("staf:sample:process").Get()})
+                               "process": prim.GetAttribute("staf:sample:process").Get()},
+                     **extra)
+
+
+def _read_curves(prim, prefix: str) -> list:
+    from ..core.phi import PhiCurve
+
+    curves = []
+    for group, ks in GROUPS.items():
+        samples = prim.GetAttribute(f"{prefix}{group}:phiSamples").Get()
+        if samples is None:
+            raise InputError(f"{prim.GetPath()}: {prefix}{group}:phiSamples is missing")
+        samples = np.asarray(samples, np.float64).reshape(len(samples), -1)
+        lo = np.atleast_1d(np.asarray(prim.GetAttribute(f"{prefix}{group}:jMin").Get(), float))
+        hi = np.atleast_1d(np.asarray(prim.GetAttribute(f"{prefix}{group}:jMax").Get(), float))
+        curves.extend(PhiCurve((float(lo[c]), float(hi[c])), samples[:, c])
+                      for c in range(len(ks)))
+    return curves
+
+
+def _read_curve_sets(prim, where: str, shape) -> dict:
+    """``labels`` and ``extra_phi`` of a material with several curve sets ({} for one)."""
+    count = prim.GetAttribute("staf:curveCount").Get() or 1
+    if count <= 1:
+        return {}
+    asset = prim.GetAttribute("staf:curveLabels").Get()
+    if asset is None or not asset.resolvedPath:
+        raise InputError(f"{where}: staf:curveLabels does not resolve "
+                         f"({asset.path if asset else 'unset'})")
+    labels = _read_texture(asset.resolvedPath, 1)[..., 0]
+    if labels.shape != tuple(shape):
+        raise InputError(f"{where}: staf:curveLabels is {labels.shape}, the maps {shape}")
+    extra = tuple(tuple(_read_curves(prim, f"staf:curve{c}:")) for c in range(1, count))
+    return {"labels": np.round(labels), "extra_phi": extra}

@@ -72,6 +72,9 @@ def trim_model(model: StafModel, times, *, resolution: int | None = None):
     times = np.asarray(times, np.float64)
     if times.size == 0 or not np.isfinite(times).all():
         raise InputError("trim: the scene's times must be finite and at least one")
+    if model.n_curves > 1:
+        raise InputError(f"trim: the model has {model.n_curves} curve sets; trimming those "
+                         "is not supported yet (publish without --for-scene/--resolution)")
     t0, t1 = float(times.min()), float(times.max())
     A, D, R, O = (np.array(m, np.float64) for m in (model.A, model.D, model.R, model.O))
     phi = list(model.phi)

@@ -192,6 +192,14 @@ class GlslRender:
     def close(self) -> None:
         shutil.rmtree(self._tmp, ignore_errors=True)
 
+    def release_textures(self) -> None:
+        """Drop the textures of earlier renders. MaterialX's GL handler keeps every image
+        it loaded bound to its own texture unit; past the units llvmpipe has, a lookup
+        silently reads another image (seen: an earlier test's ramp)."""
+        handler = self.renderer.getImageHandler()
+        handler.releaseRenderResources()
+        handler.clearImageCache()
+
     def unlit(self, material) -> np.ndarray:
         """``(rows, cols, 3)`` emission of an unlit material at every texel centre.
 
@@ -199,6 +207,7 @@ class GlslRender:
         """
         mx = self._mx
         shader = self.generator.generate(material.getName(), material, self.context)
+        self.release_textures()
         try:
             self.renderer.createProgram(shader)
             self.renderer.validateInputs()
@@ -282,6 +291,7 @@ class LitRender:
     def _draw(self, material) -> np.ndarray:
         base = self.base
         shader = base.generator.generate(material.getName(), material, base.context)
+        base.release_textures()
         base.renderer.createProgram(shader)
         base.renderer.validateInputs()
         base.renderer.render()
@@ -493,6 +503,7 @@ class SceneGlslRender:
     def _draw(self, material) -> np.ndarray:
         base = self.base
         shader = base.generator.generate(material.getName(), material, base.context)
+        base.release_textures()
         try:
             base.renderer.createProgram(shader)
             base.renderer.validateInputs()

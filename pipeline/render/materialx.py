@@ -66,10 +66,14 @@ def bake_textures(model: StafModel, folder: str | os.PathLike) -> dict[str, dict
     samples over J (channel c for Kd channel c), so a linear texture lookup
     at texel centres is exactly the model's linear interpolation.
 
+    A model with several curve sets also gets ``curve_labels.exr`` (each
+    texel's set) and ``<group>_phi<c>.exr`` per extra set.
+
     Returns
     -------
     ``{group: {"A": path, "D": ..., "R": ..., "O": ..., "phi": path,
-    "samples": N, "j_min": [...], "j_max": [...]}}``
+    "samples": N, "j_min": [...], "j_max": [...]}}``, with ``"labels": path``
+    and ``"sets": [{"phi", "samples", "j_min", "j_max"}, ...]`` for sets 1..K-1.
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -93,6 +97,20 @@ def bake_textures(model: StafModel, folder: str | os.PathLike) -> dict[str, dict
         entry.update(phi=str(path), samples=n,
                      j_min=[float(model.phi[k].domain[0]) for k in ks],
                      j_max=[float(model.phi[k].domain[1]) for k in ks])
+        if model.n_curves > 1:
+            labels = folder / "curve_labels.exr"
+            if not labels.exists():
+                write_exr(labels, {"Y": model.labels.astype(np.float32)})
+            entry["labels"] = str(labels)
+            entry["sets"] = []
+            for c, curves in enumerate(model.extra_phi, start=1):
+                path = folder / f"{group}_phi{c}.exr"
+                write_exr(path, {ch: np.asarray(curves[k].samples, np.float32)[None, :]
+                                 for ch, k in zip(names, ks, strict=True)})
+                entry["sets"].append({
+                    "phi": str(path), "samples": len(curves[ks[0]].samples),
+                    "j_min": [float(curves[k].domain[0]) for k in ks],
+                    "j_max": [float(curves[k].domain[1]) for k in ks]})
         out[group] = entry
     return out
 
@@ -107,26 +125,56 @@ def _image(parent, name, typ, file, colorspace=None):
 
 
 def _staf_node(mx, parent, group, textures, typ, time):
+    """The group's ``staf`` node; with several curve sets, one per set sharing the factor
+    images, selected per texel by the label texture (``ifequal`` chain, stdlib only)."""
     t = textures[group]
     color = typ == "color3"
     factor_type = {"A": typ, "D": typ, "R": "vector3" if color else "float",
                    "O": "vector3" if color else "float"}
-    node = parent.addNode("staf", f"{group}_staf", typ)
+    images = {}
     for factor in ("A", "D", "R", "O"):
         # Kd's A and D are colour (linear Rec.709); rates and offsets are raw data.
         space = "lin_rec709" if color and factor in ("A", "D") else None
-        img = _image(parent, f"{group}_{factor}", factor_type[factor], t[factor], space)
-        node.addInput(factor, factor_type[factor]).setConnectedNode(img)
-    node.setInputValue("time", float(time), "float")
-    node.setInputValue("phi", t["phi"], "filename")
-    node.setInputValue("phi_samples", int(t["samples"]), "integer")
-    if color:
-        node.setInputValue("j_min", mx.Vector3(*t["j_min"]), "vector3")
-        node.setInputValue("j_max", mx.Vector3(*t["j_max"]), "vector3")
-    else:
-        node.setInputValue("j_min", float(t["j_min"][0]), "float")
-        node.setInputValue("j_max", float(t["j_max"][0]), "float")
-    return node
+        images[factor] = _image(parent, f"{group}_{factor}", factor_type[factor], t[factor],
+                                space)
+
+    def staf(name, curve):
+        node = parent.addNode("staf", name, typ)
+        for factor, img in images.items():
+            node.addInput(factor, factor_type[factor]).setConnectedNode(img)
+        node.setInputValue("time", float(time), "float")
+        node.setInputValue("phi", curve["phi"], "filename")
+        node.setInputValue("phi_samples", int(curve["samples"]), "integer")
+        if color:
+            node.setInputValue("j_min", mx.Vector3(*curve["j_min"]), "vector3")
+            node.setInputValue("j_max", mx.Vector3(*curve["j_max"]), "vector3")
+        else:
+            node.setInputValue("j_min", float(curve["j_min"][0]), "float")
+            node.setInputValue("j_max", float(curve["j_max"][0]), "float")
+        return node
+
+    out = staf(f"{group}_staf", t)
+    if t.get("sets"):
+        labels = _image(parent, f"{group}_labels", "float", t["labels"])
+        labels.setInputValue("filtertype", "closest", "string")  # labels do not blend
+        for c, curve in enumerate(t["sets"], start=1):
+            pick = parent.addNode("ifequal", f"{group}_curve{c}", typ)
+            pick.addInput("value1", "float").setConnectedNode(labels)
+            pick.setInputValue("value2", float(c), "float")
+            pick.addInput("in1", typ).setConnectedNode(staf(f"{group}_staf{c}", curve))
+            pick.addInput("in2", typ).setConnectedNode(out)
+            out = pick
+    return out
+
+
+def _remove_upstream(doc, node) -> None:
+    """Remove a node and everything only it feeds from (one group's subgraph)."""
+    for inp in node.getInputs():
+        upstream = inp.getConnectedNode()
+        if upstream is not None and doc.getNode(upstream.getName()) is not None:
+            _remove_upstream(doc, upstream)
+    if doc.getNode(node.getName()) is not None:
+        doc.removeNode(node.getName())
 
 
 def material_document(textures: dict, *, time: float = 0.0, name: str = "STAF",
@@ -170,10 +218,7 @@ def material_document(textures: dict, *, time: float = 0.0, name: str = "STAF",
         shader.addInput("emission_color", "color3").setConnectedNode(value)
     for group, node in nodes.items():  # only the used ones stay
         if unlit is not None and group != unlit:
-            for inp in node.getInputs():
-                if inp.getConnectedNode() is not None:
-                    doc.removeNode(inp.getConnectedNode().getName())
-            doc.removeNode(node.getName())
+            _remove_upstream(doc, node)
     material = doc.addMaterialNode(name, shader)
     validate(doc)
     return doc, material

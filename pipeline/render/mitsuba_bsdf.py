@@ -77,9 +77,16 @@ def register(model_textures_filter: str = "bilinear"):
             # A dynamic array to gather from: mi.Float in the JIT variants, a plain
             # float in scalar ones.
             array = mi.Float if dr.is_jit_v(mi.Float) else dr.scalar.ArrayXf
-            self.curves = [(array(np.asarray(p.samples, np.float32)),
-                            float(p.domain[0]), float(p.domain[1]), len(p.samples))
-                           for p in model.phi]
+            # One list of five curves per curve set; a label map picks the set per texel.
+            self.curve_sets = [[(array(np.asarray(p.samples, np.float32)),
+                                 float(p.domain[0]), float(p.domain[1]), len(p.samples))
+                                for p in curves] for curves in model.curve_sets]
+            self.labels = None
+            if model.n_curves > 1:
+                self.labels = mi.load_dict({
+                    "type": "bitmap", "raw": True, "filter_type": "nearest",
+                    "wrap_mode": "clamp", "data": mi.TensorXf(np.ascontiguousarray(
+                        model.labels[::-1, :, None].astype(np.float32)))})
             self.m_components = [mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide,
                                  mi.BSDFFlags.GlossyReflection | mi.BSDFFlags.FrontSide]
             self.m_flags = self.m_components[0] | self.m_components[1]
@@ -87,16 +94,25 @@ def register(model_textures_filter: str = "bilinear"):
         def set_time(self, t: float) -> None:
             self.time = dr.opaque(mi.Float, float(t))
 
+        def _phi(self, curve, tp, active):
+            samples, j0, j1, n = curve
+            s = dr.clip((tp - j0) / (j1 - j0), 0.0, 1.0) * (n - 1)
+            i0 = dr.minimum(mi.UInt32(dr.floor(s)), n - 2)
+            frac = s - mi.Float(i0)
+            return dr.lerp(self._gather(samples, i0, active),
+                           self._gather(samples, i0 + 1, active), frac)
+
         def _params(self, si, active):
             out = []
+            label = None if self.labels is None else \
+                dr.round(self.labels.eval_1(si, active))
             for k in range(N_PARAMETERS):
                 a, d, r, o = (self.maps[n][k].eval_1(si, active) for n in ("A", "D", "R", "O"))
-                samples, j0, j1, n = self.curves[k]
-                s = dr.clip((r * self.time - o - j0) / (j1 - j0), 0.0, 1.0) * (n - 1)
-                i0 = dr.minimum(mi.UInt32(dr.floor(s)), n - 2)
-                frac = s - mi.Float(i0)
-                phi = dr.lerp(self._gather(samples, i0, active),
-                              self._gather(samples, i0 + 1, active), frac)
+                tp = r * self.time - o
+                phi = self._phi(self.curve_sets[0][k], tp, active)
+                for c in range(1, len(self.curve_sets)):
+                    phi = dr.select(label == c, self._phi(self.curve_sets[c][k], tp, active),
+                                    phi)
                 out.append(a * phi + d)
             return out
 

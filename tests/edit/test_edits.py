@@ -180,3 +180,21 @@ def test_synthesis_matches_the_input_statistics_with_bounded_seams():
     assert not np.array_equal(other.A, out.A)
     with pytest.raises(InputError, match="patch"):
         synthesize(model, (96, 112), patch=100)
+
+
+def test_edits_keep_each_pixels_own_curve_set():
+    from pipeline.core.synthetic import step_and_bump_truth
+
+    model = step_and_bump_truth((12, 12))
+    flat = edits.normalize(model)
+    labels = model.labels
+    for t in (0.2, 0.5, 0.9):
+        want = np.stack([model.A[..., k] * np.choose(labels, [c[k](np.full(model.shape, t))
+                                                                for c in model.curve_sets])
+                         + model.D[..., k] for k in range(5)], -1)
+        np.testing.assert_allclose(flat.evaluate(t), want, atol=1e-6)
+    wide, report = edits.extrapolate(model, -1.0, 2.0)
+    np.testing.assert_allclose(wide.evaluate(0.5), model.evaluate(0.5), atol=2e-6)
+    assert wide.n_curves == 2 and report["leaves"].shape == (12, 12, 5)
+    with pytest.raises(InputError, match="2 curve sets"):
+        synthesize(model, (24, 24))

@@ -3,31 +3,10 @@
 import numpy as np
 import pytest
 
-from pipeline.core.phi import PhiCurve
 from pipeline.core.staf import StafModel
-from pipeline.core.synthetic import render_tsv, synthesize, two_process_truth
-from pipeline.core.times import TimeInfo
+from pipeline.core.synthetic import render_tsv, step_and_bump_truth, synthesize, two_process_truth
 from pipeline.fit import fit_staf
 from pipeline.fit.multi import fit_staf_curves
-
-
-def _two_processes(shape=(32, 32), seed=0):
-    """A core that rises and falls back (a bump) inside flesh that only rises (a step):
-    no single curve, shifted and scaled per pixel, follows both."""
-    rng = np.random.default_rng(seed)
-    h, w = shape
-    yy, xx = np.mgrid[0:h, 0:w]
-    core = np.hypot((yy + 0.5) / h - 0.5, (xx + 0.5) / w - 0.5) < 0.3
-    base = 0.3 + 0.05 * rng.random(shape)
-    A = np.stack([0.3 + 0 * base, 0.2 + 0 * base, 0.1 + 0 * base, 3 + 0 * base,
-                  0.1 + 0 * base], -1)
-    D = np.stack([base, 0.8 * base, 0.5 * base, 1 + 0 * base, 0.05 + 0 * base], -1)
-    R = 1 + 0.15 * np.sin(3 * xx / w)[..., None].repeat(5, -1)
-    O = 0.05 * np.cos(2 * yy / h)[..., None].repeat(5, -1)
-    step = PhiCurve.from_function(lambda s: 1 / (1 + np.exp(-12 * (s - 0.5))), (-0.2, 1.3), 128)
-    bump = PhiCurve.from_function(lambda s: np.exp(-((s - 0.5) / 0.18) ** 2), (-0.2, 1.3), 128)
-    return StafModel(A, D, R, O, (step,) * 5, TimeInfo.uniform(2),
-                     labels=core.astype(np.uint8), extra_phi=((bump,) * 5,))
 
 
 def _error(model, sample):
@@ -38,7 +17,7 @@ def _error(model, sample):
 
 
 def test_two_curve_sets_at_least_halve_the_error_on_a_two_process_sample():
-    truth = _two_processes()
+    truth = step_and_bump_truth()
     sample = render_tsv(truth, np.linspace(0, 1, 24), noise=0.01, seed=1)
     one, _ = fit_staf(sample.tsv)
     two, report = fit_staf_curves(sample.tsv, "auto")
@@ -66,7 +45,7 @@ def test_a_family_pair_also_separates():
 
 
 def test_multi_curve_models_round_trip_and_evaluate_per_label(tmp_path):
-    truth = _two_processes((8, 10))
+    truth = step_and_bump_truth((8, 10))
     truth.write(tmp_path / "m")
     back = StafModel.read(tmp_path / "m")
     assert back.n_curves == 2
@@ -84,7 +63,7 @@ def test_multi_curve_models_round_trip_and_evaluate_per_label(tmp_path):
 
 
 def test_bad_labels_are_refused():
-    truth = _two_processes((4, 4))
+    truth = step_and_bump_truth((4, 4))
     from pipeline.core.errors import InputError
 
     with pytest.raises(InputError, match="curve label 3"):
@@ -99,7 +78,7 @@ def test_fit_staf_command_line_with_curves(tmp_path):
     import subprocess
     import sys
 
-    truth = _two_processes((24, 24))
+    truth = step_and_bump_truth((24, 24))
     sample = render_tsv(truth, np.linspace(0, 1, 16), noise=0.01, seed=2)
     sample.tsv.write(tmp_path / "tsv")
     done = subprocess.run([sys.executable, "-m", "pipeline", "fit", "staf", tmp_path / "tsv",

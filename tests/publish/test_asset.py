@@ -236,3 +236,29 @@ def test_every_texture_colour_space_resolves_in_opencolorio(model_dir, tmp_path)
     for name in spaces:
         assert config.getColorSpace(name) is not None, name
     assert check_color_spaces()["lin_rec709"] == "Linear Rec.709 (sRGB)"
+
+
+def test_a_model_with_several_curve_sets_publishes_and_reads_back(tmp_path):
+    from pxr import Usd
+
+    from pipeline.core.synthetic import step_and_bump_truth
+    from pipeline.publish.asset import publish, read_asset, verify
+
+    model = step_and_bump_truth((8, 10))
+    model.write(tmp_path / "model")
+    layer = publish(tmp_path / "model", "apple", tmp_path / "assets")
+    verify(layer.parent)
+    back = read_asset(layer)
+    assert back.n_curves == 2
+    np.testing.assert_array_equal(back.labels, model.labels)
+    for t in (-0.1, 0.4, 1.2):
+        np.testing.assert_allclose(back.evaluate(t), model.evaluate(t), atol=1e-6)
+    stage = Usd.Stage.Open(str(layer))
+    prim = stage.GetPrimAtPath("/apple/mtl/STAF")
+    assert prim.GetAttribute("staf:curveCount").Get() == 2
+    assert prim.GetAttribute("staf:curve1:Kd:phiSamples").GetMetadata("documentation")
+    ids = {s.GetPrim().GetAttribute("info:id").Get() for s in stage.Traverse()
+           if s.GetTypeName() == "Shader"}
+    assert "ND_ifequal_color3" in ids and "ND_ifequal_float" in ids  # the per-texel choice
+    with pytest.raises(InputError, match="2 curve sets"):
+        publish(tmp_path / "model", "apple", tmp_path / "assets", resolution=4)

@@ -83,6 +83,24 @@ def test_unlit_staf_nodes_match_staf_eval_within_1e3(renderer, model_and_texture
         assert err <= 1e-3, (group, t, err)
 
 
+@pytest.mark.parametrize("t", [0.0, 0.5, 1.2])
+def test_several_curve_sets_render_each_texel_with_its_own_curve(renderer, tmp_path, t):
+    """Issue 8: a two-process model; the ifequal chain on the label texture picks each
+    texel's curve set (the bump inside, the step around it)."""
+    from pipeline.core.synthetic import step_and_bump_truth
+
+    model = step_and_bump_truth((ROWS, COLS))
+    textures = mtx.bake_textures(model, tmp_path)
+    reference = model.evaluate(t)
+    for group, ks in GROUPS.items():
+        _doc, material = mtx.material_document(textures, time=t, unlit=group)
+        got = renderer.unlit(material)[..., :len(ks)]
+        assert np.abs(got - reference[..., ks]).max() <= 1e-3, (group, t)
+    one = step_and_bump_truth((ROWS, COLS))
+    one = type(one)(one.A, one.D, one.R, one.O, one.phi, one.time)  # the step everywhere
+    assert np.abs(one.evaluate(0.5) - reference).max() > 0.1  # the label matters
+
+
 def test_flattened_network_renders_identically(renderer, model_and_textures):
     _, textures = model_and_textures
     for group in GROUPS:

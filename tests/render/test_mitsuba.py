@@ -147,3 +147,36 @@ def test_changing_the_time_does_not_recompile(scene_and_model):
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
     assert np.abs(images[0] - first).max() > 1e-4  # and the time did change the image
+
+
+def test_several_curve_sets_render_each_texel_with_its_own_curve(scene_and_model):
+    """A two-process model on the same flat plane: exact per texel, both curve sets used."""
+    from pipeline.core.synthetic import step_and_bump_truth
+    from pipeline.render.mitsuba_bsdf import model_key
+
+    mi_, _, _, wi = scene_and_model
+    model = step_and_bump_truth((ROWS, COLS))
+    assert 0 < model.labels.mean() < 1
+    T = mi_.ScalarTransform4f
+    scene = mi_.load_dict({
+        "type": "scene",
+        "integrator": {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0},
+        "sensor": {"type": "orthographic",
+                   "to_world": T().look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": COLS, "height": ROWS,
+                            "rfilter": {"type": "box"}, "pixel_format": "rgb"},
+                   "sampler": {"type": "independent", "sample_count": 4}},
+        "plane": {"type": "rectangle", "to_world": T().scale([1, ROWS / COLS, 1]),
+                  "bsdf": {"type": "staf", "model": model_key(model), "filter_type": "nearest"}},
+        "sun": {"type": "directional", "direction": (-wi).tolist(),
+                "irradiance": {"type": "rgb", "value": 1.0}},
+    })
+    bsdf = scene.shapes()[0].bsdf()
+    wo = np.broadcast_to([0.0, 0.0, 1.0], (ROWS, COLS, 3))
+    for t in (0.5, 1.0):
+        bsdf.set_time(t)
+        image = np.array(mi_.render(scene))
+        p = model.evaluate(t)
+        exact = rho_normalized(p[..., :3], p[..., 3], p[..., 4], np.broadcast_to(wi, wo.shape),
+                               wo) / np.pi * wi[2]
+        np.testing.assert_allclose(image, exact, rtol=1e-5, atol=1e-6)
