@@ -11,17 +11,12 @@ mi = pytest.importorskip("mitsuba")
 ROWS, COLS = 12, 16
 
 
-@pytest.fixture(scope="module")
-def scene_and_model():
-    from pipeline.render.mitsuba_bsdf import _mi, model_key, register
+def _flat_scene(mi_, model, wi):
+    """The model on a plane filling an orthographic view (one pixel per texel), a sun."""
+    from pipeline.render.mitsuba_bsdf import model_key
 
-    mi_ = _mi()
-    register()
-    model = make_truth("rusting", (ROWS, COLS), seed=3)  # non-monotonic Kd phi, textured
-    wi = np.array([np.sin(np.radians(35)), 0.2, np.cos(np.radians(35))])
-    wi /= np.linalg.norm(wi)
     T = mi_.ScalarTransform4f
-    scene = mi_.load_dict({
+    return mi_.load_dict({
         "type": "scene",
         "integrator": {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0},
         "sensor": {"type": "orthographic",
@@ -29,13 +24,23 @@ def scene_and_model():
                    "film": {"type": "hdrfilm", "width": COLS, "height": ROWS,
                             "rfilter": {"type": "box"}, "pixel_format": "rgb"},
                    "sampler": {"type": "independent", "sample_count": 4}},
-        # The plane fills the orthographic view: one pixel per texel.
         "plane": {"type": "rectangle", "to_world": T().scale([1, ROWS / COLS, 1]),
                   "bsdf": {"type": "staf", "model": model_key(model), "filter_type": "nearest"}},
         "sun": {"type": "directional", "direction": (-wi).tolist(),
                 "irradiance": {"type": "rgb", "value": 1.0}},
     })
-    return mi_, scene, model, wi
+
+
+@pytest.fixture(scope="module")
+def scene_and_model():
+    from pipeline.render.mitsuba_bsdf import _mi, register
+
+    mi_ = _mi()
+    register()
+    model = make_truth("rusting", (ROWS, COLS), seed=3)  # non-monotonic Kd phi, textured
+    wi = np.array([np.sin(np.radians(35)), 0.2, np.cos(np.radians(35))])
+    wi /= np.linalg.norm(wi)
+    return mi_, _flat_scene(mi_, model, wi), model, wi
 
 
 @pytest.mark.parametrize("t", [-0.2, 0.45, 1.3])
@@ -152,25 +157,11 @@ def test_changing_the_time_does_not_recompile(scene_and_model):
 def test_several_curve_sets_render_each_texel_with_its_own_curve(scene_and_model):
     """A two-process model on the same flat plane: exact per texel, both curve sets used."""
     from pipeline.core.synthetic import step_and_bump_truth
-    from pipeline.render.mitsuba_bsdf import model_key
 
     mi_, _, _, wi = scene_and_model
     model = step_and_bump_truth((ROWS, COLS))
     assert 0 < model.labels.mean() < 1
-    T = mi_.ScalarTransform4f
-    scene = mi_.load_dict({
-        "type": "scene",
-        "integrator": {"type": "direct", "emitter_samples": 1, "bsdf_samples": 0},
-        "sensor": {"type": "orthographic",
-                   "to_world": T().look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0]),
-                   "film": {"type": "hdrfilm", "width": COLS, "height": ROWS,
-                            "rfilter": {"type": "box"}, "pixel_format": "rgb"},
-                   "sampler": {"type": "independent", "sample_count": 4}},
-        "plane": {"type": "rectangle", "to_world": T().scale([1, ROWS / COLS, 1]),
-                  "bsdf": {"type": "staf", "model": model_key(model), "filter_type": "nearest"}},
-        "sun": {"type": "directional", "direction": (-wi).tolist(),
-                "irradiance": {"type": "rgb", "value": 1.0}},
-    })
+    scene = _flat_scene(mi_, model, wi)
     bsdf = scene.shapes()[0].bsdf()
     wo = np.broadcast_to([0.0, 0.0, 1.0], (ROWS, COLS, 3))
     for t in (0.5, 1.0):
