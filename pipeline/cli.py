@@ -456,6 +456,17 @@ def cmd_demo(args) -> int:
         print(summary["table"])
         print(f"picture: {summary['picture']}")
         print(f"frames: {summary['frames']} (contact sheet {summary['contact_sheet']})")
+    if args.gallery:
+        from .gallery import run_gallery
+
+        gallery = run_gallery(Path(args.out) / "model", Path(args.out) / "gallery",
+                              seed=args.seed)
+        if args.json:
+            _print_json(gallery)
+        else:
+            for name, info in gallery["applications"].items():
+                print(f"gallery {name:<24} {info['seconds']:>6.1f} s  {info['frames']}")
+            print(f"gallery: {gallery['sheet']}")
     return 0
 
 
@@ -695,6 +706,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resolution", default="96x72", help="simulated camera WIDTHxHEIGHT")
     p.add_argument("--process", choices=PROCESSES, default="drying")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--gallery", action="store_true",
+                   help="then every editing application (normalize, extrapolate, control, "
+                        "transfer, synthesize, two curve sets) published and rendered")
     p.set_defaults(func=cmd_demo)
     return parser
 
