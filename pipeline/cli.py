@@ -102,12 +102,22 @@ def cmd_fit_brdf(args) -> int:
                               disable=None, file=sys.stderr)
         bar["bar"].update(done - bar["bar"].n)
 
+    import shutil
+
+    from .fit.cluster import dask_client
+
     options = BrdfOptions(texels=args.texels, sample_size_m=args.sample_size,
                           mirror_exclusion_deg=args.mirror_exclusion)
-    tsv, report = fit_brdf(args.capture_dir, options, progress=progress)
+    # Per-frame results of a cluster run, kept until the folder is written: a rerun
+    # after a crash picks them up.
+    parts = args.out.parent / f".{args.out.name}.parts"
+    with dask_client(args.scheduler, args.workers) as client:
+        tsv, report = fit_brdf(args.capture_dir, options, progress=progress, client=client,
+                               parts_dir=parts)
     if "bar" in bar:
         bar["bar"].close()
     write_brdf(tsv, report, args.out, overwrite=args.overwrite)
+    shutil.rmtree(parts, ignore_errors=True)
     summary = {"out": str(args.out), "frames": tsv.n_frames, "texels": report["texels"],
                "wall_s": report["wall_s"],
                "kd_valid": float(tsv.valid[..., 0].mean()),
@@ -490,6 +500,14 @@ def _add_fit_knobs(p) -> None:
                         "Kd.R,Kd.G,Kd.B,Ks,sigma); the others get a flat model")
 
 
+def _add_cluster_options(p) -> None:
+    group = p.add_mutually_exclusive_group()
+    group.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run on this Dask cluster (e.g. tcp://host:8786)")
+    group.add_argument("--workers", type=int, metavar="N",
+                       help="run on a local Dask cluster of N worker processes")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="staf", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -519,6 +537,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mirror-exclusion", type=float, default=30.0,
                    help="frontal lights this close to the mirror direction are not used for "
                         "Kd (degrees, default 30)")
+    _add_cluster_options(p)
     p.set_defaults(func=cmd_fit_brdf)
 
     p = common(sub.add_parser("eval", help="evaluate a STAF model (folder or published asset) "

@@ -530,7 +530,8 @@ def estimate_frame(rho, rho_var, usable, geometry: _Geometry, options: BrdfOptio
 
 
 def fit_brdf(capture_dir: str | os.PathLike, options: BrdfOptions | None = None, *,
-             progress=None) -> tuple[TsvBrdf, dict]:
+             progress=None, client=None, parts_dir: str | os.PathLike | None = None,
+             ) -> tuple[TsvBrdf, dict]:
     """Fit the TSV-BRDF of every frame of a capture folder.
 
     Needs ``calibration.json`` (``staf calibrate``) beside the capture.
@@ -539,6 +540,11 @@ def fit_brdf(capture_dir: str | os.PathLike, options: BrdfOptions | None = None,
     ----------
     progress
         Optional ``progress(done_frames, total_frames)`` callback.
+    client, parts_dir
+        A ``distributed.Client``: every frame becomes a task that reads its
+        capture unit on the worker and writes its result into ``parts_dir``
+        (:mod:`pipeline.fit.cluster`; finished parts are not redone). The
+        result is the same as in-process.
 
     Returns
     -------
@@ -560,7 +566,17 @@ def fit_brdf(capture_dir: str | os.PathLike, options: BrdfOptions | None = None,
     valid = np.zeros((F, T, N_PARAMETERS), bool)
     lobe_counts = np.zeros((F, T), np.float32)
     frame_report = []
-    for f, unit in enumerate(frames):
+    if client is not None:
+        from .cluster import run_brdf_frames
+
+        if parts_dir is None:
+            raise InputError("fit_brdf on a cluster needs a parts folder")
+        results = run_brdf_frames(client, capture_dir, options, frames, Path(parts_dir),
+                                  progress)
+        for f, (out, ok, lobe, entry) in enumerate(results):
+            values[f], valid[f], lobe_counts[f] = out, ok, lobe
+            frame_report.append(entry)
+    for f, unit in enumerate(frames if client is None else []):
         t0 = time.perf_counter()
         rho, rho_var, usable = obs.frame(unit)
         out, ok, lobe_counts[f], entry = estimate_frame(rho, rho_var, usable, geometry, options)

@@ -181,7 +181,7 @@ def render(path: str | os.PathLike, out_dir: str | os.PathLike, codes, *,
                 DEFAULT_WIDTH, max(1, round(DEFAULT_WIDTH / description.camera.aspect)))
         width, height = resolution
         frames, pngs, labels = [], [], []
-        with _renderer(renderer, description, resolution, spp) as (draw, rebuild, info):
+        with _Renderer(renderer, description, resolution, spp) as (draw, rebuild, info):
             for i, code in enumerate(codes):
                 start = time.perf_counter()
                 if i and description.animated:
@@ -243,7 +243,7 @@ def _previous_outputs(out_dir: Path) -> set[str]:
     return {n for n in names if n and "/" not in n and not n.startswith(".")}
 
 
-class _renderer:
+class _Renderer:
     """The chosen renderer as ``(draw(code) -> rgba, rebuild(description), info)``."""
 
     def __init__(self, name, description, resolution, spp):

@@ -1,0 +1,115 @@
+"""The BRDF fit on a Dask cluster: same result as in-process, survives a lost worker,
+reruns skip finished frames (issue 9, first part)."""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+distributed = pytest.importorskip("distributed")
+
+from pipeline.fit.brdf_fit import BrdfOptions, fit_brdf  # noqa: E402
+from pipeline.fit.cluster import dask_client  # noqa: E402
+
+FRAMES = 6
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    from pipeline.cli import main
+
+    out = tmp_path_factory.mktemp("cluster") / "capture"
+    assert main(["capture", "--sim", "drying", "--frames", str(FRAMES), "--interval", "60",
+                 "--out", str(out), "--resolution", "64x48", "--texels", "16",
+                 "--no-calibration", "--white-shots", "1"]) == 0
+    assert main(["calibrate", str(out)]) == 0
+    tsv, _ = fit_brdf(out)
+    return out, tsv
+
+
+def _same(a, b):
+    np.testing.assert_array_equal(a.valid, b.valid)
+    np.testing.assert_array_equal(np.nan_to_num(a.values, nan=-1), np.nan_to_num(b.values,
+                                                                                  nan=-1))
+
+
+def test_two_local_workers_give_the_in_process_result(capture, tmp_path):
+    out, reference = capture
+    with dask_client(workers=2) as client:
+        tsv, report = fit_brdf(out, client=client, parts_dir=tmp_path / "parts")
+    _same(tsv, reference)
+    assert len({e["worker_pid"] for e in report["frames"]}) >= 1
+    assert all(e["worker_pid"] != os.getpid() for e in report["frames"])
+
+
+def test_a_worker_killed_mid_fit_still_gives_the_full_correct_result(capture, tmp_path):
+    out, reference = capture
+    parts = tmp_path / "parts"
+    with dask_client(workers=2) as client:
+        result = {}
+
+        def run():
+            result["tsv"] = fit_brdf(out, client=client, parts_dir=parts)[0]
+
+        worker = threading.Thread(target=run)
+        worker.start()
+        deadline = time.time() + 120
+        while not list(parts.glob("*.npz")) and time.time() < deadline:
+            time.sleep(0.01)
+        pids = client.run(os.getpid)
+        busy = [addr for addr, tasks in client.processing().items() if tasks]
+        done_at_kill = len(list(parts.glob("*.npz")))
+        victim = pids[busy[0]] if busy else next(iter(pids.values()))
+        os.kill(victim, signal.SIGKILL)  # the nanny restarts it; Dask reschedules its tasks
+        worker.join(timeout=300)
+    assert done_at_kill < FRAMES, "the fit finished before the worker could be killed"
+    _same(result["tsv"], reference)
+
+
+def test_a_rerun_skips_finished_frames(capture, tmp_path):
+    out, reference = capture
+    parts = tmp_path / "parts"
+    with dask_client(workers=1) as client:
+        fit_brdf(out, client=client, parts_dir=parts)
+        stamps = {p.name: p.stat().st_mtime_ns for p in parts.glob("*.npz")}
+        (parts / sorted(stamps)[0]).unlink()  # as if the run had died before this frame
+        tsv, _ = fit_brdf(out, client=client, parts_dir=parts)
+    again = {p.name: p.stat().st_mtime_ns for p in parts.glob("*.npz")}
+    assert len(again) == FRAMES
+    assert sum(again[n] == stamps[n] for n in stamps) == FRAMES - 1  # only one redone
+    _same(tsv, reference)
+
+
+def test_the_command_line_runs_on_local_workers(capture, tmp_path):
+    from pipeline.core.tsv import TsvBrdf
+
+    out, reference = capture
+
+    def run(*args):
+        return subprocess.run([sys.executable, "-m", "pipeline", *map(str, args)],
+                              capture_output=True, text=True, timeout=300)
+
+    done = run("fit", "brdf", out, "--out", tmp_path / "tsv", "--workers", "2")
+    assert done.returncode == 0, done.stderr
+    _same(TsvBrdf.read(tmp_path / "tsv"), reference)
+    assert not (tmp_path / ".tsv.parts").exists()  # assembled, then the parts go
+    bad = run("fit", "brdf", out, "--out", tmp_path / "x", "--scheduler", "tcp://127.0.0.1:9")
+    assert bad.returncode == 1 and "cannot connect" in bad.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_parts_of_other_options_are_not_reused(capture, tmp_path):
+    out, reference = capture
+    parts = tmp_path / "parts"
+    with dask_client(workers=1) as client:
+        other, _ = fit_brdf(out, BrdfOptions(mirror_exclusion_deg=10.0), client=client,
+                            parts_dir=parts)
+        tsv, _ = fit_brdf(out, client=client, parts_dir=parts)
+    _same(tsv, reference)
+    with pytest.raises(AssertionError):
+        _same(other, reference)  # the other options did give another result
