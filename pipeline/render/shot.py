@@ -203,7 +203,7 @@ def render(path: str | os.PathLike, out_dir: str | os.PathLike, codes, *,
                 image = display_image(rgba[..., :3], config=config, display=display, view=view)
                 _write_png(staging / f"{name}.png", image,
                            {"Software": "staf render", "staf:timeCode": f"{code:g}",
-                            "oiio:ColorSpace": f"{display} / {view}"})
+                            "staf:display": display, "staf:view": view})
                 pngs.append(image)
                 labels.append(f"t {code:g}")
                 frames.append({"file": f"{name}.exr", "png": f"{name}.png", "time_code": code,
