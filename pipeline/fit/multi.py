@@ -15,11 +15,13 @@ terms):
    takes the set that explains it best; 2-3 are repeated until under 0.5% of
    the pixels move (pixels either set explains, flat ones, may keep swapping).
 
-K is chosen by a criterion when asked for ``"auto"``: a second curve set is
-kept only when the one-curve fit does not already explain the data to its
-noise (RMS/noise above ``1.2``) and the two-curve fit cuts the RMS by at
-least ``min_gain`` (default a quarter). Sets of fewer than ``min_pixels``
-pixels are dropped.
+K is chosen by a criterion when asked for ``"auto"``: nothing is added when
+the one-curve fit already explains the data to its noise (RMS/noise at most
+``1.2``); otherwise K = 2, 3, ... (up to ``max_curves``) are fitted, stopping
+once one explains the data, and the fewest sets whose RMS/noise is within a
+factor ``1 / (1 - min_gain)`` of the best (or at most 1.2) are kept: a middle
+K that pays little does not hide a larger one that pays a lot. Sets of fewer
+than ``min_pixels`` pixels are dropped.
 """
 
 from __future__ import annotations
@@ -91,8 +93,9 @@ def _solve_all(tsv: TsvBrdf, curves, options, noise_var, value_range):
 
 def fit_staf_curves(tsv: TsvBrdf, curves: int | str = "auto", options: FitOptions | None = None,
                     *, min_gain: float = 0.25, min_pixels: int = 16, iterations: int = 4,
-                    progress=None) -> tuple[StafModel, dict]:
-    """Fit a STAF model with ``curves`` curve sets (an int >= 1, or ``"auto"``: 1 or 2).
+                    max_curves: int = 3, progress=None) -> tuple[StafModel, dict]:
+    """Fit a STAF model with ``curves`` curve sets (an int >= 1, or ``"auto"``: 1 to
+    ``max_curves``, each further set kept only while it pays).
 
     Returns the model (``labels`` and ``extra_phi`` set when K > 1) and a
     report: ``fit`` (the one-curve :class:`FitReport`), the RMS per parameter
@@ -117,14 +120,55 @@ def fit_staf_curves(tsv: TsvBrdf, curves: int | str = "auto", options: FitOption
               "tried": {"1": {"rms": dict(zip(PARAMETER_NAMES, rms_one.tolist(),
                                                 strict=True)),
                               "rms_over_noise": float(np.mean(rms_one / np.sqrt(noise_var)))}}}
-    target = 2 if curves == "auto" else curves
-    if target == 1:
+    if curves == 1:
         report.update(curves=1, reason="one curve set asked for")
+        return one, report
+    overall_one = float(np.sqrt(np.mean(rms_one**2 / noise_var)))
+    if curves == "auto" and overall_one <= EXPLAINED:
+        report.update(curves=1, reason=f"one curve set explains the data to the noise "
+                                       f"(RMS/noise {overall_one:.2f} <= {EXPLAINED})")
         return one, report
     ok = tsv.valid & np.isfinite(tsv.values)
     value_range = np.array([float(np.ptp(tsv.values[..., k][ok[..., k]]))
                             if ok[..., k].any() else 1.0 for k in range(N_PARAMETERS)])
     _, misfit = _solve_all(tsv, one.phi, options, noise_var, value_range)
+    fits = {1: (one, overall_one)}
+    for target in (range(2, max_curves + 1) if curves == "auto" else [curves]):
+        model, details = _fit_sets(tsv, target, one, options, noise_var, value_range, misfit,
+                                   min_pixels, iterations)
+        if model is None:
+            break
+        rms = _rms(model, tsv)
+        overall = float(np.sqrt(np.mean(rms**2 / noise_var)))
+        fits[model.n_curves] = (model, overall)
+        report["tried"][str(model.n_curves)] = {
+            "rms": dict(zip(PARAMETER_NAMES, rms.tolist(), strict=True)),
+            "rms_over_noise": float(np.mean(rms / np.sqrt(noise_var))), **details}
+        if overall <= EXPLAINED:
+            break
+    if curves != "auto":
+        chosen = max(fits)
+    else:
+        # The fewest sets within (1 - min_gain) of the best fit (or explaining the data):
+        # a middle K that pays little does not stop a larger one that pays a lot.
+        target = max(EXPLAINED, min(o for _, o in fits.values()) / (1 - min_gain))
+        chosen = min(k for k, (_, o) in fits.items() if o <= target)
+    model, overall = fits[chosen]
+    if chosen == 1 and len(fits) == 1:
+        reason = f"a second curve set would hold fewer than {min_pixels} pixels"
+    elif chosen == 1:
+        reason = "more curve sets cut RMS/noise from {:.2f} only to {}".format(
+            overall_one, ", ".join(f"{o:.2f} ({k})" for k, (_, o) in fits.items() if k > 1))
+    else:
+        reason = f"RMS/noise {overall_one:.2f} with one curve set, {overall:.2f} with {chosen}"
+    report.update(curves=chosen, reason=reason)
+    return model, report
+
+
+def _fit_sets(tsv, target, one, options, noise_var, value_range, misfit, min_pixels,
+              iterations):
+    """The alternation for ``target`` sets; ``(model, details)``, model None when a set
+    would hold fewer than ``min_pixels`` pixels."""
     labels = np.zeros(tsv.shape, np.int64)
     # Split the worst-explained group again until there are ``target`` sets.
     for c in range(1, target):
@@ -146,7 +190,7 @@ def fit_staf_curves(tsv: TsvBrdf, curves: int | str = "auto", options: FitOption
             sets.append(model_c.phi)
             kept.append(c)
         if len(sets) < 2:
-            break
+            return None, {}
         solved = [_solve_all(tsv, s, options, noise_var, value_range) for s in sets]
         new = np.argmin(np.stack([m for _, m in solved]), axis=0)
         moved = int((new != labels).sum()) if len(kept) == target else -1
@@ -156,10 +200,6 @@ def fit_staf_curves(tsv: TsvBrdf, curves: int | str = "auto", options: FitOption
         # Pixels that either set explains equally (flat ones) may keep swapping.
         if 0 <= moved <= 0.005 * labels.size:
             break
-    if len(sets) < 2:
-        report.update(curves=1, reason=f"a second curve set would hold fewer than "
-                                        f"{min_pixels} pixels")
-        return one, report
     maps = {n: np.take_along_axis(np.stack([s[0][n] for s in solved]), labels[None, ..., None],
                                   0)[0] for n in ("A", "D", "R", "O")}
     if (maps["R"] <= 0).any():
@@ -168,25 +208,7 @@ def fit_staf_curves(tsv: TsvBrdf, curves: int | str = "auto", options: FitOption
     model = StafModel(maps["A"], maps["D"], maps["R"], maps["O"], sets[0], tsv.time,
                       valid=one.valid, metadata={**one.metadata, "curves": len(sets)},
                       labels=labels, extra_phi=tuple(sets[1:]))
-    rms = _rms(model, tsv)
-    report["tried"][str(len(sets))] = {
-        "rms": dict(zip(PARAMETER_NAMES, rms.tolist(), strict=True)),
-        "rms_over_noise": float(np.mean(rms / np.sqrt(noise_var))),
-        "pixels_per_set": counts.tolist(), "moves_per_iteration": moves}
-    overall_one = float(np.sqrt(np.mean(rms_one**2 / noise_var)))
-    overall = float(np.sqrt(np.mean(rms**2 / noise_var)))
-    if curves == "auto":
-        if overall_one <= EXPLAINED:
-            report.update(curves=1, reason=f"one curve set explains the data to the noise "
-                                           f"(RMS/noise {overall_one:.2f} <= {EXPLAINED})")
-            return one, report
-        if overall > (1 - min_gain) * overall_one:
-            report.update(curves=1, reason=f"a second set cuts RMS/noise only from "
-                                           f"{overall_one:.2f} to {overall:.2f}")
-            return one, report
-    report.update(curves=len(sets), reason=f"RMS/noise {overall_one:.2f} with one curve set, "
-                                           f"{overall:.2f} with {len(sets)}")
-    return model, report
+    return model, {"pixels_per_set": counts.tolist(), "moves_per_iteration": moves}
 
 
 def curves_json(report: dict) -> dict:

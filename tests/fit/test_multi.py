@@ -91,3 +91,20 @@ def test_fit_staf_command_line_with_curves(tmp_path):
                           "--out", tmp_path / "x", "--curves", "many"],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode == 1 and "--curves" in bad.stderr
+
+
+def test_auto_finds_three_processes_past_a_two_set_fit_that_pays_little():
+    """A third process (a fall) on a strip: two sets help little, three explain it."""
+    from pipeline.core.phi import PhiCurve
+
+    t = step_and_bump_truth((32, 32))
+    labels = t.labels.copy()
+    labels[:, :8] = 2
+    fall = PhiCurve.from_function(lambda s: 1 - np.clip(s, 0, 1) ** 3, (-0.2, 1.3), 128)
+    truth = StafModel(t.A, t.D, t.R, t.O, t.phi, t.time, labels=labels,
+                      extra_phi=(t.extra_phi[0], (fall,) * 5))
+    sample = render_tsv(truth, np.linspace(0, 1, 24), noise=0.01, seed=1)
+    model, report = fit_staf_curves(sample.tsv, "auto")
+    assert model.n_curves == 3 and report["curves"] == 3
+    assert report["tried"]["2"]["rms_over_noise"] > 2 * report["tried"]["3"]["rms_over_noise"]
+    assert _error(model, sample) < 1.0  # within the noise of the truth
