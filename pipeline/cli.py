@@ -60,8 +60,19 @@ def cmd_fit_staf(args) -> int:
     from .fit.report import format_fit_table
 
     tsv = TsvBrdf.read(args.tsv_dir)
+    if args.curves != "1" and (args.workers or args.scheduler):
+        raise InputError("--workers/--scheduler run the one-curve fit only, for now "
+                         "(drop them or use --curves 1)")
     if args.curves == "1":
-        model, report = fit_staf(tsv, _fit_options(args), progress=_fit_progress())
+        import shutil
+
+        from .fit.cluster import dask_client
+
+        parts = args.out.parent / f".{args.out.name}.parts"
+        with dask_client(args.scheduler, args.workers) as client:
+            model, report = fit_staf(tsv, _fit_options(args), progress=_fit_progress(),
+                                     client=client, parts_dir=parts if client else None)
+        shutil.rmtree(parts, ignore_errors=True)
         data = report.to_json()
     else:
         from .fit.multi import curves_json, fit_staf_curves
@@ -525,7 +536,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report", type=Path, help="also write the JSON fit report here")
     p.add_argument("--curves", default="1",
                    help="temporal curve sets: 1 (the paper's model, default), a number, or "
-                        "auto (2 when one set does not explain the data)")
+                        "auto (more when one set does not explain the data)")
+    _add_cluster_options(p)
     _add_fit_knobs(p)
     p.set_defaults(func=cmd_fit_staf)
 

@@ -45,12 +45,16 @@ class TsvBrdf:
         Frame times; ``time.n_frames == F``.
     metadata
         Free-form provenance (source, process, capture settings).
+    path
+        The folder it was read from (None when built in memory): where workers
+        of a cluster read it themselves.
     """
 
     values: np.ndarray
     valid: np.ndarray
     time: TimeInfo
     metadata: dict = field(default_factory=dict)
+    path: str | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         self.values = np.asarray(self.values, dtype=np.float32)
@@ -163,5 +167,5 @@ class TsvBrdf:
                 mask = channels.get(f"mask.{p}", channels.get("mask"))
                 valid[f, ..., k] = True if mask is None else mask > 0.5
         valid &= np.isfinite(values)
-        return cls(values, valid, time, header.get("metadata") or {})
+        return cls(values, valid, time, header.get("metadata") or {}, str(path.resolve()))
 

@@ -118,3 +118,69 @@ def run_brdf_frames(client, capture_dir, options, frames, parts_dir: Path, progr
             results.append((data["values"], data["valid"], data["lobe"],
                             json.loads(str(data["entry"]))))
     return results
+
+
+# ------------------------------------------------------------------ the STAF fit, per parameter
+_TSV: dict = {}  # per worker process: the TSV-BRDF folder it read last
+
+
+def staf_parameter_part(tsv_dir: str, options, k: int, part: str):
+    """Fit parameter ``k`` on a worker (reading the folder itself) into ``part``; the
+    ``(factors, report)`` pair. Skips a finished part."""
+    import pickle
+
+    from threadpoolctl import threadpool_limits
+
+    from ..core.tsv import TsvBrdf
+    from .staf_fit import fit_one_parameter
+
+    part = Path(part)
+    if part.is_file():
+        return pickle.loads(part.read_bytes())
+    if tsv_dir not in _TSV:
+        _TSV.clear()
+        _TSV[tsv_dir] = TsvBrdf.read(tsv_dir)
+    with threadpool_limits(limits=1, user_api="blas"):
+        result = fit_one_parameter(_TSV[tsv_dir], k, options)
+    tmp = part.with_name(f".{part.stem}.{os.getpid()}.tmp")
+    tmp.write_bytes(pickle.dumps(result))
+    os.replace(tmp, part)
+    return result
+
+
+def run_staf_parameters(client, tsv, options, progress=None, parts_dir: Path | None = None):
+    """The five parameters as tasks; ``[(factors, report)]`` in parameter order."""
+    import tempfile
+
+    from distributed import as_completed
+
+    from ..core.params import N_PARAMETERS, PARAMETER_NAMES
+
+    if tsv.path is None:
+        raise InputError("a fit on a cluster reads the TSV-BRDF from its folder; this one "
+                         "was built in memory")
+    own = parts_dir is None
+    parts_dir = Path(tempfile.mkdtemp(prefix="staf-fit-parts-")) if own else Path(parts_dir)
+    parts_dir.mkdir(parents=True, exist_ok=True)
+    inputs = json.dumps({"tsv": tsv.path, "options": asdict(options)}, sort_keys=True,
+                        default=str)
+    stamp = parts_dir / "inputs.json"
+    if not stamp.is_file() or stamp.read_text() != inputs:
+        for old in parts_dir.glob("*.pickle"):
+            old.unlink()
+        stamp.write_text(inputs)
+    futures = [client.submit(staf_parameter_part, tsv.path, options, k,
+                             str(parts_dir / f"parameter_{k}.pickle"), retries=RETRIES,
+                             pure=False, key=f"staf-fit-{k}-{abs(hash(str(parts_dir)))}")
+               for k in range(N_PARAMETERS)]
+    h, w = tsv.shape
+    for future in as_completed(futures):
+        if progress is not None:
+            k = futures.index(future)
+            progress(PARAMETER_NAMES[k], h * w, h * w)
+    results = client.gather(futures)
+    if own:
+        import shutil
+
+        shutil.rmtree(parts_dir, ignore_errors=True)
+    return results

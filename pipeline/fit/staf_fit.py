@@ -636,6 +636,9 @@ def fit_staf(
     tsv: TsvBrdf,
     options: FitOptions | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    *,
+    client=None,
+    parts_dir=None,
 ) -> tuple[StafModel, FitReport]:
     """Fit the STAF model of every parameter of a TSV-BRDF stack.
 
@@ -647,6 +650,12 @@ def fit_staf(
         Fit settings; defaults follow the paper where it gives them.
     progress
         Optional ``progress(parameter, pixels_done, pixels_total)`` callback.
+    client, parts_dir
+        A ``distributed.Client``: the five parameters are fitted as five tasks
+        (:mod:`pipeline.fit.cluster`); ``tsv`` must then have been read from a
+        folder (``tsv.path``), which each worker reads itself. Same result.
+        Finished parameters in ``parts_dir`` are not redone (default: a
+        temporary folder).
 
     Returns
     -------
@@ -659,41 +668,52 @@ def fit_staf(
         frame time); the message names the parameter.
     """
     options = options or FitOptions()
-    # The hot loops run in the compiled kernels' own threads; BLAS is left with
-    # small products (2x2 to 150x150 systems, one GEMM per chunk), where
-    # multi-threaded OpenBLAS spends its time waking threads (30x slower
-    # measured on this project's 2-core machines).
-    with threadpool_limits(limits=1, user_api="blas"):
-        return _fit_staf(tsv, options, progress)
-
-
-def _fit_staf(tsv, options, progress):
     start = time.perf_counter()
+    if client is not None:
+        from .cluster import run_staf_parameters
+
+        fitted = run_staf_parameters(client, tsv, options, progress, parts_dir)
+    else:
+        # The hot loops run in the compiled kernels' own threads; BLAS is left with
+        # small products (2x2 to 150x150 systems, one GEMM per chunk), where
+        # multi-threaded OpenBLAS spends its time waking threads (30x slower
+        # measured on this project's 2-core machines).
+        with threadpool_limits(limits=1, user_api="blas"):
+            fitted = [fit_one_parameter(tsv, k, options, progress)
+                      for k in range(N_PARAMETERS)]
+    return _assemble(tsv, options, fitted, time.perf_counter() - start)
+
+
+def fit_one_parameter(tsv: TsvBrdf, k: int, options: FitOptions, progress=None):
+    """``(factors, report)`` of parameter ``k`` (flat when not among ``options.parameters``)."""
     h, w = tsv.shape
     n_pix = h * w
+    name = PARAMETER_NAMES[k]
     times = np.asarray(tsv.time.times, np.float64)
+    values = np.ascontiguousarray(tsv.values[..., k].reshape(tsv.n_frames, n_pix).T)
+    ok = np.ascontiguousarray(tsv.valid[..., k].reshape(tsv.n_frames, n_pix).T)
+    done = [0]
+
+    def tick(n):
+        done[0] += n
+        if progress:
+            progress(name, done[0], n_pix)
+
+    if name in options.parameters:
+        return fit_parameter(name, times, values, ok, (h, w), options, tick)
+    f = _flat_factors(values, ok.astype(np.float32), ok.sum(1), (h, w))
+    tick(n_pix)
+    return f, ParameterReport(name, flat=True)
+
+
+def _assemble(tsv, options, fitted, wall_s):
+    h, w = tsv.shape
     maps = {k: np.empty((h, w, N_PARAMETERS), np.float64) for k in ("A", "D", "R", "O")}
     confidence = np.zeros((h, w, N_PARAMETERS), np.float32)
     valid = np.zeros((h, w, N_PARAMETERS), bool)
     identifiable = np.zeros((h, w, N_PARAMETERS), bool)
     phis, reports = [], []
-    for k, name in enumerate(PARAMETER_NAMES):
-        values = np.ascontiguousarray(tsv.values[..., k].reshape(tsv.n_frames, n_pix).T)
-        ok = np.ascontiguousarray(tsv.valid[..., k].reshape(tsv.n_frames, n_pix).T)
-        done = [0]
-
-        def tick(n, name=name, done=done):
-            done[0] += n
-            if progress:
-                progress(name, done[0], n_pix)
-
-        if name in options.parameters:
-            f, rep = fit_parameter(name, times, values, ok, (h, w), options, tick)
-        else:
-            f = _flat_factors(values, ok.astype(np.float32), ok.sum(1), (h, w))
-            rep = ParameterReport(name, flat=True)
-            tick(n_pix)
-        del values, ok
+    for k, (f, rep) in enumerate(fitted):
         for key in maps:
             maps[key][..., k] = getattr(f, key).reshape(h, w)
         confidence[..., k] = f.confidence.reshape(h, w)
@@ -701,7 +721,7 @@ def _fit_staf(tsv, options, progress):
         identifiable[..., k] = f.identifiable.reshape(h, w)
         phis.append(f.phi)
         reports.append(rep)
-    report = FitReport(reports, options, tsv.n_frames, h, w, time.perf_counter() - start)
+    report = FitReport(reports, options, tsv.n_frames, h, w, wall_s)
     model = StafModel(
         **maps, phi=tuple(phis), time=tsv.time, confidence=confidence, valid=valid,
         identifiable=identifiable,

@@ -113,3 +113,72 @@ def test_parts_of_other_options_are_not_reused(capture, tmp_path):
     _same(tsv, reference)
     with pytest.raises(AssertionError):
         _same(other, reference)  # the other options did give another result
+
+
+# ------------------------------------------------------------------ the STAF fit
+@pytest.fixture(scope="module")
+def tsv_folder(tmp_path_factory):
+    from pipeline.core.synthetic import synthesize
+    from pipeline.core.tsv import TsvBrdf
+    from pipeline.fit import fit_staf
+
+    root = tmp_path_factory.mktemp("staf-cluster")
+    synthesize("rusting", (96, 96), 30, noise=0.01, seed=3).tsv.write(root / "tsv")
+    tsv = TsvBrdf.read(root / "tsv")
+    return tsv, fit_staf(tsv)[0]
+
+
+def _same_model(a, b):
+    for name in ("A", "D", "R", "O", "confidence", "valid", "identifiable"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    for pa, pb in zip(a.phi, b.phi, strict=True):
+        np.testing.assert_array_equal(pa.samples, pb.samples)
+        assert pa.domain == pb.domain
+
+
+def test_the_staf_fit_on_two_workers_is_the_in_process_fit(tsv_folder):
+    from pipeline.fit import fit_staf
+
+    tsv, reference = tsv_folder
+    with dask_client(workers=2) as client:
+        model, report = fit_staf(tsv, client=client)
+    _same_model(model, reference)
+    assert report.rms > 0
+
+
+def test_the_staf_fit_survives_a_killed_worker(tsv_folder, tmp_path):
+    from pipeline.fit import fit_staf
+
+    tsv, reference = tsv_folder
+    parts = tmp_path / "parts"
+    with dask_client(workers=2) as client:
+        result = {}
+        run = threading.Thread(target=lambda: result.update(
+            model=fit_staf(tsv, client=client, parts_dir=parts)[0]))
+        run.start()
+        deadline = time.time() + 120
+        while not list(parts.glob("*.pickle")) and time.time() < deadline:
+            time.sleep(0.01)
+        done_at_kill = len(list(parts.glob("*.pickle")))
+        busy = [a for a, tasks in client.processing().items() if tasks]
+        pids = client.run(os.getpid)
+        os.kill(pids[busy[0]] if busy else next(iter(pids.values())), signal.SIGKILL)
+        run.join(timeout=300)
+    assert done_at_kill < 5, "the fit finished before the worker could be killed"
+    _same_model(result["model"], reference)
+
+
+def test_staf_fit_command_line_on_workers(tsv_folder, tmp_path):
+    from pipeline.core.staf import StafModel
+
+    tsv, reference = tsv_folder
+    done = subprocess.run([sys.executable, "-m", "pipeline", "fit", "staf", tsv.path, "--out",
+                           tmp_path / "model", "--workers", "2"],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    _same_model(StafModel.read(tmp_path / "model"), reference)  # float32 EXR: exact
+    assert not (tmp_path / ".model.parts").exists()
+    both = subprocess.run([sys.executable, "-m", "pipeline", "fit", "staf", tsv.path, "--out",
+                           tmp_path / "x", "--workers", "2", "--curves", "auto"],
+                          capture_output=True, text=True, timeout=300)
+    assert both.returncode == 1 and "--curves 1" in both.stderr
