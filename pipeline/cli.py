@@ -59,8 +59,11 @@ def cmd_fit_staf(args) -> int:
     from .fit import fit_staf
     from .fit.report import format_fit_table
 
-    tsv = TsvBrdf.read(args.tsv_dir)
-    if args.curves != "1" and (args.workers or args.scheduler):
+    distributed = bool(args.workers or args.scheduler)
+    # On a cluster the workers read the frames; the client needs only the header.
+    tsv = TsvBrdf.read_header(args.tsv_dir) if distributed and args.curves == "1" else \
+        TsvBrdf.read(args.tsv_dir)
+    if args.curves != "1" and distributed:
         raise InputError("--workers/--scheduler run the one-curve fit only, for now "
                          "(drop them or use --curves 1)")
     if args.curves == "1":

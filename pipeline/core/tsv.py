@@ -133,6 +133,20 @@ class TsvBrdf:
             (staging / "times.json").write_text(json.dumps(self.time.to_json(), indent=2) + "\n")
         return path
 
+    @staticmethod
+    def read_header(path: str | os.PathLike) -> TsvHeader:
+        """What a TSV-BRDF folder holds without its frames (for a client that hands the
+        frames to workers): size, frame count, times, metadata, path."""
+        path = Path(path)
+        header = read_header(path / "tsv.json", TSV_FORMAT, TSV_VERSION, "TSV-BRDF")
+        time = TimeInfo.from_json(read_json_object(path / "times.json"), str(path / "times.json"))
+        frames = header.get("frames") or []
+        if len(frames) != time.n_frames:
+            raise InputError(f"{path}: tsv.json lists {len(frames)} frames, times.json "
+                             f"{time.n_frames}")
+        return TsvHeader((int(header["height"]), int(header["width"])), len(frames), time,
+                         header.get("metadata") or {}, str(path.resolve()))
+
     @classmethod
     def read(cls, path: str | os.PathLike) -> TsvBrdf:
         """Read a TSV-BRDF folder.
@@ -169,3 +183,13 @@ class TsvBrdf:
         valid &= np.isfinite(values)
         return cls(values, valid, time, header.get("metadata") or {}, str(path.resolve()))
 
+
+@dataclass
+class TsvHeader:
+    """A TSV-BRDF folder's description without its frames (:meth:`TsvBrdf.read_header`)."""
+
+    shape: tuple[int, int]
+    n_frames: int
+    time: TimeInfo
+    metadata: dict
+    path: str

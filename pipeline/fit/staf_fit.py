@@ -653,7 +653,8 @@ def fit_staf(
     client, parts_dir
         A ``distributed.Client``: the five parameters are fitted as five tasks
         (:mod:`pipeline.fit.cluster`); ``tsv`` must then have been read from a
-        folder (``tsv.path``), which each worker reads itself. Same result.
+        folder (``tsv.path``), which each worker reads itself; the client
+        needs no frames (``TsvBrdf.read_header`` will do). Same result.
         Finished parameters in ``parts_dir`` are not redone (default: a
         temporary folder).
 

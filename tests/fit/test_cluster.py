@@ -140,9 +140,14 @@ def test_the_staf_fit_on_two_workers_is_the_in_process_fit(tsv_folder):
     from pipeline.fit import fit_staf
 
     tsv, reference = tsv_folder
+    from pipeline.core.tsv import TsvBrdf
+
     with dask_client(workers=2) as client:
         model, report = fit_staf(tsv, client=client)
+        # The client needs no frames: the header of the folder gives the same model.
+        from_header, _ = fit_staf(TsvBrdf.read_header(tsv.path), client=client)
     _same_model(model, reference)
+    _same_model(from_header, reference)
     assert report.rms > 0
 
 
