@@ -42,3 +42,74 @@ def vertex_normals(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
         np.add.at(acc, triangles[:, k], face_n)
     length = np.linalg.norm(acc, axis=1, keepdims=True)
     return np.divide(acc, length, out=np.zeros_like(acc), where=length > 0)
+
+
+def _expected(interp: str, n_points: int, n_face_vertices: int, n_faces: int, where: str,
+              name: str) -> int:
+    need = {"vertex": n_points, "varying": n_points, "faceVarying": n_face_vertices,
+            "uniform": n_faces, "constant": 1}.get(interp)
+    if need is None:
+        raise InputError(f"{where}: {name} has unknown interpolation {interp!r}")
+    return need
+
+
+def usd_mesh_topology(mesh, code, where: str):
+    """``(points (N, 3), counts (F,), indices (I,))`` of a ``UsdGeom.Mesh`` at time ``code``.
+
+    Raises
+    ------
+    InputError
+        When counts and indices disagree, an index is outside the points, or a
+        point is NaN/Inf (naming ``where``).
+    """
+    points = np.asarray(mesh.GetPointsAttr().Get(code) or [], np.float64).reshape(-1, 3)
+    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(code) or [], np.int64)
+    indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(code) or [], np.int64)
+    if counts.sum() != len(indices):
+        raise InputError(f"{where}: faceVertexCounts sum to {counts.sum()}, "
+                         f"faceVertexIndices has {len(indices)}")
+    if len(indices) and (indices.min() < 0 or indices.max() >= len(points)):
+        raise InputError(f"{where}: a face vertex index is outside the {len(points)} points")
+    if not np.isfinite(points).all():
+        raise InputError(f"{where}: points hold NaN or Inf")
+    return points, counts, indices
+
+
+def usd_primvar(api, name: str, code, n_points: int, n_face_vertices: int, n_faces: int,
+                where: str):
+    """``(values, interpolation)`` of a primvar through a ``UsdGeom.PrimvarsAPI``,
+    flattened (indices applied) and checked against its interpolation; ``(None, None)``
+    when it has no value."""
+    primvar = api.GetPrimvar(name)
+    if not primvar or not primvar.HasValue():
+        return None, None
+    values = primvar.ComputeFlattened(code)
+    if values is None:
+        return None, None
+    interp = primvar.GetInterpolation()
+    values = checked_interpolation(np.asarray(values, np.float64), interp, n_points,
+                                   n_face_vertices, n_faces, where, f"primvars:{name}")
+    return values, interp
+
+
+def checked_interpolation(values, interp: str, n_points: int, n_face_vertices: int,
+                          n_faces: int, where: str, name: str) -> np.ndarray:
+    """``values`` if their count fits ``interp``, else an InputError naming them."""
+    need = _expected(interp, n_points, n_face_vertices, n_faces, where, name)
+    if len(values) != need:
+        raise InputError(f"{where}: {name} has {len(values)} values, {interp} "
+                         f"interpolation needs {need}")
+    return values
+
+
+def corner_values(values, interp: str, fv: np.ndarray, face: np.ndarray,
+                  indices: np.ndarray) -> np.ndarray:
+    """Per triangle corner ``(T, 3, ...)`` values of an interpolated primvar
+    (``fv``, ``face``: :func:`fan_triangles`)."""
+    if interp in ("vertex", "varying"):
+        return values[indices[fv]]
+    if interp == "faceVarying":
+        return values[fv]
+    if interp == "uniform":
+        return np.repeat(values[face][:, None], 3, 1)
+    return np.broadcast_to(values[0], fv.shape + values.shape[1:])

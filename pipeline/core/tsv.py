@@ -136,7 +136,7 @@ class TsvBrdf:
     @staticmethod
     def read_header(path: str | os.PathLike) -> TsvHeader:
         """What a TSV-BRDF folder holds without its frames (for a client that hands the
-        frames to workers): size, frame count, times, metadata, path."""
+        frames to workers): size, frame files, times, metadata, path."""
         path = Path(path)
         header = read_header(path / "tsv.json", TSV_FORMAT, TSV_VERSION, "TSV-BRDF")
         time = TimeInfo.from_json(read_json_object(path / "times.json"), str(path / "times.json"))
@@ -144,7 +144,7 @@ class TsvBrdf:
         if len(frames) != time.n_frames:
             raise InputError(f"{path}: tsv.json lists {len(frames)} frames, times.json "
                              f"{time.n_frames}")
-        return TsvHeader((int(header["height"]), int(header["width"])), len(frames), time,
+        return TsvHeader((int(header["height"]), int(header["width"])), frames, time,
                          header.get("metadata") or {}, str(path.resolve()))
 
     @classmethod
@@ -159,13 +159,9 @@ class TsvBrdf:
             Naming the file (and frame) that is missing or inconsistent.
         """
         path = Path(path)
-        header = read_header(path / "tsv.json", TSV_FORMAT, TSV_VERSION, "TSV-BRDF")
-        time = TimeInfo.from_json(read_json_object(path / "times.json"), str(path / "times.json"))
-        frames = header.get("frames") or []
-        if len(frames) != time.n_frames:
-            raise InputError(f"{path}: tsv.json lists {len(frames)} frames, times.json "
-                             f"{time.n_frames}")
-        h, w = int(header["height"]), int(header["width"])
+        head = TsvBrdf.read_header(path)
+        frames, time = head.frames, head.time
+        h, w = head.shape
         values = np.empty((len(frames), h, w, N_PARAMETERS), np.float32)
         valid = np.empty(values.shape, bool)
         for f, name in enumerate(frames):
@@ -181,7 +177,7 @@ class TsvBrdf:
                 mask = channels.get(f"mask.{p}", channels.get("mask"))
                 valid[f, ..., k] = True if mask is None else mask > 0.5
         valid &= np.isfinite(values)
-        return cls(values, valid, time, header.get("metadata") or {}, str(path.resolve()))
+        return cls(values, valid, time, head.metadata, head.path)
 
 
 @dataclass
@@ -189,7 +185,11 @@ class TsvHeader:
     """A TSV-BRDF folder's description without its frames (:meth:`TsvBrdf.read_header`)."""
 
     shape: tuple[int, int]
-    n_frames: int
+    frames: list  # the frame files, relative to the folder
     time: TimeInfo
     metadata: dict
     path: str
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.frames)

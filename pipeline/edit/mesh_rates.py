@@ -13,7 +13,7 @@ import os
 import numpy as np
 
 from ..core.errors import InputError
-from ..core.mesh import fan_triangles
+from ..core.mesh import corner_values, fan_triangles, usd_mesh_topology, usd_primvar
 
 
 def _read_mesh(path, prim_path: str | None):
@@ -30,24 +30,13 @@ def _read_mesh(path, prim_path: str | None):
     prim = meshes[0]
     where = f"{path}:{prim.GetPath()}"
     mesh = UsdGeom.Mesh(prim)
-    points = np.asarray(mesh.GetPointsAttr().Get() or [], np.float64).reshape(-1, 3)
-    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get() or [], np.int64)
-    indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get() or [], np.int64)
-    if counts.sum() != len(indices) or (len(indices) and indices.max() >= len(points)):
-        raise InputError(f"{where}: face counts and indices do not match the points")
-    primvar = UsdGeom.PrimvarsAPI(prim).GetPrimvar("st")
-    if not primvar or not primvar.HasValue():
+    points, counts, indices = usd_mesh_topology(mesh, Usd.TimeCode.Default(), where)
+    fv, face = fan_triangles(counts, where)
+    st, interp = usd_primvar(UsdGeom.PrimvarsAPI(prim), "st", Usd.TimeCode.Default(),
+                             len(points), len(indices), len(counts), where)
+    if st is None:
         raise InputError(f"{where}: the mesh has no st to map curvature into the texture")
-    st = np.asarray(primvar.ComputeFlattened(), np.float64)
-    interp = primvar.GetInterpolation()
-    fv, _face = fan_triangles(counts, where)
-    if interp in ("vertex", "varying") and len(st) == len(points):
-        corner_st = st[indices[fv]]
-    elif interp == "faceVarying" and len(st) == len(indices):
-        corner_st = st[fv]
-    else:
-        raise InputError(f"{where}: st needs vertex or faceVarying interpolation with one "
-                         f"value per point or face vertex")
+    corner_st = corner_values(st[:, :2], interp, fv, face, indices)
     return points, indices[fv], corner_st
 
 

@@ -54,6 +54,19 @@ def dask_client(scheduler: str | None = None, workers: int | None = None):
         yield client
 
 
+def _claim_parts(parts_dir: Path, inputs: dict) -> None:
+    """Make ``parts_dir`` the parts folder of ``inputs``: parts left there by other
+    inputs (another capture, other options) must not pass for finished work."""
+    parts_dir.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(inputs, sort_keys=True, default=str)
+    stamp = parts_dir / "inputs.json"
+    if not stamp.is_file() or stamp.read_text() != text:
+        for old in parts_dir.iterdir():
+            if old != stamp and old.is_file():
+                old.unlink()
+        stamp.write_text(text)
+
+
 # ------------------------------------------------------------------ the BRDF fit, per frame
 _OBSERVATIONS: dict = {}  # per worker process: the capture's geometry, built once
 
@@ -94,15 +107,8 @@ def run_brdf_frames(client, capture_dir, options, frames, parts_dir: Path, progr
     """Every frame as a task; returns ``[(values, valid, lobe, entry)]`` in frame order."""
     from distributed import as_completed
 
-    parts_dir.mkdir(parents=True, exist_ok=True)
-    # Parts of another capture or other options must not be picked up as finished.
-    inputs = json.dumps({"capture": str(Path(capture_dir).resolve()), "frames": list(frames),
-                         "options": asdict(options)}, sort_keys=True)
-    stamp = parts_dir / "inputs.json"
-    if not stamp.is_file() or stamp.read_text() != inputs:
-        for old in parts_dir.glob("*.npz"):
-            old.unlink()
-        stamp.write_text(inputs)
+    _claim_parts(parts_dir, {"capture": str(Path(capture_dir).resolve()),
+                             "frames": list(frames), "options": asdict(options)})
     parts = [str(parts_dir / f"frame_{f:04d}.npz") for f in range(len(frames))]
     futures = [client.submit(brdf_frame_part, str(capture_dir), options, unit, part,
                              key=f"staf-brdf-{Path(part).stem}-{abs(hash(str(parts_dir)))}",
@@ -161,14 +167,7 @@ def run_staf_parameters(client, tsv, options, progress=None, parts_dir: Path | N
                          "was built in memory")
     own = parts_dir is None
     parts_dir = Path(tempfile.mkdtemp(prefix="staf-fit-parts-")) if own else Path(parts_dir)
-    parts_dir.mkdir(parents=True, exist_ok=True)
-    inputs = json.dumps({"tsv": tsv.path, "options": asdict(options)}, sort_keys=True,
-                        default=str)
-    stamp = parts_dir / "inputs.json"
-    if not stamp.is_file() or stamp.read_text() != inputs:
-        for old in parts_dir.glob("*.pickle"):
-            old.unlink()
-        stamp.write_text(inputs)
+    _claim_parts(parts_dir, {"tsv": tsv.path, "options": asdict(options)})
     futures = [client.submit(staf_parameter_part, tsv.path, options, k,
                              str(parts_dir / f"parameter_{k}.pickle"), retries=RETRIES,
                              pure=False, key=f"staf-fit-{k}-{abs(hash(str(parts_dir)))}")

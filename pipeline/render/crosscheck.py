@@ -44,12 +44,13 @@ def _bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return top * (1 - fy) + bottom * fy
 
 
-def _predicted(description, mitsuba_scene_cls, resolution, t):
-    """Per pixel: exact and GGX-mapped radiance from the AOVs, and the sphere mask."""
+def _predicted(description, resolution, t):
+    """Per pixel: exact and GGX-mapped radiance from Mitsuba's AOVs."""
     from ..core.brdf import rho_normalized
     from .ggx import mapped_rho
+    from .mitsuba_scene import MitsubaScene
 
-    aov = mitsuba_scene_cls(description, resolution, 64, integrator={
+    aov = MitsubaScene(description, resolution, 64, integrator={
         "type": "aov", "aovs": "p:position,n:sh_normal,st:uv"})
     # Box-filtered AOVs average each pixel; GLSL shades the pixel centre.
     out = aov.render(t)
@@ -84,7 +85,6 @@ def crosscheck(asset_layer: str | os.PathLike, out_dir: str | os.PathLike, times
     residual mean ``|ratio_measured - ratio_predicted|``.
     """
     from ..core.exr import write_exr
-    from .mitsuba_scene import MitsubaScene
     from .shot import render
     from .usd_scene import open_stage, read_scene
 
@@ -100,7 +100,7 @@ def crosscheck(asset_layer: str | os.PathLike, out_dir: str | os.PathLike, times
     for i, t in enumerate(times):
         m = _read_rgba(out_dir / "mitsuba" / f"frame_{i:04d}.exr")
         g = _read_rgba(out_dir / "glsl" / f"frame_{i:04d}.exr")
-        exact, mapped = _predicted(description, MitsubaScene, resolution, t)
+        exact, mapped = _predicted(description, resolution, t)
         # The sphere's interior: fully covered pixels whose neighbours are too (no edge).
         covered = m[..., 3] > 0.999
         interior = covered.copy()

@@ -200,22 +200,36 @@ class GlslRender:
         handler.releaseRenderResources()
         handler.clearImageCache()
 
+    def _run(self, material, render) -> None:
+        """Generate ``material``'s shader, bind it with fresh textures and call ``render``;
+        a one-line StafError with the GL log when any of it fails."""
+        shader = self.generator.generate(material.getName(), material, self.context)
+        self.release_textures()
+        try:
+            self.renderer.createProgram(shader)
+            self.renderer.validateInputs()
+            render()
+        except Exception as exc:
+            log = getattr(exc, "errorLog", lambda: [])()
+            raise StafError(f"GLSL render failed: {exc} {' '.join(log)[:500]}") from None
+
+    def draw(self, material, width: int, height: int) -> np.ndarray:
+        """``(height, width, 3)`` float64 of a render with the renderer's own camera and
+        geometry, in GL row order (row 0 is the bottom of the image)."""
+        self._run(material, self.renderer.render)
+        image = self.renderer.captureImage(None)
+        return np.array([[list(image.getTexelColor(x, y))[:3] for x in range(width)]
+                         for y in range(height)], np.float64)
+
     def unlit(self, material) -> np.ndarray:
         """``(rows, cols, 3)`` emission of an unlit material at every texel centre.
 
         Row 0 is the top row (v near 1), column 0 the left (u near 0).
         """
         mx = self._mx
-        shader = self.generator.generate(material.getName(), material, self.context)
-        self.release_textures()
-        try:
-            self.renderer.createProgram(shader)
-            self.renderer.validateInputs()
-            mu, mv = 1.0 / self.cols, 1.0 / self.rows
-            self.renderer.renderTextureSpace(mx.Vector2(-mu, -mv), mx.Vector2(1 + mu, 1 + mv))
-        except Exception as exc:
-            log = getattr(exc, "errorLog", lambda: [])()
-            raise StafError(f"GLSL render failed: {exc} {' '.join(log)[:500]}") from None
+        mu, mv = 1.0 / self.cols, 1.0 / self.rows
+        self._run(material, lambda: self.renderer.renderTextureSpace(
+            mx.Vector2(-mu, -mv), mx.Vector2(1 + mu, 1 + mv)))
         image = self.renderer.captureImage(None)
         k = self.k
         out = np.empty((self.rows, self.cols, 3), np.float32)
@@ -289,16 +303,7 @@ class LitRender:
         self._position = None
 
     def _draw(self, material) -> np.ndarray:
-        base = self.base
-        shader = base.generator.generate(material.getName(), material, base.context)
-        base.release_textures()
-        base.renderer.createProgram(shader)
-        base.renderer.validateInputs()
-        base.renderer.render()
-        image = base.renderer.captureImage(None)
-        n = self.size
-        return np.array([[list(image.getTexelColor(x, y))[:3] for x in range(n)]
-                         for y in range(n)], np.float64)
+        return self.base.draw(material, self.size, self.size)
 
     def positions(self) -> np.ndarray:
         """``(size, size, 3)`` world position of each pixel's surface point (NaN: background)."""
@@ -501,20 +506,8 @@ class SceneGlslRender:
                 -half_w, half_w, -half_w / aspect, half_w / aspect, near, far))
 
     def _draw(self, material) -> np.ndarray:
-        base = self.base
-        shader = base.generator.generate(material.getName(), material, base.context)
-        base.release_textures()
-        try:
-            base.renderer.createProgram(shader)
-            base.renderer.validateInputs()
-            base.renderer.render()
-        except Exception as exc:
-            log = getattr(exc, "errorLog", lambda: [])()
-            raise StafError(f"GLSL render failed: {exc} {' '.join(log)[:500]}") from None
-        image = base.renderer.captureImage(None)
-        rows = [[list(image.getTexelColor(x, y))[:3] for x in range(self.width)]
-                for y in range(self.height)]
-        return np.array(rows, np.float32)[::-1]  # GL rows start at the bottom
+        # GL rows start at the bottom; callers get the top row first.
+        return self.base.draw(material, self.width, self.height)[::-1].astype(np.float32)
 
     def render(self, code: float) -> np.ndarray:
         """``(height, width, 4)`` linear RGBA at USD time ``code`` (alpha: coverage)."""

@@ -24,7 +24,14 @@ import numpy as np
 
 from .. import publish as _publish  # noqa: F401  (registers the schema: before any stage)
 from ..core.errors import InputError
-from ..core.mesh import fan_triangles, vertex_normals
+from ..core.mesh import (
+    checked_interpolation,
+    corner_values,
+    fan_triangles,
+    usd_mesh_topology,
+    usd_primvar,
+    vertex_normals,
+)
 from ..core.staf import StafModel
 
 GREY = (0.18, 0.18, 0.18)  # unbound or unsupported surfaces: a mid grey diffuse
@@ -125,73 +132,32 @@ def _matrix(gf_matrix) -> np.ndarray:
     return np.array(gf_matrix, dtype=np.float64).T
 
 
-def _primvar(api, name, code, n_points, n_face_vertices, n_faces, where):
-    """``(values, interpolation)`` of a primvar, flattened (indices applied)."""
-    primvar = api.GetPrimvar(name)
-    if not primvar or not primvar.HasValue():
-        return None, None
-    values = primvar.ComputeFlattened(code)
-    if values is None:
-        return None, None
-    values = np.asarray(values, np.float64)
-    interp = primvar.GetInterpolation()
-    need = {"vertex": n_points, "varying": n_points, "faceVarying": n_face_vertices,
-            "uniform": n_faces, "constant": 1}[interp]
-    if len(values) != need:
-        raise InputError(f"{where}: primvars:{name} has {len(values)} values, {interp} "
-                         f"interpolation needs {need}")
-    return values, interp
-
-
-def _gather(values, interp, fv, tri_face, indices):
-    if interp in ("vertex", "varying"):
-        return values[indices[fv]]
-    if interp == "faceVarying":
-        return values[fv]
-    if interp == "uniform":
-        return np.repeat(values[tri_face][:, None], 3, 1)
-    return np.broadcast_to(values[0], fv.shape + values.shape[1:])
-
-
 def _read_mesh(prim, code, world, material_of, where) -> list[Mesh]:
     from pxr import UsdGeom, UsdShade
 
     mesh = UsdGeom.Mesh(prim)
-    points = np.asarray(mesh.GetPointsAttr().Get(code) or [], np.float64).reshape(-1, 3)
-    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(code) or [], np.int64)
-    indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(code) or [], np.int64)
-    if counts.sum() != len(indices):
-        raise InputError(f"{where}: faceVertexCounts sum to {counts.sum()}, "
-                         f"faceVertexIndices has {len(indices)}")
-    if len(indices) and (indices.min() < 0 or indices.max() >= len(points)):
-        raise InputError(f"{where}: a face vertex index is outside the {len(points)} points")
-    if not np.isfinite(points).all():
-        raise InputError(f"{where}: points hold NaN or Inf")
+    points, counts, indices = usd_mesh_topology(mesh, code, where)
     if len(counts) == 0:
         return []
     fv, tri_face = fan_triangles(counts, where)
     api = UsdGeom.PrimvarsAPI(prim)
     n_args = (len(points), len(indices), len(counts), where)
-    normals, n_interp = _primvar(api, "normals", code, *n_args)
+    normals, n_interp = usd_primvar(api, "normals", code, *n_args)
     if normals is None and mesh.GetNormalsAttr().HasValue():
-        normals = np.asarray(mesh.GetNormalsAttr().Get(code), np.float64)
         n_interp = mesh.GetNormalsInterpolation()
-        need = {"vertex": len(points), "varying": len(points), "faceVarying": len(indices),
-                "uniform": len(counts), "constant": 1}[n_interp]
-        if len(normals) != need:
-            raise InputError(f"{where}: normals has {len(normals)} values, {n_interp} "
-                             f"interpolation needs {need}")
-    st, st_interp = _primvar(api, "st", code, *n_args)
+        normals = checked_interpolation(np.asarray(mesh.GetNormalsAttr().Get(code), np.float64),
+                                        n_interp, *n_args, "normals")
+    st, st_interp = usd_primvar(api, "st", code, *n_args)
     left = mesh.GetOrientationAttr().Get(code) == UsdGeom.Tokens.leftHanded
     if left:  # USD's leftHanded winding is clockwise; Mitsuba/GL front faces are CCW
         fv = fv[:, ::-1]
     corner_n = None
     if normals is not None:
-        corner_n = _gather(normals, n_interp, fv, tri_face, indices)
+        corner_n = corner_values(normals, n_interp, fv, tri_face, indices)
     elif mesh.GetSubdivisionSchemeAttr().Get(code) != UsdGeom.Tokens.none:
         # A subdivision surface is smooth.
         corner_n = vertex_normals(points, indices[fv])[indices[fv]]
-    corner_st = None if st is None else _gather(st[:, :2], st_interp, fv, tri_face, indices)
+    corner_st = None if st is None else corner_values(st[:, :2], st_interp, fv, tri_face, indices)
     linear = world[:3, :3]
     positions = points[indices[fv]] @ linear.T + world[:3, 3]
     if corner_n is not None:
