@@ -115,29 +115,29 @@ def _oiio_loader():
     """A MaterialX image loader reading EXR (any OpenImageIO format) as float."""
     import MaterialX as mx
     import MaterialX.PyMaterialXRender as mr
-    import OpenImageIO as oiio
+
+    from ..core.color import read_image
+    from ..core.errors import InputError
 
     class OiioImageLoader(mr.ImageLoader):
         def supportedExtensions(self):
             return {"exr", "tif", "tiff", "hdr", "png"}
 
         def loadImage(self, path):
-            inp = oiio.ImageInput.open(path.asString())
-            if inp is None:
-                return None
-            spec = inp.spec()
-            data = np.asarray(inp.read_image("float"), np.float32).reshape(
-                spec.height, spec.width, spec.nchannels)
-            inp.close()
-            image = mr.Image.create(spec.width, spec.height, 4, mr.BaseType.FLOAT)
+            try:  # data as stored: MaterialX's colour management is the shader's
+                data = read_image(path.asString(), linearize=False).astype(np.float32)
+            except InputError:
+                return None  # MaterialX reports the missing image itself
+            height, width, channels = data.shape
+            image = mr.Image.create(width, height, 4, mr.BaseType.FLOAT)
             image.createResourceBuffer()
-            padded = np.zeros((spec.height, spec.width, 4), np.float32)
-            padded[..., :min(4, spec.nchannels)] = data[..., :4]
-            if spec.nchannels == 1:  # a single channel reads as grey, like GL's swizzle
+            padded = np.zeros((height, width, 4), np.float32)
+            padded[..., :min(4, channels)] = data[..., :4]
+            if channels == 1:  # a single channel reads as grey, like GL's swizzle
                 padded[..., 1] = padded[..., 2] = padded[..., 0]
-            padded[..., 3] = 1.0 if spec.nchannels < 4 else padded[..., 3]
-            for y in range(spec.height):
-                for x in range(spec.width):
+            padded[..., 3] = 1.0 if channels < 4 else padded[..., 3]
+            for y in range(height):
+                for x in range(width):
                     image.setTexelColor(x, y, mx.Color4(*map(float, padded[y, x])))
             return image
 
