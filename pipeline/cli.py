@@ -11,7 +11,7 @@ import json
 import sys
 from pathlib import Path
 
-from .core.errors import InputError, StafError
+from .core.errors import FitError, InputError, StafError
 
 
 def _progress_bar(desc: str, total: int):
@@ -44,7 +44,8 @@ def _fit_options(args):
         extra["parameters"] = tuple(p.strip() for p in args.parameters.split(",") if p.strip())
     return FitOptions(
         subset_size=args.subset, iterations=args.iterations,
-        solver_iterations=args.solver_iterations, grid=args.grid, seed=args.seed, **extra,
+        solver_iterations=args.solver_iterations, grid=args.grid, seed=args.seed,
+        tile_pixels=args.tile_pixels, **extra,
     )
 
 
@@ -54,32 +55,42 @@ def _print_json(data) -> None:
 
 # ---------------------------------------------------------------- commands
 def cmd_fit_staf(args) -> int:
-    from .core.folders import write_text_atomic
+    import shutil
+
+    from .core.folders import check_output_dir, write_text_atomic
     from .core.tsv import TsvBrdf
     from .fit import fit_staf
     from .fit.report import format_fit_table
 
+    check_output_dir(args.out, overwrite=args.overwrite)
+
     distributed = bool(args.workers or args.scheduler)
-    # On a cluster the workers read the frames; the client needs only the header.
-    tsv = TsvBrdf.read_header(args.tsv_dir) if distributed and args.curves == "1" else \
-        TsvBrdf.read(args.tsv_dir)
     if args.curves != "1" and distributed:
         raise InputError("--workers/--scheduler run the one-curve fit only, for now "
                          "(drop them or use --curves 1)")
+    parts = None
     if args.curves == "1":
-        import shutil
+        from .core.cluster import dask_client
 
-        from .fit.cluster import dask_client
-
+        # The one-curve fit reads the folder band by band (here or on the workers):
+        # no process holds the whole stack. Finished bands of a cluster run are kept
+        # until the model is written, for a rerun after a crash; bad input, or a
+        # failed in-process run, leaves nothing behind.
+        tsv = TsvBrdf.read_header(args.tsv_dir)
         parts = args.out.parent / f".{args.out.name}.parts"
-        with dask_client(args.scheduler, args.workers) as client:
-            model, report = fit_staf(tsv, _fit_options(args), progress=_fit_progress(),
-                                     client=client, parts_dir=parts if client else None)
-        shutil.rmtree(parts, ignore_errors=True)
+        try:
+            with dask_client(args.scheduler, args.workers) as client:
+                model, report = fit_staf(tsv, _fit_options(args), progress=_fit_progress(),
+                                         client=client, parts_dir=parts)
+        except BaseException as exc:
+            if not distributed or isinstance(exc, InputError | FitError):
+                shutil.rmtree(parts, ignore_errors=True)
+            raise
         data = report.to_json()
     else:
         from .fit.multi import curves_json, fit_staf_curves
 
+        tsv = TsvBrdf.read(args.tsv_dir)
         try:
             curves = args.curves if args.curves == "auto" else int(args.curves)
         except ValueError:
@@ -91,6 +102,8 @@ def cmd_fit_staf(args) -> int:
         data = {**full.pop("fit"), "curves": full}
     text = json.dumps(data, indent=2) + "\n"
     model.write(args.out, overwrite=args.overwrite, extra_files={"fit_report.json": text})
+    if parts is not None:
+        shutil.rmtree(parts, ignore_errors=True)  # the model is written: no rerun needs them
     if args.report:
         write_text_atomic(args.report, text)
     if args.json:
@@ -118,8 +131,10 @@ def cmd_fit_brdf(args) -> int:
 
     import shutil
 
-    from .fit.cluster import dask_client
+    from .core.cluster import dask_client
+    from .core.folders import check_output_dir
 
+    check_output_dir(args.out, overwrite=args.overwrite)
     options = BrdfOptions(texels=args.texels, sample_size_m=args.sample_size,
                           mirror_exclusion_deg=args.mirror_exclusion)
     # Per-frame results of a cluster run, kept until the folder is written: a rerun
@@ -512,14 +527,17 @@ def _add_fit_knobs(p) -> None:
     p.add_argument("--parameters", metavar="LIST",
                    help="comma-separated parameters to fit (default all: "
                         "Kd.R,Kd.G,Kd.B,Ks,sigma); the others get a flat model")
+    p.add_argument("--tile-pixels", type=int, default=d.tile_pixels, metavar="N",
+                   help="pixels per band of rows, the unit of work and memory (a task on a "
+                        f"cluster); does not change the result (default {d.tile_pixels})")
 
 
-def _add_cluster_options(p) -> None:
+def _add_cluster_options(p, what: str = "run") -> None:
     group = p.add_mutually_exclusive_group()
     group.add_argument("--scheduler", metavar="ADDRESS",
-                       help="run on this Dask cluster (e.g. tcp://host:8786)")
+                       help=f"{what} on this Dask cluster (e.g. tcp://host:8786)")
     group.add_argument("--workers", type=int, metavar="N",
-                       help="run on a local Dask cluster of N worker processes")
+                       help=f"{what} on a local Dask cluster of N worker processes")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -86,19 +86,13 @@ def read_image(path, *, linearize: bool = True) -> np.ndarray:
     InputError
         When the file is missing or unreadable.
     """
-    from pathlib import Path
-
     import OpenImageIO as oiio
 
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such image")
-    inp = oiio.ImageInput.open(str(path))
-    if inp is None:
-        raise InputError(f"{path}: cannot read the image ({oiio.geterror().strip()})")
-    spec = inp.spec()
-    pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
-    inp.close()
+    from .exr import image_input
+
+    with image_input(path) as inp:
+        spec = inp.spec()
+        pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
     if pixels is None:
         raise InputError(f"{path}: cannot read the image pixels")
     image = np.asarray(pixels, np.float32).reshape(spec.height, spec.width, spec.nchannels)

@@ -6,6 +6,7 @@ Images are stored top row first (EXR convention); arrays here are
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -107,3 +108,57 @@ def read_exr_channels(path: str | os.PathLike, names: tuple[str, ...]) -> np.nda
             f"{path}: missing channel(s) {', '.join(missing)} (has {', '.join(sorted(channels))})"
         )
     return np.stack([channels[n] for n in names], axis=-1)
+
+
+@contextlib.contextmanager
+def image_input(path: str | os.PathLike):
+    """An OpenImageIO ``ImageInput`` on ``path`` (any format it reads), closed afterwards.
+
+    Raises
+    ------
+    InputError
+        When the file is missing or not a readable image.
+    """
+    import OpenImageIO as oiio
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such image")
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise InputError(f"{path}: cannot read the image ({oiio.geterror().strip()})")
+    try:
+        yield inp
+    finally:
+        inp.close()
+
+
+def read_exr_rows(path: str | os.PathLike, y0: int, y1: int) -> dict[str, np.ndarray]:
+    """Read rows ``y0:y1`` (row 0 the top row) of every channel of a scanline EXR.
+
+    Only the scanline blocks that hold those rows are decompressed
+    (OpenImageIO), so a worker can take a band of a large frame without
+    holding the whole frame.
+
+    Returns
+    -------
+    dict
+        Channel name -> ``(y1 - y0, W)`` ``float32`` array.
+
+    Raises
+    ------
+    InputError
+        When the file is missing or unreadable, or the rows are outside it.
+    """
+    import OpenImageIO as oiio
+
+    with image_input(path) as inp:
+        spec = inp.spec()
+        if not 0 <= y0 < y1 <= spec.height:
+            raise InputError(f"{path}: rows {y0}:{y1} are outside its {spec.height} rows")
+        pixels = inp.read_scanlines(0, 0, spec.y + y0, spec.y + y1, 0, 0, spec.nchannels,
+                                    oiio.FLOAT)
+        if pixels is None:
+            raise InputError(f"{path}: rows {y0}:{y1} unreadable ({inp.geterror()})")
+    pixels = np.asarray(pixels, np.float32).reshape(y1 - y0, spec.width, spec.nchannels)
+    return {name: pixels[..., c] for c, name in enumerate(spec.channelnames)}

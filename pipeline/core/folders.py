@@ -26,11 +26,7 @@ def atomic_output_dir(path: str | os.PathLike, *, overwrite: bool = False) -> It
     Path
         The staging folder to write into.
     """
-    path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise InputError(f"{path}: exists and is not a folder")
-    if path.is_dir() and any(path.iterdir()) and not overwrite:
-        raise InputError(f"{path}: output folder exists and is not empty (pass --overwrite)")
+    path = check_output_dir(path, overwrite=overwrite)
     path.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{path.name}.staging-", dir=path.parent))
     try:
@@ -45,6 +41,20 @@ def atomic_output_dir(path: str | os.PathLike, *, overwrite: bool = False) -> It
     finally:
         if staging.exists():
             shutil.rmtree(staging, ignore_errors=True)
+
+
+def check_output_dir(path: str | os.PathLike, *, overwrite: bool = False) -> Path:
+    """Refuse an output folder :func:`atomic_output_dir` would refuse; returns ``path``.
+
+    Long jobs call it before they start, so a taken output is refused in the
+    first second, not after an hour of fitting.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{path}: exists and is not a folder")
+    if path.is_dir() and any(path.iterdir()) and not overwrite:
+        raise InputError(f"{path}: output folder exists and is not empty (pass --overwrite)")
+    return path
 
 
 def read_json_object(file: Path) -> dict:

@@ -1,13 +1,13 @@
-"""Running fits on a Dask cluster (``dask.distributed``), not a home-made scheduler.
+"""The fits on a Dask cluster (:mod:`pipeline.core.cluster` gives the client).
 
-:func:`dask_client` gives a client for ``--scheduler ADDRESS`` (an existing
-cluster), ``--workers N`` (a local cluster of N single-threaded worker
-processes) or neither (None: in-process). Work goes out as tasks that read
-their inputs from the stage folders themselves and write their result as one
-part file each into a parts folder; the client only gathers small reports
-and assembles the parts at the end. A part that exists is not recomputed, so
-a rerun after a crash skips finished work; a task on a lost worker is
-rescheduled by Dask, and a failed one is retried (``RETRIES``).
+- ``staf fit brdf``: one task per frame (:func:`run_brdf_frames`), each
+  opening the capture folder on its worker and writing one part file;
+- ``staf fit staf``: the bands of pixels (:func:`staged_tiles`): staged from
+  the TSV-BRDF folder by the workers, then screened and solved band by band
+  per parameter (:class:`ClusterRunner`), the image-wide steps on the client.
+
+The client only gathers small reports and per-pixel maps and assembles the
+parts at the end. A part that exists is not recomputed.
 """
 
 from __future__ import annotations
@@ -15,57 +15,14 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
+from ..core.cluster import RETRIES, claim_parts
 from ..core.errors import InputError
-
-RETRIES = 2
-
-
-@contextlib.contextmanager
-def dask_client(scheduler: str | None = None, workers: int | None = None):
-    """A ``distributed.Client`` for the options, or None (in-process)."""
-    if scheduler and workers:
-        raise InputError("give --scheduler or --workers, not both")
-    if not scheduler and not workers:
-        yield None
-        return
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError:
-        raise InputError("dask.distributed is not installed (pip install 'dask[distributed]')"
-                         ) from None
-    if workers is not None and workers < 1:
-        raise InputError(f"--workers must be >= 1, got {workers}")
-    if scheduler:
-        try:
-            client = Client(scheduler, timeout="10s")
-        except OSError as exc:
-            raise InputError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
-        with client:
-            yield client
-        return
-    # One thread per worker: the compiled kernels and BLAS bring their own threads.
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster, Client(cluster) as client:
-        yield client
-
-
-def _claim_parts(parts_dir: Path, inputs: dict) -> None:
-    """Make ``parts_dir`` the parts folder of ``inputs``: parts left there by other
-    inputs (another capture, other options) must not pass for finished work."""
-    parts_dir.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(inputs, sort_keys=True, default=str)
-    stamp = parts_dir / "inputs.json"
-    if not stamp.is_file() or stamp.read_text() != text:
-        for old in parts_dir.iterdir():
-            if old != stamp and old.is_file():
-                old.unlink()
-        stamp.write_text(text)
-
 
 # ------------------------------------------------------------------ the BRDF fit, per frame
 _OBSERVATIONS: dict = {}  # per worker process: the capture's geometry, built once
@@ -107,7 +64,7 @@ def run_brdf_frames(client, capture_dir, options, frames, parts_dir: Path, progr
     """Every frame as a task; returns ``[(values, valid, lobe, entry)]`` in frame order."""
     from distributed import as_completed
 
-    _claim_parts(parts_dir, {"capture": str(Path(capture_dir).resolve()),
+    claim_parts(parts_dir, {"capture": str(Path(capture_dir).resolve()),
                              "frames": list(frames), "options": asdict(options)})
     parts = [str(parts_dir / f"frame_{f:04d}.npz") for f in range(len(frames))]
     futures = [client.submit(brdf_frame_part, str(capture_dir), options, unit, part,
@@ -126,60 +83,87 @@ def run_brdf_frames(client, capture_dir, options, frames, parts_dir: Path, progr
     return results
 
 
-# ------------------------------------------------------------------ the STAF fit, per parameter
-_TSV: dict = {}  # per worker process: the TSV-BRDF folder it read last
-
-
-def staf_parameter_part(tsv_dir: str, options, k: int, part: str):
-    """Fit parameter ``k`` on a worker (reading the folder itself) into ``part``; the
-    ``(factors, report)`` pair. Skips a finished part."""
+# ------------------------------------------------------------------ the STAF fit, per band
+def run_part(fn, part: str, *args):
+    """Run ``fn(*args)`` on a worker into ``part`` (a pickle), unless a finished part is
+    there already."""
     import pickle
 
     from threadpoolctl import threadpool_limits
 
-    from ..core.tsv import TsvBrdf
-    from .staf_fit import fit_one_parameter
-
     part = Path(part)
     if part.is_file():
-        return pickle.loads(part.read_bytes())
-    if tsv_dir not in _TSV:
-        _TSV.clear()
-        _TSV[tsv_dir] = TsvBrdf.read(tsv_dir)
+        return None
     with threadpool_limits(limits=1, user_api="blas"):
-        result = fit_one_parameter(_TSV[tsv_dir], k, options)
+        result = fn(*args)
     tmp = part.with_name(f".{part.stem}.{os.getpid()}.tmp")
-    tmp.write_bytes(pickle.dumps(result))
-    os.replace(tmp, part)
-    return result
+    tmp.write_bytes(pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL))
+    os.replace(tmp, part)  # a part is there whole or not at all
+    return None
 
 
-def run_staf_parameters(client, tsv, options, progress=None, parts_dir: Path | None = None):
-    """The five parameters as tasks; ``[(factors, report)]`` in parameter order."""
+class ClusterRunner:
+    """Runs the STAF fit's band tasks on a cluster (the ``run`` of
+    :func:`pipeline.fit.staf_fit.fit_parameter`): one task per call, each
+    writing its result into ``parts_dir/<phase>_<i>.pickle``; finished parts
+    are not redone, failed tasks are retried, and the client reads the parts
+    back in order."""
+
+    def __init__(self, client, parts_dir: Path):
+        self.client, self.parts_dir = client, Path(parts_dir)
+        self._token = abs(hash(str(self.parts_dir)))
+
+    def __call__(self, fn, calls, phase, tick=None, sizes=None):
+        import pickle
+
+        from distributed import as_completed
+
+        parts = [self.parts_dir / f"{phase}_{i:04d}.pickle" for i in range(len(calls))]
+        futures = [self.client.submit(run_part, fn, str(part), *call, retries=RETRIES,
+                                      pure=False, key=f"staf-{phase}-{i}-{self._token}")
+                   for i, (part, call) in enumerate(zip(parts, calls, strict=True))]
+        for future in as_completed(futures):
+            if tick is not None and sizes is not None:
+                tick(sizes[futures.index(future)])
+        self.client.gather(futures)  # raises the first task error, if any
+        return [pickle.loads(part.read_bytes()) for part in parts]
+
+
+@contextlib.contextmanager
+def staged_tiles(tsv, options, parts_dir: Path | None = None, client=None):
+    """Stage a TSV-BRDF folder into bands; yields ``(source, run)`` for
+    :func:`pipeline.fit.staf_fit.fit_one_parameter`.
+
+    ``tsv``: a :class:`~pipeline.core.tsv.TsvBrdf` or
+    :class:`~pipeline.core.tsv.TsvHeader` read from a folder. With a
+    ``client`` the bands are staged and fitted by its workers
+    (:class:`ClusterRunner`), else here, one after another. The parts folder
+    is stamped with the folder, its ``tsv.json`` and the options; parts of
+    anything else are discarded. Without ``parts_dir`` a temporary folder is
+    used and removed afterwards.
+    """
     import tempfile
 
-    from distributed import as_completed
-
-    from ..core.params import N_PARAMETERS, PARAMETER_NAMES
+    from ..core.tsv import TsvBrdf
+    from .staf_fit import run_in_process
+    from .tiles import FolderTiles, stage_band, tile_bands
 
     if tsv.path is None:
-        raise InputError("a fit on a cluster reads the TSV-BRDF from its folder; this one "
+        raise InputError("a fit from bands reads the TSV-BRDF from its folder; this one "
                          "was built in memory")
+    head = TsvBrdf.read_header(tsv.path)
+    stat = (Path(tsv.path) / "tsv.json").stat()
     own = parts_dir is None
     parts_dir = Path(tempfile.mkdtemp(prefix="staf-fit-parts-")) if own else Path(parts_dir)
-    _claim_parts(parts_dir, {"tsv": tsv.path, "options": asdict(options)})
-    futures = [client.submit(staf_parameter_part, tsv.path, options, k,
-                             str(parts_dir / f"parameter_{k}.pickle"), retries=RETRIES,
-                             pure=False, key=f"staf-fit-{k}-{abs(hash(str(parts_dir)))}")
-               for k in range(N_PARAMETERS)]
-    h, w = tsv.shape
-    for future in as_completed(futures):
-        if progress is not None:
-            k = futures.index(future)
-            progress(PARAMETER_NAMES[k], h * w, h * w)
-    results = client.gather(futures)
-    if own:
-        import shutil
-
-        shutil.rmtree(parts_dir, ignore_errors=True)
-    return results
+    try:
+        claim_parts(parts_dir, {"tsv": head.path, "tsv.json": [stat.st_size, stat.st_mtime_ns],
+                                 "options": asdict(options)})
+        bands = tile_bands(head.shape, options.tile_pixels)
+        (parts_dir / "bands").mkdir(exist_ok=True)
+        source = FolderTiles(parts_dir / "bands", head.shape, head.n_frames, bands)
+        run = ClusterRunner(client, parts_dir) if client is not None else run_in_process
+        run(stage_band, [(source, head.path, head.frames, y0, y1) for y0, y1 in bands], "stage")
+        yield source, run
+    finally:
+        if own:
+            shutil.rmtree(parts_dir, ignore_errors=True)

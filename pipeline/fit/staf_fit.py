@@ -18,6 +18,11 @@ Per parameter:
 
 A parameter that does not change anywhere gets a flat phi, A = 1 and
 D = per-pixel mean: the normalization holds and nothing is invented.
+
+The per-pixel steps run over bands of whole rows (:mod:`pipeline.fit.tiles`),
+one after another in-process or as tasks on a Dask cluster
+(:mod:`pipeline.fit.cluster`); the image-wide steps see per-pixel maps and
+the few pixels they sample, never the whole stack.
 """
 
 from __future__ import annotations
@@ -36,10 +41,11 @@ from ..core.errors import FitError, InputError
 from ..core.params import N_PARAMETERS, PARAMETER_NAMES, STRICTLY_POSITIVE
 from ..core.phi import PhiCurve
 from ..core.staf import StafModel, normalize_factors
-from ..core.tsv import TsvBrdf
+from ..core.tsv import TsvBrdf, TsvHeader
 from .eq6 import solve_eq6
 from .phi_estimate import fit_smooth_phi, phi_from_curves
 from .smoothing import default_bandwidth, smooth_curves
+from .tiles import MemoryTiles, tile_bands
 
 
 @dataclass
@@ -91,6 +97,12 @@ class FitOptions:
         Seed of the subset selection.
     parameters
         Names of the parameters to fit; the others get a flat model.
+    chunk_pixels
+        Pixels per call of the Eq. 6 kernel (bounds its scratch memory).
+    tile_pixels
+        Pixels per band of whole rows, the unit of work (a task on a
+        cluster) and of memory: a band's observations are all a task holds.
+        The result does not depend on it.
     """
 
     subset_size: int = 400
@@ -111,10 +123,11 @@ class FitOptions:
     seed: int = 0
     parameters: tuple[str, ...] = PARAMETER_NAMES
     chunk_pixels: int = 32768
+    tile_pixels: int = 262144
 
     def __post_init__(self) -> None:
         positive_ints = ("subset_size", "solver_iterations", "phi_samples", "phi_segments",
-                         "chunk_pixels")
+                         "chunk_pixels", "tile_pixels")
         for name in positive_ints:
             if int(getattr(self, name)) < 1:
                 raise InputError(f"fit option {name} must be >= 1, got {getattr(self, name)}")
@@ -207,92 +220,251 @@ class _Factors:
     identifiable: np.ndarray
 
 
-def screen_observations(name: str, values: np.ndarray, valid: np.ndarray, negative_tolerance):
+# ------------------------------------------------------------------ screening and noise
+def sample_pixels(n_pix: int, n_frames: int, budget: int = 200_000) -> np.ndarray:
+    """Flat indices of every s-th pixel, s chosen so about ``budget`` observations
+    (all frames of each) are sampled: the fit's percentiles need no sort of millions.
+
+    Defined on the whole image, so every tiling samples the same pixels.
+    """
+    return np.arange(0, n_pix, max(1, n_pix * n_frames // budget))
+
+
+def screening_scale(name: str, values: np.ndarray, valid: np.ndarray) -> float | None:
+    """The magnitude against which negative values are judged impossible.
+
+    ``values, valid``: ``(n, F)`` observations of the sampled pixels
+    (:func:`sample_pixels`). Returns the 99th percentile of their magnitude
+    (1 without data), or None for a strictly positive parameter, where any
+    value <= 0 is impossible.
+    """
+    if name in STRICTLY_POSITIVE:
+        return None
+    mags = np.abs(values[valid & np.isfinite(values)])
+    return float(np.percentile(mags, 99)) if mags.size else 1.0
+
+
+def screen_observations(values: np.ndarray, valid: np.ndarray, scale: float | None,
+                        negative_tolerance: float):
     """Exclude non-finite and physically impossible observations.
 
-    Returns ``(valid, n_nonfinite, n_impossible, first)`` where ``first`` is
-    ``(pixel_index, frame)`` of the first excluded observation or ``None``.
+    Parameters
+    ----------
+    values, valid
+        ``(P, F)`` observations and their stored validity.
+    scale
+        :func:`screening_scale`: values below ``-negative_tolerance * scale``
+        are impossible; None: values <= 0 are.
+
+    Returns
+    -------
+    ``(ok, nonfinite, impossible)``, ``(P, F)`` bool: the usable observations
+    and the two kinds excluded.
     """
     finite = np.isfinite(values)
     nonfinite = valid & ~finite
     ok = valid & finite
-    if name in STRICTLY_POSITIVE:
-        impossible = ok & ~(values > 0)
-    else:
-        mags = np.abs(values[ok])
-        mags = mags[:: max(1, mags.size // 200000)]  # a percentile needs no 5M-value sort
-        scale = float(np.percentile(mags, 99)) if mags.size else 1.0
-        impossible = ok & (values < -negative_tolerance * max(scale, 1e-12))
-    bad = nonfinite | impossible
-    first = None
-    if bad.any():
-        i, j = np.argwhere(bad)[0]
-        first = (int(i), int(j))
-    return ok & ~impossible, int(nonfinite.sum()), int(impossible.sum()), first
+    with np.errstate(invalid="ignore"):
+        if scale is None:
+            impossible = ok & ~(values > 0)
+        else:
+            impossible = ok & (values < -negative_tolerance * max(scale, 1e-12))
+    return ok & ~impossible, nonfinite, impossible
 
 
-def estimate_noise(values: np.ndarray, weights: np.ndarray, times: np.ndarray,
-                   shape: tuple[int, int], rng: np.random.Generator,
-                   max_pixels: int = 20000) -> float:
-    """Robust noise standard deviation, model-free.
+def _constant_fit(values: np.ndarray, ok: np.ndarray):
+    """Per pixel: observation count, mean and residual sum of squares of the mean."""
+    w64 = ok.astype(np.float64)
+    pv = np.where(ok, values, 0.0).astype(np.float64)
+    mean = (pv * w64).sum(1) / np.maximum(w64.sum(1), 1e-300)
+    cost_const = (w64 * (pv - mean[:, None]) ** 2).sum(1)
+    return ok.sum(axis=1), mean, cost_const
 
-    Two estimates, each an upper bound (noise plus some signal), of which the
-    smaller is returned:
 
-    - temporal: each interior frame (in time order) is predicted by linear
-      interpolation of its two neighbours, which removes linear trends;
-    - spatial: each pixel is predicted by the mean of its four neighbours,
-      which removes smooth texture (and is the only one left with 2 frames).
+def noise_sigma(temporal: np.ndarray | None, spatial: np.ndarray | None) -> float:
+    """Robust noise standard deviation, model-free, from two sets of residuals.
 
-    Residuals are normalized by their variance factor and summarized by the
-    median of their squares (the median of chi-square(1) is 0.45494), which
+    Each set gives an upper bound (noise plus some signal); the smaller is
+    returned:
+
+    - temporal (:func:`_temporal_residuals`): each interior frame (in time
+      order) predicted by linear interpolation of its two neighbours, which
+      removes linear trends;
+    - spatial (:func:`_spatial_residuals`): each pixel predicted by the mean
+      of its four neighbours, which removes smooth texture (and is the only
+      one left with 2 frames).
+
+    The residuals come normalized by their variance factor (``(n,)`` squared
+    residuals per unit noise variance; None or empty: no estimate) and are
+    summarized by the median (the median of chi-square(1) is 0.45494), which
     the few frames or pixels where the signal jumps do not move.
 
     Returns
     -------
     float, >= 0 (0 when no estimate can be formed).
     """
-    estimates = [_temporal_noise(values, weights, times, rng, max_pixels),
-                 _spatial_noise(values, weights, shape)]
-    estimates = [e for e in estimates if e is not None]
+    estimates = [np.sqrt(np.median(e) / 0.45494) for e in (temporal, spatial)
+                 if e is not None and e.size]
     return float(min(estimates)) if estimates else 0.0
 
 
-def _temporal_noise(values, weights, times, rng, max_pixels):
-    if values.shape[1] < 3:
-        return None
-    rows = rng.choice(values.shape[0], size=min(values.shape[0], max_pixels), replace=False)
+def _temporal_residuals(values, ok, times):
+    """Squared residuals per unit variance of the neighbour interpolation of each
+    interior frame (in time order) of each pixel; ``values, ok`` ``(n, F)``."""
     order = np.argsort(times, kind="stable")
     t = np.asarray(times, np.float64)[order]
-    v = values[rows][:, order].astype(np.float64)
-    w = weights[rows][:, order] > 0
+    v = values[:, order].astype(np.float64)
+    w = ok[:, order]
     gap = t[2:] - t[:-2]
     lam = np.where(gap > 0, (t[2:] - t[1:-1]) / np.where(gap > 0, gap, 1.0), 0.5)
     e = v[:, 1:-1] - (lam * v[:, :-2] + (1 - lam) * v[:, 2:])
     var = np.broadcast_to(1 + lam**2 + (1 - lam) ** 2, e.shape)
-    ok = w[:, 1:-1] & w[:, :-2] & w[:, 2:]
-    if not ok.any():
-        return None
-    return np.sqrt(np.median(e[ok] ** 2 / var[ok]) / 0.45494)
+    good = w[:, 1:-1] & w[:, :-2] & w[:, 2:]
+    return e[good] ** 2 / var[good]
 
 
-def _spatial_noise(values, weights, shape):
-    h, w = shape
-    if h < 3 or w < 3:
-        return None
+def _spatial_frames(n_frames: int) -> np.ndarray:
     # A few frames spread over the sequence hold millions of residuals already.
-    frames = np.unique(np.linspace(0, values.shape[1] - 1, min(values.shape[1], 6)).round()
-                       .astype(int))
-    v = values[:, frames].reshape(h, w, -1).astype(np.float64)
-    ok = weights[:, frames].reshape(h, w, -1) > 0
-    centre = v[1:-1, 1:-1]
-    e = centre - 0.25 * (v[:-2, 1:-1] + v[2:, 1:-1] + v[1:-1, :-2] + v[1:-1, 2:])
-    good = (ok[1:-1, 1:-1] & ok[:-2, 1:-1] & ok[2:, 1:-1] & ok[1:-1, :-2] & ok[1:-1, 2:])
-    if not good.any():
-        return None
-    return np.sqrt(np.median(e[good] ** 2 / 1.25) / 0.45494)
+    return np.unique(np.linspace(0, n_frames - 1, min(n_frames, 6)).round().astype(int))
 
 
+def _spatial_stride(shape: tuple[int, int], n_frames: int, budget: int = 1_000_000) -> int:
+    """Every s-th interior pixel (flat index) enters the spatial noise estimate."""
+    interior = max(shape[0] - 2, 0) * max(shape[1] - 2, 0)
+    return max(1, interior * _spatial_frames(n_frames).size // budget)
+
+
+def _spatial_residuals(values, ok, shape, top, y0, y1, stride):
+    """Squared residuals per unit variance of the four-neighbour prediction of the
+    pixels of rows ``y0:y1`` (interior pixels whose flat index is a multiple of
+    ``stride``), from a block of whole rows starting at row ``top`` that holds
+    one more row on each side where the image has one."""
+    h, w = shape
+    frames = _spatial_frames(values.shape[1])
+    rows = values.shape[0] // w
+    v = values[:, frames].reshape(rows, w, -1).astype(np.float64)
+    m = ok[:, frames].reshape(rows, w, -1)
+    lo, hi = max(y0, 1), min(y1, h - 1)  # centre rows (global)
+    if lo >= hi or w < 3:
+        return np.empty(0)
+    c = slice(lo - top, hi - top)
+    up, down = slice(lo - top - 1, hi - top - 1), slice(lo - top + 1, hi - top + 1)
+    e = v[c, 1:-1] - 0.25 * (v[up, 1:-1] + v[down, 1:-1] + v[c, :-2] + v[c, 2:])
+    good = m[c, 1:-1] & m[up, 1:-1] & m[down, 1:-1] & m[c, :-2] & m[c, 2:]
+    flat = np.arange(lo, hi)[:, None] * w + np.arange(1, w - 1)[None, :]
+    good &= (flat % stride == 0)[..., None]
+    return e[good] ** 2 / 1.25
+
+
+# ------------------------------------------------------------------ the work of one band
+def screen_band(source, k, y0, y1, times, scale, negative_tolerance, temporal_pixels,
+                spatial_stride, fitted=True, tick=None) -> dict:
+    """First pass over rows ``y0:y1`` of parameter ``k``: per-pixel statistics and
+    noise residuals (a task of the tiled fit).
+
+    Parameters
+    ----------
+    source
+        A tile source (:mod:`pipeline.fit.tiles`).
+    scale, negative_tolerance
+        The screening (:func:`screen_observations`); ``fitted=False``
+        screens nothing but non-finite values (a parameter left flat).
+    temporal_pixels
+        Flat indices (inside the band) of the pixels of the temporal noise
+        estimate; ``spatial_stride``: see :func:`_spatial_residuals`.
+
+    Returns
+    -------
+    dict with ``n_obs`` (int32), ``mean``, ``cost_const`` (float64), all
+    ``(P,)``; ``frames_valid`` ``(F,)``; ``nonfinite``, ``impossible``
+    (counts) and ``first`` (flat pixel, frame) of the first exclusion or
+    None; ``temporal``, ``spatial`` residual arrays.
+    """
+    h, w = source.shape
+    top, bottom = max(y0 - 1, 0), min(y1 + 1, h)
+    values, valid = source.block(k, top, bottom)
+    if fitted:
+        ok, nonfinite, impossible = screen_observations(values, valid, scale,
+                                                        negative_tolerance)
+    else:
+        ok = valid & np.isfinite(values)
+        nonfinite = impossible = np.zeros_like(ok)
+    inner = slice((y0 - top) * w, (y1 - top) * w)
+    v, m = values[inner], ok[inner]
+    n_obs, mean, cost_const = _constant_fit(v, m)
+    bad = nonfinite[inner] | impossible[inner]
+    first = None
+    if bad.any():
+        i, f = np.argwhere(bad)[0]
+        first = (int(y0 * w + i), int(f))
+    out = {"n_obs": n_obs.astype(np.int32), "mean": mean, "cost_const": cost_const,
+           "frames_valid": m.any(axis=0), "nonfinite": int(nonfinite[inner].sum()),
+           "impossible": int(impossible[inner].sum()), "first": first,
+           "temporal": None, "spatial": None}
+    if fitted and v.shape[1] >= 3:
+        rows = np.asarray(temporal_pixels, np.int64) - y0 * w
+        out["temporal"] = _temporal_residuals(v[rows], m[rows], times)
+    if fitted and h >= 3 and w >= 3:
+        out["spatial"] = _spatial_residuals(values, ok, (h, w), top, y0, y1, spatial_stride)
+    return out
+
+
+def solve_band(source, k, y0, y1, times, scale, phi, settings, noise_var, span, options,
+               neutral_only=False, tick=None) -> dict:
+    """Second pass over rows ``y0:y1`` of parameter ``k``: Eq. 6 with ``phi`` fixed,
+    what the data determines, the neutral solution where nothing changes (a task
+    of the tiled fit).
+
+    ``settings``: :func:`full_resolution_settings`; ``span``: the length of J.
+    ``neutral_only``: R = 1, O = 0 everywhere (two distinct frame times).
+    ``tick(n)`` is told of every finished chunk of pixels.
+
+    Returns
+    -------
+    dict of ``(P,)`` arrays: ``A, D, cost`` and, unless ``neutral_only``,
+    ``R, O`` (float64), ``confidence``, ``identifiable``, ``significant``.
+    """
+    values, valid = source.block(k, y0, y1)
+    ok, _, _ = screen_observations(values, valid, scale, options.negative_tolerance)
+    weights = ok.astype(np.float32)
+    if neutral_only:
+        A, D, cost = _neutral_solution(times, values, weights, phi)
+        if tick:
+            tick(values.shape[0])
+        return {"A": A, "D": D, "cost": cost}
+    n_pix = values.shape[0]
+    out = {key: np.empty(n_pix) for key in ("A", "D", "R", "O", "cost", "var_logR", "var_O")}
+    for start in range(0, n_pix, options.chunk_pixels):
+        sl = slice(start, min(start + options.chunk_pixels, n_pix))
+        res = solve_eq6(times, values[sl], weights[sl], phi, **settings)
+        for key in out:
+            out[key][sl] = getattr(res, key)
+        if tick:
+            tick(sl.stop - sl.start)
+    n_obs, _, cost_const = _constant_fit(values, ok)
+    significant, identifiable, confidence = _assess(SimpleNamespace(**out), cost_const, n_obs,
+                                                    noise_var, span, options)
+    neutral = (n_obs >= 2) & ~significant
+    if neutral.any():
+        nA, nD, ncost = _neutral_solution(times, values[neutral], weights[neutral], phi)
+        out["A"][neutral], out["D"][neutral], out["cost"][neutral] = nA, nD, ncost
+        out["R"][neutral], out["O"][neutral] = 1.0, 0.0
+    del out["var_logR"], out["var_O"]
+    out.update(confidence=confidence.astype(np.float32), identifiable=identifiable,
+               significant=significant)
+    return out
+
+
+def run_in_process(fn, calls, phase, tick=None, sizes=None):
+    """The band tasks here, one after another (``phase`` names them on a cluster)."""
+    return [fn(*call, tick=tick if sizes else None) for call in calls]
+
+
+def _gather(results: list[dict], key: str) -> np.ndarray:
+    return np.concatenate([r[key] for r in results])
+
+
+# ------------------------------------------------------------------ assembling a parameter
 def _neutral_solution(times, values, weights, phi):
     """A, D and residual for R = 1, O = 0 (closed form, every pixel at once)."""
     g = phi(np.asarray(times, np.float64))[None, :]
@@ -319,39 +491,36 @@ def _fill_from_nearest(maps: list[np.ndarray], valid: np.ndarray, shape) -> None
         m[:] = m[src]
 
 
-def _flat_factors(values, weights, n_obs, shape) -> _Factors:
-    w = weights.astype(np.float64)
-    mean = (np.where(w > 0, values, 0.0) * w).sum(1) / np.maximum(w.sum(1), 1e-300)
+def _flat_factors(mean, n_obs, shape) -> _Factors:
     valid = n_obs >= 1
     c = float(mean[valid].mean())
     D = mean - c
-    zeros = np.zeros(values.shape[0])
+    zeros = np.zeros(mean.shape[0])
     _fill_from_nearest([D], valid, shape)
     return _Factors(np.ones_like(D), D, np.ones_like(D), zeros.copy(),
                     PhiCurve((0.0, 1.0), [c, c]), zeros.copy(), valid, np.zeros_like(valid))
 
 
-def _flat_result(report, values, weights, n_obs, cost_const, sigma, shape):
+def _flat_result(report, mean, n_obs, cost_const, sigma, shape):
     """Flat factors of a parameter that does not change, with its report filled in."""
-    factors = _flat_factors(values, weights, n_obs, shape)
+    factors = _flat_factors(mean, n_obs, shape)
     report.flat = True
     report.pixels_valid = int(factors.valid.sum())
-    report.pixels_filled = values.shape[0] - report.pixels_valid
+    report.pixels_filled = mean.shape[0] - report.pixels_valid
     report.rms = float(np.sqrt(cost_const.sum() / max(report.n_observations, 1)))
     report.rms_over_noise = report.rms / sigma if sigma > 0 else 0.0
     return factors, report
 
 
-def _two_frame_result(report, times, values, weights, n_obs, shape) -> _Factors:
+def _two_frame_result(report, A, D, cost, n_obs, phi, shape) -> _Factors:
     """Two distinct frame times: interpolate between them (the paper's R = 1, O = 0 case).
 
     Two observations per pixel cannot separate A, D, R and O, and the subset
     iteration would settle on arbitrary rates (and a J a hair wide). With R = 1,
-    O = 0 and phi linear over [0, 1], each pixel's two frames are reproduced
-    exactly and the model interpolates between them, clamped outside.
+    O = 0 and phi linear over [0, 1] (``A, D, cost`` from :func:`solve_band`
+    with ``neutral_only``), each pixel's two frames are reproduced exactly and
+    the model interpolates between them, clamped outside.
     """
-    phi = PhiCurve((0.0, 1.0), [0.0, 1.0])
-    A, D, cost = _neutral_solution(times, values, weights, phi)
     valid = n_obs >= 2
     R, O = np.ones_like(A), np.zeros_like(A)
     _fill_from_nearest([A, D], valid, shape)
@@ -367,49 +536,73 @@ def _two_frame_result(report, times, values, weights, n_obs, shape) -> _Factors:
 
 
 def fit_parameter(
-    name: str,
+    k: int,
     times: np.ndarray,
-    values: np.ndarray,
-    valid: np.ndarray,
-    shape: tuple[int, int],
+    source,
     options: FitOptions,
+    run=run_in_process,
     progress: Callable[[int], None] | None = None,
 ) -> tuple[_Factors, ParameterReport]:
-    """Fit the STAF factors of one parameter.
+    """Fit the STAF factors of parameter ``k``, band by band.
+
+    The per-pixel work (screening, statistics, noise residuals, Eq. 6, the
+    masks) runs as band tasks through ``run``; the steps that need the whole
+    image (noise level, the change test, the subset iteration, phi, filling,
+    the gauge) run here on per-pixel maps and on the few pixels they read.
+    Every image-wide statistic is defined on the whole image (sampled
+    pixels by flat index, medians of all bands' residuals), so the result
+    does not depend on the bands or on where they run.
 
     Parameters
     ----------
-    values, valid
-        ``(P, F)`` observations and validity, pixel-major (P = H * W).
-    shape
-        ``(H, W)`` of the image (for filling pixels without data).
+    times
+        ``(F,)`` normalized frame times.
+    source
+        A tile source (:mod:`pipeline.fit.tiles`) of ``(H, W)`` pixels.
+    run
+        ``run(fn, calls, phase, tick, sizes)`` runs ``fn(*call)`` for every
+        call and returns the results in order: here, or on a cluster
+        (:class:`pipeline.fit.cluster.ClusterRunner`).
     progress
         Called with the number of pixels finished in the full-resolution step.
     """
     clock = time.perf_counter
+    name = PARAMETER_NAMES[k]
     report = ParameterReport(name)
     t_start = clock()
     rng = np.random.default_rng(options.seed)
-    n_pix, n_frames = values.shape
-    ok, report.excluded_nonfinite, report.excluded_impossible, first = screen_observations(
-        name, values, valid, options.negative_tolerance)
+    shape = source.shape
+    h, w = shape
+    n_pix, n_frames = h * w, len(times)
+    bands = tile_bands(shape, options.tile_pixels)
+    sizes = [(y1 - y0) * w for y0, y1 in bands]
+    sample = sample_pixels(n_pix, n_frames)
+    sample_values, sample_valid = source.pixels(k, sample)
+    scale = screening_scale(name, sample_values, sample_valid)
+    # The temporal noise pixels are the generator's first draw, the subset its second.
+    temporal = (np.sort(rng.choice(n_pix, size=min(n_pix, 20000), replace=False))
+                if n_frames >= 3 else np.empty(0, np.int64))
+    stats = run(screen_band, [
+        (source, k, y0, y1, times, scale, options.negative_tolerance,
+         temporal[(temporal >= y0 * w) & (temporal < y1 * w)], _spatial_stride(shape, n_frames))
+        for y0, y1 in bands], f"{name}-screen")
+    n_obs, mean, cost_const = (_gather(stats, key) for key in ("n_obs", "mean", "cost_const"))
+    report.excluded_nonfinite = sum(s["nonfinite"] for s in stats)
+    report.excluded_impossible = sum(s["impossible"] for s in stats)
+    first = next((s["first"] for s in stats if s["first"] is not None), None)
     if first is not None:
-        y, x = divmod(first[0], shape[1])
+        y, x = divmod(first[0], w)
         report.first_excluded = f"pixel ({x}, {y}) frame {first[1]}"
-    weights = ok.astype(np.float32)
-    n_obs = ok.sum(axis=1)
     if not (n_obs >= 1).any():
         raise FitError(f"parameter {name}: no valid observation in any pixel or frame")
-    if np.unique(times[ok.any(axis=0)]).size < 2:
+    frames_valid = np.logical_or.reduce([s["frames_valid"] for s in stats])
+    if np.unique(times[frames_valid]).size < 2:
         raise FitError(f"parameter {name}: valid observations exist at only one time; "
                        "a time-varying model needs at least two distinct frame times")
-    sigma = estimate_noise(values, weights, times, shape, rng)
-    w64 = weights.astype(np.float64)
-    pv = np.where(ok, values, 0.0).astype(np.float64)
-    mean = (pv * w64).sum(1) / np.maximum(w64.sum(1), 1e-300)
-    cost_const = (w64 * (pv - mean[:, None]) ** 2).sum(1)
-    scale = float(np.percentile(np.abs(mean[n_obs > 0]), 99)) or 1.0
-    noise_var = max(sigma, 1e-6 * scale, 1e-12) ** 2
+    residuals = [[s[key] for s in stats if s[key] is not None] for key in ("temporal", "spatial")]
+    sigma = noise_sigma(*(np.concatenate(r) if r else None for r in residuals))
+    scale_mean = float(np.percentile(np.abs(mean[n_obs > 0]), 99)) or 1.0
+    noise_var = max(sigma, 1e-6 * scale_mean, 1e-12) ** 2
     report.noise_sigma = sigma
     report.noise_floor = float(np.sqrt(noise_var))  # sigma, floored for noise-free data
     dof = np.maximum(n_obs - 1, 1)
@@ -417,7 +610,9 @@ def fit_parameter(
     changing = (n_obs >= 2) & (cost_const / noise_var > threshold[dof])
     report.pixels_changing = int(changing.sum())
     report.n_observations = int(n_obs.sum())
-    value_range = data_range(values, ok)
+    sample_ok, _, _ = screen_observations(sample_values, sample_valid, scale,
+                                          options.negative_tolerance)
+    value_range = data_range(sample_values, sample_ok)
     # A residual per observation this close to the noise needs no second start.
     good_fit = 1.2 * noise_var
     report.timings_s["prepare"] = clock() - t_start
@@ -428,12 +623,15 @@ def fit_parameter(
     if report.pixels_changing < max(3.0, 2.0 * false_alarms + 5.0 * np.sqrt(false_alarms)):
         if progress:
             progress(n_pix)
-        return _flat_result(report, values, weights, n_obs, cost_const, sigma, shape)
+        return _flat_result(report, mean, n_obs, cost_const, sigma, shape)
 
-    if np.unique(times[ok.any(axis=0)]).size == 2:
-        if progress:
-            progress(n_pix)
-        return _two_frame_result(report, times, values, weights, n_obs, shape), report
+    if np.unique(times[frames_valid]).size == 2:
+        phi = PhiCurve((0.0, 1.0), [0.0, 1.0])
+        parts = run(solve_band, [(source, k, y0, y1, times, scale, phi, {}, noise_var, 1.0,
+                                  options, True) for y0, y1 in bands],
+                    f"{name}-neutral", progress, sizes)
+        A, D, cost = (_gather(parts, key) for key in ("A", "D", "cost"))
+        return _two_frame_result(report, A, D, cost, n_obs, phi, shape), report
 
     # --- subset iteration (Eq. 4-8) -------------------------------------
     t0 = clock()
@@ -443,7 +641,8 @@ def fit_parameter(
         pool = np.flatnonzero(changing)
     subset = np.sort(rng.choice(pool, size=min(options.subset_size, pool.size), replace=False))
     report.subset_pixels = int(subset.size)
-    sv, sw = values[subset], weights[subset]
+    sv, s_valid = source.pixels(k, subset)
+    sw = screen_observations(sv, s_valid, scale, options.negative_tolerance)[0].astype(np.float32)
     tau = np.linspace(0.0, 1.0, 101)
     bandwidth = options.bandwidth or default_bandwidth(times)
     curves = smooth_curves(sv, sw, times, tau, bandwidth)
@@ -503,37 +702,25 @@ def fit_parameter(
     report.timings_s["phi_fit"] = clock() - t0
     settings = full_resolution_settings(phi, options, value_range, noise_var)
 
-    # --- Eq. 6 at full resolution ----------------------------------------
+    # --- Eq. 6 at full resolution, and what the data determines ---------
     t0 = clock()
-    out = {k: np.empty(n_pix) for k in ("A", "D", "R", "O", "cost", "var_logR", "var_O")}
-    for start in range(0, n_pix, options.chunk_pixels):
-        sl = slice(start, min(start + options.chunk_pixels, n_pix))
-        res = solve_eq6(times, values[sl], weights[sl], phi, **settings)
-        for k in out:
-            out[k][sl] = getattr(res, k)
-        if progress:
-            progress(sl.stop - sl.start)
-    report.timings_s["full_resolution"] = clock() - t0
-
-    # --- what the data determines ----------------------------------------
-    t0 = clock()
-    valid_px = n_obs >= 2
     span = domain[1] - domain[0]
-    res_full = SimpleNamespace(**out)
-    significant, identifiable, confidence = _assess(res_full, cost_const, n_obs, noise_var,
-                                                    span, options)
+    parts = run(solve_band, [(source, k, y0, y1, times, scale, phi, settings, noise_var, span,
+                              options) for y0, y1 in bands], f"{name}-solve", progress, sizes)
+    report.timings_s["full_resolution"] = clock() - t0
+    t0 = clock()
+    significant = _gather(parts, "significant")
     if not significant.any():
         # The change test let a few noise pixels through; the model finds none.
         report.timings_s["masks"] = clock() - t0
-        return _flat_result(report, values, weights, n_obs, cost_const, sigma, shape)
-    neutral = valid_px & ~significant
-    if neutral.any():
-        nA, nD, ncost = _neutral_solution(times, values[neutral], weights[neutral], phi)
-        out["A"][neutral], out["D"][neutral], out["cost"][neutral] = nA, nD, ncost
-        out["R"][neutral], out["O"][neutral] = 1.0, 0.0
-    report.rms = float(np.sqrt(out["cost"][valid_px].sum() / max(n_obs[valid_px].sum(), 1)))
+        return _flat_result(report, mean, n_obs, cost_const, sigma, shape)
+    valid_px = n_obs >= 2
+    cost = _gather(parts, "cost")
+    report.rms = float(np.sqrt(cost[valid_px].sum() / max(n_obs[valid_px].sum(), 1)))
     report.rms_over_noise = report.rms / sigma if sigma > 0 else 0.0
-    maps = [out["A"], out["D"], out["R"], out["O"]]
+    maps = [_gather(parts, key) for key in ("A", "D", "R", "O")]
+    confidence, identifiable = _gather(parts, "confidence"), _gather(parts, "identifiable")
+    del parts
     _fill_from_nearest(maps, valid_px, shape)
     (A, D, R, O), gauge = normalize_factors(*maps, valid_px)
     phi = phi.reparametrized(*gauge)
@@ -547,6 +734,7 @@ def fit_parameter(
     report.pixels_identifiable = int(identifiable.sum())
     report.timings_s["masks"] = clock() - t0
     return _Factors(A, D, R, O, phi, confidence, valid_px, identifiable), report
+
 
 
 def _assess(res, cost_const, n_obs, noise_var, span, options):
@@ -633,7 +821,7 @@ def _domain(R: np.ndarray, O: np.ndarray, trim: float = 0.005) -> tuple[float, f
 
 
 def fit_staf(
-    tsv: TsvBrdf,
+    tsv: TsvBrdf | TsvHeader,
     options: FitOptions | None = None,
     progress: Callable[[str, int, int], None] | None = None,
     *,
@@ -651,12 +839,15 @@ def fit_staf(
     progress
         Optional ``progress(parameter, pixels_done, pixels_total)`` callback.
     client, parts_dir
-        A ``distributed.Client``: the five parameters are fitted as five tasks
-        (:mod:`pipeline.fit.cluster`); ``tsv`` must then have been read from a
-        folder (``tsv.path``), which each worker reads itself; the client
-        needs no frames (``TsvBrdf.read_header`` will do). Same result.
-        Finished parameters in ``parts_dir`` are not redone (default: a
-        temporary folder).
+        A ``distributed.Client``: the bands of pixels are fitted as tasks on
+        its workers (:mod:`pipeline.fit.cluster`), which read the TSV-BRDF
+        folder (``tsv.path``) themselves; the client needs no frames
+        (``TsvBrdf.read_header`` will do). Same result. Finished bands in
+        ``parts_dir`` are not redone (default: a temporary folder, removed
+        afterwards); the workers and the client must all see it. A
+        :class:`~pipeline.core.tsv.TsvHeader` without a client is fitted
+        in-process the same way, band by band from the folder: no process
+        holds the whole stack.
 
     Returns
     -------
@@ -670,29 +861,31 @@ def fit_staf(
     """
     options = options or FitOptions()
     start = time.perf_counter()
-    if client is not None:
-        from .cluster import run_staf_parameters
+    times = np.asarray(tsv.time.times, np.float64)
+    # The hot loops run in the compiled kernels' own threads; BLAS is left with
+    # small products (2x2 to 150x150 systems, one GEMM per chunk), where
+    # multi-threaded OpenBLAS spends its time waking threads (30x slower
+    # measured on this project's 2-core machines).
+    with threadpool_limits(limits=1, user_api="blas"):
+        if client is None and isinstance(tsv, TsvBrdf):
+            source = MemoryTiles(tsv)
+            return _assemble(tsv, options, (
+                fit_one_parameter(source, times, k, options, progress=progress)
+                for k in range(N_PARAMETERS)), start)
+        from .cluster import staged_tiles
 
-        fitted = run_staf_parameters(client, tsv, options, progress, parts_dir)
-    else:
-        # The hot loops run in the compiled kernels' own threads; BLAS is left with
-        # small products (2x2 to 150x150 systems, one GEMM per chunk), where
-        # multi-threaded OpenBLAS spends its time waking threads (30x slower
-        # measured on this project's 2-core machines).
-        with threadpool_limits(limits=1, user_api="blas"):
-            fitted = [fit_one_parameter(tsv, k, options, progress)
-                      for k in range(N_PARAMETERS)]
-    return _assemble(tsv, options, fitted, time.perf_counter() - start)
+        with staged_tiles(tsv, options, parts_dir, client) as (source, run):
+            return _assemble(tsv, options, (
+                fit_one_parameter(source, times, k, options, run, progress)
+                for k in range(N_PARAMETERS)), start)
 
 
-def fit_one_parameter(tsv: TsvBrdf, k: int, options: FitOptions, progress=None):
+def fit_one_parameter(source, times, k: int, options: FitOptions, run=run_in_process,
+                      progress=None):
     """``(factors, report)`` of parameter ``k`` (flat when not among ``options.parameters``)."""
-    h, w = tsv.shape
+    h, w = source.shape
     n_pix = h * w
     name = PARAMETER_NAMES[k]
-    times = np.asarray(tsv.time.times, np.float64)
-    values = np.ascontiguousarray(tsv.values[..., k].reshape(tsv.n_frames, n_pix).T)
-    ok = np.ascontiguousarray(tsv.valid[..., k].reshape(tsv.n_frames, n_pix).T)
     done = [0]
 
     def tick(n):
@@ -701,13 +894,19 @@ def fit_one_parameter(tsv: TsvBrdf, k: int, options: FitOptions, progress=None):
             progress(name, done[0], n_pix)
 
     if name in options.parameters:
-        return fit_parameter(name, times, values, ok, (h, w), options, tick)
-    f = _flat_factors(values, ok.astype(np.float32), ok.sum(1), (h, w))
+        return fit_parameter(k, times, source, options, run, tick)
+    stats = run(screen_band, [(source, k, y0, y1, times, None, 0.0, (), 1, False)
+                              for y0, y1 in tile_bands((h, w), options.tile_pixels)],
+                f"{name}-flat")
     tick(n_pix)
-    return f, ParameterReport(name, flat=True)
+    return _flat_factors(_gather(stats, "mean"), _gather(stats, "n_obs"), (h, w)), \
+        ParameterReport(name, flat=True)
 
 
-def _assemble(tsv, options, fitted, wall_s):
+
+def _assemble(tsv, options, fitted, start):
+    """The model of the parameters' ``(factors, report)`` pairs, taken one at a time so
+    only one parameter's factors are held beside the model's maps."""
     h, w = tsv.shape
     maps = {k: np.empty((h, w, N_PARAMETERS), np.float64) for k in ("A", "D", "R", "O")}
     confidence = np.zeros((h, w, N_PARAMETERS), np.float32)
@@ -722,7 +921,7 @@ def _assemble(tsv, options, fitted, wall_s):
         identifiable[..., k] = f.identifiable.reshape(h, w)
         phis.append(f.phi)
         reports.append(rep)
-    report = FitReport(reports, options, tsv.n_frames, h, w, wall_s)
+    report = FitReport(reports, options, tsv.n_frames, h, w, time.perf_counter() - start)
     model = StafModel(
         **maps, phi=tuple(phis), time=tsv.time, confidence=confidence, valid=valid,
         identifiable=identifiable,

@@ -13,8 +13,9 @@ import pytest
 
 distributed = pytest.importorskip("distributed")
 
+from pipeline.core.cluster import dask_client  # noqa: E402
 from pipeline.fit.brdf_fit import BrdfOptions, fit_brdf  # noqa: E402
-from pipeline.fit.cluster import dask_client  # noqa: E402
+from pipeline.fit.staf_fit import FitOptions  # noqa: E402
 
 FRAMES = 6
 
@@ -136,19 +137,45 @@ def _same_model(a, b):
         assert pa.domain == pb.domain
 
 
-def test_the_staf_fit_on_two_workers_is_the_in_process_fit(tsv_folder):
+BANDS = FitOptions(tile_pixels=96 * 10)  # ten bands of ten rows (the last six)
+
+
+def test_the_in_process_fit_does_not_depend_on_the_bands(tsv_folder):
     from pipeline.fit import fit_staf
 
     tsv, reference = tsv_folder
-    from pipeline.core.tsv import TsvBrdf
+    for options in (BANDS, FitOptions(tile_pixels=96)):  # ten rows, one row per band
+        model, _ = fit_staf(tsv, options)
+        _same_model(model, reference)
 
+
+def test_the_in_process_fit_from_the_folder_is_the_in_memory_fit(tsv_folder, tmp_path):
+    """A header alone: the bands are staged from the folder and fitted here."""
+    from pipeline.core.tsv import TsvBrdf
+    from pipeline.fit import fit_staf
+
+    tsv, reference = tsv_folder
+    model, _ = fit_staf(TsvBrdf.read_header(tsv.path), BANDS, parts_dir=tmp_path / "parts")
+    _same_model(model, reference)
+    assert len(list((tmp_path / "parts" / "bands").glob("*.values.npy"))) == 10 * 5
+
+
+def test_the_staf_fit_on_two_workers_is_the_in_process_fit(tsv_folder):
+    from pipeline.core.tsv import TsvBrdf
+    from pipeline.fit import fit_staf
+
+    tsv, reference = tsv_folder
     with dask_client(workers=2) as client:
-        model, report = fit_staf(tsv, client=client)
+        model, report = fit_staf(tsv, BANDS, client=client)
         # The client needs no frames: the header of the folder gives the same model.
-        from_header, _ = fit_staf(TsvBrdf.read_header(tsv.path), client=client)
+        from_header, _ = fit_staf(TsvBrdf.read_header(tsv.path), BANDS, client=client)
     _same_model(model, reference)
     _same_model(from_header, reference)
     assert report.rms > 0
+
+
+def _solve_parts(parts):
+    return sorted(parts.glob("*-solve_*.pickle"))
 
 
 def test_the_staf_fit_survives_a_killed_worker(tsv_folder, tmp_path):
@@ -159,18 +186,52 @@ def test_the_staf_fit_survives_a_killed_worker(tsv_folder, tmp_path):
     with dask_client(workers=2) as client:
         result = {}
         run = threading.Thread(target=lambda: result.update(
-            model=fit_staf(tsv, client=client, parts_dir=parts)[0]))
+            model=fit_staf(tsv, BANDS, client=client, parts_dir=parts)[0]))
         run.start()
         deadline = time.time() + 120
-        while not list(parts.glob("*.pickle")) and time.time() < deadline:
-            time.sleep(0.01)
-        done_at_kill = len(list(parts.glob("*.pickle")))
+        while not _solve_parts(parts) and time.time() < deadline:
+            time.sleep(0.005)
+        done_at_kill = len(_solve_parts(parts))
         busy = [a for a, tasks in client.processing().items() if tasks]
         pids = client.run(os.getpid)
         os.kill(pids[busy[0]] if busy else next(iter(pids.values())), signal.SIGKILL)
         run.join(timeout=300)
-    assert done_at_kill < 5, "the fit finished before the worker could be killed"
+    assert done_at_kill < 5 * 10, "the fit finished before the worker could be killed"
     _same_model(result["model"], reference)
+
+
+def test_a_staf_rerun_redoes_only_the_missing_band(tsv_folder, tmp_path):
+    from pipeline.fit import fit_staf
+
+    tsv, reference = tsv_folder
+    parts = tmp_path / "parts"
+    with dask_client(workers=1) as client:
+        fit_staf(tsv, BANDS, client=client, parts_dir=parts)
+        stamps = {p.name: p.stat().st_mtime_ns for p in parts.glob("*.pickle")}
+        gone = _solve_parts(parts)[7]
+        gone.unlink()  # as if the run had died before this band
+        model, _ = fit_staf(tsv, BANDS, client=client, parts_dir=parts)
+    again = {p.name: p.stat().st_mtime_ns for p in parts.glob("*.pickle")}
+    assert set(again) == set(stamps)
+    assert [n for n in stamps if again[n] != stamps[n]] == [gone.name]
+    _same_model(model, reference)
+
+
+def test_a_broken_frame_fails_the_cluster_fit_in_one_line(tsv_folder, tmp_path):
+    import shutil
+
+    tsv, _ = tsv_folder
+    broken = tmp_path / "tsv"
+    shutil.copytree(tsv.path, broken)
+    frame = broken / "frames" / "frame_0017.exr"
+    frame.write_bytes(frame.read_bytes()[:3000])  # cut off mid-file
+    done = subprocess.run([sys.executable, "-m", "pipeline", "fit", "staf", broken, "--out",
+                           tmp_path / "model", "--workers", "2", "--tile-pixels", "960"],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 1
+    assert "frame_0017.exr" in done.stderr.strip().splitlines()[-1]
+    assert not (tmp_path / "model").exists()
+    assert not (tmp_path / ".model.parts").exists()  # bad input: nothing to resume
 
 
 def test_staf_fit_command_line_on_workers(tsv_folder, tmp_path):
@@ -178,7 +239,7 @@ def test_staf_fit_command_line_on_workers(tsv_folder, tmp_path):
 
     tsv, reference = tsv_folder
     done = subprocess.run([sys.executable, "-m", "pipeline", "fit", "staf", tsv.path, "--out",
-                           tmp_path / "model", "--workers", "2"],
+                           tmp_path / "model", "--workers", "2", "--tile-pixels", "960"],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     _same_model(StafModel.read(tmp_path / "model"), reference)  # float32 EXR: exact
