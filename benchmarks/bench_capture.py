@@ -3,7 +3,7 @@
 Usage::
 
     .venv/bin/python benchmarks/bench_capture.py [--resolution 128x96] [--frames 3]
-        [--json FILE]
+        [--workers 2] [--json FILE]
 
 One run, the paper's dome (16 cameras, the 80 upper-hemisphere LEDs, 2 and
 82 ms exposures merged to HDR), a drying sample, no wand/mirror-ball units
@@ -21,7 +21,10 @@ One run, the paper's dome (16 cameras, the 80 upper-hemisphere LEDs, 2 and
    image rendered from scratch (no per-camera geometry cache, no reuse of
    the radiance between the two exposures of a pair), exact Poisson noise on
    every pixel, the cameras exposed one after another - and the project's
-   capture code unchanged; its images per second and the ratio.
+   capture code unchanged; its images per second and the ratio;
+3. the project's session with ``--workers`` local Dask workers doing the HDR
+   merges while the dome shoots (images per second against in-process, and
+   that the EXR files are byte-identical).
 
 The paper's hardware took 4,800 photographs in 22 s plus 90 s to save them
 (43 images/s sustained); printed for scale only, it is not measured here.
@@ -71,7 +74,12 @@ class StraightforwardCamera(SimulatedCamera):
         self._ready.set()
 
 
-def run_session(out: Path, frames: int, resolution, *, baseline: bool, trace: bool):
+def _images(folder: Path) -> dict:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.glob("*/**/*.exr"))}
+
+
+def run_session(out: Path, frames: int, resolution, *, baseline: bool, trace: bool,
+                client=None):
     clock = SimulatedClock(SIM_START)
     truth = make_truth("drying", (64, 64))
     world = SimulatedDome(truth, clock, start=SIM_START, duration_s=3600.0 * (frames - 1 or 1),
@@ -89,7 +97,7 @@ def run_session(out: Path, frames: int, resolution, *, baseline: bool, trace: bo
     t0 = time.perf_counter()
     with world, world.controller() as sim, SerialController(sim.port) as ctl:
         manifest = CaptureSession(out, ctl, world.cameras, world, clock, plan, dome=world.design,
-                                  nominal_cameras=world.nominal_cameras).run()
+                                  nominal_cameras=world.nominal_cameras, client=client).run()
     wall = time.perf_counter() - t0
     peak = tracemalloc.get_traced_memory()[1] if trace else None
     if trace:
@@ -105,6 +113,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--resolution", default="128x96")
     parser.add_argument("--frames", type=int, default=3)
+    parser.add_argument("--workers", type=int, default=2,
+                        help="also time the session merging on N local Dask workers (0: not)")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
     resolution = tuple(int(v) for v in args.resolution.split("x"))
@@ -114,6 +124,14 @@ def main(argv=None) -> int:
         many = run_session(root / "many", args.frames, resolution, baseline=False, trace=True)
         fast = run_session(root / "fast", 1, resolution, baseline=False, trace=False)
         base = run_session(root / "base", 1, resolution, baseline=True, trace=False)
+        dask = None
+        if args.workers:
+            from pipeline.core.cluster import dask_client
+
+            with dask_client(workers=args.workers) as client:
+                dask = run_session(root / "dask", 1, resolution, baseline=False, trace=False,
+                                   client=client)
+            dask["same_bytes"] = _images(root / "dask") == _images(root / "fast")
     finally:
         shutil.rmtree(root, ignore_errors=True)
     ratio = fast["images_per_s"] / base["images_per_s"]
@@ -123,6 +141,11 @@ def main(argv=None) -> int:
           f"({fast['images']} images in {fast['wall_s']:.1f} s: white standard + 1 frame)")
     print(f"baseline  : {base['images_per_s']:7.0f} images/s "
           f"({base['wall_s']:.1f} s)   ratio {ratio:.1f}x")
+    if dask is not None:
+        print(f"on {args.workers} Dask workers (HDR merges as tasks): "
+              f"{dask['images_per_s']:7.0f} images/s ({dask['wall_s']:.1f} s), "
+              f"{dask['images_per_s'] / fast['images_per_s']:.2f}x in-process; "
+              f"same bytes: {dask['same_bytes']}")
     print("paper's hardware, for scale: 4800 images in 22 s + 90 s saving = 43 images/s")
     print(f"peak traced memory: {one['peak_traced_mb']:.1f} MB (1 frame), "
           f"{many['peak_traced_mb']:.1f} MB ({args.frames} frames); one frame of float32 "
@@ -130,6 +153,7 @@ def main(argv=None) -> int:
           f"{'bounded' if bounded else 'NOT bounded'}")
     if args.json:
         args.json.write_text(json.dumps({"project": fast, "baseline": base, "ratio": ratio,
+                                         "dask": dask,
                                          "memory": {"one": one, "many": many,
                                                     "bounded": bounded}}, indent=1))
     return 0 if bounded else 1

@@ -249,13 +249,17 @@ def cmd_capture(args) -> int:
     except ValueError:
         raise InputError(f"--resolution: expected WIDTHxHEIGHT, got {args.resolution!r}") \
             from None
-    manifest = run_capture(
-        args.out, frames=args.frames, interval_s=args.interval, sim=args.sim, port=args.port,
-        camera_adapter=args.camera_adapter, dome_file=args.dome, resume=args.resume,
-        realtime=args.realtime, seed=args.seed, resolution=resolution, fov_deg=args.fov,
-        texels=args.texels, leds=leds, min_elevation_deg=args.min_elevation,
-        white_shots=args.white_shots, calibration=not args.no_calibration, faults=faults,
-        progress=sys.stderr.isatty())
+    from .core.cluster import dask_client
+
+    with dask_client(args.scheduler, args.workers) as client:
+        manifest = run_capture(
+            args.out, frames=args.frames, interval_s=args.interval, sim=args.sim,
+            port=args.port, camera_adapter=args.camera_adapter, dome_file=args.dome,
+            resume=args.resume, realtime=args.realtime, seed=args.seed, resolution=resolution,
+            fov_deg=args.fov, texels=args.texels, leds=leds,
+            min_elevation_deg=args.min_elevation, white_shots=args.white_shots,
+            calibration=not args.no_calibration, faults=faults,
+            progress=sys.stderr.isatty(), client=client)
     units = manifest["units"]
     summary = {"out": str(args.out), "units": len(units),
                "images": sum(u["images"] for u in units),
@@ -644,6 +648,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="an LED of the simulated dome that fails (repeatable)")
     p.add_argument("--sim-failed-camera", type=int, action="append", default=[],
                    help="a camera of the simulated dome that fails (repeatable)")
+    _add_cluster_options(p, "merge each light's exposures")
     p.set_defaults(func=cmd_capture)
 
     p = sub.add_parser("calibrate", help="geometric calibration of a capture folder")

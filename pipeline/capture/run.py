@@ -35,7 +35,8 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
                 resolution: tuple[int, int] = (128, 96), fov_deg: float = 20.0,
                 texels: int = 64, leds: list[int] | None = None, min_elevation_deg: float = 0.0,
                 white_shots: int = 4, calibration: bool = True,
-                faults: FaultPlan | None = None, sample=None, progress: bool = False) -> dict:
+                faults: FaultPlan | None = None, sample=None, progress: bool = False,
+                client=None) -> dict:
     """Run (or resume) a capture session into ``out``; the final manifest.
 
     Parameters
@@ -63,6 +64,9 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
     sample
         A :class:`~pipeline.core.staf.StafModel` to simulate instead of the
         synthetic ``sim`` family (its texel grid covers the sample).
+    client
+        A ``distributed.Client`` that merges the exposures of each light while
+        the dome shoots the next (:class:`~pipeline.capture.session.CaptureSession`).
     """
     if (sim is None) == (port is None):
         raise InputError("capture: give exactly one of --sim FAMILY or --port DEVICE")
@@ -79,7 +83,7 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
         **({} if calibration else {"mirror_ball": None}))
     out = Path(out)
     if sim is None:
-        return _hardware(out, plan, dome, port, camera_adapter, resume, progress)
+        return _hardware(out, plan, dome, port, camera_adapter, resume, progress, client)
 
     from ..core.synthetic import make_truth
     from .sim_dome import SimulatedDome
@@ -106,7 +110,7 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
                 SerialController(sim_ctl.port, timeout=2.0) as controller:
             session = CaptureSession(out, controller, world.cameras, world, clock, plan,
                                      dome=dome, nominal_cameras=world.nominal_cameras,
-                                     info=info, progress=progress)
+                                     info=info, progress=progress, client=client)
             manifest = session.run(resume=resume)
     finally:
         world.close()
@@ -133,7 +137,7 @@ def _write_truth(out: Path, world, truth, plan: CapturePlan) -> None:
         truth.write(model_dir)
 
 
-def _hardware(out, plan, dome, port, camera_adapter, resume, progress) -> dict:
+def _hardware(out, plan, dome, port, camera_adapter, resume, progress, client) -> dict:
     if not camera_adapter:
         raise InputError("capture: --port needs --camera-adapter MODULE:FUNCTION returning "
                          "the dome's Camera objects (see pipeline.capture.camera.Camera)")
@@ -151,5 +155,5 @@ def _hardware(out, plan, dome, port, camera_adapter, resume, progress) -> dict:
                                  dome=dome, nominal_cameras=nominal,
                                  info={"hardware": {"port": str(port),
                                                     "camera_adapter": camera_adapter}},
-                                 progress=progress)
+                                 progress=progress, client=client)
         return session.run(resume=resume)

@@ -48,6 +48,7 @@ from ..core.capture_folder import (
     frame_unit,
     led_channel,
 )
+from ..core.cluster import RETRIES
 from ..core.errors import DeviceError, InputError
 from ..core.exr import write_exr
 from ..core.folders import read_header, write_text_atomic
@@ -205,12 +206,16 @@ class CaptureSession:
         Extra manifest entries (the sample, the simulation's settings).
     progress
         Show a progress bar (frames, images, ETA) on stderr.
+    client
+        A ``distributed.Client``: each light's HDR merge runs as a task on the
+        cluster while the dome shoots the next one (:func:`process_light`);
+        the unit is written here once all its lights are merged. Same bytes.
     """
 
     def __init__(self, out, controller: Controller, cameras: Sequence[Camera],
                  operator: Operator, clock: SessionClock, plan: CapturePlan, *,
                  dome: DomeGeometry, nominal_cameras: Sequence[PinholeCamera],
-                 info: dict | None = None, progress: bool = False):
+                 info: dict | None = None, progress: bool = False, client=None):
         if len(cameras) != len(plan.cameras):
             raise InputError(f"capture: {len(cameras)} cameras for {len(plan.cameras)} "
                              "trigger lines in the plan")
@@ -224,6 +229,7 @@ class CaptureSession:
         self.nominal_cameras = dict(zip(plan.cameras, nominal_cameras, strict=True))
         self.info = dict(info or {})
         self.progress = progress
+        self.client = client
         self._active = list(plan.cameras)
         self._exposure: dict[int, int] = {}
         self._bar = None
@@ -337,11 +343,11 @@ class CaptureSession:
         self.controller.light_off()
         if unit == "calibration/wand":
             self.operator.mount("wand")
-            images = {}
+            lights = []
             for p, position in enumerate(self.plan.wand):
                 self.operator.move_wand(position)
-                for cam, hdr in self._shoot(log).items():
-                    images.setdefault(cam, {})[f"pos{p:03d}"] = _storage(hdr.mean(axis=-1))
+                lights.append(self._process([self._shoot(log)], f"pos{p:03d}", mono=True))
+            images = self._collect(lights)
         else:
             fixture = {"calibration/mirror_ball": "mirror_ball",
                        "calibration/white": "white_standard"}.get(unit)
@@ -364,7 +370,7 @@ class CaptureSession:
             return ()
 
     def _lit_images(self, log: _UnitLog, shots: int, *, mono: bool) -> dict:
-        images: dict[int, dict[str, np.ndarray]] = {}
+        lights = []
         for led in self.plan.leds:
             try:
                 self.controller.light_on(led)
@@ -376,24 +382,33 @@ class CaptureSession:
                 if self._bar is not None:
                     self._bar.update(len(self._active) * len(self.plan.exposures_us) * shots)
                 continue
-            merged: dict[int, list[np.ndarray]] = {}
-            for _ in range(shots):
-                for cam, hdr in self._shoot(log).items():
-                    merged.setdefault(cam, []).append(hdr)
+            raw = [self._shoot(log) for _ in range(shots)]
             self.controller.light_off(led)
-            for cam, shots_of_cam in merged.items():
-                hdr = np.mean(shots_of_cam, axis=0) if len(shots_of_cam) > 1 else shots_of_cam[0]
-                name = led_channel(led)
-                if mono:
-                    images.setdefault(cam, {})[name] = _storage(hdr.mean(axis=-1))
-                else:
-                    hdr = _storage(hdr)
-                    for k, ch in enumerate(CHANNELS):
-                        images.setdefault(cam, {})[f"{name}.{ch}"] = hdr[..., k]
+            lights.append(self._process(raw, led_channel(led), mono=mono))
+        return self._collect(lights)
+
+    def _process(self, shots: list[dict], name: str, *, mono: bool):
+        """:func:`process_light` here, or as a task on the cluster while the dome
+        goes on to the next light."""
+        sensors = {cam: self.cameras[cam].sensor for shot in shots for cam in shot}
+        if self.client is None:
+            return process_light(shots, sensors, name, mono)
+        return self.client.submit(process_light, shots, sensors, name, mono, pure=False,
+                                  retries=RETRIES)
+
+    def _collect(self, lights: list) -> dict[int, dict[str, np.ndarray]]:
+        """Every light's images (or their tasks' results), by camera."""
+        if self.client is not None:
+            lights = self.client.gather(lights)
+        images: dict[int, dict[str, np.ndarray]] = {}
+        for light in lights:
+            for cam, channels in light.items():
+                images.setdefault(cam, {}).update(channels)
         return images
 
-    def _shoot(self, log: _UnitLog) -> dict[int, np.ndarray]:
-        """Every active camera at every exposure, merged: camera -> ``(H, W, 3)`` radiance."""
+    def _shoot(self, log: _UnitLog) -> dict[int, list[tuple[int, np.ndarray]]]:
+        """Every active camera at every exposure: camera -> ``[(exposure_us, raw frame)]``
+        (cameras that missed an exposure are left out)."""
         raw: dict[int, list[np.ndarray]] = {c: [] for c in self._active}
         # Alternate the exposure order so each light needs one SET_EXPOSURE less.
         order = list(self.plan.exposures_us)
@@ -401,16 +416,8 @@ class CaptureSession:
             order.reverse()
         for us in order:
             self._trigger(us, raw, log)
-        out = {}
-        for cam, frames in raw.items():
-            if cam not in self._active or len(frames) != len(order):
-                continue
-            pairs = sorted(zip(order, frames, strict=True))
-            sensor = self.cameras[cam].sensor
-            hdr = merge_exposures([f for _, f in pairs], [t * 1e-6 for t, _ in pairs], sensor)
-            radiance = np.where(hdr.saturated, np.nan, hdr.radiance)
-            out[cam] = radiance if radiance.ndim == 3 else np.repeat(radiance[..., None], 3, -1)
-        return out
+        return {cam: list(zip(order, frames, strict=True)) for cam, frames in raw.items()
+                if cam in self._active and len(frames) == len(order)}
 
     def _trigger(self, us: int, raw: dict, log: _UnitLog) -> None:
         """One exposure of every active camera; a camera that misses it gets one retry."""
@@ -441,7 +448,7 @@ class CaptureSession:
                 if not ok:
                     missed.append(c)
                     continue
-                raw[c].append(frame.astype(np.float64))
+                raw[c].append(frame)
                 log.images += 1
             if self._bar is not None:
                 self._bar.update(len(pending) - len(missed))
@@ -487,6 +494,49 @@ class CaptureSession:
 
 
 HALF_MAX = 65504.0
+
+
+def process_light(shots: list[dict], sensors: dict, name: str, mono: bool
+                  ) -> dict[int, dict[str, np.ndarray]]:
+    """The stored images of one light (an LED, a wand position) from its raw frames.
+
+    Each camera's exposures of each shot are HDR-merged (saturated pixels:
+    NaN), its shots averaged, and the result held as stored
+    (:func:`_storage`).
+
+    Parameters
+    ----------
+    shots
+        Per shot, camera -> ``[(exposure_us, raw frame), ...]`` (digital numbers).
+    sensors
+        Camera -> its :class:`~pipeline.capture.hdr.SensorResponse`.
+    name
+        The channel (``mono``: the grey image) or channel prefix (``name.R``
+        ...) of this light.
+
+    Returns
+    -------
+    dict
+        Camera -> channel name -> ``(H, W)`` half or float32 image.
+    """
+    merged: dict[int, list[np.ndarray]] = {}
+    for shot in shots:
+        for cam, pairs in shot.items():
+            pairs = sorted(pairs, key=lambda pair: pair[0])
+            hdr = merge_exposures([f for _, f in pairs], [t * 1e-6 for t, _ in pairs],
+                                  sensors[cam])
+            radiance = np.where(hdr.saturated, np.nan, hdr.radiance)
+            merged.setdefault(cam, []).append(
+                radiance if radiance.ndim == 3 else np.repeat(radiance[..., None], 3, -1))
+    images = {}
+    for cam, hdrs in merged.items():
+        hdr = np.mean(hdrs, axis=0) if len(hdrs) > 1 else hdrs[0]
+        if mono:
+            images[cam] = {name: _storage(hdr.mean(axis=-1))}
+        else:
+            hdr = _storage(hdr)
+            images[cam] = {f"{name}.{ch}": hdr[..., k] for k, ch in enumerate(CHANNELS)}
+    return images
 
 
 def _storage(image: np.ndarray) -> np.ndarray:

@@ -203,3 +203,56 @@ def test_run_capture_writes_truth_and_the_cli_settings(tmp_path):
         run_capture(tmp_path / "hw", frames=2, interval_s=60.0, port="/dev/null")
     assert json.loads((out / "capture.json").read_text())["format"] == "staf-capture"
     assert read_exr(out / "frames/0001/cam00.exr")["led080.R"].dtype == np.float32
+
+
+def test_a_session_merging_on_dask_workers_writes_the_same_bytes(reference, tmp_path):
+    """Each light's HDR merge as a task on two local workers, one of them killed
+    (SIGKILL) mid-session: Dask reruns its tasks elsewhere, the images are the same."""
+    import os
+    import signal
+
+    pytest.importorskip("distributed")
+    from pipeline.core.cluster import dask_client
+
+    ref_out, _ = reference
+    out = tmp_path / "capture"
+    world, clock = make_world()
+    with dask_client(workers=2) as client, world, world.controller() as sim, \
+            SerialController(sim.port) as ctl:
+        pids = client.run(os.getpid)
+        count = [0]
+        expose = world.on_trigger
+
+        def on_trigger(event):
+            expose(event)
+            count[0] += 1
+            if count[0] == 20:  # inside frames/0000: the merge of its first light is out
+                os.kill(next(iter(pids.values())), signal.SIGKILL)
+
+        sim._on_trigger = on_trigger
+        run = session(out, world, clock, ctl)
+        run.client = client
+        manifest = run.run()
+    assert count[0] == 16 + 3 * 8  # every trigger of the plan
+    assert [u["unit"] for u in manifest["units"]][-1] == "frames/0002"
+    assert frame_bytes(out) == frame_bytes(ref_out)
+
+
+def test_capture_command_line_on_workers(tmp_path):
+    import subprocess
+    import sys
+
+    pytest.importorskip("distributed")
+
+    def capture(out, *extra):
+        done = subprocess.run(
+            [sys.executable, "-m", "pipeline", "capture", "--sim", "rusting", "--frames", "2",
+             "--interval", "60", "--out", str(out), "--resolution", "40x30", "--texels", "8",
+             "--leds", "80,84,95", "--no-calibration", "--white-shots", "1", *extra],
+            capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr
+        return frame_bytes(out)
+
+    here = capture(tmp_path / "here")
+    assert len(here) == 3 * 16
+    assert capture(tmp_path / "workers", "--workers", "2") == here
