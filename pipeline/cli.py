@@ -208,13 +208,13 @@ def cmd_import_cave(args) -> int:
 
 
 def cmd_synth(args) -> int:
-    from .core.synthetic import synthesize
+    from .core.synthetic import write_synthetic_tsv
 
-    sample = synthesize(args.process, (args.size, args.size), args.frames, noise=args.noise,
-                        seed=args.seed)
-    sample.tsv.write(args.out, overwrite=args.overwrite)
+    # Frame by frame: a 2048x2048 sample's stack need not fit in memory.
+    truth = write_synthetic_tsv(args.out, args.process, (args.size, args.size), args.frames,
+                                noise=args.noise, seed=args.seed, overwrite=args.overwrite)
     if args.truth_out:
-        sample.truth.write(args.truth_out, overwrite=args.overwrite)
+        truth.write(args.truth_out, overwrite=args.overwrite)
     print(args.out)
     return 0
 

@@ -205,10 +205,7 @@ def render_tsv(
     noise_sigma = noise * peak
     rng = np.random.default_rng(seed + 1)
     values = clean + (rng.standard_normal(clean.shape) * noise_sigma).astype(np.float32)
-    meta = dict(truth.metadata)
-    meta.update({"noise": noise, "noise_sigma": dict(zip(PARAMETER_NAMES,
-                                                         map(float, noise_sigma), strict=True))})
-    tsv = TsvBrdf.from_values(values, time, meta)
+    tsv = TsvBrdf.from_values(values, time, _noise_metadata(truth, noise, noise_sigma))
     truth = StafModel(truth.A, truth.D, truth.R, truth.O, truth.phi, time,
                       metadata=truth.metadata, labels=truth.labels, extra_phi=truth.extra_phi)
     return SyntheticSample(truth, tsv, clean, noise_sigma)
@@ -244,6 +241,52 @@ def synthesize(
     truth = make_truth(process, shape, seed=seed, **truth_options)
     times = np.linspace(0.0, 1.0, n_frames) if times is None else times
     return render_tsv(truth, times, noise=noise, seed=seed)
+
+
+def write_synthetic_tsv(
+    path,
+    process: str = "drying",
+    shape: tuple[int, int] = (64, 64),
+    n_frames: int = 30,
+    *,
+    noise: float = 0.01,
+    seed: int = 0,
+    overwrite: bool = False,
+) -> StafModel:
+    """``synthesize(...).tsv.write(path)`` one frame at a time; returns the truth.
+
+    The same folder, byte for byte (the noise is drawn frame after frame from
+    the same generator), for samples whose stack does not fit in memory: a
+    2048x2048, 30-frame stack is 3 GB, and :func:`synthesize` holds it with
+    its clean twin and noise. Two passes over the frames: the noise level is
+    relative to the clean stack's peak.
+    """
+    truth = make_truth(process, shape, seed=seed)
+    time = TimeInfo(np.linspace(0.0, 1.0, n_frames), 0.0)
+    peak = np.zeros(N_PARAMETERS, np.float32)
+    for t in time.times:
+        clean = truth.evaluate(float(t)).astype(np.float32)
+        peak = np.maximum(peak, np.abs(clean).reshape(-1, N_PARAMETERS).max(axis=0))
+    noise_sigma = noise * peak
+    rng = np.random.default_rng(seed + 1)
+
+    def frames():
+        for t in time.times:
+            clean = truth.evaluate(float(t)).astype(np.float32)
+            values = clean + (rng.standard_normal(clean.shape) * noise_sigma).astype(np.float32)
+            yield values, np.isfinite(values), {}
+
+    TsvBrdf.write_frames(path, frames(), time, _noise_metadata(truth, noise, noise_sigma),
+                         shape=shape, overwrite=overwrite)
+    return StafModel(truth.A, truth.D, truth.R, truth.O, truth.phi, time,
+                     metadata=truth.metadata, labels=truth.labels, extra_phi=truth.extra_phi)
+
+
+def _noise_metadata(truth: StafModel, noise: float, noise_sigma: np.ndarray) -> dict:
+    meta = dict(truth.metadata)
+    meta.update({"noise": noise, "noise_sigma": dict(zip(PARAMETER_NAMES,
+                                                         map(float, noise_sigma), strict=True))})
+    return meta
 
 
 def static_sample(params: np.ndarray, metadata: dict | None = None) -> StafModel:

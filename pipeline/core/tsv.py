@@ -100,37 +100,69 @@ class TsvBrdf:
         files
             Extra text files, name -> content (a fit's report).
         """
-        path = Path(path)
         extra = dict(frame_channels or {})
         for name, arr in extra.items():
             if np.shape(arr) != self.values.shape[:3]:
                 raise InputError(f"TSV-BRDF: extra channel {name} is {np.shape(arr)}, "
                                  f"expected {self.values.shape[:3]}")
+
+        def frames():
+            for f in range(self.n_frames):
+                channels = {name: arr[f] for name, arr in extra.items()}
+                yield self.values[f], self.valid[f], channels
+
+        return TsvBrdf.write_frames(path, frames(), self.time, self.metadata, shape=self.shape,
+                                    overwrite=overwrite, files=files)
+
+    @staticmethod
+    def write_frames(path: str | os.PathLike, frames, time: TimeInfo, metadata: dict,
+                     *, shape: tuple[int, int], overwrite: bool = False,
+                     files: Mapping[str, str] | None = None) -> Path:
+        """Write the folder format from frames made one at a time; returns ``path``.
+
+        For stacks larger than memory: only one frame is held. Atomic like
+        :meth:`write` (nothing appears unless every frame was written).
+
+        Parameters
+        ----------
+        frames
+            Iterable of ``(values, valid, extra)``: ``(H, W, 5)`` float32
+            values, ``(H, W, 5)`` bool validity, and a dict of extra ``(H, W)``
+            channels (may be empty), one per frame of ``time``.
+        """
+        path = Path(path)
+        h, w = shape
         with atomic_output_dir(path, overwrite=overwrite) as staging:
             for name, text in (files or {}).items():
                 (staging / name).write_text(text)
             (staging / "frames").mkdir()
-            frames = []
-            for f in range(self.n_frames):
+            names = []
+            for f, (values, valid, extra) in enumerate(frames):
+                if np.shape(values) != (h, w, N_PARAMETERS) or np.shape(valid) != np.shape(values):
+                    raise InputError(f"TSV-BRDF: frame {f} is {np.shape(values)} with mask "
+                                     f"{np.shape(valid)}, expected {(h, w, N_PARAMETERS)}")
                 name = f"frames/frame_{f:04d}.exr"
-                channels = {p: self.values[f, ..., k] for k, p in enumerate(PARAMETER_NAMES)}
+                channels = {p: values[..., k] for k, p in enumerate(PARAMETER_NAMES)}
                 for k, p in enumerate(PARAMETER_NAMES):
-                    channels[f"mask.{p}"] = self.valid[f, ..., k]
+                    channels[f"mask.{p}"] = np.asarray(valid[..., k], bool)
                 for extra_name, arr in extra.items():
-                    channels[extra_name] = np.asarray(arr[f], np.float32)
+                    channels[extra_name] = np.asarray(arr, np.float32)
                 write_exr(staging / name, channels)
-                frames.append(name)
+                names.append(name)
+            if len(names) != time.n_frames:
+                raise InputError(f"TSV-BRDF: {len(names)} frames written for "
+                                 f"{time.n_frames} frame times")
             header = {
                 "format": TSV_FORMAT,
                 "version": TSV_VERSION,
                 "parameters": list(PARAMETER_NAMES),
-                "height": self.shape[0],
-                "width": self.shape[1],
-                "frames": frames,
-                "metadata": self.metadata,
+                "height": h,
+                "width": w,
+                "frames": names,
+                "metadata": metadata,
             }
             (staging / "tsv.json").write_text(json.dumps(header, indent=2) + "\n")
-            (staging / "times.json").write_text(json.dumps(self.time.to_json(), indent=2) + "\n")
+            (staging / "times.json").write_text(json.dumps(time.to_json(), indent=2) + "\n")
         return path
 
     @staticmethod

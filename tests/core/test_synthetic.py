@@ -45,3 +45,34 @@ def test_rust_red_is_non_monotonic_and_decay_specular_is_hdr():
 def test_unknown_process_is_refused():
     with pytest.raises(InputError, match="unknown process"):
         make_truth("melting")
+
+
+def test_the_streamed_sample_is_the_in_memory_sample_byte_for_byte(tmp_path):
+    """write_synthetic_tsv (staf synth) holds one frame: same folder as synthesize()."""
+    import tracemalloc
+
+    from pipeline.core.synthetic import synthesize, write_synthetic_tsv
+
+    synthesize("rusting", (40, 32), 9, noise=0.02, seed=4).tsv.write(tmp_path / "memory")
+    truth = write_synthetic_tsv(tmp_path / "streamed", "rusting", (40, 32), 9, noise=0.02,
+                                seed=4)
+    files = sorted(p.relative_to(tmp_path / "memory") for p in (tmp_path / "memory").rglob("*")
+                   if p.is_file())
+    assert len(files) == 9 + 2
+    for name in files:
+        assert (tmp_path / "streamed" / name).read_bytes() == \
+            (tmp_path / "memory" / name).read_bytes(), name
+    assert truth.time.n_frames == 9
+
+    def peak(frames):
+        tracemalloc.start()
+        write_synthetic_tsv(tmp_path / f"f{frames}", "drying", (256, 256), frames)
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        return peak
+
+    # Memory does not grow with the frames (the truth's maps and one frame are held);
+    # 60 frames of 256x256 are 79 MB of float32 values alone.
+    few, many = peak(6), peak(60)
+    assert many < 1.1 * few
+    assert many < 0.6 * 256 * 256 * 60 * 5 * 4
