@@ -5,6 +5,15 @@ factorization), ``multi`` (several temporal curve sets), ``cluster`` (the
 same work on a Dask cluster).
 """
 
-from .staf_fit import FitOptions, FitReport, ParameterReport, fit_staf
+from .options import FitOptions
 
 __all__ = ["FitOptions", "FitReport", "ParameterReport", "fit_staf"]
+
+
+def __getattr__(name: str):
+    # The fit itself (numba kernels, scipy) loads on first use, not with its options.
+    if name in ("FitReport", "ParameterReport", "fit_staf"):
+        from . import staf_fit
+
+        return getattr(staf_fit, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
