@@ -248,3 +248,43 @@ def test_staf_fit_command_line_on_workers(tsv_folder, tmp_path):
                            tmp_path / "x", "--workers", "2", "--curves", "auto"],
                           capture_output=True, text=True, timeout=300)
     assert both.returncode == 1 and "--curves 1" in both.stderr
+
+
+@pytest.fixture
+def external_cluster(tmp_path):
+    """A scheduler and two workers started as the dask command starts them on a farm."""
+    import json
+
+    dask = os.path.join(os.path.dirname(sys.executable), "dask")
+    file = tmp_path / "scheduler.json"
+    procs = [subprocess.Popen([dask, "scheduler", "--scheduler-file", str(file),
+                               "--no-dashboard", "--port", "0"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        deadline = time.time() + 60
+        while not file.is_file() and time.time() < deadline:
+            time.sleep(0.1)
+        procs.append(subprocess.Popen([dask, "worker", "--scheduler-file", str(file),
+                                       "--nthreads", "1", "--nworkers", "2", "--no-dashboard"],
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        address = json.loads(file.read_text())["address"]
+        from distributed import Client
+
+        with Client(address, timeout="30s") as client:
+            client.wait_for_workers(2, timeout=60)
+        yield address
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+            p.wait(timeout=30)
+
+
+def test_staf_fit_on_an_existing_cluster(tsv_folder, tmp_path, external_cluster):
+    from pipeline.core.staf import StafModel
+
+    tsv, reference = tsv_folder
+    done = subprocess.run([sys.executable, "-m", "pipeline", "fit", "staf", tsv.path, "--out",
+                           tmp_path / "model", "--scheduler", external_cluster,
+                           "--tile-pixels", "960"], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    _same_model(StafModel.read(tmp_path / "model"), reference)
