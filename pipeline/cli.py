@@ -140,9 +140,13 @@ def cmd_fit_brdf(args) -> int:
     # Per-frame results of a cluster run, kept until the folder is written: a rerun
     # after a crash picks them up.
     parts = args.out.parent / f".{args.out.name}.parts"
-    with dask_client(args.scheduler, args.workers) as client:
-        tsv, report = fit_brdf(args.capture_dir, options, progress=progress, client=client,
-                               parts_dir=parts)
+    try:
+        with dask_client(args.scheduler, args.workers) as client:
+            tsv, report = fit_brdf(args.capture_dir, options, progress=progress, client=client,
+                                   parts_dir=parts)
+    except (InputError, FitError):
+        shutil.rmtree(parts, ignore_errors=True)  # bad input: nothing to resume
+        raise
     if "bar" in bar:
         bar["bar"].close()
     write_brdf(tsv, report, args.out, overwrite=args.overwrite)

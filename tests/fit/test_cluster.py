@@ -104,6 +104,23 @@ def test_the_command_line_runs_on_local_workers(capture, tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+def test_a_broken_capture_image_fails_the_cluster_brdf_fit_in_one_line(capture, tmp_path):
+    import shutil
+
+    out, _ = capture
+    broken = tmp_path / "capture"
+    shutil.copytree(out, broken)
+    image = sorted((broken / "frames" / "0003").glob("cam*.exr"))[5]
+    image.write_bytes(image.read_bytes()[:2000])  # cut off mid-file
+    done = subprocess.run([sys.executable, "-m", "pipeline", "fit", "brdf", broken, "--out",
+                           tmp_path / "tsv", "--workers", "2"],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 1
+    assert image.name in done.stderr.strip().splitlines()[-1]
+    assert not (tmp_path / "tsv").exists()
+    assert not (tmp_path / ".tsv.parts").exists()  # bad input: nothing to resume
+
+
 def test_parts_of_other_options_are_not_reused(capture, tmp_path):
     out, reference = capture
     parts = tmp_path / "parts"
