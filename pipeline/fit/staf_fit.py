@@ -811,7 +811,8 @@ def _assemble(tsv, options, fitted, start):
     """The model of the parameters' ``(factors, report)`` pairs, taken one at a time so
     only one parameter's factors are held beside the model's maps."""
     h, w = tsv.shape
-    maps = {k: np.empty((h, w, N_PARAMETERS), np.float64) for k in ("A", "D", "R", "O")}
+    # float32, as StafModel stores them: the same rounding, without a float64 twin.
+    maps = {k: np.empty((h, w, N_PARAMETERS), np.float32) for k in ("A", "D", "R", "O")}
     confidence = np.zeros((h, w, N_PARAMETERS), np.float32)
     valid = np.zeros((h, w, N_PARAMETERS), bool)
     identifiable = np.zeros((h, w, N_PARAMETERS), bool)
