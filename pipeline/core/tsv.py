@@ -198,18 +198,40 @@ class TsvBrdf:
         valid = np.empty(values.shape, bool)
         for f, name in enumerate(frames):
             file = path / name
-            channels = read_exr(file)
-            for k, p in enumerate(PARAMETER_NAMES):
-                if p not in channels:
-                    raise InputError(f"{file}: frame {f} has no channel {p}")
-                if channels[p].shape != (h, w):
-                    raise InputError(f"{file}: frame {f} is {channels[p].shape[1]}x"
-                                     f"{channels[p].shape[0]}, tsv.json says {w}x{h}")
-                values[f, ..., k] = channels[p]
-                mask = channels.get(f"mask.{p}", channels.get("mask"))
-                valid[f, ..., k] = True if mask is None else mask > 0.5
-        valid &= np.isfinite(values)
+            frame_values, frame_valid = frame_parameters(read_exr(file), file, f)
+            if frame_values.shape[:2] != (h, w):
+                raise InputError(f"{file}: frame {f} is {frame_values.shape[1]}x"
+                                 f"{frame_values.shape[0]}, tsv.json says {w}x{h}")
+            values[f], valid[f] = frame_values, frame_valid
         return cls(values, valid, time, head.metadata, head.path)
+
+
+def frame_parameters(channels: Mapping[str, np.ndarray], file, f: int
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """The parameters of frame ``f`` from its EXR channels (a whole frame or a band of
+    rows): ``(rows, W, 5)`` float32 values and bool validity.
+
+    Validity is the stored ``mask.<parameter>`` (or a single ``mask``) channel,
+    True without one; non-finite values are invalid whatever it says.
+
+    Raises
+    ------
+    InputError
+        Naming ``file`` and the frame when a parameter's channel is missing or
+        the channels differ in size.
+    """
+    missing = [p for p in PARAMETER_NAMES if p not in channels]
+    if missing:
+        raise InputError(f"{file}: frame {f} has no channel {missing[0]}")
+    if len({np.shape(channels[p]) for p in PARAMETER_NAMES}) > 1:
+        raise InputError(f"{file}: frame {f} has parameter channels of different sizes")
+    values = np.stack([channels[p] for p in PARAMETER_NAMES], axis=-1).astype(np.float32)
+    valid = np.ones(values.shape, bool)
+    for k, p in enumerate(PARAMETER_NAMES):
+        mask = channels.get(f"mask.{p}", channels.get("mask"))
+        if mask is not None:
+            valid[..., k] = mask > 0.5
+    return values, valid & np.isfinite(values)
 
 
 @dataclass

@@ -26,6 +26,7 @@ import numpy as np
 from ..core.errors import InputError
 from ..core.exr import read_exr_rows
 from ..core.params import N_PARAMETERS, PARAMETER_NAMES
+from ..core.tsv import frame_parameters
 
 
 def tile_bands(shape: tuple[int, int], tile_pixels: int) -> list[tuple[int, int]]:
@@ -108,10 +109,9 @@ def stage_band(tiles: FolderTiles, tsv_dir: str, frames: list[str], y0: int, y1:
                tick=None) -> None:
     """Copy rows ``y0:y1`` of every frame of a TSV-BRDF folder into ``tiles``' files.
 
-    Reads each frame's band through :func:`~pipeline.core.exr.read_exr_rows`;
-    non-finite values are marked invalid whatever the stored mask says (as
-    :meth:`TsvBrdf.read` does). Files appear whole (written beside, then
-    renamed).
+    Reads each frame's band through :func:`~pipeline.core.exr.read_exr_rows`
+    and decodes it as :meth:`TsvBrdf.read` does (:func:`frame_parameters`).
+    Files appear whole (written beside, then renamed).
 
     Raises
     ------
@@ -125,17 +125,12 @@ def stage_band(tiles: FolderTiles, tsv_dir: str, frames: list[str], y0: int, y1:
     valid = np.empty((N_PARAMETERS, p, n_frames), bool)
     for f, name in enumerate(frames):
         file = Path(tsv_dir) / name
-        channels = read_exr_rows(file, y0, y1)
-        for k, param in enumerate(PARAMETER_NAMES):
-            if param not in channels:
-                raise InputError(f"{file}: frame {f} has no channel {param}")
-            if channels[param].shape[1] != w:
-                raise InputError(f"{file}: frame {f} is {channels[param].shape[1]} pixels wide, "
-                                 f"tsv.json says {w}")
-            values[k, :, f] = channels[param].reshape(-1)
-            mask = channels.get(f"mask.{param}", channels.get("mask"))
-            valid[k, :, f] = True if mask is None else mask.reshape(-1) > 0.5
-    valid &= np.isfinite(values)
+        frame_values, frame_valid = frame_parameters(read_exr_rows(file, y0, y1), file, f)
+        if frame_values.shape[1] != w:
+            raise InputError(f"{file}: frame {f} is {frame_values.shape[1]} pixels wide, "
+                             f"tsv.json says {w}")
+        values[:, :, f] = frame_values.reshape(p, N_PARAMETERS).T
+        valid[:, :, f] = frame_valid.reshape(p, N_PARAMETERS).T
     for k in range(N_PARAMETERS):
         for file, array in zip(tiles._band_files(k, y0), (values[k], valid[k]), strict=True):
             tmp = file.with_name(f".{file.name}.{os.getpid()}.tmp.npy")
