@@ -201,14 +201,27 @@ def render_tsv(
     """
     time = TimeInfo(np.asarray(times, dtype=np.float64), duration_s)
     clean = truth.evaluate_frames(time.times).astype(np.float32)
-    peak = np.abs(clean).reshape(-1, N_PARAMETERS).max(axis=0)
-    noise_sigma = noise * peak
-    rng = np.random.default_rng(seed + 1)
-    values = clean + (rng.standard_normal(clean.shape) * noise_sigma).astype(np.float32)
+    noise_sigma = noise * _peak(clean)
+    values = _noisy(clean, np.random.default_rng(seed + 1), noise_sigma)
     tsv = TsvBrdf.from_values(values, time, _noise_metadata(truth, noise, noise_sigma))
-    truth = StafModel(truth.A, truth.D, truth.R, truth.O, truth.phi, time,
-                      metadata=truth.metadata, labels=truth.labels, extra_phi=truth.extra_phi)
-    return SyntheticSample(truth, tsv, clean, noise_sigma)
+    return SyntheticSample(_retimed(truth, time), tsv, clean, noise_sigma)
+
+
+def _peak(clean: np.ndarray) -> np.ndarray:
+    """``(5,)`` largest magnitude of each parameter over ``(..., 5)`` clean values."""
+    return np.abs(clean).reshape(-1, N_PARAMETERS).max(axis=0)
+
+
+def _noisy(clean: np.ndarray, rng: np.random.Generator, noise_sigma: np.ndarray) -> np.ndarray:
+    """``clean`` plus Gaussian noise of ``noise_sigma`` per parameter (float32). Drawn in
+    C order, so frames drawn one after another get the numbers of the whole stack."""
+    return clean + (rng.standard_normal(clean.shape) * noise_sigma).astype(np.float32)
+
+
+def _retimed(truth: StafModel, time: TimeInfo) -> StafModel:
+    """``truth`` with the frame times of the sample rendered from it."""
+    return StafModel(truth.A, truth.D, truth.R, truth.O, truth.phi, time,
+                     metadata=truth.metadata, labels=truth.labels, extra_phi=truth.extra_phi)
 
 
 def two_process_truth(shape: tuple[int, int] = (48, 48), *, outer: str = "drying",
@@ -263,23 +276,19 @@ def write_synthetic_tsv(
     """
     truth = make_truth(process, shape, seed=seed)
     time = TimeInfo(np.linspace(0.0, 1.0, n_frames), 0.0)
-    peak = np.zeros(N_PARAMETERS, np.float32)
-    for t in time.times:
-        clean = truth.evaluate(float(t)).astype(np.float32)
-        peak = np.maximum(peak, np.abs(clean).reshape(-1, N_PARAMETERS).max(axis=0))
+    peak = np.max([_peak(truth.evaluate(float(t)).astype(np.float32)) for t in time.times],
+                  axis=0)
     noise_sigma = noise * peak
     rng = np.random.default_rng(seed + 1)
 
     def frames():
         for t in time.times:
-            clean = truth.evaluate(float(t)).astype(np.float32)
-            values = clean + (rng.standard_normal(clean.shape) * noise_sigma).astype(np.float32)
+            values = _noisy(truth.evaluate(float(t)).astype(np.float32), rng, noise_sigma)
             yield values, np.isfinite(values), {}
 
     TsvBrdf.write_frames(path, frames(), time, _noise_metadata(truth, noise, noise_sigma),
                          shape=shape, overwrite=overwrite)
-    return StafModel(truth.A, truth.D, truth.R, truth.O, truth.phi, time,
-                     metadata=truth.metadata, labels=truth.labels, extra_phi=truth.extra_phi)
+    return _retimed(truth, time)
 
 
 def _noise_metadata(truth: StafModel, noise: float, noise_sigma: np.ndarray) -> dict:
