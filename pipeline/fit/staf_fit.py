@@ -27,6 +27,7 @@ the few pixels they sample, never the whole stack.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -639,7 +640,6 @@ def fit_parameter(
     return _Factors(A, D, R, O, phi, confidence, valid_px, identifiable), report
 
 
-
 def _assess(res, cost_const, n_obs, noise_var, span, options):
     """Per-pixel significance, identifiability of R and O, and confidence.
 
@@ -769,18 +769,16 @@ def fit_staf(
     # small products (2x2 to 150x150 systems, one GEMM per chunk), where
     # multi-threaded OpenBLAS spends its time waking threads (30x slower
     # measured on this project's 2-core machines).
-    with threadpool_limits(limits=1, user_api="blas"):
-        if client is None and isinstance(tsv, TsvBrdf):
-            source = MemoryTiles(tsv)
-            return _assemble(tsv, options, (
-                fit_one_parameter(source, times, k, options, progress=progress)
-                for k in range(N_PARAMETERS)), start)
+    if client is None and isinstance(tsv, TsvBrdf):
+        bands = contextlib.nullcontext((MemoryTiles(tsv), run_in_process))
+    else:
         from .cluster import staged_tiles
 
-        with staged_tiles(tsv, options, parts_dir, client) as (source, run):
-            return _assemble(tsv, options, (
-                fit_one_parameter(source, times, k, options, run, progress)
-                for k in range(N_PARAMETERS)), start)
+        bands = staged_tiles(tsv, options, parts_dir, client)
+    with threadpool_limits(limits=1, user_api="blas"), bands as (source, run):
+        return _assemble(tsv, options, (fit_one_parameter(source, times, k, options, run,
+                                                          progress)
+                                        for k in range(N_PARAMETERS)), start)
 
 
 def fit_one_parameter(source, times, k: int, options: FitOptions, run=run_in_process,
@@ -804,7 +802,6 @@ def fit_one_parameter(source, times, k: int, options: FitOptions, run=run_in_pro
     tick(n_pix)
     return _flat_factors(_gather(stats, "mean"), _gather(stats, "n_obs"), (h, w)), \
         ParameterReport(name, flat=True)
-
 
 
 def _assemble(tsv, options, fitted, start):
