@@ -7,7 +7,9 @@ error (bad input, impossible fit), 2 for bad usage, 130 when interrupted.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -53,10 +55,26 @@ def _print_json(data) -> None:
     print(json.dumps(data, indent=2, default=str))
 
 
+def _parts_dir(out: Path) -> Path:
+    """Where a fit keeps its finished parts (``docs/formats.md``): beside its output."""
+    return out.parent / f".{out.name}.parts"
+
+
+@contextlib.contextmanager
+def _parts_kept_for_rerun(parts: Path, *, after_crash: bool):
+    """Remove ``parts`` when the fit fails on bad input (nothing to resume), or on any
+    failure unless ``after_crash`` (a cluster run, whose finished parts a rerun picks
+    up). The caller removes them once the output is written."""
+    try:
+        yield
+    except BaseException as exc:
+        if not after_crash or isinstance(exc, InputError | FitError):
+            shutil.rmtree(parts, ignore_errors=True)
+        raise
+
+
 # ---------------------------------------------------------------- commands
 def cmd_fit_staf(args) -> int:
-    import shutil
-
     from .core.folders import check_output_dir, write_text_atomic
     from .core.tsv import TsvBrdf
     from .fit import fit_staf
@@ -73,19 +91,13 @@ def cmd_fit_staf(args) -> int:
         from .core.cluster import dask_client
 
         # The one-curve fit reads the folder band by band (here or on the workers):
-        # no process holds the whole stack. Finished bands of a cluster run are kept
-        # until the model is written, for a rerun after a crash; bad input, or a
-        # failed in-process run, leaves nothing behind.
+        # no process holds the whole stack.
         tsv = TsvBrdf.read_header(args.tsv_dir)
-        parts = args.out.parent / f".{args.out.name}.parts"
-        try:
-            with dask_client(args.scheduler, args.workers) as client:
-                model, report = fit_staf(tsv, _fit_options(args), progress=_fit_progress(),
-                                         client=client, parts_dir=parts)
-        except BaseException as exc:
-            if not distributed or isinstance(exc, InputError | FitError):
-                shutil.rmtree(parts, ignore_errors=True)
-            raise
+        parts = _parts_dir(args.out)
+        with _parts_kept_for_rerun(parts, after_crash=distributed), \
+                dask_client(args.scheduler, args.workers) as client:
+            model, report = fit_staf(tsv, _fit_options(args), progress=_fit_progress(),
+                                     client=client, parts_dir=parts)
         data = report.to_json()
     else:
         from .fit.multi import curves_json, fit_staf_curves
@@ -129,8 +141,6 @@ def cmd_fit_brdf(args) -> int:
                               disable=None, file=sys.stderr)
         bar["bar"].update(done - bar["bar"].n)
 
-    import shutil
-
     from .core.cluster import dask_client
     from .core.folders import check_output_dir
 
@@ -139,14 +149,11 @@ def cmd_fit_brdf(args) -> int:
                           mirror_exclusion_deg=args.mirror_exclusion)
     # Per-frame results of a cluster run, kept until the folder is written: a rerun
     # after a crash picks them up.
-    parts = args.out.parent / f".{args.out.name}.parts"
-    try:
-        with dask_client(args.scheduler, args.workers) as client:
-            tsv, report = fit_brdf(args.capture_dir, options, progress=progress, client=client,
-                                   parts_dir=parts)
-    except (InputError, FitError):
-        shutil.rmtree(parts, ignore_errors=True)  # bad input: nothing to resume
-        raise
+    parts = _parts_dir(args.out)
+    with _parts_kept_for_rerun(parts, after_crash=True), \
+            dask_client(args.scheduler, args.workers) as client:
+        tsv, report = fit_brdf(args.capture_dir, options, progress=progress, client=client,
+                               parts_dir=parts)
     if "bar" in bar:
         bar["bar"].close()
     write_brdf(tsv, report, args.out, overwrite=args.overwrite)
