@@ -1,6 +1,11 @@
 # Set-up and entry points. `make demo` and `make test` work on a fresh machine:
 # they create .venv, install the project and its dependencies, then run.
-PYTHON ?= python3
+# Python 3.13 (the VFX Reference Platform CY2026 version; the bpy wheel that carries
+# Storm is cp313 only): the first python3.13 that runs, on PATH or under pyenv.
+PYTHON ?= $(shell for p in python3.13 $(HOME)/.pyenv/versions/3.13*/bin/python3.13 \
+              /usr/local/bin/python3.13 /usr/bin/python3.13; do \
+              "$$p" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 13))' \
+              >/dev/null 2>&1 && { echo "$$p"; break; }; done)
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
@@ -12,6 +17,13 @@ setup: $(STAMP)
 $(STAMP): pyproject.toml
 	@if [ "$$(id -u)" = "0" ] && command -v apt-get >/dev/null 2>&1; then \
 	    bash .ci/system-packages.sh; \
+	fi
+	@if [ -z "$(PYTHON)" ]; then \
+	    echo "make: Python 3.13 not found (install it, e.g. pyenv install 3.13, or pass PYTHON=...)" >&2; \
+	    exit 1; \
+	fi
+	@if [ -x $(PY) ] && ! $(PY) -c 'import sys; sys.exit(sys.version_info[:2] != (3, 13))'; then \
+	    echo "make: $(VENV) is not Python 3.13; recreating it"; rm -rf $(VENV); \
 	fi
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
