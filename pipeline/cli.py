@@ -181,7 +181,7 @@ def cmd_eval(args) -> int:
         raise StafError(f"{out}: exists (pass --overwrite)")
     source = Path(args.model_dir)
     if source.suffix in (".usda", ".usd", ".usdc") or (source / "manifest.json").is_file():
-        from .publish.asset import read_asset
+        from .core.shading.usd_material import read_asset
 
         model = read_asset(source)  # a published asset: its layer and textures alone
     else:
@@ -485,7 +485,7 @@ def cmd_verify(args) -> int:
 
 
 def cmd_env(args) -> int:
-    from .publish.schema import environment
+    from .core.shading.schema import environment
 
     env = environment()
     if args.json:

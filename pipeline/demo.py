@@ -102,7 +102,8 @@ def run_demo(out: Path, *, frames: int = 12, texels: int = 32,
     stages.append((f"write + read model, eval t={t_mid:.2f}", clock() - t0,
                    f"median |rel err| Kd {mid_err[0]:.1%}"))
 
-    from .publish.asset import publish, read_asset
+    from .core.shading.usd_material import read_asset
+    from .publish.asset import publish
 
     t0 = clock()
     entry = publish(out / "model", f"demo_{process}", out / "assets")

@@ -295,7 +295,7 @@ def load_model(path) -> StafModel:
     if (path / "model.json").is_file():
         return StafModel.read(path)
     if path.suffix.startswith(".usd") or path.is_dir():
-        from ..publish.asset import read_asset
+        from ..core.shading.usd_material import read_asset
 
         return read_asset(path)
     raise InputError(f"{path}: neither a model folder nor a published asset")

@@ -103,9 +103,10 @@ def rasterize(values: np.ndarray, triangles: np.ndarray, corner_st: np.ndarray,
 def rates_from_mesh(model, mesh_layer: str | os.PathLike, *, prim: str | None = None,
                     ) -> np.ndarray:
     """``(H, W)`` rate field: rasterized curvature (normalized) times the edge map."""
-    import pipeline.publish  # noqa: F401  (USD schema registered before the stage opens)
-
+    from ..core.shading.schema import register
     from .edits import _unit_field, edge_map
+
+    register()  # the USD schema, before the stage opens
 
     points, triangles, corner_st = _read_mesh(mesh_layer, prim)
     curvature = rasterize(vertex_curvature(points, triangles), triangles, corner_st,

@@ -2,11 +2,6 @@
 
 Modules
 -------
-``ggx``
-    The sigma -> GGX mapping of the paper's Gaussian lobe (fitted, with its error).
-``materialx``
-    Loading the ``mtlx/`` library with the standard libraries, building material
-    documents from a STAF model, validation, flattening, code generation.
 ``glsl``
     Headless renders with MaterialX's GlslRenderer under Xvfb (texture space, the
     flat sample, scene descriptions).
@@ -23,5 +18,6 @@ Modules
 ``crosscheck``
     Mitsuba against MaterialX GLSL on the lookdev sphere, with the GGX mapping's share.
 
-MaterialX and Mitsuba are imported where used.
+The material itself (USD schema, MaterialX library and documents, reading a published
+material) is :mod:`pipeline.core.shading`. MaterialX and Mitsuba are imported where used.
 """

@@ -4,7 +4,7 @@
 renderers at the given times and reports, per time, their per-pixel relative
 difference over the sphere's lit interior, and how much of it the sigma -> GGX
 mapping explains: from Mitsuba's position/normal/uv AOVs it evaluates, per
-pixel, the exact BRDF and the mapped one (:func:`pipeline.render.ggx.mapped_rho`)
+pixel, the exact BRDF and the mapped one (:func:`pipeline.core.shading.ggx.mapped_rho`)
 and compares their ratio with the renderers' ratio. What is left (the
 residual) is everything else: texture filtering, pixel footprint, MaterialX's
 GGX energy compensation, Monte Carlo noise.
@@ -47,7 +47,7 @@ def _bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
 def _predicted(description, resolution, t):
     """Per pixel: exact and GGX-mapped radiance from Mitsuba's AOVs."""
     from ..core.brdf import rho_normalized
-    from .ggx import mapped_rho
+    from ..core.shading.ggx import mapped_rho
     from .mitsuba_scene import MitsubaScene
 
     aov = MitsubaScene(description, resolution, 64, integrator={

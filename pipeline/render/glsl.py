@@ -247,7 +247,7 @@ def directional_light_document(direction, intensity: float = 1.0):
     """A document with one ``directional_light`` (``direction``: where the light travels)."""
     import MaterialX as mx
 
-    from .materialx import standard_libraries
+    from ..core.shading.materialx import standard_libraries
 
     doc = mx.createDocument()
     doc.importLibrary(standard_libraries())
@@ -310,7 +310,7 @@ class LitRender:
         if self._position is None:
             import MaterialX as mx
 
-            from .materialx import standard_libraries
+            from ..core.shading.materialx import standard_libraries
 
             doc = mx.createDocument()
             doc.importLibrary(standard_libraries())
@@ -351,7 +351,7 @@ def render_model(model, out_dir, times, *, lit_size: int = 256,
     """
     from ..core.exr import write_exr
     from ..core.params import PARAMETER_NAMES
-    from .materialx import bake_textures, material_document
+    from ..core.shading.materialx import bake_textures, material_document
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -402,7 +402,7 @@ class SceneGlslRender:
         import MaterialX as mx
         import MaterialX.PyMaterialXRender as mr
 
-        from .materialx import bake_textures
+        from ..core.shading.materialx import bake_textures
 
         width, height = map(int, resolution)
         self.width, self.height = width, height
@@ -436,7 +436,7 @@ class SceneGlslRender:
             raise StafError("GLSL render: could not load the scene geometry")
         r.setGeometryHandler(geometry)
         self._light_doc = mx.createDocument()
-        from .materialx import standard_libraries
+        from ..core.shading.materialx import standard_libraries
 
         self._light_doc.importLibrary(standard_libraries())
         lights = []
@@ -475,7 +475,7 @@ class SceneGlslRender:
         in Mitsuba)."""
         import MaterialX as mx
 
-        from .materialx import standard_libraries
+        from ..core.shading.materialx import standard_libraries
 
         doc = mx.createDocument()
         doc.importLibrary(standard_libraries())
@@ -511,7 +511,7 @@ class SceneGlslRender:
 
     def render(self, code: float) -> np.ndarray:
         """``(height, width, 4)`` linear RGBA at USD time ``code`` (alpha: coverage)."""
-        from .materialx import material_document
+        from ..core.shading.materialx import material_document
 
         _doc, material = material_document(self.textures,
                                            time=self.material.staf_time(code))

@@ -184,7 +184,7 @@ def _define_mesh(stage, path, mesh, material):
 def _staf_material(stage, asset_prim):
     from pxr import UsdShade
 
-    from ..publish.schema import API_NAME
+    from ..core.shading.schema import API_NAME
 
     for prim in stage.Traverse():
         if prim.HasAPI(API_NAME) and prim.GetPath().HasPrefix(asset_prim.GetPath()):
@@ -213,7 +213,9 @@ def lookdev_stage(asset_layer: str | os.PathLike, out_path: str | os.PathLike, t
     """
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
 
-    import pipeline.publish  # noqa: F401  (the TimeVaryingMaterial schema)
+    from ..core.shading.schema import register
+
+    register()  # the TimeVaryingMaterial schema, before the stage opens
 
     if layout not in LAYOUTS:
         raise InputError(f"lookdev layout must be one of {LAYOUTS}, got {layout!r}")

@@ -69,7 +69,7 @@ def parse_resolution(text: str | None):
 def _is_asset(stage) -> bool:
     from pxr import UsdGeom
 
-    from ..publish.schema import API_NAME
+    from ..core.shading.schema import API_NAME
 
     prims = list(stage.Traverse())
     return (not any(p.IsA(UsdGeom.Camera) for p in prims)

@@ -22,7 +22,6 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import publish as _publish  # noqa: F401  (registers the schema: before any stage)
 from ..core.errors import InputError
 from ..core.mesh import (
     checked_interpolation,
@@ -32,6 +31,7 @@ from ..core.mesh import (
     usd_primvar,
     vertex_normals,
 )
+from ..core.shading.schema import API_NAME, register
 from ..core.staf import StafModel
 
 GREY = (0.18, 0.18, 0.18)  # unbound or unsupported surfaces: a mid grey diffuse
@@ -245,8 +245,7 @@ def _read_light(prim, code, world, warnings) -> Light | None:
 def _read_material(material_prim, code, warnings) -> Material:
     from pxr import UsdShade
 
-    from ..publish.asset import read_material
-    from ..publish.schema import API_NAME
+    from ..core.shading.usd_material import read_material
 
     where = str(material_prim.GetPath())
     material = UsdShade.Material(material_prim)
@@ -339,6 +338,7 @@ def read_scene(stage, code: float = 0.0, *, camera: str | None = None) -> SceneD
     """
     from pxr import Usd, UsdGeom, UsdLux, UsdShade
 
+    register()
     where = stage.GetRootLayer().identifier
     settings_camera, resolution = _render_settings(stage)
     cam, animated = _read_camera(stage, camera or settings_camera, code, where)
@@ -403,6 +403,7 @@ def open_stage(path: str | Path):
     """Open a USD layer (all payloads loaded), with a one-line error when it cannot."""
     from pxr import Tf, Usd
 
+    register()  # the TimeVaryingMaterial schema, before USD's registry starts
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such USD file")

@@ -28,7 +28,7 @@ def validate(path):
     """
     from pxr import Usd, UsdShade, UsdValidation
 
-    from pipeline.render.materialx import staf_library
+    from pipeline.core.shading.materialx import staf_library
 
     validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
     stage = Usd.Stage.Open(str(path))
@@ -201,8 +201,8 @@ def test_a_shot_binding_the_material_to_its_mesh_composes_and_validates(model_di
 def test_the_asset_alone_evaluates_like_the_model(model_dir, tmp_path, t):
     """Must show: eval from the published layer + textures equals the model within the
     storage precision (float32 textures and curve samples: a few float32 ulps)."""
+    from pipeline.core.shading.usd_material import read_asset
     from pipeline.core.staf import StafModel
-    from pipeline.publish.asset import read_asset
 
     entry = publish(model_dir, "evaluable", tmp_path)
     model = StafModel.read(model_dir)
@@ -213,7 +213,7 @@ def test_the_asset_alone_evaluates_like_the_model(model_dir, tmp_path, t):
 
 
 def test_read_asset_refuses_what_is_not_an_asset(tmp_path):
-    from pipeline.publish.asset import read_asset
+    from pipeline.core.shading.usd_material import read_asset
 
     with pytest.raises(InputError, match="no such asset layer"):
         read_asset(tmp_path / "none.usda")
@@ -225,7 +225,8 @@ def test_read_asset_refuses_what_is_not_an_asset(tmp_path):
 def test_every_texture_colour_space_resolves_in_opencolorio(model_dir, tmp_path):
     from pxr import Usd
 
-    from pipeline.publish.asset import check_color_spaces, ocio_config
+    from pipeline.core.color import ocio_config
+    from pipeline.publish.asset import check_color_spaces
 
     entry = publish(model_dir, "colours", tmp_path)
     config = ocio_config()
@@ -241,8 +242,9 @@ def test_every_texture_colour_space_resolves_in_opencolorio(model_dir, tmp_path)
 def test_a_model_with_several_curve_sets_publishes_and_reads_back(tmp_path):
     from pxr import Usd
 
+    from pipeline.core.shading.usd_material import read_asset
     from pipeline.core.synthetic import step_and_bump_truth
-    from pipeline.publish.asset import publish, read_asset, verify
+    from pipeline.publish.asset import publish, verify
 
     model = step_and_bump_truth((8, 10))
     model.write(tmp_path / "model")

@@ -8,9 +8,10 @@ import pytest
 import pipeline.publish  # noqa: F401
 from pipeline.core.errors import InputError
 from pipeline.core.phi import PhiCurve
+from pipeline.core.shading.usd_material import read_asset
 from pipeline.core.staf import StafModel
 from pipeline.core.synthetic import make_truth
-from pipeline.publish.asset import publish, read_asset
+from pipeline.publish.asset import publish
 from pipeline.publish.trim import scene_times, trim_model
 
 

@@ -5,8 +5,8 @@ import pytest
 
 from pipeline.core.errors import StafError
 from pipeline.core.exr import write_exr
+from pipeline.core.shading import materialx as mtx
 from pipeline.core.synthetic import make_truth
-from pipeline.render import materialx as mtx
 
 ROWS, COLS = 12, 16  # non-square: a transpose cannot pass
 

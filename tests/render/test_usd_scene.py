@@ -98,7 +98,7 @@ def test_only_visible_active_loaded_render_prims_and_their_materials_are_read(tm
     # A STAF-looking material whose textures do not exist: never read, since nothing
     # visible binds it (the hidden mesh does).
     unused = UsdShade.Material.Define(stage, "/mtl/broken")
-    from pipeline.publish.schema import API_NAME
+    from pipeline.core.shading.schema import API_NAME
 
     unused.GetPrim().ApplyAPI(API_NAME)
     UsdShade.MaterialBindingAPI.Apply(stage.GetPrimAtPath("/hidden")).Bind(unused)

@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.errors import InputError, StafError
-from ..core.exr import write_exr
-from ..core.params import PARAMETER_GROUPS
-from ..core.staf import StafModel
+from ..errors import InputError, StafError
+from ..exr import write_exr
+from ..params import PARAMETER_GROUPS
+from ..staf import StafModel
 from .library import DEFS_FILE, LIBRARY_DIR, NG_FILE
 
 TARGETS = ("genglsl", "genosl", "genmdl", "genmsl")

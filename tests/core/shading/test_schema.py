@@ -3,14 +3,14 @@
 import pytest
 
 import pipeline.publish  # noqa: F401  (registers the schema plugin)
-from pipeline.publish.schema import API_NAME, GENERATED, SCHEMA_DIR, environment, generate
+from pipeline.core.shading.schema import API_NAME, GENERATED, SCHEMA_DIR, environment, generate
 
 
 def test_generated_files_are_current(tmp_path):
     for path in generate(tmp_path):
         committed = SCHEMA_DIR / path.name
         assert committed.read_text() == path.read_text(), (
-            f"{committed} is stale: run python -m pipeline.publish.schema")
+            f"{committed} is stale: run python -m pipeline.core.shading.schema")
     assert {p.name for p in tmp_path.iterdir()} == set(GENERATED)
 
 

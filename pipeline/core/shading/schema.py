@@ -4,7 +4,7 @@
 ``usdGenSchema`` on it and makes the generated ``plugInfo.json`` loadable as
 a resource-only plugin (no library, resource path and root "."), as
 DESIGN.md section 5 describes; the generated files are committed and a test
-checks they are current (``python -m pipeline.publish.schema`` rewrites them).
+checks they are current (``python -m pipeline.core.shading.schema`` rewrites them).
 :func:`register` registers the plugin before USD's schema registry is first
 used; :func:`environment` gives the variables other tools need to find it.
 """
@@ -19,9 +19,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-from ..core.errors import StafError
+from ..errors import StafError
 
-SCHEMA_DIR = Path(__file__).resolve().parents[2] / "usd_schemas"
+SCHEMA_DIR = Path(__file__).resolve().parents[3] / "usd_schemas"
 SCHEMA_SOURCE = SCHEMA_DIR / "schema.usda"
 API_NAME = "StafTimeVaryingMaterialAPI"
 GENERATED = ("generatedSchema.usda", "plugInfo.json")
@@ -69,7 +69,7 @@ def register() -> None:
 def environment() -> dict[str, str]:
     """Environment variables that let other tools and renderers find the project's
     USD schema plugin and MaterialX library."""
-    from ..render.library import LIBRARY_DIR
+    from .library import LIBRARY_DIR
 
     def joined(name, path):
         current = os.environ.get(name, "")

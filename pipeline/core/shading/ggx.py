@@ -101,7 +101,7 @@ def mapped_rho(kd, ks, sigma, wi, wo, normal=(0.0, 0.0, 1.0)) -> np.ndarray:
     mapping. MaterialX's multiple-scattering energy compensation (under 2% for
     alpha <= 0.2) is not included.
     """
-    from ..core.brdf import MIN_COSINE, half_angle
+    from ..brdf import MIN_COSINE, half_angle
 
     wi, wo, n = (np.asarray(v, np.float64) for v in (wi, wo, normal))
     cos_i, cos_o = np.sum(wi * n, axis=-1), np.sum(wo * n, axis=-1)
@@ -158,8 +158,9 @@ def mapping_report() -> dict:
 
 if __name__ == "__main__":
     import json
-    from pathlib import Path
 
-    path = Path(__file__).resolve().parents[2] / "mtlx" / "staf_ggx_mapping.json"
+    from .library import LIBRARY_DIR
+
+    path = LIBRARY_DIR / "staf_ggx_mapping.json"
     path.write_text(json.dumps(mapping_report(), indent=1) + "\n")
     print(f"wrote {path}")

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from pipeline.core.exr import read_exr
+from pipeline.core.shading import ggx
+from pipeline.core.shading import materialx as mtx
+from pipeline.core.shading.library import DEFS_FILE, NG_FILE, nodegraph_xml
 from pipeline.core.synthetic import make_truth
-from pipeline.render import ggx
-from pipeline.render import materialx as mtx
-from pipeline.render.library import DEFS_FILE, NG_FILE, nodegraph_xml
 
 NODEDEFS = ("ND_staf_float", "ND_staf_color3", "ND_staf_surface_surfaceshader")
 

@@ -1,0 +1,293 @@
+"""A STAF model as a USD material, and back: the TimeVaryingMaterial schema's reader/writer.
+
+:func:`define_material` writes a ``UsdShade.Material`` with the
+``StafTimeVaryingMaterialAPI`` (texture paths, phi samples, capture
+metadata) and its MaterialX network (``outputs:mtlx:surface``), built from
+the same document :func:`pipeline.core.shading.materialx.material_document`
+validates against the MaterialX libraries. :func:`read_material` and
+:func:`read_asset` read a model back from the layer and its textures alone.
+Publishing and rendering both use this module; neither reaches into the other.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..color import RENDER_SPACE
+from ..errors import InputError
+from ..params import PARAMETER_GROUPS as GROUPS
+from ..staf import StafModel
+from .schema import API_NAME, register
+
+#: Colour spaces of the published textures: Kd's A and D are colour (linear Rec.709),
+#: everything else is raw data.
+COLOR_SPACES = {"colour": RENDER_SPACE, "data": "raw"}
+FACTORS = ("A", "D", "R", "O")
+
+_USD_TYPES = {"float": "Float", "color3": "Color3f", "vector3": "Float3", "vector2": "Float2",
+              "integer": "Int", "filename": "Asset", "string": "String", "boolean": "Bool"}
+
+
+def texture_color_space(group: str, factor: str) -> str:
+    """The colour space of one factor texture (``factor`` in A, D, R, O, phiTexture)."""
+    return COLOR_SPACES["colour" if group == "Kd" and factor in ("A", "D") else "data"]
+
+
+def define_material(stage, path: str, model: StafModel, textures: dict):
+    """Define the TimeVaryingMaterial for ``model`` at ``path`` on ``stage``.
+
+    Parameters
+    ----------
+    textures
+        Per parameter group (``Kd``, ``Ks``, ``sigma``): ``{"A", "D", "R", "O",
+        "phiTexture": anchored asset path}``, with ``"sets"`` (the extra curve
+        sets' curve textures) and ``"labels"`` for several curve sets.
+
+    Returns
+    -------
+    The ``UsdShade.Material``.
+    """
+    from pxr import Gf, Sdf, UsdShade, Vt
+
+    register()
+    material = UsdShade.Material.Define(stage, path)
+    prim = material.GetPrim()
+    prim.ApplyAPI(API_NAME)
+    for group, ks in GROUPS.items():
+        for factor in (*FACTORS, "phiTexture"):
+            attr = prim.GetAttribute(f"staf:{group}:{factor}")
+            attr.Set(Sdf.AssetPath(textures[group][factor]))
+            attr.SetColorSpace(texture_color_space(group, factor))
+        samples = np.stack([np.asarray(model.phi[k].samples, np.float32) for k in ks], -1)
+        lo = [float(model.phi[k].domain[0]) for k in ks]
+        hi = [float(model.phi[k].domain[1]) for k in ks]
+        if len(ks) == 3:
+            prim.GetAttribute(f"staf:{group}:phiSamples").Set(Vt.Vec3fArray.FromNumpy(samples))
+            prim.GetAttribute(f"staf:{group}:jMin").Set(Gf.Vec3f(*lo))
+            prim.GetAttribute(f"staf:{group}:jMax").Set(Gf.Vec3f(*hi))
+        else:
+            prim.GetAttribute(f"staf:{group}:phiSamples").Set(Vt.FloatArray.FromNumpy(
+                samples[:, 0]))
+            prim.GetAttribute(f"staf:{group}:jMin").Set(lo[0])
+            prim.GetAttribute(f"staf:{group}:jMax").Set(hi[0])
+    if model.n_curves > 1:
+        _curve_sets(prim, model, textures)
+    _mtlx_network(stage, material, model, textures)
+    meta = model.metadata or {}
+    prim.GetAttribute("staf:sample:process").Set(str(meta.get("process", "")))
+    prim.GetAttribute("staf:sample:source").Set(str(meta.get("source", "")))
+    prim.GetAttribute("staf:capture:start").Set(str(model.time.start or ""))
+    prim.GetAttribute("staf:capture:durationSeconds").Set(float(model.time.duration_s))
+    prim.GetAttribute("staf:capture:frameTimes").Set(Vt.DoubleArray.FromNumpy(
+        np.asarray(model.time.times, np.float64)))
+    return material
+
+
+def _curve_sets(prim, model: StafModel, textures) -> None:
+    """Curve sets 1..K-1 and the label texture (see the schema's staf:curveCount)."""
+    from pxr import Gf, Sdf, Vt
+
+    prim.GetAttribute("staf:curveCount").Set(model.n_curves)
+    labels = prim.GetAttribute("staf:curveLabels")
+    labels.Set(Sdf.AssetPath(textures["Kd"]["labels"]))
+    labels.SetColorSpace(COLOR_SPACES["data"])
+    for c, curves in enumerate(model.extra_phi, start=1):
+        for group, ks in GROUPS.items():
+            base = f"staf:curve{c}:{group}"
+            color = len(ks) == 3
+            tex = prim.CreateAttribute(f"{base}:phiTexture", Sdf.ValueTypeNames.Asset,
+                                       custom=True)
+            tex.Set(Sdf.AssetPath(textures[group]["sets"][c - 1]))
+            tex.SetColorSpace(COLOR_SPACES["data"])
+            tex.SetDocumentation(f"Curve set {c}: as staf:{group}:phiTexture.")
+            samples = np.stack([np.asarray(curves[k].samples, np.float32) for k in ks], -1)
+            lo = [float(curves[k].domain[0]) for k in ks]
+            hi = [float(curves[k].domain[1]) for k in ks]
+            if color:
+                attrs = [("phiSamples", Sdf.ValueTypeNames.Float3Array,
+                          Vt.Vec3fArray.FromNumpy(samples)),
+                         ("jMin", Sdf.ValueTypeNames.Float3, Gf.Vec3f(*lo)),
+                         ("jMax", Sdf.ValueTypeNames.Float3, Gf.Vec3f(*hi))]
+            else:
+                attrs = [("phiSamples", Sdf.ValueTypeNames.FloatArray,
+                          Vt.FloatArray.FromNumpy(samples[:, 0])),
+                         ("jMin", Sdf.ValueTypeNames.Float, lo[0]),
+                         ("jMax", Sdf.ValueTypeNames.Float, hi[0])]
+            for name, typ, value in attrs:
+                attr = prim.CreateAttribute(f"{base}:{name}", typ, custom=True)
+                attr.Set(value)
+                attr.SetDocumentation(f"Curve set {c}: as staf:{group}:{name}.")
+
+
+def _mtlx_network(stage, material, model: StafModel, textures: dict) -> None:
+    """The material's MaterialX network as UsdShade shaders (``outputs:mtlx:surface``).
+
+    Every ``time`` input connects to the material's ``inputs:staf:time`` (the
+    schema's interface input).
+    """
+    from pxr import Gf, Sdf, UsdShade
+
+    from .materialx import material_document
+
+    spec = {g: {**t, "samples": len(model.phi[GROUPS[g][0]].samples),
+                "j_min": [float(model.phi[k].domain[0]) for k in GROUPS[g]],
+                "j_max": [float(model.phi[k].domain[1]) for k in GROUPS[g]],
+                "phi": t["phiTexture"],
+                "sets": [{"phi": file, "samples": len(curves[GROUPS[g][0]].samples),
+                          "j_min": [float(curves[k].domain[0]) for k in GROUPS[g]],
+                          "j_max": [float(curves[k].domain[1]) for k in GROUPS[g]]}
+                         for file, curves in zip(t.get("sets", []), model.extra_phi,
+                                                 strict=True)]}
+            for g, t in textures.items()}
+    doc, mx_material = material_document(spec, name="STAF")
+    time_input = material.CreateInput("staf:time", Sdf.ValueTypeNames.Float)
+    shaders = {}
+    base = material.GetPath()
+    nodes = [n for n in doc.getNodes() if n.getCategory() != "surfacematerial"]
+    for node in nodes:
+        shader = UsdShade.Shader.Define(stage, base.AppendChild(node.getName()))
+        shader.CreateIdAttr(node.getNodeDef().getName())
+        output_type = _USD_TYPES.get(node.getType())
+        shader.CreateOutput("out", getattr(Sdf.ValueTypeNames, output_type)
+                            if output_type else Sdf.ValueTypeNames.Token)
+        shaders[node.getName()] = shader
+    for node in nodes:
+        shader = shaders[node.getName()]
+        for inp in node.getInputs():
+            typ = getattr(Sdf.ValueTypeNames, _USD_TYPES.get(inp.getType(), "Token"))
+            usd_in = shader.CreateInput(inp.getName(), typ)
+            upstream = inp.getConnectedNode()
+            if upstream is not None:
+                usd_in.ConnectToSource(shaders[upstream.getName()].ConnectableAPI(), "out")
+            elif inp.getName() == "time" and node.getCategory() == "staf":
+                usd_in.ConnectToSource(time_input)
+            else:
+                value = inp.getValue()
+                if inp.getType() == "filename":
+                    value = Sdf.AssetPath(str(value))
+                elif inp.getType() == "color3":
+                    value = Gf.Vec3f(*value.asTuple())
+                elif inp.getType() == "vector3":
+                    value = Gf.Vec3f(*value.asTuple())
+                usd_in.Set(value)
+                if inp.getColorSpace():
+                    usd_in.GetAttr().SetColorSpace(inp.getColorSpace())
+    surface = shaders[mx_material.getInput("surfaceshader").getConnectedNode().getName()]
+    material.CreateSurfaceOutput("mtlx").ConnectToSource(surface.ConnectableAPI(), "out")
+
+
+# --------------------------------------------------------------------------- reading
+def _read_texture(path: str, channels: int) -> np.ndarray:
+    from ..color import read_image
+
+    pixels = read_image(path, linearize=False).astype(np.float32)  # data, as stored
+    if pixels.shape[-1] < channels:
+        raise InputError(f"{path}: {pixels.shape[-1]} channels, expected {channels}")
+    return pixels[..., :channels]
+
+
+def read_asset(path: str | os.PathLike) -> StafModel:
+    """The STAF model of a published asset, from its USD layer and textures alone.
+
+    ``path`` is an entry layer (a version's or the latest pointer ``NAME.usda``)
+    or a version folder.
+
+    Raises
+    ------
+    InputError
+        When it is not a STAF asset or a texture is missing.
+    """
+    from pxr import Usd
+
+    register()
+    path = Path(path)
+    if path.is_dir():
+        layers = sorted(path.glob("*.usda"))
+        if len(layers) != 1:
+            raise InputError(f"{path}: expected one entry layer, found {len(layers)}")
+        path = layers[0]
+    if not path.is_file():
+        raise InputError(f"{path}: no such asset layer")
+    stage = Usd.Stage.Open(str(path))
+    prims = [p for p in stage.Traverse() if p.HasAPI(API_NAME)]
+    if not prims:
+        raise InputError(f"{path}: no material with {API_NAME}")
+    return read_material(prims[0], source=f"asset {path}")
+
+
+def read_material(prim, *, source: str | None = None) -> StafModel:
+    """The STAF model of one material prim with the TimeVaryingMaterial API.
+
+    Reads only that material's textures (what a renderer needs for a bound
+    material). ``prim``: a ``Usd.Prim`` on an open stage.
+
+    Raises
+    ------
+    InputError
+        When the prim lacks the API or a texture is missing or unreadable.
+    """
+    from ..times import TimeInfo
+
+    where = f"{prim.GetStage().GetRootLayer().identifier}:{prim.GetPath()}"
+    if not prim.HasAPI(API_NAME):
+        raise InputError(f"{where}: not a material with {API_NAME}")
+    maps = {f: [] for f in FACTORS}
+    for group, ks in GROUPS.items():
+        for factor in maps:
+            asset = prim.GetAttribute(f"staf:{group}:{factor}").Get()
+            if asset is None or not asset.resolvedPath:
+                raise InputError(f"{where}: staf:{group}:{factor} does not resolve "
+                                 f"({asset.path if asset else 'unset'})")
+            maps[factor].append(_read_texture(asset.resolvedPath, len(ks)))
+    phi = _read_curves(prim, "staf:")
+    shapes = {a.shape[:2] for m in maps.values() for a in m}
+    if len(shapes) != 1:
+        raise InputError(f"{where}: the factor textures differ in size {sorted(shapes)}")
+    A, D, R, O = (np.concatenate(maps[f], axis=-1) for f in FACTORS)
+    extra = _read_curve_sets(prim, where, A.shape[:2])
+    times = np.asarray(prim.GetAttribute("staf:capture:frameTimes").Get() or [0.0, 1.0], float)
+    start = prim.GetAttribute("staf:capture:start").Get() or None
+    duration = float(prim.GetAttribute("staf:capture:durationSeconds").Get() or 0.0)
+    return StafModel(A, D, R, O, tuple(phi), TimeInfo(times, duration, start),
+                     metadata={"source": source or f"material {where}",
+                               "process": prim.GetAttribute("staf:sample:process").Get()},
+                     **extra)
+
+
+def _read_curves(prim, prefix: str) -> list:
+    from ..phi import PhiCurve
+
+    curves = []
+    for group, ks in GROUPS.items():
+        samples = prim.GetAttribute(f"{prefix}{group}:phiSamples").Get()
+        if samples is None:
+            raise InputError(f"{prim.GetPath()}: {prefix}{group}:phiSamples is missing")
+        samples = np.asarray(samples, np.float64).reshape(len(samples), -1)
+        lo = np.atleast_1d(np.asarray(prim.GetAttribute(f"{prefix}{group}:jMin").Get(), float))
+        hi = np.atleast_1d(np.asarray(prim.GetAttribute(f"{prefix}{group}:jMax").Get(), float))
+        curves.extend(PhiCurve((float(lo[c]), float(hi[c])), samples[:, c])
+                      for c in range(len(ks)))
+    return curves
+
+
+def _read_curve_sets(prim, where: str, shape) -> dict:
+    """``labels`` and ``extra_phi`` of a material with several curve sets ({} for one)."""
+    count = prim.GetAttribute("staf:curveCount").Get() or 1
+    if count <= 1:
+        return {}
+    asset = prim.GetAttribute("staf:curveLabels").Get()
+    if asset is None or not asset.resolvedPath:
+        raise InputError(f"{where}: staf:curveLabels does not resolve "
+                         f"({asset.path if asset else 'unset'})")
+    labels = _read_texture(asset.resolvedPath, 1)[..., 0]
+    if labels.shape != tuple(shape):
+        raise InputError(f"{where}: staf:curveLabels is {labels.shape}, the maps {shape}")
+    extra = tuple(tuple(_read_curves(prim, f"staf:curve{c}:")) for c in range(1, count))
+    return {"labels": np.round(labels), "extra_phi": extra}
+
+
+__all__ = ["COLOR_SPACES", "define_material", "read_asset", "read_material",
+           "texture_color_space"]
