@@ -348,11 +348,17 @@ def cmd_render(args) -> int:
         if args.json:
             _print_json(report)
         else:
-            print("time   mean rel. diff   p95     GGX mapping predicts   residual")
+            print(f"against {report['reference']}, per-pixel relative difference on the lit "
+                  "sphere")
+            print(f"{'time':<6} {'renderer':<22} {'mean ratio':>10} {'mean':>8} {'p95':>8}")
+            names = {"glsl": "MaterialX GLSL", "storm": "Storm", "exact": "exact BRDF per pixel",
+                     "ggx_fallback": "GGX fallback per pixel"}
             for row in report["times"]:
-                print(f"{row['time']:<6g} {row['mean_relative_difference']:>14.2%}   "
-                      f"{row['p95_relative_difference']:>6.2%}  "
-                      f"{row['mapping_predicted_mean']:>20.2%}   {row['residual_mean']:>8.2%}")
+                for key, label in names.items():
+                    if key in row:
+                        r = row[key]
+                        print(f"{row['time']:<6g} {label:<22} {r['mean_ratio']:>10.4f} "
+                              f"{r['mean']:>8.2%} {r['p95']:>8.2%}")
             print(f"wrote {args.out / 'crosscheck.json'}")
         return 0
     report = render(args.path, args.out, times, renderer=args.renderer, spp=args.spp,

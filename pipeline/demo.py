@@ -138,7 +138,7 @@ def run_demo(out: Path, *, frames: int = 12, texels: int = 32,
     return {"out": str(out), "picture": str(picture), "table": table, "asset": str(entry),
             "frames": str(out / "render"), "contact_sheet": str(out / "render" /
                                                                  "contact_sheet.png"),
-            "mitsuba_vs_glsl": crosscheck_row,
+            "crosscheck": crosscheck_row,
             "stages": [{"stage": n, "seconds": s, "error": e} for n, s, e in stages],
             "brdf_median_rel_error": dict(zip(("Kd", "Ks", "sigma"), brdf_err, strict=True)),
             "staf_median_rel_error": dict(zip(("Kd", "Ks", "sigma"), staf_err, strict=True)),
@@ -146,20 +146,22 @@ def run_demo(out: Path, *, frames: int = 12, texels: int = 32,
 
 
 def _crosscheck(entry, out, t, stages, clock):
-    """Mitsuba against GLSL on the lookdev sphere (skipped, with the reason, without Xvfb)."""
+    """Storm and GLSL against Mitsuba on the lookdev sphere (skipped, with the reason,
+    without Xvfb)."""
     import shutil
 
+    name = "GLSL vs Mitsuba (lookdev sphere)"
     if shutil.which("Xvfb") is None:
-        stages.append(("Mitsuba vs GLSL (lookdev sphere)", 0.0, "skipped: Xvfb not installed"))
+        stages.append((name, 0.0, "skipped: Xvfb not installed"))
         return None
     from .render.crosscheck import crosscheck
 
     t0 = clock()
     [row] = crosscheck(entry, out, [t], resolution=(128, 128), spp=32)["times"]
-    stages.append(("Mitsuba vs GLSL (lookdev sphere)", clock() - t0,
-                   f"mean |rel diff| {row['mean_relative_difference']:.1%} at t={t:.2f}, GGX "
-                   f"mapping predicts {row['mapping_predicted_mean']:.1%}, residual "
-                   f"{row['residual_mean']:.1%}"))
+    stages.append((name, clock() - t0,
+                   f"mean |rel diff| GLSL {row['glsl']['mean']:.1%} (p95 "
+                   f"{row['glsl']['p95']:.1%}) at t={t:.2f}; exact per pixel "
+                   f"{row['exact']['mean']:.1%}"))
     return row
 
 

@@ -114,7 +114,7 @@ def test_demo_prints_the_stage_table_and_writes_a_picture_and_frames(tmp_path):
     assert proc.returncode == 0, proc.stderr
     for stage in ("capture (simulated dome)", "calibrate", "fit brdf", "STAF fit",
                   "median |rel err|", "publish USD asset", "render lookdev frames",
-                  "Mitsuba vs GLSL"):
+                  "GLSL vs Mitsuba"):
         assert stage in proc.stdout
     assert (tmp_path / "demo" / "staf_fit.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert StafModel.read(tmp_path / "demo" / "model").shape == (12, 12)

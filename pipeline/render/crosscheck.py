@@ -1,13 +1,19 @@
-"""Mitsuba (exact lobe) against MaterialX GLSL (GGX-mapped lobe) on the lookdev sphere.
+"""One look in every renderer: Storm and MaterialX GLSL against Mitsuba on the lookdev sphere.
 
-:func:`crosscheck` renders an asset's ``sphere`` lookdev layout with both
-renderers at the given times and reports, per time, their per-pixel relative
-difference over the sphere's lit interior, and how much of it the sigma -> GGX
-mapping explains: from Mitsuba's position/normal/uv AOVs it evaluates, per
-pixel, the exact BRDF and the mapped one (:func:`pipeline.core.shading.ggx.mapped_rho`)
-and compares their ratio with the renderers' ratio. What is left (the
-residual) is everything else: texture filtering, pixel footprint, MaterialX's
-GGX energy compensation, Monte Carlo noise.
+:func:`crosscheck` renders an asset's ``sphere`` lookdev layout (the sphere,
+the camera and the key light: what all three renderers draw alike) with
+Mitsuba (the reference: the exact BSDF, path traced), MaterialX's
+GlslRenderer and Hydra Storm at the given times, and reports per time and
+renderer the per-pixel relative difference to Mitsuba over the sphere's lit
+interior: the mean ratio, the mean of ``|x / mitsuba - 1|`` and its 95th
+percentile.
+
+From Mitsuba's position/normal/uv AOVs it also evaluates, per pixel, the
+exact BRDF at the pixel's mean surface point (what a renderer shading pixel
+centres should give: Mitsuba against it is Monte Carlo noise and pixel
+footprint) and the GGX mapping of the stdlib-only fallback network
+(:func:`pipeline.core.shading.ggx.mapped_rho`: how far a renderer without the
+library's GLSL would be).
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ from ..core.errors import InputError
 from ..core.folders import write_text_atomic
 
 LIT_FRACTION = 0.02  # pixels darker than this share of the brightest are left out
+RENDERERS = ("mitsuba", "glsl")
 
 
 def _read_rgba(path: Path) -> np.ndarray:
@@ -44,15 +51,19 @@ def _bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return top * (1 - fy) + bottom * fy
 
 
-def _predicted(description, resolution, t):
-    """Per pixel: exact and GGX-mapped radiance from Mitsuba's AOVs."""
+def predicted(description, resolution, t):
+    """Per pixel: exact and GGX-mapped radiance from Mitsuba's AOVs, ``(H, W, 3)`` each.
+
+    The factor maps are interpolated bilinearly at each pixel's mean ``st`` and the
+    model evaluated there, as the renderers do.
+    """
     from ..core.brdf import rho_normalized
     from ..core.shading.ggx import mapped_rho
     from .mitsuba_scene import MitsubaScene
 
     aov = MitsubaScene(description, resolution, 64, integrator={
         "type": "aov", "aovs": "p:position,n:sh_normal,st:uv"})
-    # Box-filtered AOVs average each pixel; GLSL shades the pixel centre.
+    # Box-filtered AOVs average each pixel; GL renderers shade the pixel centre.
     out = aov.render(t)
     p, n, st = out[..., 0:3], out[..., 3:6], out[..., 6:8]
     n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
@@ -60,7 +71,12 @@ def _predicted(description, resolution, t):
     wo = eye - p
     wo /= np.maximum(np.linalg.norm(wo, axis=-1, keepdims=True), 1e-12)
     material = description.staf_materials()[0]
-    params = _bilinear(material.model.evaluate(material.staf_time(t)), st)
+    model = material.model
+    time = material.staf_time(t)
+    factors = {f: _bilinear(getattr(model, f).astype(np.float64), st) for f in "ADRO"}
+    tp = factors["R"] * time - factors["O"]
+    params = np.stack([factors["A"][..., k] * model.phi_values(k, tp[..., k])
+                       + factors["D"][..., k] for k in range(tp.shape[-1])], -1)
     exact = np.zeros(p.shape)
     mapped = np.zeros(p.shape)
     for light in description.lights:
@@ -75,61 +91,73 @@ def _predicted(description, resolution, t):
     return exact, mapped
 
 
-def crosscheck(asset_layer: str | os.PathLike, out_dir: str | os.PathLike, times, *,
-               resolution=(256, 256), spp: int = 64) -> dict:
-    """Render both ways, compare, attribute; writes ``crosscheck.json`` and difference EXRs.
+def _interior(coverage: np.ndarray) -> np.ndarray:
+    """Fully covered pixels whose four neighbours are too (no silhouette edge)."""
+    covered = coverage > 0.999
+    interior = covered.copy()
+    for axis in (0, 1):
+        for shift in (1, -1):
+            interior &= np.roll(covered, shift, axis)
+    return interior
 
-    Returns the report: per time the mean and 95th-percentile relative
-    difference ``|mitsuba - glsl| / glsl`` over the lit sphere interior, the
-    same for the mapping's prediction ``|exact - mapped| / mapped``, and the
-    residual mean ``|ratio_measured - ratio_predicted|``.
+
+def compare(image: np.ndarray, reference: np.ndarray, mask: np.ndarray) -> dict:
+    """Per-pixel relative difference of ``image`` to ``reference`` (RGB) where ``mask``:
+    ``{"mean_ratio", "mean", "p95"}`` over the channels of the masked pixels."""
+    m = mask[..., None] & (reference > 0)
+    m = np.broadcast_to(m, reference.shape)
+    ratio = image[m] / reference[m]
+    rel = np.abs(ratio - 1.0)
+    return {"mean_ratio": float(ratio.mean()), "mean": float(rel.mean()),
+            "p95": float(np.percentile(rel, 95))}
+
+
+def crosscheck(asset_layer: str | os.PathLike, out_dir: str | os.PathLike, times, *,
+               resolution=(256, 256), spp: int = 64, renderers=RENDERERS) -> dict:
+    """Render with each renderer, compare with Mitsuba; writes ``crosscheck.json``.
+
+    Returns
+    -------
+    The report: per time the pixels compared and, per renderer (and for the
+    per-pixel exact and GGX-fallback predictions), ``mean_ratio``, ``mean`` and
+    ``p95`` of the relative difference to Mitsuba; the renderers' names and
+    seconds per frame.
     """
-    from ..core.exr import write_exr
     from .shot import render
     from .usd_scene import open_stage, read_scene
 
+    if "mitsuba" not in renderers:
+        raise InputError("crosscheck: Mitsuba is the reference; it must be among the renderers")
     out_dir = Path(out_dir)
     times = [float(t) for t in times]
-    reports = {}
-    for name in ("mitsuba", "glsl"):
-        reports[name] = render(asset_layer, out_dir / name, times, renderer=name, spp=spp,
-                               resolution=resolution, layout="sphere")
+    reports = {name: render(asset_layer, out_dir / name, times, renderer=name, spp=spp,
+                            resolution=resolution, layout="sphere") for name in renderers}
     stage = open_stage(out_dir / "mitsuba" / "lookdev.usda")
     description = read_scene(stage, times[0])
     rows = []
     for i, t in enumerate(times):
-        m = _read_rgba(out_dir / "mitsuba" / f"frame_{i:04d}.exr")
-        g = _read_rgba(out_dir / "glsl" / f"frame_{i:04d}.exr")
-        exact, mapped = _predicted(description, resolution, t)
-        # The sphere's interior: fully covered pixels whose neighbours are too (no edge).
-        covered = m[..., 3] > 0.999
-        interior = covered.copy()
-        for axis in (0, 1):
-            for shift in (1, -1):
-                interior &= np.roll(covered, shift, axis)
-        lum_g = g[..., :3].mean(-1)
-        lit = interior & (lum_g > LIT_FRACTION * lum_g[interior].max())
+        images = {name: _read_rgba(out_dir / name / f"frame_{i:04d}.exr") for name in renderers}
+        m = images["mitsuba"]
+        exact, mapped = predicted(description, resolution, t)
+        lum = m[..., :3].mean(-1)
+        interior = _interior(m[..., 3])
+        lit = interior & (lum > LIT_FRACTION * lum[interior].max())
         if lit.sum() < 10:
             raise InputError(f"t={t:g}: fewer than 10 lit sphere pixels to compare")
-        with np.errstate(divide="ignore", invalid="ignore"):
-            measured = (m[..., :3] - g[..., :3]) / g[..., :3]
-            predicted = (exact - mapped) / mapped
-        mask = lit[..., None] & (g[..., :3] > 0) & (mapped > 0)
-        meas, pred = np.abs(measured[mask]), np.abs(predicted[mask])
-        residual = np.abs(measured[mask] - predicted[mask])
-        write_exr(out_dir / f"difference_{i:04d}.exr",
-                  {"measured": np.where(lit, measured.mean(-1), 0.0).astype(np.float32),
-                   "predicted": np.where(lit, predicted.mean(-1), 0.0).astype(np.float32)},
-                  attributes={"staf:time": f"{t:g}"})
-        rows.append({"time": t, "pixels": int(lit.sum()),
-                     "mean_relative_difference": float(meas.mean()),
-                     "p95_relative_difference": float(np.percentile(meas, 95)),
-                     "mapping_predicted_mean": float(pred.mean()),
-                     "residual_mean": float(residual.mean()),
-                     "relative_l1": float(np.abs(m[..., :3] - g[..., :3])[lit].sum() /
-                                          g[..., :3][lit].sum())})
+        reference = m[..., :3]
+        row = {"time": t, "pixels": int(lit.sum()),
+               "exact": compare(exact, reference, lit),
+               "ggx_fallback": compare(mapped, reference, lit)}
+        for name in renderers:
+            if name != "mitsuba":
+                row[name] = compare(images[name][..., :3], reference, lit)
+        rows.append(row)
     report = {"asset": str(asset_layer), "resolution": list(resolution), "spp": spp,
-              "renderers": [reports["mitsuba"]["renderer"], reports["glsl"]["renderer"]],
+              "reference": reports["mitsuba"]["renderer"],
+              "renderers": {name: {"renderer": r["renderer"],
+                                   "seconds_per_frame": float(np.median(
+                                       [f["seconds"] for f in r["frames"]]))}
+                            for name, r in reports.items()},
               "lit_fraction": LIT_FRACTION, "times": rows}
     write_text_atomic(out_dir / "crosscheck.json", json.dumps(report, indent=1) + "\n")
     return report

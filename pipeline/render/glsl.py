@@ -1,114 +1,31 @@
 """Headless GLSL renders with MaterialX's own GlslRenderer (Xvfb + Mesa llvmpipe).
 
-:func:`virtual_display` starts an Xvfb server for the process; :class:`GlslRender`
-renders a material in texture space (the UV square fills the image) and
-returns what the shader computed at every texel centre of a texture of a
-given size, top row first like an EXR.
+:class:`GlslRender` renders a material in texture space (the UV square fills
+the image) and returns what the shader computed at every texel centre of a
+texture of a given size, top row first like an EXR; :class:`LitRender` and
+:class:`SceneGlslRender` render lit views. Use them inside
+:func:`~pipeline.render.display.virtual_display`.
 
-Texture sampling is made exact for validation, before any GL context exists
-(:func:`exact_sampling`): Mesa is told to hide the anisotropic-filtering
-extensions (``MESA_EXTENSION_OVERRIDE``) and llvmpipe to sample mip level 0
-only (``LP_PERF=no_mipmap``). MaterialX 1.39.5's texture handler asks for
-16x anisotropy and mipmapped minification on every texture; llvmpipe's
-anisotropic sampling then blurs each lookup with a fixed texel-space kernel
-of about [0.11, 0.80, 0.11] per axis (a single bright texel read back as
-0.643), and a curve lookup whose coordinate jumps between neighbouring texels
-gets a high, derivative-chosen mip level. Both are properties of screen-space
-filtering, not of the material. Reading the middle of ``oversample`` pixels
-per texel keeps each sample at its texel centre.
+Texture sampling is the driver's ordinary one (MaterialX 1.39's texture
+handler asks for mip-maps and 16x anisotropy on every texture). The STAF
+nodes' GLSL reads its curve and factor maps texel by texel
+(``mtlx/genglsl``), so their values are exact under it; what stdlib image
+nodes read is filtered as the driver filters (Mesa llvmpipe's anisotropic
+filter blurs a lone bright texel to 0.64 even when magnified). Reading the
+middle of ``oversample`` pixels per texel keeps each sample at its texel
+centre.
 """
 
 from __future__ import annotations
 
-import atexit
-import contextlib
-import os
 import shutil
-import subprocess
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
 from ..core.errors import StafError
-
-_XVFB: dict = {}  # the process's Xvfb: {"proc": Popen, "display": ":N"}
-
-
-def _start_xvfb() -> str:
-    proc = _XVFB.get("proc")
-    if proc is not None and proc.poll() is None:
-        return _XVFB["display"]
-    if shutil.which("Xvfb") is None:
-        raise StafError("Xvfb is not installed (Debian: xvfb; set-up installs it as root)")
-    for number in range(90, 190):
-        if os.path.exists(f"/tmp/.X11-unix/X{number}") or os.path.exists(f"/tmp/.X{number}-lock"):
-            continue
-        proc = subprocess.Popen(["Xvfb", f":{number}", "-screen", "0", "1024x768x24",
-                                 "-nolisten", "tcp"], stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL)
-        for _ in range(200):
-            if os.path.exists(f"/tmp/.X11-unix/X{number}") or proc.poll() is not None:
-                break
-            time.sleep(0.02)
-        if proc.poll() is None:
-            break
-    else:
-        raise StafError("could not start Xvfb on any display :90-:189")
-    _XVFB.update(proc=proc, display=f":{number}")
-    atexit.register(_stop_xvfb)
-    return _XVFB["display"]
-
-
-def _stop_xvfb() -> None:
-    proc = _XVFB.pop("proc", None)
-    if proc is not None and proc.poll() is None:
-        proc.terminate()
-        proc.wait(timeout=10)
-
-
-@contextlib.contextmanager
-def virtual_display():
-    """An Xvfb display for this process (``DISPLAY`` set inside the block).
-
-    One server serves the whole process and stops when it exits: MaterialX's
-    GL context keeps its X connection for the process's lifetime, so a second
-    server on the same display number would break the next renderer.
-
-    Raises
-    ------
-    StafError
-        When Xvfb is not installed or does not start.
-    """
-    exact_sampling()
-    old = os.environ.get("DISPLAY")
-    display = _start_xvfb()
-    os.environ["DISPLAY"] = display
-    try:
-        yield display
-    finally:
-        if old is None:
-            os.environ.pop("DISPLAY", None)
-        else:
-            os.environ["DISPLAY"] = old
-
-
-_ANISOTROPY = "-GL_ARB_texture_filter_anisotropic -GL_EXT_texture_filter_anisotropic"
-
-
-def exact_sampling() -> None:
-    """Plain bilinear level-0 texture lookups in Mesa llvmpipe, for this process.
-
-    Mesa reads both settings once, at the first GL context: call this (or
-    :func:`virtual_display`, which does) before any.
-    """
-    current = os.environ.get("MESA_EXTENSION_OVERRIDE", "")
-    if _ANISOTROPY not in current:
-        os.environ["MESA_EXTENSION_OVERRIDE"] = f"{current} {_ANISOTROPY}".strip()
-    perf = os.environ.get("LP_PERF", "")
-    if "no_mipmap" not in perf:
-        os.environ["LP_PERF"] = ",".join(p for p in (perf, "no_mipmap") if p)
+from .display import virtual_display
 
 
 def _oiio_loader():
@@ -157,7 +74,6 @@ class GlslRender:
         import MaterialX.PyMaterialXRender as mr
         import MaterialX.PyMaterialXRenderGlsl as rg
 
-        exact_sampling()
         if oversample < 1 or oversample % 2 == 0:
             raise ValueError(f"oversample must be odd and positive, got {oversample}")
         self.rows, self.cols, self.k = rows, cols, oversample

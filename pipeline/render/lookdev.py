@@ -27,6 +27,7 @@ from ..core.errors import InputError
 LAYOUTS = ("full", "sphere")
 KEY_DIRECTION = np.array([0.45, -0.65, -0.6])  # where the key light travels
 KEY_IRRADIANCE = 2.5
+SUN_ANGLE_DEG = 0.53
 SKY_RADIANCE = 0.35
 
 
@@ -282,8 +283,11 @@ def lookdev_stage(asset_layer: str | os.PathLike, out_path: str | os.PathLike, t
     camera.CreateClippingRangeAttr(Gf.Vec2f(0.05, 10000.0))
     camera.AddTransformOp().Set(Gf.Matrix4d(*_look_at(eye, target).ravel().tolist()))
     key = UsdLux.DistantLight.Define(stage, "/Lookdev/Key")
+    # The sun's apparent size, normalized: the intensity is the illuminance it gives a
+    # surface facing it, in every renderer that follows UsdLux.
     key.CreateIntensityAttr(KEY_IRRADIANCE)
-    key.CreateAngleAttr(0.0)
+    key.CreateAngleAttr(SUN_ANGLE_DEG)
+    key.CreateNormalizeAttr(True)
     direction = KEY_DIRECTION / np.linalg.norm(KEY_DIRECTION)
     # The light shines down its -z: a frame whose -z is the direction of travel.
     key.AddTransformOp().Set(Gf.Matrix4d(*_look_at((0, 0, 0), direction).ravel().tolist()))

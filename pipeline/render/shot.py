@@ -137,6 +137,8 @@ def render(path: str | os.PathLike, out_dir: str | os.PathLike, codes, *,
     codes : sequence of float
         USD time codes (for an asset: global times).
     renderer : {"mitsuba", "glsl"}
+        Mitsuba 3 (the exact BSDF, path traced) or MaterialX's GlslRenderer (the
+        library's GLSL, distant lights only).
     resolution : (int, int) or None
         Default: the stage's render settings, else 512 wide at the camera's aspect.
     progress : callable(done, total) or None
@@ -167,21 +169,23 @@ def render(path: str | os.PathLike, out_dir: str | os.PathLike, codes, *,
     staging.mkdir()
     try:
         stage = open_stage(path)
+        stage_path = path
         source = {"input": str(path)}
         if _is_asset(stage):
-            lookdev = staging / "lookdev.usda"
+            stage_path = staging / "lookdev.usda"
             from .lookdev import lookdev_stage
 
-            lookdev_stage(path, lookdev, codes, layout=layout)
-            stage = open_stage(lookdev)
-            source.update(lookdev=lookdev.name, layout=layout)
+            lookdev_stage(path, stage_path, codes, layout=layout)
+            stage = open_stage(stage_path)
+            source.update(lookdev=stage_path.name, layout=layout)
         description = read_scene(stage, codes[0], camera=camera)
         if resolution is None:
             resolution = description.resolution or (
                 DEFAULT_WIDTH, max(1, round(DEFAULT_WIDTH / description.camera.aspect)))
         width, height = resolution
         frames, pngs, labels = [], [], []
-        with _Renderer(renderer, description, resolution, spp) as (draw, rebuild, info):
+        with _Renderer(renderer, description, resolution, spp, stage_path) as \
+                (draw, rebuild, info):
             for i, code in enumerate(codes):
                 start = time.perf_counter()
                 if i and description.animated:
@@ -246,9 +250,10 @@ def _previous_outputs(out_dir: Path) -> set[str]:
 class _Renderer:
     """The chosen renderer as ``(draw(code) -> rgba, rebuild(description), info)``."""
 
-    def __init__(self, name, description, resolution, spp):
+    def __init__(self, name, description, resolution, spp, stage_path):
         self.name, self.description, self.resolution, self.spp = \
             name, description, resolution, spp
+        self.stage_path = stage_path
         self._stack = []
 
     def __enter__(self):

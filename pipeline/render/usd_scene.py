@@ -98,10 +98,13 @@ class Camera:
 
 @dataclasses.dataclass
 class Light:
-    """A UsdLux light. ``kind``: distant, sphere, rect, disk or dome.
+    """A UsdLux light. ``kind``: distant, point, sphere, rect, disk or dome.
 
-    ``color``: intensity x 2^exposure x color (RGB; radiance for area and dome
-    lights, after ``normalize``; irradiance for distant lights).
+    ``color``: intensity x 2^exposure x color (x the colour temperature's; RGB):
+    radiance for area and dome lights, after ``normalize``; illuminance at
+    normal incidence for distant lights (x the solid angle of ``angle`` unless
+    ``normalize``). ``size``: (angle in degrees,) for distant lights, (radius,)
+    or (width, height) for area lights.
     """
 
     path: str
@@ -188,10 +191,22 @@ def _rows(corners, keep):
 
 
 def _light_color(light, code) -> np.ndarray:
+    """``intensity x 2^exposure x color`` (x the blackbody colour of ``colorTemperature``
+    when enabled: UsdLux's own table, normalized to unit luminance, as Storm uses it)."""
+    from pxr import UsdLux
+
     intensity = float(light.GetIntensityAttr().Get(code) or 0.0)
     exposure = float(light.GetExposureAttr().Get(code) or 0.0)
     color = np.asarray(light.GetColorAttr().Get(code) or (1.0, 1.0, 1.0), np.float64)
-    return intensity * 2.0**exposure * color
+    if light.GetEnableColorTemperatureAttr().Get(code):
+        kelvin = float(light.GetColorTemperatureAttr().Get(code) or 6500.0)
+        color = color * np.asarray(UsdLux.BlackbodyTemperatureAsRgb(kelvin), np.float64)
+    return intensity * 2.0**np.clip(exposure, -50.0, 50.0) * color
+
+
+def cone_solid_angle(angle_deg: float) -> float:
+    """Solid angle (sr) of a cone of apex angle ``angle_deg`` (UsdLux's distant ``angle``)."""
+    return float(2.0 * np.pi * (1.0 - np.cos(np.radians(angle_deg) / 2.0)))
 
 
 def _read_light(prim, code, world, warnings) -> Light | None:
@@ -201,10 +216,19 @@ def _read_light(prim, code, world, warnings) -> Light | None:
     light = UsdLux.LightAPI(prim)
     color = _light_color(light, code)
     normalize = bool(light.GetNormalizeAttr().Get(code))
-    if light.GetEnableColorTemperatureAttr().Get(code):
-        warnings.append(f"{where}: colour temperature is not translated (colour used as is)")
+    for name, attr in (("diffuse", light.GetDiffuseAttr()), ("specular", light.GetSpecularAttr())):
+        value = attr.Get(code)
+        if value is not None and float(value) != 1.0:
+            warnings.append(f"{where}: inputs:{name} = {float(value):g} is not translated "
+                            "(the light counts fully for every lobe)")
     if prim.IsA(UsdLux.DistantLight):
-        return Light(where, "distant", world, color)
+        # UsdLux: the light's radiance is intensity x ...; its illuminance at normal
+        # incidence is that times the sun's solid angle, unless normalize makes it the
+        # intensity itself (angle 0 without normalize gives no light, as in Storm).
+        angle = float(UsdLux.DistantLight(prim).GetAngleAttr().Get(code) or 0.0)
+        if not normalize:
+            color = color * cone_solid_angle(angle)
+        return Light(where, "distant", world, color, (angle,))
     if prim.IsA(UsdLux.SphereLight):
         s = UsdLux.SphereLight(prim)
         radius = float(s.GetRadiusAttr().Get(code)) * np.cbrt(abs(np.linalg.det(world[:3, :3])))

@@ -261,6 +261,7 @@ def test_a_model_with_several_curve_sets_publishes_and_reads_back(tmp_path):
     assert prim.GetAttribute("staf:curve1:Kd:phiSamples").GetMetadata("documentation")
     ids = {s.GetPrim().GetAttribute("info:id").Get() for s in stage.Traverse()
            if s.GetTypeName() == "Shader"}
-    assert "ND_ifequal_color3" in ids and "ND_ifequal_float" in ids  # the per-texel choice
+    # The per-texel choice: each set's value masked by its label, summed.
+    assert {"ND_staf_label_float", "ND_multiply_color3FA", "ND_add_float"} <= ids
     with pytest.raises(InputError, match="2 curve sets"):
         publish(tmp_path / "model", "apple", tmp_path / "assets", resolution=4)

@@ -26,17 +26,24 @@ def renderer():
     display.__exit__(None, None, None)
 
 
-def image_material(path):
+def map_material(folder, image):
+    """An unlit material showing ``image`` through an ND_staf_image_float node (D = image,
+    A = 0): the factor-map read published materials use, under ordinary sampling."""
     import MaterialX as mx
 
+    zeros = np.zeros_like(image)
+    files = {"A": zeros, "D": image, "R": zeros + 1.0, "O": zeros}
     doc = mx.createDocument()
-    doc.importLibrary(mtx.standard_libraries())
-    img = doc.addNode("image", "img", "float")
-    img.setInputValue("file", str(path), "filename")
-    img.setInputValue("uaddressmode", "clamp")
-    img.setInputValue("vaddressmode", "clamp")
+    doc.importLibrary(mtx.staf_library())
+    node = doc.addNode("staf_image", "maps", "float")
+    for factor, data in files.items():
+        write_exr(folder / f"{factor}.exr", {"Y": data.astype(np.float32)})
+        node.setInputValue(factor, str(folder / f"{factor}.exr"), "filename")
+    write_exr(folder / "phi.exr", {"Y": np.ones((1, 2), np.float32)})
+    node.setInputValue("phi", str(folder / "phi.exr"), "filename")
+    node.setInputValue("phi_samples", 2, "integer")
     color = doc.addNode("convert", "color", "color3")
-    color.addInput("in", "float").setConnectedNode(img)
+    color.addInput("in", "float").setConnectedNode(node)
     shader = doc.addNode("surface_unlit", "unlit", "surfaceshader")
     shader.addInput("emission_color", "color3").setConnectedNode(color)
     return doc, doc.addMaterialNode("M", shader)
@@ -44,12 +51,12 @@ def image_material(path):
 
 def test_unlit_render_reads_an_asymmetric_exr_the_right_way_round(renderer, tmp_path):
     """Row r, column c of the EXR (top row first) comes back at [r, c]: no flip, no
-    transpose, no blur (a single bright texel stays a single texel)."""
+    transpose, no blur (a single bright texel stays a single texel), with the driver's
+    ordinary mip-mapped anisotropic sampling."""
     rows, cols = np.mgrid[0:ROWS, 0:COLS]
     ramp = (rows * 100 + cols).astype(np.float32)
     ramp[3, 5] = 5000.0
-    write_exr(tmp_path / "ramp.exr", {"Y": ramp})
-    _doc, material = image_material(tmp_path / "ramp.exr")  # _doc: keeps it alive
+    _doc, material = map_material(tmp_path, ramp)  # _doc: keeps it alive
     out = renderer.unlit(material)[..., 0]
     # A texel centre lands within ~1e-6 texel in float32, so a neighbour leaks in by
     # about that fraction of the jump to it.
@@ -101,14 +108,33 @@ def test_several_curve_sets_render_each_texel_with_its_own_curve(renderer, tmp_p
     assert np.abs(one.evaluate(0.5) - reference).max() > 0.1  # the label matters
 
 
-def test_flattened_network_renders_identically(renderer, model_and_textures):
-    _, textures = model_and_textures
-    for group in GROUPS:
-        doc, material = mtx.material_document(textures, time=0.7, unlit=group)
+@pytest.mark.parametrize("t", [-0.5, 0.3, 0.7, 1.4])
+def test_flattened_network_renders_like_the_library_where_filtering_cannot_matter(renderer,
+                                                                                   tmp_path, t):
+    """The stdlib-only fallback (flatten) reads its maps and curve through ordinary image
+    nodes, which the driver filters: llvmpipe's anisotropic filter mixes about 11% of each
+    neighbouring texel into a lookup even at a texel centre. On constant factor maps only
+    the curve lookup is left to that, so the fallback equals the library's GLSL at every
+    time (curve clamping outside J included) within 12% of a step between neighbouring
+    curve samples, times the amplitude."""
+    from pipeline.core.synthetic import static_sample
+
+    truth = make_truth("rusting", (ROWS, COLS), seed=3)
+    flat_maps = static_sample(np.zeros((ROWS, COLS, 5)))
+    model = type(truth)(flat_maps.A + truth.A.mean((0, 1)), flat_maps.D + truth.D.mean((0, 1)),
+                        flat_maps.R + truth.R.mean((0, 1)), flat_maps.O + truth.O.mean((0, 1)),
+                        truth.phi, truth.time)
+    textures = mtx.bake_textures(model, tmp_path)
+    reference = model.evaluate(t)
+    for group, ks in GROUPS.items():
+        doc, material = mtx.material_document(textures, time=t, unlit=group)
         flat = mtx.flatten(doc)
-        custom = renderer.unlit(material)
-        flattened = renderer.unlit(flat.getNode(material.getName()))
-        np.testing.assert_allclose(flattened, custom, rtol=0, atol=1e-6)
+        custom = renderer.unlit(material)[..., :len(ks)]
+        flattened = renderer.unlit(flat.getNode(material.getName()))[..., :len(ks)]
+        np.testing.assert_allclose(custom, reference[..., ks], rtol=0, atol=1e-5)
+        steps = max(np.abs(np.diff(model.phi[k].samples)).max() * abs(model.A[0, 0, k])
+                    for k in ks)
+        np.testing.assert_allclose(flattened, custom, rtol=0, atol=0.12 * steps + 1e-5)
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +143,8 @@ def lit_results(renderer):
 
     A 48x48 perspective view of the flat unit patch from its mirror direction (so the
     pixels span the specular lobe: half angles 0 to ~15 degrees) under one directional
-    light at each incidence; Kd 0.5, Ks 1. Returns {(incidence, sigma): mean rel err}.
+    light at each incidence; Kd 0.5, Ks 1. Returns {(incidence, sigma): (mean rel err of
+    the library's GLSL, of the flattened stdlib fallback)}.
     """
     import MaterialX as mx
 
@@ -142,21 +169,29 @@ def lit_results(renderer):
             shader.setInputValue("Kd", mx.Color3(0.5, 0.5, 0.5))
             shader.setInputValue("Ks", 1.0)
             shader.setInputValue("sigma", sigma)
-            image = lit.render(doc.addMaterialNode("S", shader))[..., 0]
+            material = doc.addMaterialNode("S", shader)
+            image = lit.render(material)[..., 0]
+            flat = mtx.flatten(doc)
+            ggx = lit.render(flat.getNode(material.getName()))[..., 0]
             # Radiance of a unit directional light: f = rho_n / pi, times cos(theta_i).
             exact = rho_normalized(np.full(3, 0.5), 1.0, sigma, np.broadcast_to(wi, wo.shape),
                                    wo)[..., 0] / np.pi * np.cos(ti)
-            out[incidence, sigma] = float(np.mean(np.abs(image[on] / exact[on] - 1)))
+            out[incidence, sigma] = (float(np.mean(np.abs(image[on] / exact[on] - 1))),
+                                     float(np.mean(np.abs(ggx[on] / exact[on] - 1))))
             assert on.sum() > 500
         lit.close()
     return out
 
 
-def test_lit_surface_matches_the_exact_brdf_within_5_percent(lit_results):
-    """Must show: mean relative error under 5% for sigma <= 0.2 at incidence <= 60 deg."""
-    for (incidence, sigma), err in sorted(lit_results.items()):
-        print(f"incidence {incidence:2d} deg, sigma {sigma:.2f}: mean relative error {err:.2%}")
-        assert err < 0.05, (incidence, sigma, err)
+def test_lit_surface_evaluates_the_exact_brdf(lit_results):
+    """The library's GLSL evaluates the paper's Gaussian lobe itself: float32 rounding
+    only. The stdlib fallback's GGX mapping stays within 5% for sigma <= 0.2 at incidence
+    <= 60 deg."""
+    for (incidence, sigma), (err, ggx) in sorted(lit_results.items()):
+        print(f"incidence {incidence:2d} deg, sigma {sigma:.2f}: mean relative error "
+              f"{err:.2e} (GGX fallback {ggx:.2%})")
+        assert err < 1e-4, (incidence, sigma, err)
+        assert ggx < 0.05, (incidence, sigma, ggx)
 
 
 def test_lit_surface_without_a_lobe_is_lambertian(renderer):
@@ -175,3 +210,42 @@ def test_lit_surface_without_a_lobe_is_lambertian(renderer):
     expected = np.broadcast_to(np.array([0.2, 0.5, 0.8]) / np.pi, image[on].shape)
     np.testing.assert_allclose(image[on], expected, rtol=1e-4)  # normal incidence: cos 1
     lit.close()
+
+
+@pytest.mark.parametrize("t", [-0.4, 0.35, 1.3])
+def test_staf_value_nodes_of_earlier_assets_read_the_curve_exactly(renderer, model_and_textures,
+                                                                   t):
+    """ND_staf_float / ND_staf_color3 (factor values as inputs: the networks published
+    before ND_staf_image) keep their interface, and their GLSL reads the curve at level 0:
+    with factor values given, the result is A phi(R t - O) + D to float32 rounding."""
+    import MaterialX as mx
+
+    model, textures = model_and_textures
+    factors = {"A": 1.7, "D": -0.2, "R": 1.3, "O": 0.25}
+    for group, ks, typ in (("Kd", [0, 1, 2], "color3"), ("sigma", [4], "float")):
+        doc = mx.createDocument()
+        doc.importLibrary(mtx.staf_library())
+        node = doc.addNode("staf", "value", typ)
+        vector = typ == "color3"
+        for name, v in factors.items():
+            kind = ("color3" if name in "AD" else "vector3") if vector else "float"
+            value = {"color3": mx.Color3(v, v, v), "vector3": mx.Vector3(v, v, v)}.get(kind, v)
+            node.setInputValue(name, value, kind)
+        curve = textures[group]
+        node.setInputValue("phi", curve["phi"], "filename")
+        node.setInputValue("phi_samples", curve["samples"], "integer")
+        lo, hi = curve["j_min"], curve["j_max"]
+        node.setInputValue("j_min", mx.Vector3(*lo) if vector else lo[0])
+        node.setInputValue("j_max", mx.Vector3(*hi) if vector else hi[0])
+        node.setInputValue("time", t)
+        value = node
+        if not vector:
+            value = doc.addNode("convert", "c", "color3")
+            value.addInput("in", "float").setConnectedNode(node)
+        shader = doc.addNode("surface_unlit", "u", "surfaceshader")
+        shader.addInput("emission_color", "color3").setConnectedNode(value)
+        got = renderer.unlit(doc.addMaterialNode("M", shader))[..., :len(ks)]
+        tp = factors["R"] * t - factors["O"]
+        expected = [factors["A"] * model.phi_values(k, np.array(tp)) + factors["D"] for k in ks]
+        np.testing.assert_allclose(got, np.broadcast_to(np.ravel(expected), got.shape),
+                                   rtol=0, atol=1e-5)

@@ -66,6 +66,7 @@ def _flat_shot(tmp_path, asset_layer, wi):
     m[0, :3], m[1, :3], m[2, :3] = x, y, z
     sun.AddTransformOp().Set(Gf.Matrix4d(*m.ravel().tolist()))
     sun.CreateIntensityAttr(1.0)
+    sun.CreateNormalizeAttr(True)  # UsdLux: the intensity is then the illuminance
     stage.GetRootLayer().Save()
     return stage
 
@@ -220,9 +221,10 @@ def test_animated_transforms_rebuild_the_scene_per_frame(tmp_path):
 
 
 @pytest.mark.parametrize("sigma", [0.05, 0.1, 0.2])
-def test_mitsuba_and_glsl_agree_on_the_lookdev_sphere(tmp_path, sigma):
-    """Must show: under 5% mean relative difference for sigma <= 0.2, and the difference is
-    the GGX mapping's: what is left after its per-pixel prediction is under 1%."""
+def test_glsl_and_mitsuba_agree_on_the_lookdev_sphere(tmp_path, sigma):
+    """The GLSL renderer within 2% of Mitsuba on average (p95 within
+    5%) on a uniform asset; the exact BRDF at each pixel's mean point is as close, so what
+    is left is pixel footprint and Monte Carlo noise."""
     if shutil.which("Xvfb") is None:
         pytest.skip("no X server can be started: Xvfb is not installed")
     from pipeline.publish.asset import publish
@@ -232,12 +234,14 @@ def test_mitsuba_and_glsl_agree_on_the_lookdev_sphere(tmp_path, sigma):
     p[..., :3], p[..., 3], p[..., 4] = 0.5, 1.0, sigma
     static_sample(p).write(tmp_path / "model")
     layer = publish(tmp_path / "model", "uniform", tmp_path / "assets")
-    [row] = crosscheck(layer, tmp_path / "cc", [0.5], resolution=(96, 96))["times"]
+    report = crosscheck(layer, tmp_path / "cc", [0.5], resolution=(96, 96))
+    [row] = report["times"]
+    print(sigma, {k: row[k] for k in ("glsl", "exact", "ggx_fallback")})
     assert row["pixels"] > 3000
-    assert row["mean_relative_difference"] < 0.05
-    assert row["residual_mean"] < 0.01
+    for name in ("glsl", "exact"):
+        assert abs(row[name]["mean_ratio"] - 1) < 0.02, (name, row[name])
+        assert row[name]["mean"] < 0.02 and row[name]["p95"] < 0.05, (name, row[name])
     assert (tmp_path / "cc" / "crosscheck.json").is_file()
-    assert (tmp_path / "cc" / "difference_0000.exr").is_file()
 
 
 def test_staf_render_command_line(asset, tmp_path):

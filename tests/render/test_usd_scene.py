@@ -160,12 +160,46 @@ def test_lights_carry_direction_radiance_and_normalization(tmp_path):
     s = lights["/sun"]
     assert s.kind == "distant"
     np.testing.assert_allclose(s.to_world[:3, :3] @ [0, 0, -1], [0, -1, 0], atol=1e-12)
-    np.testing.assert_allclose(s.color, [4, 2, 1])
+    # UsdLux: without normalize, the illuminance is the radiance times the sun's solid
+    # angle (the schema's fallback angle, 0.53 degrees: 6.7e-5 sr).
+    solid = 2 * np.pi * (1 - np.cos(np.radians(0.53) / 2))
+    assert solid == pytest.approx(6.72e-5, rel=1e-3)
+    np.testing.assert_allclose(s.color, np.array([4, 2, 1]) * solid, rtol=1e-6)  # float32 angle
+    assert s.size == pytest.approx((0.53,))
     b = lights["/ball"]
     assert b.kind == "sphere" and b.size == pytest.approx((1.0,))  # radius x scale
     np.testing.assert_allclose(b.color, 3.0 / (4 * np.pi))  # normalized by the area
     assert lights["/rect"].size == (2.0, 0.5) and lights["/rect"].color[0] == 4.0
     assert lights["/dome"].kind == "dome" and lights["/dome"].texture is None
+
+
+def test_distant_lights_follow_usdlux_normalize_angle_and_colour_temperature(tmp_path):
+    from pxr import UsdLux as Lux
+
+    stage = _stage(tmp_path)
+    normalized = UsdLux.DistantLight.Define(stage, "/normalized")
+    normalized.CreateIntensityAttr(3.0)
+    normalized.CreateNormalizeAttr(True)
+    normalized.CreateAngleAttr(5.0)  # normalized: the size does not change the light
+    pointlike = UsdLux.DistantLight.Define(stage, "/pointlike")
+    pointlike.CreateIntensityAttr(3.0)
+    pointlike.CreateAngleAttr(0.0)  # a zero solid angle and no normalize: no light
+    warm = UsdLux.DistantLight.Define(stage, "/warm")
+    warm.CreateIntensityAttr(1.0)
+    warm.CreateNormalizeAttr(True)
+    warm.CreateEnableColorTemperatureAttr(True)
+    warm.CreateColorTemperatureAttr(3000.0)
+    dimmed = UsdLux.DistantLight.Define(stage, "/dimmed")
+    dimmed.CreateNormalizeAttr(True)
+    dimmed.CreateDiffuseAttr(0.5)
+    scene = read_scene(stage)
+    lights = {light.path: light for light in scene.lights}
+    np.testing.assert_allclose(lights["/normalized"].color, [3, 3, 3])
+    np.testing.assert_allclose(lights["/pointlike"].color, [0, 0, 0])
+    kelvin = np.asarray(Lux.BlackbodyTemperatureAsRgb(3000.0))
+    assert kelvin[0] > 1.5 * kelvin[2]  # warm: red over blue, unit luminance
+    np.testing.assert_allclose(lights["/warm"].color, kelvin, rtol=1e-6)
+    assert any("/dimmed: inputs:diffuse = 0.5 is not translated" in w for w in scene.warnings)
 
 
 def test_cameras_and_render_settings(tmp_path):

@@ -1,12 +1,14 @@
 """MaterialX documents for time-varying materials: the library, materials, flattening, codegen.
 
-The library is ``mtlx/staf_defs.mtlx`` (nodedefs) and ``mtlx/staf_ng.mtlx``
-(their stdlib nodegraphs). A material document binds a STAF model's baked
-textures (:func:`bake_textures`) to ``ND_staf_color3`` (Kd) and
-``ND_staf_float`` (Ks, sigma) nodes feeding ``ND_staf_surface_surfaceshader``;
-the global time is the ``time`` input of every ``staf`` node (a plain float,
-driven by the host: DESIGN.md section 5). :func:`flatten` inlines the
-library's nodegraphs so the document needs the standard libraries only.
+The library is ``mtlx/staf_defs.mtlx`` (nodedefs), ``mtlx/genglsl/`` (GLSL
+source implementations) and ``mtlx/staf_ng.mtlx`` (stdlib nodegraphs, for
+other targets). A material document reads a STAF model's textures
+(:func:`bake_textures`, or a published asset's) in ``ND_staf_image_color3``
+(Kd) and ``ND_staf_image_float`` (Ks, sigma) nodes feeding
+``ND_staf_surface_surfaceshader``; the global time is the ``time`` input of
+every ``staf_image`` node (a plain float, driven by the host: DESIGN.md
+section 5). :func:`flatten` inlines the library's nodegraphs so the document
+needs the standard libraries only.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from ..errors import InputError, StafError
 from ..exr import write_exr
 from ..params import PARAMETER_GROUPS
 from ..staf import StafModel
-from .library import DEFS_FILE, LIBRARY_DIR, NG_FILE
+from .library import DEFS_FILE, GLSL_IMPL_FILE, LIBRARY_DIR, NG_FILE
 
 TARGETS = ("genglsl", "genosl", "genmdl", "genmsl")
 
@@ -41,11 +43,17 @@ def standard_libraries():
     return lib
 
 
-def staf_library():
-    """The standard libraries plus the STAF library (``mtlx/``), validated."""
+def staf_library(*, source_implementations: bool = True):
+    """The standard libraries plus the STAF library (``mtlx/``), validated.
+
+    ``source_implementations=False`` leaves out the GLSL source, so that every
+    STAF node's implementation is its stdlib nodegraph (what :func:`flatten` inlines).
+    """
     mx = _mx()
     lib = standard_libraries()
-    for file in (DEFS_FILE, NG_FILE):
+    files = (DEFS_FILE, NG_FILE, GLSL_IMPL_FILE) if source_implementations else \
+        (DEFS_FILE, NG_FILE)
+    for file in files:
         doc = mx.createDocument()
         mx.readFromXmlFile(doc, str(file))
         lib.importLibrary(doc)
@@ -116,54 +124,58 @@ def bake_textures(model: StafModel, folder: str | os.PathLike) -> dict[str, dict
 
 
 # --------------------------------------------------------------------------- documents
-def _image(parent, name, typ, file, colorspace=None):
-    node = parent.addNode("image", name, typ)
-    node.setInputValue("file", file, "filename")
-    if colorspace:
-        node.getInput("file").setColorSpace(colorspace)
+def _staf_image_node(parent, name, typ, t, curve):
+    """One ``staf_image`` node reading the factor maps of ``t`` with curve ``curve``."""
+    mx = _mx()
+    color = typ == "color3"
+    node = parent.addNode("staf_image", name, typ)
+    for factor in ("A", "D", "R", "O"):
+        node.setInputValue(factor, t[factor], "filename")
+        if color and factor in ("A", "D"):  # Kd's A and D are colour; the rest raw data
+            node.getInput(factor).setColorSpace("lin_rec709")
+    node.setInputValue("phi", curve["phi"], "filename")
+    node.setInputValue("phi_samples", int(curve["samples"]), "integer")
+    if color:
+        node.setInputValue("j_min", mx.Vector3(*curve["j_min"]), "vector3")
+        node.setInputValue("j_max", mx.Vector3(*curve["j_max"]), "vector3")
+    else:
+        node.setInputValue("j_min", float(curve["j_min"][0]), "float")
+        node.setInputValue("j_max", float(curve["j_max"][0]), "float")
+    # Authored, not left to the defaults: Storm takes these for the node's samplers.
+    for mode in ("uaddressmode", "vaddressmode"):
+        node.setInputValue(mode, "clamp", "string")
+    node.setInputValue("filtertype", "linear", "string")
     return node
 
 
-def _staf_node(mx, parent, group, textures, typ, time):
-    """The group's ``staf`` node; with several curve sets, one per set sharing the factor
-    images, selected per texel by the label texture (``ifequal`` chain, stdlib only)."""
+def _staf_node(parent, group, textures, typ, time):
+    """The group's value: one ``staf_image`` node; with several curve sets, one per set
+    times its ``staf_label`` mask, summed."""
     t = textures[group]
-    color = typ == "color3"
-    factor_type = {"A": typ, "D": typ, "R": "vector3" if color else "float",
-                   "O": "vector3" if color else "float"}
-    images = {}
-    for factor in ("A", "D", "R", "O"):
-        # Kd's A and D are colour (linear Rec.709); rates and offsets are raw data.
-        space = "lin_rec709" if color and factor in ("A", "D") else None
-        images[factor] = _image(parent, f"{group}_{factor}", factor_type[factor], t[factor],
-                                space)
-
-    def staf(name, curve):
-        node = parent.addNode("staf", name, typ)
-        for factor, img in images.items():
-            node.addInput(factor, factor_type[factor]).setConnectedNode(img)
+    curves = [t, *(t.get("sets") or [])]
+    nodes = [_staf_image_node(parent, f"{group}_staf{c if c else ''}", typ, t, curve)
+             for c, curve in enumerate(curves)]
+    for node in nodes:
         node.setInputValue("time", float(time), "float")
-        node.setInputValue("phi", curve["phi"], "filename")
-        node.setInputValue("phi_samples", int(curve["samples"]), "integer")
-        if color:
-            node.setInputValue("j_min", mx.Vector3(*curve["j_min"]), "vector3")
-            node.setInputValue("j_max", mx.Vector3(*curve["j_max"]), "vector3")
-        else:
-            node.setInputValue("j_min", float(curve["j_min"][0]), "float")
-            node.setInputValue("j_max", float(curve["j_max"][0]), "float")
-        return node
-
-    out = staf(f"{group}_staf", t)
-    if t.get("sets"):
-        labels = _image(parent, f"{group}_labels", "float", t["labels"])
-        labels.setInputValue("filtertype", "closest", "string")  # labels do not blend
-        for c, curve in enumerate(t["sets"], start=1):
-            pick = parent.addNode("ifequal", f"{group}_curve{c}", typ)
-            pick.addInput("value1", "float").setConnectedNode(labels)
-            pick.setInputValue("value2", float(c), "float")
-            pick.addInput("in1", typ).setConnectedNode(staf(f"{group}_staf{c}", curve))
-            pick.addInput("in2", typ).setConnectedNode(out)
-            out = pick
+    if len(nodes) == 1:
+        return nodes[0]
+    out = None
+    for c, node in enumerate(nodes):
+        label = parent.addNode("staf_label", f"{group}_label{c}", "float")
+        label.setInputValue("labels", t["labels"], "filename")
+        label.setInputValue("curve_set", c, "integer")
+        for mode in ("uaddressmode", "vaddressmode"):
+            label.setInputValue(mode, "clamp", "string")
+        masked = parent.addNode("multiply", f"{group}_set{c}", typ)
+        masked.addInput("in1", typ).setConnectedNode(node)
+        masked.addInput("in2", "float").setConnectedNode(label)
+        if out is None:
+            out = masked
+            continue
+        total = parent.addNode("add", f"{group}_sets{c}", typ)
+        total.addInput("in1", typ).setConnectedNode(out)
+        total.addInput("in2", typ).setConnectedNode(masked)
+        out = total
     return out
 
 
@@ -199,9 +211,9 @@ def material_document(textures: dict, *, time: float = 0.0, name: str = "STAF",
     mx = _mx()
     doc = mx.createDocument()
     doc.importLibrary(staf_library())
-    nodes = {"Kd": _staf_node(mx, doc, "Kd", textures, "color3", time),
-             "Ks": _staf_node(mx, doc, "Ks", textures, "float", time),
-             "sigma": _staf_node(mx, doc, "sigma", textures, "float", time)}
+    nodes = {"Kd": _staf_node(doc, "Kd", textures, "color3", time),
+             "Ks": _staf_node(doc, "Ks", textures, "float", time),
+             "sigma": _staf_node(doc, "sigma", textures, "float", time)}
     if unlit is None:
         shader = doc.addNode("staf_surface", f"{name}_surface", "surfaceshader")
         shader.addInput("Kd", "color3").setConnectedNode(nodes["Kd"])
@@ -241,12 +253,12 @@ def flatten(doc):
     mx = _mx()
     flat = mx.createDocument()
     flat.copyContentFrom(doc)
-    flat.importLibrary(staf_library())
+    flat.importLibrary(staf_library(source_implementations=False))
     flat.flattenSubgraphs()
     out = mx.createDocument()
     out.copyContentFrom(flat)
     out.importLibrary(standard_libraries())
-    leftover = [n.getName() for n in out.getNodes() if n.getCategory() in ("staf", "staf_surface")]
+    leftover = [n.getName() for n in out.getNodes() if n.getCategory().startswith("staf")]
     if leftover:
         raise StafError(f"flatten: STAF nodes left after flattening: {', '.join(leftover)}")
     validate(out)

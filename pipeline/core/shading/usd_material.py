@@ -143,7 +143,10 @@ def _mtlx_network(stage, material, model: StafModel, textures: dict) -> None:
                                                  strict=True)]}
             for g, t in textures.items()}
     doc, mx_material = material_document(spec, name="STAF")
+    # Authored with its default, not left to the schema's fallback: a consumer without the
+    # schema plugin still sees the material's interface input (and no dangling connection).
     time_input = material.CreateInput("staf:time", Sdf.ValueTypeNames.Float)
+    time_input.Set(0.0)
     shaders = {}
     base = material.GetPath()
     nodes = [n for n in doc.getNodes() if n.getCategory() != "surfacematerial"]
@@ -162,7 +165,7 @@ def _mtlx_network(stage, material, model: StafModel, textures: dict) -> None:
             upstream = inp.getConnectedNode()
             if upstream is not None:
                 usd_in.ConnectToSource(shaders[upstream.getName()].ConnectableAPI(), "out")
-            elif inp.getName() == "time" and node.getCategory() == "staf":
+            elif inp.getName() == "time" and node.getCategory() == "staf_image":
                 usd_in.ConnectToSource(time_input)
             else:
                 value = inp.getValue()

@@ -10,10 +10,13 @@ import pytest
 from pipeline.core.exr import read_exr
 from pipeline.core.shading import ggx
 from pipeline.core.shading import materialx as mtx
-from pipeline.core.shading.library import DEFS_FILE, NG_FILE, nodegraph_xml
+from pipeline.core.shading.library import DEFS_FILE, GENERATED, GGX_GLSL_FILE, NG_FILE
 from pipeline.core.synthetic import make_truth
 
-NODEDEFS = ("ND_staf_float", "ND_staf_color3", "ND_staf_surface_surfaceshader")
+NODEDEFS = ("ND_staf_float", "ND_staf_color3", "ND_staf_image_float", "ND_staf_image_color3",
+            "ND_staf_label_float", "ND_staf_bsdf", "ND_staf_surface_surfaceshader")
+# The nodes with a GLSL source implementation beside their stdlib nodegraph.
+SOURCE = NODEDEFS[:-1]
 
 
 @pytest.fixture(scope="module")
@@ -24,20 +27,39 @@ def textures(tmp_path_factory):
 
 def test_library_validates_and_documents_every_input():
     lib = mtx.staf_library()
+    stdlib_only = mtx.staf_library(source_implementations=False)
     for name in NODEDEFS:
         nd = lib.getNodeDef(name)
         assert nd is not None and nd.getImplementation() is not None, name
+        # Every node has a stdlib nodegraph (other targets, flattening); the GLSL target
+        # gets source where the library has it.
+        assert stdlib_only.getNodeDef(name).getImplementation().isA(mx_nodegraph()), name
+        glsl = nd.getImplementation("genglsl")
+        assert glsl.isA(mx_nodegraph()) != (name in SOURCE), name
         assert nd.getAttribute("doc"), name
         for inp in nd.getInputs():
             assert inp.getAttribute("doc"), f"{name}.{inp.getName()} has no doc"
             assert inp.getAttribute("uiname"), f"{name}.{inp.getName()} has no uiname"
-    assert lib.getNodeDef("ND_staf_float").getNodeGroup() == "texture2d"
+    for name in ("ND_staf_float", "ND_staf_image_float", "ND_staf_label_float"):
+        assert lib.getNodeDef(name).getNodeGroup() == "texture2d"
+    # No namespace attribute: OpenUSD prefixes node names whenever one exists (even
+    # namespace=""), and Storm then finds no nodedef.
+    for path in (DEFS_FILE, NG_FILE, DEFS_FILE.parent / "genglsl" / "staf_genglsl_impl.mtlx"):
+        assert "namespace" not in path.read_text(), path
     # Time is a plain input, never MaterialX's <time> node (Storm does not drive it).
     assert "<time " not in NG_FILE.read_text() and "<time " not in DEFS_FILE.read_text()
 
 
-def test_nodegraph_file_is_what_the_generator_writes():
-    assert NG_FILE.read_text() == nodegraph_xml()
+def mx_nodegraph():
+    import MaterialX as mx
+
+    return mx.NodeGraph
+
+
+def test_generated_library_files_are_what_the_generator_writes():
+    for path, text in GENERATED.items():
+        assert path.read_text() == text(), \
+            f"{path} is stale: run python -m pipeline.core.shading.library"
 
 
 def test_ggx_constants_are_a_fresh_fit_and_the_report_is_current():
@@ -52,6 +74,8 @@ def test_ggx_constants_are_a_fresh_fit_and_the_report_is_current():
     text = NG_FILE.read_text()
     for v in (*ggx.ALPHA_COEFFS, *ggx.SCALE_COEFFS):
         assert f'value="{v:.6g}"' in text
+    glsl = GGX_GLSL_FILE.read_text()  # the dome-light roughness of the GLSL lobe
+    assert all(f"{v:.6g}" in glsl for v in ggx.ALPHA_COEFFS)
 
 
 def test_mapped_lobe_peak_and_width_follow_sigma():
@@ -77,10 +101,10 @@ def test_material_validates_and_flattens_to_stdlib_only(textures):
     _, tex = textures
     doc, _ = mtx.material_document(tex, time=1.3)
     categories = {n.getCategory() for n in doc.getNodes()}
-    assert {"staf", "staf_surface"} <= categories
+    assert {"staf_image", "staf_surface"} <= categories
     flat = mtx.flatten(doc)
     categories = {n.getCategory() for n in flat.getNodes()}
-    assert not categories & {"staf", "staf_surface"}
+    assert not any(c.startswith("staf") for c in categories)
     assert {"image", "clamp", "generalized_schlick_bsdf", "oren_nayar_diffuse_bsdf"} <= categories
     # The flattened document needs no STAF library: it validates against stdlib alone.
     import MaterialX as mx
@@ -124,6 +148,6 @@ def test_unlit_documents_and_bad_groups(textures):
     _, tex = textures
     for group in ("Kd", "Ks", "sigma"):
         doc, _ = mtx.material_document(tex, time=-0.5, unlit=group)
-        assert {n.getCategory() for n in doc.getNodes()} >= {"staf", "surface_unlit"}
+        assert {n.getCategory() for n in doc.getNodes()} >= {"staf_image", "surface_unlit"}
     with pytest.raises(Exception, match="unknown parameter group"):
         mtx.material_document(tex, unlit="Kx")
