@@ -689,7 +689,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spp", type=int, default=64, help="Mitsuba samples per pixel (default 64)")
     p.add_argument("--res", metavar="WxH",
                    help="image size (default: render settings, else 512 wide)")
-    p.add_argument("--renderer", choices=("mitsuba", "glsl"),
+    p.add_argument("--renderer", choices=("mitsuba", "glsl", "storm"),
                    help="default mitsuba (a model folder: glsl)")
     p.add_argument("--camera", help="camera prim path (default: render settings, else first)")
     p.add_argument("--display", help="OCIO display for the PNGs (default: the config's)")

@@ -150,7 +150,7 @@ def _crosscheck(entry, out, t, stages, clock):
     without Xvfb)."""
     import shutil
 
-    name = "GLSL vs Mitsuba (lookdev sphere)"
+    name = "Storm, GLSL vs Mitsuba (sphere)"
     if shutil.which("Xvfb") is None:
         stages.append((name, 0.0, "skipped: Xvfb not installed"))
         return None
@@ -159,9 +159,9 @@ def _crosscheck(entry, out, t, stages, clock):
     t0 = clock()
     [row] = crosscheck(entry, out, [t], resolution=(128, 128), spp=32)["times"]
     stages.append((name, clock() - t0,
-                   f"mean |rel diff| GLSL {row['glsl']['mean']:.1%} (p95 "
-                   f"{row['glsl']['p95']:.1%}) at t={t:.2f}; exact per pixel "
-                   f"{row['exact']['mean']:.1%}"))
+                   f"mean |rel diff| Storm {row['storm']['mean']:.1%} (p95 "
+                   f"{row['storm']['p95']:.1%}), GLSL {row['glsl']['mean']:.1%} at t={t:.2f}; "
+                   f"exact per pixel {row['exact']['mean']:.1%}"))
     return row
 
 

@@ -106,12 +106,20 @@ def _entry_layer(path: Path, name: str, version: int, model: StafModel,
 
 
 def _preview_geometry(stage, name: str, material, model: StafModel) -> None:
-    """A flat square the size of the sample, bound to the material, for lookdev."""
+    """A flat square the size of the sample, bound to the material, for lookdev.
+
+    Its purpose is ``proxy``: viewers show it, final renders (render and default
+    purposes) leave it out, so a shot that references the asset to bind its
+    material to its own geometry does not get the card in frame or in its
+    shadows (a Mitsuba shot lit from the side showed the card's shadow as a black
+    streak across the prop it was bound to).
+    """
     from pxr import Gf, Sdf, UsdGeom, UsdShade, Vt
 
     size = float((model.metadata or {}).get("sample_size_m", 0.1))
     h = size / 2
     mesh = UsdGeom.Mesh.Define(stage, f"/{name}/geo/preview")
+    mesh.CreatePurposeAttr(UsdGeom.Tokens.proxy)
     mesh.CreatePointsAttr([Gf.Vec3f(-h, 0, h), Gf.Vec3f(h, 0, h), Gf.Vec3f(h, 0, -h),
                            Gf.Vec3f(-h, 0, -h)])
     mesh.CreateFaceVertexCountsAttr([4])

@@ -28,7 +28,7 @@ from ..core.errors import InputError
 from ..core.folders import write_text_atomic
 
 LIT_FRACTION = 0.02  # pixels darker than this share of the brightest are left out
-RENDERERS = ("mitsuba", "glsl")
+RENDERERS = ("mitsuba", "glsl", "storm")
 
 
 def _read_rgba(path: Path) -> np.ndarray:

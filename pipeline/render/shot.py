@@ -32,7 +32,7 @@ import numpy as np
 from ..core.errors import InputError
 from ..core.folders import write_text_atomic
 
-RENDERERS = ("mitsuba", "glsl")
+RENDERERS = ("mitsuba", "glsl", "storm")
 DEFAULT_WIDTH = 512
 
 
@@ -136,9 +136,10 @@ def render(path: str | os.PathLike, out_dir: str | os.PathLike, codes, *,
         or version folder), rendered in the lookdev scene.
     codes : sequence of float
         USD time codes (for an asset: global times).
-    renderer : {"mitsuba", "glsl"}
-        Mitsuba 3 (the exact BSDF, path traced) or MaterialX's GlslRenderer (the
-        library's GLSL, distant lights only).
+    renderer : {"mitsuba", "glsl", "storm"}
+        Mitsuba 3 (the exact BSDF, path traced), MaterialX's GlslRenderer (the
+        library's GLSL, distant lights only), or Hydra Storm rendering the USD stage
+        itself (:mod:`pipeline.render.storm`).
     resolution : (int, int) or None
         Default: the stage's render settings, else 512 wide at the camera's aspect.
     progress : callable(done, total) or None
@@ -257,6 +258,18 @@ class _Renderer:
         self._stack = []
 
     def __enter__(self):
+        if self.name == "storm":
+            from .storm import StormRenderer
+
+            storm = StormRenderer()
+            self._stack.append(storm.close)
+            camera = self.description.camera.path
+            info = {"renderer": storm.name, "warnings": storm.warnings}
+
+            def draw(code):
+                return storm.render(self.stage_path, camera, self.resolution, code)
+
+            return draw, (lambda description: None), info  # Storm reads the stage itself
         if self.name == "mitsuba":
             from .mitsuba_scene import MitsubaScene
 

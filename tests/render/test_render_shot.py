@@ -221,8 +221,8 @@ def test_animated_transforms_rebuild_the_scene_per_frame(tmp_path):
 
 
 @pytest.mark.parametrize("sigma", [0.05, 0.1, 0.2])
-def test_glsl_and_mitsuba_agree_on_the_lookdev_sphere(tmp_path, sigma):
-    """The GLSL renderer within 2% of Mitsuba on average (p95 within
+def test_storm_glsl_and_mitsuba_agree_on_the_lookdev_sphere(tmp_path, sigma):
+    """Must show: Storm and the GLSL renderer within 2% of Mitsuba on average (p95 within
     5%) on a uniform asset; the exact BRDF at each pixel's mean point is as close, so what
     is left is pixel footprint and Monte Carlo noise."""
     if shutil.which("Xvfb") is None:
@@ -236,11 +236,12 @@ def test_glsl_and_mitsuba_agree_on_the_lookdev_sphere(tmp_path, sigma):
     layer = publish(tmp_path / "model", "uniform", tmp_path / "assets")
     report = crosscheck(layer, tmp_path / "cc", [0.5], resolution=(96, 96))
     [row] = report["times"]
-    print(sigma, {k: row[k] for k in ("glsl", "exact", "ggx_fallback")})
+    print(sigma, {k: row[k] for k in ("glsl", "storm", "exact", "ggx_fallback")})
     assert row["pixels"] > 3000
-    for name in ("glsl", "exact"):
+    for name in ("glsl", "storm", "exact"):
         assert abs(row[name]["mean_ratio"] - 1) < 0.02, (name, row[name])
         assert row[name]["mean"] < 0.02 and row[name]["p95"] < 0.05, (name, row[name])
+    assert report["renderers"]["storm"]["renderer"].startswith("storm (OpenUSD 26.")
     assert (tmp_path / "cc" / "crosscheck.json").is_file()
 
 

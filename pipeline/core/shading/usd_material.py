@@ -122,15 +122,26 @@ def _curve_sets(prim, model: StafModel, textures) -> None:
                 attr.SetDocumentation(f"Curve set {c}: as staf:{group}:{name}.")
 
 
+# Written as every node's global time before the network goes to USD, then found again
+# (also in the flattened network, where it lands on the inlined nodes' inputs) and
+# replaced by a connection to the material's inputs:staf:time.
+_TIME_SENTINEL = -98765.0  # MaterialX writes floats with 6 digits: this one survives
+NETWORK_VARIANTS = ("library", "stdlib")
+
+
 def _mtlx_network(stage, material, model: StafModel, textures: dict) -> None:
     """The material's MaterialX network as UsdShade shaders (``outputs:mtlx:surface``).
 
-    Every ``time`` input connects to the material's ``inputs:staf:time`` (the
-    schema's interface input).
+    A variant set ``stafNetwork`` holds it twice: ``library`` (the default: the
+    STAF nodes, for renderers with ``mtlx/`` on ``PXR_MTLX_PLUGIN_SEARCH_PATHS``)
+    and ``stdlib`` (the same network flattened to standard-library nodes, for
+    renderers without the library; the lobe mapped onto GGX). Every time input
+    connects to the material's ``inputs:staf:time`` (the schema's interface
+    input), authored with its default.
     """
-    from pxr import Gf, Sdf, UsdShade
+    from pxr import Sdf
 
-    from .materialx import material_document
+    from .materialx import flatten, material_document
 
     spec = {g: {**t, "samples": len(model.phi[GROUPS[g][0]].samples),
                 "j_min": [float(model.phi[k].domain[0]) for k in GROUPS[g]],
@@ -142,20 +153,50 @@ def _mtlx_network(stage, material, model: StafModel, textures: dict) -> None:
                          for file, curves in zip(t.get("sets", []), model.extra_phi,
                                                  strict=True)]}
             for g, t in textures.items()}
-    doc, mx_material = material_document(spec, name="STAF")
+    doc, mx_material = material_document(spec, name="STAF", time=_TIME_SENTINEL)
     # Authored with its default, not left to the schema's fallback: a consumer without the
     # schema plugin still sees the material's interface input (and no dangling connection).
     time_input = material.CreateInput("staf:time", Sdf.ValueTypeNames.Float)
     time_input.Set(0.0)
+    variants = material.GetPrim().GetVariantSets().AddVariantSet("stafNetwork")
+    for name, document in zip(NETWORK_VARIANTS, (doc, flatten(doc)), strict=True):
+        variants.AddVariant(name)
+        variants.SetVariantSelection(name)
+        with variants.GetVariantEditContext():
+            _author_network(stage, material, document,
+                            document.getNode(mx_material.getName()), time_input)
+    variants.SetVariantSelection(NETWORK_VARIANTS[0])
+
+
+def _usd_value(inp):
+    from pxr import Gf, Sdf
+
+    value = inp.getValue()
+    typ = inp.getType()
+    if typ == "filename":
+        return Sdf.AssetPath(str(value))
+    if typ in ("color3", "vector3"):
+        return Gf.Vec3f(*value.asTuple())
+    if typ == "vector2":
+        return Gf.Vec2f(*value.asTuple())
+    return value
+
+
+def _author_network(stage, material, doc, mx_material, time_input) -> None:
+    """UsdShade shaders for every node of ``doc`` under ``material``; the surface output."""
+    from pxr import Sdf, UsdShade
+
     shaders = {}
     base = material.GetPath()
     nodes = [n for n in doc.getNodes() if n.getCategory() != "surfacematerial"]
     for node in nodes:
         shader = UsdShade.Shader.Define(stage, base.AppendChild(node.getName()))
-        shader.CreateIdAttr(node.getNodeDef().getName())
-        output_type = _USD_TYPES.get(node.getType())
-        shader.CreateOutput("out", getattr(Sdf.ValueTypeNames, output_type)
-                            if output_type else Sdf.ValueTypeNames.Token)
+        nodedef = node.getNodeDef()
+        shader.CreateIdAttr(nodedef.getName())
+        for output in nodedef.getActiveOutputs():
+            typ = _USD_TYPES.get(output.getType())
+            shader.CreateOutput(output.getName(), getattr(Sdf.ValueTypeNames, typ)
+                                if typ else Sdf.ValueTypeNames.Token)
         shaders[node.getName()] = shader
     for node in nodes:
         shader = shaders[node.getName()]
@@ -164,18 +205,12 @@ def _mtlx_network(stage, material, model: StafModel, textures: dict) -> None:
             usd_in = shader.CreateInput(inp.getName(), typ)
             upstream = inp.getConnectedNode()
             if upstream is not None:
-                usd_in.ConnectToSource(shaders[upstream.getName()].ConnectableAPI(), "out")
-            elif inp.getName() == "time" and node.getCategory() == "staf_image":
+                usd_in.ConnectToSource(shaders[upstream.getName()].ConnectableAPI(),
+                                       inp.getOutputString() or "out")
+            elif inp.getType() == "float" and inp.getValue() == _TIME_SENTINEL:
                 usd_in.ConnectToSource(time_input)
             else:
-                value = inp.getValue()
-                if inp.getType() == "filename":
-                    value = Sdf.AssetPath(str(value))
-                elif inp.getType() == "color3":
-                    value = Gf.Vec3f(*value.asTuple())
-                elif inp.getType() == "vector3":
-                    value = Gf.Vec3f(*value.asTuple())
-                usd_in.Set(value)
+                usd_in.Set(_usd_value(inp))
                 if inp.getColorSpace():
                     usd_in.GetAttr().SetColorSpace(inp.getColorSpace())
     surface = shaders[mx_material.getInput("surfaceshader").getConnectedNode().getName()]
@@ -292,5 +327,5 @@ def _read_curve_sets(prim, where: str, shape) -> dict:
     return {"labels": np.round(labels), "extra_phi": extra}
 
 
-__all__ = ["COLOR_SPACES", "define_material", "read_asset", "read_material",
+__all__ = ["COLOR_SPACES", "NETWORK_VARIANTS", "define_material", "read_asset", "read_material",
            "texture_color_space"]

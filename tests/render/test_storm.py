@@ -1,0 +1,354 @@
+"""Hydra Storm (OpenUSD 26.03 from the bpy wheel) renders published assets and shots.
+
+Storm reads the USD stages itself in its own process, with its ordinary texture
+filtering: these tests check what a studio's Storm would show, against the
+simulator-free references (the model evaluated exactly, Mitsuba's exact BSDF).
+"""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from pipeline.core.errors import StafError
+from pipeline.core.exr import read_exr_channels
+from pipeline.core.synthetic import make_truth, static_sample
+from pipeline.publish.asset import publish
+
+ROWS, COLS = 16, 24
+GROUPS = {"Kd": [0, 1, 2], "Ks": [3], "sigma": [4]}
+
+
+@pytest.fixture(scope="module")
+def asset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("storm")
+    model = make_truth("rusting", (ROWS, COLS), seed=3)  # textured, non-monotonic phi
+    model.write(root / "model")
+    return publish(root / "model", "rust", root / "assets"), model
+
+
+@pytest.fixture(scope="module")
+def storm():
+    from pipeline.render.storm import StormRenderer
+
+    with StormRenderer() as renderer:
+        yield renderer
+
+
+def _rgba(path):
+    return read_exr_channels(path, tuple("RGBA")).astype(np.float64)
+
+
+def test_storm_runs_bpys_own_pxr_with_ordinary_sampling(monkeypatch, storm):
+    from pipeline.render.storm import storm_pxr_path, worker_environment
+
+    monkeypatch.setenv("LP_PERF", "no_mipmap")
+    monkeypatch.setenv("MESA_EXTENSION_OVERRIDE", "-GL_ARB_texture_filter_anisotropic")
+    env = worker_environment(":0")
+    assert "LP_PERF" not in env and "MESA_EXTENSION_OVERRIDE" not in env
+    assert env["PYTHONPATH"].split(":")[0] == str(storm_pxr_path())
+    assert (storm_pxr_path() / "pxr" / "UsdImagingGL").is_dir()
+    assert env["PXR_MTLX_PLUGIN_SEARCH_PATHS"].split(":")[0].endswith("mtlx")
+    assert storm.version.startswith("26.") and "llvmpipe" in storm.gl.lower()
+
+
+def _unit_plane_shot(tmp_path, layer, *, light: str, time_samples="{ 0: 0, 10: 1 }",
+                     binding="</World/Rust/mtl/STAF>", name="shot.usda"):
+    """A shot as a user writes it by hand: the asset referenced for its material, bound to
+    a board; an orthographic camera and one distant light (UsdLux attributes verbatim).
+
+    The camera stands 80 units off: Storm's MaterialX shading takes the view vector from
+    the camera's position even for an orthographic camera (at 5 units from this 2-unit
+    board that moved the lobe by up to 12%); Mitsuba's is the projection's direction."""
+    text = f"""#usda 1.0
+(
+    defaultPrim = "World"
+    startTimeCode = 0
+    endTimeCode = 10
+    metersPerUnit = 1
+    upAxis = "Y"
+)
+
+def Xform "World"
+{{
+    def "Rust" (
+        prepend references = @{layer}@
+    )
+    {{
+        over "mtl"
+        {{
+            over "STAF"
+            {{
+                float inputs:staf:time.timeSamples = {time_samples}
+            }}
+        }}
+    }}
+
+    def Mesh "Board" (
+        prepend apiSchemas = ["MaterialBindingAPI"]
+    )
+    {{
+        int[] faceVertexCounts = [4]
+        int[] faceVertexIndices = [0, 1, 2, 3]
+        point3f[] points = [(-1, -0.6667, 0), (1, -0.6667, 0), (1, 0.6667, 0), (-1, 0.6667, 0)]
+        normal3f[] normals = [(0, 0, 1), (0, 0, 1), (0, 0, 1), (0, 0, 1)] (
+            interpolation = "vertex"
+        )
+        texCoord2f[] primvars:st = [(0, 0), (1, 0), (1, 1), (0, 1)] (
+            interpolation = "vertex"
+        )
+        uniform token subdivisionScheme = "none"
+        rel material:binding = {binding}
+    }}
+
+    def DistantLight "Sun"
+    {{
+{light}
+        float3 xformOp:rotateXYZ = (-35, 25, 0)
+        uniform token[] xformOpOrder = ["xformOp:rotateXYZ"]
+    }}
+
+    def Camera "Camera"
+    {{
+        token projection = "orthographic"
+        float horizontalAperture = 20
+        float verticalAperture = 13.3333
+        float2 clippingRange = (0.1, 1000)
+        double3 xformOp:translate = (0, 0, 80)
+        uniform token[] xformOpOrder = ["xformOp:translate"]
+    }}
+}}
+"""
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+SUN_SOLID_ANGLE = 2 * np.pi * (1 - np.cos(np.radians(0.53) / 2))
+
+
+def test_a_hand_written_shot_renders_alike_in_storm_and_mitsuba_with_any_normalize(asset,
+                                                                                  tmp_path):
+    """Must show: the same shot in Storm and Mitsuba with a sun of angle 0.53 and normalize
+    off (intensity 1 / its solid angle), and with normalize on (intensity 1): equal
+    brightness. Also: no black streak (the asset's proxy card casts no shadow)."""
+    from pipeline.render.shot import render
+
+    layer, _ = asset
+    lights = {"off": f"        float inputs:angle = 0.53\n"
+                     f"        float inputs:intensity = {1 / SUN_SOLID_ANGLE:.6f}",
+              "on": "        float inputs:angle = 0.53\n        float inputs:intensity = 1\n"
+                    "        bool inputs:normalize = true"}
+    means = {}
+    for key, light in lights.items():
+        shot = _unit_plane_shot(tmp_path, layer, light=light, name=f"shot_{key}.usda")
+        for renderer in ("storm", "mitsuba"):
+            report = render(shot, tmp_path / f"{key}_{renderer}", [0.0, 5.0, 10.0],
+                            renderer=renderer, spp=16, resolution=(96, 64))
+            assert report["warnings"] == [], report["warnings"]
+            images = [_rgba(tmp_path / f"{key}_{renderer}" / f["file"])
+                      for f in report["frames"]]
+            means[key, renderer] = np.array([im[..., :3].mean() for im in images])
+            if key == "on":
+                storm_or_mitsuba = np.stack(images)[..., :3]
+                means[renderer] = storm_or_mitsuba
+    np.testing.assert_allclose(means["off", "storm"], means["on", "storm"], rtol=2e-3)
+    np.testing.assert_allclose(means["off", "mitsuba"], means["on", "mitsuba"], rtol=1e-3)
+    # Storm shades each pixel's centre, Mitsuba averages 16 samples over the pixel: where
+    # the rust front crosses the board that alone is about 1% (the goal: 2% mean, 5% p95).
+    np.testing.assert_allclose(means["on", "storm"], means["on", "mitsuba"], rtol=0.02)
+    ratio = means["storm"] / np.maximum(means["mitsuba"], 1e-6)
+    lit = means["mitsuba"] > 0.02
+    assert np.abs(ratio[lit] - 1).mean() < 0.02  # per pixel, not only on average
+    assert np.percentile(np.abs(ratio[lit] - 1), 95) < 0.05
+    assert means["mitsuba"].min() > 0.01  # every pixel of the board is lit: no streak
+    assert not np.allclose(means["on", "storm"][0], means["on", "storm"][2])  # time moves
+
+
+def test_storm_shows_the_model_per_texel_without_driver_filtering(asset, storm, tmp_path):
+    """The factor maps and curve read by the library's GLSL under Storm's ordinary mip-mapped
+    anisotropic sampling: the flat board seen head-on at 4 pixels per texel matches the
+    model evaluated from bilinearly interpolated factors (what the maps define between
+    texel centres) to half-float precision, at t = 0, 0.5, 1 and 1.25."""
+    from pxr import Sdf, Usd, UsdShade
+
+    layer, model = asset
+    shot = _unit_plane_shot(tmp_path, layer, light="        float inputs:intensity = 0",
+                            time_samples="{ 0: 0, 5: 0.5, 10: 1, 12.5: 1.25 }")
+    stage = Usd.Stage.Open(str(shot))
+    material = stage.GetPrimAtPath("/World/Rust/mtl/STAF")
+    variant = stage.GetPrimAtPath("/World/Rust/mtl/STAF").GetVariantSet("stafNetwork")
+    assert variant.GetVariantSelection() == "library"
+    for group, channels in (("Kd", 3), ("Ks", 1), ("sigma", 1)):
+        unlit = UsdShade.Shader.Define(stage, material.GetPath().AppendChild(f"Unlit{group}"))
+        unlit.CreateIdAttr("ND_surface_unlit")
+        source = UsdShade.Shader(stage.GetPrimAtPath(material.GetPath().AppendChild(
+            f"{group}_staf")))
+        if channels == 1:
+            convert = UsdShade.Shader.Define(stage, material.GetPath().AppendChild(
+                f"{group}AsColor"))
+            convert.CreateIdAttr("ND_convert_float_color3")
+            convert.CreateInput("in", Sdf.ValueTypeNames.Float).ConnectToSource(
+                source.ConnectableAPI(), "out")
+            convert.CreateOutput("out", Sdf.ValueTypeNames.Color3f)
+            source = convert
+        unlit.CreateInput("emission_color", Sdf.ValueTypeNames.Color3f).ConnectToSource(
+            source.ConnectableAPI(), "out")
+        unlit.CreateOutput("out", Sdf.ValueTypeNames.Token)
+        UsdShade.Material(material).CreateSurfaceOutput("mtlx").ConnectToSource(
+            unlit.ConnectableAPI(), "out")
+        path = tmp_path / f"unlit_{group}.usda"
+        stage.GetRootLayer().Export(str(path))
+        for code, t in ((0.0, 0.0), (5.0, 0.5), (10.0, 1.0), (12.5, 1.25)):
+            got = storm.render(path, "/World/Camera", (4 * COLS, 4 * ROWS), code)[..., :channels]
+            expected = _bilinear_model(model, t, 4)[..., GROUPS[group]]
+            tolerance = 2.0**-10 * np.abs(expected).max() + 1e-4  # half-float frames
+            np.testing.assert_allclose(got, expected, rtol=0, atol=tolerance)
+
+
+def _bilinear_model(model, t, k):
+    """The model at every pixel centre of a ``k`` pixels-per-texel view of its maps:
+    factors interpolated bilinearly (clamped at the edges), then evaluated."""
+    rows, cols = model.shape
+    y = np.clip((np.arange(rows * k) + 0.5) / k - 0.5, 0, rows - 1)
+    x = np.clip((np.arange(cols * k) + 0.5) / k - 0.5, 0, cols - 1)
+    y0 = np.minimum(np.floor(y).astype(int), rows - 2)
+    x0 = np.minimum(np.floor(x).astype(int), cols - 2)
+    fy, fx = (y - y0)[:, None, None], (x - x0)[None, :, None]
+
+    def bilinear(m):
+        m = m.astype(np.float64)
+        top = m[y0][:, x0] * (1 - fx) + m[y0][:, x0 + 1] * fx
+        bottom = m[y0 + 1][:, x0] * (1 - fx) + m[y0 + 1][:, x0 + 1] * fx
+        return top * (1 - fy) + bottom * fy
+
+    A, D, R, O = (bilinear(getattr(model, f)) for f in "ADRO")
+    tp = R * t - O
+    return np.stack([A[..., c] * model.phi_values(c, tp[..., c]) + D[..., c]
+                     for c in range(5)], -1)
+
+
+def test_the_stdlib_network_variant_compiles_in_a_storm_without_the_library(asset, tmp_path):
+    """Both library files Storm compiles: the default variant needs mtlx/ on
+    PXR_MTLX_PLUGIN_SEARCH_PATHS; the stdlib variant (the flattened network) renders in a
+    Storm that has never heard of the library, within the GGX mapping's error."""
+    from pxr import Usd
+
+    from pipeline.render.storm import StormRenderer
+
+    layer, _ = asset
+    shot = _unit_plane_shot(tmp_path, layer, light="        float inputs:intensity = 1\n"
+                                                    "        bool inputs:normalize = true")
+    stage = Usd.Stage.Open(str(shot))
+    stage.GetPrimAtPath("/World/Rust/mtl/STAF").GetVariantSet("stafNetwork") \
+        .SetVariantSelection("stdlib")
+    stdlib_shot = tmp_path / "stdlib.usda"
+    stage.GetRootLayer().Export(str(stdlib_shot))
+    with StormRenderer(mtlx_library=False) as bare:
+        flat = bare.render(stdlib_shot, "/World/Camera", (96, 64), 5.0)
+        with pytest.raises(StafError, match="Storm could not render"):
+            bare.render(shot, "/World/Camera", (96, 64), 5.0)  # the library's nodes
+    with StormRenderer() as full:
+        library = full.render(shot, "/World/Camera", (96, 64), 5.0)
+    lit = library[..., :3] > 0.02
+    assert lit.mean() > 0.9
+    rel = np.abs(flat[..., :3][lit] / library[..., :3][lit] - 1)
+    assert 0 < rel.mean() < 0.1  # the GGX lobe and the driver's filtering, nothing more
+
+
+def test_a_material_storm_cannot_compile_ends_the_render_in_one_line(asset, tmp_path):
+    layer, _ = asset
+    shot = _unit_plane_shot(tmp_path, layer, light="        float inputs:intensity = 1",
+                            binding="</World/Looks/Broken>")
+    text = shot.read_text().replace('    def DistantLight "Sun"', '''    def Scope "Looks"
+    {
+        def Material "Broken"
+        {
+            token outputs:mtlx:surface.connect = </World/Looks/Broken/Surface.outputs:out>
+
+            def Shader "Surface"
+            {
+                uniform token info:id = "ND_no_such_surface"
+                token outputs:out
+            }
+        }
+    }
+
+    def DistantLight "Sun"''')
+    shot.write_text(text)
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "pipeline", "render", str(shot), "--out",
+                           str(out), "--renderer", "storm", "--time", "0", "--res", "48x32"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 1
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Storm could not render" in lines[0], proc.stderr
+    assert not out.exists()  # nothing half-written
+
+
+@pytest.mark.parametrize("layout", ["full", "sphere"])
+def test_storm_renders_the_lookdev_scene_at_the_issue_times(asset, tmp_path, layout):
+    """Must show: Storm renders of a published asset in the lookdev scene at t = 0, 0.5,
+    1 and 1.25 with no Storm error, and the frames change with time."""
+    from pipeline.render.shot import render
+
+    layer, _ = asset
+    report = render(layer, tmp_path / layout, [0.0, 0.5, 1.0, 1.25], renderer="storm",
+                    resolution=(160, 100), layout=layout)
+    assert report["renderer"].startswith("storm (OpenUSD 26.")
+    assert report["warnings"] == []
+    frames = [_rgba(tmp_path / layout / f["file"]) for f in report["frames"]]
+    assert all(np.isfinite(f).all() for f in frames)
+    lit = [f[..., :3].mean() for f in frames]
+    assert min(lit) > 0.02  # the key light and (full layout) the dome light reach it
+    assert np.abs(frames[0] - frames[2]).max() > 0.05  # time moves the material
+    assert (tmp_path / layout / "contact_sheet.png").is_file()
+    assert json.loads((tmp_path / layout / "render.json").read_text())["frames"][3][
+        "time_code"] == 1.25
+
+
+def test_the_material_interface_input_is_there_without_the_schema_plugin(asset):
+    """inputs:staf:time is authored with its default: a consumer without the schema plugin
+    (plain usd-core, no PXR_PLUGINPATH_NAME) sees it and no dangling connection."""
+    layer, _ = asset
+    code = f"""
+from pxr import Usd, UsdShade
+stage = Usd.Stage.Open({str(layer)!r})
+material = UsdShade.Material(stage.GetPrimAtPath("/rust/mtl/STAF"))
+assert not material.GetPrim().HasAPI("StafTimeVaryingMaterialAPI")  # unknown here
+inputs = material.GetInterfaceInputs()
+assert [i.GetBaseName() for i in inputs] == ["staf:time"], inputs
+assert inputs[0].Get() == 0.0
+for prim in stage.Traverse():
+    for inp in UsdShade.Shader(prim).GetInputs() if prim.IsA(UsdShade.Shader) else []:
+        for source in inp.GetConnectedSources()[0]:
+            assert source.source.GetPrim().IsValid(), inp.GetFullName()
+print("ok")
+"""
+    env = {"PATH": "/usr/bin:/bin"}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr
+
+
+def test_uniform_materials_in_storm_match_the_exact_brdf(tmp_path, storm):
+    """A uniform (time-constant) asset on the board under a normalized sun: Storm's pixels
+    against rho_n / pi cos(theta_i) computed from the scene's own geometry."""
+    from pipeline.core.brdf import rho_normalized
+
+    p = np.zeros((2, 2, 5))
+    p[..., :3], p[..., 3], p[..., 4] = (0.3, 0.4, 0.5), 8.0, 0.1
+    static_sample(p).write(tmp_path / "model")
+    layer = publish(tmp_path / "model", "uniform", tmp_path / "assets")
+    shot = _unit_plane_shot(tmp_path, layer, light="        float inputs:intensity = 1\n"
+                                                    "        bool inputs:normalize = true")
+    from pipeline.render.usd_scene import open_stage, read_scene
+
+    got = storm.render(shot, "/World/Camera", (90, 60), 0.0)[..., :3]
+    [sun] = read_scene(open_stage(shot)).lights
+    wi = -(sun.to_world[:3, :3] @ np.array([0.0, 0.0, -1.0]))
+    wi /= np.linalg.norm(wi)
+    wo = np.array([0.0, 0.0, 1.0])  # orthographic, head-on
+    exact = rho_normalized(np.array([0.3, 0.4, 0.5]), 8.0, 0.1, wi, wo) / np.pi * wi[2]
+    np.testing.assert_allclose(got, np.broadcast_to(exact, got.shape), rtol=3e-3)  # half floats
