@@ -45,6 +45,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_capture.py
 	$(PY) benchmarks/bench_brdf.py
 	$(PY) benchmarks/bench_mitsuba.py
+	$(PY) benchmarks/bench_storm.py
 	$(VENV)/bin/staf bench fit --out build/bench-fit
 
 clean:

@@ -167,11 +167,16 @@ class MitsubaScene:
                     "to_world": _transform(mi, m @ _FACE_MINUS_Z @ np.diag([r, r, 1.0, 1.0]))}
         if light.texture:
             color = np.asarray(light.color, np.float64)
-            if np.ptp(color) > 1e-6 * max(color.max(), 1e-12):
-                self.warnings.append(f"{light.path}: a tinted textured dome is rendered with "
-                                     "its mean tint")
-            return {"type": "envmap", "filename": light.texture, "scale": float(color.mean()),
-                    "to_world": _transform(mi, m)}
+            if np.ptp(color) <= 1e-6 * max(color.max(), 1e-12):
+                return {"type": "envmap", "filename": light.texture,
+                        "scale": float(color.mean()), "to_world": _transform(mi, m)}
+            # A tint (colour, colour temperature) multiplies every texel: the envmap takes
+            # no RGB scale, so it gets the tinted image.
+            from ..core.color import read_image
+
+            pixels = read_image(light.texture, linearize=False)[..., :3] * color
+            return {"type": "envmap", "bitmap": mi.Bitmap(np.ascontiguousarray(
+                pixels, np.float32)), "to_world": _transform(mi, m)}
         return {"type": "constant", "radiance": _rgb(light.color)}
 
     def render(self, code: float, *, seed: int = 0) -> np.ndarray:

@@ -264,6 +264,11 @@ class _Renderer:
             storm = StormRenderer()
             self._stack.append(storm.close)
             camera = self.description.camera.path
+            for light in self.description.lights:
+                if light.kind == "dome" and np.ptp(light.color) > 1e-6 * max(light.color):
+                    storm.warnings.append(
+                        f"{light.path}: Storm lights MaterialX materials with the dome's "
+                        "brightest colour channel only (its tint is lost; Mitsuba keeps it)")
             info = {"renderer": storm.name, "warnings": storm.warnings}
 
             def draw(code):

@@ -54,7 +54,8 @@ def test_storm_runs_bpys_own_pxr_with_ordinary_sampling(monkeypatch, storm):
     assert storm.version.startswith("26.") and "llvmpipe" in storm.gl.lower()
 
 
-def _unit_plane_shot(tmp_path, layer, *, light: str, time_samples="{ 0: 0, 10: 1 }",
+def _unit_plane_shot(tmp_path, layer, *, light: str,
+                     time_samples="{ 0: 0, 10: 1, 12.5: 1.25 }",
                      binding="</World/Rust/mtl/STAF>", name="shot.usda"):
     """A shot as a user writes it by hand: the asset referenced for its material, bound to
     a board; an orthographic camera and one distant light (UsdLux attributes verbatim).
@@ -133,7 +134,8 @@ def test_a_hand_written_shot_renders_alike_in_storm_and_mitsuba_with_any_normali
                                                                                   tmp_path):
     """Must show: the same shot in Storm and Mitsuba with a sun of angle 0.53 and normalize
     off (intensity 1 / its solid angle), and with normalize on (intensity 1): equal
-    brightness. Also: no black streak (the asset's proxy card casts no shadow)."""
+    brightness, at t = 0, 0.5, 1 and 1.25 and with no Storm error for the material. Also:
+    no black streak (the asset's proxy card casts no shadow)."""
     from pipeline.render.shot import render
 
     layer, _ = asset
@@ -145,7 +147,7 @@ def test_a_hand_written_shot_renders_alike_in_storm_and_mitsuba_with_any_normali
     for key, light in lights.items():
         shot = _unit_plane_shot(tmp_path, layer, light=light, name=f"shot_{key}.usda")
         for renderer in ("storm", "mitsuba"):
-            report = render(shot, tmp_path / f"{key}_{renderer}", [0.0, 5.0, 10.0],
+            report = render(shot, tmp_path / f"{key}_{renderer}", [0.0, 5.0, 10.0, 12.5],
                             renderer=renderer, spp=16, resolution=(96, 64))
             assert report["warnings"] == [], report["warnings"]
             images = [_rgba(tmp_path / f"{key}_{renderer}" / f["file"])
@@ -165,6 +167,7 @@ def test_a_hand_written_shot_renders_alike_in_storm_and_mitsuba_with_any_normali
     assert np.percentile(np.abs(ratio[lit] - 1), 95) < 0.05
     assert means["mitsuba"].min() > 0.01  # every pixel of the board is lit: no streak
     assert not np.allclose(means["on", "storm"][0], means["on", "storm"][2])  # time moves
+    assert not np.allclose(means["on", "storm"][2], means["on", "storm"][3])  # past 1 too
 
 
 def test_storm_shows_the_model_per_texel_without_driver_filtering(asset, storm, tmp_path):
@@ -352,3 +355,73 @@ def test_uniform_materials_in_storm_match_the_exact_brdf(tmp_path, storm):
     wo = np.array([0.0, 0.0, 1.0])  # orthographic, head-on
     exact = rho_normalized(np.array([0.3, 0.4, 0.5]), 8.0, 0.1, wi, wo) / np.pi * wi[2]
     np.testing.assert_allclose(got, np.broadcast_to(exact, got.shape), rtol=3e-3)  # half floats
+
+
+def test_dome_lights_light_alike_in_storm_and_mitsuba(tmp_path):
+    """A rotated DomeLight with a latitude-longitude texture of four coloured quadrants
+    and an exposure, a diffuse sphere: Storm's image-based lighting and Mitsuba's envmap
+    agree in orientation (each half of the sphere its own colour mix) and level, within
+    Storm's prefiltered irradiance (1.5% low on a constant dome). A dome's colour tint is
+    another matter: Storm's MaterialX lighting takes only its brightest channel."""
+    from pxr import Gf, Usd, UsdGeom, UsdLux, UsdShade
+
+    from pipeline.core.exr import write_exr
+    from pipeline.render.lookdev import _define_mesh, _look_at, uv_sphere
+    from pipeline.render.shot import render
+
+    p = np.zeros((2, 2, 5))
+    p[..., :3], p[..., 4] = 0.5, 0.2
+    static_sample(p).write(tmp_path / "model")
+    layer = publish(tmp_path / "model", "matte", tmp_path / "assets")
+    sky = np.zeros((64, 128, 3), np.float32)
+    for q, rgb in enumerate([(1.0, 0.2, 0.2), (0.2, 1.0, 0.2), (0.2, 0.2, 1.0), (0.5, 0.5, 0.5)]):
+        sky[:, q * 32:(q + 1) * 32] = rgb
+    sky[:16] *= 2.0  # a brighter cap: up is up
+    write_exr(tmp_path / "sky.exr", {c: sky[..., k] for k, c in enumerate("RGB")})
+    stage = Usd.Stage.CreateNew(str(tmp_path / "dome.usda"))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    stage.DefinePrim("/W/Matte").GetReferences().AddReference(str(layer))
+    material = UsdShade.Material(stage.GetPrimAtPath("/W/Matte/mtl/STAF"))
+    _define_mesh(stage, "/W/Ball", uv_sphere(0.5, 96, 48), material)
+    dome = UsdLux.DomeLight.Define(stage, "/W/Dome")
+    dome.CreateTextureFileAttr("./sky.exr")
+    dome.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
+    dome.CreateExposureAttr(0.5)
+    dome.AddRotateYOp().Set(30.0)
+    camera = UsdGeom.Camera.Define(stage, "/W/Camera")
+    camera.CreateFocalLengthAttr(60.0)
+    camera.CreateHorizontalApertureAttr(24.0)
+    camera.CreateVerticalApertureAttr(24.0)
+    camera.AddTransformOp().Set(Gf.Matrix4d(*_look_at((0, 0, 3), (0, 0, 0)).ravel().tolist()))
+    stage.GetRootLayer().Save()
+    images = {}
+    for renderer in ("storm", "mitsuba"):
+        report = render(tmp_path / "dome.usda", tmp_path / renderer, [0.0], renderer=renderer,
+                        spp=256, resolution=(96, 96))
+        assert report["warnings"] == [], report["warnings"]
+        images[renderer] = _rgba(tmp_path / renderer / "frame_0000.exr")[..., :3]
+    y, x = np.mgrid[:96, :96]
+    ball = np.hypot(x + 0.5 - 48, y + 0.5 - 48) < 0.45 / 0.6 * 48  # inside the silhouette
+    for half in (np.s_[:, :48], np.s_[:, 48:], np.s_[:48], np.s_[48:]):
+        storm, mitsuba = (images[r][half][ball[half]].mean(0) for r in ("storm", "mitsuba"))
+        np.testing.assert_allclose(storm, mitsuba, rtol=0.03)
+    left, right = (images["mitsuba"][:, s][ball[:, s]].mean(0) for s in (np.s_[:48], np.s_[48:]))
+    assert np.abs(left / left.sum() - right / right.sum()).max() > 0.05  # orientation shows
+
+
+def test_storm_warns_that_it_drops_a_dome_lights_tint(tmp_path):
+    from pxr import Gf, Usd, UsdLux
+
+    from pipeline.render.shot import render
+
+    p = np.zeros((2, 2, 5))
+    p[..., :3], p[..., 4] = 0.5, 0.2
+    static_sample(p).write(tmp_path / "model")
+    layer = publish(tmp_path / "model", "matte", tmp_path / "assets")
+    stage = Usd.Stage.Open(str(_unit_plane_shot(tmp_path, layer, light="")))
+    dome = UsdLux.DomeLight.Define(stage, "/World/Dome")
+    dome.CreateColorAttr(Gf.Vec3f(1.0, 0.8, 0.6))
+    stage.GetRootLayer().Save()
+    report = render(tmp_path / "shot.usda", tmp_path / "out", [0.0], renderer="storm",
+                    resolution=(48, 32))
+    assert any("/World/Dome" in w and "brightest" in w for w in report["warnings"])
