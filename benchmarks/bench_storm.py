@@ -13,7 +13,10 @@ Mitsuba (the exact BSDF, path traced, 64 spp) is the reference throughout.
    (sigma, incidence, Ks): Storm's mean ratio to Mitsuba and the mean and 95th
    percentile of the per-pixel relative difference over the tile's interior,
    for the library network (the exact lobe in GLSL) and for the stdlib
-   variant (the flattened network: GGX-mapped lobe, image nodes).
+   variant (the flattened network: GGX-mapped lobe, image nodes); and, from
+   Mitsuba's AOVs, the exact BRDF at each pixel's centre against each
+   renderer (shading against pixel footprint) and the GGX mapping alone
+   against it (what the stdlib lobe costs without Storm's texture sampling).
 2. **Textured fitted assets.** A rusting and a drying sample fitted by
    ``staf fit staf`` and published, on the lookdev sphere
    (:func:`pipeline.render.crosscheck.crosscheck`) at t = 0, 0.5, 1 and 1.25:
@@ -108,20 +111,22 @@ def _sweep_shot(path: Path, layer: Path, aspect: float, incidences, *, variant: 
 
 def _tile_pixels(shot: Path, resolution, frame: int, shape):
     """Per pixel of frame ``frame``: the tile (row, col) it sees, and whether it is at least
-    one texel inside the tile (no bilinear blend with a neighbour), from Mitsuba's uv."""
+    one texel inside the tile (no bilinear blend with a neighbour) and wholly on the board
+    (no silhouette pixel), from Mitsuba's uv and normal AOVs."""
     from pipeline.render.mitsuba_scene import MitsubaScene
     from pipeline.render.usd_scene import open_stage, read_scene
 
     description = read_scene(open_stage(shot), float(frame))
-    uv = MitsubaScene(description, resolution, 16, integrator={
-        "type": "aov", "aovs": "st:uv"}).render(float(frame))[..., :2]
+    aov = MitsubaScene(description, resolution, 16, integrator={
+        "type": "aov", "aovs": "st:uv,n:sh_normal"}).render(float(frame))
+    uv, covered = aov[..., :2], np.linalg.norm(aov[..., 2:5], axis=-1) > 0.999
     rows, cols = shape
     x = uv[..., 0] * cols
     y = (1.0 - uv[..., 1]) * rows  # texel rows top first
     tile_c, tile_r = np.floor(x / TILE).astype(int), np.floor(y / TILE).astype(int)
     fx, fy = x - tile_c * TILE, y - tile_r * TILE
     inside = (fx > 1.5) & (fx < TILE - 1.5) & (fy > 1.5) & (fy < TILE - 1.5)
-    inside &= (uv > 0).all(-1) & (uv < 1).all(-1)
+    inside &= (uv > 0).all(-1) & (uv < 1).all(-1) & covered
     return tile_r, tile_c, inside
 
 
@@ -150,11 +155,18 @@ def lobe_sweep(root: Path, sigmas, ks_values, incidences, resolution=(192, 128))
                         resolution=resolution)
         frames[name] = [read_exr_channels(root / name / f["file"], tuple("RGB"))
                         .astype(np.float64) for f in report["frames"]]
+    from pipeline.render.crosscheck import predicted
+    from pipeline.render.usd_scene import open_stage, read_scene
+
     rows = []
+    stage = open_stage(root / "sweep_mitsuba.usda")
     for i, incidence in enumerate(incidences):
         tile_r, tile_c, inside = _tile_pixels(root / "sweep_mitsuba.usda", resolution, i,
                                               shape)
         reference = frames["mitsuba"][i]
+        # The exact BRDF at each pixel's centre (the board is flat: the pixel's mean
+        # surface point), to tell shading from pixel footprint.
+        exact, mapped = predicted(read_scene(stage, float(i)), resolution, float(i))
         for r, ks in enumerate(ks_values):
             for c, sigma in enumerate(sigmas):
                 mask = (inside & (tile_r == r) & (tile_c == c))[..., None] & (reference > 0)
@@ -164,7 +176,10 @@ def lobe_sweep(root: Path, sigmas, ks_values, incidences, resolution=(192, 128))
                 rows.append({"sigma": sigma, "incidence_deg": incidence, "Ks": ks,
                              "storm": _stats(frames["storm"][i], reference, mask),
                              "storm_stdlib": _stats(frames["storm_stdlib"][i], reference,
-                                                    mask)})
+                                                    mask),
+                             "storm_vs_exact": _stats(frames["storm"][i], exact, mask),
+                             "mitsuba_vs_exact": _stats(reference, exact, mask),
+                             "ggx_mapping_vs_exact": _stats(mapped, exact, mask)})
     return rows
 
 
@@ -274,20 +289,27 @@ def main(argv=None) -> int:
     fitted = textured(root, processes, times)
     seconds, pngs = run_times(root, times, resolution=size)
     contact_sheet(pngs, times, root / "contact_sheet.png")
-    result = {"lobe_sweep": sweep, "summary": {k: _summary(sweep, k)
-                                               for k in ("storm", "storm_stdlib")},
+    result = {"lobe_sweep": sweep, "summary": {k: _summary(sweep, k) for k in (
+                  "storm", "storm_stdlib", "storm_vs_exact", "mitsuba_vs_exact",
+                  "ggx_mapping_vs_exact")},
               "textured": {p: r["times"] for p, r in fitted.items()},
               "seconds_per_frame": seconds, "resolution": list(size),
               "benchmark_seconds": round(time.perf_counter() - start, 1)}
     (root / "bench_storm.json").write_text(json.dumps(result, indent=1) + "\n")
-    lines = ["Storm / Mitsuba on uniform tiles (Kd 0.3): mean ratio, mean |rel diff|, p95",
+    lines = ["Uniform tiles (Kd 0.3): mean ratio, mean and p95 of the per-pixel |rel diff|",
+             f"{'':>18}{'Storm / Mitsuba':<26}{'Storm stdlib / Mitsuba':<26}"
+             f"{'Storm / exact':<17}{'Mitsuba / exact':<17}{'GGX map / exact':<16}",
              f"{'sigma':>6} {'inc':>4} {'Ks':>5}   {'library (exact lobe)':<26}"
-             f"{'stdlib variant (GGX)':<26}"]
+             f"{'variant (GGX lobe)':<26}{'(pixel centre)':<17}{'(footprint)':<17}"
+             f"{'(lobe alone)':<16}"]
     for r in sweep:
-        a, b = r["storm"], r["storm_stdlib"]
+        a, b, c, d, e = (r[k] for k in ("storm", "storm_stdlib", "storm_vs_exact",
+                                        "mitsuba_vs_exact", "ggx_mapping_vs_exact"))
         lines.append(f"{r['sigma']:>6g} {r['incidence_deg']:>4} {r['Ks']:>5g}   "
                      f"{a['mean_ratio']:.4f} {a['mean']:6.2%} {a['p95']:6.2%}     "
-                     f"{b['mean_ratio']:.4f} {b['mean']:6.2%} {b['p95']:6.2%}")
+                     f"{b['mean_ratio']:.4f} {b['mean']:6.2%} {b['p95']:6.2%}     "
+                     f"{c['mean']:6.2%} {c['p95']:6.2%}   {d['mean']:6.2%} {d['p95']:6.2%}   "
+                     f"{e['mean']:6.2%} {e['p95']:6.2%}")
     for key, s in result["summary"].items():
         lines.append(f"{key}: {s['configurations']} configurations, mean of means "
                      f"{s['mean_of_means']:.2%}, worst mean {s['worst_mean']:.2%}, worst p95 "

@@ -42,12 +42,12 @@ def _rgba(path):
 
 
 def test_storm_runs_bpys_own_pxr_with_ordinary_sampling(monkeypatch, storm):
-    from pipeline.render.storm import storm_pxr_path, worker_environment
+    from pipeline.render.storm import SAMPLING_OVERRIDES, storm_pxr_path, worker_environment
 
-    monkeypatch.setenv("LP_PERF", "no_mipmap")
-    monkeypatch.setenv("MESA_EXTENSION_OVERRIDE", "-GL_ARB_texture_filter_anisotropic")
+    for name in SAMPLING_OVERRIDES:  # Mesa's switches that would make sampling exact
+        monkeypatch.setenv(name, "set by the caller")
     env = worker_environment(":0")
-    assert "LP_PERF" not in env and "MESA_EXTENSION_OVERRIDE" not in env
+    assert len(SAMPLING_OVERRIDES) == 2 and not set(SAMPLING_OVERRIDES) & set(env)
     assert env["PYTHONPATH"].split(":")[0] == str(storm_pxr_path())
     assert (storm_pxr_path() / "pxr" / "UsdImagingGL").is_dir()
     assert env["PXR_MTLX_PLUGIN_SEARCH_PATHS"].split(":")[0].endswith("mtlx")
