@@ -54,6 +54,13 @@ def test_publish_writes_a_valid_versioned_asset(model_dir, tmp_path):
     assert Usd.ModelAPI(root).GetKind() == "component"
     assert Usd.ModelAPI(root).GetAssetVersion() == "v001"
     assert UsdGeom.GetStageUpAxis(stage) == "Y" and UsdGeom.GetStageMetersPerUnit(stage) == 1
+    # The preview card is for viewers: renders and shots that reference the asset skip it.
+    preview = UsdGeom.Imageable(stage.GetPrimAtPath("/char_board/geo/preview"))
+    assert preview.ComputePurpose() == UsdGeom.Tokens.proxy
+    material_prim = stage.GetPrimAtPath("/char_board/mtl/STAF")
+    networks = material_prim.GetVariantSet("stafNetwork")
+    assert networks.GetVariantNames() == ["library", "stdlib"]
+    assert networks.GetVariantSelection() == "library"
     material = stage.GetPrimAtPath("/char_board/mtl/STAF")
     assert "StafTimeVaryingMaterialAPI" in material.GetAppliedSchemas()
     kd_a = material.GetAttribute("staf:Kd:A")
