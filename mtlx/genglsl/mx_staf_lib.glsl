@@ -24,16 +24,22 @@ bool mx_staf_outside(vec2 uv, int uaddressmode, int vaddressmode)
            (vaddressmode == 0 && (uv.y < 0.0 || uv.y > 1.0));
 }
 
+// i modulo n in [0, n), also for negative i (GLSL's % is undefined there).
+int mx_staf_mod(int i, int n)
+{
+    return i - n * int(floor(float(i) / float(n)));
+}
+
 // Texel index i of a row or column of n texels under an address mode.
 int mx_staf_index(int i, int n, int mode)
 {
     if (mode == 2)
     {
-        return ((i % n) + n) % n;
+        return mx_staf_mod(i, n);
     }
     if (mode == 3)
     {
-        int m = ((i % (2 * n)) + 2 * n) % (2 * n);
+        int m = mx_staf_mod(i, 2 * n);
         return m < n ? m : 2 * n - 1 - m;
     }
     return clamp(i, 0, n - 1);

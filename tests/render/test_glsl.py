@@ -249,3 +249,58 @@ def test_staf_value_nodes_of_earlier_assets_read_the_curve_exactly(renderer, mod
         expected = [factors["A"] * model.phi_values(k, np.array(tp)) + factors["D"] for k in ks]
         np.testing.assert_allclose(got, np.broadcast_to(np.ravel(expected), got.shape),
                                    rtol=0, atol=1e-5)
+
+
+def _addressed_bilinear(image, st, mode):
+    """Reference: bilinear interpolation of a top-row-first image at texture coordinates
+    ``st`` ((0, 0) bottom-left) under a MaterialX address mode, both axes."""
+    rows, cols = image.shape
+    if mode == "constant":
+        outside = ((st < 0) | (st > 1)).any(-1)
+
+    def index(i, n):
+        if mode == "periodic":
+            return np.mod(i, n)
+        if mode == "mirror":
+            m = np.mod(i, 2 * n)
+            return np.where(m < n, m, 2 * n - 1 - m)
+        return np.clip(i, 0, n - 1)
+
+    x = st[..., 0] * cols - 0.5
+    y = (1.0 - st[..., 1]) * rows - 0.5
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = x - x0, y - y0
+    value = 0.0
+    for dx, wx in ((0, 1 - fx), (1, fx)):
+        for dy, wy in ((0, 1 - fy), (1, fy)):
+            value = value + wx * wy * image[index(y0 + dy, rows), index(x0 + dx, cols)]
+    return np.where(outside, 0.0, value) if mode == "constant" else value
+
+
+@pytest.mark.parametrize("mode", ["constant", "clamp", "periodic", "mirror"])
+def test_factor_maps_follow_their_address_mode_outside_the_unit_square(renderer, tmp_path,
+                                                                        mode):
+    """staf_image with texcoord = 3 uv - 1 reads its maps over [-1, 2]^2: each address mode
+    as MaterialX defines it, done in the shader (whatever the sampler's wrap)."""
+    import MaterialX as mx
+
+    rows, cols = np.mgrid[0:ROWS, 0:COLS]
+    ramp = (rows * 7.0 + cols * 0.5 + (rows * cols) % 5).astype(np.float32)
+    doc, material = map_material(tmp_path, ramp)
+    node = doc.getNode("maps")
+    for axis in ("uaddressmode", "vaddressmode"):
+        node.setInputValue(axis, mode, "string")
+    uv = doc.addNode("texcoord", "uv", "vector2")
+    scaled = doc.addNode("multiply", "scaled", "vector2")
+    scaled.addInput("in1", "vector2").setConnectedNode(uv)
+    scaled.setInputValue("in2", mx.Vector2(3.0, 3.0))
+    shifted = doc.addNode("subtract", "shifted", "vector2")
+    shifted.addInput("in1", "vector2").setConnectedNode(scaled)
+    shifted.setInputValue("in2", mx.Vector2(1.0, 1.0))
+    node.addInput("texcoord", "vector2").setConnectedNode(shifted)
+    got = renderer.unlit(material)[..., 0]
+    u = (np.arange(COLS) + 0.5) / COLS
+    v = 1.0 - (np.arange(ROWS) + 0.5) / ROWS
+    st = np.stack(np.meshgrid(3 * u - 1, 3 * v - 1), -1)
+    expected = _addressed_bilinear(ramp.astype(np.float64), st, mode)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-3)
