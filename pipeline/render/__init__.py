@@ -1,7 +1,11 @@
-"""Rendering stage: MaterialX/GLSL and the Mitsuba 3 reference renderer, ``staf render``.
+"""Rendering stage: Hydra Storm, MaterialX GLSL and the Mitsuba 3 reference, ``staf render``.
 
 Modules
 -------
+``display``
+    The process's Xvfb display for GL renders (no sampling overrides).
+``storm``, ``storm_worker``
+    Hydra Storm (the bpy wheel's OpenUSD) rendering USD stages in a child process.
 ``glsl``
     Headless renders with MaterialX's GlslRenderer under Xvfb (texture space, the
     flat sample, scene descriptions).
@@ -16,8 +20,10 @@ Modules
 ``shot``
     ``staf render``: frames, PNG through OpenColorIO, contact sheet, animation.
 ``crosscheck``
-    Mitsuba against MaterialX GLSL on the lookdev sphere, with the GGX mapping's share.
+    Storm and MaterialX GLSL against Mitsuba on the lookdev sphere, with the exact BRDF
+    and the GGX fallback per pixel.
 
 The material itself (USD schema, MaterialX library and documents, reading a published
-material) is :mod:`pipeline.core.shading`. MaterialX and Mitsuba are imported where used.
+material) is :mod:`pipeline.core.shading`. MaterialX, Mitsuba and Storm are imported
+(or started) where used.
 """
