@@ -16,9 +16,11 @@ NaN marks pixels without a usable exposure (saturated in all of them).
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from .errors import InputError
@@ -104,9 +106,15 @@ def radiance_variance(radiance: np.ndarray, sensor: dict, exposures_s) -> np.nda
     The capture merges its exposures with weights ``t_k`` over the unsaturated
     ones (``pipeline.capture.hdr``); each estimate ``L_k = (I_k - b) / (g t_k)``
     has variance ``(L g t_k + read_noise^2) / (g t_k)^2`` (shot plus read
-    noise), so the merge has ``sum t_k^2 var_k / (sum t_k)^2``. Where the long
-    exposure saturates only the short one counts: the variance jumps there,
-    which is why fits weigh observations by it.
+    noise), so a merge of the exposures up to ``t_j`` has ``v_j = sum t_k^2
+    var_k / (sum t_k)^2``. Which exposures stay below saturation is decided by
+    each one's own noisy value: near the saturation of the longer exposure it is
+    used in some shots and not in others, and the variance of what the capture
+    delivers is the expectation ``sum_j (P_j - P_j+1) v_j``, ``P_j`` the
+    probability that exposure j (ascending) is below saturation (its noise
+    Gaussian). Taking the noiseless ``L`` to decide would put a step there where
+    the data have a ramp, and underestimate the noise of the many shots whose
+    long exposure happened to saturate.
 
     Parameters
     ----------
@@ -115,19 +123,48 @@ def radiance_variance(radiance: np.ndarray, sensor: dict, exposures_s) -> np.nda
     sensor
         ``{"gain", "black_level", "saturation", "read_noise"}`` as in the manifest.
     exposures_s
-        The exposures merged.
+        The exposures merged, any order.
     """
-    gain = float(sensor.get("gain", 1.0))
-    black = float(sensor.get("black_level", 0.0))
-    saturation = float(sensor.get("saturation", np.inf))
-    read2 = float(sensor.get("read_noise", 0.0)) ** 2
-    L = np.clip(np.asarray(radiance, np.float64), 0.0, None)
-    num = np.zeros_like(L)
-    den = np.zeros_like(L)
-    for t in np.asarray(exposures_s, np.float64):
-        used = L * gain * t + black < saturation
-        var_k = (L * gain * t + read2) / (gain * t) ** 2
-        num += np.where(used, t * t * var_k, 0.0)
-        den += np.where(used, t, 0.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(den > 0, num / den**2, np.inf)
+    L = np.asarray(radiance, np.float32)
+    out = np.empty(L.shape, np.float32)
+    _merge_variance(L.reshape(-1), np.sort(np.asarray(exposures_s, np.float64)),
+                    float(sensor.get("gain", 1.0)),
+                    float(sensor.get("saturation", np.inf)) - float(sensor.get("black_level", 0.0)),
+                    float(sensor.get("read_noise", 0.0)) ** 2, out.reshape(-1))
+    return out
+
+
+@numba.njit
+def _merge_variance(L, exposures, gain, headroom, read2, out):
+    """:func:`radiance_variance` of every value of ``L`` (flat), into ``out``; exposures
+    ascending. One pass per value: this runs on every pixel of every image."""
+    for i in range(L.size):
+        radiance = L[i]
+        if not radiance == radiance:  # NaN
+            out[i] = np.nan
+            continue
+        radiance = max(radiance, 0.0)
+        num = 0.0
+        den = 0.0
+        expected = 0.0
+        below_prev = 1.0
+        usable = 1.0
+        for k in range(exposures.size):
+            t = exposures[k]
+            var_counts = radiance * gain * t + read2
+            margin = headroom - radiance * gain * t
+            if margin * margin >= 64.0 * var_counts:  # beyond 8 deviations
+                below = 1.0 if margin > 0 else 0.0
+            else:
+                below = 0.5 * math.erfc(-margin / math.sqrt(2.0 * var_counts))
+            below = min(below, below_prev)  # a longer exposure saturates first
+            if k == 0:
+                usable = below
+            else:
+                expected += (below_prev - below) * num / (den * den)
+            num += var_counts / (gain * gain)
+            den += t
+            below_prev = below
+        expected += below_prev * num / (den * den)
+        # Given that the shot was usable at all (saturated in every exposure it is not).
+        out[i] = expected / usable if usable > 1e-9 else np.inf

@@ -164,11 +164,16 @@ class TexelResampler:
         self.index = np.stack([r0 * w + c0, r0 * w + c1, r1 * w + c0, r1 * w + c1])
         self.weight = np.stack([(1 - fr) * (1 - fc), (1 - fr) * fc, fr * (1 - fc), fr * fc])
 
-    def __call__(self, images: np.ndarray) -> np.ndarray:
+    def __call__(self, images: np.ndarray, pixel_variance=None):
         """``(..., H, W)`` images -> ``(..., n * n)`` float32 texel values.
 
         NaN where the texel is outside the view or any pixel it interpolates
-        (with a non-zero weight) is NaN.
+        (with a non-zero weight) is NaN. With ``pixel_variance`` (a function of
+        pixel values, the noise model) also the values' variance, ``sum_k w_k^2
+        var(I_k)`` over the four pixels (their noise independent): returns
+        ``(values, variance)``. Each pixel's own variance, not the texel
+        value's: near a highlight the four differ, and only some may come near
+        saturation.
         """
         images = np.asarray(images)
         h, w = images.shape[-2:]
@@ -182,12 +187,17 @@ class TexelResampler:
         gathered = np.where(weight > 0, gathered, np.float32(0))
         values = np.einsum("...kt,kt->...t", gathered, weight)
         values[..., ~self.inside] = np.nan
-        return values
+        if pixel_variance is None:
+            return values
+        var = np.where(weight > 0, pixel_variance(gathered), np.float32(0))
+        variance = np.einsum("...kt,kt->...t", var.astype(np.float32), weight**2)
+        variance[..., ~self.inside] = np.inf
+        return values, variance
 
     @property
     def weight_energy(self) -> np.ndarray:
         """``(n * n,)`` sum of squared weights: a resampled value's variance is that
-        times its pixels' (common) variance."""
+        times its pixels' variance where they share one."""
         return (self.weight**2).sum(0)
 
 

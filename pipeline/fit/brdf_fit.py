@@ -39,6 +39,7 @@ import time
 import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -52,7 +53,7 @@ from ..core.capture_folder import (
 )
 from ..core.errors import FitError, InputError
 from ..core.geometry import GeometricCalibration, TexelGrid, TexelResampler
-from ..core.params import N_PARAMETERS
+from ..core.params import N_PARAMETERS, PARAMETER_NAMES
 from ..core.times import TimeInfo
 from ..core.tsv import TsvBrdf
 
@@ -125,6 +126,9 @@ class SpecularFit:
         (inf where not determined).
     observations : ``(T,)`` usable observations.
     rms : ``(T,)`` residual RMS.
+    stderr : ``(T, 5)`` standard errors of Kd RGB, Ks and sigma from the noise
+        model alone (``noise_variance`` of :func:`fit_specular`; inf where not
+        determined).
     """
 
     kd: np.ndarray
@@ -135,6 +139,7 @@ class SpecularFit:
     sigma_rel_se: np.ndarray
     observations: np.ndarray
     rms: np.ndarray
+    stderr: np.ndarray
 
 
 def _moments(weight, wrho, lobe):
@@ -169,7 +174,8 @@ def _argmin_finite(sse: np.ndarray) -> np.ndarray:
 
 
 def fit_specular(rho: np.ndarray, theta_h: np.ndarray, inv4cc: np.ndarray, valid: np.ndarray,
-                 sigmas: np.ndarray, variance: np.ndarray | None = None) -> SpecularFit:
+                 sigmas: np.ndarray, variance: np.ndarray | None = None,
+                 noise_variance: np.ndarray | None = None) -> SpecularFit:
     """Exhaustive sigma search with the linear (Kd, Ks) solve, refined in log sigma.
 
     The grid is searched, then 9 points a quarter grid step apart around the
@@ -189,6 +195,9 @@ def fit_specular(rho: np.ndarray, theta_h: np.ndarray, inv4cc: np.ndarray, valid
         ``(S,)`` ascending search grid (radians), at least 3.
     variance
         Optional ``(T, P, 3)`` variance of each observation (inf: unusable).
+    noise_variance
+        Optional ``(T, P, 3)``: the part of ``variance`` whose propagation
+        ``stderr`` reports (default all of it; without either, unit variance).
     """
     valid = valid & np.isfinite(rho).all(-1)
     if variance is None:
@@ -232,58 +241,86 @@ def fit_specular(rho: np.ndarray, theta_h: np.ndarray, inv4cc: np.ndarray, valid
     S_g, S_gg, S_gr = _moments(weight, wrho, lobe)
     kd, ks, sse = _solve(S_w, S_r, S_rr, S_g, S_gg, S_gr)
     n_obs = valid.sum(1)
-    rel_se = _relative_errors(lobe, th2, weight, S_w, S_g, S_gg, ks, sigma, sse, n_obs)
+    if noise_variance is None:
+        meat = weight
+    else:
+        meat = weight**2 * np.where(valid[..., None], noise_variance, 0.0)
+    rel_se, stderr = _standard_errors(lobe, th2, weight, meat, ks, sigma, sse, n_obs)
     with np.errstate(divide="ignore", invalid="ignore"):
         rms = np.sqrt(sse / S_w.sum(-1))  # weighted: ~1 when the noise model holds
     lobe_samples = (valid & (theta_h < sigma[:, None])).sum(1)
     none = n_obs == 0
     kd[none] = np.nan
     ks, sigma = np.where(none, np.nan, ks), np.where(none, np.nan, sigma)
-    return SpecularFit(kd, ks, sigma, lobe_samples, rel_se[:, 0], rel_se[:, 1], n_obs, rms)
+    return SpecularFit(kd, ks, sigma, lobe_samples, rel_se[:, 0], rel_se[:, 1], n_obs, rms,
+                       stderr)
 
 
-def _relative_errors(lobe, th2, weight, S_w, S_g, S_gg, ks, sigma, sse, n_obs):
-    """``(T, 2)`` standard errors of Ks and sigma relative to their values.
-
-    From the Gauss-Newton covariance ``s^2 (J^T W J)^-1`` of all five unknowns
-    (Kd RGB, Ks, sigma), so the strong Ks-sigma correlation (a wider lobe
-    trades for a weaker one) is in it; ``s^2`` is the weighted residual
-    variance (about 1 when the noise model holds). Infinite where Ks is 0
-    (sigma is then not determined at all) or the system is singular.
-    """
-    dg = lobe * (2 * th2 / (sigma.astype(np.float32) ** 3)[:, None])  # d g / d sigma
+def _information(lobe, dg, ks, weight):
+    """``(T, 5, 5)`` ``J^T W J`` of the unknowns (Kd RGB, Ks, sigma) with per-observation
+    weights ``weight`` ``(T, P, 3)``; ``dg``: ``d g / d sigma``."""
     def wsum(x):
         return np.matmul(x.astype(np.float64)[:, None, :], weight)[:, 0]
 
+    S_w, S_g, S_gg = weight.sum(1), wsum(lobe), wsum(lobe * lobe).sum(-1)
     S_d = wsum(dg)
     S_gd, S_dd = wsum(lobe * dg).sum(-1), wsum(dg * dg).sum(-1)
-    T = len(S_w)
-    JtJ = np.zeros((T, 5, 5))
+    info = np.zeros((len(S_w), 5, 5))
     for c in range(3):
-        JtJ[:, c, c] = S_w[:, c]
-        JtJ[:, c, 3] = JtJ[:, 3, c] = S_g[:, c]
-        JtJ[:, c, 4] = JtJ[:, 4, c] = ks * S_d[:, c]
-    JtJ[:, 3, 3] = S_gg.sum(-1)
-    JtJ[:, 3, 4] = JtJ[:, 4, 3] = ks * S_gd
-    JtJ[:, 4, 4] = ks**2 * S_dd
-    out = np.full((T, 2), np.inf)
-    diagonal = np.diagonal(JtJ, axis1=1, axis2=2)
-    ok = (ks > 0) & (n_obs > 5) & np.isfinite(JtJ).all(axis=(1, 2)) & (diagonal > 0).all(-1)
-    if ok.any():
-        scale = np.sqrt(diagonal[ok])  # equilibrate before inverting
-        A = JtJ[ok] / scale[:, :, None] / scale[:, None, :]
-        good = np.linalg.cond(A) < 1e12
-        cov_diag = np.full((ok.sum(), 5), np.inf)
-        cov_diag[good] = np.diagonal(np.linalg.inv(A[good]), axis1=1, axis2=2) / scale[good]**2
-        s2 = sse[ok] / np.maximum(3 * n_obs[ok] - 5, 1)
-        var = s2[:, None] * cov_diag[:, 3:]
-        se = np.sqrt(np.where(var >= 0, var, np.inf))  # < 0: round-off of a singular system
-        out[ok] = se / np.stack([ks[ok], sigma[ok]], 1)
-    return out
+        info[:, c, c] = S_w[:, c]
+        info[:, c, 3] = info[:, 3, c] = S_g[:, c]
+        info[:, c, 4] = info[:, 4, c] = ks * S_d[:, c]
+    info[:, 3, 3] = S_gg
+    info[:, 3, 4] = info[:, 4, 3] = ks * S_gd
+    info[:, 4, 4] = ks**2 * S_dd
+    return info
+
+
+def _standard_errors(lobe, th2, weight, meat, ks, sigma, sse, n_obs):
+    """Standard errors of the five unknowns (Kd RGB, Ks, sigma) of every texel.
+
+    From the Gauss-Newton covariance of all five, so the strong Ks-sigma
+    correlation (a wider lobe trades for a weaker one) is in it. Returns
+
+    - ``(T, 2)``: of Ks and sigma relative to their values, ``s^2 H^-1`` with
+      ``H = J^T W J`` and ``s^2`` the weighted residual variance (about 1 when
+      the noise model holds): what decides whether they are determined;
+    - ``(T, 5)``: absolute, ``H^-1 M H^-1`` with ``M = J^T meat J`` (``meat``:
+      the weights squared times the variance to propagate), the noise model
+      alone, no residual scaling.
+
+    Infinite where Ks is 0 (sigma is then not determined at all) or the system
+    is singular.
+    """
+    dg = lobe * (2 * th2 / (sigma.astype(np.float32) ** 3)[:, None])  # d g / d sigma
+    info = _information(lobe, dg, ks, weight)
+    T = len(info)
+    rel = np.full((T, 2), np.inf)
+    absolute = np.full((T, 5), np.inf)
+    diagonal = np.diagonal(info, axis1=1, axis2=2)
+    ok = (ks > 0) & (n_obs > 5) & np.isfinite(info).all(axis=(1, 2)) & (diagonal > 0).all(-1)
+    if not ok.any():
+        return rel, absolute
+    scale = np.sqrt(diagonal[ok])  # equilibrate before inverting
+    H = info[ok] / scale[:, :, None] / scale[:, None, :]
+    good = np.linalg.cond(H) < 1e12
+    inv = np.full(H.shape, np.nan)
+    inv[good] = np.linalg.inv(H[good])
+    inv /= scale[:, :, None] * scale[:, None, :]
+    s2 = sse[ok] / np.maximum(3 * n_obs[ok] - 5, 1)
+    var = s2[:, None] * np.diagonal(inv, axis1=1, axis2=2)[:, 3:]
+    # < 0: round-off of a singular system
+    se = np.sqrt(np.where(var >= 0, var, np.inf))
+    rel[ok] = np.where(good[:, None], se / np.stack([ks[ok], sigma[ok]], 1), np.inf)
+    M = info[ok] if meat is weight else _information(lobe, dg, ks, meat)[ok]
+    var = np.diagonal(inv @ M @ inv, axis1=1, axis2=2)
+    absolute[ok] = np.where(good[:, None] & (var >= 0), np.sqrt(np.abs(var)), np.inf)
+    return rel, absolute
 
 
 def frontal_diffuse(rho: np.ndarray, specular: np.ndarray, allowed: np.ndarray,
-                    variance: np.ndarray | None = None):
+                    variance: np.ndarray | None = None,
+                    noise_variance: np.ndarray | None = None):
     """Robust average of ``rho - specular`` over the allowed frontal-view lights.
 
     With ``variance``: the inverse-variance weighted mean of the observations
@@ -301,10 +338,15 @@ def frontal_diffuse(rho: np.ndarray, specular: np.ndarray, allowed: np.ndarray,
         ``(T, L)`` bool: far enough from the mirror direction, usable.
     variance
         Optional ``(T, L, 3)`` variance of ``rho``.
+    noise_variance
+        Optional ``(T, L, 3)``: the part of ``variance`` whose propagation ``stderr``
+        reports (default all of it).
 
     Returns
     -------
-    (kd, count) : ``(T, 3)`` (NaN without observations) and ``(T,)``.
+    (kd, count, stderr) : ``(T, 3)`` (NaN without observations), ``(T,)`` and
+    ``(T, 3)`` the standard error of kd from the noise model (inf without
+    ``variance``).
     """
     ok = allowed & np.isfinite(rho).all(-1) & np.isfinite(specular)
     if variance is not None:
@@ -324,8 +366,13 @@ def frontal_diffuse(rho: np.ndarray, specular: np.ndarray, allowed: np.ndarray,
             keep = ok[..., None] & (np.abs(diffuse - median[:, None]) <= 4 * np.sqrt(variance))
             w = np.where(keep, 1.0 / variance, 0.0)
             kd = (w * np.where(keep, diffuse, 0.0)).sum(1) / w.sum(1)
+            noise = variance if noise_variance is None else noise_variance
+            stderr = np.sqrt((w**2 * np.where(keep, noise, 0.0)).sum(1)) / w.sum(1)
+    if variance is None:
+        stderr = np.full(kd.shape, np.inf)
     kd[count == 0] = np.nan
-    return kd.astype(np.float32), count
+    stderr = np.where(np.isfinite(kd) & np.isfinite(stderr), stderr, np.inf)
+    return kd.astype(np.float32), count, stderr.astype(np.float32)
 
 
 # ---------------------------------------------------------------- capture folders
@@ -402,14 +449,36 @@ def _stack(folder: CaptureFolder, unit: str, cameras, leds, resamplers, grid, se
         if masks is not None and c in masks:
             planes = np.where(masks[c][:, None], planes, np.nan)
         cols = slice(ci * len(leds), (ci + 1) * len(leds))
-        values = resamplers[ci](planes)  # (L, 3, T)
+        values, texel_var = resamplers[ci](  # (L, 3, T) each
+            planes, lambda pixels, c=c: radiance_variance(pixels, sensors[c], exposures_s))
         out[:, cols] = np.transpose(values, (2, 0, 1))
-        # The noise model at the resampled value, times sum(w^2): the four pixels of
-        # a texel have nearly the same radiance, so this is sum(w_k^2 var_k).
-        texel_var = radiance_variance(values, sensors[c], exposures_s) * \
-            resamplers[ci].weight_energy
         var[:, cols] = np.transpose(texel_var, (2, 0, 1))
     return out, var
+
+
+class FrameObservations(NamedTuple):
+    """One frame's observations of every texel (:meth:`CaptureObservations.frame`).
+
+    Attributes
+    ----------
+    rho
+        ``(T, P, 3)`` white-standard-normalized BRDF (NaN where missing).
+    variance
+        ``(T, P, 3)`` its variance by the sensor model, the sample's image and
+        the white standard's (inf where unusable).
+    usable
+        ``(T, P)`` bool.
+    noise_variance
+        ``(T, P, 3)`` the sample image's share of ``variance``: the noise that
+        differs from frame to frame. The white standard's share is the same in
+        every frame (one reference for the whole capture), a fixed factor per
+        texel and pair that the STAF's A and D absorb.
+    """
+
+    rho: np.ndarray
+    variance: np.ndarray
+    usable: np.ndarray
+    noise_variance: np.ndarray
 
 
 class CaptureObservations:
@@ -473,32 +542,42 @@ class CaptureObservations:
         return _stack(self.folder, unit, self.cameras, self.leds, self.resamplers, self.grid,
                       self.sensors, self.exposures, self.masks, mask_from)
 
-    def frame(self, unit: str):
-        """``(rho, rho_var, usable)`` of one frame: ``(T, P, 3)``, ``(T, P, 3)``, ``(T, P)``."""
+    def frame(self, unit: str) -> FrameObservations:
+        """The observations of one frame, normalized by the white standard."""
         sample, sample_var = self._stack(unit)
         with np.errstate(divide="ignore", invalid="ignore"):
             rho = sample / self.white
-            rho_var = rho**2 * (sample_var / sample**2 + self.white_var / self.white**2)
-        rho_var = np.where(np.isfinite(rho_var) & (rho_var > 0), rho_var, np.inf)
-        return rho, rho_var, self.geometry.usable & np.isfinite(rho).all(-1)
+            noise_var = rho**2 * sample_var / sample**2
+            rho_var = noise_var + rho**2 * self.white_var / self.white**2
+        finite = np.isfinite(rho_var) & (rho_var > 0)
+        return FrameObservations(rho, np.where(finite, rho_var, np.inf),
+                                 self.geometry.usable & np.isfinite(rho).all(-1),
+                                 np.where(finite, noise_var, np.inf))
 
 
-def estimate_frame(rho, rho_var, usable, geometry: _Geometry, options: BrdfOptions):
+def estimate_frame(rho, rho_var, usable, geometry: _Geometry, options: BrdfOptions,
+                   noise_var=None):
     """The TSV-BRDF of one frame from its observations (see the module docstring).
+
+    ``noise_var``: the part of ``rho_var`` that differs from frame to frame
+    (:class:`FrameObservations`), what the standard errors propagate; default
+    all of it.
 
     Returns
     -------
-    (values, valid, lobe_samples, entry) : ``(T, 5)`` float32, ``(T, 5)`` bool,
-    ``(T,)`` and the frame's report entry.
+    (values, valid, channels, entry) : ``(T, 5)`` float32, ``(T, 5)`` bool, the
+    per-texel channels ``{"lobe_samples": (T,), "stderr.<parameter>": (T,)}``
+    (standard errors by the noise model, NaN where a parameter is not valid)
+    and the frame's report entry.
     """
     spec = fit_specular(rho, geometry.theta_h, geometry.inv4cc, usable, options.sigma_grid,
-                        rho_var)
+                        rho_var, noise_var)
     fr = geometry.frontal
     lobe = spec.ks[:, None] * np.exp(-(geometry.theta_h[:, fr] / spec.sigma[:, None]) ** 2) \
         * geometry.inv4cc[:, fr]
-    kd_front, count = frontal_diffuse(rho[:, fr], lobe,
-                                      geometry.frontal_allowed & usable[:, fr],
-                                      rho_var[:, fr])
+    kd_front, count, kd_front_se = frontal_diffuse(
+        rho[:, fr], lobe, geometry.frontal_allowed & usable[:, fr], rho_var[:, fr],
+        None if noise_var is None else noise_var[:, fr])
     determined = (spec.lobe_samples >= options.min_lobe_samples) & \
         (spec.ks_rel_se <= options.max_rel_se) & \
         (spec.sigma_rel_se <= options.max_rel_se) & np.isfinite(spec.sigma)
@@ -521,12 +600,17 @@ def estimate_frame(rho, rho_var, usable, geometry: _Geometry, options: BrdfOptio
     valid = np.zeros(values.shape, bool)
     valid[:, :3] = ((count >= 3) & np.isfinite(kd).all(-1))[:, None]
     valid[:, 3] = valid[:, 4] = determined
+    stderr = np.concatenate([np.where(use_joint[:, None], spec.stderr[:, :3],
+                                      kd_front_se * ratio), spec.stderr[:, 3:]], axis=1)
+    stderr = np.where(valid, stderr, np.nan).astype(np.float32)
+    channels = {"lobe_samples": spec.lobe_samples,
+                **{f"stderr.{p}": stderr[:, k] for k, p in enumerate(PARAMETER_NAMES)}}
     entry = {
         "kd_ratio_joint_over_frontal": [float(v) for v in ratio],
         "kd_valid": float(valid[:, 0].mean()), "kd_from_joint_fit": float(use_joint.mean()),
         "specular_determined": float(determined.mean()),
         "median_observations": float(np.median(spec.observations))}
-    return values.astype(np.float32), valid, spec.lobe_samples, entry
+    return values.astype(np.float32), valid, channels, entry
 
 
 def fit_brdf(capture_dir: str | os.PathLike, options: BrdfOptions | None = None, *,
@@ -548,8 +632,10 @@ def fit_brdf(capture_dir: str | os.PathLike, options: BrdfOptions | None = None,
 
     Returns
     -------
-    (tsv, report) : the TSV-BRDF stack (with a per-frame ``lobe_samples``
-    count in ``report["lobe_samples"]``) and a JSON-ready report.
+    (tsv, report) : the TSV-BRDF stack (its ``metadata["measurement_noise"]``:
+    :func:`measurement_noise`) and a report, JSON-ready but for
+    ``report["frame_channels"]``: ``(F, n, n)`` per-frame channels
+    ``lobe_samples`` and ``stderr.<parameter>`` (:func:`estimate_frame`).
 
     Raises
     ------
@@ -564,25 +650,30 @@ def fit_brdf(capture_dir: str | os.PathLike, options: BrdfOptions | None = None,
     F, T = len(frames), n * n
     values = np.full((F, T, N_PARAMETERS), np.nan, np.float32)
     valid = np.zeros((F, T, N_PARAMETERS), bool)
-    lobe_counts = np.zeros((F, T), np.float32)
+    channels: dict[str, np.ndarray] = {}
     frame_report = []
+
+    def keep(f, out, ok, frame_channels, entry):
+        values[f], valid[f] = out, ok
+        for name, arr in frame_channels.items():
+            channels.setdefault(name, np.full((F, T), np.nan, np.float32))[f] = arr
+        frame_report.append(entry)
+
     if client is not None:
         from .cluster import run_brdf_frames
 
         if parts_dir is None:
             raise InputError("fit_brdf on a cluster needs a parts folder")
-        results = run_brdf_frames(client, capture_dir, options, frames, Path(parts_dir),
-                                  progress)
-        for f, (out, ok, lobe, entry) in enumerate(results):
-            values[f], valid[f], lobe_counts[f] = out, ok, lobe
-            frame_report.append(entry)
+        for f, result in enumerate(run_brdf_frames(client, capture_dir, options, frames,
+                                                   Path(parts_dir), progress)):
+            keep(f, *result)
     for f, unit in enumerate(frames if client is None else []):
         t0 = time.perf_counter()
-        rho, rho_var, usable = obs.frame(unit)
-        out, ok, lobe_counts[f], entry = estimate_frame(rho, rho_var, usable, geometry, options)
-        values[f], valid[f] = out, ok
+        o = obs.frame(unit)
+        *result, entry = estimate_frame(o.rho, o.variance, o.usable, geometry, options,
+                                        o.noise_variance)
         entry["unit"], entry["seconds"] = unit, round(time.perf_counter() - t0, 3)
-        frame_report.append(entry)
+        keep(f, *result, entry)
         if progress is not None:
             progress(f + 1, F)
     if not valid.any():
@@ -592,22 +683,39 @@ def fit_brdf(capture_dir: str | os.PathLike, options: BrdfOptions | None = None,
     seconds = [float(e["scheduled"] if e.get("scheduled") is not None else e["started"])
                for e in entries]
     start_iso = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(seconds[0]))
+    stderr = np.stack([channels[f"stderr.{p}"] for p in PARAMETER_NAMES], -1)
     tsv = TsvBrdf(values.reshape(F, n, n, N_PARAMETERS), valid.reshape(F, n, n, N_PARAMETERS),
                   TimeInfo.from_seconds(seconds, start_iso),
                   {"source": "staf fit brdf", "capture": str(folder.path),
-                   "sample_size_m": size, **({"simulation": sim} if sim else {})})
+                   "sample_size_m": size, **({"simulation": sim} if sim else {}),
+                   "measurement_noise": measurement_noise(stderr, valid)})
     report = {"format": "staf-brdf-report", "version": 1, "options": asdict(options),
               "texels": n, "sample_size_m": size, "pairs": len(geometry.pairs),
               "frontal_camera": geometry.pairs[geometry.frontal[0]][0],
               "frames": frame_report, "wall_s": round(time.perf_counter() - t_start, 3),
-              "lobe_samples": lobe_counts.reshape(F, n, n)}
+              "frame_channels": {k: v.reshape(F, n, n) for k, v in channels.items()}}
     return tsv, report
+
+
+def measurement_noise(stderr: np.ndarray, valid: np.ndarray) -> dict:
+    """The TSV's ``metadata["measurement_noise"]``: per parameter, the RMS over every
+    valid observation of its standard error by the sensor model (``stderr``, ``valid``:
+    ``(F, T, 5)``), the noise level the STAF fit takes instead of estimating one from
+    the data (:func:`pipeline.fit.staf_fit.fit_parameter`)."""
+    sigma = {}
+    for k, p in enumerate(PARAMETER_NAMES):
+        se = stderr[..., k][valid[..., k] & np.isfinite(stderr[..., k])]
+        if se.size:
+            sigma[p] = float(np.sqrt(np.mean(se.astype(np.float64) ** 2)))
+    return {"model": "sensor", "sigma": sigma,
+            "note": "frame-to-frame noise of the sample images; the white standard's error "
+                    "is the same in every frame"}
 
 
 def write_brdf(tsv: TsvBrdf, report: dict, out: str | os.PathLike, *,
                overwrite: bool = False) -> Path:
-    """Write the TSV-BRDF folder with ``brdf_report.json`` and per-frame ``lobe_samples``."""
-    lobe = report["lobe_samples"]
-    text = json.dumps({k: v for k, v in report.items() if k != "lobe_samples"}, indent=1)
-    return tsv.write(out, overwrite=overwrite, frame_channels={"lobe_samples": lobe},
+    """Write the TSV-BRDF folder with ``brdf_report.json`` and the per-frame channels
+    (``lobe_samples``, ``stderr.<parameter>``)."""
+    text = json.dumps({k: v for k, v in report.items() if k != "frame_channels"}, indent=1)
+    return tsv.write(out, overwrite=overwrite, frame_channels=report["frame_channels"],
                      files={"brdf_report.json": text + "\n"})

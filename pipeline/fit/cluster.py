@@ -50,18 +50,21 @@ def brdf_frame_part(capture_dir: str, options, unit: str, part: str) -> dict:
             return json.loads(str(data["entry"]))
     t0 = time.perf_counter()
     obs = _observations(capture_dir, options)
-    rho, rho_var, usable = obs.frame(unit)
-    out, ok, lobe, entry = estimate_frame(rho, rho_var, usable, obs.geometry, options)
+    o = obs.frame(unit)
+    out, ok, channels, entry = estimate_frame(o.rho, o.variance, o.usable, obs.geometry,
+                                              options, o.noise_variance)
     entry["unit"], entry["seconds"] = unit, round(time.perf_counter() - t0, 3)
     entry["worker_pid"] = os.getpid()
     tmp = part.with_name(f".{part.stem}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, values=out, valid=ok, lobe=lobe, entry=json.dumps(entry, default=float))
+    np.savez(tmp, values=out, valid=ok, entry=json.dumps(entry, default=float),
+             **{f"channel.{name}": arr for name, arr in channels.items()})
     os.replace(tmp, part)  # a part is there whole or not at all
     return entry
 
 
 def run_brdf_frames(client, capture_dir, options, frames, parts_dir: Path, progress=None):
-    """Every frame as a task; returns ``[(values, valid, lobe, entry)]`` in frame order."""
+    """Every frame as a task; returns ``[(values, valid, channels, entry)]`` in frame order
+    (as :func:`pipeline.fit.brdf_fit.estimate_frame`)."""
     from distributed import as_completed
 
     claim_parts(parts_dir, {"capture": str(Path(capture_dir).resolve()),
@@ -78,7 +81,9 @@ def run_brdf_frames(client, capture_dir, options, frames, parts_dir: Path, progr
     results = []
     for part in parts:
         with np.load(part, allow_pickle=False) as data:
-            results.append((data["values"], data["valid"], data["lobe"],
+            channels = {key.removeprefix("channel."): data[key] for key in data.files
+                        if key.startswith("channel.")}
+            results.append((data["values"], data["valid"], channels,
                             json.loads(str(data["entry"]))))
     return results
 

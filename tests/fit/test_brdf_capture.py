@@ -76,3 +76,36 @@ def test_hdr_lobes_and_grazing_geometry_stay_finite(fitted):
     tsv, report, _ = fitted
     assert np.isfinite(tsv.values[tsv.valid]).all()
     assert report["frames"][0]["median_observations"] > 500
+
+
+@pytest.fixture(scope="module")
+def static_twice(tmp_path_factory):
+    """Two frames of a sample that does not change: what differs between them is noise."""
+    out = tmp_path_factory.mktemp("brdf-static") / "capture"
+    run_capture(out, frames=2, interval_s=60.0, sim="drying", texels=N,
+                sample=static_sample(known_sample()))
+    calibrate_capture(out)
+    return fit_brdf(out)
+
+
+def test_standard_errors_predict_the_frame_to_frame_scatter(static_twice):
+    """The sensor model's standard errors (``stderr.<parameter>``) are the scatter of the
+    estimates of a static sample between frames: (p1 - p0)^2 / (se0^2 + se1^2) is
+    chi-square(1) per texel, so its mean over the ~600 texels is 1 +- 0.06 (one
+    standard error) for Kd. Ks and sigma scatter more than the Gauss-Newton
+    covariance says where the lobe model misses what a pixel's footprint saw
+    (chi-square per degree of freedom 1.1 to 2 at highlights; measured 1.4-1.7,
+    and 1.0 on synthetic observations of the same geometry: tests/fit/test_brdf_fit)."""
+    tsv, report = static_twice
+    channels = report["frame_channels"]
+    for k, name in enumerate(("Kd.R", "Kd.G", "Kd.B", "Ks", "sigma")):
+        se = channels[f"stderr.{name}"]
+        ok = tsv.valid[..., k].all(0) & np.isfinite(se).all(0)
+        assert ok.sum() > 300, name
+        diff = tsv.values[1, ..., k] - tsv.values[0, ..., k]
+        ratio = float(np.mean(diff[ok] ** 2 / (se[0][ok] ** 2 + se[1][ok] ** 2)))
+        assert 0.8 < ratio < (1.25 if k < 3 else 2.2), (name, ratio)
+    sigma = tsv.metadata["measurement_noise"]["sigma"]
+    for k, name in enumerate(("Kd.R", "Kd.G", "Kd.B", "Ks", "sigma")):
+        se = channels[f"stderr.{name}"][tsv.valid[..., k]]
+        assert sigma[name] == pytest.approx(np.sqrt(np.mean(se.astype(float) ** 2)), rel=1e-6)

@@ -113,8 +113,56 @@ def test_frontal_diffuse_is_robust_and_subtracts_the_lobe():
     rho[:, 5:8] = np.nan
     allowed = np.ones((T, L), bool)
     allowed[:, -10:] = False
-    out, count = frontal_diffuse(rho, spec, allowed)
+    out, count, stderr = frontal_diffuse(rho, spec, allowed)
     assert (count == L - 3 - 10).all()
     np.testing.assert_allclose(out, kd, atol=0.01)
-    none, zero = frontal_diffuse(rho, spec, np.zeros((T, L), bool))
+    assert np.isinf(stderr).all()  # no noise model given
+    none, zero, _ = frontal_diffuse(rho, spec, np.zeros((T, L), bool))
     assert np.isnan(none).all() and (zero == 0).all()
+
+
+def replicas(n, kd, ks, sigma, rng, pairs=600):
+    """``n`` texels of one BRDF under one set of pairs: exact rho, theta, inv4cc."""
+    rho, theta, inv4cc = observations(np.tile(kd, (n, 1)), np.full(n, ks), np.full(n, sigma),
+                                      rng, pairs=pairs)
+    theta, inv4cc = np.broadcast_to(theta[:1], theta.shape), np.broadcast_to(inv4cc[:1],
+                                                                              inv4cc.shape)
+    return rho.astype(np.float64), theta, inv4cc
+
+
+@pytest.mark.parametrize(("ks", "sigma"), [(1.0, 0.05), (5.0, 0.2), (30.0, 0.5)])
+def test_standard_errors_are_the_scatter_of_the_estimates(ks, sigma):
+    """Over 800 noisy replicas of one texel the estimates scatter by their standard errors
+    (the sensor model's, ``stderr``): the ratio of the spread to the RMS standard error
+    is 1 within 3 standard errors of a sample deviation (3 / sqrt(2 * 800) = 7.5%),
+    plus 5% for the linearization of sigma. A noise model that overstates the variance
+    (``variance`` twice ``noise_variance``, as the white standard's share does) changes
+    the weights, not what ``stderr`` propagates."""
+    rng = np.random.default_rng(5)
+    n = 800
+    clean, theta, inv4cc = replicas(n, np.array([0.3, 0.5, 0.2]), ks, sigma, rng)
+    noise_var = (0.01 * np.maximum(clean, 0.05)) ** 2
+    rho = clean + rng.standard_normal(clean.shape) * np.sqrt(noise_var)
+    valid = np.ones(theta.shape, bool)
+    for variance in (noise_var, 2 * noise_var):
+        fit = fit_specular(rho, theta, inv4cc, valid, BrdfOptions().sigma_grid, variance,
+                           noise_var)
+        estimates = np.column_stack([fit.kd, fit.ks, fit.sigma])
+        spread = estimates.std(axis=0)
+        rms_se = np.sqrt(np.mean(fit.stderr**2, axis=0))
+        np.testing.assert_allclose(spread / rms_se, 1.0, atol=0.125)
+
+
+def test_frontal_standard_error_is_that_of_the_weighted_mean():
+    rng = np.random.default_rng(6)
+    T, L = 4000, 40
+    kd = np.full((T, 3), 0.4)
+    noise_var = rng.uniform(0.5, 2.0, (1, L, 3)) * 1e-4 * np.ones((T, 1, 1))
+    rho = kd[:, None] + rng.standard_normal((T, L, 3)) * np.sqrt(noise_var)
+    allowed = np.ones((T, L), bool)
+    out, _, stderr = frontal_diffuse(rho, np.zeros((T, L)), allowed, 1.5 * noise_var,
+                                     noise_var)
+    # Inverse-variance weights: the mean's variance is 1 / sum(1 / var) (up to the
+    # 4-sigma clip, which keeps 99.99% of Gaussian observations).
+    np.testing.assert_allclose(stderr, np.sqrt(1 / (1 / noise_var).sum(1)), rtol=1e-3)
+    np.testing.assert_allclose(out.std(0) / stderr.mean(0), 1.0, atol=0.05)
