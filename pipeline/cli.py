@@ -173,7 +173,7 @@ def cmd_fit_brdf(args) -> int:
 
 def cmd_eval(args) -> int:
     from .core.exr import write_exr
-    from .core.params import PARAMETER_NAMES
+    from .core.params import PARAMETER_NAMES, clamp_parameters
     from .core.staf import StafModel
 
     out = Path(args.out)
@@ -186,14 +186,22 @@ def cmd_eval(args) -> int:
         model = read_asset(source)  # a published asset: its layer and textures alone
     else:
         model = StafModel.read(source)
-    values = model.evaluate(args.time)
+    values, counts = clamp_parameters(model.evaluate(args.time, clamp=False))
+    clamped = dict(zip(PARAMETER_NAMES, map(int, counts), strict=True))
     write_exr(out, {p: values[..., k] for k, p in enumerate(PARAMETER_NAMES)},
-              attributes={"staf:globalTime": f"{args.time:.9g}"})
+              attributes={"staf:globalTime": f"{args.time:.9g}",
+                          "staf:clamped": json.dumps(clamped)})
     if args.json:
         _print_json({"out": str(out), "time": args.time, "height": model.shape[0],
-                     "width": model.shape[1], "channels": list(PARAMETER_NAMES)})
+                     "width": model.shape[1], "channels": list(PARAMETER_NAMES),
+                     "clamped": clamped})
     else:
         print(out)
+        if any(clamped.values()):
+            texels = model.shape[0] * model.shape[1]
+            print("staf: note: clamped to the physical range (Kd, Ks >= 0, sigma >= 1e-4): " +
+                  ", ".join(f"{p} {n} of {texels} texels" for p, n in clamped.items() if n),
+                  file=sys.stderr)
     return 0
 
 

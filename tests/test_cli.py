@@ -291,3 +291,30 @@ def test_publish_for_a_scene_through_the_command_line(fitted, tmp_path):
     bad = run("publish", fitted / "model", "--name", "shotted", "--root", tmp_path,
               "--for-scene", tmp_path / "nope.usda")
     assert bad.returncode == 1 and "no such scene" in bad.stderr
+
+
+def test_eval_clamps_to_the_physical_range_and_says_how_often(tmp_path):
+    """Issue 16: a model that extrapolates below zero (Kd.B here, as a fit of a rusting
+    sample did) evaluates to Kd, Ks >= 0 and sigma >= 1e-4; the EXR's ``staf:clamped``
+    attribute, the JSON summary and a note on stderr count the texels clamped."""
+    from pipeline.core.exr import image_input
+    from pipeline.core.synthetic import make_truth
+
+    model = make_truth("rusting", (12, 16), seed=3)
+    model.D[..., 2] -= np.percentile(model.evaluate(1.5, clamp=False)[..., 2], 30)
+    model.write(tmp_path / "model")
+    raw = model.evaluate(1.5, clamp=False)
+    below = (raw < [0, 0, 0, 0, 1e-4]).sum((0, 1))
+    assert below[2] > 0.2 * 12 * 16
+    proc = run("eval", tmp_path / "model", "--time", 1.5, "--out", tmp_path / "e.exr", "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["clamped"] == dict(zip(PARAMETER_NAMES, below.tolist(),
+                                                          strict=True))
+    channels = read_exr(tmp_path / "e.exr")
+    assert channels["Kd.B"].min() == 0.0 and (channels["sigma"] >= 1e-4).all()
+    np.testing.assert_array_equal(channels["Kd.B"], np.maximum(raw[..., 2], 0))
+    with image_input(tmp_path / "e.exr") as inp:
+        attribute = json.loads(inp.spec().get_string_attribute("staf:clamped"))
+    assert attribute["Kd.B"] == below[2]
+    proc = run("eval", tmp_path / "model", "--time", 1.5, "--out", tmp_path / "f.exr")
+    assert proc.returncode == 0 and f"Kd.B {below[2]} of 192 texels" in proc.stderr

@@ -27,7 +27,7 @@ import numpy as np
 from .errors import FitError, InputError
 from .exr import read_exr_channels, write_exr
 from .folders import atomic_output_dir, read_header
-from .params import N_PARAMETERS, PARAMETER_NAMES
+from .params import N_PARAMETERS, PARAMETER_NAMES, clamp_parameters
 from .phi import PhiCurve
 from .times import TimeInfo
 
@@ -164,11 +164,14 @@ class StafModel:
         """``(H, W, 5)`` effective time ``R t - O`` (not clamped)."""
         return self.R * np.float32(t) - self.O
 
-    def evaluate(self, t: float) -> np.ndarray:
+    def evaluate(self, t: float, *, clamp: bool = True) -> np.ndarray:
         """``(H, W, 5)`` float32 parameters at normalized global time ``t``.
 
         ``t`` may lie outside [0, 1] (extrapolation); effective time is clamped
-        to each parameter's J as in the paper's section 6.
+        to each parameter's J as in the paper's section 6. With ``clamp`` the
+        values are the physically valid ones a renderer uses (Kd, Ks >= 0,
+        sigma >= 1e-4: :data:`~pipeline.core.params.PARAMETER_MINIMUM`);
+        :meth:`clamped` counts where that acts.
         """
         if not np.isfinite(t):
             raise InputError(f"global time must be finite, got {t}")
@@ -176,11 +179,16 @@ class StafModel:
         out = np.empty_like(self.A)
         for k in range(N_PARAMETERS):
             out[..., k] = self.A[..., k] * self.phi_values(k, tp[..., k]) + self.D[..., k]
-        return out
+        return clamp_parameters(out)[0] if clamp else out
 
-    def evaluate_frames(self, times) -> np.ndarray:
+    def clamped(self, t: float) -> np.ndarray:
+        """``(5,)`` texels per parameter whose value at ``t`` is below its minimum."""
+        return clamp_parameters(self.evaluate(t, clamp=False))[1]
+
+    def evaluate_frames(self, times, *, clamp: bool = True) -> np.ndarray:
         """``(F, H, W, 5)`` for an array of global times."""
-        return np.stack([self.evaluate(float(t)) for t in np.asarray(times).reshape(-1)])
+        return np.stack([self.evaluate(float(t), clamp=clamp)
+                         for t in np.asarray(times).reshape(-1)])
 
     def normalized(self, mask: np.ndarray | None = None) -> StafModel:
         """The same model in the paper's gauge (Eq. 7-8): <A> = 1, <D> = 0, <R> = 1, <O> = 0.

@@ -2,7 +2,8 @@
 
 Per shading point: each parameter ``p = A phi(clamp_J(R t - O)) + D`` from
 the model's factor maps (bitmap textures) and its curve phi (linear
-interpolation of its samples over J), then the paper's BRDF in
+interpolation of its samples over J), clamped to the physical range (Kd, Ks >= 0, sigma >= 1e-4, as
+:meth:`~pipeline.core.staf.StafModel.evaluate` does), then the paper's BRDF in
 white-standard units (DESIGN.md section 2)::
 
     f = (Kd + Ks / (4 cos_i cos_o) exp(-(theta_h / sigma)^2)) / pi
@@ -20,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.params import N_PARAMETERS
+from ..core.params import N_PARAMETERS, PARAMETER_MINIMUM
 from ..core.staf import StafModel
 
 SIGMA_FLOOR = 1e-4
@@ -113,7 +114,8 @@ def register(model_textures_filter: str = "bilinear"):
                 for c in range(1, len(self.curve_sets)):
                     phi = dr.select(label == c, self._phi(self.curve_sets[c][k], tp, active),
                                     phi)
-                out.append(a * phi + d)
+                # The physical range (Kd, Ks >= 0, sigma >= 1e-4), as StafModel.evaluate.
+                out.append(dr.maximum(a * phi + d, PARAMETER_MINIMUM[k]))
             return out
 
         @staticmethod

@@ -235,7 +235,7 @@ def test_sim_import_r_o_and_evaluation(tmp_path):
         assert j1 == pytest.approx(np.max(r - o), rel=1e-5, abs=1e-6)
         assert model.phi[k].poly == tuple(PHI[key])
     for t in [*sample.tsv.time.times, 0.37]:
-        got = model.evaluate(float(t))
+        got = model.evaluate(float(t), clamp=False)  # the polynomials as imported
         for k, (kind, c, key) in enumerate(layout):
             a, b, cc, d = (factors[kind][fac][..., c].astype(np.float64) for fac in "ABCD")
             want = a * np.polyval(PHI[key], (t - cc) / b) + d

@@ -212,6 +212,29 @@ def test_lit_surface_without_a_lobe_is_lambertian(renderer):
     lit.close()
 
 
+def test_lit_surface_clamps_parameters_below_the_physical_range(renderer):
+    """Issue 16: the surface node evaluates Kd, Ks >= 0 and sigma >= 1e-4 whatever its
+    inputs (an extrapolated model's): Kd.R -0.2, Ks -1 and sigma -0.1 render as
+    Kd.R 0 with no lobe, the Lambertian of (0, 0.5, 0.8), and no negative pixel."""
+    import MaterialX as mx
+
+    from pipeline.render.glsl import LitRender
+
+    lit = LitRender(24, (0.5, 0.5, 1.5), (0.0, 0.0, -1.0))
+    doc = mx.createDocument()
+    doc.importLibrary(mtx.staf_library())
+    shader = doc.addNode("staf_surface", "s", "surfaceshader")
+    shader.setInputValue("Kd", mx.Color3(-0.2, 0.5, 0.8))
+    shader.setInputValue("Ks", -1.0)
+    shader.setInputValue("sigma", -0.1)
+    image = lit.render(doc.addMaterialNode("S", shader))
+    on = np.isfinite(lit.positions()).all(-1)
+    expected = np.broadcast_to(np.array([0.0, 0.5, 0.8]) / np.pi, image[on].shape)
+    np.testing.assert_allclose(image[on], expected, rtol=1e-4, atol=1e-6)
+    assert (image[on] >= 0).all()
+    lit.close()
+
+
 @pytest.mark.parametrize("t", [-0.4, 0.35, 1.3])
 def test_staf_value_nodes_of_earlier_assets_read_the_curve_exactly(renderer, model_and_textures,
                                                                    t):

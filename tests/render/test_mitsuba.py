@@ -171,3 +171,27 @@ def test_several_curve_sets_render_each_texel_with_its_own_curve(scene_and_model
         exact = rho_normalized(p[..., :3], p[..., 3], p[..., 4], np.broadcast_to(wi, wo.shape),
                                wo) / np.pi * wi[2]
         np.testing.assert_allclose(image, exact, rtol=1e-5, atol=1e-6)
+
+
+def test_parameters_below_the_physical_range_render_clamped(scene_and_model):
+    """Issue 16: where the model extrapolates below zero (Kd.B and Ks shifted down here)
+    the BSDF evaluates Kd, Ks >= 0 and sigma >= 1e-4, as ``staf eval`` writes them: the
+    exact BRDF of the clamped parameters, no negative pixel."""
+    from pipeline.render.mitsuba_bsdf import model_key
+
+    mi_, _, model, wi = scene_and_model
+    shifted = make_truth("rusting", (ROWS, COLS), seed=3)
+    for k in (2, 3):
+        shifted.D[..., k] -= np.median(shifted.evaluate(1.3, clamp=False)[..., k])
+    raw = shifted.evaluate(1.3, clamp=False)
+    assert (raw[..., 2] < 0).mean() > 0.2 and (raw[..., 3] < 0).mean() > 0.2
+    scene = _flat_scene(mi_, shifted, wi)
+    scene.shapes()[0].bsdf().set_time(1.3)
+    image = np.array(mi_.render(scene))
+    p = shifted.evaluate(1.3)
+    wo = np.broadcast_to([0.0, 0.0, 1.0], (ROWS, COLS, 3))
+    exact = rho_normalized(p[..., :3], p[..., 3], p[..., 4], np.broadcast_to(wi, wo.shape),
+                           wo) / np.pi * wi[2]
+    assert (image >= 0).all()
+    np.testing.assert_allclose(image, exact, rtol=1e-5, atol=1e-6)
+    assert model_key(shifted) != model_key(model)

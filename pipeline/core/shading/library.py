@@ -238,14 +238,26 @@ def _bsdf_graph(alpha_coeffs, scale_coeffs):
 
 
 def _surface_graph():
-    body = _node("staf_bsdf", "brdf", "BSDF", [
-        ("Kd", "color3", 'interfacename="Kd"'), ("Ks", "float", 'interfacename="Ks"'),
-        ("sigma", "float", 'interfacename="sigma"'),
+    # The physical range (Kd, Ks >= 0, sigma >= 1e-4, core.params.PARAMETER_MINIMUM): an
+    # extrapolated time or a texel that dips below never gives negative light.
+    from ..params import PARAMETER_MINIMUM
+
+    body = _node("max", "Kd_valid", "color3", [("in1", "color3", 'interfacename="Kd"'),
+                                               ("in2", "float", 'value="0.0"')])
+    body += _node("max", "Ks_valid", "float", [("in1", "float", 'interfacename="Ks"'),
+                                              ("in2", "float", 'value="0.0"')])
+    body += _node("max", "sigma_valid", "float", [
+        ("in1", "float", 'interfacename="sigma"'),
+        ("in2", "float", f'value="{PARAMETER_MINIMUM[4]:g}"')])
+    body += _node("staf_bsdf", "brdf", "BSDF", [
+        ("Kd", "color3", 'nodename="Kd_valid"'), ("Ks", "float", 'nodename="Ks_valid"'),
+        ("sigma", "float", 'nodename="sigma_valid"'),
         ("normal", "vector3", 'interfacename="normal"')])
     body += _node("surface", "shader", "surfaceshader", [("bsdf", "BSDF", 'nodename="brdf"')])
     return ('  <nodegraph name="NG_staf_surface_surfaceshader" '
             'nodedef="ND_staf_surface_surfaceshader"\n'
-            '             doc="A staf_bsdf of Kd, Ks and sigma as an opaque surface.">\n'
+            '             doc="A staf_bsdf of Kd, Ks and sigma, clamped to their physical range '
+            '(Kd, Ks >= 0, sigma >= 1e-4), as an opaque surface.">\n'
             + body + '    <output name="out" type="surfaceshader" nodename="shader" />\n'
             "  </nodegraph>\n")
 
