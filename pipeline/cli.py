@@ -47,7 +47,7 @@ def _fit_options(args):
     return FitOptions(
         subset_size=args.subset, iterations=args.iterations,
         solver_iterations=args.solver_iterations, grid=args.grid, seed=args.seed,
-        tile_pixels=args.tile_pixels, **extra,
+        tile_pixels=args.tile_pixels, coherence=args.coherence, **extra,
     )
 
 
@@ -553,6 +553,10 @@ def _add_fit_knobs(p) -> None:
     p.add_argument("--grid", type=int, default=d.grid,
                    help=f"candidate-interval grid points per side (default {d.grid})")
     p.add_argument("--seed", type=int, default=d.seed, help="subset seed (default 0)")
+    p.add_argument("--coherence", type=int, default=d.coherence, metavar="N",
+                   help="passes making neighbouring texels' rates and offsets coherent, so "
+                        f"the factor maps interpolate; 0: every pixel alone (default "
+                        f"{d.coherence})")
     p.add_argument("--parameters", metavar="LIST",
                    help="comma-separated parameters to fit (default all: "
                         "Kd.R,Kd.G,Kd.B,Ks,sigma); the others get a flat model")

@@ -172,20 +172,36 @@ def _reduced_normal_equations(u, off, a, d, t, p, w, samples, j0, inv_step, last
     return True
 
 
+@numba.njit(inline="always", fastmath=_FASTMATH)
+def _prior_cost(u, off, prior):
+    """The spatial prior's term: ``wu (log R - ru)^2 + wo (O - ro)^2`` (0 without one).
+    ``prior``: (ru, ro, wu, wo)."""
+    du = u - prior[0]
+    do = off - prior[1]
+    return prior[2] * du * du + prior[3] * do * do
+
+
 @numba.njit(fastmath=_FASTMATH)
 def _levenberg_marquardt(u, off, t, p, w, samples, j0, inv_step, last, sw, sp, spp,
-                         max_iter, rel_tol, a_max, sys):
-    """Minimize the projected Eq. 6 residual over (log R, O) from one start.
+                         max_iter, rel_tol, a_max, prior, sys):
+    """Minimize the projected Eq. 6 residual plus the prior's term over (log R, O) from
+    one start.
 
-    Returns (cost, A, D, log R, O).
+    Returns (total, data cost, A, D, log R, O): total = data cost + prior term.
     """
     cost, a, d = _varpro_cost(u, off, t, p, w, samples, j0, inv_step, last, sw, sp, spp)
+    total = cost + _prior_cost(u, off, prior)
     lam = 1e-3
     for _ in range(max_iter):
         if not _reduced_normal_equations(u, off, a, d, t, p, w, samples, j0, inv_step, last,
                                          sw, sys):
             break
-        h11, h12, h22, b1, b2 = sys[0], sys[1], sys[2], sys[3], sys[4]
+        # The prior's Gauss-Newton terms: its curvature and its pull towards (ru, ro).
+        h11 = sys[0] + prior[2]
+        h12 = sys[1]
+        h22 = sys[2] + prior[3]
+        b1 = sys[3] + prior[2] * (prior[0] - u)
+        b2 = sys[4] + prior[3] * (prior[1] - off)
         eps = 1e-12 * max(h11, h22) + 1e-300
         accepted = False
         for _try in range(10):
@@ -200,23 +216,24 @@ def _levenberg_marquardt(u, off, t, p, w, samples, j0, inv_step, last, sw, sp, s
             nu = min(max(nu, -12.0), 12.0)
             no = off + (m11 * b2 - h12 * b1) / det
             c, na, nd = _varpro_cost(nu, no, t, p, w, samples, j0, inv_step, last, sw, sp, spp)
-            if c <= cost and abs(na) <= a_max:
+            ct = c + _prior_cost(nu, no, prior)
+            if ct <= total and abs(na) <= a_max:
                 accepted = True
                 break
             lam *= 10.0
         if not accepted:
             break
-        improvement = cost - c
-        u, off, cost, a, d = nu, no, c, na, nd
+        improvement = total - ct
+        u, off, cost, total, a, d = nu, no, c, ct, na, nd
         lam = max(lam * 0.3, 1e-12)
-        if improvement <= rel_tol * cost + 1e-300:
+        if improvement <= rel_tol * total + 1e-300:
             break
-    return cost, a, d, u, off
+    return total, cost, a, d, u, off
 
 
 @numba.njit(parallel=True, fastmath=_FASTMATH, cache=True)
 def _eq6_kernel(t, values, weights, samples, j0, step, cand_logr, cand_o, cand_g, top_idx,
-                top_ssr, init_logr, init_o, use_init, n_starts, max_iter, rel_tol, a_max,
+                top_ssr, init_logr, init_o, prior, n_starts, max_iter, rel_tol, a_max,
                 good_fit, workspace, out):
     n_pix = values.shape[0]
     n_chunks = workspace.shape[0]
@@ -232,7 +249,7 @@ def _eq6_kernel(t, values, weights, samples, j0, step, cand_logr, cand_o, cand_g
         for i in range(chunk * n_pix // n_chunks, (chunk + 1) * n_pix // n_chunks):
             _solve_pixel(t, values[i], weights[i], samples, j0, 1.0 / step, samples.size - 1,
                          cand_logr, cand_o, cand_g, top_idx[i], top_ssr[i], init_logr[i],
-                         init_o[i], use_init, max_iter, rel_tol, a_max, good_fit, out[i],
+                         init_o[i], max_iter, rel_tol, a_max, good_fit, prior[i], out[i],
                          best_cost, best_u, best_o, sys)
 
 
@@ -255,7 +272,7 @@ def _keep_best(ssr, u, off, best_cost, best_u, best_o):
 
 @numba.njit(fastmath=_FASTMATH)
 def _solve_pixel(t, p, w, samples, j0, inv_step, last, cand_logr, cand_o, cand_g, top_idx,
-                 top_ssr, init_u, init_o, use_init, max_iter, rel_tol, a_max, good_fit, o,
+                 top_ssr, init_u, init_o, max_iter, rel_tol, a_max, good_fit, prior, o,
                  best_cost, best_u, best_o, sys):
     n_frames = t.size
     n_cand = cand_logr.size
@@ -294,7 +311,8 @@ def _solve_pixel(t, p, w, samples, j0, inv_step, last, cand_logr, cand_o, cand_g
         for k in range(top_idx.size):
             c = top_idx[k]
             if c >= 0:
-                _keep_best(top_ssr[k], cand_logr[c], cand_o[c], best_cost, best_u, best_o)
+                _keep_best(top_ssr[k] + _prior_cost(cand_logr[c], cand_o[c], prior),
+                           cand_logr[c], cand_o[c], best_cost, best_u, best_o)
     else:
         # Variable projection over the candidate grid with this pixel's weights.
         for c in range(n_cand):
@@ -311,25 +329,28 @@ def _solve_pixel(t, p, w, samples, j0, inv_step, last, cand_logr, cand_o, cand_g
                 continue
             a = (sw * sgp - sg * sp) / det
             if abs(a) <= a_max:
-                _keep_best(spp - a * sgp - (sp - a * sg) / sw * sp, cand_logr[c], cand_o[c],
-                           best_cost, best_u, best_o)
-    if use_init:
-        ssr, a, _ = _varpro_cost(init_u, init_o, t, p, w, samples, j0, inv_step, last, sw, sp,
-                                 spp)
+                _keep_best(spp - a * sgp - (sp - a * sg) / sw * sp
+                           + _prior_cost(cand_logr[c], cand_o[c], prior), cand_logr[c],
+                           cand_o[c], best_cost, best_u, best_o)
+    # Warm starts (a previous stage, the neighbours' solution), ranked with the prior.
+    for s in range(init_u.size):
+        ssr, a, _ = _varpro_cost(init_u[s], init_o[s], t, p, w, samples, j0, inv_step, last,
+                                 sw, sp, spp)
         if abs(a) <= a_max:
-            _keep_best(ssr, init_u, init_o, best_cost, best_u, best_o)
+            _keep_best(ssr + _prior_cost(init_u[s], init_o[s], prior), init_u[s], init_o[s],
+                       best_cost, best_u, best_o)
     if n < 2:
         return
-    # Levenberg-Marquardt from each start; the lowest residual wins.
+    # Levenberg-Marquardt from each start; the lowest residual (with the prior) wins.
     final = np.inf
     for k in range(n_starts):
         if not best_cost[k] < np.inf:
             break
-        cost, a, d, u, off = _levenberg_marquardt(best_u[k], best_o[k], t, p, w, samples, j0,
-                                                  inv_step, last, sw, sp, spp, max_iter,
-                                                  rel_tol, a_max, sys)
-        if cost < final:
-            final = cost
+        total, cost, a, d, u, off = _levenberg_marquardt(
+            best_u[k], best_o[k], t, p, w, samples, j0, inv_step, last, sw, sp, spp, max_iter,
+            rel_tol, a_max, prior, sys)
+        if total < final:
+            final = total
             o[_A] = a
             o[_D] = d
             o[_LOGR] = u
@@ -505,7 +526,8 @@ def solve_eq6(
     grid: int = 16,
     starts: int = 3,
     extreme_starts: bool = True,
-    init: tuple[np.ndarray, np.ndarray] | None = None,
+    init=None,
+    prior=None,
     rel_tol: float = 1e-7,
     a_max: float = np.inf,
     good_fit: float = 0.0,
@@ -527,11 +549,17 @@ def solve_eq6(
         Levenberg-Marquardt iterations per pixel.
     grid
         Points per side of the candidate-interval grid (``grid*(grid-1)/2``
-        global starts); 0 or 1 disables the grid (start from ``init`` or
-        R = 1, O = 0).
+        global starts); 0 or 1 disables the grid (start from ``init``, or from
+        R = 1, O = 0 without it).
     init
-        Optional ``(R, O)`` arrays of shape ``(P,)``, tried as one more start
-        (warm start between iterations).
+        Optional warm starts: an ``(R, O)`` pair of ``(P,)`` arrays, or a list
+        of such pairs, tried beside the grid's (a previous iteration's
+        solution, the neighbours').
+    prior
+        Optional spatial prior ``(R_ref, O_ref, w_logR, w_O)`` of ``(P,)``
+        arrays: each pixel minimizes its residual plus ``w_logR (log R - log
+        R_ref)^2 + w_O (O - O_ref)^2`` (weights in the residual's units; 0:
+        no prior). ``cost`` stays the data residual alone.
     extreme_starts
         Include very fast and very slow candidates (see :func:`candidate_grid`).
     starts
@@ -556,13 +584,18 @@ def solve_eq6(
     # float64: sums of squares in float32 would lose the residual to rounding.
     values = np.where(weights > 0, values, 0.0).astype(np.float64)
     n_pix = values.shape[0]
-    if init is not None:
-        init_logr = np.log(np.ascontiguousarray(init[0], np.float64))
-        init_o = np.ascontiguousarray(init[1], np.float64)
-    else:
-        init_logr = np.zeros(n_pix)
-        init_o = np.zeros(n_pix)
-    use_init = init is not None
+    pairs = [] if init is None else [init] if not isinstance(init, list) else init
+    init_logr = np.ascontiguousarray(np.stack([np.log(np.asarray(r, np.float64))
+                                               for r, _ in pairs], -1).reshape(n_pix, -1)
+                                     if pairs else np.zeros((n_pix, 0)))
+    init_o = np.ascontiguousarray(np.stack([np.asarray(o, np.float64) for _, o in pairs],
+                                           -1).reshape(n_pix, -1)
+                                  if pairs else np.zeros((n_pix, 0)))
+    prior_rows = np.zeros((n_pix, 4))
+    if prior is not None:
+        ref_r, ref_o, w_logr, w_o = (np.broadcast_to(np.asarray(x, np.float64), (n_pix,))
+                                     for x in prior)
+        prior_rows = np.ascontiguousarray(np.stack([np.log(ref_r), ref_o, w_logr, w_o], -1))
     stages = [phi]
     if grid >= 2:
         coarse = coarse_phi(phi, grid)
@@ -573,6 +606,8 @@ def solve_eq6(
     for stage in stages:
         if grid >= 2:
             logr, offset, g = candidate_grid(stage, times, grid, extreme=extreme_starts)
+        elif init_logr.shape[1]:  # warm starts only
+            logr, offset, g = np.zeros(0), np.zeros(0), np.zeros((0, times.size))
         else:
             logr, offset, g = np.zeros(1), np.zeros(1), stage(times)[None, :]
         g = np.ascontiguousarray(g)
@@ -580,10 +615,11 @@ def solve_eq6(
         workspace = np.empty((max(min(n_pix, 256), 1), 4, max(n_starts, 5)))
         _eq6_kernel(times, values, weights, np.ascontiguousarray(stage.samples),
                     stage.domain[0], stage.step, logr, offset, g, top_idx, top_ssr, init_logr,
-                    init_o, bool(use_init), n_starts, int(max_iter), float(rel_tol),
+                    init_o, prior_rows, n_starts, int(max_iter), float(rel_tol),
                     float(a_max), float(good_fit), workspace, out)
         # The next (sharper) stage starts where this one ended.
-        init_logr, init_o, use_init = out[:, _LOGR].copy(), out[:, _O].copy(), True
+        init_logr = np.ascontiguousarray(out[:, _LOGR, None])
+        init_o = np.ascontiguousarray(out[:, _O, None])
     return Eq6Result(
         A=out[:, _A], D=out[:, _D], R=np.exp(out[:, _LOGR]), O=out[:, _O],
         cost=out[:, _COST], cost_const=out[:, _COST_CONST],

@@ -64,6 +64,18 @@ class FitOptions:
         Pixels per band of whole rows, the unit of work (a task on a
         cluster) and of memory: a band's observations are all a task holds.
         The result does not depend on it.
+    coherence
+        Passes of the spatial-coherence step (:mod:`pipeline.fit.coherence`)
+        after the full-resolution solve; 0 leaves every pixel's own solution.
+    coherence_weight
+        The prior's weight, in noise variances per scale of deviation from
+        the neighbours.
+    coherence_rate_scale, coherence_offset_scale
+        The scales: of log R, and of O as a fraction of the length of J.
+    coherence_rms_budget
+        How much the coherence step may raise a parameter's RMS residual
+        (relative): coherent solutions that fit no worse are always taken,
+        the others in order of their cost while the total stays within it.
     """
 
     subset_size: int = 400
@@ -85,6 +97,11 @@ class FitOptions:
     parameters: tuple[str, ...] = PARAMETER_NAMES
     chunk_pixels: int = 32768
     tile_pixels: int = 262144
+    coherence: int = 3
+    coherence_weight: float = 4.0
+    coherence_rate_scale: float = 0.1
+    coherence_offset_scale: float = 0.02
+    coherence_rms_budget: float = 0.045
 
     def __post_init__(self) -> None:
         positive_ints = ("subset_size", "solver_iterations", "phi_samples", "phi_segments",
@@ -94,6 +111,12 @@ class FitOptions:
                 raise InputError(f"fit option {name} must be >= 1, got {getattr(self, name)}")
         if self.iterations < 0:
             raise InputError(f"fit option iterations must be >= 0, got {self.iterations}")
+        if self.coherence < 0:
+            raise InputError(f"fit option coherence must be >= 0, got {self.coherence}")
+        for name in ("coherence_weight", "coherence_rate_scale", "coherence_offset_scale",
+                     "coherence_rms_budget"):
+            if not getattr(self, name) > 0:
+                raise InputError(f"fit option {name} must be positive")
         if self.phi_samples < 2:
             raise InputError("fit option phi_samples must be >= 2")
         if self.bandwidth is not None and not self.bandwidth > 0:

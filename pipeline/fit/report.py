@@ -21,7 +21,17 @@ def format_fit_table(report: FitReport) -> str:
         lines.append(
             f"{p.name:<10}{p.rms:>11.4g}{p.noise_sigma:>11.4g}{p.rms_over_noise:>10.3f}"
             f"{p.pixels_changing / n_pix:>10.1%}{p.pixels_identifiable / n_pix:>8.1%}{j:>18}")
-    lines.append(f"overall RMS {report.rms:.4g}")
+    lines.append(f"overall RMS {report.rms:.4g}  (RMS/noise: per degree of freedom)")
+    measured = [p for p in report.parameters if p.noise_source == "measurement"]
+    if measured:
+        lines.append("noise: the capture's sensor model (from the data's residuals: " +
+                     ", ".join(f"{p.name} {p.noise_sigma_residuals:.4g}" for p in measured)
+                     + ")")
+    for p in report.parameters:
+        clamped = {t: n for t, n in p.values_clamped.items() if n}
+        if clamped:
+            lines.append(f"{p.name} clamped to its physical range in " + ", ".join(
+                f"{n} texels at t={t}" for t, n in clamped.items()))
     lines.append("phases: " + ", ".join(f"{k} {v:.2f} s"
                                         for k, v in report.phase_timings().items()))
     excluded = [(p.name, p.excluded_nonfinite + p.excluded_impossible, p.first_excluded)

@@ -35,19 +35,23 @@ from types import SimpleNamespace
 
 import numpy as np
 from scipy.ndimage import distance_transform_edt
-from scipy.stats import chi2
+from scipy.special import chdtri
 from threadpoolctl import threadpool_limits
 
-from ..core.errors import FitError
+from ..core.errors import FitError, InputError
 from ..core.params import N_PARAMETERS, PARAMETER_NAMES, STRICTLY_POSITIVE
 from ..core.phi import PhiCurve
 from ..core.staf import StafModel, normalize_factors
 from ..core.tsv import TsvBrdf, TsvHeader
+from .coherence import fixed_time_solution, reference_fields, resolve
 from .eq6 import solve_eq6
 from .options import FitOptions
 from .phi_estimate import fit_smooth_phi, phi_from_curves
 from .smoothing import default_bandwidth, smooth_curves
 from .tiles import MemoryTiles, tile_bands
+
+#: Global times at which the fit report counts values the renderers clamp.
+CLAMP_CHECK_TIMES = (-0.25, 0.0, 1.0, 1.25)
 
 
 @dataclass
@@ -57,6 +61,8 @@ class ParameterReport:
     name: str
     rms: float = 0.0
     noise_sigma: float = 0.0
+    noise_source: str = "residuals"
+    noise_sigma_residuals: float = 0.0
     noise_floor: float = 0.0
     rms_over_noise: float = 0.0
     flat: bool = False
@@ -71,6 +77,7 @@ class ParameterReport:
     pixels_changing: int = 0
     pixels_identifiable: int = 0
     pixels_clamped: int = 0
+    values_clamped: dict[str, int] = field(default_factory=dict)
     subset_pixels: int = 0
     trace: list[tuple[float, float]] = field(default_factory=list)
     timings_s: dict[str, float] = field(default_factory=dict)
@@ -359,6 +366,56 @@ def solve_band(source, k, y0, y1, times, scale, phi, settings, noise_var, span, 
     return out
 
 
+def cohere_band(source, k, y0, y1, times, scale, phi, settings, noise_var, span, options,
+                reference, select, significant, cost_const, prior_weights, tick=None) -> dict:
+    """A pass of the spatial-coherence step over rows ``y0:y1`` of parameter ``k`` (a
+    task of the tiled fit; :mod:`pipeline.fit.coherence`): the coherent candidate of
+    every selected pixel, for the caller to weigh against its current solution.
+
+    ``reference``: the neighbours' ``(R, O)`` per pixel of the band; ``select``:
+    the pixels to re-solve; ``significant``: their current significance;
+    ``cost_const``: their residual of a constant (:func:`_constant_fit`).
+
+    Returns
+    -------
+    dict of arrays over the selected pixels: ``index`` (in the band), ``A, D, R, O,
+    cost``, ``significant``, ``identifiable``, ``confidence``.
+    """
+    values, valid = source.block(k, y0, y1)
+    ok, _, _ = screen_observations(values, valid, scale, options.negative_tolerance)
+    weights = ok.astype(np.float32)
+    ref_R, ref_O = reference
+    n_obs = ok.sum(axis=1)
+    index = np.flatnonzero(select & (n_obs >= 2))
+    out = {"index": index, **{key: np.empty(index.size) for key in ("A", "D", "R", "O",
+                                                                     "cost")},
+           "significant": np.zeros(index.size, bool), "identifiable": np.zeros(index.size, bool),
+           "confidence": np.zeros(index.size, np.float32)}
+    moving = significant[index]
+    # Unidentifiable R and O (no significant change): the neighbours', which interpolate.
+    flat = index[~moving]
+    if flat.size:
+        A, D, cost = fixed_time_solution(times, values[flat], weights[flat], phi, ref_R[flat],
+                                         ref_O[flat])
+        for key, v in (("A", A), ("D", D), ("cost", cost), ("R", ref_R[flat]),
+                       ("O", ref_O[flat])):
+            out[key][~moving] = v
+    rows = np.flatnonzero(moving)
+    for start in range(0, rows.size, options.chunk_pixels):
+        part = rows[start:start + options.chunk_pixels]
+        idx = index[part]
+        res = resolve(times, values[idx], weights[idx], phi, ref_R[idx], ref_O[idx],
+                      prior_weights, settings)
+        sig, ident, conf = _assess(res, cost_const[idx], n_obs[idx], noise_var, span, options)
+        for key, v in (("A", res.A), ("D", res.D), ("R", res.R), ("O", res.O),
+                       ("cost", res.cost), ("significant", sig), ("identifiable", ident),
+                       ("confidence", conf)):
+            out[key][part] = v
+    if tick:
+        tick(int(index.size))
+    return out
+
+
 def run_in_process(fn, calls, phase, tick=None, sizes=None):
     """The band tasks here, one after another (``phase`` names them on a cluster)."""
     return [fn(*call, tick=tick if sizes else None) for call in calls]
@@ -371,17 +428,8 @@ def _gather(results: list[dict], key: str) -> np.ndarray:
 # ------------------------------------------------------------------ assembling a parameter
 def _neutral_solution(times, values, weights, phi):
     """A, D and residual for R = 1, O = 0 (closed form, every pixel at once)."""
-    g = phi(np.asarray(times, np.float64))[None, :]
-    w = weights.astype(np.float64)
-    p = np.where(w > 0, values, 0.0).astype(np.float64)
-    sw, sg, sgg = w.sum(1), (w * g).sum(1), (w * g * g).sum(1)
-    sp, sgp, spp = (w * p).sum(1), (w * g * p).sum(1), (w * p * p).sum(1)
-    det = sw * sgg - sg * sg
-    ok = det > 1e-12 * (sw * sgg + 1e-300)
-    A = np.where(ok, (sw * sgp - sg * sp) / np.where(ok, det, 1.0), 0.0)
-    D = np.where(sw > 0, (sp - A * sg) / np.maximum(sw, 1e-300), 0.0)
-    cost = np.maximum(spp - A * sgp - D * sp, 0.0)
-    return A, D, cost
+    ones = np.ones(values.shape[0])
+    return fixed_time_solution(times, values, weights, phi, ones, ones - 1.0)
 
 
 def _fill_from_nearest(maps: list[np.ndarray], valid: np.ndarray, shape) -> None:
@@ -411,9 +459,20 @@ def _flat_result(report, mean, n_obs, cost_const, sigma, shape):
     report.flat = True
     report.pixels_valid = int(factors.valid.sum())
     report.pixels_filled = mean.shape[0] - report.pixels_valid
-    report.rms = float(np.sqrt(cost_const.sum() / max(report.n_observations, 1)))
-    report.rms_over_noise = report.rms / sigma if sigma > 0 else 0.0
+    _residual_statistics(report, cost_const, n_obs, 1, sigma)
     return factors, report
+
+
+def _residual_statistics(report, cost, n_obs, free, sigma) -> None:
+    """``report.rms``, the RMS residual per observation, and ``report.rms_over_noise``,
+    the residual per degree of freedom over the noise, ``sqrt(sum cost / sum(n_obs -
+    free)) / sigma``: 1 when the model explains the data down to the noise, whatever
+    the number of frames (the raw RMS of a 12-frame fit with 4 factors per pixel is
+    ``sqrt(8 / 12) = 0.82`` of the noise). ``free``: fitted factors per pixel."""
+    total = float(cost.sum())
+    report.rms = float(np.sqrt(total / max(int(n_obs.sum()), 1)))
+    dof = int(np.maximum(n_obs - free, 0).sum())
+    report.rms_over_noise = float(np.sqrt(total / max(dof, 1)) / sigma) if sigma > 0 else 0.0
 
 
 def _two_frame_result(report, A, D, cost, n_obs, phi, shape) -> _Factors:
@@ -429,8 +488,7 @@ def _two_frame_result(report, A, D, cost, n_obs, phi, shape) -> _Factors:
     R, O = np.ones_like(A), np.zeros_like(A)
     _fill_from_nearest([A, D], valid, shape)
     (A, D, R, O), gauge = normalize_factors(A, D, R, O, valid)
-    report.rms = float(np.sqrt(cost[valid].sum() / max(report.n_observations, 1)))
-    report.rms_over_noise = report.rms / report.noise_sigma if report.noise_sigma > 0 else 0.0
+    _residual_statistics(report, cost, n_obs, 2, report.noise_sigma)
     report.pixels_valid = int(valid.sum())
     report.pixels_filled = int(valid.size - valid.sum())
     phi = phi.reparametrized(*gauge)
@@ -446,6 +504,7 @@ def fit_parameter(
     options: FitOptions,
     run=run_in_process,
     progress: Callable[[int], None] | None = None,
+    measured_sigma: float | None = None,
 ) -> tuple[_Factors, ParameterReport]:
     """Fit the STAF factors of parameter ``k``, band by band.
 
@@ -469,6 +528,12 @@ def fit_parameter(
         (:class:`pipeline.fit.cluster.ClusterRunner`).
     progress
         Called with the number of pixels finished in the full-resolution step.
+    measured_sigma
+        The noise level of the observations where the capture measured it (the
+        sensor model's, ``metadata["measurement_noise"]`` of a TSV-BRDF from
+        ``staf fit brdf``): used instead of the model-free estimate from the
+        data's residuals (:func:`noise_sigma`, an upper bound: signal that
+        changes faster than the frames, or than the texels, counts as noise).
     """
     clock = time.perf_counter
     name = PARAMETER_NAMES[k]
@@ -504,13 +569,18 @@ def fit_parameter(
         raise FitError(f"parameter {name}: valid observations exist at only one time; "
                        "a time-varying model needs at least two distinct frame times")
     residuals = [[s[key] for s in stats if s[key] is not None] for key in ("temporal", "spatial")]
-    sigma = noise_sigma(*(np.concatenate(r) if r else None for r in residuals))
+    report.noise_sigma_residuals = noise_sigma(*(np.concatenate(r) if r else None
+                                                 for r in residuals))
+    sigma = report.noise_sigma_residuals
+    if measured_sigma is not None and np.isfinite(measured_sigma) and measured_sigma > 0:
+        sigma, report.noise_source = float(measured_sigma), "measurement"
     scale_mean = float(np.percentile(np.abs(mean[n_obs > 0]), 99)) or 1.0
     noise_var = max(sigma, 1e-6 * scale_mean, 1e-12) ** 2
     report.noise_sigma = sigma
     report.noise_floor = float(np.sqrt(noise_var))  # sigma, floored for noise-free data
     dof = np.maximum(n_obs - 1, 1)
-    threshold = chi2.isf(1e-3, np.arange(n_frames + 1).clip(1))  # per dof, not per pixel
+    # chi2.isf(1e-3, dof) per dof, not per pixel (scipy.stats alone takes ~1 s to import)
+    threshold = chdtri(np.arange(n_frames + 1).clip(1), 1e-3)
     changing = (n_obs >= 2) & (cost_const / noise_var > threshold[dof])
     report.pixels_changing = int(changing.sum())
     report.n_observations = int(n_obs.sum())
@@ -619,12 +689,22 @@ def fit_parameter(
         report.timings_s["masks"] = clock() - t0
         return _flat_result(report, mean, n_obs, cost_const, sigma, shape)
     valid_px = n_obs >= 2
-    cost = _gather(parts, "cost")
-    report.rms = float(np.sqrt(cost[valid_px].sum() / max(n_obs[valid_px].sum(), 1)))
-    report.rms_over_noise = report.rms / sigma if sigma > 0 else 0.0
-    maps = [_gather(parts, key) for key in ("A", "D", "R", "O")]
-    confidence, identifiable = _gather(parts, "confidence"), _gather(parts, "identifiable")
+    state = {key: _gather(parts, key).copy() for key in ("A", "D", "R", "O", "cost",
+                                                         "significant", "identifiable",
+                                                         "confidence")}
     del parts
+    if options.coherence:
+        t0 = clock()
+        state = _cohere(state, cost_const, k, times, source, scale, phi, settings, noise_var,
+                        span, valid_px, shape, bands, options, run, name)
+        report.timings_s["coherence"] = clock() - t0
+        t0 = clock()
+    cost = state["cost"]
+    _residual_statistics(report, cost[valid_px], n_obs[valid_px],
+                         np.where(state["significant"][valid_px], 4, 2), sigma)
+    maps = [state[key] for key in ("A", "D", "R", "O")]
+    confidence, identifiable = state["confidence"], state["identifiable"]
+    significant = state["significant"]
     _fill_from_nearest(maps, valid_px, shape)
     (A, D, R, O), gauge = normalize_factors(*maps, valid_px)
     phi = phi.reparametrized(*gauge)
@@ -638,6 +718,50 @@ def fit_parameter(
     report.pixels_identifiable = int(identifiable.sum())
     report.timings_s["masks"] = clock() - t0
     return _Factors(A, D, R, O, phi, confidence, valid_px, identifiable), report
+
+
+def _cohere(state, cost_const, k, times, source, scale, phi, settings, noise_var, span,
+            valid_px, shape, bands, options, run, name) -> dict:
+    """The spatial-coherence passes (:mod:`pipeline.fit.coherence`) over the bands.
+
+    The candidates that do not raise a pixel's residual are taken; the others in
+    order of what they cost, while the parameter's total residual stays within
+    ``(1 + coherence_rms_budget)^2`` of what it was before (the RMS within
+    ``coherence_rms_budget``).
+    """
+    w = shape[1]
+    budget = ((1.0 + options.coherence_rms_budget) ** 2 - 1.0) * float(
+        state["cost"][valid_px].sum())
+    prior = (options.coherence_weight * noise_var / options.coherence_rate_scale**2,
+             options.coherence_weight * noise_var / (options.coherence_offset_scale * span)**2)
+    for it in range(options.coherence):
+        u = np.log(state["R"])
+        ref_u, ref_o = reference_fields(u, state["O"], state["significant"], shape,
+                                        robust=it == 0)
+        # Only pixels that disagree with their neighbours by more than a scale.
+        select = valid_px & ((np.abs(u - ref_u) > options.coherence_rate_scale) |
+                             (np.abs(state["O"] - ref_o) >
+                              options.coherence_offset_scale * span))
+        if not select.any():
+            break
+        ref = (np.exp(ref_u), ref_o)
+        parts = run(cohere_band, [
+            (source, k, y0, y1, times, scale, phi, settings, noise_var, span, options,
+             tuple(r[y0 * w:y1 * w] for r in ref), select[y0 * w:y1 * w],
+             state["significant"][y0 * w:y1 * w], cost_const[y0 * w:y1 * w], prior)
+            for y0, y1 in bands],
+            f"{name}-cohere{it}")
+        index = np.concatenate([p["index"] + y0 * w for p, (y0, _) in zip(parts, bands,
+                                                                          strict=True)])
+        cand = {key: _gather(parts, key) for key in parts[0] if key != "index"}
+        delta = cand["cost"] - state["cost"][index]
+        order = np.argsort(delta, kind="stable")
+        spent = np.cumsum(np.maximum(delta[order], 0.0))
+        take = order[(delta[order] <= 0) | (spent <= budget)]
+        budget -= float(np.maximum(delta[take], 0.0).sum())
+        for key, v in cand.items():
+            state[key][index[take]] = v[take]
+    return state
 
 
 def _assess(res, cost_const, n_obs, noise_var, span, options):
@@ -775,15 +899,36 @@ def fit_staf(
         from .cluster import staged_tiles
 
         bands = staged_tiles(tsv, options, parts_dir, client)
+    measured = measured_noise(tsv.metadata)
     with threadpool_limits(limits=1, user_api="blas"), bands as (source, run):
         return _assemble(tsv, options, (fit_one_parameter(source, times, k, options, run,
-                                                          progress)
-                                        for k in range(N_PARAMETERS)), start)
+                                                          progress, measured.get(name))
+                                        for k, name in enumerate(PARAMETER_NAMES)), start)
+
+
+def measured_noise(metadata: dict) -> dict[str, float]:
+    """Per parameter, the noise level a TSV-BRDF's capture measured (its
+    ``metadata["measurement_noise"]["sigma"]``, written by ``staf fit brdf``); empty
+    without one."""
+    sigma = (metadata.get("measurement_noise") or {}).get("sigma") or {}
+    if not isinstance(sigma, dict):
+        raise InputError(f"TSV-BRDF metadata: measurement_noise.sigma must map parameter "
+                         f"names to numbers, got {sigma!r}")
+    out = {}
+    for name, value in sigma.items():
+        if name not in PARAMETER_NAMES or not isinstance(value, int | float) \
+                or not np.isfinite(value) or value <= 0:
+            raise InputError(f"TSV-BRDF metadata: measurement_noise.sigma[{name!r}] = "
+                             f"{value!r} is not a positive number of a parameter "
+                             f"({', '.join(PARAMETER_NAMES)})")
+        out[name] = float(value)
+    return out
 
 
 def fit_one_parameter(source, times, k: int, options: FitOptions, run=run_in_process,
-                      progress=None):
-    """``(factors, report)`` of parameter ``k`` (flat when not among ``options.parameters``)."""
+                      progress=None, measured_sigma: float | None = None):
+    """``(factors, report)`` of parameter ``k`` (flat when not among ``options.parameters``);
+    ``measured_sigma``: see :func:`fit_parameter`."""
     h, w = source.shape
     n_pix = h * w
     name = PARAMETER_NAMES[k]
@@ -795,7 +940,7 @@ def fit_one_parameter(source, times, k: int, options: FitOptions, run=run_in_pro
             progress(name, done[0], n_pix)
 
     if name in options.parameters:
-        return fit_parameter(k, times, source, options, run, tick)
+        return fit_parameter(k, times, source, options, run, tick, measured_sigma)
     stats = run(screen_band, [(source, k, y0, y1, times, None, 0.0, (), 1, False)
                               for y0, y1 in tile_bands((h, w), options.tile_pixels)],
                 f"{name}-flat")
@@ -822,12 +967,17 @@ def _assemble(tsv, options, fitted, start):
         identifiable[..., k] = f.identifiable.reshape(h, w)
         phis.append(f.phi)
         reports.append(rep)
-    report = FitReport(reports, options, tsv.n_frames, h, w, time.perf_counter() - start)
     model = StafModel(
         **maps, phi=tuple(phis), time=tsv.time, confidence=confidence, valid=valid,
         identifiable=identifiable,
         metadata={"source": tsv.metadata.get("source", "tsv"),
-                  "process": tsv.metadata.get("process"),
-                  "fit": {"rms": report.rms, "options": asdict(options)}},
+                  "process": tsv.metadata.get("process")},
     )
+    # How often the model leaves the physical range, where renderers clamp it (Kd, Ks >= 0,
+    # sigma > 0): at both ends of the capture and extrapolated a quarter beyond.
+    for t in CLAMP_CHECK_TIMES:
+        for rep, n in zip(reports, model.clamped(t), strict=True):
+            rep.values_clamped[f"{t:g}"] = int(n)
+    report = FitReport(reports, options, tsv.n_frames, h, w, time.perf_counter() - start)
+    model.metadata["fit"] = {"rms": report.rms, "options": asdict(options)}
     return model, report

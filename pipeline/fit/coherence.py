@@ -1,0 +1,91 @@
+"""Spatially coherent factor maps: neighbouring texels on one branch of Eq. 6.
+
+Every renderer interpolates the factor maps A, D, R, O between texel centres
+before it evaluates ``A phi(R t - O) + D``. Eq. 6 solved pixel by pixel
+leaves neighbours anywhere along the valleys of equivalent solutions (an
+amplitude traded for an offset on a near-exponential stretch of phi, the
+other side of a bump): each texel reproduces its data, the values between
+them do not. This step makes (log R, O) coherent where the data allows it:
+
+1. a reference field from the neighbours: first a 5x5 median (separable) of
+   the pixels that change significantly (robust to a pixel on the wrong
+   branch), then the mean of the four neighbours (the quadratic smoothness
+   prior's fixed point);
+2. every pixel that deviates from the reference by more than a scale (below)
+   re-solved by Levenberg-Marquardt from the reference with a
+   prior ``w_u (log R - log R_ref)^2 + w_o (O - O_ref)^2`` (A and D still
+   eliminated exactly), the weights ``coherence_weight`` noise variances per
+   ``coherence_rate_scale`` of log R and per ``coherence_offset_scale`` of
+   |J| of O: where the data pins (R, O) down, a deviation from the neighbours
+   costs far more than the prior, so it stays; along a flat direction the
+   prior decides;
+3. a coherent solution that fits no worse is taken; the others in order of
+   what they cost, while the parameter's RMS residual stays within
+   ``coherence_rms_budget`` of what it was (so the reconstruction error
+   stays: where few frames leave every pixel an exact fit, few are taken);
+4. pixels that do not change significantly (A ~ 0: R and O unidentifiable)
+   take the reference's R and O, with A and D fitted for them, instead of the
+   neutral R = 1, O = 0 that would not interpolate with their neighbours.
+
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import convolve, distance_transform_edt, median_filter
+
+from .eq6 import solve_eq6
+
+
+def reference_fields(u: np.ndarray, o: np.ndarray, use: np.ndarray, shape, *,
+                     robust: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel, the neighbours' consensus of log R and O (flat ``(P,)`` arrays).
+
+    ``robust``: the 5x5 median, the pixels not in ``use`` first
+    given their nearest used pixel's value (so they do not vote); else the mean
+    of the four neighbours (edges replicated).
+    """
+    h, w = shape
+    if robust:
+        grid = use.reshape(h, w)
+        if grid.any() and not grid.all():
+            _, (iy, ix) = distance_transform_edt(~grid, return_indices=True)
+            source = (iy * w + ix).reshape(-1)
+        else:
+            source = np.arange(h * w)
+        return tuple(_median5(f[source].reshape(h, w)).reshape(-1) for f in (u, o))
+    kernel = np.array([[0.0, 0.25, 0.0], [0.25, 0.0, 0.25], [0.0, 0.25, 0.0]])
+    return tuple(convolve(f.reshape(h, w), kernel, mode="nearest").reshape(-1) for f in (u, o))
+
+
+def _median5(f: np.ndarray) -> np.ndarray:
+    """Separable 5x5 median (of the rows' medians): robust like the square one, 4x faster."""
+    return median_filter(median_filter(f, size=(1, 5), mode="nearest"), size=(5, 1),
+                         mode="nearest")
+
+
+def fixed_time_solution(times, values, weights, phi, R, O):
+    """A, D and residual of every pixel for given R, O (closed form, all pixels at once)."""
+    g = phi(np.asarray(R, np.float64)[:, None] * np.asarray(times, np.float64)[None, :]
+            - np.asarray(O, np.float64)[:, None])
+    w = weights.astype(np.float64)
+    p = np.where(w > 0, values, 0.0).astype(np.float64)
+    sw, sg, sgg = w.sum(1), (w * g).sum(1), (w * g * g).sum(1)
+    sp, sgp, spp = (w * p).sum(1), (w * g * p).sum(1), (w * p * p).sum(1)
+    det = sw * sgg - sg * sg
+    ok = det > 1e-12 * (sw * sgg + 1e-300)
+    A = np.where(ok, (sw * sgp - sg * sp) / np.where(ok, det, 1.0), 0.0)
+    D = np.where(sw > 0, (sp - A * sg) / np.maximum(sw, 1e-300), 0.0)
+    cost = np.maximum(spp - A * sgp - D * sp, 0.0)
+    return A, D, cost
+
+
+def resolve(times, values, weights, phi, ref_R, ref_O, weights_prior, settings):
+    """Eq. 6 from the reference (R, O) with the prior towards it: an :class:`Eq6Result`.
+
+    ``weights_prior``: ``(w_logR, w_O)``; ``settings``: the full-resolution
+    keywords (its grid and starts are replaced: one warm start, no grid).
+    """
+    keys = {k: v for k, v in settings.items() if k not in ("grid", "starts")}
+    return solve_eq6(times, values, weights, phi, grid=0, starts=1,
+                     init=[(ref_R, ref_O)], prior=(ref_R, ref_O, *weights_prior), **keys)

@@ -1,0 +1,88 @@
+"""Factor maps that filter (issue 16): coherent neighbours, valid parameters."""
+
+import numpy as np
+import pytest
+
+from pipeline.core.synthetic import synthesize
+from pipeline.fit import FitOptions, fit_staf
+from pipeline.fit.coherence import reference_fields
+from pipeline.render.texel_check import interpolated_radiance, outside_texel_range, texel_radiance
+
+TIMES = (0.0, 0.5, 1.0, 1.25)
+
+
+def outside(model, k=4):
+    """Share of pixels of a k-pixels-per-texel view outside their four texels' radiance
+    range (+-3%), per time: what a renderer interpolating the maps shows."""
+    return [outside_texel_range(interpolated_radiance(model, t, k), texel_radiance(model, t), k)
+            ["outside"] for t in TIMES]
+
+
+@pytest.fixture(scope="module")
+def fits():
+    """Rusting (a non-monotonic Kd curve) and decay (a near-exponential Ks: amplitude and
+    offset trade along a valley), 48x48, 30 frames, 1% noise: fitted pixel by pixel and
+    with the coherence step."""
+    out = {}
+    for process in ("rusting", "decay"):
+        sample = synthesize(process, (48, 48), 30, noise=0.01, seed=1)
+        alone = fit_staf(sample.tsv, FitOptions(coherence=0))
+        coherent = fit_staf(sample.tsv)
+        out[process] = sample, alone, coherent
+    return out
+
+
+@pytest.mark.parametrize("process", ["rusting", "decay"])
+def test_coherent_maps_interpolate_where_pixel_by_pixel_ones_blotch(fits, process):
+    """Must show (in numpy, Mitsuba in the benchmark): at most 1% of the pixels outside
+    their texels' range at t = 0, 0.5, 1, 1.25, against blotches of the pixel-by-pixel fit;
+    and the data's RMS residual within the step's budget (+4.5%)."""
+    _sample, (alone, alone_report), (coherent, report) = fits[process]
+    before, after = outside(alone), outside(coherent)
+    print(process, "outside before", before, "after", after)
+    assert max(after) <= 0.01
+    assert max(before) > 0.05  # what the step is for: the same data, pixel by pixel
+    assert report.rms <= 1.045 * alone_report.rms
+    for p, q in zip(report.parameters, alone_report.parameters, strict=True):
+        assert p.rms <= 1.045 * q.rms + 1e-12, p.name
+        assert "coherence" in p.timings_s or p.flat
+
+
+def test_the_coherence_budget_keeps_the_residual_where_few_frames_fit_every_pixel():
+    """Three frames: four factors fit every pixel exactly, so any coherent move costs; the
+    step takes moves only while each parameter's RMS stays within +4.5%."""
+    sample = synthesize("rusting", (24, 24), 3, noise=0.01, seed=2)
+    _, alone = fit_staf(sample.tsv, FitOptions(coherence=0))
+    _, coherent = fit_staf(sample.tsv)
+    for p, q in zip(coherent.parameters, alone.parameters, strict=True):
+        assert p.rms <= 1.045 * q.rms + 1e-12, (p.name, p.rms / max(q.rms, 1e-30))
+
+
+def test_reference_fields_take_the_median_of_changing_neighbours_then_the_mean():
+    shape = (5, 5)
+    u = np.zeros(25)
+    u[12] = 9.0  # a pixel on the wrong branch, in the middle
+    o = np.arange(25, dtype=float)
+    use = np.ones(25, bool)
+    use[[0, 1, 2]] = False  # not changing: their values must not vote
+    u[[0, 1, 2]] = -50.0
+    ru, ro = reference_fields(u, o, use, shape, robust=True)
+    assert ru[12] == 0.0  # the outlier does not survive its neighbours' median
+    assert ru[6] == 0.0  # nor do the non-changing pixels' values next to it
+    ru, ro = reference_fields(u, o, use, shape, robust=False)
+    assert ro[12] == pytest.approx(np.mean([o[7], o[17], o[11], o[13]]))
+    assert ro[0] == pytest.approx(np.mean([o[0], o[5], o[0], o[1]]))  # edges replicated
+
+
+@pytest.mark.parametrize("process", ["rusting", "decay"])
+def test_evaluated_parameters_are_physical_at_every_time(fits, process):
+    """Kd, Ks >= 0 and sigma >= 1e-4 wherever the model is evaluated, extrapolated times
+    included; the report counts the texels where the clamp acts."""
+    _sample, _alone, (model, report) = fits[process]
+    for t in (-0.5, *TIMES, 2.0):
+        p = model.evaluate(t)
+        assert (p[..., :4] >= 0).all() and (p[..., 4] >= 1e-4).all(), t
+        raw = model.evaluate(t, clamp=False)
+        np.testing.assert_array_equal(model.clamped(t), (raw < [0, 0, 0, 0, 1e-4]).sum((0, 1)))
+    for rep in report.parameters:
+        assert set(rep.values_clamped) == {"-0.25", "0", "1", "1.25"}
