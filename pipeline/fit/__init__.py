@@ -2,12 +2,14 @@
 
 ``brdf_fit`` (per frame, from a calibrated capture), ``staf_fit`` (the STAF
 factorization), ``multi`` (several temporal curve sets), ``cluster`` (the
-same work on a Dask cluster).
+same work on a Dask cluster), ``downsample`` (MIP levels and coarser maps
+fitted to what the fine texels average to).
 """
 
 from .options import FitOptions
 
-__all__ = ["FitOptions", "FitReport", "ParameterReport", "fit_staf"]
+__all__ = ["FitOptions", "FitReport", "ParameterReport", "downsample_error",
+           "fit_downsampled", "fit_staf", "mip_levels"]
 
 
 def __getattr__(name: str):
@@ -16,4 +18,8 @@ def __getattr__(name: str):
         from . import staf_fit
 
         return getattr(staf_fit, name)
+    if name in ("downsample_error", "fit_downsampled", "mip_levels"):
+        from . import downsample
+
+        return getattr(downsample, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

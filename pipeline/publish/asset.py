@@ -67,15 +67,47 @@ def versions(asset_dir: Path) -> list[int]:
                   if p.is_dir() and (m := VERSION_RE.fullmatch(p.name)))
 
 
-def _write_texture(path: Path, planes: list[np.ndarray]) -> None:
+def _write_texture(path: Path, planes: list[np.ndarray],
+                   levels: list[list[np.ndarray]] | None = None) -> None:
+    """A tiled, MIP-mapped float EXR of ``planes`` (``(H, W)`` each, one per channel).
+
+    ``levels``: the planes of MIP levels 1, 2 ... (:func:`pipeline.fit.downsample.
+    mip_shapes`), written as they are; without them OpenImageIO box-filters the
+    levels (``maketx``).
+    """
     import OpenImageIO as oiio
 
-    pixels = np.ascontiguousarray(np.stack(planes, axis=-1).astype(np.float32))
-    spec = oiio.ImageSpec()
-    spec.attribute("compression", "zip")
-    if not oiio.ImageBufAlgo.make_texture(oiio.MakeTxTexture, oiio.ImageBuf(pixels), str(path),
-                                          spec):
-        raise StafError(f"{path}: OpenImageIO could not write the texture ({oiio.geterror()})")
+    def pixels(p):
+        return np.ascontiguousarray(np.stack(p, axis=-1).astype(np.float32))
+
+    if levels is None:
+        spec = oiio.ImageSpec()
+        spec.attribute("compression", "zip")
+        if not oiio.ImageBufAlgo.make_texture(oiio.MakeTxTexture, oiio.ImageBuf(pixels(planes)),
+                                              str(path), spec):
+            raise StafError(f"{path}: OpenImageIO could not write the texture "
+                            f"({oiio.geterror()})")
+        return
+    out = oiio.ImageOutput.create(str(path))
+    if out is None:
+        raise StafError(f"{path}: OpenImageIO cannot write it ({oiio.geterror()})")
+    try:
+        for i, level in enumerate([planes, *levels]):
+            data = pixels(level)
+            spec = oiio.ImageSpec(data.shape[1], data.shape[0], data.shape[2], "float")
+            spec.tile_width = spec.tile_height = 64
+            spec.attribute("compression", "zip")
+            spec.attribute("textureformat", "Plain Texture")
+            spec.attribute("wrapmodes", "black,black")
+            if not (out.open(str(path), spec, "Create" if i == 0 else "AppendMIPLevel")
+                    and out.write_image(data)):
+                raise StafError(f"{path}: OpenImageIO could not write MIP level {i} "
+                                f"({out.geterror()})")
+        if not out.close():
+            raise StafError(f"{path}: OpenImageIO could not write the texture "
+                            f"({out.geterror()})")
+    finally:
+        del out  # the file is complete only once the writer is gone
 
 
 def _sha256(path: Path) -> str:
@@ -173,11 +205,14 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
         tex_dir = staging / "textures"
         tex_dir.mkdir()
         textures: dict[str, dict[str, str]] = {}
+        mips, mip_report = _mip_levels(model)
         for group, ks in GROUPS.items():
             textures[group] = {}
             for factor in ("A", "D", "R", "O"):
                 file = f"{group}_{factor}.exr"
-                _write_texture(tex_dir / file, [getattr(model, factor)[..., k] for k in ks])
+                _write_texture(tex_dir / file, [getattr(model, factor)[..., k] for k in ks],
+                               None if mips is None else
+                               [[getattr(m, factor)[..., k] for k in ks] for m in mips])
                 textures[group][factor] = f"./textures/{file}"
             file = f"{group}_phi.exr"
             _write_texture(tex_dir / file, [np.asarray(model.phi[k].samples,
@@ -200,7 +235,8 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
                 "format": "staf-publish-report", "version": 1, "asset": name,
                 "asset_version": f"v{version:03d}", "model": str(Path(model_dir).resolve()),
                 "files": len(payload), "bytes": sum(p.stat().st_size for p in payload),
-                "seconds": round(time.time() - t0, 3), "trim": trim_report, "ok": True},
+                "seconds": round(time.time() - t0, 3), "trim": trim_report,
+                "mip_levels": mip_report, "ok": True},
                 indent=1) + "\n")
             files = sorted(p for p in staging.rglob("*") if p.is_file() and p.name != MANIFEST)
             manifest = {"format": "staf-asset-manifest", "version": 1, "asset": name,
@@ -233,6 +269,27 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
     finally:
         if staging.exists():
             shutil.rmtree(staging, ignore_errors=True)
+
+
+def _mip_levels(model: StafModel):
+    """The factor maps' MIP levels, fitted so that each predicts what the finer texels
+    average to (:mod:`pipeline.fit.downsample`), and what the report says of them.
+    Several curve sets: none (the texture writer box-filters), as a coarse texel
+    would need every set it covers."""
+    from ..fit import downsample_error, mip_levels
+
+    if model.n_curves > 1:
+        return None, {"method": "box", "reason": f"{model.n_curves} curve sets"}
+    t0 = time.perf_counter()
+    levels = mip_levels(model)
+    errors = []
+    for level in levels:
+        err = downsample_error(model, level)
+        errors.append({"shape": list(level.shape),
+                       "rms": round(max(e["rms"] for e in err.values()), 6),
+                       "max": round(max(e["max"] for e in err.values()), 6)})
+    return levels, {"method": "fitted", "levels": errors,
+                    "seconds": round(time.perf_counter() - t0, 3)}
 
 
 def _raw_bytes(model: StafModel) -> int:

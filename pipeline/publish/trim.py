@@ -7,7 +7,9 @@ curve's domain J; :func:`trim_model` keeps only the curve samples that range
 touches (snapped outward to whole samples, so the kept curve interpolates
 exactly as the full one there), folds parameters whose kept curve is
 constant into plain maps (``A = 0``, ``D`` = the value), and optionally
-box-filters the maps down to the resolution the shot needs.
+brings the maps down to the resolution the shot needs, each coarse texel
+fitted to what its fine texels average to over the shot's times
+(:func:`pipeline.fit.downsample.fit_downsampled`).
 """
 
 from __future__ import annotations
@@ -18,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import InputError
-from ..core.params import N_PARAMETERS, PARAMETER_NAMES
 from ..core.params import PARAMETER_GROUPS as GROUPS
+from ..core.params import PARAMETER_NAMES
 from ..core.phi import PhiCurve
 from ..core.staf import StafModel
 
@@ -108,16 +110,22 @@ def trim_model(model: StafModel, times, *, resolution: int | None = None):
                 phi[k] = PhiCurve((j0 + k0 * step, j0 + k1 * step), kept[k])
                 entry.update(folded=False, J_kept=list(phi[k].domain), kept_samples=k1 - k0 + 1)
             report["parameters"][name] = entry
-    maps = [A, D, R, O]
+    trimmed = StafModel(A, D, R, O, tuple(phi), model.time,
+                        metadata={**(model.metadata or {}), "trimmed_for": [t0, t1]})
     if resolution is not None:
         if resolution < 1:
             raise InputError(f"trim: resolution must be positive, got {resolution}")
         factor = int(np.ceil(max(A.shape[:2]) / resolution))
         if factor > 1:
-            maps = [_box_down(m, factor) for m in maps]
+            # Coarse texels fitted to what the fine ones average to over the shot's times
+            # (pipeline.fit.downsample), not averaged factors through the curve.
+            from ..fit import fit_downsampled
+
+            shape = (-(-A.shape[0] // factor), -(-A.shape[1] // factor))
+            span = np.linspace(t0, t1, 33) if t1 - t0 > 1e-6 else t0 + np.array([-1e-3, 1e-3])
+            trimmed = fit_downsampled(trimmed, [shape], span)[0]
             report["downsampled_by"] = factor
-    trimmed = StafModel(*maps, tuple(phi), model.time,
-                        metadata={**(model.metadata or {}), "trimmed_for": [t0, t1]})
+            report["downsampling"] = "fitted over the shot's times"
     report["shape"] = list(trimmed.A.shape[:2])
     return trimmed, report
 
@@ -133,13 +141,3 @@ def _reached_samples(curve: PhiCurve, R, O, t0: float, t1: float) -> tuple[int, 
     k0 = int(np.clip(np.floor((lo - j0) / step + 1e-9), 0, n - 2))
     k1 = int(np.clip(np.ceil((hi - j0) / step - 1e-9), k0 + 1, n - 1))
     return k0, k1
-
-
-def _box_down(maps: np.ndarray, factor: int) -> np.ndarray:
-    """Mean over ``factor x factor`` blocks (the last blocks may be partial)."""
-    h, w = maps.shape[:2]
-    hp, wp = -(-h // factor) * factor, -(-w // factor) * factor
-    padded = np.full((hp, wp, N_PARAMETERS), np.nan)
-    padded[:h, :w] = maps
-    blocks = padded.reshape(hp // factor, factor, wp // factor, factor, N_PARAMETERS)
-    return np.nanmean(blocks, axis=(1, 3))

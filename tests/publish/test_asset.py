@@ -9,6 +9,7 @@ import pytest
 import pipeline.publish  # noqa: F401  (registers the schema plugin)
 from pipeline.core.errors import InputError
 from pipeline.core.synthetic import make_truth
+from pipeline.fit.downsample import mip_levels, mip_shapes
 from pipeline.publish.asset import check_name, publish, verify, versions
 
 
@@ -103,8 +104,23 @@ def test_textures_hold_the_model_exactly(model_dir, tmp_path):
     assert spec.tile_width > 0 and inp.seek_subimage(0, 1)  # tiled and mip-mapped
     inp.seek_subimage(0, 0)
     pixels = np.asarray(inp.read_image(0, 0, 0, 3, "float")).reshape(8, 10, 3)
-    inp.close()
     np.testing.assert_array_equal(pixels, model.R[..., :3])
+    # The coarser levels are the fitted ones (each predicting its footprint's
+    # average), in the floor-halving chain Hydra Storm accepts as authored levels.
+    fitted = mip_levels(model)
+    assert [m.shape for m in fitted] == mip_shapes((8, 10)) == [(4, 5), (2, 2), (1, 1)]
+    for level, expected in enumerate(fitted, start=1):
+        assert inp.seek_subimage(0, level)
+        h, w = expected.shape
+        assert (inp.spec().height, inp.spec().width) == (h, w)
+        pixels = np.asarray(inp.read_image(0, level, 0, 3, "float")).reshape(h, w, 3)
+        np.testing.assert_allclose(pixels, expected.R[..., :3], rtol=1e-6, atol=1e-7)
+    assert not inp.seek_subimage(0, len(fitted) + 1)
+    inp.close()
+    report = json.loads((entry.parent / "report.json").read_text())["mip_levels"]
+    assert report["method"] == "fitted"
+    assert [lv["shape"] for lv in report["levels"]] == [[4, 5], [2, 2], [1, 1]]
+    assert all(0 <= lv["rms"] <= lv["max"] for lv in report["levels"])
 
 
 def test_a_crash_before_the_rename_leaves_no_partial_version(model_dir, tmp_path):
@@ -270,5 +286,7 @@ def test_a_model_with_several_curve_sets_publishes_and_reads_back(tmp_path):
            if s.GetTypeName() == "Shader"}
     # The per-texel choice: each set's value masked by its label, summed.
     assert {"ND_staf_label_float", "ND_multiply_color3FA", "ND_add_float"} <= ids
+    report = json.loads((layer.parent / "report.json").read_text())["mip_levels"]
+    assert report == {"method": "box", "reason": "2 curve sets"}
     with pytest.raises(InputError, match="2 curve sets"):
         publish(tmp_path / "model", "apple", tmp_path / "assets", resolution=4)

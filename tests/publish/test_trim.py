@@ -11,6 +11,7 @@ from pipeline.core.phi import PhiCurve
 from pipeline.core.shading.usd_material import read_asset
 from pipeline.core.staf import StafModel
 from pipeline.core.synthetic import make_truth
+from pipeline.fit.downsample import box_downsampled, downsample_error
 from pipeline.publish.asset import publish
 from pipeline.publish.trim import scene_times, trim_model
 
@@ -77,6 +78,12 @@ def test_constant_parameters_fold_and_resolution_caps_the_maps(tmp_path):
         np.testing.assert_allclose(trimmed.evaluate(t), model.evaluate(t), rtol=0, atol=1e-6)
     small, report = trim_model(model, t_late, resolution=6)
     assert small.A.shape[:2] == (6, 6) and report["downsampled_by"] == 3
+    # Each coarse texel predicts what its 3x3 fine texels average to at the shot's
+    # times, at least as well as averaging their factors does.
+    fitted = downsample_error(model, small, times=t_late)
+    box = downsample_error(model, box_downsampled(model, (6, 6)), times=t_late)
+    for name in fitted:
+        assert fitted[name]["rms"] <= 1.05 * box[name]["rms"] + 1e-6, name
 
 
 def test_scenes_that_drive_nothing_are_refused(tmp_path):

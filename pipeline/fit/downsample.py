@@ -1,0 +1,193 @@
+"""Coarser factor maps that evaluate like the fine ones average: mip levels, trimmed maps.
+
+A renderer that minifies a texture reads a coarse MIP level, and a trimmed
+asset (``staf publish --resolution``) has coarser maps. What a coarse texel
+should show is the average over its footprint of what the fine texels
+evaluate to, ``mean_i (A_i phi(R_i t - O_i) + D_i)``; averaging the factors
+instead (box-filtered maps, what ``maketx`` and ``glGenerateMipmap`` make)
+feeds their mean through the non-linear curve, and a texel whose neighbours
+change at different times (a front of rust passing) changes at their mean
+time with their mean amplitude, too early for some of it and too late for the
+rest, wherever the change is not linear.
+
+:func:`fit_downsampled` fits each coarse texel's ``(A, D, R, O)`` (Eq. 6, the
+same curve) to the footprint average of the fine evaluations over a range of
+times, from the footprint's mean log R and O with a weak prior towards them
+(so neighbouring coarse texels stay on one branch, as the fine ones are:
+:mod:`pipeline.fit.coherence`). :func:`mip_levels` does it for every level of
+a MIP chain (each dimension halved, rounded down, to 1 x 1: the levels
+OpenEXR, OpenImageIO and Hgi agree on).
+
+Footprints are areas of texture space: a coarse texel of a level ``(h, w)``
+covers ``[i H / h, (i + 1) H / h) x [j W / w, (j + 1) W / w)`` of the fine
+map, partial fine texels weighted by the area they share.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..core.errors import InputError
+from ..core.params import N_PARAMETERS, PARAMETER_NAMES
+from ..core.staf import StafModel
+from .eq6 import solve_eq6
+
+#: Times the coarse texels are fitted over by default: the capture and a quarter of it
+#: extrapolated on each side (renderers are asked for both).
+FIT_TIMES = np.linspace(-0.25, 1.25, 61)
+#: Times :func:`downsample_error` reports.
+CHECK_TIMES = (0.0, 0.5, 1.0, 1.25)
+
+
+def mip_shapes(shape: tuple[int, int]) -> list[tuple[int, int]]:
+    """``(h, w)`` of MIP levels 1, 2 ... of a ``shape`` map: halved, rounded down, to 1 x 1."""
+    h, w = shape
+    out = []
+    while h > 1 or w > 1:
+        h, w = max(1, h // 2), max(1, w // 2)
+        out.append((h, w))
+    return out
+
+
+def footprint_weights(n_fine: int, n_coarse: int):
+    """``(n_coarse, n_fine)`` sparse: row i the share of each fine texel in coarse texel
+    i's footprint ``[i n_fine / n_coarse, (i + 1) n_fine / n_coarse)`` (rows sum to 1)."""
+    from scipy.sparse import csr_array
+
+    edges = np.arange(n_coarse + 1) * (n_fine / n_coarse)
+    first = np.floor(edges[:-1]).astype(int)
+    width = int(np.ceil(n_fine / n_coarse)) + 1  # fine texels a footprint can touch
+    j = np.minimum(first[:, None] + np.arange(width)[None, :], n_fine - 1)
+    overlap = np.clip(np.minimum(edges[1:, None], j + 1) - np.maximum(edges[:-1, None], j),
+                      0.0, None)
+    overlap[:, 1:] *= j[:, 1:] != j[:, :-1]  # clamped repeats of the last texel
+    rows = np.repeat(np.arange(n_coarse), width)
+    weights = csr_array((overlap.ravel(), (rows, j.ravel())), shape=(n_coarse, n_fine))
+    return weights.multiply(1.0 / weights.sum(axis=1)[:, None]).tocsr()
+
+
+def footprint_average(maps: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """``(H, W, ...)`` maps averaged over the footprints of a ``shape`` grid: ``(h, w, ...)``."""
+    maps = np.asarray(maps, np.float64)
+    H, W = maps.shape[:2]
+    rest = maps.shape[2:]
+    h, w = shape
+    rows = footprint_weights(H, h) @ maps.reshape(H, -1)                 # (h, W * rest)
+    cols = rows.reshape(h, W, -1).transpose(1, 0, 2).reshape(W, -1)      # (W, h * rest)
+    out = footprint_weights(W, w) @ cols                                 # (w, h * rest)
+    return out.reshape(w, h, *rest).swapaxes(0, 1)
+
+
+def _parameter_at(model: StafModel, k: int, t: float) -> np.ndarray:
+    """``(H, W)`` parameter ``k`` of ``model`` at time ``t``, not clamped."""
+    tp = model.R[..., k] * np.float32(t) - model.O[..., k]
+    return model.A[..., k] * model.phi_values(k, tp) + model.D[..., k]
+
+
+def fit_downsampled(model: StafModel, shapes, times=FIT_TIMES, *,
+                    prior_weight: float = 1e-4) -> list[StafModel]:
+    """Coarser models of ``model``, one per ``(h, w)`` of ``shapes``, each texel's factors
+    fitted to the footprint average of the fine evaluations at ``times``.
+
+    Parameters
+    ----------
+    model
+        A one-curve-set model (several sets: :class:`InputError`; a coarse texel
+        would need the curve of every set it covers).
+    shapes
+        ``(h, w)`` sizes, each at most the model's.
+    times
+        ``(S,)`` global times to fit over (at least 2 distinct).
+    prior_weight
+        The prior towards the footprint's mean log R and O, in squared units of
+        the parameter's range per unit of log R and of O (the coarse texel's fit
+        decides wherever the average pins its factors down).
+
+    Returns
+    -------
+    list of :class:`StafModel` (same curves and times; confidence and validity
+    box-averaged, identifiability where the whole footprint is identifiable).
+    """
+    if model.n_curves > 1:
+        raise InputError(f"downsampling: the model has {model.n_curves} curve sets; "
+                         "fitted coarse levels of those are not supported yet")
+    times = np.asarray(times, np.float64)
+    if np.unique(times).size < 2 or not np.isfinite(times).all():
+        raise InputError("downsampling: need at least two distinct finite times")
+    shapes = [tuple(int(n) for n in s) for s in shapes]
+    for h, w in shapes:
+        if not (1 <= h <= model.shape[0] and 1 <= w <= model.shape[1]):
+            raise InputError(f"downsampling: a {w}x{h} level of a {model.shape[1]}x"
+                             f"{model.shape[0]} model")
+    maps = [{key: np.empty((h, w, N_PARAMETERS), np.float32) for key in "ADRO"}
+            for h, w in shapes]
+    for k in range(N_PARAMETERS):
+        fine = np.stack([_parameter_at(model, k, float(t)) for t in times], -1)
+        targets = [footprint_average(fine, shape).reshape(-1, times.size) for shape in shapes]
+        del fine
+        spread = float(np.ptp(targets[0])) or 1.0
+        for level, (target, shape) in enumerate(zip(targets, shapes, strict=True)):
+            log_r = footprint_average(np.log(model.R[..., k]), shape).reshape(-1)
+            offset = footprint_average(model.O[..., k], shape).reshape(-1)
+            ref_r = np.exp(log_r)
+            w = prior_weight * spread**2
+            # Starts: the footprint's mean, and the texels at its quarters' centres (the
+            # average of texels that change at different times may follow one of them).
+            starts = [(ref_r, offset)] + [
+                (model.R[..., k][iy][:, ix].reshape(-1), model.O[..., k][iy][:, ix].reshape(-1))
+                for iy in _quarter_texels(model.shape[0], shape[0])
+                for ix in _quarter_texels(model.shape[1], shape[1])]
+            res = solve_eq6(times, target, np.ones(target.shape, np.float32), model.phi[k],
+                            grid=0, starts=len(starts), init=starts,
+                            prior=(ref_r, offset, w, w))
+            for key, v in (("A", res.A), ("D", res.D), ("R", res.R), ("O", res.O)):
+                maps[level][key][..., k] = v.reshape(shape)
+    out = []
+    for level, shape in enumerate(shapes):
+        out.append(StafModel(
+            **maps[level], phi=model.phi, time=model.time,
+            confidence=footprint_average(model.confidence, shape).astype(np.float32),
+            valid=footprint_average(model.valid.astype(np.float32), shape) > 0.5,
+            identifiable=footprint_average(model.identifiable.astype(np.float32), shape)
+            > 1 - 1e-6,
+            metadata={**(model.metadata or {}), "downsampled_from": list(model.shape)}))
+    return out
+
+
+def _quarter_texels(n_fine: int, n_coarse: int) -> tuple[np.ndarray, np.ndarray]:
+    """The fine texel at the centre of each half of every coarse texel's footprint."""
+    size = n_fine / n_coarse
+    start = np.arange(n_coarse) * size
+    return tuple(np.minimum((start + f * size).astype(int), n_fine - 1) for f in (0.25, 0.75))
+
+
+def box_downsampled(model: StafModel, shape) -> StafModel:
+    """The model with each factor map averaged over the footprints (what box-filtered
+    texture levels hold): the baseline :func:`fit_downsampled` is measured against."""
+    maps = {key: footprint_average(getattr(model, key), shape).astype(np.float32)
+            for key in "ADRO"}
+    return StafModel(**maps, phi=model.phi, time=model.time, extra_phi=model.extra_phi)
+
+
+def mip_levels(model: StafModel, times=FIT_TIMES) -> list[StafModel]:
+    """Fitted MIP levels 1, 2 ... (:func:`mip_shapes`) of ``model``."""
+    return fit_downsampled(model, mip_shapes(model.shape), times)
+
+
+def downsample_error(model: StafModel, coarse: StafModel, times=CHECK_TIMES) -> dict:
+    """How well ``coarse`` predicts the footprint averages of ``model``'s evaluations.
+
+    Per parameter: the RMS and the largest absolute difference over texels and
+    ``times`` between the coarse model and the average of the fine one, both as
+    evaluated (not clamped), relative to the parameter's range over the fine
+    model's texels and times.
+    """
+    out = {}
+    for k, name in enumerate(PARAMETER_NAMES):
+        fine = np.stack([_parameter_at(model, k, float(t)) for t in times])
+        span = float(np.ptp(fine)) or 1.0
+        err = np.stack([_parameter_at(coarse, k, float(t)) - footprint_average(f, coarse.shape)
+                        for t, f in zip(times, fine, strict=True)])
+        out[name] = {"rms": float(np.sqrt(np.mean(err**2)) / span),
+                     "max": float(np.abs(err).max() / span)}
+    return out
