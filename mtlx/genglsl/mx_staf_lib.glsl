@@ -55,7 +55,10 @@ ivec2 mx_staf_texel(ivec2 ij, ivec2 size, int uaddressmode, int vaddressmode)
 // (texelFetch: no sampler state, no driver filtering, enters the result).
 vec4 mx_staf_bilinear(sampler2D tex, vec2 st, int level, int uaddressmode, int vaddressmode)
 {
-    ivec2 size = textureSize(tex, level);
+    // The level's size by the GL chain (floor halving), not textureSize(tex, level): with a
+    // level that differs between the pixels of one SIMD group (where lod crosses an
+    // integer), Mesa's llvmpipe answers one pixel's size for all of them.
+    ivec2 size = max(textureSize(tex, 0) >> level, ivec2(1));
     vec2 p = st * vec2(size) - 0.5;
     vec2 base = floor(p);
     vec2 w = p - base;

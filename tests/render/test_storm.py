@@ -170,20 +170,18 @@ def test_a_hand_written_shot_renders_alike_in_storm_and_mitsuba_with_any_normali
     assert not np.allclose(means["on", "storm"][2], means["on", "storm"][3])  # past 1 too
 
 
-def test_storm_shows_the_model_per_texel_without_driver_filtering(asset, storm, tmp_path):
-    """The factor maps and curve read by the library's GLSL under Storm's ordinary mip-mapped
-    anisotropic sampling: the flat board seen head-on at 4 pixels per texel matches the
-    model evaluated from bilinearly interpolated factors (what the maps define between
-    texel centres) to half-float precision, at t = 0, 0.5, 1 and 1.25."""
+def _unlit_shots(tmp_path, layer, time_samples):
+    """Per parameter group, a hand-written board shot whose material shows that group's
+    ``staf_image`` output unlit (the library network's own node, as Storm compiles it)."""
     from pxr import Sdf, Usd, UsdShade
 
-    layer, model = asset
     shot = _unit_plane_shot(tmp_path, layer, light="        float inputs:intensity = 0",
-                            time_samples="{ 0: 0, 5: 0.5, 10: 1, 12.5: 1.25 }")
+                            time_samples=time_samples)
     stage = Usd.Stage.Open(str(shot))
     material = stage.GetPrimAtPath("/World/Rust/mtl/STAF")
     variant = stage.GetPrimAtPath("/World/Rust/mtl/STAF").GetVariantSet("stafNetwork")
     assert variant.GetVariantSelection() == "library"
+    shots = {}
     for group, channels in (("Kd", 3), ("Ks", 1), ("sigma", 1)):
         unlit = UsdShade.Shader.Define(stage, material.GetPath().AppendChild(f"Unlit{group}"))
         unlit.CreateIdAttr("ND_surface_unlit")
@@ -204,11 +202,50 @@ def test_storm_shows_the_model_per_texel_without_driver_filtering(asset, storm, 
             unlit.ConnectableAPI(), "out")
         path = tmp_path / f"unlit_{group}.usda"
         stage.GetRootLayer().Export(str(path))
+        shots[group] = path, channels
+    return shots
+
+
+def test_storm_shows_the_model_per_texel_without_driver_filtering(asset, storm, tmp_path):
+    """The factor maps and curve read by the library's GLSL under Storm's ordinary mip-mapped
+    anisotropic sampling: the flat board seen head-on at 4 pixels per texel matches the
+    model evaluated from bilinearly interpolated factors (what the maps define between
+    texel centres) to half-float precision, at t = 0, 0.5, 1 and 1.25."""
+    layer, model = asset
+    shots = _unlit_shots(tmp_path, layer, "{ 0: 0, 5: 0.5, 10: 1, 12.5: 1.25 }")
+    for group, (path, channels) in shots.items():
         for code, t in ((0.0, 0.0), (5.0, 0.5), (10.0, 1.0), (12.5, 1.25)):
             got = storm.render(path, "/World/Camera", (4 * COLS, 4 * ROWS), code)[..., :channels]
             expected = _bilinear_model(model, t, 4)[..., GROUPS[group]]
             tolerance = 2.0**-10 * np.abs(expected).max() + 1e-4  # half-float frames
             np.testing.assert_allclose(got, expected, rtol=0, atol=tolerance)
+
+
+def test_storm_minifies_with_the_published_fitted_mip_levels(asset, storm, tmp_path):
+    """Seen at 2 texels per pixel, Storm reads MIP level 1 as published (Hgi keeps authored
+    levels whose sizes follow its chain): each pixel shows the fitted level's texel
+    evaluated, to half-float precision, where box-filtered factors (what regenerated
+    levels hold) would differ by more. The lod crosses 1 between pixels here (it is
+    1 +- 1e-4), so the levels' reads also cover pixels of one SIMD group on different
+    levels (Mesa's llvmpipe gets textureSize(tex, level) wrong there)."""
+    from pipeline.fit.downsample import box_downsampled, mip_levels
+
+    layer, model = asset
+    fitted = mip_levels(model)[0]
+    box = box_downsampled(model, fitted.shape)
+    assert fitted.shape == (ROWS // 2, COLS // 2)
+    shots = _unlit_shots(tmp_path, layer, "{ 0: 0, 5: 0.5, 10: 1, 12.5: 1.25 }")
+    box_apart = []
+    for group, (path, channels) in shots.items():
+        for code, t in ((0.0, 0.0), (5.0, 0.5), (10.0, 1.0), (12.5, 1.25)):
+            got = storm.render(path, "/World/Camera", (COLS // 2, ROWS // 2),
+                               code)[..., :channels].astype(np.float64)
+            expected = fitted.evaluate(t, clamp=False)[..., GROUPS[group]]
+            tolerance = 2.0**-10 * np.abs(expected).max() + 1e-4  # half-float frames
+            np.testing.assert_allclose(got, expected, rtol=0, atol=tolerance)
+            boxed = box.evaluate(t, clamp=False)[..., GROUPS[group]]
+            box_apart.append(np.abs(boxed - expected).max() / tolerance)
+    assert max(box_apart) > 3  # regenerated levels would fail this test
 
 
 def _bilinear_model(model, t, k):
