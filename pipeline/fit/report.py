@@ -27,6 +27,10 @@ def format_fit_table(report: FitReport) -> str:
         lines.append("noise: the capture's sensor model (from the data's residuals: " +
                      ", ".join(f"{p.name} {p.noise_sigma_residuals:.4g}" for p in measured)
                      + ")")
+    cohered = [p for p in report.parameters if p.pixels_cohered]
+    if cohered:
+        lines.append("coherence: re-solved from their neighbours " + ", ".join(
+            f"{p.name} {p.pixels_cohered / n_pix:.1%}" for p in cohered))
     for p in report.parameters:
         clamped = {t: n for t, n in p.values_clamped.items() if n}
         if clamped:

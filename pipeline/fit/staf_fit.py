@@ -77,6 +77,7 @@ class ParameterReport:
     pixels_changing: int = 0
     pixels_identifiable: int = 0
     pixels_clamped: int = 0
+    pixels_cohered: int = 0
     values_clamped: dict[str, int] = field(default_factory=dict)
     subset_pixels: int = 0
     trace: list[tuple[float, float]] = field(default_factory=list)
@@ -695,8 +696,9 @@ def fit_parameter(
     del parts
     if options.coherence:
         t0 = clock()
-        state = _cohere(state, cost_const, k, times, source, scale, phi, settings, noise_var,
-                        span, valid_px, shape, bands, options, run, name)
+        state, cohered = _cohere(state, cost_const, k, times, source, scale, phi, settings,
+                                 noise_var, span, valid_px, shape, bands, options, run, name)
+        report.pixels_cohered = int(cohered.sum())
         report.timings_s["coherence"] = clock() - t0
         t0 = clock()
     cost = state["cost"]
@@ -721,8 +723,9 @@ def fit_parameter(
 
 
 def _cohere(state, cost_const, k, times, source, scale, phi, settings, noise_var, span,
-            valid_px, shape, bands, options, run, name) -> dict:
-    """The spatial-coherence passes (:mod:`pipeline.fit.coherence`) over the bands.
+            valid_px, shape, bands, options, run, name) -> tuple[dict, np.ndarray]:
+    """The spatial-coherence passes (:mod:`pipeline.fit.coherence`) over the bands, and
+    the mask of pixels whose solution they replaced.
 
     The candidates that do not raise a pixel's residual are taken; the others in
     order of what they cost, while the parameter's total residual stays within
@@ -734,6 +737,7 @@ def _cohere(state, cost_const, k, times, source, scale, phi, settings, noise_var
         state["cost"][valid_px].sum())
     prior = (options.coherence_weight * noise_var / options.coherence_rate_scale**2,
              options.coherence_weight * noise_var / (options.coherence_offset_scale * span)**2)
+    cohered = np.zeros(valid_px.shape, bool)
     for it in range(options.coherence):
         u = np.log(state["R"])
         ref_u, ref_o = reference_fields(u, state["O"], state["significant"], shape,
@@ -761,7 +765,8 @@ def _cohere(state, cost_const, k, times, source, scale, phi, settings, noise_var
         budget -= float(np.maximum(delta[take], 0.0).sum())
         for key, v in cand.items():
             state[key][index[take]] = v[take]
-    return state
+        cohered[index[take]] = True
+    return state, cohered
 
 
 def _assess(res, cost_const, n_obs, noise_var, span, options):

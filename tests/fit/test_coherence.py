@@ -46,6 +46,8 @@ def test_coherent_maps_interpolate_where_pixel_by_pixel_ones_blotch(fits, proces
     for p, q in zip(report.parameters, alone_report.parameters, strict=True):
         assert p.rms <= 1.045 * q.rms + 1e-12, p.name
         assert "coherence" in p.timings_s or p.flat
+        assert q.pixels_cohered == 0 and 0 <= p.pixels_cohered <= p.pixels_valid
+    assert sum(p.pixels_cohered for p in report.parameters) > 0
 
 
 def test_the_coherence_budget_keeps_the_residual_where_few_frames_fit_every_pixel():
