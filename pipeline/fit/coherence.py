@@ -25,7 +25,14 @@ them do not. This step makes (log R, O) coherent where the data allows it:
    stays: where few frames leave every pixel an exact fit, few are taken);
 4. pixels that do not change significantly (A ~ 0: R and O unidentifiable)
    take the reference's R and O, with A and D fitted for them, instead of the
-   neutral R = 1, O = 0 that would not interpolate with their neighbours.
+   neutral R = 1, O = 0 that would not interpolate with their neighbours;
+5. regions on another branch too large for steps 1-3 (their inside agrees
+   with itself, and a median at their edge sides with them) are found as the
+   pieces the seams between neighbours (a jump of ``SEAM_SCALES`` times the
+   scales) cut the changing pixels into: every piece but the largest is
+   re-solved towards the largest one's nearest pixels, and taken whole where
+   it fits no worse as a whole (then under the same budget): a piece that the
+   data puts on its own branch stays there.
 
 """
 
@@ -33,6 +40,8 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.ndimage import convolve, distance_transform_edt, median_filter
+from scipy.sparse import coo_array
+from scipy.sparse.csgraph import connected_components
 
 from .eq6 import solve_eq6
 
@@ -56,6 +65,56 @@ def reference_fields(u: np.ndarray, o: np.ndarray, use: np.ndarray, shape, *,
         return tuple(_median5(f[source].reshape(h, w)).reshape(-1) for f in (u, o))
     kernel = np.array([[0.0, 0.25, 0.0], [0.25, 0.0, 0.25], [0.0, 0.25, 0.0]])
     return tuple(convolve(f.reshape(h, w), kernel, mode="nearest").reshape(-1) for f in (u, o))
+
+
+#: Levenberg-Marquardt iterations of a re-solve: it starts at its neighbours' solution,
+#: and a candidate that has not converged there is one the budget weighs anyway.
+RESOLVE_ITERATIONS = 8
+
+#: A jump between neighbours, in multiples of the coherence scales of log R and O, that
+#: separates two regions (far above the neighbours' noise: at 400x400 and 1% noise the
+#: median jump is 0.3 of the rate scale and 0.7 of the offset scale).
+SEAM_SCALES = (5.0, 5.0)
+
+
+def minority_regions(u: np.ndarray, o: np.ndarray, use: np.ndarray, shape, seam_u: float,
+                     seam_o: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The pixels of ``use`` outside the largest region the seams leave, and references.
+
+    Parameters
+    ----------
+    u, o
+        ``(P,)`` log R and O of a ``shape`` map.
+    use
+        ``(P,)`` the pixels whose (R, O) mean something (changing, valid).
+    seam_u, seam_o
+        A jump of log R or O between 4-neighbours of at least this cuts them apart.
+
+    Returns
+    -------
+    ``(select, ref_u, ref_o, region)``: the pixels of the smaller regions; per pixel
+    the log R and O of the nearest pixel of the largest region; per pixel its
+    region's label (``(P,)`` int).
+    """
+    h, w = shape
+    idx = np.arange(h * w).reshape(h, w)
+    edges = []
+    for a, b in ((idx[:, :-1], idx[:, 1:]), (idx[:-1], idx[1:])):
+        a, b = a.ravel(), b.ravel()
+        keep = use[a] & use[b] & (np.abs(u[a] - u[b]) < seam_u) & (np.abs(o[a] - o[b]) < seam_o)
+        edges.append((a[keep], b[keep]))
+    rows = np.concatenate([e[0] for e in edges])
+    cols = np.concatenate([e[1] for e in edges])
+    graph = coo_array((np.ones(rows.size, np.int8), (rows, cols)), shape=(h * w, h * w))
+    _, labels = connected_components(graph, directed=False)
+    counts = np.bincount(labels[use], minlength=labels.max() + 1)
+    majority = use & (labels == np.argmax(counts))
+    select = use & ~majority
+    if not select.any() or not majority.any():
+        return np.zeros(h * w, bool), u, o, labels
+    _, (iy, ix) = distance_transform_edt(~majority.reshape(h, w), return_indices=True)
+    nearest = (iy * w + ix).reshape(-1)
+    return select, u[nearest], o[nearest], labels
 
 
 def _median5(f: np.ndarray) -> np.ndarray:
@@ -87,5 +146,6 @@ def resolve(times, values, weights, phi, ref_R, ref_O, weights_prior, settings):
     keywords (its grid and starts are replaced: one warm start, no grid).
     """
     keys = {k: v for k, v in settings.items() if k not in ("grid", "starts")}
+    keys["max_iter"] = min(keys.get("max_iter", RESOLVE_ITERATIONS), RESOLVE_ITERATIONS)
     return solve_eq6(times, values, weights, phi, grid=0, starts=1,
                      init=[(ref_R, ref_O)], prior=(ref_R, ref_O, *weights_prior), **keys)

@@ -43,7 +43,13 @@ from ..core.params import N_PARAMETERS, PARAMETER_NAMES, STRICTLY_POSITIVE
 from ..core.phi import PhiCurve
 from ..core.staf import StafModel, normalize_factors
 from ..core.tsv import TsvBrdf, TsvHeader
-from .coherence import fixed_time_solution, reference_fields, resolve
+from .coherence import (
+    SEAM_SCALES,
+    fixed_time_solution,
+    minority_regions,
+    reference_fields,
+    resolve,
+)
 from .eq6 import solve_eq6
 from .options import FitOptions
 from .phi_estimate import fit_smooth_phi, phi_from_curves
@@ -738,6 +744,57 @@ def _cohere(state, cost_const, k, times, source, scale, phi, settings, noise_var
     prior = (options.coherence_weight * noise_var / options.coherence_rate_scale**2,
              options.coherence_weight * noise_var / (options.coherence_offset_scale * span)**2)
     cohered = np.zeros(valid_px.shape, bool)
+
+    def take_coherent(select, ref_u, ref_o, phase, prior=prior, groups=None):
+        """Re-solve ``select`` towards the reference and take what the budget allows
+        (``groups``: per pixel a label; a group is taken whole or not at all)."""
+        nonlocal budget
+        ref = (np.exp(ref_u), ref_o)
+        parts = run(cohere_band, [
+            (source, k, y0, y1, times, scale, phi, settings, noise_var, span, options,
+             tuple(r[y0 * w:y1 * w] for r in ref), select[y0 * w:y1 * w],
+             state["significant"][y0 * w:y1 * w], cost_const[y0 * w:y1 * w], prior)
+            for y0, y1 in bands],
+            f"{name}-{phase}")
+        index = np.concatenate([p["index"] + y0 * w for p, (y0, _) in zip(parts, bands,
+                                                                          strict=True)])
+        cand = {key: _gather(parts, key) for key in parts[0] if key != "index"}
+        delta = cand["cost"] - state["cost"][index]
+        if groups is None:
+            order = np.argsort(delta, kind="stable")
+            spent = np.cumsum(np.maximum(delta[order], 0.0))
+            take = order[(delta[order] <= 0) | (spent <= budget)]
+            budget -= float(np.maximum(delta[take], 0.0).sum())
+        else:
+            # A group the data cannot tell from its other branch (its residual within
+            # half a noise variance per pixel), cheapest first, within the budget; one the
+            # data puts on its own branch (a real front) stays.
+            label, member = np.unique(groups[index], return_inverse=True)
+            total = np.bincount(member, weights=delta, minlength=label.size)
+            size = np.bincount(member, minlength=label.size)
+            order = np.argsort(total, kind="stable")
+            order = order[total[order] <= 0.5 * noise_var * size[order]]
+            spent = np.cumsum(np.maximum(total[order], 0.0))
+            chosen = np.zeros(label.size, bool)
+            chosen[order[(total[order] <= 0) | (spent <= budget)]] = True
+            take = np.flatnonzero(chosen[member])
+            budget -= float(np.maximum(total[chosen], 0.0).sum())
+        for key, v in cand.items():
+            state[key][index[take]] = v[take]
+        cohered[index[take]] = True
+
+    if options.coherence:
+        # First, regions too large for the neighbours to pull over (a patch of the sample on
+        # the other side of a bump of phi): towards the largest region across the seams.
+        select, ref_u, ref_o, region = minority_regions(
+            np.log(state["R"]), state["O"], valid_px & state["significant"], shape,
+            SEAM_SCALES[0] * options.coherence_rate_scale,
+            SEAM_SCALES[1] * options.coherence_offset_scale * span)
+        if select.any():
+            # The nearest pixel across the seam says which branch, not where on it: a prior
+            # a hundred times weaker lets the region follow its own data there.
+            take_coherent(select, ref_u, ref_o, "regions",
+                          prior=tuple(0.01 * p for p in prior), groups=region)
     for it in range(options.coherence):
         u = np.log(state["R"])
         ref_u, ref_o = reference_fields(u, state["O"], state["significant"], shape,
@@ -748,24 +805,7 @@ def _cohere(state, cost_const, k, times, source, scale, phi, settings, noise_var
                               options.coherence_offset_scale * span))
         if not select.any():
             break
-        ref = (np.exp(ref_u), ref_o)
-        parts = run(cohere_band, [
-            (source, k, y0, y1, times, scale, phi, settings, noise_var, span, options,
-             tuple(r[y0 * w:y1 * w] for r in ref), select[y0 * w:y1 * w],
-             state["significant"][y0 * w:y1 * w], cost_const[y0 * w:y1 * w], prior)
-            for y0, y1 in bands],
-            f"{name}-cohere{it}")
-        index = np.concatenate([p["index"] + y0 * w for p, (y0, _) in zip(parts, bands,
-                                                                          strict=True)])
-        cand = {key: _gather(parts, key) for key in parts[0] if key != "index"}
-        delta = cand["cost"] - state["cost"][index]
-        order = np.argsort(delta, kind="stable")
-        spent = np.cumsum(np.maximum(delta[order], 0.0))
-        take = order[(delta[order] <= 0) | (spent <= budget)]
-        budget -= float(np.maximum(delta[take], 0.0).sum())
-        for key, v in cand.items():
-            state[key][index[take]] = v[take]
-        cohered[index[take]] = True
+        take_coherent(select, ref_u, ref_o, f"cohere{it}")
     return state, cohered
 
 

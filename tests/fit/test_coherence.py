@@ -88,3 +88,26 @@ def test_evaluated_parameters_are_physical_at_every_time(fits, process):
         np.testing.assert_array_equal(model.clamped(t), (raw < [0, 0, 0, 0, 1e-4]).sum((0, 1)))
     for rep in report.parameters:
         assert set(rep.values_clamped) == {"-0.25", "0", "1", "1.25"}
+
+
+def test_minority_regions_are_the_pieces_the_seams_cut_off_with_the_majoritys_values():
+    """A 12x12 patch on another branch (its O a whole unit off, its inside smooth) in a
+    smooth 40x40 field: the patch is selected, as one region, and its references are the
+    nearest values of the surrounding field; a smooth front is no seam."""
+    from pipeline.fit.coherence import minority_regions
+
+    h = w = 40
+    y, x = np.mgrid[0:h, 0:w]
+    u = 0.01 * x  # a smooth rate gradient
+    o = 0.02 * y + 0.3 * np.tanh((x - 30) / 4.0)  # and a front (steps below the seam)
+    patch = (y >= 10) & (y < 22) & (x >= 5) & (x < 17)
+    o_patch = np.where(patch, o - 1.0, o)
+    use = np.ones(h * w, bool)
+    select, ref_u, ref_o, labels = minority_regions(u.ravel(), o_patch.ravel(), use, (h, w),
+                                                    0.5, 0.1)
+    np.testing.assert_array_equal(select, patch.ravel())
+    assert np.unique(labels[select]).size == 1
+    ring = np.abs(ref_o.reshape(h, w)[patch] - o[patch])
+    assert ring.max() <= 0.02 * 7 + 1e-9  # the nearest outside pixel: at most 6-7 rows away
+    none, *_ = minority_regions(u.ravel(), o.ravel(), use, (h, w), 0.5, 0.1)
+    assert not none.any()
