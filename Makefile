@@ -46,6 +46,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_brdf.py
 	$(PY) benchmarks/bench_mitsuba.py
 	$(PY) benchmarks/bench_storm.py
+	$(PY) benchmarks/bench_coherence.py --quick
 	$(VENV)/bin/staf bench fit --out build/bench-fit
 
 clean:
