@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import OpenEXR
 
-from .errors import InputError
+from .errors import InputError, StafError
+from .folders import atomic_output_file, write_failure_reason
 
 
 def write_exr(
@@ -61,13 +62,15 @@ def write_exr(
     header = {"compression": codecs[compression], "type": OpenEXR.scanlineimage}
     for key, value in (attributes or {}).items():
         header[key] = str(value)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with OpenEXR.File(header, data) as exr:
-            exr.write(str(tmp))
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic_output_file(path, overwrite=True) as tmp:
+        tmp.touch()  # an unwritable folder as the OSError it is (OpenEXR's names no cause)
+        try:
+            with OpenEXR.File(header, data) as exr:
+                exr.write(str(tmp))
+        except RuntimeError as exc:
+            # OpenEXR's message ends with the system's reason ("... No space left on device.")
+            reason = write_failure_reason(path) or str(exc).strip().rstrip(".").split(". ")[-1]
+            raise StafError(f"{path}: could not be written ({reason})") from None
 
 
 def read_exr(path: str | os.PathLike) -> dict[str, np.ndarray]:

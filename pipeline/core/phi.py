@@ -133,5 +133,7 @@ class PhiCurve:
         try:
             return cls(tuple(data["domain"]), np.asarray(data["samples"], dtype=np.float64),
                        data.get("poly"))
+        except InputError as exc:  # well-formed but impossible: name the file and curve
+            raise InputError(f"{source}: {str(exc).removeprefix('phi curve: ')}") from None
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"{source}: malformed phi curve ({exc})") from None

@@ -253,7 +253,14 @@ def synthesize(
     """Ground truth of ``process`` rendered at ``n_frames`` evenly spaced times (or ``times``)."""
     truth = make_truth(process, shape, seed=seed, **truth_options)
     times = np.linspace(0.0, 1.0, n_frames) if times is None else times
+    _check_noise(noise)
     return render_tsv(truth, times, noise=noise, seed=seed)
+
+
+def _check_noise(noise: float) -> None:
+    if not (np.isfinite(noise) and noise >= 0):
+        raise InputError(f"synthetic sample: noise must be a finite level >= 0 (a fraction "
+                         f"of the peak), got {noise!r}")
 
 
 def write_synthetic_tsv(
@@ -274,6 +281,9 @@ def write_synthetic_tsv(
     its clean twin and noise. Two passes over the frames: the noise level is
     relative to the clean stack's peak.
     """
+    _check_noise(noise)
+    if int(n_frames) < 1:
+        raise InputError(f"synthetic sample: need at least 1 frame, got {n_frames}")
     truth = make_truth(process, shape, seed=seed)
     time = TimeInfo(np.linspace(0.0, 1.0, n_frames), 0.0)
     peak = np.max([_peak(truth.evaluate(float(t)).astype(np.float32)) for t in time.times],

@@ -108,5 +108,8 @@ class TimeInfo:
                 float(data.get("duration_s", 0.0)),
                 data.get("start"),
             )
+        except InputError as exc:  # consistent types, impossible values: name the file
+            raise InputError(f"{source}: {str(exc).removeprefix('time metadata: ')}") \
+                from None
         except (KeyError, TypeError, ValueError) as exc:
             raise InputError(f"{source}: malformed time metadata ({exc})") from None

@@ -176,8 +176,9 @@ class TsvBrdf:
         if len(frames) != time.n_frames:
             raise InputError(f"{path}: tsv.json lists {len(frames)} frames, times.json "
                              f"{time.n_frames}")
-        return TsvHeader((int(header["height"]), int(header["width"])), frames, time,
-                         header.get("metadata") or {}, str(path.resolve()))
+        return TsvHeader(_header_shape(header, path / "tsv.json"),
+                         _frame_files(frames, path), time, header.get("metadata") or {},
+                         str(path.resolve()))
 
     @classmethod
     def read(cls, path: str | os.PathLike) -> TsvBrdf:
@@ -204,6 +205,34 @@ class TsvBrdf:
                                  f"{frame_values.shape[0]}, tsv.json says {w}x{h}")
             values[f], valid[f] = frame_values, frame_valid
         return cls(values, valid, time, head.metadata, head.path)
+
+
+def _header_shape(header: dict, file: Path) -> tuple[int, int]:
+    """``(height, width)`` of a header: positive integers, or an error naming ``file``."""
+    dims = []
+    for key in ("height", "width"):
+        value = header.get(key)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise InputError(f"{file}: {key} must be a positive integer, got {value!r}")
+        dims.append(value)
+    params = header.get("parameters")
+    if params is not None and list(params) != list(PARAMETER_NAMES):
+        raise InputError(f"{file}: parameters {params!r}: expected {list(PARAMETER_NAMES)}")
+    return dims[0], dims[1]
+
+
+def _frame_files(frames, folder: Path) -> list[str]:
+    """The frame paths of a header, each inside ``folder`` (a header names its own frames,
+    never a file elsewhere on the machine)."""
+    root = folder.resolve()
+    for f, name in enumerate(frames):
+        if not isinstance(name, str) or not name:
+            raise InputError(f"{folder / 'tsv.json'}: frame {f}: {name!r} is not a file name")
+        target = (folder / name).resolve()
+        if Path(name).is_absolute() or not target.is_relative_to(root):
+            raise InputError(f"{folder / 'tsv.json'}: frame {f}: {name!r} is outside the "
+                             "TSV folder")
+    return list(frames)
 
 
 def frame_parameters(channels: Mapping[str, np.ndarray], file, f: int

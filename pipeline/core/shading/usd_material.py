@@ -238,7 +238,6 @@ def read_asset(path: str | os.PathLike) -> StafModel:
     InputError
         When it is not a STAF asset or a texture is missing.
     """
-    from pxr import Usd
 
     register()
     path = Path(path)
@@ -249,7 +248,9 @@ def read_asset(path: str | os.PathLike) -> StafModel:
         path = layers[0]
     if not path.is_file():
         raise InputError(f"{path}: no such asset layer")
-    stage = Usd.Stage.Open(str(path))
+    from ..usd_stage import open_stage
+
+    stage = open_stage(path)
     prims = [p for p in stage.Traverse() if p.HasAPI(API_NAME)]
     if not prims:
         raise InputError(f"{path}: no material with {API_NAME}")

@@ -1,0 +1,84 @@
+"""Opening USD layers the way every reader here needs: one-line errors, nothing on stderr.
+
+OpenUSD reports a layer it cannot parse by raising ``Tf.ErrorException`` (its
+message: each error's function, line and file, then the reason), and a
+reference or payload it cannot resolve only by printing a warning while the
+stage composes and going on without it: a shot that references a missing
+asset renders its props grey and exits 0. :func:`open_stage` turns both into
+an :class:`InputError` naming the layer and the first problem, and keeps
+USD's own printing off the user's stderr (one line per failure).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import sys
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+from .errors import InputError
+
+
+@contextlib.contextmanager
+def captured_stderr() -> Iterator[list[str]]:
+    """What C++ code writes to file descriptor 2 inside the block, as lines (the list is
+    filled on leaving). Python's own ``sys.stderr`` is left alone."""
+    lines: list[str] = []
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile(mode="w+b") as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield lines
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            lines.extend(sink.read().decode(errors="replace").splitlines())
+
+
+def usd_error_reason(exc: BaseException) -> str:
+    """The first reason of a ``Tf.ErrorException`` ("Error in 'f' at line N in file F :
+    'reason'" per error), on one line."""
+    text = " ".join(str(exc).split())
+    parts = [p for p in re.split(r"\s*Error in '[^']*' at line \d+ in file \S+ : ", text) if p]
+    reason = parts[0] if parts else text
+    return reason.strip().strip("'").strip()
+
+
+def open_stage(path: str | os.PathLike, *, load_all: bool = True):
+    """Open a USD layer as a stage, with the STAF schema registered.
+
+    Raises
+    ------
+    InputError
+        Naming ``path`` when it is missing, cannot be parsed, or composes with
+        errors (a reference, payload or sublayer that does not resolve: the
+        first one, with the prim that introduces it).
+    """
+    from pxr import Tf, Usd
+
+    from .shading.schema import register
+
+    register()  # the TimeVaryingMaterial schema, before USD's registry starts
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such USD file")
+    try:
+        with captured_stderr() as printed:
+            stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll if load_all
+                                   else Usd.Stage.LoadNone)
+    except Tf.ErrorException as exc:
+        raise InputError(f"{path}: cannot open as USD ({usd_error_reason(exc)})") from None
+    if stage is None:
+        raise InputError(f"{path}: cannot open as USD")
+    errors = stage.GetCompositionErrors()
+    if errors:
+        more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+        raise InputError(f"{path}: {' '.join(str(errors[0]).split())}{more}")
+    for line in printed:  # what USD had to say about a stage that did open
+        print(line, file=sys.stderr)
+    return stage

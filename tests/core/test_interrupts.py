@@ -1,0 +1,114 @@
+"""Interrupted runs change nothing or finish and say so; dead runs' staging is cleared."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from pipeline.core import interrupts
+from pipeline.core.folders import atomic_output_dir, clear_stale_staging, staging_dir
+from pipeline.core.synthetic import make_truth
+
+STAF = str(Path(sys.executable).with_name("staf"))
+
+
+def test_an_interrupt_in_a_commit_waits_for_it_and_one_before_stops_it(tmp_path):
+    interrupts.install()
+    try:
+        with atomic_output_dir(tmp_path / "out") as staging:
+            (staging / "a").write_text("1")
+            # Received while a library swallowed it (as OpenUSD's module loader does):
+            interrupts._state["pending"] = signal.SIGINT
+        pytest.fail("the commit went ahead after an interrupt")
+    except KeyboardInterrupt:
+        pass
+    finally:
+        interrupts.install()
+    assert not (tmp_path / "out").exists() and not list(tmp_path.iterdir())
+    try:
+        with interrupts.deferred():  # a commit: the signal is held until it is done
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+            (tmp_path / "committed").write_text("both renames")
+            interrupts.record_committed(tmp_path / "committed")
+        assert interrupts.pending() == signal.SIGINT
+        assert interrupts.committed() == [tmp_path / "committed"]
+        with pytest.raises(KeyboardInterrupt):  # and the next commit does not start
+            with interrupts.deferred():
+                pytest.fail("a commit started after an interrupt")
+    finally:
+        interrupts.install()
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def test_staging_of_a_dead_run_is_cleared_and_a_live_ones_kept(tmp_path):
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True).stdout.strip()
+    host = os.uname().nodename
+    stale = tmp_path / f".out.staging-{host}-{dead}-abc123"
+    live = tmp_path / f".out.staging-{host}-{os.getpid()}-def456"
+    other_host = tmp_path / f".out.staging-farm-node-7-{dead}-ghi789"
+    for folder in (stale, live, other_host):
+        folder.mkdir()
+        (folder / "frame.exr").write_text("half written")
+    assert clear_stale_staging(tmp_path, ".out.staging-") == [stale]
+    assert live.exists() and other_host.exists()
+    with staging_dir(tmp_path, ".out.staging-") as staging:
+        assert staging.stat().st_mode & 0o777 == 0o777 & ~_umask()
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory):
+    path = tmp_path_factory.mktemp("m") / "model"
+    make_truth("rusting", (24, 24), seed=2).write(path)
+    return path
+
+
+def _publish_interrupted(model_dir, root, delay):
+    proc = subprocess.Popen([STAF, "publish", str(model_dir), "--name", "leaf", "--root",
+                             str(root)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    return proc.returncode, err.strip().splitlines()
+
+
+def test_sigint_at_any_moment_of_a_publish_changes_nothing_or_finishes_it(model_dir, tmp_path):
+    """Ctrl-C from 0.1 s to past the end of a publish: exit 130 and no version, latest
+    untouched; or exit 0, the version complete and latest moved (and said)."""
+    t0 = time.perf_counter()
+    subprocess.run([STAF, "publish", str(model_dir), "--name", "leaf", "--root",
+                    str(tmp_path / "timed")], check=True, capture_output=True)
+    whole = time.perf_counter() - t0  # how long a publish takes on this machine
+    outcomes = set()
+    for i, share in enumerate((0.05, 0.2, 0.35, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0, 1.5)):
+        delay = share * whole
+        root = tmp_path / f"root{i}"
+        code, err = _publish_interrupted(model_dir, root, delay)
+        versions = sorted(p.name for p in (root / "leaf").glob("v*")) \
+            if (root / "leaf").is_dir() else []
+        leftovers = [p for p in root.rglob(".*")] if root.exists() else []
+        assert not leftovers, (delay, leftovers)
+        if code == 130:
+            assert versions == [] and not (root / "leaf" / "leaf.usda").exists(), delay
+            assert err == ["staf: interrupted; nothing was changed"], (delay, err)
+        else:
+            assert code == 0, (delay, code, err)
+            assert versions == ["v001"] and (root / "leaf" / "leaf.usda").is_file(), delay
+            assert len(err) <= 1 and all("complete; kept" in e for e in err), (delay, err)
+            from pipeline.publish.asset import verify
+
+            verify(root / "leaf" / "v001")
+        outcomes.add(code)
+    assert outcomes == {0, 130}  # both sides of the commit were reached
