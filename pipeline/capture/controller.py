@@ -4,8 +4,10 @@
 implements it over a serial line (pyserial) with the protocol of
 :mod:`pipeline.capture.protocol`: it numbers every command, waits for the
 reply with the same sequence number, ignores stale or duplicate replies,
-resends on timeout or on a damaged frame (a bounded number of times), waits
-out ``BUSY`` (for a bounded time) and raises :class:`ControllerError` (a
+resends the same frame (same sequence number, so the controller executes it
+at most once) on a timeout, with the wait backing off, and at once on a
+damaged or stalled frame, a bounded number of times; it waits out ``BUSY``
+(for a bounded time) and raises :class:`ControllerError` (a
 :class:`~pipeline.core.errors.DeviceError`) naming the command otherwise.
 Every exchange is recorded in :attr:`SerialController.log` for the capture
 manifest.
@@ -36,7 +38,6 @@ from .protocol import (
     ErrorCode,
     FaultReport,
     Frame,
-    FrameErrorKind,
     FrameParser,
     Nak,
     PayloadError,
@@ -144,8 +145,16 @@ class Exchange:
         Frames sent (1 when no retry was needed; ``BUSY`` resends count too).
     events
         What went wrong on the way, in order: ``"timeout"``, ``"bad CRC"``
-        (the controller reported a damaged request), ``"damaged reply"``,
+        (the controller reported a damaged request; also ``"bad version"``,
+        ``"oversize"``), ``"damaged reply"`` (a frame failed its check),
+        ``"incomplete reply"`` (a frame stopped arriving half way),
         ``"busy 12 ms"``.
+    resent
+        Why each resend was made, one entry per frame after the first
+        (``len(resent) == tries - 1``): the event that caused it, with
+        ``"busy"`` for every ``BUSY`` wait.
+    waits
+        The reply timeout of each try, seconds (it backs off after timeouts).
     ignored_frames
         Stale or duplicate frames skipped while waiting.
     outcome
@@ -162,6 +171,8 @@ class Exchange:
     elapsed_s: float = 0.0
     tries: int = 0
     events: list[str] = field(default_factory=list)
+    resent: list[str] = field(default_factory=list)
+    waits: list[float] = field(default_factory=list)
     ignored_frames: int = 0
     outcome: str = ""
     reply: dict[str, Any] | None = None
@@ -191,12 +202,25 @@ class SerialController(Controller):
     baudrate
         Line speed (ignored by pseudo-terminals).
     timeout
-        Seconds to wait for the reply to one frame.
+        Seconds to wait for the reply to the first frame of a command.
     timeouts
         Per-command overrides of ``timeout``, by :class:`Command` or name.
     retries
         Most frames sent per command for timeouts and damaged frames
-        (the first try included), at least 1.
+        (the first try included), at least 1. At 5 % of the frames damaged
+        in each direction about one exchange in ten fails, so the default 8
+        leaves a command failing about once in 10^8.
+    backoff
+        Factor by which the wait grows after each timeout of one command
+        (1 for a fixed wait), at least 1.
+    max_backoff
+        Longest wait, as a multiple of the command's timeout, at least 1.
+    frame_gap
+        Longest silence inside a reply frame: a frame that stops arriving
+        for this long lost bytes on the way, and is dropped and the command
+        resent without waiting for the timeout. It must exceed the gaps a
+        serial adapter puts between the chunks of one frame (a USB adapter's
+        latency timer is typically 16 ms).
     busy_timeout
         Longest total time one command waits out ``BUSY`` replies.
     log_size
@@ -217,7 +241,10 @@ class SerialController(Controller):
         baudrate: int = 115200,
         timeout: float = 0.5,
         timeouts: Mapping[Command | str, float] | None = None,
-        retries: int = 3,
+        retries: int = 8,
+        backoff: float = 2.0,
+        max_backoff: float = 4.0,
+        frame_gap: float = 0.05,
         busy_timeout: float = 3.0,
         log_size: int = 10_000,
         poll_s: float = 0.01,
@@ -228,6 +255,12 @@ class SerialController(Controller):
             raise ValueError(f"retries must be at least 1, got {retries}")
         if busy_timeout < 0:
             raise ValueError(f"busy_timeout must be >= 0, got {busy_timeout}")
+        if not backoff >= 1:
+            raise ValueError(f"backoff must be >= 1, got {backoff}")
+        if not max_backoff >= 1:
+            raise ValueError(f"max_backoff must be >= 1, got {max_backoff}")
+        if not frame_gap > 0:
+            raise ValueError(f"frame_gap must be positive, got {frame_gap}")
         self.timeout = float(timeout)
         self.timeouts: dict[Command, float] = {}
         for key, value in (timeouts or {}).items():
@@ -239,6 +272,9 @@ class SerialController(Controller):
                 raise ValueError(f"timeout for {cmd.name} must be positive, got {value}")
             self.timeouts[cmd] = float(value)
         self.retries = int(retries)
+        self.backoff = float(backoff)
+        self.max_backoff = float(max_backoff)
+        self.frame_gap = float(frame_gap)
         self.busy_timeout = float(busy_timeout)
         self.log: deque[Exchange] = deque(maxlen=log_size)
         self._poll_s = float(poll_s)
@@ -401,12 +437,20 @@ class SerialController(Controller):
         timeout = self.timeout_for(command)
         busy_deadline = time.monotonic() + self.busy_timeout
         failures = 0  # tries spent on timeouts and damaged frames
+        timeouts = 0  # of them, timeouts: each makes the next wait longer
         last = ""  # what made the latest try fail
         last_nak: Nak | None = None
         while True:
             record.tries += 1
+            # Resynchronize: a pending half frame or damage report started before this
+            # frame was sent; were it a late reply to an earlier try, the replay this
+            # resend gets stands in for it.
+            self._parser.reset()
+            self._parser.take_errors()
             self._io(record, text, name, self._serial.write, frame)
-            kind, value = self._await_reply(seq, command, time.monotonic() + timeout, record, text)
+            wait = timeout * min(self.backoff**timeouts, self.max_backoff)
+            record.waits.append(wait)
+            kind, value = self._await_reply(seq, command, time.monotonic() + wait, record, text)
             if kind == "ack":
                 return value
             if kind == "nak":
@@ -424,23 +468,27 @@ class SerialController(Controller):
                             nak.detail,
                         )
                     time.sleep(wait)
+                    record.resent.append("busy")
                     continue
                 if not _damaged(nak.error):
                     record.outcome = f"nak: {nak.text}"
                     raise ControllerError(
                         f"controller: {text} failed: {nak.text}", name, nak.error, nak.detail
                     )
-                record.events.append(nak.text)
+                event = nak.text
                 last, last_nak = "nak", nak
             elif kind == "damaged":
-                record.events.append("damaged reply")
-                last = "damaged"
+                event = last = "damaged reply"
+            elif kind == "incomplete":
+                event = last = "incomplete reply"
             else:
-                record.events.append("timeout")
-                last = "timeout"
+                event = last = "timeout"
+                timeouts += 1
+            record.events.append(event)
             failures += 1
             if failures >= self.retries:
                 break
+            record.resent.append(event)
         record.outcome = "no reply"
         if last == "timeout":
             raise ControllerError(
@@ -448,7 +496,7 @@ class SerialController(Controller):
                 f"(timeout {timeout:g} s)",
                 name,
             )
-        if last == "damaged":
+        if last in ("damaged reply", "incomplete reply"):
             raise ControllerError(
                 f"controller: no intact reply to {name} after {record.tries} tries "
                 f"(damaged replies, timeout {timeout:g} s)",
@@ -487,25 +535,52 @@ class SerialController(Controller):
     def _await_reply(
         self, seq: int, command: Command, deadline: float, record: Exchange, text: str
     ) -> _Outcome:
-        """Wait for the reply to ``seq``: ("ack", data), ("nak", Nak), ("damaged", None)
-        or ("timeout", None)."""
+        """Wait for the reply to ``seq``: ("ack", data), ("nak", Nak), ("damaged", None),
+        ("incomplete", None) or ("timeout", None).
+
+        A damaged frame whose SEQ (as received) is ``seq`` is taken for the
+        reply, and so is a partial frame with that SEQ that stops arriving for
+        ``frame_gap``: the frame is resent at once rather than after the
+        timeout (harmless even when wrong: the controller replays a reply it
+        already sent). Damaged frames with another SEQ are line noise, stale
+        frames or a reply whose SEQ byte was hit; they are skipped, and the
+        last of these is recovered by the timeout.
+        """
         parser = self._parser
+        last_byte = None  # when the latest bytes of this wait arrived
         while True:
             while self._backlog:
                 frame = self._backlog.popleft()
                 outcome = self._match(frame, seq, command, record)
                 if outcome is not None:
                     return outcome
-            for err in parser.take_errors():
-                if err.kind is FrameErrorKind.BAD_CRC and err.seq == seq:
-                    return "damaged", None
-            if time.monotonic() >= deadline:
+            errors = parser.take_errors()
+            if any(err.seq == seq for err in errors):
+                return "damaged", None
+            now = time.monotonic()
+            if parser.partial_seq == seq and last_byte is not None \
+                    and now - last_byte >= self.frame_gap:
+                # The rest of this frame is not coming (bytes were lost on the line):
+                # drop it now rather than wait for the next SOF or the timeout.
+                parser.reset()
+                return "incomplete", None
+            if now >= deadline:
                 return "timeout", None
             data = self._read(record, text, command.name)
             if data:
+                last_byte = time.monotonic()
                 self._backlog.extend(parser.feed(data))
 
     def _match(self, frame: Frame, seq: int, command: Command, record: Exchange):
+        if frame.seq != seq and frame.code == ReplyCode.NAK:
+            # The controller NAKs a damaged request with SEQ as it read it, which may
+            # be the damaged byte: it is still the report on the frame just sent.
+            try:
+                nak = decode_nak(frame.payload)
+            except PayloadError:
+                nak = None
+            if nak is not None and _damaged(nak.error):
+                return "nak", nak
         if frame.seq != seq or frame.code not in (ReplyCode.ACK, ReplyCode.NAK):
             record.ignored_frames += 1
             _log.debug(

@@ -373,6 +373,12 @@ class FrameParser:
         """Unstuffed bytes of the partial frame held now."""
         return len(self._buf)
 
+    @property
+    def partial_seq(self) -> int | None:
+        """SEQ of the partial frame held now, as received; ``None`` when that much of
+        it has not arrived (or no frame is in progress)."""
+        return self._buf[1] if len(self._buf) > 1 else None
+
     def take_errors(self) -> list[ParseError]:
         """Return and forget the recorded parse errors, oldest first."""
         errors = list(self._errors)

@@ -7,12 +7,16 @@ of that family and its simulated controller on a pseudo-terminal, and writes
 the simulator's truth (the dome as built, the sample's STAF model) under
 ``truth/`` so every later stage can be checked against it. With ``port`` it
 opens the real controller and takes the cameras from a camera adapter.
+
+Every argument is checked before anything is created (:func:`check_capture`):
+a refused command leaves nothing behind.
 """
 
 from __future__ import annotations
 
 import importlib
 import json
+import math
 import os
 from dataclasses import asdict
 from pathlib import Path
@@ -26,6 +30,14 @@ from .session import CapturePlan, CaptureSession, PromptOperator, wand_positions
 from .sim_controller import FaultPlan
 
 SIM_START = 1_798_761_600.0  # 2027-01-01T00:00:00Z: simulated sessions start here
+MAX_RESOLUTION = 8192
+"""Largest simulated image side, pixels (a frame of 16 such cameras is already ~50 GB)."""
+MAX_TEXELS = 4096
+"""Largest simulated sample texture side."""
+SIM_TIMEOUT_S = 0.25
+"""Reply timeout of the simulated controller's driver. The simulator answers within a
+few milliseconds (a trigger's rendering included); the margin covers a loaded
+machine, and a wait that is still too short costs only a harmless resend."""
 
 
 def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
@@ -36,7 +48,7 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
                 texels: int = 64, leds: list[int] | None = None, min_elevation_deg: float = 0.0,
                 white_shots: int = 4, calibration: bool = True,
                 faults: FaultPlan | None = None, sample=None, progress: bool = False,
-                client=None) -> dict:
+                client=None, check_only: bool = False) -> dict | None:
     """Run (or resume) a capture session into ``out``; the final manifest.
 
     Parameters
@@ -67,21 +79,53 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
     client
         A ``distributed.Client`` that merges the exposures of each light while
         the dome shoots the next (:class:`~pipeline.capture.session.CaptureSession`).
+    check_only
+        Only check the arguments and the folder (see :func:`check_capture`) and
+        return ``None``.
+
+    Raises
+    ------
+    InputError
+        Naming the argument at fault, before anything is created.
+    DeviceError
+        When the devices fail in a way the session cannot work around; the
+        folder then holds the complete units and resumes.
     """
     if (sim is None) == (port is None):
         raise InputError("capture: give exactly one of --sim FAMILY or --port DEVICE")
+    out = Path(out)
+    _check_out(out)
     dome = DomeGeometry.read(dome_file) if dome_file else default_dome()
+    if not -90.0 <= min_elevation_deg <= 90.0:
+        raise InputError(f"--min-elevation: expected degrees in -90..90, got "
+                         f"{min_elevation_deg}")
     chosen = tuple(int(i) for i in (leds if leds is not None
                                     else dome.upper_hemisphere_leds(min_elevation_deg)))
     bad = [i for i in chosen if not 0 <= i < len(dome.leds)]
     if bad:
-        raise InputError(f"capture: LED {bad[0]} is not in the dome (0..{len(dome.leds) - 1})")
+        raise InputError(f"--leds: LED {bad[0]} is not in the dome (0..{len(dome.leds) - 1})")
+    twice = sorted({i for i in chosen if chosen.count(i) > 1})
+    if twice:
+        raise InputError(f"--leds: LED {twice[0]} is listed more than once")
+    if not chosen:
+        raise InputError(f"--min-elevation: no LED of the dome is {min_elevation_deg:g} "
+                         "degrees or more above the sample")
     plan = CapturePlan(
         frames=frames, interval_s=interval_s, leds=chosen,
         cameras=tuple(range(len(dome.cameras))), white_shots=white_shots,
         wand=tuple(tuple(map(float, p)) for p in wand_positions()) if calibration else (),
         **({} if calibration else {"mirror_ball": None}))
-    out = Path(out)
+    if sim is None:
+        if faults is not None:
+            raise InputError("capture: --sim-fault-rate, --sim-failed-lamp and "
+                             "--sim-failed-camera need --sim (they damage the simulated dome)")
+    else:
+        _check_sim(dome, resolution, fov_deg, texels, seed, faults)
+    # The folder's state (empty, or a session to resume), refused now rather than
+    # after the devices are up.
+    CaptureSession.check_folder(out, resume=resume)
+    if check_only:
+        return None
     if sim is None:
         return _hardware(out, plan, dome, port, camera_adapter, resume, progress, client)
 
@@ -105,18 +149,85 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
                            "sample_size_m": world.sample_size_m,
                            "sample": "synthetic" if sample is None else "given",
                            "faults": None if faults is None else _faults_dict(faults)}}
+    session = None
     try:
         with world.controller(faults) as sim_ctl, \
-                SerialController(sim_ctl.port, timeout=2.0) as controller:
+                SerialController(sim_ctl.port, timeout=SIM_TIMEOUT_S) as controller:
             session = CaptureSession(out, controller, world.cameras, world, clock, plan,
                                      dome=dome, nominal_cameras=world.nominal_cameras,
                                      info=info, progress=progress, client=client)
             manifest = session.run(resume=resume)
     finally:
         world.close()
-        if (out / "capture.json").is_file():
+        # Only into a folder this session wrote: a refused resume leaves it alone.
+        if session is not None and session.started and (out / "capture.json").is_file():
             _write_truth(out, world, truth, plan)
     return manifest
+
+
+def check_capture(out: str | os.PathLike, **settings) -> None:
+    """Check the arguments of :func:`run_capture` (same keywords) and the folder.
+
+    Creates nothing: a command line calls it before it starts anything else
+    (a cluster, the devices).
+
+    Raises
+    ------
+    InputError
+        Naming the argument at fault.
+    """
+    run_capture(out, **settings, check_only=True)
+
+
+def _check_out(out: Path) -> None:
+    """Refuse an ``--out`` that cannot become a capture folder."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    parent = out
+    while not parent.exists():  # the folder and its missing parents are made later
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InputError(f"--out {out}: {parent} is not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"--out {out}: {parent} is not writable")
+
+
+def _check_sim(dome: DomeGeometry, resolution, fov_deg, texels, seed, faults) -> None:
+    """Refuse simulation settings the simulated dome cannot be built with."""
+    try:
+        width, height = (int(v) for v in resolution)
+    except (TypeError, ValueError):
+        raise InputError(f"--resolution: expected WIDTHxHEIGHT, got {resolution!r}") from None
+    if not (1 <= width <= MAX_RESOLUTION and 1 <= height <= MAX_RESOLUTION):
+        raise InputError(f"--resolution: width and height must be 1..{MAX_RESOLUTION} "
+                         f"pixels, got {width}x{height}")
+    if not 0.0 < fov_deg < 180.0:
+        raise InputError(f"--fov: expected degrees between 0 and 180 (exclusive), "
+                         f"got {fov_deg}")
+    if isinstance(texels, bool) or not isinstance(texels, int) or \
+            not 1 <= texels <= MAX_TEXELS:
+        raise InputError(f"--texels: expected 1..{MAX_TEXELS}, got {texels}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+        raise InputError(f"--seed: expected a non-negative integer, got {seed}")
+    if faults is not None:
+        lamp = next((i for i in sorted(faults.failed_lamps)
+                     if not 0 <= i < len(dome.leds)), None)
+        if lamp is not None:
+            raise InputError(f"--sim-failed-lamp: LED {lamp} is not in the dome "
+                             f"(0..{len(dome.leds) - 1})")
+        cam = next((i for i in sorted(faults.failed_cameras)
+                    if not 0 <= i < len(dome.cameras)), None)
+        if cam is not None:
+            raise InputError(f"--sim-failed-camera: camera {cam} is not in the dome "
+                             f"(0..{len(dome.cameras) - 1})")
+
+
+def check_fault_rate(rate: float, option: str = "--sim-fault-rate") -> float:
+    """``rate`` if it is a probability (0 to 1), else :class:`InputError` naming ``option``."""
+    if not (isinstance(rate, int | float) and math.isfinite(rate) and 0.0 <= rate <= 1.0):
+        raise InputError(f"{option}: expected the fraction of frames damaged, 0 to 1, "
+                         f"got {rate}")
+    return float(rate)
 
 
 def _faults_dict(faults: FaultPlan) -> dict:
@@ -128,6 +239,11 @@ def _faults_dict(faults: FaultPlan) -> dict:
 
 def _write_truth(out: Path, world, truth, plan: CapturePlan) -> None:
     """The simulator's truth, for checking calibration and fits (not used by them)."""
+    # A run killed while writing these left its temporary files (the model's staging
+    # folder is cleared by its writer); they are this session's to remove.
+    for name in ("calibration", "wand"):
+        for tmp in (out / "truth").glob(f".{name}.tmp*"):
+            tmp.unlink(missing_ok=True)
     world.truth.write(out / "truth" / "calibration.json")
     stage = {"commanded": [list(p) for p in plan.wand],
              "actual": [world.wand_position(p).tolist() for p in plan.wand]}

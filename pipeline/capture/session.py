@@ -14,9 +14,18 @@ Every light/camera image is the HDR merge of the plan's exposures. A unit is
 written to a staging folder (one EXR per camera, a ``unit.json`` entry with
 times, exposures, the controller's exchange summary and the faults seen) and
 renamed into place only when complete, so an interrupted session leaves only
-whole units behind; ``resume`` continues after the last of them. The session
-manifest ``capture.json`` holds the plan and the devices and is rewritten
-(atomically) after every unit.
+whole units behind; ``resume`` continues after the last of them, whatever
+point the session was killed at (before its manifest existed it starts the
+session). Each unit starts from a known device state (all LEDs off, every
+exposure set again), so a resumed unit sends the same commands as an
+uninterrupted one. The session manifest ``capture.json`` holds the plan and
+the devices and is rewritten (atomically) after every unit.
+
+Line faults are the driver's business (:class:`~pipeline.capture.controller.SerialController`
+resends, with the same sequence number, so nothing is done twice); each unit
+records how many frames it had to resend and why (``unit.json``:
+``controller.retries`` and ``controller.retries_by_kind``), and
+:func:`retry_totals` sums them over a session.
 
 Faults the session works around, and records: a lamp that fails (its
 images are skipped), a camera that fails or misses a trigger twice (it is
@@ -38,6 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core import interrupts
 from ..core.capture_folder import (
     CHANNELS,
     FORMAT,
@@ -51,7 +61,7 @@ from ..core.capture_folder import (
 from ..core.cluster import RETRIES
 from ..core.errors import DeviceError, InputError
 from ..core.exr import write_exr
-from ..core.folders import read_header, write_text_atomic
+from ..core.folders import read_header, staging_dir, write_text_atomic
 from ..core.geometry import PinholeCamera
 from .camera import Camera
 from .clock import SessionClock
@@ -138,8 +148,9 @@ class CapturePlan:
     def __post_init__(self) -> None:
         if self.frames < 1:
             raise InputError(f"capture plan: frames must be at least 1, got {self.frames}")
-        if not self.interval_s >= 0:
-            raise InputError(f"capture plan: interval must be >= 0 s, got {self.interval_s}")
+        if not 0 <= self.interval_s < float("inf"):
+            raise InputError(f"capture plan: interval must be a finite number of seconds "
+                             f">= 0, got {self.interval_s}")
         if not self.leds or not self.cameras:
             raise InputError("capture plan: needs at least one LED and one camera")
         if not self.exposures_us or min(self.exposures_us) < 1:
@@ -233,6 +244,8 @@ class CaptureSession:
         self._active = list(plan.cameras)
         self._exposure: dict[int, int] = {}
         self._bar = None
+        self.started = False
+        """Whether :meth:`run` got past its checks and wrote to the folder."""
 
     # ------------------------------------------------------------------ manifest
     def _manifest(self, start: float, done: list[dict]) -> dict:
@@ -259,9 +272,13 @@ class CaptureSession:
         """
         done: list[dict] = []
         manifest_path = self.out / MANIFEST
+        self.check_folder(self.out, resume=resume)
+        if resume and not manifest_path.is_file():
+            # Killed before its manifest was written: nothing was captured yet.
+            resume = False
+            if self.out.is_dir():
+                _clear_leftovers(self.out)
         if resume:
-            if not manifest_path.is_file():
-                raise InputError(f"{self.out}: nothing to resume (no {MANIFEST})")
             old = read_header(manifest_path, FORMAT, VERSION, "capture")
             plan = _as_json(self.plan.to_dict())
             if old["plan"] != plan:
@@ -276,14 +293,11 @@ class CaptureSession:
                 entry = self.out / unit / UNIT_ENTRY
                 if entry.is_file():
                     done.append(json.loads(entry.read_text()))
-            for staging in self.out.glob(".staging-*"):
-                shutil.rmtree(staging)
+            _clear_leftovers(self.out)
         else:
-            if self.out.exists() and any(self.out.iterdir()):
-                raise InputError(f"{self.out}: exists and is not empty (pass --resume to "
-                                 "continue a session)")
             self.out.mkdir(parents=True, exist_ok=True)
             start = self.clock.now()
+        self.started = True
         finished = {d["unit"] for d in done}
         for d in done:  # cameras dropped earlier stay dropped
             self._active = [c for c in self._active if c in d["cameras"]]
@@ -307,6 +321,30 @@ class CaptureSession:
                 self._bar.close()
         return self._manifest(start, done)
 
+    @staticmethod
+    def check_folder(out, *, resume: bool = False) -> None:
+        """Refuse a folder a session cannot run in, before anything is written.
+
+        Raises
+        ------
+        InputError
+            When ``out`` is not a folder, is not empty without ``resume``, or
+            holds something other than a session (or what a session killed
+            before its manifest leaves) with ``resume``.
+        """
+        out = Path(out)
+        if out.exists() and not out.is_dir():
+            raise InputError(f"{out}: exists and is not a folder")
+        if not out.is_dir():
+            return
+        if not resume:
+            if any(out.iterdir()):
+                raise InputError(f"{out}: exists and is not empty (pass --resume to "
+                                 "continue a session)")
+            return
+        if not (out / MANIFEST).is_file() and any(not _leftover(p) for p in out.iterdir()):
+            raise InputError(f"{out}: nothing to resume (no {MANIFEST}, and it is not empty)")
+
     def _open_bar(self, todo: list[str]) -> None:
         if not self.progress:
             return
@@ -326,6 +364,9 @@ class CaptureSession:
     # --------------------------------------------------------------------- units
     def _capture_unit(self, unit: str, start: float) -> dict:
         log = _UnitLog(unit)
+        # Set every exposure again: the unit's commands then do not depend on the unit
+        # before it, so a resumed unit's record is the uninterrupted one's.
+        self._exposure.clear()
         exchanges = getattr(self.controller, "log", None)
         if exchanges is not None:
             exchanges.clear()
@@ -480,17 +521,15 @@ class CaptureSession:
             log.faults.append(f"{why}: camera {camera}")
 
     def _write_unit(self, unit: str, images: dict, entry: dict) -> None:
-        staging = self.out / f".staging-{unit.replace('/', '-')}"
-        if staging.exists():
-            shutil.rmtree(staging)
-        staging.mkdir(parents=True)
-        for cam, channels in sorted(images.items()):
-            write_exr(staging / camera_file(cam), channels, compression="piz",
-                      attributes={"staf:unit": unit, "staf:camera": self.cameras[cam].name})
-        (staging / UNIT_ENTRY).write_text(json.dumps(entry, indent=1) + "\n")
-        target = self.out / unit
-        target.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(staging, target)
+        with staging_dir(self.out, f".staging-{unit.replace('/', '-')}-") as staging:
+            for cam, channels in sorted(images.items()):
+                write_exr(staging / camera_file(cam), channels, compression="piz",
+                          attributes={"staf:unit": unit, "staf:camera": self.cameras[cam].name})
+            (staging / UNIT_ENTRY).write_text(json.dumps(entry, indent=1) + "\n")
+            target = self.out / unit
+            target.parent.mkdir(parents=True, exist_ok=True)
+            with interrupts.deferred():  # a unit is in whole or not at all
+                os.replace(staging, target)
 
 
 HALF_MAX = 65504.0
@@ -554,17 +593,71 @@ def _as_json(data):
 
 
 def _summarize(exchanges) -> dict:
-    """The controller's exchanges of one unit, in brief, with every troubled one in full."""
+    """The controller's exchanges of one unit, in brief, with every troubled one in full.
+
+    ``retries`` counts the frames resent (every try after the first),
+    ``retries_by_kind`` says why (``timeout``, ``damaged reply``, ``incomplete
+    reply``, ``bad CRC``, ``busy`` ...), ``events`` counts what went wrong
+    (a command's last failure included, which was not followed by a resend).
+    """
     events: Counter[str] = Counter()
+    kinds: Counter[str] = Counter()
     troubled = []
     retries = ignored = 0
     for ex in exchanges:
-        retries += max(ex.tries - 1, 0)
+        resent = getattr(ex, "resent", None)
+        if resent is None:  # a driver that does not say why: count the tries
+            resent = ["unknown"] * max(ex.tries - 1, 0)
+        retries += len(resent)
+        kinds.update(resent)
         ignored += ex.ignored_frames
         for e in ex.events:
             events[e.split(" ")[0] if e.startswith("busy") else e] += 1
         if ex.events or ex.outcome != "ok":
             troubled.append(ex.to_dict())
-    return {"exchanges": len(exchanges), "retries": retries, "ignored_frames": ignored,
-            "events": dict(events), "troubled": troubled[:100]}
+    return {"exchanges": len(exchanges), "retries": retries,
+            "retries_by_kind": dict(sorted(kinds.items())), "ignored_frames": ignored,
+            "events": dict(sorted(events.items())), "troubled": troubled[:100]}
+
+
+def retry_totals(units: Sequence[dict]) -> dict:
+    """The frames a session resent, summed over its units' entries.
+
+    Parameters
+    ----------
+    units
+        The ``units`` of a capture manifest (``unit.json`` entries).
+
+    Returns
+    -------
+    dict
+        ``{"retries": n, "retries_by_kind": {kind: n}, "exchanges": n}``.
+    """
+    kinds: Counter[str] = Counter()
+    retries = exchanges = 0
+    for unit in units:
+        ctl = unit.get("controller") or {}
+        retries += int(ctl.get("retries", 0))
+        exchanges += int(ctl.get("exchanges", 0))
+        kinds.update(ctl.get("retries_by_kind", {}))
+    return {"retries": retries, "retries_by_kind": dict(sorted(kinds.items())),
+            "exchanges": exchanges}
+
+
+def _leftover(path: Path) -> bool:
+    """Whether ``path`` in a capture folder is what a killed session leaves behind: a
+    unit's staging folder, or the temporary file of a manifest write."""
+    name = path.name
+    return name.startswith(".staging-") or name.startswith(f".{Path(MANIFEST).stem}.tmp")
+
+
+def _clear_leftovers(out: Path) -> None:
+    """Remove what a killed session left in ``out`` (one session writes a folder)."""
+    for item in out.iterdir():
+        if not _leftover(item):
+            continue
+        if item.is_dir() and not item.is_symlink():
+            shutil.rmtree(item)
+        else:
+            item.unlink(missing_ok=True)
 

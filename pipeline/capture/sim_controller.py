@@ -15,15 +15,18 @@ from the reply cache, not executed twice).
 
 Faults are injected two ways:
 
-* a :class:`FaultPlan`, random but seeded (byte drops and corruption in either
-  direction, garbage on the line, reply delays and latency, replies sent byte
-  by byte, lamps and cameras that fail), for soak tests;
+* a :class:`FaultPlan`, random but seeded (damaged frames or byte drops and
+  corruption in either direction, garbage on the line, reply delays and
+  latency, replies sent byte by byte, lamps and cameras that fail), for soak
+  tests;
 * one-shot methods for exact scenarios: :meth:`~SimulatedDomeController.drop_replies`,
   :meth:`~SimulatedDomeController.corrupt_replies`,
   :meth:`~SimulatedDomeController.delay_replies`,
   :meth:`~SimulatedDomeController.duplicate_replies`,
   :meth:`~SimulatedDomeController.ignore_requests`,
   :meth:`~SimulatedDomeController.corrupt_requests`,
+  :meth:`~SimulatedDomeController.damage_requests`,
+  :meth:`~SimulatedDomeController.damage_replies`,
   :meth:`~SimulatedDomeController.send_garbage`,
   :meth:`~SimulatedDomeController.busy`,
   :meth:`~SimulatedDomeController.fail_lamp`,
@@ -89,14 +92,20 @@ _BLOCKED_WHEN_BUSY = frozenset(
 class FaultPlan:
     """Random faults of a simulated controller, reproducible from ``seed``.
 
-    Probabilities are per byte (``drop_*``, ``corrupt_*``) or per reply
-    (``garbage_tx``, ``delay_probability``). ``rx`` is host to controller,
-    ``tx`` controller to host.
+    Probabilities are per frame (``damage_*``), per byte (``drop_*``,
+    ``corrupt_*``) or per reply (``garbage_tx``, ``delay_probability``).
+    ``rx`` is host to controller, ``tx`` controller to host.
 
     Attributes
     ----------
     seed
         Seed of the fault generators (one per direction).
+    damage_rx, damage_tx
+        Probability that a frame is damaged on its way: one of its bytes (the
+        SOF included, chosen uniformly) is lost or has one bit flipped, with
+        equal chances. This is the line's frame error rate, whatever the
+        frame's length (``--sim-fault-rate``); a received frame is one raw
+        SOF and the bytes up to the next.
     drop_rx, corrupt_rx
         Probability that a received byte is lost / has one bit flipped.
     drop_tx, corrupt_tx
@@ -117,6 +126,8 @@ class FaultPlan:
     """
 
     seed: int = 0
+    damage_rx: float = 0.0
+    damage_tx: float = 0.0
     drop_rx: float = 0.0
     corrupt_rx: float = 0.0
     drop_tx: float = 0.0
@@ -131,6 +142,8 @@ class FaultPlan:
 
     def __post_init__(self) -> None:
         for name in (
+            "damage_rx",
+            "damage_tx",
             "drop_rx",
             "corrupt_rx",
             "drop_tx",
@@ -193,6 +206,11 @@ class SimStats:
         Requests withheld by :meth:`SimulatedDomeController.ignore_requests`.
     executed
         Commands executed, by name (replays are not executions).
+    frames_in
+        Frames that arrived on the line (raw SOFs received, before damage).
+    damaged_in, damaged_out
+        Frames damaged by ``FaultPlan.damage_rx`` / ``damage_tx`` (out of
+        ``frames_in`` / ``replies_sent``).
     """
 
     frames_received: int = 0
@@ -203,6 +221,9 @@ class SimStats:
     replies_dropped: int = 0
     requests_ignored: int = 0
     executed: Counter[str] = field(default_factory=Counter)
+    frames_in: int = 0
+    damaged_in: int = 0
+    damaged_out: int = 0
 
 
 def _stuff(raw: bytes) -> bytes:
@@ -305,6 +326,8 @@ class SimulatedDomeController:
         self._delays: list[float] = []
         self._ignore_requests = 0
         self._corrupt_requests = 0
+        self._damage_in: list[tuple[int, int | None]] = []
+        self._damage_out: list[tuple[int, int | None]] = []
         self._disconnect_budget: int | None = None
         self._disconnect_close = False
         self._silent = False
@@ -462,6 +485,18 @@ class SimulatedDomeController:
         with self._lock:
             self._corrupt_requests += n
 
+    def damage_requests(self, n: int = 1, *, offset: int, bit: int | None = None) -> None:
+        """Damage the next ``n`` frames that arrive, at byte ``offset`` on the wire
+        (0 is the SOF, 2 the SEQ of a frame whose header needs no stuffing): the byte
+        is lost, or with ``bit`` has that bit flipped. Frames too short are left alone."""
+        with self._lock:
+            self._damage_in.extend([(offset, bit)] * n)
+
+    def damage_replies(self, n: int = 1, *, offset: int, bit: int | None = None) -> None:
+        """Damage the next ``n`` reply frames as :meth:`damage_requests` does requests."""
+        with self._lock:
+            self._damage_out.extend([(offset, bit)] * n)
+
     def send_garbage(self, data: bytes) -> None:
         """Put raw bytes on the line now (line noise, a half frame, ...)."""
         with self._lock:
@@ -595,6 +630,13 @@ class SimulatedDomeController:
             if self._silent:
                 return
             plan = self._plan
+            starts = data.count(SOF)
+            self._stats.frames_in += starts
+            if self._damage_in and starts:
+                data = self._damage_next_requests(data)
+            if plan.damage_rx and starts:
+                data, hit = _damage_frames(data, self._rng_rx, plan.damage_rx)
+                self._stats.damaged_in += hit
             if plan.drop_rx or plan.corrupt_rx:
                 data = _damage(data, self._rng_rx, plan.drop_rx, plan.corrupt_rx)
             frames = self._parser.feed(data)
@@ -609,6 +651,18 @@ class SimulatedDomeController:
                     self._reply(self._nak(err.seq, err.code or 0, nak, 0))
             for frame in frames:
                 self._handle(frame)
+
+    def _damage_next_requests(self, data: bytes) -> bytes:
+        pieces, k = [], data.find(SOF)
+        pieces.append(data[:k])
+        while k >= 0:
+            nxt = data.find(SOF, k + 1)
+            piece = data[k:] if nxt < 0 else data[k:nxt]
+            if self._damage_in:
+                piece = _damage_at(piece, *self._damage_in.pop(0))
+            pieces.append(piece)
+            k = nxt
+        return b"".join(pieces)
 
     def _handle(self, frame: Frame) -> None:
         if self._ignore_requests:
@@ -668,12 +722,19 @@ class SimulatedDomeController:
             self._duplicate_replies -= 1
             copies = 2
         for _ in range(copies):
-            data = _wire(frame, bad_crc=bad_crc)
+            data = wire = _wire(frame, bad_crc=bad_crc)
+            if self._damage_out:
+                data = wire = _damage_at(wire, *self._damage_out.pop(0))
             if plan.garbage_tx and rng.random() < plan.garbage_tx:
                 data = (
                     bytes(rng.choice((SOF, rng.randrange(256))) for _ in range(rng.randint(1, 16)))
                     + data
                 )
+            if plan.damage_tx and rng.random() < plan.damage_tx:
+                # The reply frame itself, not the garbage before it.
+                start = len(data) - len(wire)
+                data = data[:start] + _damage_one(wire, rng)
+                self._stats.damaged_out += 1
             if plan.drop_tx or plan.corrupt_tx:
                 data = _damage(data, rng, plan.drop_tx, plan.corrupt_tx)
             self._schedule(data, delay)
@@ -805,3 +866,42 @@ def _damage(data: bytes, rng: random.Random, drop: float, corrupt: float) -> byt
             b ^= 1 << rng.randrange(8)
         out.append(b)
     return bytes(out)
+
+
+def _damage_at(frame: bytes, offset: int, bit: int | None) -> bytes:
+    """``frame`` with byte ``offset`` lost (``bit`` None) or with ``bit`` flipped."""
+    if not 0 <= offset < len(frame):
+        return frame
+    if bit is None:
+        return frame[:offset] + frame[offset + 1 :]
+    return frame[:offset] + bytes([frame[offset] ^ 1 << bit]) + frame[offset + 1 :]
+
+
+def _damage_one(frame: bytes, rng: random.Random) -> bytes:
+    """``frame`` with one byte, chosen uniformly, lost or with one bit flipped."""
+    k = rng.randrange(len(frame))
+    if rng.random() < 0.5:
+        return frame[:k] + frame[k + 1 :]
+    return frame[:k] + bytes([frame[k] ^ 1 << rng.randrange(8)]) + frame[k + 1 :]
+
+
+def _damage_frames(data: bytes, rng: random.Random, p: float) -> tuple[bytes, int]:
+    """Damage each frame that starts in ``data`` (at a raw SOF) with probability ``p``.
+
+    Bytes before the first SOF belong to a frame that started in an earlier read and
+    had its draw then. Returns the bytes and the number of frames damaged.
+    """
+    first = data.find(SOF)
+    if first < 0:
+        return data, 0
+    pieces = [data[:first]]
+    hit = 0
+    while first >= 0:
+        nxt = data.find(SOF, first + 1)
+        piece = data[first:] if nxt < 0 else data[first:nxt]
+        if rng.random() < p:
+            piece = _damage_one(piece, rng)
+            hit += 1
+        pieces.append(piece)
+        first = nxt
+    return b"".join(pieces), hit

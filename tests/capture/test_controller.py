@@ -454,7 +454,11 @@ def test_silent_in_the_middle_of_a_reply(sim):
         sim.disconnect(after_bytes=6)
         with pytest.raises(ControllerError, match="no reply to STATUS after 2 tries"):
             ctl.status()
-        assert ctl.parser.buffered > 0  # half a frame, never completed
+        # The half frame was given up once the line went quiet inside it (frame_gap),
+        # not kept waiting for; the resend then got no answer at all.
+        assert ctl.log[-1].events == ["incomplete reply", "timeout"]
+        assert ctl.log[-1].resent == ["incomplete reply"]
+        assert ctl.parser.buffered == 0
 
 
 def test_hang_up_in_the_middle_of_a_reply(sim):

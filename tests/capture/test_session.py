@@ -128,8 +128,15 @@ def test_resume_refuses_another_plan_and_fresh_runs_refuse_a_used_folder(referen
             session(ref_out, world, clock, ctl).run()
         with pytest.raises(InputError, match="differs in frames"):
             session(ref_out, world, clock, ctl, frames=5).run(resume=True)
+        other = tmp_path / "other"
+        other.mkdir()
+        (other / "notes.txt").write_text("not a capture")
         with pytest.raises(InputError, match="nothing to resume"):
-            session(tmp_path / "new", world, clock, ctl).run(resume=True)
+            session(other, world, clock, ctl).run(resume=True)
+        assert sorted(p.name for p in other.iterdir()) == ["notes.txt"]
+        (tmp_path / "file").write_text("x")
+        with pytest.raises(InputError, match="exists and is not a folder"):
+            session(tmp_path / "file", world, clock, ctl).run()
 
 
 def test_failed_lamp_and_camera_are_recorded_and_worked_around(tmp_path):
@@ -211,7 +218,8 @@ def test_a_session_merging_on_dask_workers_writes_the_same_bytes(reference, tmp_
     import os
     import signal
 
-    pytest.importorskip("distributed")
+    import distributed  # noqa: F401  (required)
+
     from pipeline.core.cluster import dask_client
 
     ref_out, _ = reference
@@ -242,7 +250,7 @@ def test_capture_command_line_on_workers(tmp_path):
     import subprocess
     import sys
 
-    pytest.importorskip("distributed")
+    import distributed  # noqa: F401  (required)
 
     def capture(out, *extra):
         done = subprocess.run(
