@@ -1,41 +1,29 @@
 """The ``staf`` command line. It parses arguments and calls stage APIs; no logic lives here.
 
 Exit status: 0 on success, 1 with a one-line reason on stderr for a user
-error (bad input, impossible fit), 2 for bad usage, 130 when interrupted.
+error (bad input, impossible fit, a file that cannot be read or written), 2
+for bad usage, 130 (SIGINT) or 143 (SIGTERM) when interrupted before anything
+was changed; an interrupted run that had already written an output says so
+and exits 0. ``staf --debug`` adds the traceback to any error.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
-import shutil
+import re
+import signal
 import sys
 from pathlib import Path
 
-from .core.errors import FitError, InputError, StafError
-
-
-def _progress_bar(desc: str, total: int):
-    """A tqdm bar on stderr, silent when stderr is not a terminal."""
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit="px", unit_scale=True, leave=False,
-                disable=None, file=sys.stderr)
+from .core import interrupts
+from .core.errors import InputError, StafError
 
 
 def _fit_progress():
-    bars = {}
+    from .core.progress import named_progress
 
-    def update(name: str, done: int, total: int) -> None:
-        bar = bars.get(name)
-        if bar is None:
-            bar = bars[name] = _progress_bar(f"fit {name}", total)
-        bar.update(done - bar.n)
-        if done >= total:
-            bar.close()
-
-    return update
+    return named_progress("fit", "px", unit_scale=True)
 
 
 def _fit_options(args):
@@ -55,32 +43,17 @@ def _print_json(data) -> None:
     print(json.dumps(data, indent=2, default=str))
 
 
-def _parts_dir(out: Path) -> Path:
-    """Where a fit keeps its finished parts (``docs/formats.md``): beside its output."""
-    return out.parent / f".{out.name}.parts"
-
-
-@contextlib.contextmanager
-def _parts_kept_for_rerun(parts: Path, *, after_crash: bool):
-    """Remove ``parts`` when the fit fails on bad input (nothing to resume), or on any
-    failure unless ``after_crash`` (a cluster run, whose finished parts a rerun picks
-    up). The caller removes them once the output is written."""
-    try:
-        yield
-    except BaseException as exc:
-        if not after_crash or isinstance(exc, InputError | FitError):
-            shutil.rmtree(parts, ignore_errors=True)
-        raise
-
-
 # ---------------------------------------------------------------- commands
 def cmd_fit_staf(args) -> int:
     from .core.folders import check_output_dir, write_text_atomic
     from .core.tsv import TsvBrdf
     from .fit import fit_staf
+    from .fit import parts as fit_parts
     from .fit.report import format_fit_table
 
-    check_output_dir(args.out, overwrite=args.overwrite)
+    check_output_dir(args.out, overwrite=args.overwrite, inputs=[args.tsv_dir])
+    if args.report is not None and Path(args.report).is_dir():
+        raise InputError(f"{args.report}: --report is a folder (give a file name)")
 
     distributed = bool(args.workers or args.scheduler)
     if args.curves != "1" and distributed:
@@ -93,8 +66,8 @@ def cmd_fit_staf(args) -> int:
         # The one-curve fit reads the folder band by band (here or on the workers):
         # no process holds the whole stack.
         tsv = TsvBrdf.read_header(args.tsv_dir)
-        parts = _parts_dir(args.out)
-        with _parts_kept_for_rerun(parts, after_crash=distributed), \
+        parts = fit_parts.parts_dir(args.out)
+        with fit_parts.kept_for_rerun(parts, after_crash=distributed), \
                 dask_client(args.scheduler, args.workers) as client:
             model, report = fit_staf(tsv, _fit_options(args), progress=_fit_progress(),
                                      client=client, parts_dir=parts)
@@ -115,7 +88,7 @@ def cmd_fit_staf(args) -> int:
     text = json.dumps(data, indent=2) + "\n"
     model.write(args.out, overwrite=args.overwrite, extra_files={"fit_report.json": text})
     if parts is not None:
-        shutil.rmtree(parts, ignore_errors=True)  # the model is written: no rerun needs them
+        fit_parts.done(parts)
     if args.report:
         write_text_atomic(args.report, text)
     if args.json:
@@ -129,35 +102,25 @@ def cmd_fit_staf(args) -> int:
 
 
 def cmd_fit_brdf(args) -> int:
-    from .fit.brdf_fit import BrdfOptions, fit_brdf, write_brdf
-
-    bar = {}
-
-    def progress(done, total):
-        if "bar" not in bar:
-            from tqdm import tqdm
-
-            bar["bar"] = tqdm(total=total, desc="fit brdf", unit="frame", leave=False,
-                              disable=None, file=sys.stderr)
-        bar["bar"].update(done - bar["bar"].n)
-
     from .core.cluster import dask_client
     from .core.folders import check_output_dir
+    from .core.progress import progress_bar
+    from .fit import parts as fit_parts
+    from .fit.brdf_fit import BrdfOptions, fit_brdf, write_brdf
 
-    check_output_dir(args.out, overwrite=args.overwrite)
+    check_output_dir(args.out, overwrite=args.overwrite, inputs=[args.capture_dir])
     options = BrdfOptions(texels=args.texels, sample_size_m=args.sample_size,
                           mirror_exclusion_deg=args.mirror_exclusion)
     # Per-frame results of a cluster run, kept until the folder is written: a rerun
     # after a crash picks them up.
-    parts = _parts_dir(args.out)
-    with _parts_kept_for_rerun(parts, after_crash=True), \
+    parts = fit_parts.parts_dir(args.out)
+    with fit_parts.kept_for_rerun(parts, after_crash=True), \
             dask_client(args.scheduler, args.workers) as client:
-        tsv, report = fit_brdf(args.capture_dir, options, progress=progress, client=client,
+        tsv, report = fit_brdf(args.capture_dir, options,
+                               progress=progress_bar("fit brdf", "frame"), client=client,
                                parts_dir=parts)
-    if "bar" in bar:
-        bar["bar"].close()
     write_brdf(tsv, report, args.out, overwrite=args.overwrite)
-    shutil.rmtree(parts, ignore_errors=True)
+    fit_parts.done(parts)
     summary = {"out": str(args.out), "frames": tsv.n_frames, "texels": report["texels"],
                "wall_s": report["wall_s"],
                "kd_valid": float(tsv.valid[..., 0].mean()),
@@ -234,7 +197,13 @@ def cmd_synth(args) -> int:
                                 noise=args.noise, seed=args.seed, overwrite=args.overwrite)
     if args.truth_out:
         truth.write(args.truth_out, overwrite=args.overwrite)
-    print(args.out)
+    if args.json:
+        _print_json({"tsv": str(args.out), "truth": str(args.truth_out) if args.truth_out
+                     else None, "process": args.process, "height": args.size,
+                     "width": args.size, "frames": args.frames, "noise": args.noise,
+                     "seed": args.seed})
+    else:
+        print(args.out)
     return 0
 
 
@@ -252,41 +221,65 @@ def cmd_bench_fit(args) -> int:
 
 
 def cmd_capture(args) -> int:
-    from .capture.run import run_capture
+    from .capture.run import check_capture, check_fault_rate, run_capture
+    from .capture.session import retry_totals
     from .capture.sim_controller import FaultPlan
 
     faults = None
-    if args.sim_fault_rate or args.sim_failed_lamp or args.sim_failed_camera:
-        rate = args.sim_fault_rate
-        faults = FaultPlan(seed=args.seed, drop_rx=rate, corrupt_rx=rate, drop_tx=rate,
-                           corrupt_tx=rate, failed_lamps=frozenset(args.sim_failed_lamp),
+    rate = check_fault_rate(args.sim_fault_rate)
+    if rate or args.sim_failed_lamp or args.sim_failed_camera:
+        # The rate is the line's frame error rate, in each direction.
+        faults = FaultPlan(seed=args.seed, damage_rx=rate, damage_tx=rate,
+                           failed_lamps=frozenset(args.sim_failed_lamp),
                            failed_cameras=frozenset(args.sim_failed_camera))
-    leds = [int(v) for v in args.leds.split(",")] if args.leds else None
-    width, _, height = args.resolution.partition("x")
+    leds = None
+    if args.leds is not None:
+        try:
+            leds = [int(v) for v in args.leds.split(",")]
+        except ValueError:
+            raise InputError(f"--leds: expected comma-separated LED indices such as 80,84,95, "
+                             f"got {args.leds!r}") from None
     try:
-        resolution = (int(width), int(height))
-    except ValueError:
-        raise InputError(f"--resolution: expected WIDTHxHEIGHT, got {args.resolution!r}") \
-            from None
+        resolution = _size(args.resolution)
+    except argparse.ArgumentTypeError as exc:
+        raise InputError(f"--resolution: {exc}") from None
+    settings = dict(
+        frames=args.frames, interval_s=args.interval, sim=args.sim, port=args.port,
+        camera_adapter=args.camera_adapter, dome_file=args.dome, resume=args.resume,
+        realtime=args.realtime, seed=args.seed, resolution=resolution, fov_deg=args.fov,
+        texels=args.texels, leds=leds, min_elevation_deg=args.min_elevation,
+        white_shots=args.white_shots, calibration=not args.no_calibration, faults=faults)
+    check_capture(args.out, **settings)  # before the cluster: a refusal leaves nothing
     from .core.cluster import dask_client
 
-    with dask_client(args.scheduler, args.workers) as client:
-        manifest = run_capture(
-            args.out, frames=args.frames, interval_s=args.interval, sim=args.sim,
-            port=args.port, camera_adapter=args.camera_adapter, dome_file=args.dome,
-            resume=args.resume, realtime=args.realtime, seed=args.seed, resolution=resolution,
-            fov_deg=args.fov, texels=args.texels, leds=leds,
-            min_elevation_deg=args.min_elevation, white_shots=args.white_shots,
-            calibration=not args.no_calibration, faults=faults,
-            progress=sys.stderr.isatty(), client=client)
+    try:
+        with dask_client(args.scheduler, args.workers) as client:
+            manifest = run_capture(args.out, **settings, progress=sys.stderr.isatty(),
+                                   client=client)
+    except KeyboardInterrupt:
+        # Units are committed one by one: what was captured is kept, whole, for --resume.
+        out = Path(args.out)
+        done = sum(1 for p in out.rglob("unit.json")
+                   if not any(part.startswith(".") for part in p.relative_to(out).parts))
+        if not done and not (out / "capture.json").is_file():
+            raise
+        interrupts.acknowledge()
+        print(f"staf: interrupted after {done} complete units in {args.out} (kept; the "
+              "same command with --resume continues)", file=sys.stderr)
+        return 0
     units = manifest["units"]
     summary = {"out": str(args.out), "units": len(units),
                "images": sum(u["images"] for u in units),
-               "faults": sorted({f for u in units for f in u["faults"]})}
+               "faults": sorted({f for u in units for f in u["faults"]}),
+               **retry_totals(units)}
     if args.json:
         _print_json(summary)
     else:
         print(f"captured {summary['units']} units ({summary['images']} images) into {args.out}")
+        if summary["retries"]:
+            kinds = ", ".join(f"{k} {n}" for k, n in summary["retries_by_kind"].items())
+            print(f"  line: {summary['retries']} frames resent in {summary['exchanges']} "
+                  f"exchanges ({kinds})")
         for fault in summary["faults"]:
             print(f"  fault: {fault}")
     return 0
@@ -326,25 +319,12 @@ def _render_times(args) -> list[float]:
     return [0.0, 0.5, 1.0]
 
 
-def _frame_progress(total: int):
-    from tqdm import tqdm
-
-    bar = tqdm(total=total, desc="render", unit="frame", leave=False, disable=None,
-               file=sys.stderr)
-
-    def update(done: int, _total: int) -> None:
-        bar.update(done - bar.n)
-        if done >= total:
-            bar.close()
-
-    return update
-
-
 def cmd_render(args) -> int:
-    from .render.shot import parse_resolution, render
+    from .core.progress import progress_bar
+    from .render.shot import render
 
     times = _render_times(args)
-    resolution = parse_resolution(args.res)
+    resolution = args.res
     if (args.path / "model.json").is_file():
         return _render_model_folder(args, times)
     args.renderer = args.renderer or "mitsuba"
@@ -371,7 +351,7 @@ def cmd_render(args) -> int:
         return 0
     report = render(args.path, args.out, times, renderer=args.renderer, spp=args.spp,
                     resolution=resolution, camera=args.camera, display=args.display,
-                    view=args.view, progress=_frame_progress(len(times)))
+                    view=args.view, progress=progress_bar("render", "frame"))
     for warning in report["warnings"]:
         print(f"staf: warning: {warning}", file=sys.stderr)
     if args.json:
@@ -405,71 +385,32 @@ def _render_model_folder(args, times) -> int:
 
 
 def cmd_edit(args) -> int:
-    from .core.color import read_image
-    from .edit import edits
-    from .edit.quilting import synthesize
+    from .edit.run import EditOptions, run_edit
 
-    model = edits.load_model(args.source)
-    parameters = ([p.strip() for p in args.parameters.split(",") if p.strip()]
-                  if getattr(args, "parameters", None) else None)
-    report: dict = {}
-    if args.edit == "normalize":
-        edited = edits.normalize(model, parameters)
-    elif args.edit == "extrapolate":
+    options = {"parameters": tuple(p.strip() for p in args.parameters.split(",") if p.strip())
+               if getattr(args, "parameters", None) else None}
+    if args.edit == "extrapolate":
         t0, _, t1 = args.range.partition(":")
         try:
-            t0, t1 = float(t0), float(t1)
+            options["range"] = (float(t0), float(t1))
         except ValueError:
             raise InputError(f"--range {args.range!r}: expected T0:T1") from None
-        edited, report = edits.extrapolate(model, t0, t1)
-        maps = {k: report.pop(k) for k in ("enters", "leaves")}
-        if args.clamp_map:
-            from .core.exr import write_exr
-            from .core.params import PARAMETER_NAMES
-
-            write_exr(args.clamp_map, {f"{m}.{p}": maps[m][..., k] for m in maps
-                                       for k, p in enumerate(PARAMETER_NAMES)})
-    elif args.edit == "control":
-        sources = [s for s in ("mask", "rate_image", "heat_source", "mesh")
-                   if getattr(args, s) is not None]
-        if len(sources) != 1:
-            raise InputError("control: give exactly one of --mask, --rate-image, "
-                             "--heat-source, --mesh")
-        if args.mask is not None:
-            field = edits.rates_from_mask(read_image(args.mask, linearize=False)[..., 0] > 0.5,
-                                          scale=args.scale)
-        elif args.rate_image is not None:
-            field = read_image(args.rate_image, linearize=False)[..., 0]
-        elif args.heat_source is not None:
-            try:
-                u, v, radius = (float(x) for x in args.heat_source.split(","))
-            except ValueError:
-                raise InputError(f"--heat-source {args.heat_source!r}: expected U,V,RADIUS") \
-                    from None
-            field = edits.rates_from_heat_source(model.shape, u, v, radius)
-        else:
-            from .edit.mesh_rates import rates_from_mesh
-
-            field = rates_from_mesh(model, args.mesh, prim=args.mesh_prim)
-        offset = (read_image(args.offset_image, linearize=False)[..., 0]
-                  if args.offset_image else None)
-        edited = edits.control_rates(model, field, min_rate=args.min_rate,
-                                     max_rate=args.max_rate, offset=offset,
-                                     parameters=parameters, source=sources[0])
-    elif args.edit == "transfer":
-        edited, report = edits.transfer(model, read_image(args.photo), align=args.align,
-                                        match_brightness=not args.absolute)
-    else:
-        from .render.shot import parse_resolution
-
-        size = parse_resolution(args.size)
-        edited, report = synthesize(model, (size[1], size[0]), patch=args.patch,
-                                    overlap=args.overlap, seed=args.seed)
-    text = json.dumps({"edit": args.edit, "source": str(args.source), **report}, indent=2)
-    edited.write(args.out, overwrite=args.overwrite,
-                 extra_files={"edit_report.json": text + "\n"})
+    if getattr(args, "heat_source", None) is not None:
+        try:
+            u, v, radius = (float(x) for x in args.heat_source.split(","))
+        except ValueError:
+            raise InputError(f"--heat-source {args.heat_source!r}: expected U,V,RADIUS") \
+                from None
+        options["heat_source"] = (u, v, radius)
+    for key in ("clamp_map", "mask", "scale", "rate_image", "mesh", "mesh_prim",
+                "offset_image", "min_rate", "max_rate", "photo", "align", "absolute", "size",
+                "patch", "overlap", "seed"):
+        if getattr(args, key, None) is not None:
+            options[key] = getattr(args, key)
+    report = run_edit(args.edit, args.source, args.out, EditOptions(**options),
+                      overwrite=args.overwrite)
     if args.json:
-        print(text)
+        print(json.dumps(report, indent=2))
     else:
         print(f"staf edit {args.edit}: wrote {args.out}")
     return 0
@@ -513,9 +454,8 @@ def cmd_env(args) -> int:
 def cmd_demo(args) -> int:
     from .demo import run_demo
 
-    width, _, height = args.resolution.partition("x")
     summary = run_demo(Path(args.out), frames=args.frames, texels=args.texels,
-                       resolution=(int(width), int(height)), process=args.process,
+                       resolution=args.resolution, process=args.process,
                        seed=args.seed, overwrite=args.overwrite, progress=_fit_progress(),
                        capture_progress=sys.stderr.isatty())
     if args.json:
@@ -573,8 +513,27 @@ def _add_cluster_options(p, what: str = "run") -> None:
                        help=f"{what} on a local Dask cluster of N worker processes")
 
 
+def _size(text: str) -> tuple[int, int]:
+    """An argparse type: ``WIDTHxHEIGHT`` (:func:`pipeline.core.sizes.parse_size`)."""
+    from .core.sizes import parse_size
+
+    try:
+        return parse_size(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line, like every other error (``--help`` shows the usage)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="staf", description=__doc__.splitlines()[0])
+    parser = _Parser(prog="staf", description=__doc__.splitlines()[0])
+    parser.add_argument("--debug", action="store_true",
+                        help="on an error, show the traceback as well as the one-line reason")
     sub = parser.add_subparsers(dest="command", required=True)
 
     def common(p):
@@ -672,7 +631,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fov", type=float, default=16.0, help="simulated cameras' field of view")
     p.add_argument("--texels", type=int, default=64, help="simulated sample texture size")
     p.add_argument("--sim-fault-rate", type=float, default=0.0,
-                   help="per-byte drop and corruption probability on the simulated line")
+                   help="fraction of frames damaged on the simulated line (a byte lost or "
+                        "a bit flipped), each direction, 0 to 1 (default 0)")
     p.add_argument("--sim-failed-lamp", type=int, action="append", default=[],
                    help="an LED of the simulated dome that fails (repeatable)")
     p.add_argument("--sim-failed-camera", type=int, action="append", default=[],
@@ -699,7 +659,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="time codes A to B (included) in steps of STEP")
     p.add_argument("--out", type=Path, required=True, help="folder for the frames")
     p.add_argument("--spp", type=int, default=64, help="Mitsuba samples per pixel (default 64)")
-    p.add_argument("--res", metavar="WxH",
+    p.add_argument("--res", metavar="WxH", type=_size,
                    help="image size (default: render settings, else 512 wide)")
     p.add_argument("--renderer", choices=("mitsuba", "glsl", "storm"),
                    help="default mitsuba (a model folder: glsl)")
@@ -756,7 +716,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "frame's mean brightness)")
     q = edit_parser("synthesize", "a larger time-varying texture (image quilting of the "
                                   "first and last frames)")
-    q.add_argument("--size", required=True, metavar="WxH")
+    q.add_argument("--size", required=True, metavar="WxH", type=_size)
     q.add_argument("--patch", type=int, help="patch size in texels (default a quarter of "
                                              "the input)")
     q.add_argument("--overlap", type=int, help="patch overlap (default a sixth of the patch)")
@@ -789,7 +749,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("build/demo"))
     p.add_argument("--frames", type=int, default=12)
     p.add_argument("--texels", type=int, default=32, help="sample texture and texel grid size")
-    p.add_argument("--resolution", default="96x72", help="simulated camera WIDTHxHEIGHT")
+    p.add_argument("--resolution", default="96x72", type=_size,
+                   help="simulated camera WIDTHxHEIGHT")
     p.add_argument("--process", choices=PROCESSES, default="drying")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--gallery", action="store_true",
@@ -800,15 +761,114 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    status = _main(argv)
+    if argv is None:  # the staf command: its outcome is decided, a late Ctrl-C changes nothing
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    return status
+
+
+def _main(argv: list[str] | None) -> int:
+    interrupts.install()
     try:
-        return args.func(args)
-    except StafError as exc:
-        print(f"staf: error: {exc}", file=sys.stderr)
-        return 1
+        args = build_parser().parse_args(argv)
     except KeyboardInterrupt:
-        print("staf: interrupted", file=sys.stderr)
-        return 130
+        return _interrupted(interrupts)
+    try:
+        if args.command in USD_COMMANDS:
+            with interrupts.held():  # OpenUSD's loader prints and swallows a Ctrl-C
+                import pxr.Usd  # noqa: F401
+            interrupts.check()
+        status = args.func(args)
+    except KeyboardInterrupt:
+        return _interrupted(interrupts)
+    except (StafError, OSError) as exc:
+        if args.debug:
+            raise
+        print(f"staf: error: {_one_line(exc, _output_of(args))}", file=sys.stderr)
+        return 1
+    except Exception as exc:  # a bug: one line, and the way to the traceback
+        if args.debug:
+            raise
+        if type(exc).__module__.startswith("pxr") and type(exc).__name__ == "ErrorException":
+            print(f"staf: error: {_usd_reason(exc)}", file=sys.stderr)
+            return 1
+        print(f"staf: internal error: {type(exc).__name__}: {_one_line(exc)} (a bug; rerun "
+              "with staf --debug for the traceback)", file=sys.stderr)
+        return 1
+    if interrupts.pending() is not None:  # received where a library swallowed it
+        return _interrupted(interrupts)
+    return status
+
+
+_WORKING_NAME = re.compile(r"^\.(?P<name>.+?)\.(?:staging-|old-|parts$|tmp\d+(?:-[0-9a-f]+)?)"
+                           r"(?P<suffix>.*)$")
+
+
+def _user_path(path) -> str:
+    """``path`` as the user named it: a hidden working name (a staging folder, a fit's
+    parts, a temporary file) is shown as the output it stands for."""
+    parts = list(Path(path).parts)
+    for i, part in enumerate(parts):
+        if part.startswith(".staging-"):  # a publish's: the asset folder it publishes into
+            return str(Path(*parts[:i])) if i else "."
+        m = _WORKING_NAME.match(part)
+        if m:
+            suffix = m["suffix"] if "tmp" in part and m["suffix"].startswith(".") else ""
+            return str(Path(*parts[:i], m["name"] + suffix))
+    return str(path)
+
+
+#: Commands that open USD stages (their first import of pxr is made uninterruptible).
+USD_COMMANDS = frozenset({"publish", "render", "edit", "eval", "verify", "demo"})
+
+
+def _usd_reason(exc: Exception) -> str:
+    """An OpenUSD error (``Tf.ErrorException``: "Error in 'func' at line N in file F :
+    'reason'" per error) as one line: its first reason and the file it names last."""
+    text = str(exc)
+    reasons = re.findall(r" : '(.*?)'(?= Error in |\s*$)", text, flags=re.S)
+    files = re.findall(r"(/[^\s'\"]+)", " ".join(reasons))
+    reason = reasons[0] if reasons else text
+    where = _user_path(files[-1]) + ": " if files else ""
+    return " ".join(f"{where}OpenUSD: {reason}".split())
+
+
+def _output_of(args) -> str | None:
+    """The output a command writes, to name when a write fails without naming its file."""
+    for key in ("out", "root", "report"):
+        if getattr(args, key, None):
+            return str(getattr(args, key))
+    return None
+
+
+def _one_line(exc: BaseException, output: str | None = None) -> str:
+    """An exception as the one line the user reads: an OSError names its file(s) (or the
+    command's output), working names inside the text are shown as their outputs."""
+    if isinstance(exc, OSError) and exc.strerror:
+        files = " -> ".join(_user_path(f) for f in (exc.filename, exc.filename2)
+                            if f is not None)
+        if not files and output:
+            files = f"writing {output}"
+        text = f"{files}: {exc.strerror}" if files else exc.strerror
+    else:
+        text = str(exc) or type(exc).__name__
+        text = re.sub(r"([^\s\"'()]*/\.[^\s\"'()]*?)([.,;:]?)(?=[\s\"'()]|$)",
+                      lambda m: _user_path(m[1]) + m[2], text)
+    return " ".join(text.split())
+
+
+def _interrupted(interrupts) -> int:
+    """Exit of an interrupted run: 130 (143 for SIGTERM) when it changed nothing; 0 when it
+    had already committed outputs, which are complete and are named."""
+    kept = interrupts.committed()
+    sig = interrupts.pending()
+    if kept:
+        print(f"staf: interrupted after writing {', '.join(map(str, kept))} (complete; "
+              "kept)", file=sys.stderr)
+        return 0
+    print("staf: interrupted; nothing was changed", file=sys.stderr)
+    return interrupts.EXIT_STATUS.get(sig, 130)
 
 
 if __name__ == "__main__":

@@ -206,8 +206,7 @@ def test_render_of_a_model_folder_writes_unlit_and_lit_glsl_images_matching_eval
                                                                                  tmp_path):
     import shutil
 
-    if shutil.which("Xvfb") is None:
-        pytest.skip("no X server can be started: Xvfb is not installed")
+    assert shutil.which("Xvfb"), "Xvfb is not installed (make's set-up installs it as root)"
     out = tmp_path / "render"
     done = run("render", fitted / "truth", "--out", out, "--frames=-0.25:1.5:0.875",
                "--size", "32", "--json")

@@ -2,13 +2,11 @@
 
 import json
 
-import pytest
-
 from pipeline.core.synthetic import make_truth
 
 
 def test_gallery_renders_every_application(tmp_path):
-    pytest.importorskip("mitsuba")
+    import mitsuba  # noqa: F401  (required: a missing one is a failure)
     from PIL import Image
 
     from pipeline.gallery import run_gallery

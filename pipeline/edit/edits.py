@@ -114,6 +114,19 @@ def _unit_field(field: np.ndarray, name: str) -> np.ndarray:
     return (field - lo) / (hi - lo)
 
 
+def relative_field(field: np.ndarray, name: str) -> np.ndarray:
+    """A user's control image, checked: finite and not constant (a rate image says where
+    change is faster than elsewhere; a constant one says nothing, and would silently give
+    every texel the fastest rate). Values as they are (``control_rates`` rescales)."""
+    field = np.asarray(field, np.float64)
+    if field.ndim == 2 and np.isfinite(field).all() and np.ptp(field) <= 0:
+        raise InputError(f"{name}: constant ({field.flat[0]:g}): a rate image must vary "
+                         "(it says where change is faster than elsewhere; for one rate "
+                         "everywhere use staf edit normalize)")
+    _unit_field(field, name)  # the shape and finiteness checks, naming the file
+    return field
+
+
 def control_rates(model: StafModel, rate_field: np.ndarray, *, min_rate: float = 0.25,
                   max_rate: float = 2.0, offset: np.ndarray | None = None,
                   parameters=None, source: str = "map") -> StafModel:

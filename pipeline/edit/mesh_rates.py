@@ -19,9 +19,9 @@ from ..core.mesh import corner_values, fan_triangles, usd_mesh_topology, usd_pri
 def _read_mesh(path, prim_path: str | None):
     from pxr import Usd, UsdGeom
 
-    stage = Usd.Stage.Open(str(path))
-    if stage is None:
-        raise InputError(f"{path}: cannot open as USD")
+    from ..core.usd_stage import open_stage
+
+    stage = open_stage(path)
     meshes = [p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)]
     if prim_path:
         meshes = [p for p in meshes if str(p.GetPath()) == prim_path]

@@ -15,26 +15,33 @@ is ever overwritten. All paths in the layers are anchored relative paths.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import re
-import shutil
 import time
 import uuid
 from pathlib import Path
 
 import numpy as np
 
+from ..core import interrupts
 from ..core.color import ocio_config
 from ..core.errors import InputError, StafError
-from ..core.folders import write_text_atomic
+from ..core.folders import (
+    read_json_object,
+    staging_dir,
+    write_failure_reason,
+    write_text_atomic,
+)
 from ..core.params import PARAMETER_GROUPS as GROUPS
 from ..core.shading.usd_material import COLOR_SPACES, define_material
 from ..core.staf import StafModel
 
 NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
 VERSION_RE = re.compile(r"^v(\d{3,})$")
+LATEST_RE = re.compile(r"references = @\./(v\d{3,})/[^@/]+\.usda@")
 MANIFEST = "manifest.json"
 
 
@@ -86,7 +93,7 @@ def _write_texture(path: Path, planes: list[np.ndarray],
         if not oiio.ImageBufAlgo.make_texture(oiio.MakeTxTexture, oiio.ImageBuf(pixels(planes)),
                                               str(path), spec):
             raise StafError(f"{path}: OpenImageIO could not write the texture "
-                            f"({oiio.geterror()})")
+                            f"({write_failure_reason(path) or oiio.geterror()})")
         return
     out = oiio.ImageOutput.create(str(path))
     if out is None:
@@ -102,10 +109,10 @@ def _write_texture(path: Path, planes: list[np.ndarray],
             if not (out.open(str(path), spec, "Create" if i == 0 else "AppendMIPLevel")
                     and out.write_image(data)):
                 raise StafError(f"{path}: OpenImageIO could not write MIP level {i} "
-                                f"({out.geterror()})")
+                                f"({write_failure_reason(path) or out.geterror()})")
         if not out.close():
             raise StafError(f"{path}: OpenImageIO could not write the texture "
-                            f"({out.geterror()})")
+                            f"({write_failure_reason(path) or out.geterror()})")
     finally:
         del out  # the file is complete only once the writer is gone
 
@@ -198,9 +205,40 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
         trim_report["bytes_left_out"] = _raw_bytes(full) - _raw_bytes(model)
     root = Path(root)
     asset_dir = root / name
-    asset_dir.mkdir(parents=True, exist_ok=True)
-    staging = asset_dir / f".staging-{uuid.uuid4().hex}"
-    staging.mkdir()
+    _check_destination(root, asset_dir)
+    created = not asset_dir.exists()
+    try:
+        with staging_dir(asset_dir, ".staging-") as staging:
+            return _extract_and_integrate(staging, asset_dir, name, model, model_dir,
+                                          trim_report, t0, _before_rename)
+    except BaseException:
+        if created and not versions(asset_dir):
+            # The first publish of NAME failed: its folder (and the failure report, if the
+            # disk took it) would be all that is left of it; keep the report only.
+            with contextlib.suppress(OSError):
+                (asset_dir / "publish-failures").rmdir()  # only when empty
+                asset_dir.rmdir()
+        raise
+
+
+def _check_destination(root: Path, asset_dir: Path) -> None:
+    """Refuse a ``--root`` that is not a folder and an asset folder that is a link (a
+    version is never written through one: it could land in another asset's tree)."""
+    if root.exists() and not root.is_dir():
+        raise InputError(f"{root}: --root exists and is not a folder")
+    if asset_dir.is_symlink():
+        target = os.readlink(asset_dir)
+        state = "a dangling symbolic link" if not asset_dir.exists() else "a symbolic link"
+        raise InputError(f"{asset_dir}: is {state} (to {target}); publish into the real "
+                         "folder instead")
+    if asset_dir.exists() and not asset_dir.is_dir():
+        raise InputError(f"{asset_dir}: exists and is not a folder")
+
+
+def _extract_and_integrate(staging, asset_dir, name, model, model_dir, trim_report, t0,
+                           _before_rename) -> Path:
+    """Write the version into ``staging``, then claim the next version number with one
+    rename and move ``latest`` (together: an interrupt waits until both are done)."""
     try:
         tex_dir = staging / "textures"
         tex_dir.mkdir()
@@ -246,29 +284,31 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
             if _before_rename is not None:
                 _before_rename(staging, version)
             target = asset_dir / f"v{version:03d}"
-            try:
-                os.rename(staging, target)  # atomic; fails if another publish took it
-                break
-            except OSError:
-                if not target.exists():
-                    raise
-                version = max(versions(asset_dir), default=version) + 1
-        _update_latest(asset_dir, name)
-        return target / f"{name}.usda"
+            with interrupts.deferred():
+                try:
+                    os.rename(staging, target)  # atomic; fails if another publish took it
+                except OSError:
+                    if not target.exists():
+                        raise
+                    version = max(versions(asset_dir), default=version) + 1
+                    continue
+                interrupts.record_committed(target)
+                _update_latest(asset_dir, name)
+            return target / f"{name}.usda"
     except BaseException as exc:
         # The failure report: what was tried and why it stopped (no version was made).
         failures = asset_dir / "publish-failures"
-        failures.mkdir(exist_ok=True)
-        write_text_atomic(failures / f"{time.strftime('%Y%m%dT%H%M%S')}-{staging.name[9:17]}"
-                          ".json", json.dumps({
-                              "format": "staf-publish-report", "version": 1, "asset": name,
-                              "model": str(Path(model_dir).resolve()), "ok": False,
-                              "error": f"{type(exc).__name__}: {exc}",
-                              "seconds": round(time.time() - t0, 3)}, indent=1) + "\n")
+        # Best effort: on a full or read-only disk the report cannot be written either,
+        # and the reason the publish failed is what the user must see.
+        with contextlib.suppress(OSError):
+            failures.mkdir(exist_ok=True)
+            write_text_atomic(
+                failures / f"{time.strftime('%Y%m%dT%H%M%S')}-{uuid.uuid4().hex[:8]}.json",
+                json.dumps({"format": "staf-publish-report", "version": 1, "asset": name,
+                            "model": str(Path(model_dir).resolve()), "ok": False,
+                            "error": f"{type(exc).__name__}: {exc}",
+                            "seconds": round(time.time() - t0, 3)}, indent=1) + "\n")
         raise
-    finally:
-        if staging.exists():
-            shutil.rmtree(staging, ignore_errors=True)
 
 
 def _mip_levels(model: StafModel):
@@ -328,12 +368,17 @@ def verify(version_dir: str | os.PathLike) -> dict:
         Naming the first missing, extra or altered file.
     """
     version_dir = Path(version_dir)
-    if version_dir.is_file():  # an entry layer
-        version_dir = version_dir.parent
+    if version_dir.is_file():  # an entry layer, or ROOT/NAME/NAME.usda: the latest
+        latest = LATEST_RE.search(version_dir.read_text(errors="replace")) \
+            if not (version_dir.parent / MANIFEST).is_file() else None
+        version_dir = version_dir.parent / latest[1] if latest else version_dir.parent
     manifest_path = version_dir / MANIFEST
     if not manifest_path.is_file():
         raise InputError(f"{version_dir}: not a published version (no {MANIFEST})")
-    manifest = json.loads(manifest_path.read_text())
+    manifest = read_json_object(manifest_path)
+    if not isinstance(manifest.get("files"), dict) or not all(
+            isinstance(v, str) for v in manifest["files"].values()):
+        raise InputError(f"{manifest_path}: no \"files\" object of path -> sha256")
     for rel, digest in manifest["files"].items():
         path = version_dir / rel
         if not path.is_file():
@@ -344,4 +389,5 @@ def verify(version_dir: str | os.PathLike) -> dict:
     extra = sorted(present - set(manifest["files"]) - {MANIFEST})
     if extra:
         raise InputError(f"{version_dir / extra[0]}: not in the manifest")
-    return {"version": manifest["asset_version"], "files": len(manifest["files"])}
+    return {"version": manifest.get("asset_version", version_dir.name),
+            "files": len(manifest["files"])}

@@ -40,14 +40,12 @@ def scene_times(scene: str | os.PathLike) -> np.ndarray:
     InputError
         When the scene does not open or drives no STAF material's time.
     """
-    from pxr import Usd
+    from ..core.usd_stage import open_stage
 
     scene = Path(scene)
     if not scene.is_file():
         raise InputError(f"{scene}: no such scene")
-    stage = Usd.Stage.Open(str(scene))
-    if stage is None:
-        raise InputError(f"{scene}: not a USD layer")
+    stage = open_stage(scene, load_all=False)
     attrs = [p.GetAttribute(TIME_INPUT) for p in stage.Traverse()
              if p.HasAttribute(TIME_INPUT)]
     attrs = [a for a in attrs if a.HasAuthoredValue()]

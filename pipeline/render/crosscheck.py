@@ -123,8 +123,9 @@ def crosscheck(asset_layer: str | os.PathLike, out_dir: str | os.PathLike, times
     ``p95`` of the relative difference to Mitsuba; the renderers' names and
     seconds per frame.
     """
+    from ..core.usd_stage import open_stage
     from .shot import render
-    from .usd_scene import open_stage, read_scene
+    from .usd_scene import read_scene
 
     if "mitsuba" not in renderers:
         raise InputError("crosscheck: Mitsuba is the reference; it must be among the renderers")

@@ -10,11 +10,12 @@ OpenColorIO); for more than one frame a labelled ``contact_sheet.png`` and an
 ``animation.gif``; and ``render.json`` (renderer, variant, samples, the
 display/view, per-frame seconds, warnings).
 
-Frames are rendered into a staging folder beside the output and moved in
-only when all succeeded: a failed render leaves the output as it was. A
-render into the folder of an earlier one replaces it: that render's files
-(listed by its ``render.json``) that the new one does not write are removed;
-anything else in the folder is left alone.
+Frames are rendered into a staging folder beside the output, which replaces
+the output folder in one rename only when all succeeded: a failed or
+interrupted render leaves the output as it was, and a reader never sees
+frames of two renders side by side. A render into the folder of an earlier
+one replaces that render's files (listed by its ``render.json``); anything
+else in the folder is carried over (hard links, before the swap).
 """
 
 from __future__ import annotations
@@ -24,13 +25,12 @@ import os
 import shutil
 import tempfile
 import time
-import uuid
 from pathlib import Path
 
 import numpy as np
 
 from ..core.errors import InputError
-from ..core.folders import write_text_atomic
+from ..core.folders import staging_dir, swap_in, write_text_atomic
 
 RENDERERS = ("mitsuba", "glsl", "storm")
 DEFAULT_WIDTH = 512
@@ -54,24 +54,17 @@ def parse_frames(text: str) -> list[float]:
     return [round(start + i * step, 10) for i in range(count)]
 
 
-def parse_resolution(text: str | None):
-    if text is None:
-        return None
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise InputError(f"--res {text!r}: expected WIDTHxHEIGHT, e.g. 512x512") from None
-    if w < 1 or h < 1 or w * h > 16384 * 16384:
-        raise InputError(f"--res {text!r}: width and height must be positive")
-    return w, h
-
-
 def _is_asset(stage) -> bool:
-    from pxr import UsdGeom
+    """A published asset (its default prim a component holding the STAF material, no
+    camera), which renders in the lookdev scene; anything else is a shot."""
+    from pxr import Kind, Usd, UsdGeom
 
     from ..core.shading.schema import API_NAME
 
-    prims = list(stage.Traverse())
+    root = stage.GetDefaultPrim()
+    if not root or Usd.ModelAPI(root).GetKind() != Kind.Tokens.component:
+        return False
+    prims = list(Usd.PrimRange(root))
     return (not any(p.IsA(UsdGeom.Camera) for p in prims)
             and any(p.HasAPI(API_NAME) for p in prims))
 
@@ -150,90 +143,123 @@ def render(path: str | os.PathLike, out_dir: str | os.PathLike, codes, *,
         For an unreadable stage, a bad option or a failing frame; the output
         is left as it was.
     """
-    from ..core.color import display_image, display_view, ocio_config
-    from ..core.exr import write_exr
-    from .usd_scene import open_stage, read_scene
+    from ..core.color import display_view, ocio_config
 
     if renderer not in RENDERERS:
         raise InputError(f"--renderer must be one of {RENDERERS}, got {renderer!r}")
     codes = [float(c) for c in codes]
     if not codes:
         raise InputError("no frames to render")
+    if not np.isfinite(codes).all():
+        raise InputError(f"--time / --frames: time codes must be finite, got "
+                         f"{next(c for c in codes if not np.isfinite(c))}")
     path = _entry_layer(Path(path))
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError(f"{out_dir}: exists and is not a folder")
     config = ocio_config()
     display, view = display_view(config, display, view)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    staging = out_dir.parent / f".{out_dir.name}.staging-{uuid.uuid4().hex[:8]}"
-    staging.mkdir()
-    try:
-        stage = open_stage(path)
-        stage_path = path
-        source = {"input": str(path)}
-        if _is_asset(stage):
-            stage_path = staging / "lookdev.usda"
-            from .lookdev import lookdev_stage
+    with staging_dir(out_dir.parent, f".{out_dir.name}.staging-") as staging:
+        report = _render_into(staging, path, codes, renderer, spp, resolution, camera,
+                              layout, config, display, view, fps, progress)
+        # What the folder holds besides an earlier render's output comes along, as hard
+        # links (the originals stay where they are until the swap).
+        for name in sorted(_present(out_dir) - _previous_outputs(out_dir) - {"render.json"}
+                           - _present(staging)):
+            _link_tree(out_dir / name, staging / name)
+        # The whole folder at once (an earlier render's frames go with it): a reader
+        # never sees some frames of this render beside some of the last one.
+        swap_in(staging, out_dir)
+    return report
 
-            lookdev_stage(path, stage_path, codes, layout=layout)
-            stage = open_stage(stage_path)
-            source.update(lookdev=stage_path.name, layout=layout)
-        description = read_scene(stage, codes[0], camera=camera)
-        if resolution is None:
-            resolution = description.resolution or (
-                DEFAULT_WIDTH, max(1, round(DEFAULT_WIDTH / description.camera.aspect)))
-        width, height = resolution
-        frames, pngs, labels = [], [], []
-        with _Renderer(renderer, description, resolution, spp, stage_path) as \
-                (draw, rebuild, info):
-            for i, code in enumerate(codes):
-                start = time.perf_counter()
-                if i and description.animated:
-                    description = read_scene(stage, code, camera=camera)
-                    rebuild(description)
-                rgba = draw(code)
-                seconds = time.perf_counter() - start
-                if not np.isfinite(rgba).all():
-                    bad = np.argwhere(~np.isfinite(rgba).all(-1))[0]
-                    raise InputError(f"frame {i} (time code {code:g}): pixel (row {bad[0]}, "
-                                     f"column {bad[1]}) is NaN or Inf")
-                staf_times = {m.path: m.staf_time(code) for m in description.staf_materials()}
-                name = f"frame_{i:04d}"
-                attrs = {"staf:timeCode": f"{code:g}", "staf:renderer": info["renderer"],
-                         "staf:times": json.dumps(staf_times)}
-                write_exr(staging / f"{name}.exr",
-                          {c: rgba[..., k] for k, c in enumerate("RGBA"[:rgba.shape[-1]])},
-                          attributes=attrs)
-                image = display_image(rgba[..., :3], config=config, display=display, view=view)
-                _write_png(staging / f"{name}.png", image,
-                           {"Software": "staf render", "staf:timeCode": f"{code:g}",
-                            "staf:display": display, "staf:view": view})
-                pngs.append(image)
-                labels.append(f"t {code:g}")
-                frames.append({"file": f"{name}.exr", "png": f"{name}.png", "time_code": code,
-                               "staf_time": staf_times, "seconds": round(seconds, 3)})
-                if progress:
-                    progress(i + 1, len(codes))
-            warnings = info["warnings"]
-        if len(pngs) > 1:
-            _contact_sheet(pngs, labels, staging / "contact_sheet.png")
-            _animation(pngs, staging / "animation.gif", fps)
-        report = {**source, "renderer": info["renderer"], "camera": description.camera.path,
-                  "resolution": [width, height], "spp": spp if renderer == "mitsuba" else 1,
-                  "ocio": {"display": display, "view": view, "source": "lin_rec709"},
-                  "frames": frames, "animated_scene": description.animated,
-                  "warnings": sorted(set(warnings))}
-        write_text_atomic(staging / "render.json", json.dumps(report, indent=1) + "\n")
-        out_dir.mkdir(exist_ok=True)
-        stale = _previous_outputs(out_dir) - {p.name for p in staging.iterdir()}
-        for item in sorted(staging.iterdir()):
-            os.replace(item, out_dir / item.name)
-        for name in sorted(stale):  # an earlier, longer render's frames would mislead
-            (out_dir / name).unlink(missing_ok=True)
-        return report
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+
+def _present(folder: Path) -> set[str]:
+    return {p.name for p in folder.iterdir()} if folder.is_dir() else set()
+
+
+def _link_tree(src: Path, dst: Path) -> None:
+    """``src`` (a file, link or folder) at ``dst`` by hard links where the filesystem allows."""
+    if src.is_symlink():
+        os.symlink(os.readlink(src), dst)
+    elif src.is_dir():
+        shutil.copytree(src, dst, symlinks=True, copy_function=_link_or_copy)
+    else:
+        _link_or_copy(src, dst)
+
+
+def _link_or_copy(src, dst) -> None:
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
+
+
+def _render_into(staging: Path, path: Path, codes, renderer, spp, resolution, camera, layout,
+                 config, display, view, fps, progress) -> dict:
+    """Render every frame, the contact sheet, animation and ``render.json`` into
+    ``staging``; the report."""
+    from ..core.color import display_image
+    from ..core.exr import write_exr
+    from ..core.usd_stage import open_stage
+    from .usd_scene import read_scene
+
+    stage = open_stage(path)
+    stage_path = path
+    source = {"input": str(path)}
+    if _is_asset(stage):
+        stage_path = staging / "lookdev.usda"
+        from .lookdev import lookdev_stage
+
+        lookdev_stage(path, stage_path, codes, layout=layout)
+        stage = open_stage(stage_path)
+        source.update(lookdev=stage_path.name, layout=layout)
+    description = read_scene(stage, codes[0], camera=camera)
+    if resolution is None:
+        resolution = description.resolution or (
+            DEFAULT_WIDTH, max(1, round(DEFAULT_WIDTH / description.camera.aspect)))
+    width, height = resolution
+    frames, pngs, labels = [], [], []
+    with _Renderer(renderer, description, resolution, spp, stage_path) as \
+            (draw, rebuild, info):
+        for i, code in enumerate(codes):
+            start = time.perf_counter()
+            if i and description.animated:
+                description = read_scene(stage, code, camera=camera)
+                rebuild(description)
+            rgba = draw(code)
+            seconds = time.perf_counter() - start
+            if not np.isfinite(rgba).all():
+                bad = np.argwhere(~np.isfinite(rgba).all(-1))[0]
+                raise InputError(f"frame {i} (time code {code:g}): pixel (row {bad[0]}, "
+                                 f"column {bad[1]}) is NaN or Inf")
+            staf_times = {m.path: m.staf_time(code) for m in description.staf_materials()}
+            name = f"frame_{i:04d}"
+            attrs = {"staf:timeCode": f"{code:g}", "staf:renderer": info["renderer"],
+                     "staf:times": json.dumps(staf_times)}
+            write_exr(staging / f"{name}.exr",
+                      {c: rgba[..., k] for k, c in enumerate("RGBA"[:rgba.shape[-1]])},
+                      attributes=attrs)
+            image = display_image(rgba[..., :3], config=config, display=display, view=view)
+            _write_png(staging / f"{name}.png", image,
+                       {"Software": "staf render", "staf:timeCode": f"{code:g}",
+                        "staf:display": display, "staf:view": view})
+            pngs.append(image)
+            labels.append(f"t {code:g}")
+            frames.append({"file": f"{name}.exr", "png": f"{name}.png", "time_code": code,
+                           "staf_time": staf_times, "seconds": round(seconds, 3)})
+            if progress:
+                progress(i + 1, len(codes))
+        warnings = info["warnings"]
+    if len(pngs) > 1:
+        _contact_sheet(pngs, labels, staging / "contact_sheet.png")
+        _animation(pngs, staging / "animation.gif", fps)
+    report = {**source, "renderer": info["renderer"], "camera": description.camera.path,
+              "resolution": [width, height], "spp": spp if renderer == "mitsuba" else 1,
+              "ocio": {"display": display, "view": view, "source": "lin_rec709"},
+              "frames": frames, "animated_scene": description.animated,
+              "warnings": sorted(set(warnings))}
+    write_text_atomic(staging / "render.json", json.dumps(report, indent=1) + "\n")
+    return report
 
 
 def _previous_outputs(out_dir: Path) -> set[str]:

@@ -18,7 +18,6 @@ column-vector (``p' = M p``), the transpose, as Mitsuba and numpy use.
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 
@@ -57,7 +56,11 @@ class Material:
         if self.time_attribute is None:
             return 0.0
         value = self.time_attribute.Get(code)
-        return 0.0 if value is None else float(value)
+        value = 0.0 if value is None else float(value)
+        if not np.isfinite(value):
+            raise InputError(f"{self.time_attribute.GetPath()}: {value} at time code "
+                             f"{code:g} (the global time must be finite)")
+        return value
 
 
 @dataclasses.dataclass
@@ -371,8 +374,14 @@ def read_scene(stage, code: float = 0.0, *, camera: str | None = None) -> SceneD
     cache = UsdGeom.XformCache(code)
 
     def material_of(prim) -> str:
-        bound = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()[0]
+        binding = UsdShade.MaterialBindingAPI(prim)
+        bound = binding.ComputeBoundMaterial()[0]
         if not bound:
+            # A binding to nothing is a broken shot, not a grey prop (no renderer says so).
+            for target in binding.GetDirectBindingRel().GetTargets():
+                if not UsdShade.Material(stage.GetPrimAtPath(target)):
+                    raise InputError(f"{where}: {prim.GetPath()} binds {target}, which is "
+                                     "not a material on the stage")
             materials.setdefault("", Material("", "default"))
             return ""
         key = str(bound.GetPath())
@@ -423,19 +432,3 @@ def _ancestors(prim):
         parent = parent.GetParent()
 
 
-def open_stage(path: str | Path):
-    """Open a USD layer (all payloads loaded), with a one-line error when it cannot."""
-    from pxr import Tf, Usd
-
-    register()  # the TimeVaryingMaterial schema, before USD's registry starts
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such USD file")
-    try:
-        stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
-    except Tf.ErrorException as exc:
-        reason = str(exc).strip().splitlines()[-1]
-        raise InputError(f"{path}: cannot open as USD ({reason})") from None
-    if stage is None:
-        raise InputError(f"{path}: cannot open as USD")
-    return stage

@@ -86,11 +86,13 @@ def test_bad_edits_fail_in_one_line_and_write_nothing(source, tmp_path):
         assert message in done.stderr and len(done.stderr.strip().splitlines()) == 1
         assert not (tmp_path / "out").exists()
     again = run("edit", "normalize", model_dir, "--out", model_dir)
-    assert again.returncode == 1 and "--overwrite" in again.stderr
+    assert again.returncode == 1 and "is the input" in again.stderr
+    again = run("edit", "normalize", model_dir, "--out", model_dir, "--overwrite")
+    assert again.returncode == 1 and "is the input" in again.stderr  # never replaced
 
 
 def test_an_edited_asset_publishes_and_renders(source, tmp_path):
-    pytest.importorskip("mitsuba")
+    import mitsuba  # noqa: F401  (required: a missing one is a failure)
     published = run("publish", source / "model", "--name", "dry", "--root", tmp_path / "assets")
     assert published.returncode == 0, published.stderr
     layer = published.stdout.strip().splitlines()[-1].split()[-1]

@@ -11,11 +11,9 @@ import time
 import numpy as np
 import pytest
 
-distributed = pytest.importorskip("distributed")
-
-from pipeline.core.cluster import dask_client  # noqa: E402
-from pipeline.fit.brdf_fit import BrdfOptions, fit_brdf  # noqa: E402
-from pipeline.fit.staf_fit import FitOptions  # noqa: E402
+from pipeline.core.cluster import dask_client
+from pipeline.fit.brdf_fit import BrdfOptions, fit_brdf
+from pipeline.fit.staf_fit import FitOptions
 
 FRAMES = 6
 

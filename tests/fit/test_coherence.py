@@ -103,8 +103,8 @@ def test_minority_regions_are_the_pieces_the_seams_cut_off_with_the_majoritys_va
     patch = (y >= 10) & (y < 22) & (x >= 5) & (x < 17)
     o_patch = np.where(patch, o - 1.0, o)
     use = np.ones(h * w, bool)
-    select, ref_u, ref_o, labels = minority_regions(u.ravel(), o_patch.ravel(), use, (h, w),
-                                                    0.5, 0.1)
+    select, _, ref_o, labels = minority_regions(u.ravel(), o_patch.ravel(), use, (h, w),
+                                                0.5, 0.1)
     np.testing.assert_array_equal(select, patch.ravel())
     assert np.unique(labels[select]).size == 1
     ring = np.abs(ref_o.reshape(h, w)[patch] - o[patch])

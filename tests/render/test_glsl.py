@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 
-from pipeline.core.errors import StafError
 from pipeline.core.exr import write_exr
 from pipeline.core.shading import materialx as mtx
 from pipeline.core.synthetic import make_truth
@@ -15,11 +14,8 @@ ROWS, COLS = 12, 16  # non-square: a transpose cannot pass
 def renderer():
     from pipeline.render.glsl import GlslRender, virtual_display
 
-    try:
-        display = virtual_display()
-        display.__enter__()
-    except StafError as exc:
-        pytest.skip(f"no X server can be started here: {exc}")
+    display = virtual_display()  # no X server is a failure here, not a skip
+    display.__enter__()
     render = GlslRender(ROWS, COLS, oversample=5)
     yield render
     render.close()

@@ -6,8 +6,6 @@ import pytest
 from pipeline.core.brdf import rho_normalized
 from pipeline.core.synthetic import make_truth
 
-mi = pytest.importorskip("mitsuba")
-
 ROWS, COLS = 12, 16
 
 

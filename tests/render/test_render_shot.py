@@ -5,17 +5,14 @@ import shutil
 
 import numpy as np
 import pytest
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
 
 import pipeline.publish  # noqa: F401
 from pipeline.core.brdf import rho_normalized
 from pipeline.core.errors import InputError
 from pipeline.core.exr import read_exr, read_exr_channels
 from pipeline.core.synthetic import make_truth, static_sample
-
-mi = pytest.importorskip("mitsuba")
-from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade  # noqa: E402
-
-from pipeline.render.usd_scene import read_scene  # noqa: E402
+from pipeline.render.usd_scene import read_scene
 
 ROWS, COLS = 12, 16
 
@@ -225,8 +222,7 @@ def test_storm_glsl_and_mitsuba_agree_on_the_lookdev_sphere(tmp_path, sigma):
     """Must show: Storm and the GLSL renderer within 2% of Mitsuba on average (p95 within
     5%) on a uniform asset; the exact BRDF at each pixel's mean point is as close, so what
     is left is pixel footprint and Monte Carlo noise."""
-    if shutil.which("Xvfb") is None:
-        pytest.skip("no X server can be started: Xvfb is not installed")
+    assert shutil.which("Xvfb"), "Xvfb is not installed (make's set-up installs it as root)"
     from pipeline.publish.asset import publish
     from pipeline.render.crosscheck import crosscheck
 
@@ -264,10 +260,11 @@ def test_staf_render_command_line(asset, tmp_path):
     one = run(layer, "--time", "0.25", "--res", "40x30", "--spp", "2", "--out", tmp_path / "one")
     assert one.returncode == 0 and "rendered 1 frames" in one.stdout
     assert not (tmp_path / "one" / "contact_sheet.png").exists()
-    for bad, message in ((["--res", "40by30"], "--res"), (["--frames", "1:0"], "A <= B"),
-                         (["--view", "Nope"], "no view 'Nope'")):
+    for bad, message, code in ((["--res", "40by30"], "--res", 2), (["--frames", "1:0"],
+                                                                   "A <= B", 1),
+                               (["--view", "Nope"], "no view 'Nope'", 1)):
         res = run(layer, *bad, "--out", tmp_path / "bad")
-        assert res.returncode == 1 and message in res.stderr, res.stderr
+        assert res.returncode == code and message in res.stderr, res.stderr
         assert len(res.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "bad").exists()
 

@@ -383,7 +383,8 @@ def test_uniform_materials_in_storm_match_the_exact_brdf(tmp_path, storm):
     layer = publish(tmp_path / "model", "uniform", tmp_path / "assets")
     shot = _unit_plane_shot(tmp_path, layer, light="        float inputs:intensity = 1\n"
                                                     "        bool inputs:normalize = true")
-    from pipeline.render.usd_scene import open_stage, read_scene
+    from pipeline.core.usd_stage import open_stage
+    from pipeline.render.usd_scene import read_scene
 
     got = storm.render(shot, "/World/Camera", (90, 60), 0.0)[..., :3]
     [sun] = read_scene(open_stage(shot)).lights

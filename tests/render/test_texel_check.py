@@ -2,6 +2,7 @@
 rendered by Mitsuba (bilinear factor maps, the exact BSDF), against its texels' own
 radiances at t = 0, 0.5, 1, 1.25."""
 
+import mitsuba  # noqa: F401  (required: a missing one is a failure)
 import numpy as np
 import pytest
 
@@ -13,8 +14,6 @@ from pipeline.render.texel_check import (
     outside_texel_range,
     texel_radiance,
 )
-
-pytest.importorskip("mitsuba")
 
 TIMES = (0.0, 0.5, 1.0, 1.25)
 

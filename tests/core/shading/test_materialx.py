@@ -129,9 +129,8 @@ def test_code_generates_for_every_target(textures, target):
 
 
 def test_generated_glsl_compiles(textures, tmp_path):
-    if shutil.which("glslangValidator") is None:
-        pytest.skip("glslangValidator not installed (Debian glslang-tools; set-up installs it "
-                    "as root)")
+    assert shutil.which("glslangValidator"), ("glslangValidator is not installed (Debian "
+                                              "glslang-tools; make's set-up installs it as root)")
     _, tex = textures
     doc, material = mtx.material_document(tex, time=0.4)
     flat = mtx.flatten(doc)  # keep it alive: MaterialX elements hold their document weakly
