@@ -65,9 +65,9 @@ def _tiled_asset(root: Path, sigmas, ks_values) -> Path:
 
 def _sweep_shot(path: Path, layer: Path, aspect: float, incidences, *, variant: str) -> Path:
     """The board under a sun at each incidence (frame i), seen from the mirror direction."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
+    from pxr import Gf, Usd, UsdGeom, UsdLux, UsdShade
 
-    from pipeline.render.lookdev import _look_at
+    from pipeline.render.lookdev import board, define_mesh, look_at
 
     stage = Usd.Stage.CreateNew(str(path))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
@@ -77,18 +77,7 @@ def _sweep_shot(path: Path, layer: Path, aspect: float, incidences, *, variant: 
     asset.GetReferences().AddReference(str(layer))
     material = stage.GetPrimAtPath("/World/Tiles/mtl/STAF")
     material.GetVariantSet("stafNetwork").SetVariantSelection(variant)
-    h = 1.0 / aspect
-    board = UsdGeom.Mesh.Define(stage, "/World/Board")
-    board.CreatePointsAttr([(-1, -h, 0), (1, -h, 0), (1, h, 0), (-1, h, 0)])
-    board.CreateFaceVertexCountsAttr([4])
-    board.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
-    board.CreateNormalsAttr([(0, 0, 1)] * 4)
-    board.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
-    board.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-    UsdGeom.PrimvarsAPI(board).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
-                                             UsdGeom.Tokens.vertex).Set(
-        [(0, 0), (1, 0), (1, 1), (0, 1)])
-    UsdShade.MaterialBindingAPI.Apply(board.GetPrim()).Bind(UsdShade.Material(material))
+    define_mesh(stage, "/World/Board", board(1.0 / aspect), UsdShade.Material(material))
     sun = UsdLux.DistantLight.Define(stage, "/World/Sun")
     sun.CreateIntensityAttr(1.0)
     sun.CreateNormalizeAttr(True)
@@ -102,9 +91,9 @@ def _sweep_shot(path: Path, layer: Path, aspect: float, incidences, *, variant: 
     for frame, incidence in enumerate(incidences):
         ti = np.radians(incidence)
         wi = np.array([np.sin(ti), 0.0, np.cos(ti)])
-        sun_op.Set(Gf.Matrix4d(*_look_at((0, 0, 0), -wi).ravel().tolist()), frame)
+        sun_op.Set(Gf.Matrix4d(*look_at((0, 0, 0), -wi).ravel().tolist()), frame)
         eye = 4.6 * np.array([-np.sin(ti), 0.0, np.cos(ti)])
-        camera_op.Set(Gf.Matrix4d(*_look_at(eye, (0, 0, 0)).ravel().tolist()), frame)
+        camera_op.Set(Gf.Matrix4d(*look_at(eye, (0, 0, 0)).ravel().tolist()), frame)
     stage.GetRootLayer().Save()
     return path
 

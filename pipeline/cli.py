@@ -222,7 +222,7 @@ def cmd_bench_fit(args) -> int:
 
 def cmd_capture(args) -> int:
     from .capture.run import check_capture, check_fault_rate, run_capture
-    from .capture.session import retry_totals
+    from .capture.session import retry_totals, units_done
     from .capture.sim_controller import FaultPlan
 
     faults = None
@@ -258,14 +258,12 @@ def cmd_capture(args) -> int:
                                    client=client)
     except KeyboardInterrupt:
         # Units are committed one by one: what was captured is kept, whole, for --resume.
-        out = Path(args.out)
-        done = sum(1 for p in out.rglob("unit.json")
-                   if not any(part.startswith(".") for part in p.relative_to(out).parts))
-        if not done and not (out / "capture.json").is_file():
+        done, planned = units_done(args.out)
+        if not planned:
             raise
         interrupts.acknowledge()
-        print(f"staf: interrupted after {done} complete units in {args.out} (kept; the "
-              "same command with --resume continues)", file=sys.stderr)
+        print(f"staf: interrupted after {done} of {planned} units in {args.out} (complete "
+              "units kept; the same command with --resume continues)", file=sys.stderr)
         return 0
     units = manifest["units"]
     summary = {"out": str(args.out), "units": len(units),
@@ -826,12 +824,12 @@ USD_COMMANDS = frozenset({"publish", "render", "edit", "eval", "verify", "demo"}
 def _usd_reason(exc: Exception) -> str:
     """An OpenUSD error (``Tf.ErrorException``: "Error in 'func' at line N in file F :
     'reason'" per error) as one line: its first reason and the file it names last."""
-    text = str(exc)
-    reasons = re.findall(r" : '(.*?)'(?= Error in |\s*$)", text, flags=re.S)
+    from .core.usd_stage import usd_error_reasons
+
+    reasons = usd_error_reasons(exc)
     files = re.findall(r"(/[^\s'\"]+)", " ".join(reasons))
-    reason = reasons[0] if reasons else text
     where = _user_path(files[-1]) + ": " if files else ""
-    return " ".join(f"{where}OpenUSD: {reason}".split())
+    return f"{where}OpenUSD: {reasons[0]}"
 
 
 def _output_of(args) -> str | None:

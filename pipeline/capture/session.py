@@ -620,6 +620,18 @@ def _summarize(exchanges) -> dict:
             "events": dict(sorted(events.items())), "troubled": troubled[:100]}
 
 
+def units_done(out: str | os.PathLike) -> tuple[int, int]:
+    """``(complete units, units planned)`` of the session in ``out`` (``(0, 0)`` when it
+    has no manifest yet): what a resume would find."""
+    out = Path(out)
+    try:
+        plan = CapturePlan.from_dict(json.loads((out / MANIFEST).read_text())["plan"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0, 0
+    units = plan.units
+    return sum((out / u / UNIT_ENTRY).is_file() for u in units), len(units)
+
+
 def retry_totals(units: Sequence[dict]) -> dict:
     """The frames a session resent, summed over its units' entries.
 

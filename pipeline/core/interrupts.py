@@ -25,7 +25,7 @@ from pathlib import Path
 #: Exit status of a run stopped by each signal (128 + its number, as shells report it).
 EXIT_STATUS = {signal.SIGINT: 130, signal.SIGTERM: 143}
 
-_state = {"pending": None, "deferring": 0, "installed": False}
+_state = {"pending": None, "deferring": 0}
 _committed: list[Path] = []
 
 
@@ -37,7 +37,7 @@ def install() -> None:
     for sig in EXIT_STATUS:
         if signal.getsignal(sig) is not signal.SIG_IGN:  # a background job's stays ignored
             signal.signal(sig, _handler)
-    _state.update(pending=None, deferring=0, installed=True)
+    _state.update(pending=None, deferring=0)
     _committed.clear()
     # An interrupt raised inside a C callback (numba loading its cache through ctypes) is
     # "ignored" with a traceback on stderr; it is recorded here, and check() raises it.

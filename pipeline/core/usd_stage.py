@@ -40,13 +40,17 @@ def captured_stderr() -> Iterator[list[str]]:
             lines.extend(sink.read().decode(errors="replace").splitlines())
 
 
-def usd_error_reason(exc: BaseException) -> str:
-    """The first reason of a ``Tf.ErrorException`` ("Error in 'f' at line N in file F :
-    'reason'" per error), on one line."""
+def usd_error_reasons(exc: BaseException) -> list[str]:
+    """The reasons of a ``Tf.ErrorException`` ("Error in 'f' at line N in file F :
+    'reason'" per error), each on one line (the whole text when it has no such parts)."""
     text = " ".join(str(exc).split())
     parts = [p for p in re.split(r"\s*Error in '[^']*' at line \d+ in file \S+ : ", text) if p]
-    reason = parts[0] if parts else text
-    return reason.strip().strip("'").strip()
+    return [p.strip().strip("'").strip() for p in parts] or [text]
+
+
+def usd_error_reason(exc: BaseException) -> str:
+    """The first of :func:`usd_error_reasons`."""
+    return usd_error_reasons(exc)[0]
 
 
 def open_stage(path: str | os.PathLike, *, load_all: bool = True):

@@ -9,7 +9,7 @@ fitted to what the fine texels average to).
 from .options import FitOptions
 
 __all__ = ["FitOptions", "FitReport", "ParameterReport", "downsample_error",
-           "fit_downsampled", "fit_staf", "mip_levels"]
+           "fit_downsampled", "fit_staf", "levels_error", "mip_levels"]
 
 
 def __getattr__(name: str):
@@ -18,7 +18,7 @@ def __getattr__(name: str):
         from . import staf_fit
 
         return getattr(staf_fit, name)
-    if name in ("downsample_error", "fit_downsampled", "mip_levels"):
+    if name in ("downsample_error", "fit_downsampled", "levels_error", "mip_levels"):
         from . import downsample
 
         return getattr(downsample, name)

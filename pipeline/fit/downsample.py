@@ -182,12 +182,23 @@ def downsample_error(model: StafModel, coarse: StafModel, times=CHECK_TIMES) -> 
     evaluated (not clamped), relative to the parameter's range over the fine
     model's texels and times.
     """
-    out = {}
-    for k, name in enumerate(PARAMETER_NAMES):
-        fine = np.stack([_parameter_at(model, k, float(t)) for t in times])
-        span = float(np.ptp(fine)) or 1.0
-        err = np.stack([_parameter_at(coarse, k, float(t)) - footprint_average(f, coarse.shape)
-                        for t, f in zip(times, fine, strict=True)])
-        out[name] = {"rms": float(np.sqrt(np.mean(err**2)) / span),
-                     "max": float(np.abs(err).max() / span)}
+    return levels_error(model, [coarse], times)[0]
+
+
+def levels_error(model: StafModel, levels, times=CHECK_TIMES) -> list[dict]:
+    """:func:`downsample_error` of each coarse model of ``levels`` (the fine model
+    evaluated once for all)."""
+    fine = [np.stack([_parameter_at(model, k, float(t)) for t in times])
+            for k in range(N_PARAMETERS)]
+    spans = [float(np.ptp(f)) or 1.0 for f in fine]
+    out = []
+    for coarse in levels:
+        errors = {}
+        for k, name in enumerate(PARAMETER_NAMES):
+            err = np.stack([_parameter_at(coarse, k, float(t)) -
+                            footprint_average(f, coarse.shape)
+                            for t, f in zip(times, fine[k], strict=True)])
+            errors[name] = {"rms": float(np.sqrt(np.mean(err**2)) / spans[k]),
+                            "max": float(np.abs(err).max() / spans[k])}
+        out.append(errors)
     return out

@@ -316,18 +316,16 @@ def _mip_levels(model: StafModel):
     average to (:mod:`pipeline.fit.downsample`), and what the report says of them.
     Several curve sets: none (the texture writer box-filters), as a coarse texel
     would need every set it covers."""
-    from ..fit import downsample_error, mip_levels
+    from ..fit import levels_error, mip_levels
 
     if model.n_curves > 1:
         return None, {"method": "box", "reason": f"{model.n_curves} curve sets"}
     t0 = time.perf_counter()
     levels = mip_levels(model)
-    errors = []
-    for level in levels:
-        err = downsample_error(model, level)
-        errors.append({"shape": list(level.shape),
-                       "rms": round(max(e["rms"] for e in err.values()), 6),
-                       "max": round(max(e["max"] for e in err.values()), 6)})
+    errors = [{"shape": list(level.shape),
+               "rms": round(max(e["rms"] for e in err.values()), 6),
+               "max": round(max(e["max"] for e in err.values()), 6)}
+              for level, err in zip(levels, levels_error(model, levels), strict=True)]
     return levels, {"method": "fitted", "levels": errors,
                     "seconds": round(time.perf_counter() - t0, 3)}
 

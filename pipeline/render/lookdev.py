@@ -150,7 +150,7 @@ def sky_image(width: int = 256) -> np.ndarray:
     return (SKY_RADIANCE * np.broadcast_to(sky, (height, width, 3))).astype(np.float32)
 
 
-def _look_at(eye, target, up=(0.0, 1.0, 0.0)):
+def look_at(eye, target, up=(0.0, 1.0, 0.0)):
     """Camera-to-world, USD row-vector layout: the camera looks down its -z."""
     eye, target, up = (np.asarray(v, np.float64) for v in (eye, target, up))
     back = eye - target
@@ -163,7 +163,18 @@ def _look_at(eye, target, up=(0.0, 1.0, 0.0)):
     return m
 
 
-def _define_mesh(stage, path, mesh, material):
+def board(half_height: float):
+    """A flat board in the z = 0 plane facing +z, x in [-1, 1], y in [-h, h], st (0, 0) at
+    its bottom-left: ``(points, counts, indices, normals, st)`` for :func:`define_mesh`."""
+    h = float(half_height)
+    points = np.array([(-1, -h, 0), (1, -h, 0), (1, h, 0), (-1, h, 0)], np.float64)
+    return (points, np.array([4]), np.arange(4), np.tile([0.0, 0.0, 1.0], (4, 1)),
+            np.array([(0, 0), (1, 0), (1, 1), (0, 1)], np.float64))
+
+
+def define_mesh(stage, path, mesh, material):
+    """``mesh`` (points, counts, indices, vertex normals, vertex st) as a USD mesh at
+    ``path`` bound to ``material``."""
     from pxr import Sdf, UsdGeom, UsdShade, Vt
 
     points, counts, indices, normals, st = mesh
@@ -245,12 +256,12 @@ def lookdev_stage(asset_layer: str | os.PathLike, out_path: str | os.PathLike, t
         time_input.Set(t, Usd.TimeCode(t))
 
     if layout == "sphere":
-        _define_mesh(stage, "/Lookdev/Sphere", uv_sphere(0.5), material)
+        define_mesh(stage, "/Lookdev/Sphere", uv_sphere(0.5), material)
         eye, target, focal = (0.0, 0.0, 3.0), (0.0, 0.0, 0.0), 60.0
     else:
-        sphere = _define_mesh(stage, "/Lookdev/Sphere", uv_sphere(0.5), material)
+        sphere = define_mesh(stage, "/Lookdev/Sphere", uv_sphere(0.5), material)
         sphere.AddTranslateOp().Set(Gf.Vec3d(-0.62, 0.5, 0.0))
-        pot = _define_mesh(stage, "/Lookdev/Teapot", teapot(), material)
+        pot = define_mesh(stage, "/Lookdev/Teapot", teapot(), material)
         pot.AddTranslateOp().Set(Gf.Vec3d(0.62, 0.0, 0.05))
         pot.AddRotateYOp().Set(-25.0)
         ground_material = UsdShade.Material.Define(stage, "/Lookdev/Looks/Ground")
@@ -265,7 +276,7 @@ def lookdev_stage(asset_layer: str | os.PathLike, out_path: str | os.PathLike, t
         plane = np.array([[[-g, 0, g], [g, 0, g]], [[-g, 0, -g], [g, 0, -g]]], np.float64)
         up = np.broadcast_to([0.0, 1.0, 0.0], plane.shape)
         st = np.array([[[0, 0], [1, 0]], [[0, 1], [1, 1]]], np.float64)
-        _define_mesh(stage, "/Lookdev/Ground", _grid_mesh(plane, up, st), ground_material)
+        define_mesh(stage, "/Lookdev/Ground", _grid_mesh(plane, up, st), ground_material)
         eye, target, focal = (0.0, 1.0, 3.4), (0.0, 0.38, 0.0), 28.0
         sky = out_path.with_name(out_path.stem + "_sky.exr")
         from ..core.exr import write_exr
@@ -281,7 +292,7 @@ def lookdev_stage(asset_layer: str | os.PathLike, out_path: str | os.PathLike, t
     camera.CreateHorizontalApertureAttr(24.0)
     camera.CreateVerticalApertureAttr(24.0)
     camera.CreateClippingRangeAttr(Gf.Vec2f(0.05, 10000.0))
-    camera.AddTransformOp().Set(Gf.Matrix4d(*_look_at(eye, target).ravel().tolist()))
+    camera.AddTransformOp().Set(Gf.Matrix4d(*look_at(eye, target).ravel().tolist()))
     key = UsdLux.DistantLight.Define(stage, "/Lookdev/Key")
     # The sun's apparent size, normalized: the intensity is the illuminance it gives a
     # surface facing it, in every renderer that follows UsdLux.
@@ -290,6 +301,6 @@ def lookdev_stage(asset_layer: str | os.PathLike, out_path: str | os.PathLike, t
     key.CreateNormalizeAttr(True)
     direction = KEY_DIRECTION / np.linalg.norm(KEY_DIRECTION)
     # The light shines down its -z: a frame whose -z is the direction of travel.
-    key.AddTransformOp().Set(Gf.Matrix4d(*_look_at((0, 0, 0), direction).ravel().tolist()))
+    key.AddTransformOp().Set(Gf.Matrix4d(*look_at((0, 0, 0), direction).ravel().tolist()))
     stage.GetRootLayer().Save()
     return out_path

@@ -36,7 +36,7 @@ def board_shot(asset_layer: str | os.PathLike, path: str | os.PathLike, shape, t
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
 
     from ..core.shading.schema import API_NAME, register
-    from .lookdev import _look_at
+    from .lookdev import board, define_mesh, look_at
 
     register()
     rows, cols = shape
@@ -51,17 +51,7 @@ def board_shot(asset_layer: str | os.PathLike, path: str | os.PathLike, shape, t
     for t in times:
         time_input.Set(float(t), Usd.TimeCode(float(t)))
     h = rows / cols
-    board = UsdGeom.Mesh.Define(stage, "/Check/Board")
-    board.CreatePointsAttr([(-1, -h, 0), (1, -h, 0), (1, h, 0), (-1, h, 0)])
-    board.CreateFaceVertexCountsAttr([4])
-    board.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
-    board.CreateNormalsAttr([(0, 0, 1)] * 4)
-    board.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
-    board.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-    UsdGeom.PrimvarsAPI(board).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
-                                             UsdGeom.Tokens.vertex).Set(
-        [(0, 0), (1, 0), (1, 1), (0, 1)])
-    UsdShade.MaterialBindingAPI.Apply(board.GetPrim()).Bind(material)
+    define_mesh(stage, "/Check/Board", board(h), material)
     camera = UsdGeom.Camera.Define(stage, "/Check/Camera")
     camera.CreateProjectionAttr(UsdGeom.Tokens.orthographic)
     camera.CreateHorizontalApertureAttr(20.0)
@@ -71,7 +61,7 @@ def board_shot(asset_layer: str | os.PathLike, path: str | os.PathLike, shape, t
     sun = UsdLux.DistantLight.Define(stage, "/Check/Sun")
     sun.CreateIntensityAttr(1.0)
     sun.CreateNormalizeAttr(True)
-    sun.AddTransformOp().Set(Gf.Matrix4d(*_look_at((0, 0, 0), -_light(incidence_deg))
+    sun.AddTransformOp().Set(Gf.Matrix4d(*look_at((0, 0, 0), -_light(incidence_deg))
                                          .ravel().tolist()))
     stage.GetRootLayer().Save()
     return path
@@ -99,13 +89,10 @@ def texel_radiance(model, t: float, incidence_deg: float = INCIDENCE_DEG) -> np.
     return _sun_radiance(model.evaluate(t), incidence_deg)
 
 
-def interpolated_radiance(model, t: float, k: int,
-                          incidence_deg: float = INCIDENCE_DEG) -> np.ndarray:
-    """``(k H, k W, 3)``: what a renderer shows of the board at ``k`` pixels per texel, in
-    numpy: the factor maps interpolated bilinearly at each pixel centre (clamped at the
-    edges), the model evaluated there (valid values: Kd, Ks >= 0, sigma > 0), the BRDF
-    under the sun (for checks that need no renderer; :func:`check_filtering` renders
-    with Mitsuba)."""
+def interpolated_parameters(model, t: float, k: int) -> np.ndarray:
+    """``(k H, k W, 5)`` parameters at every pixel centre of a ``k`` pixels-per-texel view
+    of the maps: the factor maps interpolated bilinearly (clamped at the edges), the model
+    evaluated there, not clamped (what the maps define between texel centres)."""
     rows, cols = model.shape
     y = np.clip((np.arange(rows * k) + 0.5) / k - 0.5, 0, rows - 1)
     x = np.clip((np.arange(cols * k) + 0.5) / k - 0.5, 0, cols - 1)
@@ -121,8 +108,17 @@ def interpolated_radiance(model, t: float, k: int,
 
     A, D, R, O = (bilinear(getattr(model, f)) for f in "ADRO")
     tp = R * t - O
-    p = np.stack([A[..., c] * model.phi_values(c, tp[..., c]) + D[..., c]
-                  for c in range(tp.shape[-1])], -1)
+    return np.stack([A[..., c] * model.phi_values(c, tp[..., c]) + D[..., c]
+                     for c in range(tp.shape[-1])], -1)
+
+
+def interpolated_radiance(model, t: float, k: int,
+                          incidence_deg: float = INCIDENCE_DEG) -> np.ndarray:
+    """``(k H, k W, 3)``: what a renderer shows of the board at ``k`` pixels per texel, in
+    numpy: :func:`interpolated_parameters` made valid (Kd, Ks >= 0, sigma > 0) through the
+    BRDF under the sun (for checks that need no renderer; :func:`check_filtering` renders
+    with Mitsuba)."""
+    p = interpolated_parameters(model, t, k)
     return _sun_radiance(clamp_parameters(p)[0], incidence_deg)
 
 

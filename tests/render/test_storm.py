@@ -16,6 +16,7 @@ from pipeline.core.errors import StafError
 from pipeline.core.exr import read_exr_channels
 from pipeline.core.synthetic import make_truth, static_sample
 from pipeline.publish.asset import publish
+from pipeline.render.texel_check import interpolated_parameters
 
 ROWS, COLS = 16, 24
 GROUPS = {"Kd": [0, 1, 2], "Ks": [3], "sigma": [4]}
@@ -216,7 +217,7 @@ def test_storm_shows_the_model_per_texel_without_driver_filtering(asset, storm, 
     for group, (path, channels) in shots.items():
         for code, t in ((0.0, 0.0), (5.0, 0.5), (10.0, 1.0), (12.5, 1.25)):
             got = storm.render(path, "/World/Camera", (4 * COLS, 4 * ROWS), code)[..., :channels]
-            expected = _bilinear_model(model, t, 4)[..., GROUPS[group]]
+            expected = interpolated_parameters(model, t, 4)[..., GROUPS[group]]
             tolerance = 2.0**-10 * np.abs(expected).max() + 1e-4  # half-float frames
             np.testing.assert_allclose(got, expected, rtol=0, atol=tolerance)
 
@@ -246,28 +247,6 @@ def test_storm_minifies_with_the_published_fitted_mip_levels(asset, storm, tmp_p
             boxed = box.evaluate(t, clamp=False)[..., GROUPS[group]]
             box_apart.append(np.abs(boxed - expected).max() / tolerance)
     assert max(box_apart) > 3  # regenerated levels would fail this test
-
-
-def _bilinear_model(model, t, k):
-    """The model at every pixel centre of a ``k`` pixels-per-texel view of its maps:
-    factors interpolated bilinearly (clamped at the edges), then evaluated."""
-    rows, cols = model.shape
-    y = np.clip((np.arange(rows * k) + 0.5) / k - 0.5, 0, rows - 1)
-    x = np.clip((np.arange(cols * k) + 0.5) / k - 0.5, 0, cols - 1)
-    y0 = np.minimum(np.floor(y).astype(int), rows - 2)
-    x0 = np.minimum(np.floor(x).astype(int), cols - 2)
-    fy, fx = (y - y0)[:, None, None], (x - x0)[None, :, None]
-
-    def bilinear(m):
-        m = m.astype(np.float64)
-        top = m[y0][:, x0] * (1 - fx) + m[y0][:, x0 + 1] * fx
-        bottom = m[y0 + 1][:, x0] * (1 - fx) + m[y0 + 1][:, x0 + 1] * fx
-        return top * (1 - fy) + bottom * fy
-
-    A, D, R, O = (bilinear(getattr(model, f)) for f in "ADRO")
-    tp = R * t - O
-    return np.stack([A[..., c] * model.phi_values(c, tp[..., c]) + D[..., c]
-                     for c in range(5)], -1)
 
 
 def test_the_stdlib_network_variant_compiles_in_a_storm_without_the_library(asset, tmp_path):
@@ -404,7 +383,7 @@ def test_dome_lights_light_alike_in_storm_and_mitsuba(tmp_path):
     from pxr import Gf, Usd, UsdGeom, UsdLux, UsdShade
 
     from pipeline.core.exr import write_exr
-    from pipeline.render.lookdev import _define_mesh, _look_at, uv_sphere
+    from pipeline.render.lookdev import define_mesh, look_at, uv_sphere
     from pipeline.render.shot import render
 
     p = np.zeros((2, 2, 5))
@@ -420,7 +399,7 @@ def test_dome_lights_light_alike_in_storm_and_mitsuba(tmp_path):
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     stage.DefinePrim("/W/Matte").GetReferences().AddReference(str(layer))
     material = UsdShade.Material(stage.GetPrimAtPath("/W/Matte/mtl/STAF"))
-    _define_mesh(stage, "/W/Ball", uv_sphere(0.5, 96, 48), material)
+    define_mesh(stage, "/W/Ball", uv_sphere(0.5, 96, 48), material)
     dome = UsdLux.DomeLight.Define(stage, "/W/Dome")
     dome.CreateTextureFileAttr("./sky.exr")
     dome.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
@@ -430,7 +409,7 @@ def test_dome_lights_light_alike_in_storm_and_mitsuba(tmp_path):
     camera.CreateFocalLengthAttr(60.0)
     camera.CreateHorizontalApertureAttr(24.0)
     camera.CreateVerticalApertureAttr(24.0)
-    camera.AddTransformOp().Set(Gf.Matrix4d(*_look_at((0, 0, 3), (0, 0, 0)).ravel().tolist()))
+    camera.AddTransformOp().Set(Gf.Matrix4d(*look_at((0, 0, 3), (0, 0, 0)).ravel().tolist()))
     stage.GetRootLayer().Save()
     images = {}
     for renderer in ("storm", "mitsuba"):
