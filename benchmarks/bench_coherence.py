@@ -164,28 +164,32 @@ def _mip_table(rows) -> str:
     return "\n".join(lines)
 
 
-def timing(size: int, repeats: int) -> tuple[list[dict], str]:
-    """Median fit seconds before / after per family, alternating runs on the same data."""
+def timing(sizes: tuple[int, ...], repeats: int) -> tuple[list[dict], str]:
+    """Median fit seconds before / after per family and size, alternating runs on the same
+    data (single runs swing by 20% on a shared 2-core machine)."""
     from pipeline.core.synthetic import synthesize
     from pipeline.fit import FitOptions, fit_staf
 
     rows = []
-    for family in FAMILIES:
-        tsv = synthesize(family, (size, size), 30, noise=0.01, seed=0).tsv
-        seconds = {"before": [], "after": []}
-        for _ in range(repeats):
-            for which, options in (("before", FitOptions(coherence=0)), ("after", FitOptions())):
-                t0 = time.perf_counter()
-                fit_staf(tsv, options)
-                seconds[which].append(time.perf_counter() - t0)
-        b, a = (float(np.median(seconds[k])) for k in ("before", "after"))
-        rows.append({"family": family, "size": size, "before_s": b, "after_s": a,
-                     "ratio": a / b, "runs": seconds})
-    lines = [f"fit time {size}x{size}x30, median of {repeats} alternating runs",
-             f"{'family':<10}{'before s':>10}{'after s':>10}{'after/before':>14}"]
-    lines += [f"{r['family']:<10}{r['before_s']:>10.2f}{r['after_s']:>10.2f}{r['ratio']:>14.2f}"
-              for r in rows]
-    lines.append(f"median ratio {np.median([r['ratio'] for r in rows]):.2f}")
+    for size in sizes:
+        for family in FAMILIES:
+            tsv = synthesize(family, (size, size), 30, noise=0.01, seed=0).tsv
+            seconds = {"before": [], "after": []}
+            for _ in range(repeats):
+                for which, options in (("before", FitOptions(coherence=0)),
+                                       ("after", FitOptions())):
+                    t0 = time.perf_counter()
+                    fit_staf(tsv, options)
+                    seconds[which].append(time.perf_counter() - t0)
+            b, a = (float(np.median(seconds[k])) for k in ("before", "after"))
+            rows.append({"family": family, "size": size, "before_s": b, "after_s": a,
+                         "ratio": a / b, "runs": seconds})
+    lines = [f"fit time, 30 frames, median of {repeats} alternating runs",
+             f"{'family':<10}{'size':>6}{'before s':>10}{'after s':>10}{'after/before':>14}"]
+    lines += [f"{r['family']:<10}{r['size']:>6}{r['before_s']:>10.2f}{r['after_s']:>10.2f}"
+              f"{r['ratio']:>14.2f}" for r in rows]
+    lines.append(f"median ratio {np.median([r['ratio'] for r in rows]):.2f}, worst "
+                 f"{max(r['ratio'] for r in rows):.2f}")
     return rows, "\n".join(lines)
 
 
@@ -233,7 +237,7 @@ def main() -> int:
     import os
 
     print(f"load average before timing: {os.getloadavg()[0]:.2f}")
-    timing_rows, timing_text = timing(64 if args.quick else 400, args.repeats)
+    timing_rows, timing_text = timing((64,) if args.quick else (64, 400), args.repeats)
     print(timing_text, flush=True)
     (out / "timing.txt").write_text(timing_text + "\n")
     (out / "timing.json").write_text(json.dumps(timing_rows, indent=1) + "\n")

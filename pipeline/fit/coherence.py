@@ -34,6 +34,11 @@ them do not. This step makes (log R, O) coherent where the data allows it:
    it fits no worse as a whole (then under the same budget): a piece that the
    data puts on its own branch stays there.
 
+Cost: the passes re-solve 40-85% of the pixels of a near-exponential or
+non-monotonic curve, each from next to its answer (:data:`RESOLVE_ITERATIONS`,
+:data:`RESOLVE_TOLERANCE`); the full-resolution solve before them stops at
+the same tolerance (``full_resolution_settings``), since the position along a
+valley it would crawl to is what the passes decide.
 """
 
 from __future__ import annotations
@@ -68,8 +73,13 @@ def reference_fields(u: np.ndarray, o: np.ndarray, use: np.ndarray, shape, *,
 
 
 #: Levenberg-Marquardt iterations of a re-solve: it starts at its neighbours' solution,
-#: and a candidate that has not converged there is one the budget weighs anyway.
-RESOLVE_ITERATIONS = 8
+#: and a candidate that has not converged there is one the budget weighs anyway (at
+#: 400x400, 3 take the same pixels as 8 to within 0.1% and the same RMS to 1e-4).
+RESOLVE_ITERATIONS = 3
+
+#: A re-solve stops when a step gains less than this fraction of its residual: about
+#: 1e-4 x F noise variances, far below the half noise variance the budget weighs.
+RESOLVE_TOLERANCE = 1e-4
 
 #: A jump between neighbours, in multiples of the coherence scales of log R and O, that
 #: separates two regions (far above the neighbours' noise: at 400x400 and 1% noise the
@@ -98,13 +108,15 @@ def minority_regions(u: np.ndarray, o: np.ndarray, use: np.ndarray, shape, seam_
     """
     h, w = shape
     idx = np.arange(h * w).reshape(h, w)
-    edges = []
-    for a, b in ((idx[:, :-1], idx[:, 1:]), (idx[:-1], idx[1:])):
-        a, b = a.ravel(), b.ravel()
-        keep = use[a] & use[b] & (np.abs(u[a] - u[b]) < seam_u) & (np.abs(o[a] - o[b]) < seam_o)
-        edges.append((a[keep], b[keep]))
-    rows = np.concatenate([e[0] for e in edges])
-    cols = np.concatenate([e[1] for e in edges])
+    grid_u, grid_o, grid_use = u.reshape(h, w), o.reshape(h, w), use.reshape(h, w)
+    rows, cols = [], []
+    for a, b in (((slice(None), slice(0, -1)), (slice(None), slice(1, None))),
+                 ((slice(0, -1), slice(None)), (slice(1, None), slice(None)))):
+        keep = (grid_use[a] & grid_use[b] & (np.abs(grid_u[a] - grid_u[b]) < seam_u)
+                & (np.abs(grid_o[a] - grid_o[b]) < seam_o))
+        rows.append(idx[a][keep])
+        cols.append(idx[b][keep])
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
     graph = coo_array((np.ones(rows.size, np.int8), (rows, cols)), shape=(h * w, h * w))
     _, labels = connected_components(graph, directed=False)
     counts = np.bincount(labels[use], minlength=labels.max() + 1)
@@ -147,5 +159,6 @@ def resolve(times, values, weights, phi, ref_R, ref_O, weights_prior, settings):
     """
     keys = {k: v for k, v in settings.items() if k not in ("grid", "starts")}
     keys["max_iter"] = min(keys.get("max_iter", RESOLVE_ITERATIONS), RESOLVE_ITERATIONS)
+    keys["rel_tol"] = max(keys.get("rel_tol", RESOLVE_TOLERANCE), RESOLVE_TOLERANCE)
     return solve_eq6(times, values, weights, phi, grid=0, starts=1,
                      init=[(ref_R, ref_O)], prior=(ref_R, ref_O, *weights_prior), **keys)

@@ -417,6 +417,8 @@ def screen_candidates(values: np.ndarray, g: np.ndarray, n_best: int, a_max: flo
     top_idx : ``(P, K)`` int64, candidate indices (-1 where none qualifies)
     top_ssr : ``(P, K)`` float64, their residuals
     """
+    if not g.shape[0]:  # warm starts only
+        return np.zeros((values.shape[0], 0), np.int64), np.zeros((values.shape[0], 0))
     centred = g - g.mean(axis=1, keepdims=True)
     norm = np.sqrt((centred**2).sum(axis=1))
     # Same test as the per-pixel path: phi must vary over the frames by more

@@ -44,6 +44,7 @@ from ..core.phi import PhiCurve
 from ..core.staf import StafModel, normalize_factors
 from ..core.tsv import TsvBrdf, TsvHeader
 from .coherence import (
+    RESOLVE_TOLERANCE,
     SEAM_SCALES,
     fixed_time_solution,
     minority_regions,
@@ -327,6 +328,41 @@ def screen_band(source, k, y0, y1, times, scale, negative_tolerance, temporal_pi
     return out
 
 
+#: Per process, the screened bands of the parameter the coherence passes work on: each
+#: pass reads every band again, and reading and screening cost a fifth of a pass.
+#: ``{"key": (id of the source, k, scale, tolerance), "source": ..., "bands": {...}}``.
+_SCREENED: dict = {}
+
+#: Most bytes :data:`_SCREENED` keeps (a sample too large for memory stays out of core).
+SCREENED_BYTES = 1 << 29
+
+
+def _screened_block(source, k, y0, y1, scale, negative_tolerance, keep=True):
+    """Rows ``y0:y1`` of parameter ``k`` screened: ``(values, weights, n_obs)``, ``(P, F)``
+    float32 values and 0/1 weights and ``(P,)`` counts; kept in :data:`_SCREENED` when
+    ``keep`` (the coherence passes read them again)."""
+    key = (id(source), k, scale, negative_tolerance)
+    if _SCREENED.get("key") != key or _SCREENED.get("source") is not source:
+        _SCREENED.clear()
+        _SCREENED.update(key=key, source=source, bands={}, nbytes=0)
+    bands = _SCREENED["bands"]
+    if (y0, y1) in bands:
+        return bands[(y0, y1)]
+    values, valid = source.block(k, y0, y1)
+    ok, _, _ = screen_observations(values, valid, scale, negative_tolerance)
+    entry = (values, ok.astype(np.float32), ok.sum(axis=1))
+    size = sum(a.nbytes for a in entry)
+    if keep and _SCREENED["nbytes"] + size <= SCREENED_BYTES:
+        bands[(y0, y1)] = entry
+        _SCREENED["nbytes"] += size
+    return entry
+
+
+def forget_screened() -> None:
+    """Drop the screened bands kept for the coherence passes."""
+    _SCREENED.clear()
+
+
 def solve_band(source, k, y0, y1, times, scale, phi, settings, noise_var, span, options,
                neutral_only=False, tick=None) -> dict:
     """Second pass over rows ``y0:y1`` of parameter ``k``: Eq. 6 with ``phi`` fixed,
@@ -342,9 +378,9 @@ def solve_band(source, k, y0, y1, times, scale, phi, settings, noise_var, span, 
     dict of ``(P,)`` arrays: ``A, D, cost`` and, unless ``neutral_only``,
     ``R, O`` (float64), ``confidence``, ``identifiable``, ``significant``.
     """
-    values, valid = source.block(k, y0, y1)
-    ok, _, _ = screen_observations(values, valid, scale, options.negative_tolerance)
-    weights = ok.astype(np.float32)
+    values, weights, _ = _screened_block(source, k, y0, y1, scale, options.negative_tolerance,
+                                         keep=bool(options.coherence) and not neutral_only)
+    ok = weights > 0
     if neutral_only:
         A, D, cost = _neutral_solution(times, values, weights, phi)
         if tick:
@@ -388,11 +424,9 @@ def cohere_band(source, k, y0, y1, times, scale, phi, settings, noise_var, span,
     dict of arrays over the selected pixels: ``index`` (in the band), ``A, D, R, O,
     cost``, ``significant``, ``identifiable``, ``confidence``.
     """
-    values, valid = source.block(k, y0, y1)
-    ok, _, _ = screen_observations(values, valid, scale, options.negative_tolerance)
-    weights = ok.astype(np.float32)
+    values, weights, n_obs = _screened_block(source, k, y0, y1, scale,
+                                             options.negative_tolerance)
     ref_R, ref_O = reference
-    n_obs = ok.sum(axis=1)
     index = np.flatnonzero(select & (n_obs >= 2))
     out = {"index": index, **{key: np.empty(index.size) for key in ("A", "D", "R", "O",
                                                                      "cost")},
@@ -704,6 +738,7 @@ def fit_parameter(
         t0 = clock()
         state, cohered = _cohere(state, cost_const, k, times, source, scale, phi, settings,
                                  noise_var, span, valid_px, shape, bands, options, run, name)
+        forget_screened()
         report.pixels_cohered = int(cohered.sum())
         report.timings_s["coherence"] = clock() - t0
         t0 = clock()
@@ -863,11 +898,15 @@ def full_resolution_settings(phi: PhiCurve, options: FitOptions, value_range: fl
     """Keywords of the full-resolution ``solve_eq6`` call of ``fit_staf``.
 
     ``good_fit``: a residual per observation this close to the noise needs no
-    second start; ``a_max``: see ``FitOptions.amplitude_bound``.
+    second start; ``a_max``: see ``FitOptions.amplitude_bound``; with the coherence
+    step, ``rel_tol``: its re-solves' (:data:`~pipeline.fit.coherence.RESOLVE_TOLERANCE`).
     """
-    return {"max_iter": options.solver_iterations, "grid": options.grid,
-            "starts": options.starts, "good_fit": 1.2 * noise_var,
-            "a_max": _amplitude_bound(value_range, phi, options)}
+    settings = {"max_iter": options.solver_iterations, "grid": options.grid,
+                "starts": options.starts, "good_fit": 1.2 * noise_var,
+                "a_max": _amplitude_bound(value_range, phi, options)}
+    if options.coherence:
+        settings["rel_tol"] = RESOLVE_TOLERANCE
+    return settings
 
 
 def _amplitude_bound(data_range: float, phi: PhiCurve, options: FitOptions) -> float:
@@ -985,7 +1024,10 @@ def fit_one_parameter(source, times, k: int, options: FitOptions, run=run_in_pro
             progress(name, done[0], n_pix)
 
     if name in options.parameters:
-        return fit_parameter(k, times, source, options, run, tick, measured_sigma)
+        try:
+            return fit_parameter(k, times, source, options, run, tick, measured_sigma)
+        finally:
+            forget_screened()  # the next parameter's bands replace them anyway
     stats = run(screen_band, [(source, k, y0, y1, times, None, 0.0, (), 1, False)
                               for y0, y1 in tile_bands((h, w), options.tile_pixels)],
                 f"{name}-flat")

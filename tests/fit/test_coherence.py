@@ -111,3 +111,39 @@ def test_minority_regions_are_the_pieces_the_seams_cut_off_with_the_majoritys_va
     assert ring.max() <= 0.02 * 7 + 1e-9  # the nearest outside pixel: at most 6-7 rows away
     none, *_ = minority_regions(u.ravel(), o.ravel(), use, (h, w), 0.5, 0.1)
     assert not none.any()
+
+
+def test_the_coherence_passes_read_and_screen_each_band_once_and_let_it_go(monkeypatch):
+    """The passes re-read every band; in one process they reuse the full-resolution solve's
+    screened bands (the same fit bit for bit as reading them again), kept for one
+    parameter only and not beyond ``SCREENED_BYTES``."""
+    from pipeline.fit import staf_fit
+    from pipeline.fit.tiles import MemoryTiles
+
+    reads = []
+
+    class CountingTiles(MemoryTiles):
+        def block(self, k, y0, y1):
+            reads.append((k, y0, y1))
+            return super().block(k, y0, y1)
+
+    monkeypatch.setattr(staf_fit, "MemoryTiles", CountingTiles)
+    # Four bands of 12 rows, so the passes really go band by band.
+    options = FitOptions(tile_pixels=48 * 12)
+    sample = synthesize("rusting", (48, 48), 30, noise=0.01, seed=1)
+    kept_model, kept = fit_staf(sample.tsv, options)
+    assert not staf_fit._SCREENED  # nothing held after the fit
+    cohered = [k for k, p in enumerate(kept.parameters) if p.pixels_cohered]
+    assert cohered
+    bands = [(y, y + 12) for y in (0, 12, 24, 36)]
+    for k in cohered:  # the solve read each band once; the passes none again
+        assert [r[1:] for r in reads if r[0] == k and r[1:] in bands] == bands
+
+    reads.clear()
+    monkeypatch.setattr(staf_fit, "SCREENED_BYTES", 0)  # too large to keep: read again
+    model, report = fit_staf(sample.tsv, options)
+    for k in cohered:
+        assert len([r for r in reads if r[0] == k and r[1:] in bands]) > 4
+    assert report.rms == kept.rms
+    for key in ("A", "D", "R", "O"):
+        np.testing.assert_array_equal(getattr(model, key), getattr(kept_model, key))

@@ -89,3 +89,23 @@ def test_pixel_without_observations():
     res = solve_eq6(t, p, np.zeros_like(p), phi)
     assert res.n_obs.tolist() == [0, 0]
     assert np.isinf(res.var_O).all()
+
+
+def test_warm_starts_alone_converge_from_near_the_answer():
+    """No grid, one warm start near the answer (a coherence re-solve): three iterations at
+    a loose tolerance land where twenty at the default do, to well within the noise."""
+    phi = sigmoid_phi()
+    rng = np.random.default_rng(3)
+    n = 300
+    t = np.linspace(0, 1, 30)
+    A, D = rng.uniform(0.5, 2.0, n), rng.uniform(-0.5, 0.5, n)
+    R, O = np.exp(rng.uniform(-0.5, 0.5, n)), rng.uniform(-0.2, 0.2, n)
+    p = pixels(phi, t, A, D, R, O) + rng.normal(0, 0.01, (n, t.size)).astype(np.float32)
+    w = np.ones_like(p)
+    start = [(R * np.exp(rng.normal(0, 0.05, n)), O + rng.normal(0, 0.02, n))]
+    full = solve_eq6(t, p, w, phi, grid=0, init=start)
+    quick = solve_eq6(t, p, w, phi, grid=0, init=start, max_iter=3, rel_tol=1e-4)
+    noise_var = 0.01**2
+    assert np.all(quick.cost >= full.cost - 1e-9 * noise_var * t.size)
+    assert np.percentile(quick.cost - full.cost, 99) < 0.05 * noise_var
+    assert np.all(np.isfinite(quick.var_logR)) and np.all(np.isfinite(quick.var_O))
