@@ -426,6 +426,17 @@ def cmd_publish(args) -> int:
     return 0
 
 
+def cmd_trim(args) -> int:
+    from .publish.asset import trim
+
+    entry = trim(args.asset, args.scene, resolution=args.resolution)
+    if args.json:
+        _print_json({"entry": str(entry), "version": entry.parent.name})
+    else:
+        print(entry)
+    return 0
+
+
 def cmd_verify(args) -> int:
     from .publish.asset import verify
 
@@ -727,10 +738,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--name", required=True, help="asset name (letters, digits, _)")
     p.add_argument("--root", type=Path, required=True, help="asset root folder")
     p.add_argument("--for-scene", type=Path,
-                   help="publish only what this shot (USD) drives the material through")
+                   help="publish only what this shot (USD) drives the material through, into "
+                        "ROOT/NAME/shots/SHOT (latest stays the full asset)")
     p.add_argument("--resolution", type=int,
-                   help="largest texture size the shot needs (maps are box-filtered down)")
+                   help="largest texture size the shot needs (coarser maps fitted)")
     p.set_defaults(func=cmd_publish)
+
+    p = sub.add_parser("trim", help="trim a published version for a shot into "
+                                    "ROOT/NAME/shots/SHOT (latest stays the full asset)")
+    p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    p.add_argument("asset", type=Path,
+                   help="a version's entry layer or folder, or the latest pointer NAME.usda")
+    p.add_argument("--scene", type=Path, required=True,
+                   help="the shot (USD) whose frames decide what is kept")
+    p.add_argument("--resolution", type=int,
+                   help="largest texture size the shot needs (coarser maps fitted)")
+    p.set_defaults(func=cmd_trim)
 
     p = sub.add_parser("verify", help="re-check a published version against its manifest")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
@@ -818,7 +841,7 @@ def _user_path(path) -> str:
 
 
 #: Commands that open USD stages (their first import of pxr is made uninterruptible).
-USD_COMMANDS = frozenset({"publish", "render", "edit", "eval", "verify", "demo"})
+USD_COMMANDS = frozenset({"publish", "trim", "render", "edit", "eval", "verify", "demo"})
 
 
 def _usd_reason(exc: Exception) -> str:

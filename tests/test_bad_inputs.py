@@ -337,6 +337,12 @@ CASES = [
          r"plain\.usda", _write("plain.usda", '#usda 1.0\ndef Xform "W"\n{\n}\n')),
     Case("publish --resolution 0", (*PUBLISH, "--resolution", "0"), r"resolution"),
     Case("publish --resolution -3", (*PUBLISH, "--resolution", "-3"), r"resolution"),
+    # --- trim
+    Case("trim missing asset", ("trim", "nope.usda", "--scene", "nope2.usda"), r"nope\.usda"),
+    Case("trim --scene missing", ("trim", "assets/rust/v001", "--scene", "nope.usda"),
+         r"nope\.usda"),
+    Case("trim --scene drives nothing", ("trim", "assets/rust/v001", "--scene", "plain.usda"),
+         r"plain\.usda", _write("plain.usda", '#usda 1.0\ndef Xform "W"\n{\n}\n')),
     # --- verify
     Case("verify manifest not JSON", ("verify", "assets/rust/v001"), r"manifest\.json",
          _write("assets/rust/v001/manifest.json", "{{{")),

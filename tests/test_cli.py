@@ -287,6 +287,12 @@ def test_publish_for_a_scene_through_the_command_line(fitted, tmp_path):
     trim = json.loads((entry.parent / "report.json").read_text())["trim"]
     assert trim["time_range"] == pytest.approx([0.1, 0.4]) and trim["bytes_left_out"] > 0
     assert trim["shape"] == [12, 12]
+    assert entry == tmp_path / "shotted" / "shots" / "shot" / "v001" / "shotted.usda"
+    again = run("trim", full, "--scene", tmp_path / "shot.usda", "--resolution", "12", "--json")
+    assert again.returncode == 0, again.stderr
+    assert Path(json.loads(again.stdout)["entry"]) == entry.parents[1] / "v002" / entry.name
+    assert sorted(p.name for p in (tmp_path / "shotted").iterdir()) == [
+        "shots", "shotted.usda", "v001"]  # latest still the full v001
     bad = run("publish", fitted / "model", "--name", "shotted", "--root", tmp_path,
               "--for-scene", tmp_path / "nope.usda")
     assert bad.returncode == 1 and "no such scene" in bad.stderr

@@ -19,3 +19,7 @@ class FitError(StafError):
 
 class DeviceError(StafError):
     """Capture hardware (or its simulator) failed or stopped answering."""
+
+
+class ValidationError(StafError):
+    """What a step wrote fails validation (a publish's version): nothing was integrated."""

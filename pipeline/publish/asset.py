@@ -28,7 +28,7 @@ import numpy as np
 
 from ..core import interrupts
 from ..core.color import ocio_config
-from ..core.errors import InputError, StafError
+from ..core.errors import InputError, StafError, ValidationError
 from ..core.folders import (
     read_json_object,
     staging_dir,
@@ -38,6 +38,7 @@ from ..core.folders import (
 from ..core.params import PARAMETER_GROUPS as GROUPS
 from ..core.shading.usd_material import COLOR_SPACES, define_material
 from ..core.staf import StafModel
+from .validate import validation_problems
 
 NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
 VERSION_RE = re.compile(r"^v(\d{3,})$")
@@ -127,25 +128,49 @@ def _sha256(path: Path) -> str:
 
 def _entry_layer(path: Path, name: str, version: int, model: StafModel,
                  textures: dict[str, dict[str, str]]) -> None:
-    from pxr import Kind, Sdf, Usd, UsdGeom
+    """The version's layers: a small ASCII entry layer ``NAME.usda`` (the model prim, kind,
+    assetInfo, the preview card's material binding) that references the material layer
+    ``NAME_mtl.usdc`` and loads the geometry ``NAME_geo.usdc`` as a payload of
+    ``/NAME/geo``; the bulk data (curve samples, meshes) in crate, as asset structure
+    guidelines ask. The payload is on ``geo``, not on the model prim: a shot that
+    unloads payloads keeps the material its own geometry binds."""
+    from pxr import Kind, Sdf, Usd, UsdGeom, UsdShade
 
-    stage = Usd.Stage.CreateNew(str(path))
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-    root = UsdGeom.Xform.Define(stage, f"/{name}")
-    stage.SetDefaultPrim(root.GetPrim())
+    def new_layer(file, root, kind=UsdGeom.Xform):
+        stage = Usd.Stage.CreateNew(str(path.with_name(file)))
+        UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+        UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+        stage.SetDefaultPrim(kind.Define(stage, root).GetPrim())
+        return stage
+
+    # Typed containers: a Scope of materials (not transformable), an Xform of geometry.
+    material_layer = new_layer(f"{name}_mtl.usdc", f"/{name}")
+    UsdGeom.Scope.Define(material_layer, f"/{name}/mtl")
+    define_material(material_layer, f"/{name}/mtl/STAF", model, textures)
+    material_layer.GetRootLayer().Save()
+    geometry_layer = new_layer(f"{name}_geo.usdc", "/geo")
+    _preview_geometry(geometry_layer, "/geo/preview", model)
+    geometry_layer.GetRootLayer().Save()
+
+    stage = new_layer(path.name, f"/{name}")
+    root = stage.GetDefaultPrim()
     model_api = Usd.ModelAPI(root)
     model_api.SetKind(Kind.Tokens.component)
     model_api.SetAssetName(name)
     model_api.SetAssetVersion(f"v{version:03d}")
     model_api.SetAssetIdentifier(Sdf.AssetPath(f"./{name}.usda"))
-    material = define_material(stage, f"/{name}/mtl/STAF", model, textures)
-    _preview_geometry(stage, name, material, model)
+    root.GetReferences().AddReference(f"./{name}_mtl.usdc")
+    geo = UsdGeom.Xform.Define(stage, f"/{name}/geo").GetPrim()
+    geo.GetPayloads().AddPayload(f"./{name}_geo.usdc")
+    preview = stage.GetPrimAtPath(f"/{name}/geo/preview")
+    UsdShade.MaterialBindingAPI.Apply(preview).Bind(
+        UsdShade.Material(stage.GetPrimAtPath(f"/{name}/mtl/STAF")))
     stage.GetRootLayer().Save()
 
 
-def _preview_geometry(stage, name: str, material, model: StafModel) -> None:
-    """A flat square the size of the sample, bound to the material, for lookdev.
+def _preview_geometry(stage, path: str, model: StafModel) -> None:
+    """A flat square the size of the sample at ``path``, for lookdev (the entry layer
+    binds it to the material).
 
     Its purpose is ``proxy``: viewers show it, final renders (render and default
     purposes) leave it out, so a shot that references the asset to bind its
@@ -153,11 +178,11 @@ def _preview_geometry(stage, name: str, material, model: StafModel) -> None:
     shadows (a Mitsuba shot lit from the side showed the card's shadow as a black
     streak across the prop it was bound to).
     """
-    from pxr import Gf, Sdf, UsdGeom, UsdShade, Vt
+    from pxr import Gf, Sdf, UsdGeom, Vt
 
     size = float((model.metadata or {}).get("sample_size_m", 0.1))
     h = size / 2
-    mesh = UsdGeom.Mesh.Define(stage, f"/{name}/geo/preview")
+    mesh = UsdGeom.Mesh.Define(stage, path)
     mesh.CreatePurposeAttr(UsdGeom.Tokens.proxy)
     mesh.CreatePointsAttr([Gf.Vec3f(-h, 0, h), Gf.Vec3f(h, 0, h), Gf.Vec3f(h, 0, -h),
                            Gf.Vec3f(-h, 0, -h)])
@@ -171,7 +196,6 @@ def _preview_geometry(stage, name: str, material, model: StafModel) -> None:
     st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
                                                  UsdGeom.Tokens.vertex)
     st.Set(Vt.Vec2fArray([Gf.Vec2f(0, 0), Gf.Vec2f(1, 0), Gf.Vec2f(1, 1), Gf.Vec2f(0, 1)]))
-    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
 
 
 def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
@@ -179,9 +203,11 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
             _before_rename=None) -> Path:
     """Publish a model folder as the next version of ``ROOT/NAME``; the entry layer.
 
-    With ``for_scene``, only what that shot needs is published
+    With ``for_scene`` (or ``resolution``), only what that shot needs is published
     (:mod:`pipeline.publish.trim`: the curve samples its frames reach, constant
-    parameters folded to maps, maps no larger than ``resolution``); the report
+    parameters folded to maps, maps no larger than ``resolution``), as the next
+    version of a stream beside the asset's own (:func:`trim_stream`), so
+    ``ROOT/NAME/NAME.usda`` stays the full asset for every other shot; the report
     says what was left out.
 
     Raises
@@ -189,35 +215,101 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
     InputError
         Bad name or model folder (nothing is written).
     """
-    t0 = time.time()
     check_name(name)
-    check_color_spaces()
     model = StafModel.read(model_dir)  # validates the model before anything is written
+    return _publish_model(model, Path(model_dir), Path(root) / name, name,
+                          for_scene=for_scene, resolution=resolution,
+                          _before_rename=_before_rename)
+
+
+def trim(asset: str | os.PathLike, scene: str | os.PathLike, *,
+         resolution: int | None = None) -> Path:
+    """Trim a published version for ``scene`` into its shot stream; the entry layer.
+
+    ``asset``: a version's entry layer or folder, or the latest pointer
+    ``ROOT/NAME/NAME.usda`` (its current version); the trimmed package is the
+    next version of ``ROOT/NAME/shots/SHOT`` (:func:`trim_stream`), as
+    ``publish --for-scene`` would have written it from the model.
+    """
+    from ..core.shading.usd_material import read_asset
+
+    asset = Path(asset)
+    if not asset.exists():
+        raise InputError(f"{asset}: no such asset")
+    version_dir = asset if asset.is_dir() else asset.parent
+    if not VERSION_RE.fullmatch(version_dir.name) and asset.is_file():
+        latest = _latest_version(asset)  # the latest pointer: ROOT/NAME/NAME.usda
+        version_dir = asset.parent / f"v{latest:03d}"
+    name = check_name(version_dir.parent.name)
+    if version_dir.parent.parent.name == SHOTS:
+        raise InputError(f"{asset}: is a trimmed package already; trim the full asset")
+    model = read_asset(version_dir)
+    return _publish_model(model, version_dir, version_dir.parent, name, for_scene=scene,
+                          resolution=resolution)
+
+
+#: The folder of an asset's trimmed streams: ``ROOT/NAME/shots/SHOT/vNNN``.
+SHOTS = "shots"
+
+
+def trim_stream(asset_dir: Path, for_scene, resolution) -> Path:
+    """The version stream of a trimmed publish: ``ROOT/NAME/shots/SHOT`` for a scene
+    ``SHOT.usda``, ``ROOT/NAME/shots/res<N>`` for a resolution alone."""
+    if for_scene is None:
+        return asset_dir / SHOTS / f"res{int(resolution)}"
+    shot = Path(for_scene).stem
+    if not NAME_RE.fullmatch(shot):
+        raise InputError(f"{for_scene}: shot name {shot!r} (the scene file's stem) must be a "
+                         "USD identifier to name its trimmed stream")
+    return asset_dir / SHOTS / shot
+
+
+def _latest_version(pointer: Path) -> int:
+    """The version the latest pointer ``ROOT/NAME/NAME.usda`` references."""
+    from pxr import Sdf
+
+    layer = Sdf.Layer.FindOrOpen(str(pointer))
+    refs = [] if layer is None or layer.defaultPrim not in (p.name for p in layer.rootPrims) \
+        else layer.GetPrimAtPath(f"/{layer.defaultPrim}").referenceList.prependedItems
+    match = VERSION_RE.fullmatch(Path(refs[0].assetPath).parent.name) if refs else None
+    if match is None:
+        raise InputError(f"{pointer}: is neither a version nor an asset's latest pointer")
+    return int(match.group(1))
+
+
+def _publish_model(model: StafModel, source: Path, asset_dir: Path, name: str, *,
+                   for_scene=None, resolution=None, _before_rename=None) -> Path:
+    """Validate, trim for a shot if asked, then extract and integrate (see :func:`publish`)."""
+    t0 = time.time()
+    check_color_spaces()
     trim_report = None
+    stream = asset_dir
     if for_scene is not None or resolution is not None:
         from .trim import scene_times, trim_model
 
+        stream = trim_stream(asset_dir, for_scene, resolution)
         times = scene_times(for_scene) if for_scene is not None else \
             np.asarray(model.time.times, np.float64)
         full = model
         model, trim_report = trim_model(model, times, resolution=resolution)
         trim_report["scene"] = None if for_scene is None else str(Path(for_scene).resolve())
         trim_report["bytes_left_out"] = _raw_bytes(full) - _raw_bytes(model)
-    root = Path(root)
-    asset_dir = root / name
-    _check_destination(root, asset_dir)
-    created = not asset_dir.exists()
+    _check_destination(asset_dir.parent, asset_dir)
+    created = [d for d in (stream, *stream.parents) if not d.exists()]
+    if stream != asset_dir:
+        _check_destination(stream.parent, stream)
     try:
-        with staging_dir(asset_dir, ".staging-") as staging:
-            return _extract_and_integrate(staging, asset_dir, name, model, model_dir,
-                                          trim_report, t0, _before_rename)
+        with staging_dir(stream, ".staging-") as staging:
+            return _extract_and_integrate(staging, stream, name, model, source, trim_report,
+                                          t0, _before_rename)
     except BaseException:
-        if created and not versions(asset_dir):
-            # The first publish of NAME failed: its folder (and the failure report, if the
-            # disk took it) would be all that is left of it; keep the report only.
+        if created and not versions(stream):
+            # The first publish of this stream failed: its folders (and the failure report,
+            # if the disk took it) would be all that is left of it; keep the report only.
             with contextlib.suppress(OSError):
-                (asset_dir / "publish-failures").rmdir()  # only when empty
-                asset_dir.rmdir()
+                (stream / "publish-failures").rmdir()  # only when empty
+                for folder in created:  # innermost first; stops at the first kept one
+                    folder.rmdir()
         raise
 
 
@@ -268,6 +360,11 @@ def _extract_and_integrate(staging, asset_dir, name, model, model_dir, trim_repo
         version = max(versions(asset_dir), default=0) + 1
         while True:
             _entry_layer(staging / f"{name}.usda", name, version, model, textures)
+            problems = validation_problems(staging / f"{name}.usda")
+            if problems:
+                raise ValidationError(f"{name} v{version:03d} does not validate ("
+                                      f"{len(problems)} problem(s); nothing published): "
+                                      f"{problems[0]}")
             payload = sorted(p for p in staging.rglob("*") if p.is_file())
             (staging / "report.json").write_text(json.dumps({
                 "format": "staf-publish-report", "version": 1, "asset": name,
@@ -348,7 +445,7 @@ def _update_latest(asset_dir: Path, name: str) -> None:
     upAxis = "Y"
 )
 
-def "{name}" (
+def Xform "{name}" (
     prepend references = @./v{latest:03d}/{name}.usda@
 )
 {{

@@ -31,6 +31,7 @@ import numpy as np
 
 from ..core.errors import InputError
 from ..core.folders import staging_dir, swap_in, write_text_atomic
+from ..core.shading.usd_material import entry_layer
 
 RENDERERS = ("mitsuba", "glsl", "storm")
 DEFAULT_WIDTH = 512
@@ -67,16 +68,6 @@ def _is_asset(stage) -> bool:
     prims = list(Usd.PrimRange(root))
     return (not any(p.IsA(UsdGeom.Camera) for p in prims)
             and any(p.HasAPI(API_NAME) for p in prims))
-
-
-def _entry_layer(path: Path) -> Path:
-    if path.is_dir():
-        layers = sorted(path.glob("*.usd*"))
-        if len(layers) != 1:
-            raise InputError(f"{path}: expected one USD layer in the folder, "
-                             f"found {len(layers)}")
-        return layers[0]
-    return path
 
 
 def _contact_sheet(images, labels, path: Path, columns: int | None = None) -> None:
@@ -153,7 +144,7 @@ def render(path: str | os.PathLike, out_dir: str | os.PathLike, codes, *,
     if not np.isfinite(codes).all():
         raise InputError(f"--time / --frames: time codes must be finite, got "
                          f"{next(c for c in codes if not np.isfinite(c))}")
-    path = _entry_layer(Path(path))
+    path = entry_layer(Path(path))
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError(f"{out_dir}: exists and is not a folder")

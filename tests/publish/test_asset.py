@@ -11,6 +11,7 @@ from pipeline.core.errors import InputError
 from pipeline.core.synthetic import make_truth
 from pipeline.fit.downsample import mip_levels, mip_shapes
 from pipeline.publish.asset import check_name, publish, verify, versions
+from pipeline.publish.validate import validation_problems
 
 
 @pytest.fixture(scope="module")
@@ -21,29 +22,14 @@ def model_dir(tmp_path_factory):
 
 
 def validate(path):
-    """Every UsdValidation validator's errors on the stage at ``path``.
-
-    usd-core's Sdr knows no MaterialX nodedefs, so MissingShaderIdInRegistry is
-    allowed - but only for shader ids that the MaterialX libraries (the project's
-    mtlx/ included) define, checked here one by one.
-    """
-    from pxr import Usd, UsdShade, UsdValidation
-
-    from pipeline.core.shading.materialx import staf_library
-
-    validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
-    stage = Usd.Stage.Open(str(path))
-    errors = UsdValidation.ValidationContext(validators).Validate(stage)
-    library = staf_library()
-    ids = {UsdShade.Shader(p).GetIdAttr().Get() for p in stage.Traverse()
-           if p.IsA(UsdShade.Shader)}
-    unknown = sorted(i for i in ids if library.getNodeDef(i) is None)
-    assert not unknown, f"shader ids not in the MaterialX libraries: {unknown}"
-    return [e.GetMessage() for e in errors if e.GetName() != "MissingShaderIdInRegistry"]
+    """Every UsdValidation validator's problems on the stage at ``path`` (publish's own
+    validation step: MissingShaderIdInRegistry answered against the MaterialX
+    libraries, the project's mtlx/ included)."""
+    return validation_problems(path)
 
 
 def test_publish_writes_a_valid_versioned_asset(model_dir, tmp_path):
-    from pxr import Sdf, Usd, UsdGeom
+    from pxr import Sdf, Usd, UsdGeom, UsdShade
 
     first = publish(model_dir, "char_board", tmp_path)
     second = publish(model_dir, "char_board", tmp_path)
@@ -55,6 +41,29 @@ def test_publish_writes_a_valid_versioned_asset(model_dir, tmp_path):
     assert Usd.ModelAPI(root).GetKind() == "component"
     assert Usd.ModelAPI(root).GetAssetVersion() == "v001"
     assert UsdGeom.GetStageUpAxis(stage) == "Y" and UsdGeom.GetStageMetersPerUnit(stage) == 1
+    # A small ASCII entry layer; the material (curve samples) and the geometry (a
+    # payload) in crate layers beside it.
+    entry = Sdf.Layer.FindOrOpen(str(first))
+    assert entry.GetFileFormat().formatId == "usda" and first.stat().st_size < 2000
+    spec = entry.GetPrimAtPath("/char_board")
+    assert [r.assetPath for r in spec.referenceList.prependedItems] == ["./char_board_mtl.usdc"]
+    geo = entry.GetPrimAtPath("/char_board/geo")
+    assert [p.assetPath for p in geo.payloadList.prependedItems] == ["./char_board_geo.usdc"]
+    for part, prim in (("mtl", "char_board"), ("geo", "geo")):
+        layer = Sdf.Layer.FindOrOpen(str(first.with_name(f"char_board_{part}.usdc")))
+        assert layer.GetFileFormat().formatId == "usdc" and layer.defaultPrim == prim
+    # Payloads unloaded (a heavy shot): the geometry goes, the material stays.
+    light = Usd.Stage.Open(str(first), Usd.Stage.LoadNone)
+    assert light.GetPrimAtPath("/char_board/mtl/STAF").IsValid()
+    assert not light.GetPrimAtPath("/char_board/geo/preview").IsDefined()
+    assert "phiSamples" not in first.read_text()
+    bound, _ = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath(
+        "/char_board/geo/preview")).ComputeBoundMaterial()
+    assert bound.GetPath() == "/char_board/mtl/STAF"
+    # Typed containers (asset structure guidelines): no typeless prim anywhere.
+    assert stage.GetPrimAtPath("/char_board/mtl").GetTypeName() == "Scope"
+    assert stage.GetPrimAtPath("/char_board/geo").GetTypeName() == "Xform"
+    assert all(p.GetTypeName() for p in stage.Traverse())
     # The preview card is for viewers: renders and shots that reference the asset skip it.
     preview = UsdGeom.Imageable(stage.GetPrimAtPath("/char_board/geo/preview"))
     assert preview.ComputePurpose() == UsdGeom.Tokens.proxy
@@ -86,6 +95,7 @@ def test_publish_writes_a_valid_versioned_asset(model_dir, tmp_path):
     assert latest.GetPrimAtPath("/char_board/mtl/STAF").IsValid()
     refs = latest.GetRootLayer().GetPrimAtPath("/char_board").referenceList.prependedItems
     assert refs[0].assetPath == "./v002/char_board.usda"
+    assert latest.GetRootLayer().GetPrimAtPath("/char_board").typeName == "Xform"
     assert not validate(tmp_path / "char_board" / "char_board.usda")
     report = json.loads((second.parent / "report.json").read_text())
     assert report["asset_version"] == "v002" and report["bytes"] > 0
@@ -290,3 +300,27 @@ def test_a_model_with_several_curve_sets_publishes_and_reads_back(tmp_path):
     assert report == {"method": "box", "reason": "2 curve sets"}
     with pytest.raises(InputError, match="2 curve sets"):
         publish(tmp_path / "model", "apple", tmp_path / "assets", resolution=4)
+
+
+def test_a_version_that_does_not_validate_is_not_published(model_dir, tmp_path, monkeypatch,
+                                                           capsys):
+    """Validation blocks integration: a farm node whose MaterialX library lacks the
+    project's nodedefs (a broken install) cannot check the shader ids, so the publish
+    stops with exit 1 and one line, writes a failure report, makes no version and leaves
+    latest where it was."""
+    from pipeline.cli import main
+    from pipeline.core.shading import materialx
+    from pipeline.publish import validate
+
+    first = publish(model_dir, "ember", tmp_path)
+    latest = (tmp_path / "ember" / "ember.usda").read_bytes()
+    monkeypatch.setattr(validate, "shader_library", materialx.standard_libraries)
+    code = main(["publish", str(model_dir), "--name", "ember", "--root", str(tmp_path)])
+    err = capsys.readouterr().err.strip()
+    assert code == 1 and len(err.splitlines()) == 1
+    assert "does not validate" in err and "ND_staf_" in err
+    assert versions(tmp_path / "ember") == [1] and first.is_file()
+    assert (tmp_path / "ember" / "ember.usda").read_bytes() == latest
+    (report,) = (tmp_path / "ember" / "publish-failures").glob("*.json")
+    assert json.loads(report.read_text())["error"].startswith("ValidationError")
+    assert not list((tmp_path / "ember").glob(".staging-*"))

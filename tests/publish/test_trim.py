@@ -12,8 +12,15 @@ from pipeline.core.shading.usd_material import read_asset
 from pipeline.core.staf import StafModel
 from pipeline.core.synthetic import make_truth
 from pipeline.fit.downsample import box_downsampled, downsample_error
-from pipeline.publish.asset import publish
+from pipeline.publish.asset import publish, trim, verify, versions
 from pipeline.publish.trim import scene_times, trim_model
+
+
+def _latest_reference(pointer):
+    from pxr import Sdf
+
+    layer = Sdf.Layer.FindOrOpen(str(pointer))
+    return layer.GetPrimAtPath(f"/{layer.defaultPrim}").referenceList.prependedItems[0].assetPath
 
 
 def shot(path, asset_layer, times, start=1001):
@@ -47,7 +54,15 @@ def test_trimmed_asset_equals_the_full_one_on_the_scene_frames(model_dir, tmp_pa
     scene = shot(tmp_path / "shot.usda", tmp_path / "assets" / "plank" / "plank.usda", times)
     np.testing.assert_allclose(scene_times(scene), times)
     trimmed = publish(model_dir, "plank", tmp_path / "assets", for_scene=scene)
-    assert trimmed.parent.name == "v002"
+    asset_dir = tmp_path / "assets" / "plank"
+    # Beside the asset's version stream, never in it: latest stays the full asset for
+    # every other shot that references ROOT/NAME/NAME.usda.
+    assert trimmed == asset_dir / "shots" / "shot" / "v001" / "plank.usda"
+    assert versions(asset_dir) == [1]
+    assert _latest_reference(asset_dir / "plank.usda") == "./v001/plank.usda"
+    assert _latest_reference(asset_dir / "shots" / "shot" / "plank.usda") == \
+        "./v001/plank.usda"
+    assert verify(trimmed.parent)["version"] == "v001"
     a, b = read_asset(full), read_asset(trimmed)
     for t in times:  # the same curve samples; the domain's ends differ in float32 ulps
         expected = a.evaluate(t)
@@ -95,3 +110,34 @@ def test_scenes_that_drive_nothing_are_refused(tmp_path):
         scene_times(tmp_path / "empty.usda")
     with pytest.raises(InputError, match="no such scene"):
         scene_times(tmp_path / "missing.usda")
+
+
+def test_staf_trim_trims_a_published_version_into_its_shot_stream(model_dir, tmp_path):
+    """``staf trim ASSET --scene SHOT.usda``: from the published asset alone (its layer
+    and textures), the same package ``publish --for-scene`` writes from the model, as
+    the next version of the shot's stream; latest untouched; a trimmed package and a
+    missing asset are refused."""
+    full = publish(model_dir, "plank", tmp_path / "assets")
+    asset_dir = full.parents[1]
+    times = np.linspace(0.5, 0.8, 6)
+    scene = shot(tmp_path / "sh010.usda", asset_dir / "plank.usda", times)
+    from_model = publish(model_dir, "plank", tmp_path / "assets", for_scene=scene)
+    for source in (asset_dir / "plank.usda", full, full.parent):  # pointer, layer, folder
+        trimmed = trim(source, scene)
+        assert trimmed.parents[1] == asset_dir / "shots" / "sh010"
+        a, b = read_asset(from_model), read_asset(trimmed)
+        for t in times:
+            np.testing.assert_allclose(b.evaluate(t), a.evaluate(t), rtol=0, atol=1e-6)
+    assert [p.parent.name for p in (asset_dir / "shots" / "sh010").glob("v*/plank.usda")] \
+        and versions(asset_dir / "shots" / "sh010") == [1, 2, 3, 4]
+    assert versions(asset_dir) == [1]
+    assert _latest_reference(asset_dir / "plank.usda") == "./v001/plank.usda"
+    with pytest.raises(InputError, match="trimmed package already"):
+        trim(trimmed, scene)
+    with pytest.raises(InputError, match="no such asset"):
+        trim(tmp_path / "nowhere.usda", scene)
+    bad = tmp_path / "sh 020.usda"
+    bad.write_bytes(scene.read_bytes())
+    with pytest.raises(InputError, match="shot name"):
+        trim(full, bad)
+    assert not (asset_dir / "shots" / "sh 020").exists()

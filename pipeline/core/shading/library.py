@@ -13,9 +13,9 @@ after changing either.
 
 from __future__ import annotations
 
-from pathlib import Path
+from ..resources import resource_dir
 
-LIBRARY_DIR = Path(__file__).resolve().parents[3] / "mtlx"
+LIBRARY_DIR = resource_dir("mtlx")
 DEFS_FILE = LIBRARY_DIR / "staf_defs.mtlx"
 NG_FILE = LIBRARY_DIR / "staf_ng.mtlx"
 GLSL_DIR = LIBRARY_DIR / "genglsl"

@@ -20,8 +20,9 @@ import tempfile
 from pathlib import Path
 
 from ..errors import StafError
+from ..resources import resource_dir
 
-SCHEMA_DIR = Path(__file__).resolve().parents[3] / "usd_schemas"
+SCHEMA_DIR = resource_dir("usd_schemas")
 SCHEMA_SOURCE = SCHEMA_DIR / "schema.usda"
 API_NAME = "StafTimeVaryingMaterialAPI"
 GENERATED = ("generatedSchema.usda", "plugInfo.json")

@@ -227,6 +227,20 @@ def _read_texture(path: str, channels: int) -> np.ndarray:
     return pixels[..., :channels]
 
 
+def entry_layer(path: str | os.PathLike) -> Path:
+    """``path``, or where it is a version folder, its entry layer: the one ``.usda`` in
+    it (the crate layers beside it, ``NAME_mtl.usdc`` and ``NAME_geo.usdc``, are parts
+    it composes)."""
+    path = Path(path)
+    if not path.is_dir():
+        return path
+    layers = sorted(path.glob("*.usda"))
+    if len(layers) != 1:
+        raise InputError(f"{path}: expected one entry layer (.usda) in the folder, found "
+                         f"{len(layers)}")
+    return layers[0]
+
+
 def read_asset(path: str | os.PathLike) -> StafModel:
     """The STAF model of a published asset, from its USD layer and textures alone.
 
@@ -240,12 +254,7 @@ def read_asset(path: str | os.PathLike) -> StafModel:
     """
 
     register()
-    path = Path(path)
-    if path.is_dir():
-        layers = sorted(path.glob("*.usda"))
-        if len(layers) != 1:
-            raise InputError(f"{path}: expected one entry layer, found {len(layers)}")
-        path = layers[0]
+    path = entry_layer(path)
     if not path.is_file():
         raise InputError(f"{path}: no such asset layer")
     from ..usd_stage import open_stage
