@@ -324,3 +324,39 @@ def test_a_version_that_does_not_validate_is_not_published(model_dir, tmp_path, 
     (report,) = (tmp_path / "ember" / "publish-failures").glob("*.json")
     assert json.loads(report.read_text())["error"].startswith("ValidationError")
     assert not list((tmp_path / "ember").glob(".staging-*"))
+
+
+def test_published_layers_validate_under_blenders_openusd_whose_sdr_knows_materialx(
+        model_dir, tmp_path):
+    """Blender's OpenUSD (the bpy wheel's pxr, with UsdMtlx) finds the project's nodedefs
+    through ``staf env``'s search path, so there ``MissingShaderIdInRegistry`` is asked
+    for real: every validator is clean on the entry layer and the latest pointer."""
+    import os
+    import subprocess
+    import sys
+
+    from pipeline.core.shading.schema import environment
+    from pipeline.render.storm import storm_pxr_path
+
+    entry = publish(model_dir, "sdr_board", tmp_path)
+    script = (
+        "import json, sys\n"
+        "from pxr import Sdr, Usd, UsdValidation\n"
+        "assert 'bpy' in Usd.__file__, Usd.__file__\n"
+        "validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()\n"
+        "out = {}\n"
+        "for path in sys.argv[1:]:\n"
+        "    errors = UsdValidation.ValidationContext(validators).Validate(Usd.Stage.Open(path))\n"
+        "    out[path] = [e.GetName() + ': ' + e.GetMessage() for e in errors]\n"
+        "known = Sdr.Registry().GetShaderNodeByIdentifierAndType('ND_staf_image_float', 'mtlx')\n"
+        "print(json.dumps({'errors': out, 'validators': len(validators), 'sdr': bool(known)}))\n")
+    env = {**os.environ, **environment(),
+           "PYTHONPATH": os.pathsep.join([str(storm_pxr_path()),
+                                          os.environ.get("PYTHONPATH", "")])}
+    latest = tmp_path / "sdr_board" / "sdr_board.usda"
+    done = subprocess.run([sys.executable, "-c", script, str(entry), str(latest)], env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    assert result["sdr"] and result["validators"] >= 20
+    assert result["errors"] == {str(entry): [], str(latest): []}
