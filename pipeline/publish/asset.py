@@ -22,6 +22,7 @@ import os
 import re
 import time
 import uuid
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -199,9 +200,15 @@ def _preview_geometry(stage, path: str, model: StafModel) -> None:
 
 
 def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
-            for_scene: str | os.PathLike | None = None, resolution: int | None = None,
-            _before_rename=None) -> Path:
+            for_scene: str | os.PathLike | None = None, resolution: int | None = None) -> Path:
     """Publish a model folder as the next version of ``ROOT/NAME``; the entry layer.
+
+    The steps of a studio publish, each testable alone: :func:`collect` (the model,
+    trimmed for a shot if asked; the destination checked), then inside
+    :func:`publishing` (a staging folder; a failure report if anything stops)
+    :func:`extract` (the version's files), :func:`validate` (USD and the project's
+    checks: a problem blocks the rest) and :func:`integrate` (one rename claims the
+    version; latest moves).
 
     With ``for_scene`` (or ``resolution``), only what that shot needs is published
     (:mod:`pipeline.publish.trim`: the curve samples its frames reach, constant
@@ -214,12 +221,18 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
     ------
     InputError
         Bad name or model folder (nothing is written).
+    ValidationError
+        The staged version does not validate (no version; a failure report).
     """
     check_name(name)
     model = StafModel.read(model_dir)  # validates the model before anything is written
-    return _publish_model(model, Path(model_dir), Path(root) / name, name,
-                          for_scene=for_scene, resolution=resolution,
-                          _before_rename=_before_rename)
+    return _run_steps(collect(model, Path(model_dir), Path(root) / name, name,
+                              for_scene=for_scene, resolution=resolution))
+
+
+def _run_steps(collected: Collected) -> Path:
+    with publishing(collected) as staging:
+        return integrate(validate(extract(collected, staging))).entry
 
 
 def trim(asset: str | os.PathLike, scene: str | os.PathLike, *,
@@ -244,8 +257,8 @@ def trim(asset: str | os.PathLike, scene: str | os.PathLike, *,
     if version_dir.parent.parent.name == SHOTS:
         raise InputError(f"{asset}: is a trimmed package already; trim the full asset")
     model = read_asset(version_dir)
-    return _publish_model(model, version_dir, version_dir.parent, name, for_scene=scene,
-                          resolution=resolution)
+    return _run_steps(collect(model, version_dir, version_dir.parent, name, for_scene=scene,
+                              resolution=resolution))
 
 
 #: The folder of an asset's trimmed streams: ``ROOT/NAME/shots/SHOT/vNNN``.
@@ -277,9 +290,45 @@ def _latest_version(pointer: Path) -> int:
     return int(match.group(1))
 
 
-def _publish_model(model: StafModel, source: Path, asset_dir: Path, name: str, *,
-                   for_scene=None, resolution=None, _before_rename=None) -> Path:
-    """Validate, trim for a shot if asked, then extract and integrate (see :func:`publish`)."""
+@dataclass
+class Collected:
+    """What :func:`collect` gathers: the model to publish (trimmed for a shot if asked),
+    where it came from, and the version stream it goes to."""
+
+    model: StafModel
+    source: Path
+    name: str
+    stream: Path
+    trim_report: dict | None
+    started: float
+    created: list[Path] = field(default_factory=list)
+
+
+@dataclass
+class Extracted:
+    """A version written into ``staging`` by :func:`extract`, numbered ``version``;
+    ``problems``: what :func:`validate` found (empty: it validates)."""
+
+    collected: Collected
+    staging: Path
+    version: int
+    textures: dict
+    mip_report: dict
+    problems: list[str] | None = None
+
+
+@dataclass
+class Integrated:
+    """A published version: its folder and entry layer."""
+
+    version_dir: Path
+    entry: Path
+
+
+def collect(model: StafModel, source: Path, asset_dir: Path, name: str, *, for_scene=None,
+            resolution=None) -> Collected:
+    """The first step: trim ``model`` for the shot if asked (:func:`trim_stream`) and check
+    the destination; nothing is written."""
     t0 = time.time()
     check_color_spaces()
     trim_report = None
@@ -295,22 +344,45 @@ def _publish_model(model: StafModel, source: Path, asset_dir: Path, name: str, *
         trim_report["scene"] = None if for_scene is None else str(Path(for_scene).resolve())
         trim_report["bytes_left_out"] = _raw_bytes(full) - _raw_bytes(model)
     _check_destination(asset_dir.parent, asset_dir)
-    created = [d for d in (stream, *stream.parents) if not d.exists()]
     if stream != asset_dir:
         _check_destination(stream.parent, stream)
+    return Collected(model, Path(source), name, stream, trim_report, t0)
+
+
+@contextlib.contextmanager
+def publishing(collected: Collected):
+    """The staging folder the other steps work in (removed unless integrated); on any
+    failure a report in the stream's ``publish-failures/`` (best effort), and the
+    folders this publish created, when it made no version, removed (the report kept)."""
+    stream = collected.stream
+    collected.created = [d for d in (stream, *stream.parents) if not d.exists()]
     try:
         with staging_dir(stream, ".staging-") as staging:
-            return _extract_and_integrate(staging, stream, name, model, source, trim_report,
-                                          t0, _before_rename)
-    except BaseException:
-        if created and not versions(stream):
-            # The first publish of this stream failed: its folders (and the failure report,
-            # if the disk took it) would be all that is left of it; keep the report only.
+            yield staging
+    except BaseException as exc:
+        _failure_report(collected, exc)
+        if collected.created and not versions(stream):
             with contextlib.suppress(OSError):
                 (stream / "publish-failures").rmdir()  # only when empty
-                for folder in created:  # innermost first; stops at the first kept one
+                for folder in collected.created:  # innermost first; stops at a kept one
                     folder.rmdir()
         raise
+
+
+def _failure_report(collected: Collected, exc: BaseException) -> None:
+    """What was tried and why it stopped (no version was made). Best effort: on a full
+    or read-only disk the report cannot be written either, and the reason the publish
+    failed is what the user must see."""
+    failures = collected.stream / "publish-failures"
+    with contextlib.suppress(OSError):
+        failures.mkdir(exist_ok=True)
+        write_text_atomic(
+            failures / f"{time.strftime('%Y%m%dT%H%M%S')}-{uuid.uuid4().hex[:8]}.json",
+            json.dumps({"format": "staf-publish-report", "version": 1,
+                        "asset": collected.name, "model": str(collected.source.resolve()),
+                        "ok": False, "error": f"{type(exc).__name__}: {exc}",
+                        "seconds": round(time.time() - collected.started, 3)},
+                       indent=1) + "\n")
 
 
 def _check_destination(root: Path, asset_dir: Path) -> None:
@@ -327,85 +399,102 @@ def _check_destination(root: Path, asset_dir: Path) -> None:
         raise InputError(f"{asset_dir}: exists and is not a folder")
 
 
-def _extract_and_integrate(staging, asset_dir, name, model, model_dir, trim_report, t0,
-                           _before_rename) -> Path:
-    """Write the version into ``staging``, then claim the next version number with one
-    rename and move ``latest`` (together: an interrupt waits until both are done)."""
-    try:
-        tex_dir = staging / "textures"
-        tex_dir.mkdir()
-        textures: dict[str, dict[str, str]] = {}
-        mips, mip_report = _mip_levels(model)
-        for group, ks in GROUPS.items():
-            textures[group] = {}
-            for factor in ("A", "D", "R", "O"):
-                file = f"{group}_{factor}.exr"
-                _write_texture(tex_dir / file, [getattr(model, factor)[..., k] for k in ks],
-                               None if mips is None else
-                               [[getattr(m, factor)[..., k] for k in ks] for m in mips])
-                textures[group][factor] = f"./textures/{file}"
-            file = f"{group}_phi.exr"
-            _write_texture(tex_dir / file, [np.asarray(model.phi[k].samples,
+def extract(collected: Collected, staging: Path) -> Extracted:
+    """Write the version into ``staging``: textures (with their MIP levels), layers,
+    report and manifest, numbered as the stream's next version."""
+    model = collected.model
+    tex_dir = staging / "textures"
+    tex_dir.mkdir()
+    textures: dict[str, dict[str, str]] = {}
+    mips, mip_report = _mip_levels(model)
+    for group, ks in GROUPS.items():
+        textures[group] = {}
+        for factor in ("A", "D", "R", "O"):
+            file = f"{group}_{factor}.exr"
+            _write_texture(tex_dir / file, [getattr(model, factor)[..., k] for k in ks],
+                           None if mips is None else
+                           [[getattr(m, factor)[..., k] for k in ks] for m in mips])
+            textures[group][factor] = f"./textures/{file}"
+        file = f"{group}_phi.exr"
+        _write_texture(tex_dir / file, [np.asarray(model.phi[k].samples,
+                                                   np.float32)[None, :] for k in ks])
+        textures[group]["phiTexture"] = f"./textures/{file}"
+        for c, curves in enumerate(model.extra_phi, start=1):  # several curve sets
+            file = f"{group}_phi{c}.exr"
+            _write_texture(tex_dir / file, [np.asarray(curves[k].samples,
                                                        np.float32)[None, :] for k in ks])
-            textures[group]["phiTexture"] = f"./textures/{file}"
-            for c, curves in enumerate(model.extra_phi, start=1):  # several curve sets
-                file = f"{group}_phi{c}.exr"
-                _write_texture(tex_dir / file, [np.asarray(curves[k].samples,
-                                                           np.float32)[None, :] for k in ks])
-                textures[group].setdefault("sets", []).append(f"./textures/{file}")
-        if model.n_curves > 1:
-            _write_texture(tex_dir / "curve_labels.exr", [model.labels.astype(np.float32)])
-            for group in textures:
-                textures[group]["labels"] = "./textures/curve_labels.exr"
-        version = max(versions(asset_dir), default=0) + 1
-        while True:
-            _entry_layer(staging / f"{name}.usda", name, version, model, textures)
-            problems = validation_problems(staging / f"{name}.usda")
-            if problems:
-                raise ValidationError(f"{name} v{version:03d} does not validate ("
-                                      f"{len(problems)} problem(s); nothing published): "
-                                      f"{problems[0]}")
-            payload = sorted(p for p in staging.rglob("*") if p.is_file())
-            (staging / "report.json").write_text(json.dumps({
-                "format": "staf-publish-report", "version": 1, "asset": name,
-                "asset_version": f"v{version:03d}", "model": str(Path(model_dir).resolve()),
-                "files": len(payload), "bytes": sum(p.stat().st_size for p in payload),
-                "seconds": round(time.time() - t0, 3), "trim": trim_report,
-                "mip_levels": mip_report, "ok": True},
-                indent=1) + "\n")
-            files = sorted(p for p in staging.rglob("*") if p.is_file() and p.name != MANIFEST)
-            manifest = {"format": "staf-asset-manifest", "version": 1, "asset": name,
-                        "asset_version": f"v{version:03d}",
-                        "files": {str(p.relative_to(staging)): _sha256(p) for p in files}}
-            (staging / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
-            if _before_rename is not None:
-                _before_rename(staging, version)
-            target = asset_dir / f"v{version:03d}"
-            with interrupts.deferred():
-                try:
-                    os.rename(staging, target)  # atomic; fails if another publish took it
-                except OSError:
-                    if not target.exists():
-                        raise
-                    version = max(versions(asset_dir), default=version) + 1
-                    continue
+            textures[group].setdefault("sets", []).append(f"./textures/{file}")
+    if model.n_curves > 1:
+        _write_texture(tex_dir / "curve_labels.exr", [model.labels.astype(np.float32)])
+        for group in textures:
+            textures[group]["labels"] = "./textures/curve_labels.exr"
+    extracted = Extracted(collected, staging, max(versions(collected.stream), default=0) + 1,
+                          textures, mip_report)
+    _stamp(extracted)
+    return extracted
+
+
+def _stamp(extracted: Extracted) -> None:
+    """The parts that carry the version number: layers, report, manifest."""
+    c, staging, version = extracted.collected, extracted.staging, extracted.version
+    _entry_layer(staging / f"{c.name}.usda", c.name, version, c.model, extracted.textures)
+    (staging / "report.json").unlink(missing_ok=True)
+    (staging / MANIFEST).unlink(missing_ok=True)
+    payload = sorted(p for p in staging.rglob("*") if p.is_file())
+    (staging / "report.json").write_text(json.dumps({
+        "format": "staf-publish-report", "version": 1, "asset": c.name,
+        "asset_version": f"v{version:03d}", "model": str(c.source.resolve()),
+        "files": len(payload), "bytes": sum(p.stat().st_size for p in payload),
+        "seconds": round(time.time() - c.started, 3), "trim": c.trim_report,
+        "mip_levels": extracted.mip_report, "ok": True}, indent=1) + "\n")
+    files = sorted(p for p in staging.rglob("*") if p.is_file() and p.name != MANIFEST)
+    manifest = {"format": "staf-asset-manifest", "version": 1, "asset": c.name,
+                "asset_version": f"v{version:03d}",
+                "files": {str(p.relative_to(staging)): _sha256(p) for p in files}}
+    (staging / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
+
+
+def validate(extracted: Extracted) -> Extracted:
+    """Every ``pxr.UsdValidation`` validator and the project's checks on the staged entry
+    layer (:func:`~pipeline.publish.validate.validation_problems`); a problem blocks
+    integration.
+
+    Raises
+    ------
+    ValidationError
+        Naming the first problem and how many there are.
+    """
+    c = extracted.collected
+    extracted.problems = validation_problems(extracted.staging / f"{c.name}.usda")
+    if extracted.problems:
+        raise ValidationError(f"{c.name} v{extracted.version:03d} does not validate ("
+                              f"{len(extracted.problems)} problem(s); nothing published): "
+                              f"{extracted.problems[0]}")
+    return extracted
+
+
+def integrate(extracted: Extracted) -> Integrated:
+    """Claim the version with one rename and move the stream's latest pointer (together:
+    an interrupt waits until both are done). Another publish that took the number
+    first: the next one, restamped and validated again."""
+    if extracted.problems is None:
+        raise ValueError("integrate() needs a validated version (validate() first)")
+    c = extracted.collected
+    while True:
+        target = c.stream / f"v{extracted.version:03d}"
+        with interrupts.deferred():
+            try:
+                os.rename(extracted.staging, target)  # atomic; fails if the number is taken
+            except OSError:
+                if not target.exists():
+                    raise
+            else:
                 interrupts.record_committed(target)
-                _update_latest(asset_dir, name)
-            return target / f"{name}.usda"
-    except BaseException as exc:
-        # The failure report: what was tried and why it stopped (no version was made).
-        failures = asset_dir / "publish-failures"
-        # Best effort: on a full or read-only disk the report cannot be written either,
-        # and the reason the publish failed is what the user must see.
-        with contextlib.suppress(OSError):
-            failures.mkdir(exist_ok=True)
-            write_text_atomic(
-                failures / f"{time.strftime('%Y%m%dT%H%M%S')}-{uuid.uuid4().hex[:8]}.json",
-                json.dumps({"format": "staf-publish-report", "version": 1, "asset": name,
-                            "model": str(Path(model_dir).resolve()), "ok": False,
-                            "error": f"{type(exc).__name__}: {exc}",
-                            "seconds": round(time.time() - t0, 3)}, indent=1) + "\n")
-        raise
+                _update_latest(c.stream, c.name)
+                return Integrated(target, target / f"{c.name}.usda")
+        extracted.version = max(versions(c.stream), default=extracted.version) + 1
+        _stamp(extracted)
+        validate(extracted)
 
 
 def _mip_levels(model: StafModel):

@@ -10,7 +10,17 @@ import pipeline.publish  # noqa: F401  (registers the schema plugin)
 from pipeline.core.errors import InputError
 from pipeline.core.synthetic import make_truth
 from pipeline.fit.downsample import mip_levels, mip_shapes
-from pipeline.publish.asset import check_name, publish, verify, versions
+from pipeline.publish.asset import (
+    check_name,
+    collect,
+    extract,
+    integrate,
+    publish,
+    publishing,
+    validate,
+    verify,
+    versions,
+)
 from pipeline.publish.validate import validation_problems
 
 
@@ -21,7 +31,7 @@ def model_dir(tmp_path_factory):
     return path
 
 
-def validate(path):
+def usd_problems(path):
     """Every UsdValidation validator's problems on the stage at ``path`` (publish's own
     validation step: MissingShaderIdInRegistry answered against the MaterialX
     libraries, the project's mtlx/ included)."""
@@ -78,7 +88,7 @@ def test_publish_writes_a_valid_versioned_asset(model_dir, tmp_path):
     assert material.GetAttribute("staf:Ks:R").GetColorSpace() == "raw"
     resolved = kd_a.Get().resolvedPath
     assert resolved and (first.parent / "textures" / "Kd_A.exr").samefile(resolved)
-    assert not validate(first)
+    assert not usd_problems(first)
     # The MaterialX network: outputs:mtlx:surface -> ND_staf_surface_surfaceshader, and
     # every staf node's time reads the material's inputs:staf:time.
     from pxr import UsdShade
@@ -96,7 +106,7 @@ def test_publish_writes_a_valid_versioned_asset(model_dir, tmp_path):
     refs = latest.GetRootLayer().GetPrimAtPath("/char_board").referenceList.prependedItems
     assert refs[0].assetPath == "./v002/char_board.usda"
     assert latest.GetRootLayer().GetPrimAtPath("/char_board").typeName == "Xform"
-    assert not validate(tmp_path / "char_board" / "char_board.usda")
+    assert not usd_problems(tmp_path / "char_board" / "char_board.usda")
     report = json.loads((second.parent / "report.json").read_text())
     assert report["asset_version"] == "v002" and report["bytes"] > 0
     assert Sdf.Layer.FindOrOpen(str(first)).GetFileFormat().formatId == "usda"
@@ -133,15 +143,36 @@ def test_textures_hold_the_model_exactly(model_dir, tmp_path):
     assert all(0 <= lv["rms"] <= lv["max"] for lv in report["levels"])
 
 
+def _collected(model_dir, root, name):
+    from pipeline.core.staf import StafModel
+
+    return collect(StafModel.read(model_dir), model_dir, root / name, name)
+
+
+def test_the_publish_steps_return_what_they_did(model_dir, tmp_path):
+    """collect -> extract -> validate -> integrate, each a structured result; integrating
+    a version that was not validated is refused."""
+    collected = _collected(model_dir, tmp_path, "steps")
+    assert collected.stream == tmp_path / "steps" and collected.trim_report is None
+    with publishing(collected) as staging:
+        extracted = extract(collected, staging)
+        assert extracted.version == 1 and extracted.problems is None
+        assert (staging / "steps.usda").is_file() and (staging / "manifest.json").is_file()
+        with pytest.raises(ValueError, match="validate"):
+            integrate(extracted)
+        assert validate(extracted).problems == []
+        done = integrate(extracted)
+    assert done.version_dir == tmp_path / "steps" / "v001" and done.entry.is_file()
+    assert verify(done.version_dir)["version"] == "v001"
+
+
 def test_a_crash_before_the_rename_leaves_no_partial_version(model_dir, tmp_path):
     publish(model_dir, "safe", tmp_path)
     before = (tmp_path / "safe" / "v001" / "manifest.json").read_bytes()
-
-    def crash(staging, version):
+    collected = _collected(model_dir, tmp_path, "safe")
+    with pytest.raises(KeyboardInterrupt), publishing(collected) as staging:
+        validate(extract(collected, staging))
         raise KeyboardInterrupt  # the process dies between staging and rename
-
-    with pytest.raises(KeyboardInterrupt):
-        publish(model_dir, "safe", tmp_path, _before_rename=crash)
     assert versions(tmp_path / "safe") == [1]
     assert not list((tmp_path / "safe").glob(".staging-*"))
     failures = list((tmp_path / "safe" / "publish-failures").glob("*.json"))
@@ -152,26 +183,35 @@ def test_a_crash_before_the_rename_leaves_no_partial_version(model_dir, tmp_path
 
 
 def test_concurrent_publishes_get_distinct_versions(model_dir, tmp_path):
+    """Two publishes stage the same version number; the one whose rename loses takes the
+    next number, restamped and validated again."""
     barrier = threading.Barrier(2)
-    first_try = threading.local()
+    results, staged = [], []
 
-    def wait(staging, version):
-        if not getattr(first_try, "done", False):  # the loser retries alone
-            first_try.done = True
-            barrier.wait(timeout=30)  # both have staged the same version number
+    def publish_after_the_other_staged():
+        collected = _collected(model_dir, tmp_path, "race")
+        with publishing(collected) as staging:
+            extracted = validate(extract(collected, staging))
+            staged.append(extracted.version)
+            barrier.wait(timeout=60)  # both have staged the same version number
+            results.append(integrate(extracted).entry)
 
-    results = []
-    threads = [threading.Thread(target=lambda: results.append(
-        publish(model_dir, "race", tmp_path, _before_rename=wait))) for _ in range(2)]
+    threads = [threading.Thread(target=publish_after_the_other_staged) for _ in range(2)]
     for t in threads:
         t.start()
     for t in threads:
         t.join(timeout=120)
+    assert staged == [1, 1]
     assert sorted(p.parent.name for p in results) == ["v001", "v002"]
     for p in results:
         assert verify(p.parent)["version"] == p.parent.name
         assert json.loads((p.parent / "manifest.json").read_text())["asset_version"] == \
             p.parent.name
+    from pxr import Usd
+
+    for p in results:  # the restamped layer says its own version
+        stage = Usd.Stage.Open(str(p))
+        assert Usd.ModelAPI(stage.GetDefaultPrim()).GetAssetVersion() == p.parent.name
 
 
 def test_verify_detects_a_corrupted_texture(model_dir, tmp_path):
@@ -225,7 +265,7 @@ def test_a_shot_binding_the_material_to_its_mesh_composes_and_validates(model_di
     assert material and material.GetPrim().HasAPI("StafTimeVaryingMaterialAPI")
     UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
     stage.GetRootLayer().Save()
-    assert not validate(shot)
+    assert not usd_problems(shot)
     bound = UsdShade.MaterialBindingAPI(mesh.GetPrim()).ComputeBoundMaterial()[0]
     assert bound.GetPath() == material.GetPath()
 
