@@ -29,11 +29,17 @@ def test_the_wheel_lists_every_package_and_maps_the_data_folders():
     on_disk = {".".join(p.parent.relative_to(ROOT).parts) for p in (ROOT / "pipeline").rglob(
         "__init__.py")}
     listed = set(setuptools["packages"])
-    assert listed - set(RESOURCES) == on_disk
+    assert {p for p in listed if not p.startswith("pipeline._resources")} == on_disk
     assert setuptools["package-dir"] == RESOURCES
     for package, folder in RESOURCES.items():
-        patterns = setuptools["package-data"][package]
-        carried = {f for pattern in patterns for f in (ROOT / folder).glob(pattern)}
+        # The data folder and each folder in it are packages (as setuptools wants them).
+        carried, subpackages = set(), {package}
+        for sub in [ROOT / folder, *(d for d in (ROOT / folder).rglob("*") if d.is_dir())]:
+            name = ".".join([package, *sub.relative_to(ROOT / folder).parts])
+            subpackages.add(name)
+            carried |= {f for pattern in setuptools["package-data"].get(name, [])
+                        for f in sub.glob(pattern)}
+        assert subpackages <= listed, folder
         tracked = {f for f in (ROOT / folder).rglob("*") if f.is_file()
                    and "__pycache__" not in f.parts}
         assert carried == tracked, folder

@@ -125,7 +125,25 @@ def trim_model(model: StafModel, times, *, resolution: int | None = None):
             report["downsampled_by"] = factor
             report["downsampling"] = "fitted over the shot's times"
     report["shape"] = list(trimmed.A.shape[:2])
+    report["error_against_full"] = shot_error(model, trimmed, times)
     return trimmed, report
+
+
+#: Most of a shot's frame times the trim report's error is measured at.
+ERROR_TIMES = 64
+
+
+def shot_error(model: StafModel, trimmed: StafModel, times) -> dict:
+    """How far ``trimmed`` is from ``model`` on the shot's frames: per parameter the RMS
+    and largest difference against the full model's average over each trimmed texel
+    (itself at full resolution), relative to the parameter's range, at up to
+    :data:`ERROR_TIMES` of the distinct ``times``."""
+    from ..fit import downsample_error
+
+    check = np.unique(np.asarray(times, np.float64))
+    if check.size > ERROR_TIMES:
+        check = check[np.linspace(0, check.size - 1, ERROR_TIMES).round().astype(int)]
+    return {"times": int(check.size), "parameters": downsample_error(model, trimmed, check)}
 
 
 def _reached_samples(curve: PhiCurve, R, O, t0: float, t1: float) -> tuple[int, int]:

@@ -72,6 +72,10 @@ def test_trimmed_asset_equals_the_full_one_on_the_scene_frames(model_dir, tmp_pa
     assert report["time_range"] == pytest.approx([0.2, 0.35])
     kept = [p["kept_samples"] for p in report["parameters"].values()]
     assert max(kept) < 1024 and report["bytes_left_out"] > 0
+    # The error against the full asset on the shot's frames: float32 rounding only.
+    error = report["error_against_full"]
+    assert error["times"] == 10
+    assert max(e["max"] for e in error["parameters"].values()) < 1e-5
     assert (trimmed.parent / "textures" / "Ks_phi.exr").stat().st_size < \
         (full.parent / "textures" / "Ks_phi.exr").stat().st_size
 
@@ -96,6 +100,7 @@ def test_constant_parameters_fold_and_resolution_caps_the_maps(tmp_path):
     # Each coarse texel predicts what its 3x3 fine texels average to at the shot's
     # times, at least as well as averaging their factors does.
     fitted = downsample_error(model, small, times=t_late)
+    assert report["error_against_full"] == {"times": 5, "parameters": fitted}
     box = downsample_error(model, box_downsampled(model, (6, 6)), times=t_late)
     for name in fitted:
         assert fitted[name]["rms"] <= 1.05 * box[name]["rms"] + 1e-6, name
