@@ -84,11 +84,15 @@ def installed(tmp_path_factory):
     return venv, work
 
 
+def _outside_env() -> dict[str, str]:
+    """This environment without Python's or USD's search paths: what a farm node has."""
+    return {k: v for k, v in os.environ.items() if not k.startswith(("PYTHON", "PXR_"))}
+
+
 def _staf(installed, *args):
     venv, work = installed
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTHON", "PXR_"))}
-    return subprocess.run([str(venv / "bin" / "staf"), *map(str, args)], cwd=work, env=env,
-                          capture_output=True, text=True, timeout=600)
+    return subprocess.run([str(venv / "bin" / "staf"), *map(str, args)], cwd=work,
+                          env=_outside_env(), capture_output=True, text=True, timeout=600)
 
 
 def test_the_installed_package_has_its_schema_and_library_without_a_checkout(installed):
@@ -100,8 +104,7 @@ def test_the_installed_package_has_its_schema_and_library_without_a_checkout(ins
          " schema; from pxr import Usd; print(json.dumps([pipeline.__file__, str(library."
          "DEFS_FILE), str(schema.SCHEMA_DIR), bool(Usd.SchemaRegistry.GetTypeFromSchemaTypeName("
          "schema.API_NAME))]))"],
-        cwd=work, capture_output=True, text=True, timeout=120,
-        env={k: v for k, v in os.environ.items() if not k.startswith(("PYTHON", "PXR_"))})
+        cwd=work, capture_output=True, text=True, timeout=120, env=_outside_env())
     assert probe.returncode == 0, probe.stderr
     module, defs, schema_dir, registered = json.loads(probe.stdout)
     for path in (module, defs, schema_dir):

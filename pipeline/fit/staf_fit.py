@@ -330,7 +330,7 @@ def screen_band(source, k, y0, y1, times, scale, negative_tolerance, temporal_pi
 
 #: Per process, the screened bands of the parameter the coherence passes work on: each
 #: pass reads every band again, and reading and screening cost a fifth of a pass.
-#: ``{"key": (id of the source, k, scale, tolerance), "source": ..., "bands": {...}}``.
+#: ``{"key": (k, scale, tolerance), "source": ..., "bands": {...}, "nbytes": ...}``.
 _SCREENED: dict = {}
 
 #: Most bytes :data:`_SCREENED` keeps (a sample too large for memory stays out of core).
@@ -341,7 +341,7 @@ def _screened_block(source, k, y0, y1, scale, negative_tolerance, keep=True):
     """Rows ``y0:y1`` of parameter ``k`` screened: ``(values, weights, n_obs)``, ``(P, F)``
     float32 values and 0/1 weights and ``(P,)`` counts; kept in :data:`_SCREENED` when
     ``keep`` (the coherence passes read them again)."""
-    key = (id(source), k, scale, negative_tolerance)
+    key = (k, scale, negative_tolerance)
     if _SCREENED.get("key") != key or _SCREENED.get("source") is not source:
         _SCREENED.clear()
         _SCREENED.update(key=key, source=source, bands={}, nbytes=0)
@@ -738,7 +738,6 @@ def fit_parameter(
         t0 = clock()
         state, cohered = _cohere(state, cost_const, k, times, source, scale, phi, settings,
                                  noise_var, span, valid_px, shape, bands, options, run, name)
-        forget_screened()
         report.pixels_cohered = int(cohered.sum())
         report.timings_s["coherence"] = clock() - t0
         t0 = clock()

@@ -22,7 +22,7 @@ import os
 import re
 import time
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -249,10 +249,9 @@ def trim(asset: str | os.PathLike, scene: str | os.PathLike, *,
     asset = Path(asset)
     if not asset.exists():
         raise InputError(f"{asset}: no such asset")
-    version_dir = asset if asset.is_dir() else asset.parent
-    if not VERSION_RE.fullmatch(version_dir.name) and asset.is_file():
-        latest = _latest_version(asset)  # the latest pointer: ROOT/NAME/NAME.usda
-        version_dir = asset.parent / f"v{latest:03d}"
+    version_dir = _version_dir(asset)
+    if not VERSION_RE.fullmatch(version_dir.name):
+        raise InputError(f"{asset}: is neither a version nor an asset's latest pointer")
     name = check_name(version_dir.parent.name)
     if version_dir.parent.parent.name == SHOTS:
         raise InputError(f"{asset}: is a trimmed package already; trim the full asset")
@@ -277,17 +276,17 @@ def trim_stream(asset_dir: Path, for_scene, resolution) -> Path:
     return asset_dir / SHOTS / shot
 
 
-def _latest_version(pointer: Path) -> int:
-    """The version the latest pointer ``ROOT/NAME/NAME.usda`` references."""
-    from pxr import Sdf
-
-    layer = Sdf.Layer.FindOrOpen(str(pointer))
-    refs = [] if layer is None or layer.defaultPrim not in (p.name for p in layer.rootPrims) \
-        else layer.GetPrimAtPath(f"/{layer.defaultPrim}").referenceList.prependedItems
-    match = VERSION_RE.fullmatch(Path(refs[0].assetPath).parent.name) if refs else None
-    if match is None:
-        raise InputError(f"{pointer}: is neither a version nor an asset's latest pointer")
-    return int(match.group(1))
+def _version_dir(path: Path) -> Path:
+    """The version folder ``path`` names: itself (a folder), the folder of its entry
+    layer, or for the latest pointer ``ROOT/NAME/NAME.usda`` (no manifest beside it) the
+    version it references."""
+    if not path.is_file():
+        return path
+    if not (path.parent / MANIFEST).is_file():
+        latest = LATEST_RE.search(path.read_text(errors="replace"))
+        if latest:
+            return path.parent / latest[1]
+    return path.parent
 
 
 @dataclass
@@ -301,7 +300,6 @@ class Collected:
     stream: Path
     trim_report: dict | None
     started: float
-    created: list[Path] = field(default_factory=list)
 
 
 @dataclass
@@ -355,16 +353,16 @@ def publishing(collected: Collected):
     failure a report in the stream's ``publish-failures/`` (best effort), and the
     folders this publish created, when it made no version, removed (the report kept)."""
     stream = collected.stream
-    collected.created = [d for d in (stream, *stream.parents) if not d.exists()]
+    created = [d for d in (stream, *stream.parents) if not d.exists()]
     try:
         with staging_dir(stream, ".staging-") as staging:
             yield staging
     except BaseException as exc:
         _failure_report(collected, exc)
-        if collected.created and not versions(stream):
+        if created and not versions(stream):
             with contextlib.suppress(OSError):
                 (stream / "publish-failures").rmdir()  # only when empty
-                for folder in collected.created:  # innermost first; stops at a kept one
+                for folder in created:  # innermost first; stops at a kept one
                     folder.rmdir()
         raise
 
@@ -551,11 +549,7 @@ def verify(version_dir: str | os.PathLike) -> dict:
     InputError
         Naming the first missing, extra or altered file.
     """
-    version_dir = Path(version_dir)
-    if version_dir.is_file():  # an entry layer, or ROOT/NAME/NAME.usda: the latest
-        latest = LATEST_RE.search(version_dir.read_text(errors="replace")) \
-            if not (version_dir.parent / MANIFEST).is_file() else None
-        version_dir = version_dir.parent / latest[1] if latest else version_dir.parent
+    version_dir = _version_dir(Path(version_dir))
     manifest_path = version_dir / MANIFEST
     if not manifest_path.is_file():
         raise InputError(f"{version_dir}: not a published version (no {MANIFEST})")

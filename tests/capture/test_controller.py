@@ -38,15 +38,6 @@ GENEROUS = 2.0  # reply timeout where a reply is expected (a loaded CI machine i
 
 
 @pytest.fixture
-def sim():
-    device = SimulatedDomeController()
-    yield device
-    device.close()
-    assert device.error is None
-    assert not device._thread.is_alive()
-
-
-@pytest.fixture
 def ctl(sim):
     with SerialController(sim.port, timeout=GENEROUS) as driver:
         yield driver

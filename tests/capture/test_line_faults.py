@@ -118,14 +118,6 @@ def test_driver_survives_five_percent_damaged_frames_and_executes_nothing_twice(
 # Each kind of damage, recovered the way a serial client should
 
 
-@pytest.fixture
-def sim():
-    device = SimulatedDomeController()
-    yield device
-    device.close()
-    assert device.error is None
-
-
 def test_reply_that_lost_a_byte_is_resent_when_the_line_goes_quiet(sim):
     with SerialController(sim.port, timeout=GENEROUS) as ctl:
         sim.damage_replies(offset=9)  # a payload byte of the STATUS reply is lost

@@ -31,13 +31,6 @@ def model_dir(tmp_path_factory):
     return path
 
 
-def usd_problems(path):
-    """Every UsdValidation validator's problems on the stage at ``path`` (publish's own
-    validation step: MissingShaderIdInRegistry answered against the MaterialX
-    libraries, the project's mtlx/ included)."""
-    return validation_problems(path)
-
-
 def test_publish_writes_a_valid_versioned_asset(model_dir, tmp_path):
     from pxr import Sdf, Usd, UsdGeom, UsdShade
 
@@ -88,7 +81,7 @@ def test_publish_writes_a_valid_versioned_asset(model_dir, tmp_path):
     assert material.GetAttribute("staf:Ks:R").GetColorSpace() == "raw"
     resolved = kd_a.Get().resolvedPath
     assert resolved and (first.parent / "textures" / "Kd_A.exr").samefile(resolved)
-    assert not usd_problems(first)
+    assert not validation_problems(first)
     # The MaterialX network: outputs:mtlx:surface -> ND_staf_surface_surfaceshader, and
     # every staf node's time reads the material's inputs:staf:time.
     from pxr import UsdShade
@@ -106,7 +99,7 @@ def test_publish_writes_a_valid_versioned_asset(model_dir, tmp_path):
     refs = latest.GetRootLayer().GetPrimAtPath("/char_board").referenceList.prependedItems
     assert refs[0].assetPath == "./v002/char_board.usda"
     assert latest.GetRootLayer().GetPrimAtPath("/char_board").typeName == "Xform"
-    assert not usd_problems(tmp_path / "char_board" / "char_board.usda")
+    assert not validation_problems(tmp_path / "char_board" / "char_board.usda")
     report = json.loads((second.parent / "report.json").read_text())
     assert report["asset_version"] == "v002" and report["bytes"] > 0
     assert Sdf.Layer.FindOrOpen(str(first)).GetFileFormat().formatId == "usda"
@@ -265,7 +258,7 @@ def test_a_shot_binding_the_material_to_its_mesh_composes_and_validates(model_di
     assert material and material.GetPrim().HasAPI("StafTimeVaryingMaterialAPI")
     UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(material)
     stage.GetRootLayer().Save()
-    assert not usd_problems(shot)
+    assert not validation_problems(shot)
     bound = UsdShade.MaterialBindingAPI(mesh.GetPrim()).ComputeBoundMaterial()[0]
     assert bound.GetPath() == material.GetPath()
 
