@@ -143,7 +143,7 @@ def cmd_eval(args) -> int:
     if out.exists() and not args.overwrite:
         raise StafError(f"{out}: exists (pass --overwrite)")
     source = Path(args.model_dir)
-    if source.suffix in (".usda", ".usd", ".usdc") or (source / "manifest.json").is_file():
+    if source.suffix in (".usda", ".usd", ".usdc", ".usdz") or (source / "manifest.json").is_file():
         from .core.shading.usd_material import read_asset
 
         model = read_asset(source)  # a published asset: its layer and textures alone
@@ -419,10 +419,21 @@ def cmd_publish(args) -> int:
 
     entry = publish(args.model_dir, args.name, args.root, for_scene=args.for_scene,
                     resolution=args.resolution)
+    packaged = None
+    if args.usdz:
+        from .publish.package import package
+
+        try:
+            packaged = package(entry)
+        except StafError as exc:  # the version stands: say so, not just what failed
+            raise type(exc)(f"{entry.parent}: published, but not packaged: {exc}") from None
     if args.json:
-        _print_json({"entry": str(entry), "version": entry.parent.name})
+        _print_json({"entry": str(entry), "version": entry.parent.name,
+                     **({"package": str(packaged)} if packaged else {})})
     else:
         print(entry)
+        if packaged:
+            print(packaged)
     return 0
 
 
@@ -445,6 +456,17 @@ def cmd_verify(args) -> int:
         _print_json(result)
     else:
         print(f"{args.asset}: {result['version']} intact ({result['files']} files)")
+    return 0
+
+
+def cmd_package(args) -> int:
+    from .publish.package import package
+
+    path = package(args.asset, args.out)
+    if args.json:
+        _print_json({"path": str(path), "bytes": path.stat().st_size})
+    else:
+        print(path)
     return 0
 
 
@@ -742,6 +764,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "ROOT/NAME/shots/SHOT (latest stays the full asset)")
     p.add_argument("--resolution", type=int,
                    help="largest texture size the shot needs (coarser maps fitted)")
+    p.add_argument("--usdz", action="store_true",
+                   help="then package the new version as one .usdz (as staf package does)")
     p.set_defaults(func=cmd_publish)
 
     p = sub.add_parser("trim", help="trim a published version for a shot into "
@@ -759,6 +783,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.add_argument("asset", type=Path, help="a version folder or its entry layer")
     p.set_defaults(func=cmd_verify)
+
+    p = sub.add_parser("package", help="write a published version as one .usdz file, beside "
+                                       "the versions (ROOT/NAME/packages/NAME_vNNN.usdz)")
+    p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    p.add_argument("asset", type=Path,
+                   help="a version folder or its entry layer, or the asset folder or latest "
+                        "pointer NAME.usda (its latest version)")
+    p.add_argument("--out", type=Path, help="the package file (.usdz; never replaced)")
+    p.set_defaults(func=cmd_package)
 
     p = sub.add_parser("env", help="print the environment other tools need (USD plugin, "
                                    "MaterialX library)")
@@ -841,7 +874,8 @@ def _user_path(path) -> str:
 
 
 #: Commands that open USD stages (their first import of pxr is made uninterruptible).
-USD_COMMANDS = frozenset({"publish", "trim", "render", "edit", "eval", "verify", "demo"})
+USD_COMMANDS = frozenset({"publish", "trim", "render", "edit", "eval", "verify", "package",
+                          "demo"})
 
 
 def _usd_reason(exc: Exception) -> str:

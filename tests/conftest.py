@@ -20,3 +20,23 @@ def sample():
         return _sample(process, size, frames, noise, seed)
 
     return make
+
+
+@pytest.fixture
+def component_stage():
+    """``component_stage(path=None)`` -> ``(stage, material)``: a stage (in memory, or a
+    new layer at ``path``) as asset validators want it (Y up, centimetres, a component
+    default prim ``/Asset``) with an empty ``UsdShade.Material`` at ``/Asset/M``."""
+
+    def make(path=None):
+        from pxr import Usd, UsdGeom, UsdShade
+
+        stage = Usd.Stage.CreateNew(str(path)) if path else Usd.Stage.CreateInMemory()
+        UsdGeom.SetStageUpAxis(stage, "Y")
+        UsdGeom.SetStageMetersPerUnit(stage, 0.01)
+        root = UsdGeom.Xform.Define(stage, "/Asset")
+        stage.SetDefaultPrim(root.GetPrim())
+        Usd.ModelAPI(root).SetKind("component")
+        return stage, UsdShade.Material.Define(stage, "/Asset/M")
+
+    return make

@@ -86,3 +86,21 @@ def open_stage(path: str | os.PathLike, *, load_all: bool = True):
     for line in printed:  # what USD had to say about a stage that did open
         print(line, file=sys.stderr)
     return stage
+
+
+#: Image width of a render whose stage names no resolution (``UsdRenderSettings``);
+#: its height follows the camera's aperture aspect.
+DEFAULT_IMAGE_WIDTH = 512
+
+
+def render_settings(stage) -> tuple[str | None, tuple[int, int] | None]:
+    """The camera path and ``(width, height)`` of the stage's ``UsdRenderSettings``
+    (``None`` for what it does not say)."""
+    from pxr import UsdRender
+
+    settings = UsdRender.Settings.GetStageRenderSettings(stage)
+    if not settings:
+        return None, None
+    targets = settings.GetCameraRel().GetTargets()
+    res = settings.GetResolutionAttr().Get()
+    return (str(targets[0]) if targets else None), (tuple(res) if res else None)

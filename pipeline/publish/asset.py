@@ -76,14 +76,33 @@ def versions(asset_dir: Path) -> list[int]:
                   if p.is_dir() and (m := VERSION_RE.fullmatch(p.name)))
 
 
+#: Hio's OpenEXR reader (Storm's) reads a header in pages of this many bytes, and a
+#: file inside a ``.usdz`` gives nothing for a read past its end (OpenUSD 26's
+#: ``usdzResolver``), so Storm cannot open a packaged EXR shorter than a page.
+EXR_HEADER_PAGE = 4096
+
+
 def _write_texture(path: Path, planes: list[np.ndarray],
                    levels: list[list[np.ndarray]] | None = None) -> None:
-    """A tiled, MIP-mapped float EXR of ``planes`` (``(H, W)`` each, one per channel).
+    """A tiled, MIP-mapped float EXR of ``planes`` (``(H, W)`` each, one per channel),
+    at least :data:`EXR_HEADER_PAGE` bytes long.
 
     ``levels``: the planes of MIP levels 1, 2 ... (:func:`pipeline.fit.downsample.
     mip_shapes`), written as they are; without them OpenImageIO box-filters the
-    levels (``maketx``).
+    levels (``maketx``). A file shorter than a header page (a small curve texture)
+    is written again with a ``stafHeaderPadding`` header string making up the rest,
+    so that it opens in Storm from a package too.
     """
+    _write_texture_once(path, planes, levels)
+    short = EXR_HEADER_PAGE - path.stat().st_size
+    if short > 0:
+        _write_texture_once(path, planes, levels, padding=" " * (short + 64))
+        if path.stat().st_size < EXR_HEADER_PAGE:
+            raise StafError(f"{path}: {path.stat().st_size} bytes after padding, fewer than "
+                            f"an EXR header page ({EXR_HEADER_PAGE})")
+
+
+def _write_texture_once(path: Path, planes, levels, padding: str = "") -> None:
     import OpenImageIO as oiio
 
     def pixels(p):
@@ -92,8 +111,10 @@ def _write_texture(path: Path, planes: list[np.ndarray],
     if levels is None:
         spec = oiio.ImageSpec()
         spec.attribute("compression", "zip")
-        if not oiio.ImageBufAlgo.make_texture(oiio.MakeTxTexture, oiio.ImageBuf(pixels(planes)),
-                                              str(path), spec):
+        source = oiio.ImageBuf(pixels(planes))
+        if padding:
+            source.specmod().attribute("stafHeaderPadding", padding)
+        if not oiio.ImageBufAlgo.make_texture(oiio.MakeTxTexture, source, str(path), spec):
             raise StafError(f"{path}: OpenImageIO could not write the texture "
                             f"({write_failure_reason(path) or oiio.geterror()})")
         return
@@ -108,6 +129,8 @@ def _write_texture(path: Path, planes: list[np.ndarray],
             spec.attribute("compression", "zip")
             spec.attribute("textureformat", "Plain Texture")
             spec.attribute("wrapmodes", "black,black")
+            if padding and i == 0:
+                spec.attribute("stafHeaderPadding", padding)
             if not (out.open(str(path), spec, "Create" if i == 0 else "AppendMIPLevel")
                     and out.write_image(data)):
                 raise StafError(f"{path}: OpenImageIO could not write MIP level {i} "
@@ -517,7 +540,7 @@ def _mip_levels(model: StafModel):
 def _raw_bytes(model: StafModel) -> int:
     """Uncompressed float32 bytes of a model's maps and curves (what trimming saves)."""
     maps = 4 * model.A.size * 4
-    curves = sum(len(p.samples) for p in model.phi) * 4
+    curves = sum(len(p.samples) for curves in (model.phi, *model.extra_phi) for p in curves) * 4
     return int(maps + curves)
 
 

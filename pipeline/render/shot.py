@@ -32,9 +32,9 @@ import numpy as np
 from ..core.errors import InputError
 from ..core.folders import staging_dir, swap_in, write_text_atomic
 from ..core.shading.usd_material import entry_layer
+from ..core.usd_stage import DEFAULT_IMAGE_WIDTH
 
 RENDERERS = ("mitsuba", "glsl", "storm")
-DEFAULT_WIDTH = 512
 
 
 def parse_frames(text: str) -> list[float]:
@@ -207,7 +207,7 @@ def _render_into(staging: Path, path: Path, codes, renderer, spp, resolution, ca
     description = read_scene(stage, codes[0], camera=camera)
     if resolution is None:
         resolution = description.resolution or (
-            DEFAULT_WIDTH, max(1, round(DEFAULT_WIDTH / description.camera.aspect)))
+            DEFAULT_IMAGE_WIDTH, max(1, round(DEFAULT_IMAGE_WIDTH / description.camera.aspect)))
     width, height = resolution
     frames, pngs, labels = [], [], []
     with _Renderer(renderer, description, resolution, spp, stage_path) as \

@@ -32,6 +32,7 @@ from ..core.mesh import (
 )
 from ..core.shading.schema import API_NAME, register
 from ..core.staf import StafModel
+from ..core.usd_stage import render_settings
 
 GREY = (0.18, 0.18, 0.18)  # unbound or unsupported surfaces: a mid grey diffuse
 
@@ -129,6 +130,9 @@ class SceneDescription:
     animated: bool  # any translated transform, point or camera varies in time
     warnings: list
     stage: object = None  # the Usd.Stage, kept open: materials read their time from it
+    # Textures of .usdz packages copied out for the renderers that open them by name
+    # (Mitsuba's bitmaps and envmaps): kept as long as the description.
+    packaged: object = None
 
     def staf_materials(self) -> list[Material]:
         return [m for m in self.materials.values() if m.kind == "staf"]
@@ -212,7 +216,7 @@ def cone_solid_angle(angle_deg: float) -> float:
     return float(2.0 * np.pi * (1.0 - np.cos(np.radians(angle_deg) / 2.0)))
 
 
-def _read_light(prim, code, world, warnings) -> Light | None:
+def _read_light(prim, code, world, warnings, packaged) -> Light | None:
     from pxr import UsdLux
 
     where = str(prim.GetPath())
@@ -263,13 +267,13 @@ def _read_light(prim, code, world, warnings) -> Light | None:
             if fmt not in ("automatic", "latlong"):
                 raise InputError(f"{where}: dome texture format {fmt!r} is not supported "
                                  "(latlong only)")
-            texture = asset.resolvedPath
+            texture = packaged.file(asset.resolvedPath)
         return Light(where, "dome", world, color, (), texture)
     warnings.append(f"{where}: light type {prim.GetTypeName()} is not translated")
     return None
 
 
-def _read_material(material_prim, code, warnings) -> Material:
+def _read_material(material_prim, code, warnings, packaged) -> Material:
     from pxr import UsdShade
 
     from ..core.shading.usd_material import read_material
@@ -297,7 +301,7 @@ def _read_material(material_prim, code, warnings) -> Material:
                     if up_shader.GetIdAttr().Get() == "UsdUVTexture":
                         asset = up_shader.GetInput("file").Get(code)
                         if asset is not None and asset.resolvedPath:
-                            texture = asset.resolvedPath
+                            texture = packaged.file(asset.resolvedPath)
                         else:
                             raise InputError(f"{up.GetPath()}: inputs:file does not resolve")
                     else:
@@ -311,17 +315,6 @@ def _read_material(material_prim, code, warnings) -> Material:
         return Material(where, "preview", params=params)
     warnings.append(f"{where}: no UsdPreviewSurface or STAF material (grey diffuse used)")
     return Material(where, "default")
-
-
-def _render_settings(stage):
-    from pxr import UsdRender
-
-    settings = UsdRender.Settings.GetStageRenderSettings(stage)
-    if not settings:
-        return None, None
-    targets = settings.GetCameraRel().GetTargets()
-    res = settings.GetResolutionAttr().Get()
-    return (str(targets[0]) if targets else None), (tuple(res) if res else None)
 
 
 def _read_camera(stage, path, code, where) -> tuple[Camera, bool]:
@@ -365,9 +358,12 @@ def read_scene(stage, code: float = 0.0, *, camera: str | None = None) -> SceneD
     """
     from pxr import Usd, UsdGeom, UsdLux, UsdShade
 
+    from ..core.shading.packaged import PackagedFiles
+
     register()
     where = stage.GetRootLayer().identifier
-    settings_camera, resolution = _render_settings(stage)
+    packaged = PackagedFiles()
+    settings_camera, resolution = render_settings(stage)
     cam, animated = _read_camera(stage, camera or settings_camera, code, where)
     warnings: list[str] = []
     materials: dict[str, Material] = {}
@@ -386,7 +382,7 @@ def read_scene(stage, code: float = 0.0, *, camera: str | None = None) -> SceneD
             return ""
         key = str(bound.GetPath())
         if key not in materials:
-            materials[key] = _read_material(bound.GetPrim(), code, warnings)
+            materials[key] = _read_material(bound.GetPrim(), code, warnings, packaged)
         return key
 
     meshes, spheres, lights, skipped = [], [], [], set()
@@ -406,7 +402,7 @@ def read_scene(stage, code: float = 0.0, *, camera: str | None = None) -> SceneD
                for p in (prim, *_ancestors(prim)) if p.IsA(UsdGeom.Xformable)):
             animated = True
         if prim.HasAPI(UsdLux.LightAPI):
-            light = _read_light(prim, code, world, warnings)
+            light = _read_light(prim, code, world, warnings, packaged)
             if light is not None:
                 lights.append(light)
         elif prim.IsA(UsdGeom.Mesh):
@@ -422,7 +418,7 @@ def read_scene(stage, code: float = 0.0, *, camera: str | None = None) -> SceneD
     if not meshes and not spheres:
         warnings.append(f"{where}: nothing visible to render")
     return SceneDescription(meshes, spheres, lights, materials, cam, resolution, animated,
-                            warnings, stage)
+                            warnings, stage, packaged)
 
 
 def _ancestors(prim):

@@ -324,7 +324,13 @@ def test_a_model_with_several_curve_sets_publishes_and_reads_back(tmp_path):
     stage = Usd.Stage.Open(str(layer))
     prim = stage.GetPrimAtPath("/apple/mtl/STAF")
     assert prim.GetAttribute("staf:curveCount").Get() == 2
-    assert prim.GetAttribute("staf:curve1:Kd:phiSamples").GetMetadata("documentation")
+    # The extra set is an instance of the multiple-apply schema, not ad-hoc attributes.
+    assert "StafCurveSetAPI:set1" in prim.GetAppliedSchemas()
+    for group in ("Kd", "Ks", "sigma"):
+        for name in ("phiTexture", "phiSamples", "jMin", "jMax"):
+            attr = prim.GetAttribute(f"staf:curveSet:set1:{group}:{name}")
+            assert attr.HasAuthoredValue() and not attr.IsCustom(), attr.GetName()
+    assert not [a.GetName() for a in prim.GetAttributes() if a.IsCustom()]
     ids = {s.GetPrim().GetAttribute("info:id").Get() for s in stage.Traverse()
            if s.GetTypeName() == "Shader"}
     # The per-texel choice: each set's value masked by its label, summed.
@@ -379,8 +385,13 @@ def test_published_layers_validate_under_blenders_openusd_whose_sdr_knows_materi
         "validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()\n"
         "out = {}\n"
         "for path in sys.argv[1:]:\n"
-        "    errors = UsdValidation.ValidationContext(validators).Validate(Usd.Stage.Open(path))\n"
-        "    out[path] = [e.GetName() + ': ' + e.GetMessage() for e in errors]\n"
+        "    stage = Usd.Stage.Open(path)\n"
+        "    vsets = stage.GetPrimAtPath('/sdr_board/mtl/STAF').GetVariantSets()\n"
+        "    for variant in ('library', 'stdlib'):  # both networks, as a shot selects them\n"
+        "        vsets.SetSelection('stafNetwork', variant)\n"
+        "        errors = UsdValidation.ValidationContext(validators).Validate(stage)\n"
+        "        out[path + ':' + variant] = [e.GetName() + ': ' + e.GetMessage()\n"
+        "                                     for e in errors]\n"
         "known = Sdr.Registry().GetShaderNodeByIdentifierAndType('ND_staf_image_float', 'mtlx')\n"
         "print(json.dumps({'errors': out, 'validators': len(validators), 'sdr': bool(known)}))\n")
     env = {**os.environ, **environment(),
@@ -392,4 +403,25 @@ def test_published_layers_validate_under_blenders_openusd_whose_sdr_knows_materi
     assert done.returncode == 0, done.stderr
     result = json.loads(done.stdout.strip().splitlines()[-1])
     assert result["sdr"] and result["validators"] >= 20
-    assert result["errors"] == {str(entry): [], str(latest): []}
+    assert result["errors"] == {f"{path}:{variant}": [] for path in (entry, latest)
+                                for variant in ("library", "stdlib")}
+
+
+def test_validation_checks_every_variant_not_only_the_selected_one(tmp_path,
+                                                                   component_stage):
+    """A shader id that only the non-default variant uses is found, named with its
+    variant."""
+    from pxr import UsdShade
+
+    stage, material = component_stage(tmp_path / "variants.usda")
+    network = material.GetPrim().GetVariantSets().AddVariantSet("net")
+    for variant, shader_id in (("good", "ND_image_float"), ("bad", "ND_no_such_node")):
+        network.AddVariant(variant)
+        network.SetVariantSelection(variant)
+        with network.GetVariantEditContext():
+            UsdShade.Shader.Define(stage, "/Asset/M/tex").CreateIdAttr(shader_id)
+    network.SetVariantSelection("good")
+    stage.GetRootLayer().Save()
+    problems = validation_problems(tmp_path / "variants.usda")
+    assert problems == ["/Asset/M{net=bad} shader id 'ND_no_such_node': no MaterialX nodedef "
+                        "(standard libraries, mtlx/)"]

@@ -25,6 +25,8 @@ from ..resources import resource_dir
 SCHEMA_DIR = resource_dir("usd_schemas")
 SCHEMA_SOURCE = SCHEMA_DIR / "schema.usda"
 API_NAME = "StafTimeVaryingMaterialAPI"
+#: The multiple-apply schema of a material's extra curve sets (instances ``set1`` ...).
+CURVE_SET_API = "StafCurveSetAPI"
 GENERATED = ("generatedSchema.usda", "plugInfo.json")
 
 _registered = False
@@ -47,11 +49,37 @@ def generate(out_dir: str | os.PathLike) -> list[Path]:
             plugin["ResourcePath"] = "."
             plugin["Root"] = "."
         info_path.write_text(json.dumps(info, indent=4, sort_keys=True) + "\n")
+        _document_multiple_apply(Path(tmp) / "generatedSchema.usda")
         written = []
         for name in GENERATED:
             shutil.copyfile(Path(tmp) / name, out_dir / name)
             written.append(out_dir / name)
     return written
+
+
+def _document_multiple_apply(generated: Path) -> None:
+    """Give the properties of multiple-apply schemas their documentation.
+
+    usdGenSchema looks a template property's doc up by its last name component
+    only, so ``staf:curveSet:__INSTANCE_NAME__:Kd:jMax`` (base name ``Kd:jMax``)
+    arrives without one. The brief doc is taken from the source as usdGenSchema
+    does for every other property.
+    """
+    from pxr import Sdf, Usd
+
+    source = Sdf.Layer.FindOrOpen(str(SCHEMA_SOURCE))
+    layer = Sdf.Layer.FindOrOpen(str(generated))
+    for cls in layer.rootPrims:
+        for prop in cls.properties:
+            if not Usd.SchemaRegistry.IsMultipleApplyNameTemplate(prop.name) or \
+                    "userDocBrief" in prop.customData:
+                continue
+            base = Usd.SchemaRegistry.GetMultipleApplyNameTemplateBaseName(prop.name)
+            spec = source.GetPropertyAtPath(cls.path.AppendProperty(base))
+            if spec is not None and spec.documentation:
+                prop.customData = {**prop.customData,
+                                   "userDocBrief": " ".join(spec.documentation.split())}
+    layer.Save()
 
 
 def register() -> None:

@@ -20,7 +20,7 @@ from ..color import RENDER_SPACE
 from ..errors import InputError
 from ..params import PARAMETER_GROUPS as GROUPS
 from ..staf import StafModel
-from .schema import API_NAME, register
+from .schema import API_NAME, CURVE_SET_API, register
 
 #: Colour spaces of the published textures: Kd's A and D are colour (linear Rec.709),
 #: everything else is raw data.
@@ -50,29 +50,18 @@ def define_material(stage, path: str, model: StafModel, textures: dict):
     -------
     The ``UsdShade.Material``.
     """
-    from pxr import Gf, Sdf, UsdShade, Vt
+    from pxr import Sdf, UsdShade, Vt
 
     register()
     material = UsdShade.Material.Define(stage, path)
     prim = material.GetPrim()
     prim.ApplyAPI(API_NAME)
-    for group, ks in GROUPS.items():
+    for group in GROUPS:
         for factor in (*FACTORS, "phiTexture"):
             attr = prim.GetAttribute(f"staf:{group}:{factor}")
             attr.Set(Sdf.AssetPath(textures[group][factor]))
             attr.SetColorSpace(texture_color_space(group, factor))
-        samples = np.stack([np.asarray(model.phi[k].samples, np.float32) for k in ks], -1)
-        lo = [float(model.phi[k].domain[0]) for k in ks]
-        hi = [float(model.phi[k].domain[1]) for k in ks]
-        if len(ks) == 3:
-            prim.GetAttribute(f"staf:{group}:phiSamples").Set(Vt.Vec3fArray.FromNumpy(samples))
-            prim.GetAttribute(f"staf:{group}:jMin").Set(Gf.Vec3f(*lo))
-            prim.GetAttribute(f"staf:{group}:jMax").Set(Gf.Vec3f(*hi))
-        else:
-            prim.GetAttribute(f"staf:{group}:phiSamples").Set(Vt.FloatArray.FromNumpy(
-                samples[:, 0]))
-            prim.GetAttribute(f"staf:{group}:jMin").Set(lo[0])
-            prim.GetAttribute(f"staf:{group}:jMax").Set(hi[0])
+    _write_curves(prim, "staf:", model.phi)
     if model.n_curves > 1:
         _curve_sets(prim, model, textures)
     _mtlx_network(stage, material, model, textures)
@@ -86,40 +75,44 @@ def define_material(stage, path: str, model: StafModel, textures: dict):
     return material
 
 
+def _write_curves(prim, prefix: str, curves) -> None:
+    """One curve set's phiSamples, jMin and jMax under ``prefix`` (``staf:`` for set 0,
+    ``staf:curveSet:set<c>:`` for the others): a colour group's channels as float3."""
+    from pxr import Gf, Vt
+
+    for group, ks in GROUPS.items():
+        samples = np.stack([np.asarray(curves[k].samples, np.float32) for k in ks], -1)
+        lo = [float(curves[k].domain[0]) for k in ks]
+        hi = [float(curves[k].domain[1]) for k in ks]
+        if len(ks) == 3:
+            values = Vt.Vec3fArray.FromNumpy(samples), Gf.Vec3f(*lo), Gf.Vec3f(*hi)
+        else:
+            values = Vt.FloatArray.FromNumpy(samples[:, 0]), lo[0], hi[0]
+        for name, value in zip(("phiSamples", "jMin", "jMax"), values, strict=True):
+            prim.GetAttribute(f"{prefix}{group}:{name}").Set(value)
+
+
+def curve_set_prefix(c: int) -> str:
+    """Where curve set ``c`` >= 1 lives: the ``StafCurveSetAPI`` instance ``set<c>``."""
+    return f"staf:curveSet:set{c}:"
+
+
 def _curve_sets(prim, model: StafModel, textures) -> None:
-    """Curve sets 1..K-1 and the label texture (see the schema's staf:curveCount)."""
-    from pxr import Gf, Sdf, Vt
+    """Curve sets 1..K-1 (StafCurveSetAPI instances) and the label texture."""
+    from pxr import Sdf
 
     prim.GetAttribute("staf:curveCount").Set(model.n_curves)
     labels = prim.GetAttribute("staf:curveLabels")
     labels.Set(Sdf.AssetPath(textures["Kd"]["labels"]))
     labels.SetColorSpace(COLOR_SPACES["data"])
     for c, curves in enumerate(model.extra_phi, start=1):
-        for group, ks in GROUPS.items():
-            base = f"staf:curve{c}:{group}"
-            color = len(ks) == 3
-            tex = prim.CreateAttribute(f"{base}:phiTexture", Sdf.ValueTypeNames.Asset,
-                                       custom=True)
+        prim.ApplyAPI(CURVE_SET_API, f"set{c}")
+        prefix = curve_set_prefix(c)
+        for group in GROUPS:
+            tex = prim.GetAttribute(f"{prefix}{group}:phiTexture")
             tex.Set(Sdf.AssetPath(textures[group]["sets"][c - 1]))
             tex.SetColorSpace(COLOR_SPACES["data"])
-            tex.SetDocumentation(f"Curve set {c}: as staf:{group}:phiTexture.")
-            samples = np.stack([np.asarray(curves[k].samples, np.float32) for k in ks], -1)
-            lo = [float(curves[k].domain[0]) for k in ks]
-            hi = [float(curves[k].domain[1]) for k in ks]
-            if color:
-                attrs = [("phiSamples", Sdf.ValueTypeNames.Float3Array,
-                          Vt.Vec3fArray.FromNumpy(samples)),
-                         ("jMin", Sdf.ValueTypeNames.Float3, Gf.Vec3f(*lo)),
-                         ("jMax", Sdf.ValueTypeNames.Float3, Gf.Vec3f(*hi))]
-            else:
-                attrs = [("phiSamples", Sdf.ValueTypeNames.FloatArray,
-                          Vt.FloatArray.FromNumpy(samples[:, 0])),
-                         ("jMin", Sdf.ValueTypeNames.Float, lo[0]),
-                         ("jMax", Sdf.ValueTypeNames.Float, hi[0])]
-            for name, typ, value in attrs:
-                attr = prim.CreateAttribute(f"{base}:{name}", typ, custom=True)
-                attr.Set(value)
-                attr.SetDocumentation(f"Curve set {c}: as staf:{group}:{name}.")
+        _write_curves(prim, prefix, curves)
 
 
 # Written as every node's global time before the network goes to USD, then found again
@@ -220,8 +213,11 @@ def _author_network(stage, material, doc, mx_material, time_input) -> None:
 # --------------------------------------------------------------------------- reading
 def _read_texture(path: str, channels: int) -> np.ndarray:
     from ..color import read_image
+    from .packaged import local_file
 
-    pixels = read_image(path, linearize=False).astype(np.float32)  # data, as stored
+    # A texture of a .usdz resolves inside the package, which OpenImageIO cannot open.
+    with local_file(path) as file:
+        pixels = read_image(file, linearize=False).astype(np.float32)  # data, as stored
     if pixels.shape[-1] < channels:
         raise InputError(f"{path}: {pixels.shape[-1]} channels, expected {channels}")
     return pixels[..., :channels]
@@ -333,9 +329,15 @@ def _read_curve_sets(prim, where: str, shape) -> dict:
     labels = _read_texture(asset.resolvedPath, 1)[..., 0]
     if labels.shape != tuple(shape):
         raise InputError(f"{where}: staf:curveLabels is {labels.shape}, the maps {shape}")
-    extra = tuple(tuple(_read_curves(prim, f"staf:curve{c}:")) for c in range(1, count))
+    applied = {n.split(":", 1)[1] for n in prim.GetAppliedSchemas()
+               if n.startswith(CURVE_SET_API + ":")}
+    missing = [f"set{c}" for c in range(1, count) if f"set{c}" not in applied]
+    if missing:
+        raise InputError(f"{where}: staf:curveCount is {count} but {CURVE_SET_API} is not "
+                         f"applied as {', '.join(missing)}")
+    extra = tuple(tuple(_read_curves(prim, curve_set_prefix(c))) for c in range(1, count))
     return {"labels": np.round(labels), "extra_phi": extra}
 
 
-__all__ = ["COLOR_SPACES", "NETWORK_VARIANTS", "define_material", "read_asset", "read_material",
-           "texture_color_space"]
+__all__ = ["COLOR_SPACES", "NETWORK_VARIANTS", "curve_set_prefix", "define_material",
+           "read_asset", "read_material", "texture_color_space"]

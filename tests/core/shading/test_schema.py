@@ -3,7 +3,14 @@
 import pytest
 
 import pipeline.publish  # noqa: F401  (registers the schema plugin)
-from pipeline.core.shading.schema import API_NAME, GENERATED, SCHEMA_DIR, environment, generate
+from pipeline.core.shading.schema import (
+    API_NAME,
+    CURVE_SET_API,
+    GENERATED,
+    SCHEMA_DIR,
+    environment,
+    generate,
+)
 
 
 def test_generated_files_are_current(tmp_path):
@@ -40,17 +47,34 @@ def test_api_applies_to_materials_only_and_every_property_is_documented():
     assert time.Get(1005.5) == pytest.approx(0.5)  # time-sampled, interpolated
 
 
-def test_a_material_with_the_api_validates():
-    from pxr import Usd, UsdGeom, UsdShade, UsdValidation
+def test_the_curve_set_api_is_multiple_apply_documented_and_namespaced():
+    from pxr import Usd, UsdShade
 
     stage = Usd.Stage.CreateInMemory()
-    UsdGeom.SetStageUpAxis(stage, "Y")
-    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
-    root = UsdGeom.Xform.Define(stage, "/Asset")
-    stage.SetDefaultPrim(root.GetPrim())
-    Usd.ModelAPI(root).SetKind("component")
-    material = UsdShade.Material.Define(stage, "/Asset/M")
+    material = UsdShade.Material.Define(stage, "/M")
+    prim = material.GetPrim()
+    assert Usd.SchemaRegistry().IsMultipleApplyAPISchema(CURVE_SET_API)
+    assert not UsdShade.Shader.Define(stage, "/S").GetPrim().CanApplyAPI(CURVE_SET_API, "set1")[0]
+    assert prim.ApplyAPI(API_NAME)
+    assert prim.ApplyAPI(CURVE_SET_API, "set1") and prim.ApplyAPI(CURVE_SET_API, "set2")
+    for instance in ("set1", "set2"):
+        for group, kind in (("Kd", "float3"), ("Ks", "float"), ("sigma", "float")):
+            for prop, typ in (("phiTexture", "asset"), ("phiSamples", kind + "[]"),
+                              ("jMin", kind), ("jMax", kind)):
+                name = f"staf:curveSet:{instance}:{group}:{prop}"
+                attr = prim.GetAttribute(name)
+                assert attr and not attr.IsCustom(), name
+                assert str(attr.GetTypeName()) == typ, name
+                assert prim.GetPrimDefinition().GetPropertyDefinition(name) \
+                    .GetDocumentation().strip(), name
+
+
+def test_a_material_with_the_api_validates(component_stage):
+    from pxr import UsdValidation
+
+    stage, material = component_stage()
     material.GetPrim().ApplyAPI(API_NAME)
+    material.GetPrim().ApplyAPI(CURVE_SET_API, "set1")
     validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
     errors = UsdValidation.ValidationContext(validators).Validate(stage)
     assert not errors, [e.GetMessage() for e in errors]
