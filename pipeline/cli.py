@@ -763,7 +763,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="publish only what this shot (USD) drives the material through, into "
                         "ROOT/NAME/shots/SHOT (latest stays the full asset)")
     p.add_argument("--resolution", type=int,
-                   help="largest texture size the shot needs (coarser maps fitted)")
+                   help="largest texture size the shot needs (coarser maps fitted; default "
+                        "with a scene: what its cameras need, in texels per pixel)")
     p.add_argument("--usdz", action="store_true",
                    help="then package the new version as one .usdz (as staf package does)")
     p.set_defaults(func=cmd_publish)
@@ -776,7 +777,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene", type=Path, required=True,
                    help="the shot (USD) whose frames decide what is kept")
     p.add_argument("--resolution", type=int,
-                   help="largest texture size the shot needs (coarser maps fitted)")
+                   help="largest texture size the shot needs (coarser maps fitted; default "
+                        "with a scene: what its cameras need, in texels per pixel)")
     p.set_defaults(func=cmd_trim)
 
     p = sub.add_parser("verify", help="re-check a published version against its manifest")

@@ -235,8 +235,9 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
 
     With ``for_scene`` (or ``resolution``), only what that shot needs is published
     (:mod:`pipeline.publish.trim`: the curve samples its frames reach, constant
-    parameters folded to maps, maps no larger than ``resolution``), as the next
-    version of a stream beside the asset's own (:func:`trim_stream`), so
+    parameters folded to maps, maps no larger than ``resolution``, or than the shot's
+    cameras need when it is not given: :func:`pipeline.publish.trim.scene_resolution`),
+    as the next version of a stream beside the asset's own (:func:`trim_stream`), so
     ``ROOT/NAME/NAME.usda`` stays the full asset for every other shot; the report
     says what was left out.
 
@@ -355,13 +356,20 @@ def collect(model: StafModel, source: Path, asset_dir: Path, name: str, *, for_s
     trim_report = None
     stream = asset_dir
     if for_scene is not None or resolution is not None:
-        from .trim import scene_times, trim_model
+        from .trim import scene_resolution, scene_times, trim_model
 
         stream = trim_stream(asset_dir, for_scene, resolution)
         times = scene_times(for_scene) if for_scene is not None else \
             np.asarray(model.time.times, np.float64)
+        estimate = None
+        if resolution is None:  # what the shot's cameras need
+            estimate = {"resolution": None, "reason": f"{model.n_curves} curve sets: full "
+                        "maps"} if model.n_curves > 1 else \
+                scene_resolution(for_scene, model.A.shape[:2])
+            resolution = estimate["resolution"]
         full = model
         model, trim_report = trim_model(model, times, resolution=resolution)
+        trim_report["resolution_from_cameras"] = estimate
         trim_report["scene"] = None if for_scene is None else str(Path(for_scene).resolve())
         trim_report["bytes_left_out"] = _raw_bytes(full) - _raw_bytes(model)
     _check_destination(asset_dir.parent, asset_dir)

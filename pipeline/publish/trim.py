@@ -51,17 +51,173 @@ def scene_times(scene: str | os.PathLike) -> np.ndarray:
     attrs = [a for a in attrs if a.HasAuthoredValue()]
     if not attrs:
         raise InputError(f"{scene}: drives no {TIME_INPUT} (no STAF material is animated)")
-    if stage.HasAuthoredTimeCodeRange():
-        frames = np.arange(np.floor(stage.GetStartTimeCode()),
-                           np.ceil(stage.GetEndTimeCode()) + 1)
-    else:
-        frames = np.unique(np.concatenate([a.GetTimeSamples() or [0.0] for a in attrs]))
-    values = np.array([[a.Get(float(f)) for f in frames] for a in attrs], np.float64)
+    values = np.array([[a.Get(float(f)) for f in _frames(stage, attrs)] for a in attrs],
+                      np.float64)
     return values.reshape(-1)
+
+
+def _frames(stage, attrs) -> np.ndarray:
+    """The shot's frames: every integer time code of its authored range, else the time
+    samples of ``attrs`` (its materials' time inputs)."""
+    if stage.HasAuthoredTimeCodeRange():
+        return np.arange(np.floor(stage.GetStartTimeCode()), np.ceil(stage.GetEndTimeCode()) + 1)
+    return np.unique(np.concatenate([a.GetTimeSamples() or [0.0] for a in attrs]))
+
+
+#: Most triangles per mesh whose footprint :func:`scene_resolution` measures (evenly
+#: strided beyond that: a dense mesh's neighbouring triangles see the same density).
+FOOTPRINT_TRIANGLES = 4096
+#: Where on each triangle the footprint is measured (barycentric): the centroid and
+#: towards each corner, so a triangle seen in steep perspective counts its near end.
+_BARYCENTRIC = np.array([[1 / 3, 1 / 3, 1 / 3], [2 / 3, 1 / 6, 1 / 6],
+                         [1 / 6, 2 / 3, 1 / 6], [1 / 6, 1 / 6, 2 / 3]])
+
+
+def scene_resolution(scene: str | os.PathLike, shape: tuple[int, int]) -> dict:
+    """The map resolution a shot needs, from its cameras: texels per pixel over its frames.
+
+    Every mesh of the shot that renders (purpose default or render) with a STAF
+    material is projected through the shot's camera (the render settings' camera,
+    else every camera) at each frame; at points of its triangles inside the image,
+    the Jacobian of pixel position against texture coordinates gives how many pixels
+    one unit of u and of v covers. The fewest texels per pixel seen anywhere, ``F``,
+    says the maps can be ``floor(F)`` times coarser without a pixel ever spanning
+    less than one texel. Images are the render settings' resolution, else
+    ``DEFAULT_IMAGE_WIDTH`` wide with the camera's aspect (as ``staf render``).
+
+    Parameters
+    ----------
+    shape
+        ``(H, W)`` texels of the asset's maps (``st`` in [0, 1] spans them).
+
+    Returns
+    -------
+    dict
+        ``resolution`` (the largest map side to keep, or ``None`` for the full
+        maps), ``texels_per_pixel`` (``F``; ``None`` when nothing is seen),
+        ``image``, ``cameras``, ``frames``, ``surfaces``, and ``reason``.
+    """
+    from pxr import Usd, UsdGeom, UsdShade
+
+    from ..core.shading.schema import API_NAME
+    from ..core.usd_stage import DEFAULT_IMAGE_WIDTH, open_stage, render_settings
+
+    stage = open_stage(scene)  # with payloads: the geometry
+    settings_camera, image = render_settings(stage)
+    prims = list(stage.Traverse(Usd.TraverseInstanceProxies()))
+    cameras = [stage.GetPrimAtPath(settings_camera)] if settings_camera else \
+        [p for p in prims if p.IsA(UsdGeom.Camera)]
+    surfaces = []
+    for prim in prims:
+        if not prim.IsA(UsdGeom.Mesh) or \
+                UsdGeom.Imageable(prim).ComputePurpose() not in ("default", "render"):
+            continue
+        bound = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()[0]
+        if bound and bound.GetPrim().HasAPI(API_NAME):
+            surfaces.append(prim)
+    attrs = [p.GetAttribute(TIME_INPUT) for p in prims if p.HasAttribute(TIME_INPUT)]
+    frames = _frames(stage, [a for a in attrs if a.HasAuthoredValue()] or attrs)
+    out = {"resolution": None, "texels_per_pixel": None, "image": image,
+           "cameras": [str(c.GetPath()) for c in cameras], "frames": len(frames),
+           "surfaces": len(surfaces)}
+    if not cameras or not surfaces:
+        return {**out, "reason": "no camera" if not cameras else
+                "no rendered mesh with a STAF material"}
+    texels = np.array([shape[1], shape[0]], np.float64)  # along u, v
+    fewest = np.inf
+    for prim in surfaces:
+        triangles = _triangles(prim)
+        if triangles is None:
+            continue
+        for code in frames:
+            world = np.array(UsdGeom.XformCache(float(code)).GetLocalToWorldTransform(prim))
+            points, duv = triangles(float(code))
+            points = points @ world[:3, :3] + world[3, :3]
+            duv = np.einsum("ji,njk->nik", world[:3, :3], duv)  # row vectors
+            for camera in cameras:
+                gf = UsdGeom.Camera(camera).GetCamera(float(code))
+                width = image[0] if image else DEFAULT_IMAGE_WIDTH
+                height = image[1] if image else \
+                    max(1, round(width * gf.verticalAperture / gf.horizontalAperture))
+                px_per_uv = _pixels_per_uv(gf, width, height, points, duv)
+                if px_per_uv.size:
+                    fewest = min(fewest, float((texels / px_per_uv).min()))
+    if not np.isfinite(fewest):
+        return {**out, "reason": "no camera sees a STAF surface on any frame"}
+    out["texels_per_pixel"] = fewest
+    factor = int(np.floor(fewest + 1e-9))  # exactly 4 texels per pixel is 4, not 3.99...
+    if factor < 2:
+        return {**out, "reason": "a pixel sees less than two texels somewhere: full maps"}
+    side = max(shape)
+    return {**out, "resolution": int(np.ceil(side / factor)),
+            "reason": f"every pixel spans at least {factor} texels"}
+
+
+def _triangles(prim):
+    """For a mesh with ``st``, a function of the time code giving, per measured point,
+    its position ``(P, 3)`` and ``d position / d (u, v)`` ``(P, 3, 2)`` in the mesh's
+    space; ``None`` without ``st``."""
+    from pxr import UsdGeom
+
+    from ..core.mesh import corner_values, fan_triangles, usd_mesh_topology, usd_primvar
+
+    mesh, where = UsdGeom.Mesh(prim), str(prim.GetPath())
+    api = UsdGeom.PrimvarsAPI(prim)
+
+    def at(code):
+        points, counts, indices = usd_mesh_topology(mesh, code, where)
+        fv, face = fan_triangles(counts, where)
+        st, interp = usd_primvar(api, "st", code, len(points), len(indices), len(counts), where)
+        if st is None:
+            return np.zeros((0, 3)), np.zeros((0, 3, 2))
+        stride = max(1, -(-len(fv) // FOOTPRINT_TRIANGLES))
+        fv, face = fv[::stride], face[::stride]
+        corners = points[indices[fv]]                                    # (T, 3, 3)
+        uv = corner_values(st[:, :2], interp, fv, face, indices)         # (T, 3, 2)
+        edges = np.stack([corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]], -1)
+        uv_edges = np.stack([uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]], -1)  # (T, 2, 2)
+        det = np.linalg.det(uv_edges)
+        keep = np.abs(det) > 1e-12  # triangles with no texture area are not measured
+        duv = edges[keep] @ np.linalg.inv(uv_edges[keep])               # (T, 3, 2)
+        samples = np.einsum("bk,tkj->tbj", _BARYCENTRIC, corners[keep])  # (T, 4, 3)
+        return samples.reshape(-1, 3), np.repeat(duv, len(_BARYCENTRIC), 0)
+
+    return at if api.GetPrimvar("st").HasValue() else None
+
+
+def _pixels_per_uv(gf, width: int, height: int, points, duv) -> np.ndarray:
+    """``(P', 2)`` pixels per unit of u and of v at the ``points`` (world, ``(P, 3)``)
+    inside the image of camera ``gf`` (a ``Gf.Camera``), with ``duv`` ``(P, 3, 2)``
+    their world-space derivatives against (u, v)."""
+    from pxr import Gf
+
+    to_camera = np.array(gf.transform.GetInverse())
+    xc = points @ to_camera[:3, :3] + to_camera[3, :3]
+    dc = np.einsum("ji,njk->nik", to_camera[:3, :3], duv)  # (P, 3, 2), camera space
+    depth = -xc[:, 2]
+    near, far = gf.clippingRange.min, gf.clippingRange.max
+    if gf.projection == Gf.Camera.Orthographic:
+        scale = width / (gf.horizontalAperture / 10.0)  # apertures: tenths of a unit
+        image = xc[:, :2] * scale
+        jac = dc[:, :2] * scale
+    else:
+        scale = width * gf.focalLength / gf.horizontalAperture
+        safe = np.where(depth > 0, depth, 1.0)
+        image = xc[:, :2] / safe[:, None] * scale
+        # d(x / -z) = dx / -z + x dz / z^2
+        jac = (dc[:, :2] / safe[:, None, None] +
+               xc[:, :2, None] * dc[:, 2:3] / safe[:, None, None] ** 2) * scale
+    inside = (depth >= near) & (depth <= far) & \
+        (np.abs(image[:, 0]) <= width / 2) & (np.abs(image[:, 1]) <= height / 2)
+    return np.linalg.norm(jac[inside], axis=1)  # (P', 2): |d px / du|, |d px / dv|
 
 
 def trim_model(model: StafModel, times, *, resolution: int | None = None):
     """The model restricted to global ``times``; and what was left out.
+
+    With several curve sets, each set keeps what the texels labelled with it reach
+    (a set no texel follows keeps nothing); bringing those to a lower
+    ``resolution`` is refused (:func:`pipeline.fit.fit_downsampled` fits one set).
 
     Returns
     -------
@@ -72,44 +228,24 @@ def trim_model(model: StafModel, times, *, resolution: int | None = None):
     times = np.asarray(times, np.float64)
     if times.size == 0 or not np.isfinite(times).all():
         raise InputError("trim: the scene's times must be finite and at least one")
-    if model.n_curves > 1:
-        raise InputError(f"trim: the model has {model.n_curves} curve sets; trimming those "
-                         "is not supported yet (publish without --for-scene/--resolution)")
+    if resolution is not None and model.n_curves > 1:
+        raise InputError(f"trim: the model has {model.n_curves} curve sets; bringing those "
+                         "to a lower resolution is not supported yet (trim without "
+                         "--resolution)")
     t0, t1 = float(times.min()), float(times.max())
     A, D, R, O = (np.array(m, np.float64) for m in (model.A, model.D, model.R, model.O))
-    phi = list(model.phi)
-    report = {"time_range": [t0, t1], "parameters": {}}
-    for ks in GROUPS.values():
-        ranges = {k: _reached_samples(phi[k], R[..., k], O[..., k], t0, t1) for k in ks}
-        # A colour's channels share one curve texture: equal sample counts.
-        count = max(k1 - k0 for k0, k1 in ranges.values())
-        for k, (k0, k1) in ranges.items():
-            n = len(phi[k].samples)
-            k1 = min(k0 + count, n - 1)
-            ranges[k] = (k1 - count, k1)
-        kept = {k: np.asarray(phi[k].samples, np.float64)[k0:k1 + 1]
-                for k, (k0, k1) in ranges.items()}
-        constant = all(np.ptp(kept[k]) <= 1e-7 * max(float(np.abs(phi[k].samples).max()), 1e-30)
-                       for k in ks)
-        for k in ks:
-            name, curve = PARAMETER_NAMES[k], phi[k]
-            j0, j1 = curve.domain
-            n = len(curve.samples)
-            step = (j1 - j0) / (n - 1)
-            entry = {"J": [j0, j1], "samples": n}
-            if constant:
-                # Constant over what the shot reaches: the value is A phi + D, a plain map.
-                D[..., k] = A[..., k] * float(kept[k].mean()) + D[..., k]
-                A[..., k], R[..., k], O[..., k] = 0.0, 1.0, 0.0
-                phi[k] = PhiCurve((0.0, 1.0), np.zeros(2))
-                entry.update(folded=True, kept_samples=2)
-            else:
-                k0, k1 = ranges[k]
-                phi[k] = PhiCurve((j0 + k0 * step, j0 + k1 * step), kept[k])
-                entry.update(folded=False, J_kept=list(phi[k].domain), kept_samples=k1 - k0 + 1)
-            report["parameters"][name] = entry
-    trimmed = StafModel(A, D, R, O, tuple(phi), model.time,
-                        metadata={**(model.metadata or {}), "trimmed_for": [t0, t1]})
+    sets = [list(model.phi), *(list(curves) for curves in model.extra_phi)]
+    labels = model.labels if model.n_curves > 1 else np.zeros(A.shape[:2])
+    entries = []
+    for c, curves in enumerate(sets):
+        # Each set is trimmed to what the texels that follow it reach.
+        entries.append(_trim_set(curves, labels == c, A, D, R, O, t0, t1))
+    report = {"time_range": [t0, t1], "parameters": entries[0]}
+    if model.n_curves > 1:
+        report["curve_sets"] = entries[1:]
+    trimmed = StafModel(A, D, R, O, tuple(sets[0]), model.time,
+                        metadata={**(model.metadata or {}), "trimmed_for": [t0, t1]},
+                        labels=model.labels, extra_phi=tuple(tuple(c) for c in sets[1:]))
     if resolution is not None:
         if resolution < 1:
             raise InputError(f"trim: resolution must be positive, got {resolution}")
@@ -144,6 +280,50 @@ def shot_error(model: StafModel, trimmed: StafModel, times) -> dict:
     if check.size > ERROR_TIMES:
         check = check[np.linspace(0, check.size - 1, ERROR_TIMES).round().astype(int)]
     return {"times": int(check.size), "parameters": downsample_error(model, trimmed, check)}
+
+
+def _trim_set(curves: list, texels, A, D, R, O, t0: float, t1: float) -> dict:
+    """Trim one curve set (``curves``, by parameter) in place to the samples the
+    ``texels`` (boolean, H x W) that follow it reach over ``[t0, t1]``; fold the
+    parameters whose kept curve is constant into those texels' maps. The report
+    entry per parameter name."""
+    entries = {}
+    for ks in GROUPS.values():
+        if texels.any():
+            ranges = {k: _reached_samples(curves[k], R[texels, k], O[texels, k], t0, t1)
+                      for k in ks}
+        else:  # no texel follows the set: nothing of it is reached
+            ranges = {k: (0, 1) for k in ks}
+        # A colour's channels share one curve texture: equal sample counts.
+        count = max(k1 - k0 for k0, k1 in ranges.values())
+        for k, (k0, k1) in ranges.items():
+            n = len(curves[k].samples)
+            k1 = min(k0 + count, n - 1)
+            ranges[k] = (k1 - count, k1)
+        kept = {k: np.asarray(curves[k].samples, np.float64)[k0:k1 + 1]
+                for k, (k0, k1) in ranges.items()}
+        constant = not texels.any() or all(
+            np.ptp(kept[k]) <= 1e-7 * max(float(np.abs(curves[k].samples).max()), 1e-30)
+            for k in ks)
+        for k in ks:
+            name, curve = PARAMETER_NAMES[k], curves[k]
+            j0, j1 = curve.domain
+            n = len(curve.samples)
+            step = (j1 - j0) / (n - 1)
+            entry = {"J": [j0, j1], "samples": n}
+            if constant:
+                # Constant over what the shot reaches: the value is A phi + D, a plain map.
+                D[texels, k] = A[texels, k] * float(kept[k].mean()) + D[texels, k]
+                A[texels, k], R[texels, k], O[texels, k] = 0.0, 1.0, 0.0
+                curves[k] = PhiCurve((0.0, 1.0), np.zeros(2))
+                entry.update(folded=True, kept_samples=2)
+            else:
+                k0, k1 = ranges[k]
+                curves[k] = PhiCurve((j0 + k0 * step, j0 + k1 * step), kept[k])
+                entry.update(folded=False, J_kept=list(curves[k].domain),
+                             kept_samples=k1 - k0 + 1)
+            entries[name] = entry
+    return entries
 
 
 def _reached_samples(curve: PhiCurve, R, O, t0: float, t1: float) -> tuple[int, int]:

@@ -106,6 +106,59 @@ def test_constant_parameters_fold_and_resolution_caps_the_maps(tmp_path):
         assert fitted[name]["rms"] <= 1.05 * box[name]["rms"] + 1e-6, name
 
 
+def test_each_curve_set_keeps_what_its_own_texels_reach(tmp_path):
+    from pipeline.core.synthetic import step_and_bump_truth
+
+    model = step_and_bump_truth((8, 10))
+    times = np.linspace(0.2, 0.35, 10)
+    trimmed, report = trim_model(model, times)
+    assert trimmed.n_curves == 2 and len(report["curve_sets"]) == 1
+    np.testing.assert_array_equal(trimmed.labels, model.labels)
+    for t in times:
+        expected = model.evaluate(t)
+        np.testing.assert_allclose(trimmed.evaluate(t), expected, rtol=0,
+                                   atol=8 * np.finfo(np.float32).eps * np.abs(expected).max())
+    for entries in (report["parameters"], *report["curve_sets"]):
+        assert all(e["kept_samples"] < e["samples"] for e in entries.values())
+    # Set 1's kept range is what set 1's texels reach, not set 0's.
+    core = model.labels == 1
+    for k, name in ((0, "Kd.R"), (4, "sigma")):
+        entry = report["curve_sets"][0][name]
+        if entry["folded"]:
+            continue
+        reached = model.R[core, k][:, None] * times - model.O[core, k][:, None]
+        j0, j1 = model.extra_phi[0][k].domain
+        lo, hi = np.clip([reached.min(), reached.max()], j0, j1)
+        assert entry["J_kept"][0] <= lo + 1e-9 and entry["J_kept"][1] >= hi - 1e-9, name
+    # A set that no texel follows keeps nothing; the shot's values are unchanged.
+    unused = StafModel(model.A, model.D, model.R, model.O, model.phi, model.time,
+                       labels=np.zeros_like(model.labels), extra_phi=model.extra_phi)
+    trimmed, report = trim_model(unused, times)
+    assert all(e["folded"] and e["kept_samples"] == 2 for e in report["curve_sets"][0].values())
+    for t in times:
+        np.testing.assert_allclose(trimmed.evaluate(t), unused.evaluate(t), rtol=0, atol=1e-6)
+    with pytest.raises(InputError, match=r"2 curve sets.*without --resolution"):
+        trim_model(model, times, resolution=4)
+
+
+def test_a_multi_curve_asset_publishes_trimmed_for_a_shot(tmp_path):
+    from pipeline.core.synthetic import step_and_bump_truth
+
+    model = step_and_bump_truth((8, 10))
+    model.write(tmp_path / "model")
+    full = publish(tmp_path / "model", "apple", tmp_path / "assets")
+    times = np.linspace(0.5, 0.75, 6)
+    scene = shot(tmp_path / "shot.usda", full.parent.parent / "apple.usda", times)
+    trimmed = trim(full.parent, scene)
+    back = read_asset(trimmed)
+    assert back.n_curves == 2
+    for t in times:
+        np.testing.assert_allclose(back.evaluate(t), model.evaluate(t), rtol=0, atol=1e-6)
+    report = json.loads((trimmed.parent / "report.json").read_text())["trim"]
+    assert report["bytes_left_out"] > 0
+    assert max(e["max"] for e in report["error_against_full"]["parameters"].values()) < 1e-5
+
+
 def test_scenes_that_drive_nothing_are_refused(tmp_path):
     from pxr import Usd
 
@@ -146,3 +199,108 @@ def test_staf_trim_trims_a_published_version_into_its_shot_stream(model_dir, tmp
     with pytest.raises(InputError, match="shot name"):
         trim(full, bad)
     assert not (asset_dir / "shots" / "sh 020").exists()
+
+
+def _camera_shot(path, asset_layer, *, distances, focal=50.0, aperture=36.0, image=None,
+                 tilt=0.0, purpose=None):
+    """A shot with a unit plane (st over [0, 1]^2) bound to the asset's material, seen
+    square-on (or tilted about x by ``tilt`` degrees) by a camera at ``distances`` (one
+    per frame) down -Z."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdRender, UsdShade
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, "Y")
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(len(distances))
+    asset = stage.DefinePrim("/asset")
+    asset.GetReferences().AddReference(str(asset_layer))
+    time = stage.GetPrimAtPath("/asset/mtl/STAF").GetAttribute("inputs:staf:time")
+    for frame in range(1, len(distances) + 1):
+        time.Set(0.1 * frame, frame)
+    mesh = UsdGeom.Mesh.Define(stage, "/plane")
+    mesh.CreatePointsAttr([(-0.5, -0.5, 0), (0.5, -0.5, 0), (0.5, 0.5, 0), (-0.5, 0.5, 0)])
+    mesh.CreateFaceVertexCountsAttr([4])
+    mesh.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                            UsdGeom.Tokens.vertex).Set(
+        [(0, 0), (1, 0), (1, 1), (0, 1)])
+    mesh.AddRotateXOp().Set(-tilt)
+    if purpose:
+        mesh.CreatePurposeAttr(purpose)
+    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(
+        UsdShade.Material(stage.GetPrimAtPath("/asset/mtl/STAF")))
+    camera = UsdGeom.Camera.Define(stage, "/cam")
+    camera.CreateFocalLengthAttr(focal)
+    camera.CreateHorizontalApertureAttr(aperture)
+    camera.CreateVerticalApertureAttr(aperture)
+    translate = camera.AddTranslateOp()
+    for frame, d in enumerate(distances, 1):
+        translate.Set(Gf.Vec3d(0, 0, d), frame)
+    if image:
+        settings = UsdRender.Settings.Define(stage, "/Render/settings")
+        settings.CreateResolutionAttr(Gf.Vec2i(*image))
+        settings.GetCameraRel().SetTargets(["/cam"])
+        stage.SetMetadata("renderSettingsPrimPath", "/Render/settings")
+    stage.GetRootLayer().Save()
+    return path
+
+
+def test_the_shots_cameras_say_the_resolution_it_needs(tmp_path):
+    from pipeline.core.usd_stage import DEFAULT_IMAGE_WIDTH
+    from pipeline.publish.trim import scene_resolution
+
+    make_truth("rusting", (40, 40), seed=1).write(tmp_path / "model")
+    layer = publish(tmp_path / "model", "wall", tmp_path / "assets")
+    # Square-on at distance d: one unit of st spans W f / (aperture d) pixels.
+    per_unit = DEFAULT_IMAGE_WIDTH * 50.0 / 36.0
+    d = per_unit / 10.0  # 10 pixels across the plane: 4 texels per pixel
+    estimate = scene_resolution(_camera_shot(tmp_path / "far.usda", layer, distances=[d]),
+                                (40, 40))
+    assert estimate["texels_per_pixel"] == pytest.approx(4.0, rel=1e-6)
+    assert estimate["resolution"] == 10 and estimate["cameras"] == ["/cam"]
+    # The closest frame decides; so does the render settings' image.
+    estimate = scene_resolution(_camera_shot(tmp_path / "dolly.usda", layer,
+                                             distances=[2 * d, d, 1.5 * d]), (40, 40))
+    assert estimate["texels_per_pixel"] == pytest.approx(4.0, rel=1e-6)
+    estimate = scene_resolution(_camera_shot(tmp_path / "hd.usda", layer, distances=[d],
+                                             image=(2 * DEFAULT_IMAGE_WIDTH, 1024)), (40, 40))
+    assert estimate["texels_per_pixel"] == pytest.approx(2.0, rel=1e-6)
+    assert estimate["resolution"] == 20
+    # Tilted by 60 degrees: v is foreshortened, u is not (and its near edge, in
+    # perspective, is closer: more pixels per u there, so F < 4).
+    estimate = scene_resolution(_camera_shot(tmp_path / "tilt.usda", layer, distances=[d],
+                                             tilt=60.0), (40, 40))
+    near = d - 0.5 * np.sin(np.radians(60)) * (1 - 1 / 3)  # nearest measured point
+    assert estimate["texels_per_pixel"] <= 4.0 * near / d + 1e-6
+    assert estimate["texels_per_pixel"] > 3.0
+    # A close-up needs every texel; a proxy surface and a shot without a camera say
+    # nothing about what renders.
+    close = scene_resolution(_camera_shot(tmp_path / "close.usda", layer, distances=[d / 8]),
+                             (40, 40))
+    assert close["resolution"] is None and close["texels_per_pixel"] < 1
+    proxy = scene_resolution(_camera_shot(tmp_path / "proxy.usda", layer, distances=[d],
+                                          purpose="proxy"), (40, 40))
+    assert proxy["surfaces"] == 0 and proxy["resolution"] is None
+    times = np.linspace(0.2, 0.35, 4)
+    none = scene_resolution(shot(tmp_path / "nocam.usda", layer, times), (40, 40))
+    assert none["reason"] == "no camera" and none["resolution"] is None
+
+
+def test_trim_without_resolution_uses_the_cameras(tmp_path):
+    from pipeline.core.usd_stage import DEFAULT_IMAGE_WIDTH
+
+    make_truth("rusting", (40, 40), seed=1).write(tmp_path / "model")
+    full = publish(tmp_path / "model", "wall", tmp_path / "assets")
+    d = DEFAULT_IMAGE_WIDTH * 50.0 / 36.0 / 10.0
+    scene = _camera_shot(tmp_path / "far.usda", full.parent.parent / "wall.usda",
+                         distances=[d, d])
+    trimmed = trim(full, scene)
+    assert read_asset(trimmed).A.shape[:2] == (10, 10)
+    report = json.loads((trimmed.parent / "report.json").read_text())["trim"]
+    assert report["downsampled_by"] == 4
+    assert report["resolution_from_cameras"]["texels_per_pixel"] == pytest.approx(4.0)
+    # Given, --resolution wins over the cameras.
+    kept = trim(full, scene, resolution=40)
+    assert read_asset(kept).A.shape[:2] == (40, 40)
+    assert json.loads((kept.parent / "report.json").read_text())["trim"][
+        "resolution_from_cameras"] is None
