@@ -366,62 +366,50 @@ def test_a_version_that_does_not_validate_is_not_published(model_dir, tmp_path, 
 
 
 def test_published_layers_validate_under_blenders_openusd_whose_sdr_knows_materialx(
-        model_dir, tmp_path):
+        model_dir, tmp_path, blender_problems):
     """Blender's OpenUSD (the bpy wheel's pxr, with UsdMtlx) finds the project's nodedefs
     through ``staf env``'s search path, so there ``MissingShaderIdInRegistry`` is asked
-    for real: every validator is clean on the entry layer and the latest pointer."""
-    import os
-    import subprocess
-    import sys
-
-    from pipeline.core.shading.schema import environment
-    from pipeline.render.storm import storm_pxr_path
-
+    for real: every validator, with either network selected, and OpenUSD's usdchecker are
+    clean on the entry layer and the latest pointer."""
     entry = publish(model_dir, "sdr_board", tmp_path)
-    script = (
-        "import json, sys\n"
-        "from pxr import Sdr, Usd, UsdValidation\n"
-        "assert 'bpy' in Usd.__file__, Usd.__file__\n"
-        "validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()\n"
-        "out = {}\n"
-        "for path in sys.argv[1:]:\n"
-        "    stage = Usd.Stage.Open(path)\n"
-        "    vsets = stage.GetPrimAtPath('/sdr_board/mtl/STAF').GetVariantSets()\n"
-        "    for variant in ('library', 'stdlib'):  # both networks, as a shot selects them\n"
-        "        vsets.SetSelection('stafNetwork', variant)\n"
-        "        errors = UsdValidation.ValidationContext(validators).Validate(stage)\n"
-        "        out[path + ':' + variant] = [e.GetName() + ': ' + e.GetMessage()\n"
-        "                                     for e in errors]\n"
-        "known = Sdr.Registry().GetShaderNodeByIdentifierAndType('ND_staf_image_float', 'mtlx')\n"
-        "print(json.dumps({'errors': out, 'validators': len(validators), 'sdr': bool(known)}))\n")
-    env = {**os.environ, **environment(),
-           "PYTHONPATH": os.pathsep.join([str(storm_pxr_path()),
-                                          os.environ.get("PYTHONPATH", "")])}
     latest = tmp_path / "sdr_board" / "sdr_board.usda"
-    done = subprocess.run([sys.executable, "-c", script, str(entry), str(latest)], env=env,
-                          capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr
-    result = json.loads(done.stdout.strip().splitlines()[-1])
-    assert result["sdr"] and result["validators"] >= 20
-    assert result["errors"] == {f"{path}:{variant}": [] for path in (entry, latest)
-                                for variant in ("library", "stdlib")}
+    assert blender_problems(entry, latest) == {}
+
+
+def _shader_variants(path, component_stage, set_name, variants):
+    """A component layer at ``path`` whose material's variant set ``set_name`` holds,
+    per ``(variant, shader id)`` of ``variants``, one shader; the first one selected."""
+    from pxr import UsdShade
+
+    stage, material = component_stage(path)
+    network = material.GetPrim().GetVariantSets().AddVariantSet(set_name)
+    for variant, shader_id in variants:
+        network.AddVariant(variant)
+        network.SetVariantSelection(variant)
+        with network.GetVariantEditContext():
+            UsdShade.Shader.Define(stage, "/Asset/M/tex").CreateIdAttr(shader_id)
+    network.SetVariantSelection(variants[0][0])
+    stage.GetRootLayer().Save()
+    return path
 
 
 def test_validation_checks_every_variant_not_only_the_selected_one(tmp_path,
                                                                    component_stage):
     """A shader id that only the non-default variant uses is found, named with its
     variant."""
-    from pxr import UsdShade
+    layer = _shader_variants(tmp_path / "variants.usda", component_stage, "net",
+                             [("good", "ND_image_float"), ("bad", "ND_no_such_node")])
+    assert validation_problems(layer) == [
+        "/Asset/M{net=bad} shader id 'ND_no_such_node': no MaterialX nodedef "
+        "(standard libraries, mtlx/)"]
 
-    stage, material = component_stage(tmp_path / "variants.usda")
-    network = material.GetPrim().GetVariantSets().AddVariantSet("net")
-    for variant, shader_id in (("good", "ND_image_float"), ("bad", "ND_no_such_node")):
-        network.AddVariant(variant)
-        network.SetVariantSelection(variant)
-        with network.GetVariantEditContext():
-            UsdShade.Shader.Define(stage, "/Asset/M/tex").CreateIdAttr(shader_id)
-    network.SetVariantSelection("good")
-    stage.GetRootLayer().Save()
-    problems = validation_problems(tmp_path / "variants.usda")
-    assert problems == ["/Asset/M{net=bad} shader id 'ND_no_such_node': no MaterialX nodedef "
-                        "(standard libraries, mtlx/)"]
+
+def test_the_blender_check_finds_an_unknown_shader_in_the_variant_that_holds_it(
+        tmp_path, component_stage, blender_problems):
+    layer = _shader_variants(tmp_path / "broken.usda", component_stage, "stafNetwork",
+                             [("library", "ND_staf_image_float"),
+                              ("stdlib", "ND_no_such_node")])
+    problems = blender_problems(layer)
+    assert set(problems) == {f"{layer}:stdlib", f"{layer}:usdchecker"}
+    assert "ND_no_such_node" in " ".join(problems[f"{layer}:stdlib"])
+    assert "/Asset/M/tex" in " ".join(problems[f"{layer}:usdchecker"])

@@ -344,6 +344,13 @@ def _storm_frames(tmp_path, sources):
     return out
 
 
+def test_the_package_validates_under_blenders_openusd(packaged, blender_problems):
+    """The package is clean for every validator of Blender's OpenUSD (either network)
+    and for OpenUSD's usdchecker, which allows EXR in a usdz."""
+    _, usdz = packaged
+    assert blender_problems(usdz) == {}
+
+
 def test_storm_renders_the_package_as_the_version_folder(packaged, tmp_path):
     """Storm reads the package's EXRs itself, through Ar. OpenUSD 26's Hio reads an EXR
     header in 4096-byte pages and a usdz member returns nothing for a read past its end,
