@@ -86,7 +86,9 @@ def read_image(path, *, linearize: bool = True) -> np.ndarray:
     InputError
         When the file is missing or unreadable.
     """
-    import OpenImageIO as oiio
+    from .interrupts import native
+
+    oiio = native("OpenImageIO")
 
     from .exr import image_input
 

@@ -122,7 +122,9 @@ def image_input(path: str | os.PathLike):
     InputError
         When the file is missing or not a readable image.
     """
-    import OpenImageIO as oiio
+    from .interrupts import native
+
+    oiio = native("OpenImageIO")
 
     path = Path(path)
     if not path.is_file():
@@ -153,7 +155,9 @@ def read_exr_rows(path: str | os.PathLike, y0: int, y1: int) -> dict[str, np.nda
     InputError
         When the file is missing or unreadable, or the rows are outside it.
     """
-    import OpenImageIO as oiio
+    from .interrupts import native
+
+    oiio = native("OpenImageIO")
 
     with image_input(path) as inp:
         spec = inp.spec()

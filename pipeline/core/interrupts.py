@@ -16,6 +16,7 @@ is committed.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import signal
 import sys
 import threading
@@ -83,6 +84,21 @@ def held() -> Iterator[None]:
         yield
     finally:
         _state["deferring"] -= 1
+
+
+def native(name: str):
+    """The extension module ``name``, imported with interrupts held.
+
+    A ``KeyboardInterrupt`` raised while a nanobind extension registers its types
+    (OpenImageIO, Mitsuba, Dr.Jit) aborts the process ("Critical nanobind error"),
+    and an abort runs no cleanup: a publish stopped that way left its staging folder
+    behind. Held, the interrupt waits for the next :func:`check`.
+    """
+    module = sys.modules.get(name)
+    if module is None:
+        with held():
+            module = importlib.import_module(name)
+    return module
 
 
 def acknowledge() -> None:

@@ -264,7 +264,9 @@ def _resize(image: np.ndarray, shape) -> np.ndarray:
     h, w = shape
     if image.shape[:2] == (h, w):
         return image
-    import OpenImageIO as oiio
+    from ..core.interrupts import native
+
+    oiio = native("OpenImageIO")
 
     src = oiio.ImageBuf(np.ascontiguousarray(image, np.float32))
     # Shrinking averages the photograph's pixels over each texel (box); enlarging

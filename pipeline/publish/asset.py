@@ -103,7 +103,9 @@ def _write_texture(path: Path, planes: list[np.ndarray],
 
 
 def _write_texture_once(path: Path, planes, levels, padding: str = "") -> None:
-    import OpenImageIO as oiio
+    from ..core.interrupts import native
+
+    oiio = native("OpenImageIO")
 
     def pixels(p):
         return np.ascontiguousarray(np.stack(p, axis=-1).astype(np.float32))

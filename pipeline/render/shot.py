@@ -95,7 +95,9 @@ def _animation(images, path: Path, fps: float) -> None:
 
 
 def _write_png(path: Path, image: np.ndarray, meta: dict) -> None:
-    import OpenImageIO as oiio
+    from ..core.interrupts import native
+
+    oiio = native("OpenImageIO")
 
     spec = oiio.ImageSpec(image.shape[1], image.shape[0], 3, "uint8")
     for key, value in meta.items():

@@ -45,6 +45,35 @@ def test_an_interrupt_in_a_commit_waits_for_it_and_one_before_stops_it(tmp_path)
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
+def test_an_interrupt_while_an_extension_loads_waits_for_the_next_check(monkeypatch):
+    """nanobind aborts the process when Ctrl-C lands while an extension registers its
+    types (seen: a publish stopped inside ``import OpenImageIO`` exited -6 and left its
+    staging folder): :func:`interrupts.native` imports with interrupts held."""
+    import importlib
+
+    loaded = []
+
+    def import_module(name):  # a slow extension import, interrupted in the middle
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)
+        loaded.append(name)
+        return object()
+
+    monkeypatch.delitem(sys.modules, "an_extension", raising=False)
+    monkeypatch.setattr(importlib, "import_module", import_module)
+    interrupts.install()
+    try:
+        module = interrupts.native("an_extension")  # not cut short
+        assert loaded == ["an_extension"] and module is not None
+        assert interrupts.pending() == signal.SIGINT
+        with pytest.raises(KeyboardInterrupt):
+            interrupts.check()
+        assert interrupts.native("os") is os  # loaded already: no import, nothing held
+    finally:
+        interrupts.install()
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def test_staging_of_a_dead_run_is_cleared_and_a_live_ones_kept(tmp_path):
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
                           capture_output=True, text=True).stdout.strip()
