@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 import signal
 import sys
@@ -149,13 +150,19 @@ def cmd_eval(args) -> int:
         model = read_asset(source)  # a published asset: its layer and textures alone
     else:
         model = StafModel.read(source)
-    values, counts = clamp_parameters(model.evaluate(args.time, clamp=False))
+    # What a prim with the time primvars sees: t' = timeScale t + timeOffset.
+    effective = args.time_scale * args.time + args.time_offset
+    if not math.isfinite(effective):
+        raise InputError(f"--time-scale {args.time_scale} x --time {args.time} + --time-offset "
+                         f"{args.time_offset} is not a finite time")
+    values, counts = clamp_parameters(model.evaluate(effective, clamp=False))
     clamped = dict(zip(PARAMETER_NAMES, map(int, counts), strict=True))
     write_exr(out, {p: values[..., k] for k, p in enumerate(PARAMETER_NAMES)},
-              attributes={"staf:globalTime": f"{args.time:.9g}",
+              attributes={"staf:globalTime": f"{effective:.9g}",
                           "staf:clamped": json.dumps(clamped)})
     if args.json:
-        _print_json({"out": str(out), "time": args.time, "height": model.shape[0],
+        _print_json({"out": str(out), "time": args.time, "effective_time": effective,
+                     "height": model.shape[0],
                      "width": model.shape[1], "channels": list(PARAMETER_NAMES),
                      "clamped": clamped})
     else:
@@ -602,6 +609,11 @@ def build_parser() -> argparse.ArgumentParser:
                                                  "or version folder")
     p.add_argument("--time", type=float, required=True,
                    help="normalized global time (0 = start, 1 = end; outside extrapolates)")
+    p.add_argument("--time-scale", type=float, default=1.0,
+                   help="as a prim's primvars:staf_timeScale (default 1): evaluates at "
+                        "time-scale x time + time-offset")
+    p.add_argument("--time-offset", type=float, default=0.0,
+                   help="as a prim's primvars:staf_timeOffset (default 0)")
     p.add_argument("--out", type=Path, required=True, help="EXR file to write")
     p.set_defaults(func=cmd_eval)
 

@@ -76,18 +76,22 @@ def usd_mesh_topology(mesh, code, where: str):
 
 
 def usd_primvar(api, name: str, code, n_points: int, n_face_vertices: int, n_faces: int,
-                where: str):
+                where: str, *, inherited: bool = False):
     """``(values, interpolation)`` of a primvar through a ``UsdGeom.PrimvarsAPI``,
     flattened (indices applied) and checked against its interpolation; ``(None, None)``
-    when it has no value."""
-    primvar = api.GetPrimvar(name)
+    when it has no value. ``inherited``: also a constant primvar of an ancestor, as
+    renderers read them."""
+    primvar = api.FindPrimvarWithInheritance(name) if inherited else api.GetPrimvar(name)
     if not primvar or not primvar.HasValue():
         return None, None
     values = primvar.ComputeFlattened(code)
     if values is None:
         return None, None
     interp = primvar.GetInterpolation()
-    values = checked_interpolation(np.asarray(values, np.float64), interp, n_points,
+    values = np.asarray(values, np.float64)
+    if not primvar.GetTypeName().isArray:  # a scalar primvar (constant): one value
+        values = values[None]
+    values = checked_interpolation(values, interp, n_points,
                                    n_face_vertices, n_faces, where, f"primvars:{name}")
     return values, interp
 

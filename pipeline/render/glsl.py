@@ -28,6 +28,28 @@ from ..core.errors import StafError
 from .display import virtual_display
 
 
+def _time_streams(mesh, scale: float = 1.0, offset: float = 0.0) -> None:
+    """Give a MaterialX render mesh the vertex streams the STAF network's geompropvalue
+    nodes read (the time primvars), constant over the mesh.
+
+    MaterialX's GlslRenderer binds a geomprop from a mesh stream of that name and
+    fails without one. Its Python binding cannot write a stream's data, but can
+    transform it: a zero stream (0, 0, 0, 1 as a point) times a translation is the
+    constant."""
+    import MaterialX as mx
+    import MaterialX.PyMaterialXRender as mr
+
+    from ..core.shading.materialx import TIME_OFFSET_PRIMVAR, TIME_SCALE_PRIMVAR
+
+    for name, value in ((TIME_SCALE_PRIMVAR, scale), (TIME_OFFSET_PRIMVAR, offset)):
+        stream = mr.MeshStream.create(f"i_geomprop_{name}",
+                                      mr.MeshStream.GEOMETRY_PROPERTY_ATTRIBUTE, 0)
+        stream.setStride(1)
+        stream.resize(mesh.getVertexCount())
+        stream.transform(mx.Matrix44.createTranslation(mx.Vector3(float(value), 0.0, 0.0)))
+        mesh.addStream(stream)
+
+
 def _oiio_loader():
     """A MaterialX image loader reading EXR (any OpenImageIO format) as float."""
     import MaterialX as mx
@@ -95,6 +117,8 @@ class GlslRender:
         geometry.addLoader(mr.TinyObjLoader.create())
         if not geometry.loadGeometry(mx.FilePath(str(quad)), False):
             raise StafError("GLSL render: could not load the quad geometry")
+        for mesh in geometry.getMeshes():
+            _time_streams(mesh)
         self.renderer.setGeometryHandler(geometry)
         self.generator = gg.GlslShaderGenerator.create()
         self.context = gs.GenContext(self.generator)
@@ -344,12 +368,20 @@ class SceneGlslRender:
         self.base = GlslRender(height, width, oversample=1)
         r = self.base.renderer
         r.setSize(width, height)
-        obj = self.base._tmp / "scene.obj"
-        _write_obj(obj, meshes)
         geometry = mr.GeometryHandler.create()
         geometry.addLoader(mr.TinyObjLoader.create())
-        if not geometry.loadGeometry(mx.FilePath(str(obj)), False):
-            raise StafError("GLSL render: could not load the scene geometry")
+        # One file per constant time: the streams of a loaded mesh can only be constant.
+        groups: dict[tuple[float, float], list] = {}
+        for mesh in meshes:
+            groups.setdefault(_constant_time(mesh), []).append(mesh)
+        for i, ((scale, offset), group) in enumerate(groups.items()):
+            obj = self.base._tmp / f"scene{i}.obj"
+            _write_obj(obj, group)
+            loaded = len(geometry.getMeshes())
+            if not geometry.loadGeometry(mx.FilePath(str(obj)), False):
+                raise StafError("GLSL render: could not load the scene geometry")
+            for mesh in geometry.getMeshes()[loaded:]:
+                _time_streams(mesh, scale, offset)
         r.setGeometryHandler(geometry)
         self._light_doc = mx.createDocument()
         from ..core.shading.materialx import standard_libraries
@@ -436,6 +468,23 @@ class SceneGlslRender:
 
     def close(self) -> None:
         self.base.close()
+
+
+def _constant_time(mesh) -> tuple[float, float]:
+    """``(timeScale, timeOffset)`` of a scene mesh whose time primvars are constant over
+    it; a StafError for one whose time varies over the mesh (not drawn here)."""
+    out = []
+    for values, default, name in ((mesh.time_scale, 1.0, "timeScale"),
+                                  (mesh.time_offset, 0.0, "timeOffset")):
+        if values is None:
+            out.append(default)
+        elif np.ptp(values) > 0:
+            raise StafError(f"GLSL render: {mesh.path}'s staf_{name} varies over the mesh; "
+                            "the GLSL path draws constant time primvars only (render it "
+                            "with storm or mitsuba)")
+        else:
+            out.append(float(values[0]))
+    return tuple(out)
 
 
 def _write_obj(path: Path, meshes) -> None:

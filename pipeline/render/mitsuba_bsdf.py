@@ -21,10 +21,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core.interrupts import held, native
 from ..core.params import N_PARAMETERS, PARAMETER_MINIMUM
 from ..core.staf import StafModel
 
 SIGMA_FLOOR = 1e-4
+#: The shape attributes the BSDF scales and offsets the global time by, per shading
+#: point (the time primvars: per vertex on meshes, uniform textures on spheres); a
+#: shape without them: 1 and 0.
+TIME_ATTRIBUTES = ("vertex_staf_timeScale", "vertex_staf_timeOffset")
 _MODELS: dict[str, StafModel] = {}
 
 
@@ -40,23 +45,24 @@ VARIANT_WARNINGS: list[str] = []  # why the variant is not the LLVM one, once pe
 
 
 def _mi():
-    import mitsuba as mi
-
+    mi = native("mitsuba")  # its nanobind types registered whole, not cut by Ctrl-C
     if not mi.variant():
-        try:
-            mi.set_variant("llvm_ad_rgb")
-        except (ImportError, AttributeError) as exc:  # no LLVM: the slow but exact fallback
-            mi.set_variant("scalar_rgb")
-            VARIANT_WARNINGS.append(
-                f"Mitsuba's llvm_ad_rgb variant is unavailable ({str(exc).splitlines()[0]}); "
-                "rendering with scalar_rgb, about 300x slower (Debian: install libllvm19)")
+        with held():  # loading a variant registers more of them
+            try:
+                mi.set_variant("llvm_ad_rgb")
+            except (ImportError, AttributeError) as exc:  # no LLVM: slow but exact
+                mi.set_variant("scalar_rgb")
+                VARIANT_WARNINGS.append(
+                    f"Mitsuba's llvm_ad_rgb variant is unavailable "
+                    f"({str(exc).splitlines()[0]}); rendering with scalar_rgb, about 300x "
+                    "slower (Debian: install libllvm19)")
     return mi
 
 
 def register(model_textures_filter: str = "bilinear"):
     """Register the ``staf`` BSDF with Mitsuba (for the current variant)."""
     mi = _mi()
-    import drjit as dr
+    dr = native("drjit")
 
     class StafBSDF(mi.BSDF):
         def __init__(self, props):
@@ -107,9 +113,12 @@ def register(model_textures_filter: str = "bilinear"):
             out = []
             label = None if self.labels is None else \
                 dr.round(self.labels.eval_1(si, active))
+            scale, offset = (self._attribute(si, name, default, active)
+                             for name, default in zip(TIME_ATTRIBUTES, (1.0, 0.0), strict=True))
+            now = dr.fma(self.time, scale, offset)  # t' of the prim, instance or vertex
             for k in range(N_PARAMETERS):
                 a, d, r, o = (self.maps[n][k].eval_1(si, active) for n in ("A", "D", "R", "O"))
-                tp = r * self.time - o
+                tp = r * now - o
                 phi = self._phi(self.curve_sets[0][k], tp, active)
                 for c in range(1, len(self.curve_sets)):
                     phi = dr.select(label == c, self._phi(self.curve_sets[c][k], tp, active),
@@ -117,6 +126,16 @@ def register(model_textures_filter: str = "bilinear"):
                 # The physical range (Kd, Ks >= 0, sigma >= 1e-4), as StafModel.evaluate.
                 out.append(dr.maximum(a * phi + d, PARAMETER_MINIMUM[k]))
             return out
+
+        @staticmethod
+        def _attribute(si, name, default, active):
+            """The shape's attribute ``name`` at ``si``, ``default`` where it has none."""
+            if dr.is_jit_v(mi.Float):  # a call on every shape: those without it give 0
+                return dr.select(si.shape.has_attribute(name, active),
+                                 si.shape.eval_attribute_1(name, si, active), default)
+            if si.shape.has_attribute(name, active):  # scalar: one shape, which may throw
+                return si.shape.eval_attribute_1(name, si, active)
+            return mi.Float(default)
 
         @staticmethod
         def _gather(samples, index, active):

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.errors import InputError, StafError
-from .mitsuba_bsdf import VARIANT_WARNINGS, _mi, model_key, register
+from .mitsuba_bsdf import TIME_ATTRIBUTES, VARIANT_WARNINGS, _mi, model_key, register
 from .usd_scene import GREY, SceneDescription
 
 # USD cameras look down -z with +x right; Mitsuba's look down +z with +x left.
@@ -77,8 +77,14 @@ class MitsubaScene:
         for i, mesh in enumerate(description.meshes):
             scene[f"mesh_{i}"] = self._mesh(mesh)
         for i, sphere in enumerate(description.spheres):
-            scene[f"sphere_{i}"] = {"type": "sphere", "to_world": _transform(mi, sphere.to_world),
-                                    "bsdf": self.bsdfs[sphere.material]}
+            scene[f"sphere_{i}"] = {
+                "type": "sphere", "to_world": _transform(mi, sphere.to_world),
+                "bsdf": self.bsdfs[sphere.material],
+                # Texture attributes: what eval_attribute_1 gives the STAF BSDF on a sphere.
+                **{name: {"type": "uniform", "value": float(value)}
+                   for name, value, default in zip(
+                       TIME_ATTRIBUTES, (sphere.time_scale, sphere.time_offset), (1.0, 0.0),
+                       strict=True) if value != default}}
         for i, light in enumerate(description.lights):
             scene[f"light_{i}"] = self._light(light)
         try:
@@ -140,6 +146,10 @@ class MitsubaScene:
         if mesh.uvs is not None:
             put("vertex_texcoords", mesh.uvs)
         params.update()
+        for name, values in zip(TIME_ATTRIBUTES, (mesh.time_scale, mesh.time_offset),
+                                strict=True):
+            if values is not None:  # the corners are the vertices: one value each
+                shape.add_attribute(name, 1, np.ascontiguousarray(values, np.float32))
         return shape
 
     def _light(self, light) -> dict:

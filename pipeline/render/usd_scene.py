@@ -30,6 +30,7 @@ from ..core.mesh import (
     usd_primvar,
     vertex_normals,
 )
+from ..core.shading.materialx import TIME_OFFSET_PRIMVAR, TIME_SCALE_PRIMVAR
 from ..core.shading.schema import API_NAME, register
 from ..core.staf import StafModel
 from ..core.usd_stage import render_settings
@@ -69,7 +70,10 @@ class Mesh:
     """Triangles in world space, unrolled: corner ``k`` of triangle ``i`` is row ``3 i + k``.
 
     ``positions``/``normals``: ``(3 T, 3)`` float32; ``normals`` None for
-    faceted shading; ``uvs``: ``(3 T, 2)`` float32 ``st`` (None when absent).
+    faceted shading; ``uvs``: ``(3 T, 2)`` float32 ``st`` (None when absent);
+    ``time_scale``/``time_offset``: ``(3 T,)`` float32 of the time primvars
+    (:data:`~pipeline.core.shading.materialx.TIME_SCALE_PRIMVAR`, ...; None when not
+    authored: 1 and 0).
     """
 
     path: str
@@ -77,6 +81,8 @@ class Mesh:
     normals: np.ndarray | None
     uvs: np.ndarray | None
     material: str
+    time_scale: np.ndarray | None = None
+    time_offset: np.ndarray | None = None
 
 
 @dataclasses.dataclass
@@ -84,6 +90,8 @@ class Sphere:
     path: str
     to_world: np.ndarray  # (4, 4): the prim's transform times its radius
     material: str
+    time_scale: float = 1.0  # constant time primvars (a sphere has no other interpolation)
+    time_offset: float = 0.0
 
 
 @dataclasses.dataclass
@@ -158,6 +166,8 @@ def _read_mesh(prim, code, world, material_of, where) -> list[Mesh]:
         normals = checked_interpolation(np.asarray(mesh.GetNormalsAttr().Get(code), np.float64),
                                         n_interp, *n_args, "normals")
     st, st_interp = usd_primvar(api, "st", code, *n_args)
+    time_primvars = [usd_primvar(api, name, code, *n_args, inherited=True)
+                     for name in (TIME_SCALE_PRIMVAR, TIME_OFFSET_PRIMVAR)]
     left = mesh.GetOrientationAttr().Get(code) == UsdGeom.Tokens.leftHanded
     if left:  # USD's leftHanded winding is clockwise; Mitsuba/GL front faces are CCW
         fv = fv[:, ::-1]
@@ -168,6 +178,10 @@ def _read_mesh(prim, code, world, material_of, where) -> list[Mesh]:
         # A subdivision surface is smooth.
         corner_n = vertex_normals(points, indices[fv])[indices[fv]]
     corner_st = None if st is None else corner_values(st[:, :2], st_interp, fv, tri_face, indices)
+    corner_time = [None if values is None else
+                   _finite(corner_values(values.reshape(len(values), -1)[:, 0], interp, fv,
+                                         tri_face, indices), where, name)
+                   for (values, interp), name in zip(time_primvars, TIME_PRIMVARS, strict=True)]
     linear = world[:3, :3]
     positions = points[indices[fv]] @ linear.T + world[:3, 3]
     if corner_n is not None:
@@ -187,8 +201,38 @@ def _read_mesh(prim, code, world, material_of, where) -> list[Mesh]:
     for material in dict.fromkeys(tri_material):
         keep = np.repeat(tri_material == material, 3)
         out.append(Mesh(f"{prim.GetPath()}:{material}", _rows(positions, keep),
-                        _rows(corner_n, keep), _rows(corner_st, keep), material))
+                        _rows(corner_n, keep), _rows(corner_st, keep), material,
+                        *(None if c is None else _rows(c[..., None], keep)[:, 0]
+                          for c in corner_time)))
     return out
+
+
+#: The primvars that scale and offset a STAF material's global time (as its network).
+TIME_PRIMVARS = (TIME_SCALE_PRIMVAR, TIME_OFFSET_PRIMVAR)
+
+
+def _finite(values: np.ndarray, where: str, name: str) -> np.ndarray:
+    if not np.isfinite(values).all():
+        raise InputError(f"{where}: primvars:{name} holds NaN or Inf")
+    return values
+
+
+def _constant_time(prim, code, where: str) -> tuple[float, float]:
+    """The constant time primvars of a prim without points (a sphere): 1 and 0 unless
+    authored (on it or an ancestor)."""
+    from pxr import UsdGeom
+
+    api = UsdGeom.PrimvarsAPI(prim)
+    out = []
+    for name, default in zip(TIME_PRIMVARS, (1.0, 0.0), strict=True):
+        values, interp = usd_primvar(api, name, code, 0, 0, 0, where, inherited=True) \
+            if api.FindPrimvarWithInheritance(name) else (None, None)
+        if values is not None and interp != "constant":
+            raise InputError(f"{where}: primvars:{name} is {interp}; a sphere takes a "
+                             "constant one")
+        out.append(default if values is None else
+                   float(_finite(np.ravel(values)[:1], where, name)[0]))
+    return tuple(out)
 
 
 def _rows(corners, keep):
@@ -411,7 +455,8 @@ def read_scene(stage, code: float = 0.0, *, camera: str | None = None) -> SceneD
         elif prim.IsA(UsdGeom.Sphere):
             radius = float(UsdGeom.Sphere(prim).GetRadiusAttr().Get(code))
             spheres.append(Sphere(str(prim.GetPath()), world @ np.diag([radius] * 3 + [1.0]),
-                                  material_of(prim)))
+                                  material_of(prim),
+                                  *_constant_time(prim, code, str(prim.GetPath()))))
         else:
             skipped.add(str(prim.GetTypeName()))
     warnings.extend(f"{where}: {t} prims are not translated" for t in sorted(skipped))

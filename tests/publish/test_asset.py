@@ -83,16 +83,26 @@ def test_publish_writes_a_valid_versioned_asset(model_dir, tmp_path):
     assert resolved and (first.parent / "textures" / "Kd_A.exr").samefile(resolved)
     assert not validation_problems(first)
     # The MaterialX network: outputs:mtlx:surface -> ND_staf_surface_surfaceshader, and
-    # every staf node's time reads the material's inputs:staf:time.
+    # every staf node's time reads the material's inputs:staf:time, scaled and offset by
+    # the geometry's time primvars.
     from pxr import UsdShade
 
     mat = UsdShade.Material(material)
     surface = mat.GetSurfaceOutput("mtlx").GetConnectedSources()[0][0].source
     assert UsdShade.Shader(surface.GetPrim()).GetIdAttr().Get() == "ND_staf_surface_surfaceshader"
-    for name in ("Kd_staf", "Ks_staf", "sigma_staf"):
+    def upstream(name, input_name):
         shader = UsdShade.Shader(stage.GetPrimAtPath(f"/char_board/mtl/STAF/{name}"))
-        source = shader.GetInput("time").GetConnectedSources()[0][0]
-        assert source.source.GetPath() == material.GetPath() and source.sourceName == "staf:time"
+        return shader.GetInput(input_name).GetConnectedSources()[0][0]
+
+    for name in ("Kd_staf", "Ks_staf", "sigma_staf"):
+        assert upstream(name, "time").source.GetPath().name == "effective_global_time"
+    source = upstream("scaled_time", "in1")
+    assert source.source.GetPath() == material.GetPath() and source.sourceName == "staf:time"
+    for name, primvar in (("staf_timeScale", "staf_timeScale"),
+                          ("staf_timeOffset", "staf_timeOffset")):
+        shader = UsdShade.Shader(stage.GetPrimAtPath(f"/char_board/mtl/STAF/{name}"))
+        assert shader.GetIdAttr().Get() == "ND_geompropvalue_float"
+        assert shader.GetInput("geomprop").Get() == primvar
     # The latest pointer references v002 and composes to the same prims.
     latest = Usd.Stage.Open(str(tmp_path / "char_board" / "char_board.usda"))
     assert latest.GetPrimAtPath("/char_board/mtl/STAF").IsValid()

@@ -148,15 +148,48 @@ def _staf_image_node(parent, name, typ, t, curve):
     return node
 
 
+#: The primvars that scale and offset a material's global time per prim, per instance
+#: or per vertex: ``t' = staf_timeScale * t + staf_timeOffset``. Not namespaced
+#: (``staf:timeScale``): MaterialX's GLSL generator and Storm's both write a geomprop's
+#: name into GLSL identifiers as it is (``i_geomprop_<name>``, ``HdGet_<name>()``).
+TIME_SCALE_PRIMVAR = "staf_timeScale"
+TIME_OFFSET_PRIMVAR = "staf_timeOffset"
+
+
+def _effective_time(parent, time: float):
+    """The node giving the global time each shaded point sees: ``time`` scaled and
+    offset by the geometry's time primvars (1 and 0 where they are not authored)."""
+    def primvar(name, default):
+        node = parent.addNode("geompropvalue", name, "float")
+        node.setInputValue("geomprop", name, "string")
+        node.setInputValue("default", float(default), "float")
+        return node
+
+    scaled = parent.addNode("multiply", "scaled_time", "float")
+    scaled.setInputValue("in1", float(time), "float")
+    scaled.addInput("in2", "float").setConnectedNode(primvar(TIME_SCALE_PRIMVAR, 1.0))
+    shifted = parent.addNode("add", "effective_global_time", "float")
+    shifted.addInput("in1", "float").setConnectedNode(scaled)
+    shifted.addInput("in2", "float").setConnectedNode(primvar(TIME_OFFSET_PRIMVAR, 0.0))
+    return shifted
+
+
+def _global_time(parent, time: float):
+    """The global time as a node (what every staf node's time input connects to)."""
+    node = parent.addNode("constant", "global_time", "float")
+    node.setInputValue("value", float(time), "float")
+    return node
+
+
 def _staf_node(parent, group, textures, typ, time):
     """The group's value: one ``staf_image`` node; with several curve sets, one per set
-    times its ``staf_label`` mask, summed."""
+    times its ``staf_label`` mask, summed. ``time``: the node of the global time."""
     t = textures[group]
     curves = [t, *(t.get("sets") or [])]
     nodes = [_staf_image_node(parent, f"{group}_staf{c if c else ''}", typ, t, curve)
              for c, curve in enumerate(curves)]
     for node in nodes:
-        node.setInputValue("time", float(time), "float")
+        node.addInput("time", "float").setConnectedNode(time)
     if len(nodes) == 1:
         return nodes[0]
     out = None
@@ -179,19 +212,26 @@ def _staf_node(parent, group, textures, typ, time):
     return out
 
 
-def _remove_upstream(doc, node) -> None:
-    """Remove a node and everything only it feeds from (one group's subgraph)."""
-    for inp in node.getInputs():
-        upstream = inp.getConnectedNode()
-        if upstream is not None and doc.getNode(upstream.getName()) is not None:
-            _remove_upstream(doc, upstream)
-    if doc.getNode(node.getName()) is not None:
-        doc.removeNode(node.getName())
+def _keep_only_upstream(doc, root) -> None:
+    """Remove every node ``root`` does not read from (the groups an unlit material
+    leaves out; the time nodes they shared with the kept group stay)."""
+    kept, stack = set(), [root]
+    while stack:
+        node = stack.pop()
+        if node.getName() in kept:
+            continue
+        kept.add(node.getName())
+        stack.extend(n for n in (i.getConnectedNode() for i in node.getInputs()) if n)
+    for node in doc.getNodes():
+        if node.getName() not in kept:
+            doc.removeNode(node.getName())
 
 
 def material_document(textures: dict, *, time: float = 0.0, name: str = "STAF",
                       unlit: str | None = None):
-    """A document with one material evaluating the model at global ``time``.
+    """A document with one material evaluating the model at global ``time``, scaled and
+    offset where the geometry carries the primvars :data:`TIME_SCALE_PRIMVAR` and
+    :data:`TIME_OFFSET_PRIMVAR`.
 
     Parameters
     ----------
@@ -201,7 +241,8 @@ def material_document(textures: dict, *, time: float = 0.0, name: str = "STAF",
         ``None`` for the paper's BRDF (``ND_staf_surface_surfaceshader``); a
         parameter group (``"Kd"``, ``"Ks"``, ``"sigma"``) for an unlit
         material whose emission is that parameter's value (for checking the
-        ``staf`` nodes against ``staf eval``).
+        ``staf`` nodes against ``staf eval``; at the global ``time``, without the time
+        primvars).
 
     Returns
     -------
@@ -211,9 +252,12 @@ def material_document(textures: dict, *, time: float = 0.0, name: str = "STAF",
     mx = _mx()
     doc = mx.createDocument()
     doc.importLibrary(staf_library())
-    nodes = {"Kd": _staf_node(doc, "Kd", textures, "color3", time),
-             "Ks": _staf_node(doc, "Ks", textures, "float", time),
-             "sigma": _staf_node(doc, "sigma", textures, "float", time)}
+    # An unlit check material is drawn in texture space, where no geometry carries
+    # primvars: it reads the global time alone.
+    now = _global_time(doc, time) if unlit else _effective_time(doc, time)
+    nodes = {"Kd": _staf_node(doc, "Kd", textures, "color3", now),
+             "Ks": _staf_node(doc, "Ks", textures, "float", now),
+             "sigma": _staf_node(doc, "sigma", textures, "float", now)}
     if unlit is None:
         shader = doc.addNode("staf_surface", f"{name}_surface", "surfaceshader")
         shader.addInput("Kd", "color3").setConnectedNode(nodes["Kd"])
@@ -228,9 +272,7 @@ def material_document(textures: dict, *, time: float = 0.0, name: str = "STAF",
             value.addInput("in", "float").setConnectedNode(nodes[unlit])
         shader = doc.addNode("surface_unlit", f"{name}_unlit", "surfaceshader")
         shader.addInput("emission_color", "color3").setConnectedNode(value)
-    for group, node in nodes.items():  # only the used ones stay
-        if unlit is not None and group != unlit:
-            _remove_upstream(doc, node)
+    _keep_only_upstream(doc, shader)
     material = doc.addMaterialNode(name, shader)
     validate(doc)
     return doc, material
@@ -295,5 +337,5 @@ def generate(material, target: str):
     return {s.getName(): s.getSourceCode() for s in stages}
 
 
-__all__ = ["TARGETS", "bake_textures", "flatten", "generate",
-           "material_document", "staf_library", "standard_libraries", "validate"]
+__all__ = ["TARGETS", "TIME_OFFSET_PRIMVAR", "TIME_SCALE_PRIMVAR", "bake_textures", "flatten",
+           "generate", "material_document", "staf_library", "standard_libraries", "validate"]

@@ -115,6 +115,28 @@ def test_material_validates_and_flattens_to_stdlib_only(textures):
     assert alone.validate()[0]
 
 
+def test_every_staf_node_reads_the_time_the_geometrys_primvars_move(textures):
+    """t' = staf_timeScale t + staf_timeOffset (defaults 1 and 0), in the library network
+    and in its flattened copy; names without ':' so that they make GLSL identifiers."""
+    _, tex = textures
+    doc, _ = mtx.material_document(tex, time=0.7)
+    for document in (doc, mtx.flatten(doc)):
+        props = {n.getInputValue("geomprop"): n.getInputValue("default")
+                 for n in document.getNodes() if n.getCategory() == "geompropvalue"}
+        assert props == {mtx.TIME_SCALE_PRIMVAR: 1.0, mtx.TIME_OFFSET_PRIMVAR: 0.0}
+        assert all(":" not in name for name in props)
+        scaled = document.getNode("scaled_time")
+        assert scaled.getInputValue("in1") == pytest.approx(0.7)
+        assert scaled.getInput("in2").getConnectedNode().getInputValue("geomprop") == \
+            mtx.TIME_SCALE_PRIMVAR
+    stafs = [n for n in doc.getNodes() if n.getCategory() == "staf_image"]
+    assert len(stafs) == 3
+    assert {n.getInput("time").getConnectedNode().getName() for n in stafs} == \
+        {"effective_global_time"}
+    source = "\n".join(mtx.generate(doc.getNode("STAF"), "genglsl").values())
+    assert f"i_geomprop_{mtx.TIME_SCALE_PRIMVAR}" in source
+
+
 @pytest.mark.parametrize("target", mtx.TARGETS)
 def test_code_generates_for_every_target(textures, target):
     _, tex = textures
@@ -147,6 +169,11 @@ def test_unlit_documents_and_bad_groups(textures):
     _, tex = textures
     for group in ("Kd", "Ks", "sigma"):
         doc, _ = mtx.material_document(tex, time=-0.5, unlit=group)
-        assert {n.getCategory() for n in doc.getNodes()} >= {"staf_image", "surface_unlit"}
+        categories = {n.getCategory() for n in doc.getNodes()}
+        assert categories >= {"staf_image", "surface_unlit"}
+        # Drawn in texture space, with no geometry to carry primvars: the global time.
+        assert "geompropvalue" not in categories
+        assert doc.getNode("global_time").getInputValue("value") == pytest.approx(-0.5)
+        assert len([n for n in doc.getNodes() if n.getCategory() == "staf_image"]) == 1
     with pytest.raises(Exception, match="unknown parameter group"):
         mtx.material_document(tex, unlit="Kx")

@@ -1,0 +1,187 @@
+"""Per-prim and per-vertex time: primvars:staf_timeScale / staf_timeOffset in every renderer.
+
+The network's geompropvalue nodes (Storm, MaterialX GLSL) and the Mitsuba BSDF's shape
+attributes give each shading point the time ``t' = timeScale t + timeOffset``; the
+board seen head-on at 4 pixels per texel must show the model at ``t'``, not at ``t``.
+"""
+
+import numpy as np
+import pytest
+
+import pipeline.publish  # noqa: F401  (registers the schema plugin)
+from pipeline.core.errors import InputError, StafError
+from pipeline.core.exr import read_exr_channels
+from pipeline.core.synthetic import make_truth
+from pipeline.publish.asset import publish
+from pipeline.render.texel_check import board_shot, interpolated_parameters, interpolated_radiance
+
+ROWS, COLS, K = 16, 24, 4
+TIMES = (0.0, 0.5, 1.0)
+SCALE, OFFSET = 0.5, 0.3
+RAMP = 0.5  # per-vertex timeOffset: 0 at the board's left edge, RAMP at its right
+
+
+@pytest.fixture(scope="module")
+def asset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("primvars")
+    model = make_truth("rusting", (ROWS, COLS), seed=3)
+    model.write(root / "model")
+    return publish(root / "model", "rust", root / "assets"), model
+
+
+def _with_primvars(shot, prim_path, *, scale=None, offset=None, ramp=None):
+    """Author the time primvars on ``prim_path`` of ``shot``: constant ``scale`` and
+    ``offset``, or a per-vertex ``ramp`` of timeOffset along the board's x."""
+    from pxr import Sdf, Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(shot))
+    prim = stage.GetPrimAtPath(prim_path)
+    api = UsdGeom.PrimvarsAPI(prim)
+    for name, value in (("staf_timeScale", scale), ("staf_timeOffset", offset)):
+        if value is not None:
+            api.CreatePrimvar(name, Sdf.ValueTypeNames.Float,
+                              UsdGeom.Tokens.constant).Set(float(value))
+    if ramp is not None:
+        xs = np.array(UsdGeom.Mesh(prim).GetPointsAttr().Get())[:, 0]
+        values = ramp * (xs - xs.min()) / np.ptp(xs)
+        api.CreatePrimvar("staf_timeOffset", Sdf.ValueTypeNames.FloatArray,
+                          UsdGeom.Tokens.vertex).Set(values.astype(np.float32).tolist())
+    stage.GetRootLayer().Save()
+    return shot
+
+
+def _columns(fn, t_of_column):
+    """``fn(t)`` (a ``(k H, k W, C)`` image) taken column by column at each column's time."""
+    return np.stack([fn(t)[:, j] for j, t in enumerate(t_of_column)], 1)
+
+
+def _ramp_times(t):
+    u = (np.arange(K * COLS) + 0.5) / (K * COLS)  # pixel centres across the board
+    return t + RAMP * u
+
+
+def _render(shot, renderer, tmp_path):
+    from pipeline.render.shot import render
+
+    out = tmp_path / renderer
+    render(shot, out, list(TIMES), renderer=renderer, spp=16, resolution=(K * COLS, K * ROWS))
+    return [read_exr_channels(out / f"frame_{i:04d}.exr", tuple("RGB")) for i in
+            range(len(TIMES))]
+
+
+def _relative(image, expected):
+    return float(np.abs(image - expected).mean() / np.abs(expected).mean())
+
+
+@pytest.mark.parametrize("renderer", ["mitsuba", "storm", "glsl"])
+def test_a_prims_constant_time_primvars_move_its_time(asset, tmp_path, renderer):
+    """Lit, through each renderer: within 1% of the model at t' and far from it at t
+    (the board's pixels filter the factor maps as every renderer does: bilinear)."""
+    layer, model = asset
+    shot = _with_primvars(board_shot(layer, tmp_path / "shot.usda", (ROWS, COLS), TIMES),
+                          "/Check/Board", scale=SCALE, offset=OFFSET)
+    for t, image in zip(TIMES, _render(shot, renderer, tmp_path), strict=True):
+        expected = interpolated_radiance(model, SCALE * t + OFFSET, K)
+        assert _relative(image, expected) < 0.01, (renderer, t)
+        assert _relative(image, interpolated_radiance(model, t, K)) > 0.02, (renderer, t)
+
+
+@pytest.mark.parametrize("renderer", ["mitsuba", "storm"])
+def test_a_per_vertex_time_offset_ramp_moves_time_across_the_mesh(asset, tmp_path, renderer):
+    """A painted exposure: timeOffset interpolated over the board, so every column of
+    pixels shows the model at its own t' = t + ramp(u)."""
+    layer, model = asset
+    shot = _with_primvars(board_shot(layer, tmp_path / "shot.usda", (ROWS, COLS), TIMES),
+                          "/Check/Board", ramp=RAMP)
+    for t, image in zip(TIMES, _render(shot, renderer, tmp_path), strict=True):
+        expected = _columns(lambda tc: interpolated_radiance(model, tc, K), _ramp_times(t))
+        assert _relative(image, expected) < 0.01, (renderer, t)
+        assert _relative(image, interpolated_radiance(model, t, K)) > 0.02, (renderer, t)
+
+
+def test_storm_reads_the_primvars_through_the_network_to_half_float_precision(asset, tmp_path):
+    """Unlit, each group's staf_image output as Storm compiles the library network:
+    the parameters at t' per pixel (constant, then the per-vertex ramp)."""
+    import sys
+    from pathlib import Path
+
+    from pipeline.render.storm import StormRenderer
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_storm import GROUPS, _unlit_shots
+
+    layer, model = asset
+    shots = _unlit_shots(tmp_path, layer, "{ 0: 0, 5: 0.5, 10: 1 }")
+    with StormRenderer() as storm:
+        for group, (path, channels) in shots.items():
+            for case, primvars, times_of in (
+                    ("constant", {"scale": SCALE, "offset": OFFSET},
+                     lambda t: np.full(K * COLS, SCALE * t + OFFSET)),
+                    ("ramp", {"ramp": RAMP}, _ramp_times)):
+                shot = tmp_path / f"{group}_{case}.usda"  # a new file: Storm keeps stages
+                shot.write_bytes(path.read_bytes())
+                _with_primvars(shot, "/World/Board", **primvars)
+                for code, t in ((0.0, 0.0), (5.0, 0.5), (10.0, 1.0)):
+                    got = storm.render(shot, "/World/Camera", (K * COLS, K * ROWS),
+                                       code)[..., :channels]
+                    expected = _columns(lambda tc: interpolated_parameters(model, tc, K),
+                                        times_of(t))[..., GROUPS[group]]
+                    tolerance = 2.0**-10 * np.abs(expected).max() + 1e-4  # half floats
+                    np.testing.assert_allclose(got, expected, rtol=0, atol=tolerance)
+        assert not storm.warnings
+
+
+def test_the_glsl_path_refuses_a_time_that_varies_over_a_mesh(asset, tmp_path):
+    layer, _ = asset
+    shot = _with_primvars(board_shot(layer, tmp_path / "shot.usda", (ROWS, COLS), TIMES),
+                          "/Check/Board", ramp=RAMP)
+    with pytest.raises(StafError, match="staf_timeOffset varies over the mesh"):
+        _render(shot, "glsl", tmp_path)
+
+
+def test_the_scene_reader_takes_inherited_scalar_and_sphere_primvars(asset, tmp_path):
+    from pxr import Sdf, Usd, UsdGeom
+
+    from pipeline.core.usd_stage import open_stage
+    from pipeline.render.usd_scene import read_scene
+
+    layer, _ = asset
+    shot = board_shot(layer, tmp_path / "shot.usda", (ROWS, COLS), TIMES)
+    stage = Usd.Stage.Open(str(shot))
+    # Constant on the parent: inherited by the board, as renderers read it.
+    UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/Check")).CreatePrimvar(
+        "staf_timeScale", Sdf.ValueTypeNames.Float, UsdGeom.Tokens.constant).Set(2.0)
+    ball = UsdGeom.Sphere.Define(stage, "/Check/Ball")
+    UsdGeom.PrimvarsAPI(ball).CreatePrimvar(
+        "staf_timeOffset", Sdf.ValueTypeNames.Float, UsdGeom.Tokens.constant).Set(-0.25)
+    stage.GetRootLayer().Save()
+    scene = read_scene(open_stage(shot))
+    (board,) = scene.meshes
+    np.testing.assert_array_equal(board.time_scale, 2.0)
+    assert board.time_offset is None
+    (sphere,) = scene.spheres
+    assert (sphere.time_scale, sphere.time_offset) == (2.0, -0.25)
+    # A NaN is refused, naming the prim.
+    stage = Usd.Stage.Open(str(shot))
+    UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/Check/Board")).CreatePrimvar(
+        "staf_timeOffset", Sdf.ValueTypeNames.Float, UsdGeom.Tokens.constant).Set(np.nan)
+    stage.GetRootLayer().Save()
+    with pytest.raises(InputError, match=r"/Check/Board.*staf_timeOffset holds NaN"):
+        read_scene(open_stage(shot))
+
+
+def test_staf_eval_takes_a_time_scale_and_offset(asset, tmp_path, capsys):
+    import json
+
+    from pipeline.cli import main
+
+    layer, _ = asset
+    assert main(["eval", str(layer), "--time", "0.8", "--time-scale", "0.5",
+                 "--time-offset", "0.3", "--out", str(tmp_path / "a.exr"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["effective_time"] == pytest.approx(0.7)
+    assert main(["eval", str(layer), "--time", "0.7", "--out", str(tmp_path / "b.exr")]) == 0
+    assert (tmp_path / "a.exr").read_bytes() == (tmp_path / "b.exr").read_bytes()
+    capsys.readouterr()
+    assert main(["eval", str(layer), "--time", "1", "--time-scale", "inf",
+                 "--out", str(tmp_path / "c.exr")]) == 1
+    assert "not a finite time" in capsys.readouterr().err
