@@ -152,7 +152,7 @@ def cmd_eval(args) -> int:
         model = StafModel.read(source)
     # What a prim with the time primvars sees: t' = timeScale t + timeOffset.
     effective = args.time_scale * args.time + args.time_offset
-    if not math.isfinite(effective):
+    if math.isfinite(args.time) and not math.isfinite(effective):  # (a bad --time: below)
         raise InputError(f"--time-scale {args.time_scale} x --time {args.time} + --time-offset "
                          f"{args.time_offset} is not a finite time")
     values, counts = clamp_parameters(model.evaluate(effective, clamp=False))

@@ -439,6 +439,12 @@ def read_scene(stage, code: float = 0.0, *, camera: str | None = None) -> SceneD
                                                              UsdGeom.Tokens.render)):
             it.PruneChildren()
             continue
+        if prim.IsA(UsdGeom.PointInstancer):
+            it.PruneChildren()  # prototypes are drawn through their instances only
+            instanced, moving = _instanced_meshes(prim, code, cache, material_of)
+            meshes.extend(instanced)
+            animated |= moving
+            continue
         if not (prim.IsA(UsdGeom.Gprim) or prim.HasAPI(UsdLux.LightAPI)):
             continue
         world = _matrix(cache.GetLocalToWorldTransform(prim))
@@ -464,6 +470,68 @@ def read_scene(stage, code: float = 0.0, *, camera: str | None = None) -> SceneD
         warnings.append(f"{where}: nothing visible to render")
     return SceneDescription(meshes, spheres, lights, materials, cam, resolution, animated,
                             warnings, stage, packaged)
+
+
+def _instanced_meshes(instancer, code, cache, material_of) -> tuple[list[Mesh], bool]:
+    """The meshes of a ``UsdGeom.PointInstancer``'s prototypes, one copy per instance in
+    world space (the instance transforms as ``ComputeInstanceTransformsAtTime`` gives
+    them, prototype root included), each with its instance's time primvars: authored on
+    the instancer with ``vertex`` or ``varying`` interpolation, one value per instance
+    (``constant``: one for all); and whether any of it moves."""
+    from pxr import Usd, UsdGeom
+
+    where = str(instancer.GetPath())
+    pi = UsdGeom.PointInstancer(instancer)
+    time = Usd.TimeCode(code)
+    protos = pi.GetPrototypesRel().GetTargets()
+    indices = np.asarray(pi.GetProtoIndicesAttr().Get(time) or [], np.int64)
+    if len(indices) and (indices.min() < 0 or indices.max() >= len(protos)):
+        raise InputError(f"{where}: a protoIndex is outside the {len(protos)} prototypes")
+    transforms = [_matrix(m) for m in pi.ComputeInstanceTransformsAtTime(time, time)]
+    if len(transforms) != len(indices):  # inactive (masked) instances give no transform
+        raise InputError(f"{where}: {len(transforms)} instance transforms for "
+                         f"{len(indices)} protoIndices (positions and protoIndices differ?)")
+    api = UsdGeom.PrimvarsAPI(instancer)
+    per_instance = []
+    for name in TIME_PRIMVARS:
+        primvar = api.FindPrimvarWithInheritance(name)
+        values = None if not primvar or not primvar.HasValue() else \
+            np.atleast_1d(np.asarray(primvar.ComputeFlattened(time), np.float64))
+        if values is None:
+            per_instance.append(None)
+            continue
+        interp = primvar.GetInterpolation()
+        if interp == UsdGeom.Tokens.constant:
+            values = np.full(len(indices), values[0])
+        elif interp not in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) or \
+                len(values) != len(indices):
+            raise InputError(f"{where}: primvars:{name} is {interp} with {len(values)} "
+                             f"values; an instancer takes one per instance ({len(indices)}, "
+                             "vertex or varying) or a constant")
+        per_instance.append(_finite(values, where, name))
+    world = _matrix(cache.GetLocalToWorldTransform(instancer))
+    stage = instancer.GetStage()
+    out = []
+    for j, path in enumerate(protos):
+        root = stage.GetPrimAtPath(path)
+        shapes = [p for p in Usd.PrimRange(root) if p.IsA(UsdGeom.Mesh)]
+        for i in np.flatnonzero(indices == j):
+            for prim in shapes:
+                # Below the prototype root; the root's own transform is in the instance's.
+                relative = _matrix(cache.ComputeRelativeTransform(prim, root)[0]) \
+                    if prim != root else np.eye(4)
+                for mesh in _read_mesh(prim, code, world @ transforms[i] @ relative,
+                                       material_of, f"{where}[{i}]:{prim.GetPath()}"):
+                    n = len(mesh.positions)
+                    for attr, values in zip(("time_scale", "time_offset"), per_instance,
+                                            strict=True):
+                        if values is not None:  # the instance's value, over the prototype's
+                            setattr(mesh, attr, np.full(n, values[i], np.float32))
+                    mesh.path = f"{where}[{i}]:{mesh.path}"
+                    out.append(mesh)
+    moving = any(a.ValueMightBeTimeVarying() for a in
+                 (pi.GetPositionsAttr(), pi.GetOrientationsAttr(), pi.GetScalesAttr()))
+    return out, moving
 
 
 def _ancestors(prim):

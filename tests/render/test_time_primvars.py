@@ -60,11 +60,11 @@ def _ramp_times(t):
     return t + RAMP * u
 
 
-def _render(shot, renderer, tmp_path):
+def _render(shot, renderer, tmp_path, *, width=K * COLS):
     from pipeline.render.shot import render
 
     out = tmp_path / renderer
-    render(shot, out, list(TIMES), renderer=renderer, spp=16, resolution=(K * COLS, K * ROWS))
+    render(shot, out, list(TIMES), renderer=renderer, spp=16, resolution=(width, K * ROWS))
     return [read_exr_channels(out / f"frame_{i:04d}.exr", tuple("RGB")) for i in
             range(len(TIMES))]
 
@@ -185,3 +185,72 @@ def test_staf_eval_takes_a_time_scale_and_offset(asset, tmp_path, capsys):
     assert main(["eval", str(layer), "--time", "1", "--time-scale", "inf",
                  "--out", str(tmp_path / "c.exr")]) == 1
     assert "not a finite time" in capsys.readouterr().err
+
+
+def _instanced_board(shot, offsets, *, scale=0.45, spacing=1.0):
+    """The board of ``shot`` made the prototype of a PointInstancer: one instance per
+    value of ``offsets`` (its per-instance staf_timeOffset) in a row along x."""
+    from pxr import Gf, Sdf, Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(shot))
+    layer = stage.GetRootLayer()
+    instancer = UsdGeom.PointInstancer.Define(stage, "/Check/Props")
+    stage.DefinePrim("/Check/Props/Prototypes", "Scope")
+    Sdf.CopySpec(layer, "/Check/Board", layer, "/Check/Props/Prototypes/Board")
+    stage.RemovePrim("/Check/Board")
+    instancer.CreatePrototypesRel().SetTargets(["/Check/Props/Prototypes/Board"])
+    n = len(offsets)
+    instancer.CreateProtoIndicesAttr([0] * n)
+    xs = (np.arange(n) - (n - 1) / 2) * spacing
+    instancer.CreatePositionsAttr([Gf.Vec3f(float(x), 0, 0) for x in xs])
+    instancer.CreateScalesAttr([Gf.Vec3f(scale, scale, 1)] * n)
+    UsdGeom.PrimvarsAPI(instancer).CreatePrimvar(
+        "staf_timeOffset", Sdf.ValueTypeNames.FloatArray, UsdGeom.Tokens.vertex).Set(
+        [float(o) for o in offsets])
+    layer.Save()
+    return shot, xs
+
+
+def test_the_scene_reader_expands_a_point_instancer_with_its_instances_time(asset, tmp_path):
+    from pipeline.core.usd_stage import open_stage
+    from pipeline.render.usd_scene import read_scene
+
+    layer, _ = asset
+    shot, xs = _instanced_board(board_shot(layer, tmp_path / "shot.usda", (ROWS, COLS), TIMES),
+                                [0.0, 0.2, 0.4])
+    scene = read_scene(open_stage(shot))
+    assert len(scene.meshes) == 3  # the prototype itself is not drawn
+    for mesh, x, offset in zip(scene.meshes, xs, (0.0, 0.2, 0.4), strict=True):
+        np.testing.assert_allclose(mesh.positions[:, 0].mean(), x, atol=1e-6)
+        np.testing.assert_array_equal(mesh.time_offset, np.float32(offset))
+        assert mesh.time_scale is None and mesh.path.startswith("/Check/Props[")
+
+
+@pytest.mark.parametrize("renderer", ["mitsuba", "storm"])
+def test_each_instance_of_a_point_instancer_shows_its_own_time(asset, tmp_path, renderer):
+    """Three full-size instances of the board side by side, offsets 0, 0.3, 0.6, seen
+    by a camera three boards wide at 4 px per texel: each third of the frame is the
+    model at its instance's t + offset (within 1%), not at another's."""
+    from pxr import Gf, Usd, UsdGeom
+
+    layer, model = asset
+    offsets = (0.0, 0.3, 0.6)
+    shot, _ = _instanced_board(board_shot(layer, tmp_path / "shot.usda", (ROWS, COLS),
+                                          TIMES), offsets, scale=1.0, spacing=2.0)
+    stage = Usd.Stage.Open(str(shot))
+    camera = UsdGeom.Camera(stage.GetPrimAtPath("/Check/Camera"))
+    camera.GetHorizontalApertureAttr().Set(3 * camera.GetHorizontalApertureAttr().Get())
+    # Ten times further: Storm shades an orthographic view with the view vector from the
+    # camera's position, which is 1.4 degrees off for the side instances at 80 units.
+    camera.GetPrim().GetAttribute("xformOp:translate").Set(Gf.Vec3d(0, 0, 800))
+    camera.GetClippingRangeAttr().Set(Gf.Vec2f(1.0, 2000.0))
+    stage.GetRootLayer().Save()
+    frames = _render(shot, renderer, tmp_path, width=3 * K * COLS)
+    for t, image in zip(TIMES, frames, strict=True):
+        for i, offset in enumerate(offsets):
+            part = image[:, i * K * COLS:(i + 1) * K * COLS]
+            assert _relative(part, interpolated_radiance(model, t + offset, K)) < 0.01, \
+                (renderer, t, i)
+            other = offsets[(i + 1) % 3]
+            assert _relative(part, interpolated_radiance(model, t + other, K)) > 0.02, \
+                (renderer, t, i)
