@@ -389,6 +389,20 @@ def _render_model_folder(args, times) -> int:
     return 0
 
 
+def cmd_scatter(args) -> int:
+    from .render.scatter import parse_range, scatter
+
+    summary = scatter(args.asset, args.out, count=args.count,
+                      rate_range=parse_range(args.rate_range, "rate"),
+                      offset_range=parse_range(args.offset_range, "offset"), seed=args.seed,
+                      frames=args.frames, overwrite=args.overwrite)
+    if args.json:
+        _print_json(summary)
+    else:
+        print(args.out)
+    return 0
+
+
 def cmd_edit(args) -> int:
     from .edit.run import EditOptions, run_edit
 
@@ -765,6 +779,24 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--overlap", type=int, help="patch overlap (default a sixth of the patch)")
     q.add_argument("--seed", type=int, default=0)
 
+    p = sub.add_parser("scatter", help="write a shot of many props from one asset, each "
+                                       "weathering at its own rate and offset")
+    p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    p.add_argument("asset", type=Path,
+                   help="a version's entry layer or folder, or the latest pointer NAME.usda")
+    p.add_argument("--out", type=Path, required=True, help="the shot (.usda) to write")
+    p.add_argument("--count", type=int, required=True, help="number of props (instances)")
+    p.add_argument("--rate-range", default="1:1", metavar="A:B",
+                   help="each prop's time scale, uniform in [A, B] (default 1:1)")
+    p.add_argument("--offset-range", default="0:0", metavar="A:B",
+                   help="each prop's time offset, uniform in [A, B] (default 0:0; a "
+                        "negative A as --offset-range=-0.3:0.3)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--frames", type=int, default=24,
+                   help="time codes 1..N; the global time runs from 0 to 1 over them")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=cmd_scatter)
+
     p = sub.add_parser("publish", help="publish a model folder as the next version of a USD "
                                        "asset")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
@@ -889,7 +921,7 @@ def _user_path(path) -> str:
 
 #: Commands that open USD stages (their first import of pxr is made uninterruptible).
 USD_COMMANDS = frozenset({"publish", "trim", "render", "edit", "eval", "verify", "package",
-                          "demo"})
+                          "scatter", "demo"})
 
 
 def _usd_reason(exc: Exception) -> str:

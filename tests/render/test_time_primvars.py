@@ -254,3 +254,78 @@ def test_each_instance_of_a_point_instancer_shows_its_own_time(asset, tmp_path, 
             other = offsets[(i + 1) % 3]
             assert _relative(part, interpolated_radiance(model, t + other, K)) > 0.02, \
                 (renderer, t, i)
+
+
+def test_staf_scatter_writes_a_shot_of_instances_each_at_its_own_time(asset, tmp_path, capsys):
+    """The shot renders as written; each instance's rate and offset come from the ranges
+    (seeded); what each instance shows is the model at its own t' (Mitsuba, the middle
+    pixel of every card against the texel under it, evaluated at rate t + offset)."""
+    import json
+
+    from pxr import Usd, UsdGeom
+
+    from pipeline.cli import main
+    from pipeline.core.brdf import rho_normalized
+    from pipeline.render.scatter import SUN_DIRECTION
+    from pipeline.render.shot import render
+
+    layer, model = asset
+    shot = tmp_path / "street.usda"
+    assert main(["scatter", str(layer), "--out", str(shot), "--count", "6", "--rate-range",
+                 "0.5:1.5", "--offset-range=-0.3:0.3", "--seed", "7", "--frames", "5",
+                 "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    rates, offsets = np.array(summary["rates"]), np.array(summary["offsets"])
+    assert summary["count"] == 6 and ((0.5 <= rates) & (rates <= 1.5)).all()
+    assert ((-0.3 <= offsets) & (offsets <= 0.3)).all() and np.ptp(offsets) > 0.1
+    stage = Usd.Stage.Open(str(shot))
+    props = UsdGeom.PointInstancer(stage.GetPrimAtPath("/Shot/Props"))
+    np.testing.assert_allclose(UsdGeom.PrimvarsAPI(props).GetPrimvar("staf_timeScale").Get(),
+                               rates, rtol=1e-6)
+    assert stage.GetStartTimeCode() == 1 and stage.GetEndTimeCode() == 5
+    # The same seed, the same street; an existing shot is not replaced.
+    assert main(["scatter", str(layer), "--out", str(shot), "--count", "6"]) == 1
+    assert "exists" in capsys.readouterr().err
+    # Frame 3 is t = 0.5: each card's centre under the sun, seen from the camera, is the
+    # model at rate t + offset there (the centre lies between four texels: they bound it).
+    report = render(shot, tmp_path / "frames", [3.0], renderer="mitsuba", spp=64,
+                    resolution=(480, 270))
+    assert report["warnings"] == []
+    image = read_exr_channels(tmp_path / "frames" / "frame_0000.exr", tuple("RGB"))
+    centres, eye = _card_centres_in_pixels(shot, (480, 270))
+    positions = np.array(UsdGeom.PointInstancer(stage.GetPrimAtPath("/Shot/Props"))
+                         .GetPositionsAttr().Get(), np.float64)
+    for i, (x, y) in enumerate(centres):
+        t = rates[i] * 0.5 + offsets[i]
+        params = model.evaluate(t)[ROWS // 2 - 1:ROWS // 2 + 1,
+                                   COLS // 2 - 1:COLS // 2 + 1].reshape(-1, 5)
+        wo = (eye - positions[i]) / np.linalg.norm(eye - positions[i])
+        wi = np.broadcast_to(SUN_DIRECTION, (4, 3))
+        near = rho_normalized(params[:, :3], params[:, 3], params[:, 4], wi,
+                              np.broadcast_to(wo, (4, 3))) / np.pi * SUN_DIRECTION[2]
+        pixel = image[int(y), int(x)]
+        assert (pixel >= near.min(0) * 0.97).all() and (pixel <= near.max(0) * 1.03).all(), \
+            (i, t, pixel, near)
+    with pytest.raises(InputError, match="rates must be > 0"):
+        from pipeline.render.scatter import scatter
+
+        scatter(layer, tmp_path / "bad.usda", count=3, rate_range=(-1.0, 1.0))
+    assert not (tmp_path / "bad.usda").exists()
+
+
+def _card_centres_in_pixels(shot, resolution):
+    """Pixel (x, y) of every instance's centre through the shot's camera; the camera's
+    position."""
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(shot))
+    props = UsdGeom.PointInstancer(stage.GetPrimAtPath("/Shot/Props"))
+    positions = np.array(props.GetPositionsAttr().Get(), np.float64)
+    gf = UsdGeom.Camera(stage.GetPrimAtPath("/Shot/Camera")).GetCamera(1.0)
+    eye = np.array(gf.transform.ExtractTranslation())
+    width, height = resolution
+    scale = width * gf.focalLength / gf.horizontalAperture
+    depth = eye[2] - positions[:, 2]
+    x = width / 2 + (positions[:, 0] - eye[0]) / depth * scale
+    y = height / 2 - (positions[:, 1] - eye[1]) / depth * scale
+    return np.stack([x, y], 1), eye
