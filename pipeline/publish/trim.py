@@ -29,11 +29,15 @@ TIME_INPUT = "inputs:staf:time"
 
 
 def scene_times(scene: str | os.PathLike) -> np.ndarray:
-    """Global times a shot drives its STAF materials through, one per frame.
+    """Global times a shot drives its STAF materials through, as its geometry sees them.
 
     Reads every ``inputs:staf:time`` in the scene (composed or only authored
     as an ``over``) at each integer frame from the stage's start to end
-    time code (or at its time samples when no range is authored).
+    time code (or at its time samples when no range is authored), and moves
+    them by every time-primvar pair the scene authors (``t' = staf_timeScale t
+    + staf_timeOffset``: per prim, per instance of a PointInstancer, per
+    vertex), so that nothing an instance reaches is trimmed away. The plain
+    times stay in unless every prim authors the primvars.
 
     Raises
     ------
@@ -52,8 +56,57 @@ def scene_times(scene: str | os.PathLike) -> np.ndarray:
     if not attrs:
         raise InputError(f"{scene}: drives no {TIME_INPUT} (no STAF material is animated)")
     values = np.array([[a.Get(float(f)) for f in _frames(stage, attrs)] for a in attrs],
-                      np.float64)
-    return values.reshape(-1)
+                      np.float64).reshape(-1)
+    scales, offsets = _time_primvar_pairs(stage)
+    if scales.size == 0:
+        return values
+    if scales.size * values.size > 1_000_000:  # the range is what trimming keeps
+        values = np.array([values.min(), values.max()])
+    return (scales[:, None] * values + offsets[:, None]).ravel()  # (1, 0) among them if plain
+
+
+def _time_primvar_pairs(stage) -> tuple[np.ndarray, np.ndarray]:
+    """Every distinct ``(staf_timeScale, staf_timeOffset)`` the stage's prims author
+    (constant, per vertex or per instance; the missing one of a pair at its default);
+    with ``(1, 0)`` for the prims that author neither. Empty when none does."""
+    from pxr import Usd, UsdGeom
+
+    from ..core.shading.materialx import TIME_OFFSET_PRIMVAR, TIME_SCALE_PRIMVAR
+
+    pairs, plain = [], False
+    it = iter(Usd.PrimRange(stage.GetPseudoRoot(),
+                            Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)))
+    for prim in it:
+        imageable = UsdGeom.Imageable(prim)
+        if imageable and (imageable.ComputeVisibility() == UsdGeom.Tokens.invisible or
+                          imageable.ComputePurpose() not in ("default", "render")):
+            it.PruneChildren()  # not rendered: its time does not matter
+            continue
+        if prim.IsA(UsdGeom.PointInstancer):
+            it.PruneChildren()  # its prototypes take each instance's time
+        elif not prim.IsA(UsdGeom.Gprim):
+            continue
+        api = UsdGeom.PrimvarsAPI(prim)
+        found = [api.FindPrimvarWithInheritance(n) for n in (TIME_SCALE_PRIMVAR,
+                                                               TIME_OFFSET_PRIMVAR)]
+        values = [np.atleast_1d(np.asarray(pv.ComputeFlattened(), np.float64))
+                  if pv and pv.HasValue() else None for pv in found]
+        if all(v is None for v in values):
+            plain = True
+            continue
+        n = max(len(v) for v in values if v is not None)
+        scale, offset = (np.broadcast_to(v if v is not None and len(v) in (1, n) else
+                                         np.full(1, default), n)
+                         for v, default in zip(values, (1.0, 0.0), strict=True))
+        if not (np.isfinite(scale).all() and np.isfinite(offset).all()):
+            raise InputError(f"{prim.GetPath()}: a time primvar holds NaN or Inf")
+        pairs.append(np.stack([scale, offset], 1))
+    if not pairs:
+        return np.zeros(0), np.zeros(0)
+    if plain:
+        pairs.append(np.array([[1.0, 0.0]]))
+    unique = np.unique(np.concatenate(pairs), axis=0)
+    return unique[:, 0], unique[:, 1]
 
 
 def _frames(stage, attrs) -> np.ndarray:

@@ -329,3 +329,41 @@ def _card_centres_in_pixels(shot, resolution):
     x = width / 2 + (positions[:, 0] - eye[0]) / depth * scale
     y = height / 2 - (positions[:, 1] - eye[1]) / depth * scale
     return np.stack([x, y], 1), eye
+
+
+def test_a_trim_keeps_what_every_instance_reaches_and_renders_as_the_full_asset(asset,
+                                                                               tmp_path):
+    """staf scatter's shot over t in [0, 0.25] with offsets up to 0.6: the trimmed package
+    keeps the curve samples up to the largest t' (not only those of [0, 0.25]), and the
+    shot renders the same through it as through the full asset."""
+    from pxr import Usd
+
+    from pipeline.publish.asset import trim
+    from pipeline.publish.trim import scene_times
+    from pipeline.render.scatter import scatter
+    from pipeline.render.shot import render
+
+    layer, _ = asset
+    summary = scatter(layer, tmp_path / "shot.usda", count=4, rate_range=(1.0, 1.0),
+                      offset_range=(0.0, 0.6), seed=2, frames=5)
+    stage = Usd.Stage.Open(str(tmp_path / "shot.usda"))
+    time = stage.GetPrimAtPath("/Shot/Asset/mtl/STAF").GetAttribute("inputs:staf:time")
+    for frame in range(1, 6):
+        time.Set(0.25 * (frame - 1) / 4, frame)  # the shot sees t in [0, 0.25]
+    stage.GetRootLayer().Save()
+    reached = scene_times(tmp_path / "shot.usda")
+    assert reached.max() == pytest.approx(0.25 + max(summary["offsets"]), rel=1e-6)
+    assert reached.min() == pytest.approx(min(summary["offsets"]), rel=1e-6)  # no plain t
+    trimmed = trim(layer, tmp_path / "shot.usda", resolution=max(ROWS, COLS))
+    # The same shot through the trimmed package: the asset reference swapped.
+    text = (tmp_path / "shot.usda").read_text()
+    full_ref = text.split("prepend references = @")[1].split("@")[0]
+    (tmp_path / "trimmed.usda").write_text(text.replace(full_ref, str(trimmed)))
+    frames = {}
+    for name in ("shot", "trimmed"):
+        render(tmp_path / f"{name}.usda", tmp_path / f"r_{name}", [1.0, 5.0],
+               renderer="mitsuba", spp=4, resolution=(96, 54))
+        frames[name] = [read_exr_channels(tmp_path / f"r_{name}" / f"frame_{i:04d}.exr",
+                                          tuple("RGB")) for i in range(2)]
+    for full, cut in zip(frames["shot"], frames["trimmed"], strict=True):
+        np.testing.assert_allclose(cut, full, rtol=0, atol=1e-4 * max(full.max(), 1e-6))
