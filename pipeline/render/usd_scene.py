@@ -514,24 +514,41 @@ def _instanced_meshes(instancer, code, cache, material_of) -> tuple[list[Mesh], 
     out = []
     for j, path in enumerate(protos):
         root = stage.GetPrimAtPath(path)
-        shapes = [p for p in Usd.PrimRange(root) if p.IsA(UsdGeom.Mesh)]
+        # Each prototype read once, in its root's space (the root's own transform is in
+        # the instance's), then placed per instance.
+        local = [mesh for prim in Usd.PrimRange(root) if prim.IsA(UsdGeom.Mesh)
+                 for mesh in _read_mesh(prim, code, np.eye(4) if prim == root else
+                                        _matrix(cache.ComputeRelativeTransform(prim, root)[0]),
+                                        material_of, f"{where}:{prim.GetPath()}")]
         for i in np.flatnonzero(indices == j):
-            for prim in shapes:
-                # Below the prototype root; the root's own transform is in the instance's.
-                relative = _matrix(cache.ComputeRelativeTransform(prim, root)[0]) \
-                    if prim != root else np.eye(4)
-                for mesh in _read_mesh(prim, code, world @ transforms[i] @ relative,
-                                       material_of, f"{where}[{i}]:{prim.GetPath()}"):
-                    n = len(mesh.positions)
-                    for attr, values in zip(("time_scale", "time_offset"), per_instance,
-                                            strict=True):
-                        if values is not None:  # the instance's value, over the prototype's
-                            setattr(mesh, attr, np.full(n, values[i], np.float32))
-                    mesh.path = f"{where}[{i}]:{mesh.path}"
-                    out.append(mesh)
+            for mesh in local:
+                n = len(mesh.positions)
+                times = [mesh_values if values is None else  # the instance's, over the mesh's
+                         np.full(n, values[i], np.float32)
+                         for values, mesh_values in zip(per_instance,
+                                                        (mesh.time_scale, mesh.time_offset),
+                                                        strict=True)]
+                out.append(_placed(mesh, world @ transforms[i], f"{where}[{i}]:{mesh.path}",
+                                   *times))
     moving = any(a.ValueMightBeTimeVarying() for a in
                  (pi.GetPositionsAttr(), pi.GetOrientationsAttr(), pi.GetScalesAttr()))
     return out, moving
+
+
+def _placed(mesh: Mesh, matrix: np.ndarray, path: str, time_scale, time_offset) -> Mesh:
+    """A copy of ``mesh`` moved by ``matrix`` (positions; normals by its inverse
+    transpose), named ``path``, with the given time primvars."""
+    linear = matrix[:3, :3]
+    positions = mesh.positions.astype(np.float64) @ linear.T + matrix[:3, 3]
+    normals = mesh.normals
+    if normals is not None:
+        normals = normals.astype(np.float64) @ np.linalg.inv(linear)
+        length = np.linalg.norm(normals, axis=-1, keepdims=True)
+        normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
+        normals = normals.astype(np.float32)
+    return dataclasses.replace(mesh, path=path, positions=positions.astype(np.float32),
+                               normals=normals, time_scale=time_scale,
+                               time_offset=time_offset)
 
 
 def _ancestors(prim):
