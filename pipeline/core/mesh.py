@@ -75,25 +75,63 @@ def usd_mesh_topology(mesh, code, where: str):
     return points, counts, indices
 
 
-def usd_primvar(api, name: str, code, n_points: int, n_face_vertices: int, n_faces: int,
-                where: str, *, inherited: bool = False):
-    """``(values, interpolation)`` of a primvar through a ``UsdGeom.PrimvarsAPI``,
-    flattened (indices applied) and checked against its interpolation; ``(None, None)``
-    when it has no value. ``inherited``: also a constant primvar of an ancestor, as
-    renderers read them."""
+def primvar_values(api, name: str, code, where: str, *, inherited: bool = False):
+    """``(values, interpolation)`` of a primvar through a ``UsdGeom.PrimvarsAPI``:
+    flattened (indices applied), float64 with one row per element (a scalar primvar:
+    one row); ``(None, None)`` when it has no value. ``inherited``: also a constant
+    primvar of an ancestor, as renderers read them. ``code``: a time code, None for
+    the default time.
+
+    Raises
+    ------
+    InputError
+        When a value is NaN or Inf (naming ``where`` and the primvar).
+    """
     primvar = api.FindPrimvarWithInheritance(name) if inherited else api.GetPrimvar(name)
     if not primvar or not primvar.HasValue():
         return None, None
-    values = primvar.ComputeFlattened(code)
+    values = primvar.ComputeFlattened() if code is None else primvar.ComputeFlattened(code)
     if values is None:
         return None, None
-    interp = primvar.GetInterpolation()
     values = np.asarray(values, np.float64)
-    if not primvar.GetTypeName().isArray:  # a scalar primvar (constant): one value
+    if not primvar.GetTypeName().isArray:
         values = values[None]
+    if not np.isfinite(values).all():
+        raise InputError(f"{where}: primvars:{name} holds NaN or Inf")
+    return values, primvar.GetInterpolation()
+
+
+def usd_primvar(api, name: str, code, n_points: int, n_face_vertices: int, n_faces: int,
+                where: str, *, inherited: bool = False):
+    """:func:`primvar_values` of a mesh, checked against its interpolation."""
+    values, interp = primvar_values(api, name, code, where, inherited=inherited)
+    if values is None:
+        return None, None
     values = checked_interpolation(values, interp, n_points,
                                    n_face_vertices, n_faces, where, f"primvars:{name}")
     return values, interp
+
+
+def instance_primvar(api, name: str, code, n_instances: int, where: str):
+    """``(K,)`` or ``(K, ...)`` per-instance values of a PointInstancer's primvar
+    (``vertex`` or ``varying``: one per instance; ``constant``: one for all, repeated);
+    None when it has no value.
+
+    Raises
+    ------
+    InputError
+        Another interpolation or count, or a NaN/Inf value (naming ``where``).
+    """
+    values, interp = primvar_values(api, name, code, where, inherited=True)
+    if values is None:
+        return None
+    if interp == "constant":
+        return np.repeat(values[:1], n_instances, 0)
+    if interp not in ("vertex", "varying") or len(values) != n_instances:
+        raise InputError(f"{where}: primvars:{name} is {interp} with {len(values)} values; "
+                         f"an instancer takes one per instance ({n_instances}, vertex or "
+                         "varying) or a constant")
+    return values
 
 
 def checked_interpolation(values, interp: str, n_points: int, n_face_vertices: int,

@@ -104,3 +104,66 @@ def render_settings(stage) -> tuple[str | None, tuple[int, int] | None]:
     targets = settings.GetCameraRel().GetTargets()
     res = settings.GetResolutionAttr().Get()
     return (str(targets[0]) if targets else None), (tuple(res) if res else None)
+
+
+def rendered_prims(stage, code: float | None = None) -> Iterator:
+    """The prims a renderer draws at time ``code`` (default: the default time), in
+    traversal order: those the default predicate keeps (active, loaded, defined, not
+    abstract), instance proxies included, whose visibility is not ``invisible`` and
+    whose purpose is ``default`` or ``render``. A ``UsdGeom.PointInstancer`` is
+    yielded, its subtree is not: its prototypes are drawn through its instances only
+    (:func:`instance_placements`)."""
+    from pxr import Usd, UsdGeom
+
+    time = Usd.TimeCode.Default() if code is None else Usd.TimeCode(code)
+    it = iter(Usd.PrimRange(stage.GetPseudoRoot(),
+                            Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)))
+    for prim in it:
+        imageable = UsdGeom.Imageable(prim)
+        if imageable and (imageable.ComputeVisibility(time) == UsdGeom.Tokens.invisible or
+                          imageable.ComputePurpose() not in (UsdGeom.Tokens.default_,
+                                                             UsdGeom.Tokens.render)):
+            it.PruneChildren()
+            continue
+        if prim.IsA(UsdGeom.PointInstancer):
+            it.PruneChildren()
+        yield prim
+
+
+def instance_placements(instancer, code: float | None = None):
+    """Where a ``UsdGeom.PointInstancer`` puts its prototypes at time ``code``.
+
+    Returns
+    -------
+    prototypes : list of Usd.Prim
+        The prototype roots, by prototype index.
+    indices : (K,) int
+        Each instance's prototype.
+    transforms : (K, 4, 4) float64
+        Each instance's transform relative to the instancer, column-vector
+        (``p' = M p``), prototype root's own transform included.
+
+    Raises
+    ------
+    InputError
+        A prototype index outside the prototypes, or instance data of different
+        lengths (naming the instancer).
+    """
+    import numpy as np
+    from pxr import Usd, UsdGeom
+
+    where = str(instancer.GetPath())
+    pi = UsdGeom.PointInstancer(instancer)
+    time = Usd.TimeCode.Default() if code is None else Usd.TimeCode(code)
+    stage = instancer.GetStage()
+    prototypes = [stage.GetPrimAtPath(p) for p in pi.GetPrototypesRel().GetTargets()]
+    indices = np.asarray(pi.GetProtoIndicesAttr().Get(time) or [], np.int64)
+    if len(indices) and (indices.min() < 0 or indices.max() >= len(prototypes)):
+        raise InputError(f"{where}: a protoIndex is outside the {len(prototypes)} prototypes")
+    if not all(prototypes):
+        raise InputError(f"{where}: a prototype target is not a prim on the stage")
+    transforms = np.asarray(pi.ComputeInstanceTransformsAtTime(time, time), np.float64)
+    if len(transforms) != len(indices):  # inactive (masked) instances give no transform
+        raise InputError(f"{where}: {len(transforms)} instance transforms for "
+                         f"{len(indices)} protoIndices (positions and protoIndices differ?)")
+    return prototypes, indices, transforms.reshape(-1, 4, 4).transpose(0, 2, 1)

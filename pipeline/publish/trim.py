@@ -62,51 +62,75 @@ def scene_times(scene: str | os.PathLike) -> np.ndarray:
         return values
     if scales.size * values.size > 1_000_000:  # the range is what trimming keeps
         values = np.array([values.min(), values.max()])
-    return (scales[:, None] * values + offsets[:, None]).ravel()  # (1, 0) among them if plain
+    return (scales[:, None] * values + offsets[:, None]).ravel()  # the plain pair among them
 
 
 def _time_primvar_pairs(stage) -> tuple[np.ndarray, np.ndarray]:
-    """Every distinct ``(staf_timeScale, staf_timeOffset)`` the stage's prims author
-    (constant, per vertex or per instance; the missing one of a pair at its default);
-    with ``(1, 0)`` for the prims that author neither. Empty when none does."""
+    """Every distinct ``(staf_timeScale, staf_timeOffset)`` the stage's rendered prims
+    see (constant, per vertex or per instance; the missing one of a pair at its
+    default); with the defaults for the prims that author neither. Empty when none
+    does."""
     from pxr import Usd, UsdGeom
 
-    from ..core.shading.materialx import TIME_OFFSET_PRIMVAR, TIME_SCALE_PRIMVAR
+    from ..core.mesh import instance_primvar, primvar_values
+    from ..core.shading.materialx import TIME_PRIMVARS
+    from ..core.usd_stage import instance_placements, rendered_prims
 
-    pairs, plain = [], False
-    it = iter(Usd.PrimRange(stage.GetPseudoRoot(),
-                            Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)))
-    for prim in it:
-        imageable = UsdGeom.Imageable(prim)
-        if imageable and (imageable.ComputeVisibility() == UsdGeom.Tokens.invisible or
-                          imageable.ComputePurpose() not in ("default", "render")):
-            it.PruneChildren()  # not rendered: its time does not matter
-            continue
-        if prim.IsA(UsdGeom.PointInstancer):
-            it.PruneChildren()  # its prototypes take each instance's time
-        elif not prim.IsA(UsdGeom.Gprim):
-            continue
+    def authored(prim):  # per time primvar: (values (n,), interpolation) or None
         api = UsdGeom.PrimvarsAPI(prim)
-        found = [api.FindPrimvarWithInheritance(n) for n in (TIME_SCALE_PRIMVAR,
-                                                               TIME_OFFSET_PRIMVAR)]
-        values = [np.atleast_1d(np.asarray(pv.ComputeFlattened(), np.float64))
-                  if pv and pv.HasValue() else None for pv in found]
-        if all(v is None for v in values):
-            plain = True
+        out = []
+        for name in TIME_PRIMVARS:
+            values, interp = primvar_values(api, name, None, str(prim.GetPath()),
+                                            inherited=True)
+            out.append(None if values is None else (values.reshape(len(values), -1)[:, 0],
+                                                    interp))
+        return out
+
+    pairs = []
+    for prim in rendered_prims(stage):
+        if prim.IsA(UsdGeom.PointInstancer):
+            where = str(prim.GetPath())
+            prototypes, indices, _ = instance_placements(prim)
+            api = UsdGeom.PrimvarsAPI(prim)
+            found = [instance_primvar(api, name, None, len(indices), where)
+                     for name in TIME_PRIMVARS]
+            found = [None if v is None else (v.reshape(len(v), -1)[:, 0], "vertex")
+                     for v in found]
+            # What the instancer does not author, its prototypes' own primvars give.
+            gprims = [p for root in prototypes for p in Usd.PrimRange(root)
+                      if p.IsA(UsdGeom.Gprim)]
+            for k, default in enumerate(TIME_PRIMVARS.values()):
+                if found[k] is None and gprims:
+                    own = [authored(p)[k] for p in gprims]
+                    values = [v for v, _ in filter(None, own)]
+                    if any(o is None for o in own):
+                        values.append(np.array([default]))
+                    found[k] = (np.unique(np.concatenate(values)), "choices")
+        elif prim.IsA(UsdGeom.Gprim):
+            found = authored(prim)
+        else:
             continue
-        n = max(len(v) for v in values if v is not None)
-        scale, offset = (np.broadcast_to(v if v is not None and len(v) in (1, n) else
-                                         np.full(1, default), n)
-                         for v, default in zip(values, (1.0, 0.0), strict=True))
-        if not (np.isfinite(scale).all() and np.isfinite(offset).all()):
-            raise InputError(f"{prim.GetPath()}: a time primvar holds NaN or Inf")
-        pairs.append(np.stack([scale, offset], 1))
+        pairs.append(_pairs(*(np.array([default]) if f is None else f[0]
+                              for f, default in zip(found, TIME_PRIMVARS.values(),
+                                                    strict=True)),
+                            *(f and f[1] for f in found)))
     if not pairs:
         return np.zeros(0), np.zeros(0)
-    if plain:
-        pairs.append(np.array([[1.0, 0.0]]))
     unique = np.unique(np.concatenate(pairs), axis=0)
+    if len(unique) == 1 and tuple(unique[0]) == tuple(TIME_PRIMVARS.values()):
+        return np.zeros(0), np.zeros(0)  # nothing moves any prim's time
     return unique[:, 0], unique[:, 1]
+
+
+def _pairs(scale, offset, scale_interp, offset_interp) -> np.ndarray:
+    """``(P, 2)`` (scale, offset) pairs of one prim: element by element where both give
+    one value per the same element (or one is a single value), else every combination
+    (more than the prim sees, never less: what trimming keeps covers it)."""
+    if len(scale) == 1 or len(offset) == 1 or \
+            (scale_interp == offset_interp != "choices" and len(scale) == len(offset)):
+        return np.stack(np.broadcast_arrays(scale, offset), 1)
+    grid = np.meshgrid(np.unique(scale), np.unique(offset), indexing="ij")
+    return np.stack([g.ravel() for g in grid], 1)
 
 
 def _frames(stage, attrs) -> np.ndarray:
@@ -118,7 +142,8 @@ def _frames(stage, attrs) -> np.ndarray:
 
 
 #: Most triangles per mesh whose footprint :func:`scene_resolution` measures (evenly
-#: strided beyond that: a dense mesh's neighbouring triangles see the same density).
+#: strided beyond that: a dense mesh's neighbouring triangles see the same density);
+#: a PointInstancer's prototype mesh: 16 times that over all its instances.
 FOOTPRINT_TRIANGLES = 4096
 #: Where on each triangle the footprint is measured (barycentric): the centroid and
 #: towards each corner, so a triangle seen in steep perspective counts its near end.
@@ -129,9 +154,10 @@ _BARYCENTRIC = np.array([[1 / 3, 1 / 3, 1 / 3], [2 / 3, 1 / 6, 1 / 6],
 def scene_resolution(scene: str | os.PathLike, shape: tuple[int, int]) -> dict:
     """The map resolution a shot needs, from its cameras: texels per pixel over its frames.
 
-    Every mesh of the shot that renders (purpose default or render) with a STAF
-    material is projected through the shot's camera (the render settings' camera,
-    else every camera) at each frame; at points of its triangles inside the image,
+    Every mesh of the shot that renders (visible, purpose default or render;
+    a PointInstancer's prototypes at each of their instances) with a STAF material is
+    projected through the shot's camera (the render settings' camera, else every
+    camera) at each frame; at points of its triangles inside the image,
     the Jacobian of pixel position against texture coordinates gives how many pixels
     one unit of u and of v covers. The fewest texels per pixel seen anywhere, ``F``,
     says the maps can be ``floor(F)`` times coarser without a pixel ever spanning
@@ -153,22 +179,35 @@ def scene_resolution(scene: str | os.PathLike, shape: tuple[int, int]) -> dict:
     from pxr import Usd, UsdGeom, UsdShade
 
     from ..core.shading.schema import API_NAME
-    from ..core.usd_stage import DEFAULT_IMAGE_WIDTH, open_stage, render_settings
+    from ..core.usd_stage import (
+        DEFAULT_IMAGE_WIDTH,
+        instance_placements,
+        open_stage,
+        render_settings,
+        rendered_prims,
+    )
+
+    def staf_mesh(prim) -> bool:
+        if not prim.IsA(UsdGeom.Mesh):
+            return False
+        bound = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()[0]
+        return bool(bound) and bound.GetPrim().HasAPI(API_NAME)
 
     stage = open_stage(scene)  # with payloads: the geometry
     settings_camera, image = render_settings(stage)
-    prims = list(stage.Traverse(Usd.TraverseInstanceProxies()))
     cameras = [stage.GetPrimAtPath(settings_camera)] if settings_camera else \
-        [p for p in prims if p.IsA(UsdGeom.Camera)]
+        [p for p in stage.Traverse(Usd.TraverseInstanceProxies()) if p.IsA(UsdGeom.Camera)]
+    # (mesh, None) for a mesh drawn where it is; (mesh, (instancer, prototype index,
+    # prototype root)) for one drawn through a PointInstancer's instances.
     surfaces = []
-    for prim in prims:
-        if not prim.IsA(UsdGeom.Mesh) or \
-                UsdGeom.Imageable(prim).ComputePurpose() not in ("default", "render"):
-            continue
-        bound = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()[0]
-        if bound and bound.GetPrim().HasAPI(API_NAME):
-            surfaces.append(prim)
-    attrs = [p.GetAttribute(TIME_INPUT) for p in prims if p.HasAttribute(TIME_INPUT)]
+    for prim in rendered_prims(stage):
+        if prim.IsA(UsdGeom.PointInstancer):
+            prototypes = instance_placements(prim)[0]
+            surfaces += [(mesh, (prim, j, root)) for j, root in enumerate(prototypes)
+                         for mesh in Usd.PrimRange(root) if staf_mesh(mesh)]
+        elif staf_mesh(prim):
+            surfaces.append((prim, None))
+    attrs = [p.GetAttribute(TIME_INPUT) for p in stage.Traverse() if p.HasAttribute(TIME_INPUT)]
     frames = _frames(stage, [a for a in attrs if a.HasAuthoredValue()] or attrs)
     out = {"resolution": None, "texels_per_pixel": None, "image": image,
            "cameras": [str(c.GetPath()) for c in cameras], "frames": len(frames),
@@ -177,18 +216,31 @@ def scene_resolution(scene: str | os.PathLike, shape: tuple[int, int]) -> dict:
         return {**out, "reason": "no camera" if not cameras else
                 "no rendered mesh with a STAF material"}
     texels = np.array([shape[1], shape[0]], np.float64)  # along u, v
+    measured = [(prim, _triangles(prim), instanced) for prim, instanced in surfaces]
     fewest = np.inf
-    for prim in surfaces:
-        triangles = _triangles(prim)
-        if triangles is None:
-            continue
-        for code in frames:
-            world = np.array(UsdGeom.XformCache(float(code)).GetLocalToWorldTransform(prim))
-            points, duv = triangles(float(code))
-            points = points @ world[:3, :3] + world[3, :3]
-            duv = np.einsum("ji,njk->nik", world[:3, :3], duv)  # row vectors
+    for code in map(float, frames):
+        cache = UsdGeom.XformCache(code)
+        for prim, triangles, instanced in measured:
+            if triangles is None:
+                continue
+            if instanced is None:
+                to_world = np.array(cache.GetLocalToWorldTransform(prim))[None]
+                points, duv = triangles(code, FOOTPRINT_TRIANGLES)
+            else:  # USD row vectors: mesh -> prototype root -> instance -> instancer -> world
+                instancer, j, root = instanced
+                _, indices, transforms = instance_placements(instancer, code)
+                placed = transforms[indices == j].transpose(0, 2, 1)
+                if not len(placed):
+                    continue
+                to_world = np.array(cache.ComputeRelativeTransform(prim, root)[0]) @ placed @ \
+                    np.array(cache.GetLocalToWorldTransform(instancer))
+                # A dense prototype's triangles spread over its instances.
+                points, duv = triangles(code, max(1, FOOTPRINT_TRIANGLES * 16 // len(placed)))
+            points = (np.einsum("pj,kji->kpi", points, to_world[:, :3, :3]) +
+                      to_world[:, None, 3, :3]).reshape(-1, 3)
+            duv = np.einsum("kji,pjc->kpic", to_world[:, :3, :3], duv).reshape(-1, 3, 2)
             for camera in cameras:
-                gf = UsdGeom.Camera(camera).GetCamera(float(code))
+                gf = UsdGeom.Camera(camera).GetCamera(code)
                 width = image[0] if image else DEFAULT_IMAGE_WIDTH
                 height = image[1] if image else \
                     max(1, round(width * gf.verticalAperture / gf.horizontalAperture))
@@ -198,7 +250,8 @@ def scene_resolution(scene: str | os.PathLike, shape: tuple[int, int]) -> dict:
     if not np.isfinite(fewest):
         return {**out, "reason": "no camera sees a STAF surface on any frame"}
     out["texels_per_pixel"] = fewest
-    factor = int(np.floor(fewest + 1e-9))  # exactly 4 texels per pixel is 4, not 3.99...
+    # Exactly 4 texels per pixel is 4, not 3.99999: float32 points and st round at ~6e-8.
+    factor = int(np.floor(fewest * (1 + 1e-6)))
     if factor < 2:
         return {**out, "reason": "a pixel sees less than two texels somewhere: full maps"}
     side = max(shape)
@@ -207,9 +260,9 @@ def scene_resolution(scene: str | os.PathLike, shape: tuple[int, int]) -> dict:
 
 
 def _triangles(prim):
-    """For a mesh with ``st``, a function of the time code giving, per measured point,
-    its position ``(P, 3)`` and ``d position / d (u, v)`` ``(P, 3, 2)`` in the mesh's
-    space; ``None`` without ``st``."""
+    """For a mesh with ``st``, a function of the time code and the most triangles to
+    measure giving, per measured point, its position ``(P, 3)`` and ``d position /
+    d (u, v)`` ``(P, 3, 2)`` in the mesh's space; ``None`` without ``st``."""
     from pxr import UsdGeom
 
     from ..core.mesh import corner_values, fan_triangles, usd_mesh_topology, usd_primvar
@@ -217,13 +270,13 @@ def _triangles(prim):
     mesh, where = UsdGeom.Mesh(prim), str(prim.GetPath())
     api = UsdGeom.PrimvarsAPI(prim)
 
-    def at(code):
+    def at(code, most: int):
         points, counts, indices = usd_mesh_topology(mesh, code, where)
         fv, face = fan_triangles(counts, where)
         st, interp = usd_primvar(api, "st", code, len(points), len(indices), len(counts), where)
         if st is None:
             return np.zeros((0, 3)), np.zeros((0, 3, 2))
-        stride = max(1, -(-len(fv) // FOOTPRINT_TRIANGLES))
+        stride = max(1, -(-len(fv) // most))
         fv, face = fv[::stride], face[::stride]
         corners = points[indices[fv]]                                    # (T, 3, 3)
         uv = corner_values(st[:, :2], interp, fv, face, indices)         # (T, 3, 2)

@@ -473,13 +473,15 @@ class SceneGlslRender:
 def _constant_time(mesh) -> tuple[float, float]:
     """``(timeScale, timeOffset)`` of a scene mesh whose time primvars are constant over
     it; a StafError for one whose time varies over the mesh (not drawn here)."""
+    from ..core.shading.materialx import TIME_PRIMVARS
+
     out = []
-    for values, default, name in ((mesh.time_scale, 1.0, "timeScale"),
-                                  (mesh.time_offset, 0.0, "timeOffset")):
+    for values, (name, default) in zip((mesh.time_scale, mesh.time_offset),
+                                       TIME_PRIMVARS.items(), strict=True):
         if values is None:
             out.append(default)
         elif np.ptp(values) > 0:
-            raise StafError(f"GLSL render: {mesh.path}'s staf_{name} varies over the mesh; "
+            raise StafError(f"GLSL render: {mesh.path}'s {name} varies over the mesh; "
                             "the GLSL path draws constant time primvars only (render it "
                             "with storm or mitsuba)")
         else:

@@ -23,13 +23,14 @@ import numpy as np
 
 from ..core.interrupts import held, native
 from ..core.params import N_PARAMETERS, PARAMETER_MINIMUM
+from ..core.shading.materialx import TIME_PRIMVARS
 from ..core.staf import StafModel
 
 SIGMA_FLOOR = 1e-4
 #: The shape attributes the BSDF scales and offsets the global time by, per shading
 #: point (the time primvars: per vertex on meshes, uniform textures on spheres); a
 #: shape without them: 1 and 0.
-TIME_ATTRIBUTES = ("vertex_staf_timeScale", "vertex_staf_timeOffset")
+TIME_ATTRIBUTES = {f"vertex_{name}": default for name, default in TIME_PRIMVARS.items()}
 _MODELS: dict[str, StafModel] = {}
 
 
@@ -114,7 +115,7 @@ def register(model_textures_filter: str = "bilinear"):
             label = None if self.labels is None else \
                 dr.round(self.labels.eval_1(si, active))
             scale, offset = (self._attribute(si, name, default, active)
-                             for name, default in zip(TIME_ATTRIBUTES, (1.0, 0.0), strict=True))
+                             for name, default in TIME_ATTRIBUTES.items())
             now = dr.fma(self.time, scale, offset)  # t' of the prim, instance or vertex
             for k in range(N_PARAMETERS):
                 a, d, r, o = (self.maps[n][k].eval_1(si, active) for n in ("A", "D", "R", "O"))

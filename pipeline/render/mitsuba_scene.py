@@ -82,8 +82,8 @@ class MitsubaScene:
                 "bsdf": self.bsdfs[sphere.material],
                 # Texture attributes: what eval_attribute_1 gives the STAF BSDF on a sphere.
                 **{name: {"type": "uniform", "value": float(value)}
-                   for name, value, default in zip(
-                       TIME_ATTRIBUTES, (sphere.time_scale, sphere.time_offset), (1.0, 0.0),
+                   for (name, default), value in zip(
+                       TIME_ATTRIBUTES.items(), (sphere.time_scale, sphere.time_offset),
                        strict=True) if value != default}}
         for i, light in enumerate(description.lights):
             scene[f"light_{i}"] = self._light(light)

@@ -26,14 +26,16 @@ from ..core.mesh import (
     checked_interpolation,
     corner_values,
     fan_triangles,
+    instance_primvar,
+    primvar_values,
     usd_mesh_topology,
     usd_primvar,
     vertex_normals,
 )
-from ..core.shading.materialx import TIME_OFFSET_PRIMVAR, TIME_SCALE_PRIMVAR
+from ..core.shading.materialx import TIME_PRIMVARS
 from ..core.shading.schema import API_NAME, register
 from ..core.staf import StafModel
-from ..core.usd_stage import render_settings
+from ..core.usd_stage import instance_placements, render_settings, rendered_prims
 
 GREY = (0.18, 0.18, 0.18)  # unbound or unsupported surfaces: a mid grey diffuse
 
@@ -72,8 +74,8 @@ class Mesh:
     ``positions``/``normals``: ``(3 T, 3)`` float32; ``normals`` None for
     faceted shading; ``uvs``: ``(3 T, 2)`` float32 ``st`` (None when absent);
     ``time_scale``/``time_offset``: ``(3 T,)`` float32 of the time primvars
-    (:data:`~pipeline.core.shading.materialx.TIME_SCALE_PRIMVAR`, ...; None when not
-    authored: 1 and 0).
+    (:data:`~pipeline.core.shading.materialx.TIME_PRIMVARS`; None when not authored:
+    their defaults).
     """
 
     path: str
@@ -167,7 +169,7 @@ def _read_mesh(prim, code, world, material_of, where) -> list[Mesh]:
                                         n_interp, *n_args, "normals")
     st, st_interp = usd_primvar(api, "st", code, *n_args)
     time_primvars = [usd_primvar(api, name, code, *n_args, inherited=True)
-                     for name in (TIME_SCALE_PRIMVAR, TIME_OFFSET_PRIMVAR)]
+                     for name in TIME_PRIMVARS]
     left = mesh.GetOrientationAttr().Get(code) == UsdGeom.Tokens.leftHanded
     if left:  # USD's leftHanded winding is clockwise; Mitsuba/GL front faces are CCW
         fv = fv[:, ::-1]
@@ -179,9 +181,9 @@ def _read_mesh(prim, code, world, material_of, where) -> list[Mesh]:
         corner_n = vertex_normals(points, indices[fv])[indices[fv]]
     corner_st = None if st is None else corner_values(st[:, :2], st_interp, fv, tri_face, indices)
     corner_time = [None if values is None else
-                   _finite(corner_values(values.reshape(len(values), -1)[:, 0], interp, fv,
-                                         tri_face, indices), where, name)
-                   for (values, interp), name in zip(time_primvars, TIME_PRIMVARS, strict=True)]
+                   corner_values(values.reshape(len(values), -1)[:, 0], interp, fv, tri_face,
+                                 indices)
+                   for values, interp in time_primvars]
     linear = world[:3, :3]
     positions = points[indices[fv]] @ linear.T + world[:3, 3]
     if corner_n is not None:
@@ -207,31 +209,19 @@ def _read_mesh(prim, code, world, material_of, where) -> list[Mesh]:
     return out
 
 
-#: The primvars that scale and offset a STAF material's global time (as its network).
-TIME_PRIMVARS = (TIME_SCALE_PRIMVAR, TIME_OFFSET_PRIMVAR)
-
-
-def _finite(values: np.ndarray, where: str, name: str) -> np.ndarray:
-    if not np.isfinite(values).all():
-        raise InputError(f"{where}: primvars:{name} holds NaN or Inf")
-    return values
-
-
 def _constant_time(prim, code, where: str) -> tuple[float, float]:
-    """The constant time primvars of a prim without points (a sphere): 1 and 0 unless
-    authored (on it or an ancestor)."""
+    """The constant time primvars of a prim without points (a sphere): their defaults
+    unless authored (on it or an ancestor)."""
     from pxr import UsdGeom
 
     api = UsdGeom.PrimvarsAPI(prim)
     out = []
-    for name, default in zip(TIME_PRIMVARS, (1.0, 0.0), strict=True):
-        values, interp = usd_primvar(api, name, code, 0, 0, 0, where, inherited=True) \
-            if api.FindPrimvarWithInheritance(name) else (None, None)
-        if values is not None and interp != "constant":
-            raise InputError(f"{where}: primvars:{name} is {interp}; a sphere takes a "
-                             "constant one")
-        out.append(default if values is None else
-                   float(_finite(np.ravel(values)[:1], where, name)[0]))
+    for name, default in TIME_PRIMVARS.items():
+        values, interp = primvar_values(api, name, code, where, inherited=True)
+        if values is not None and (interp != "constant" or values.size != 1):
+            raise InputError(f"{where}: primvars:{name} is {interp} with {values.size} "
+                             "values; a sphere takes one constant value")
+        out.append(default if values is None else float(values.ravel()[0]))
     return tuple(out)
 
 
@@ -400,7 +390,7 @@ def read_scene(stage, code: float = 0.0, *, camera: str | None = None) -> SceneD
     InputError
         For a malformed mesh, an unresolvable texture or no camera, naming the prim.
     """
-    from pxr import Usd, UsdGeom, UsdLux, UsdShade
+    from pxr import UsdGeom, UsdLux, UsdShade
 
     from ..core.shading.packaged import PackagedFiles
 
@@ -430,17 +420,8 @@ def read_scene(stage, code: float = 0.0, *, camera: str | None = None) -> SceneD
         return key
 
     meshes, spheres, lights, skipped = [], [], [], set()
-    predicate = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
-    it = iter(Usd.PrimRange(stage.GetPseudoRoot(), predicate))
-    for prim in it:
-        imageable = UsdGeom.Imageable(prim)
-        if imageable and (imageable.ComputeVisibility(code) == UsdGeom.Tokens.invisible or
-                          imageable.ComputePurpose() not in (UsdGeom.Tokens.default_,
-                                                             UsdGeom.Tokens.render)):
-            it.PruneChildren()
-            continue
+    for prim in rendered_prims(stage, code):
         if prim.IsA(UsdGeom.PointInstancer):
-            it.PruneChildren()  # prototypes are drawn through their instances only
             instanced, moving = _instanced_meshes(prim, code, cache, material_of)
             meshes.extend(instanced)
             animated |= moving
@@ -482,38 +463,14 @@ def _instanced_meshes(instancer, code, cache, material_of) -> tuple[list[Mesh], 
 
     where = str(instancer.GetPath())
     pi = UsdGeom.PointInstancer(instancer)
-    time = Usd.TimeCode(code)
-    protos = pi.GetPrototypesRel().GetTargets()
-    indices = np.asarray(pi.GetProtoIndicesAttr().Get(time) or [], np.int64)
-    if len(indices) and (indices.min() < 0 or indices.max() >= len(protos)):
-        raise InputError(f"{where}: a protoIndex is outside the {len(protos)} prototypes")
-    transforms = [_matrix(m) for m in pi.ComputeInstanceTransformsAtTime(time, time)]
-    if len(transforms) != len(indices):  # inactive (masked) instances give no transform
-        raise InputError(f"{where}: {len(transforms)} instance transforms for "
-                         f"{len(indices)} protoIndices (positions and protoIndices differ?)")
+    prototypes, indices, transforms = instance_placements(instancer, code)
     api = UsdGeom.PrimvarsAPI(instancer)
-    per_instance = []
-    for name in TIME_PRIMVARS:
-        primvar = api.FindPrimvarWithInheritance(name)
-        values = None if not primvar or not primvar.HasValue() else \
-            np.atleast_1d(np.asarray(primvar.ComputeFlattened(time), np.float64))
-        if values is None:
-            per_instance.append(None)
-            continue
-        interp = primvar.GetInterpolation()
-        if interp == UsdGeom.Tokens.constant:
-            values = np.full(len(indices), values[0])
-        elif interp not in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) or \
-                len(values) != len(indices):
-            raise InputError(f"{where}: primvars:{name} is {interp} with {len(values)} "
-                             f"values; an instancer takes one per instance ({len(indices)}, "
-                             "vertex or varying) or a constant")
-        per_instance.append(_finite(values, where, name))
+    per_instance = [None if values is None else values.reshape(len(indices), -1)[:, 0]
+                    for values in (instance_primvar(api, name, code, len(indices), where)
+                                   for name in TIME_PRIMVARS)]
     world = _matrix(cache.GetLocalToWorldTransform(instancer))
-    stage = instancer.GetStage()
     out = []
-    for j, path in enumerate(protos):
-        root = stage.GetPrimAtPath(path)
+    for j, root in enumerate(prototypes):
         # Each prototype read once, in its root's space (the root's own transform is in
         # the instance's), then placed per instance.
         local = [mesh for prim in Usd.PrimRange(root) if prim.IsA(UsdGeom.Mesh)

@@ -159,6 +159,37 @@ def test_a_multi_curve_asset_publishes_trimmed_for_a_shot(tmp_path):
     assert max(e["max"] for e in report["error_against_full"]["parameters"].values()) < 1e-5
 
 
+def test_scene_times_pair_time_primvars_of_different_interpolations(model_dir, tmp_path):
+    from pxr import Sdf, Usd, UsdGeom, UsdShade
+
+    publish(model_dir, "plank", tmp_path / "assets")
+    times = np.linspace(0.2, 0.35, 4)
+    path = shot(tmp_path / "shot.usda", tmp_path / "assets" / "plank" / "plank.usda", times)
+    stage = Usd.Stage.Open(str(path))
+    # Two quads: scale per vertex (2 on the right one), offset per face (0.4 on the
+    # right): the right face reaches 2 t + 0.4.
+    strip = UsdGeom.Mesh.Define(stage, "/strip")
+    strip.CreatePointsAttr([(x, y, 0) for y in (0, 1) for x in (0, 1, 2)])
+    strip.CreateFaceVertexCountsAttr([4, 4])
+    strip.CreateFaceVertexIndicesAttr([0, 1, 4, 3, 1, 2, 5, 4])
+    UsdShade.MaterialBindingAPI.Apply(strip.GetPrim()).Bind(
+        UsdShade.Material(stage.GetPrimAtPath("/plank/mtl/STAF")))
+    api = UsdGeom.PrimvarsAPI(strip)
+    api.CreatePrimvar("staf_timeScale", Sdf.ValueTypeNames.FloatArray,
+                      UsdGeom.Tokens.vertex).Set([1, 1, 2, 1, 1, 2])
+    api.CreatePrimvar("staf_timeOffset", Sdf.ValueTypeNames.FloatArray,
+                      UsdGeom.Tokens.uniform).Set([0.0, 0.4])
+    stage.GetRootLayer().Save()
+    reached = scene_times(path)
+    # Both faces' values: every (scale, offset) combination, never a silent default.
+    assert reached.max() == pytest.approx(2 * 0.35 + 0.4, abs=1e-6)
+    assert reached.min() == pytest.approx(0.2, abs=1e-6)  # the plank authors neither
+    api.GetPrimvar("staf_timeOffset").Set([0.0, float("nan")])
+    stage.GetRootLayer().Save()
+    with pytest.raises(InputError, match=r"/strip: primvars:staf_timeOffset holds NaN"):
+        scene_times(path)
+
+
 def test_scenes_that_drive_nothing_are_refused(tmp_path):
     from pxr import Usd
 
@@ -284,6 +315,42 @@ def test_the_shots_cameras_say_the_resolution_it_needs(tmp_path):
     times = np.linspace(0.2, 0.35, 4)
     none = scene_resolution(shot(tmp_path / "nocam.usda", layer, times), (40, 40))
     assert none["reason"] == "no camera" and none["resolution"] is None
+
+
+def test_the_cameras_see_instances_where_they_are_and_not_hidden_surfaces(tmp_path):
+    from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+
+    from pipeline.core.usd_stage import DEFAULT_IMAGE_WIDTH
+    from pipeline.publish.trim import scene_resolution
+
+    make_truth("rusting", (40, 40), seed=1).write(tmp_path / "model")
+    layer = publish(tmp_path / "model", "wall", tmp_path / "assets")
+    d = DEFAULT_IMAGE_WIDTH * 50.0 / 36.0 / 10.0  # the plane at d: 4 texels per pixel
+    path = _camera_shot(tmp_path / "props.usda", layer, distances=[d])
+    stage = Usd.Stage.Open(str(path))
+    # The plane, hidden, right in front of the camera (8 x closer: half a texel per
+    # pixel) says nothing: it does not render.
+    plane = UsdGeom.Mesh(stage.GetPrimAtPath("/plane"))
+    plane.AddTranslateOp().Set(Gf.Vec3d(0, 0, d - d / 8))
+    plane.MakeInvisible()
+    # Its copy as a PointInstancer's prototype, drawn at twice and half the distance:
+    # the near instance (2 texels per pixel) decides, not the prototype where it is
+    # defined (at d, 4).
+    props = UsdGeom.PointInstancer.Define(stage, "/props")
+    proto = stage.DefinePrim("/props/Prototypes/plane")
+    proto.GetReferences().AddInternalReference("/plane")
+    UsdGeom.Imageable(proto).GetVisibilityAttr().Set(UsdGeom.Tokens.inherited)
+    proto.GetAttribute("xformOpOrder").Set(Vt.TokenArray([]))
+    props.CreatePrototypesRel().SetTargets([proto.GetPath()])
+    props.CreateProtoIndicesAttr([0, 0])
+    props.CreatePositionsAttr([(0, 0, -d), (0, 0, d / 2)])
+    UsdGeom.PrimvarsAPI(props).CreatePrimvar("staf_timeOffset", Sdf.ValueTypeNames.FloatArray,
+                                             UsdGeom.Tokens.vertex).Set([0.0, 0.1])
+    stage.GetRootLayer().Save()
+    estimate = scene_resolution(path, (40, 40))
+    assert estimate["surfaces"] == 1
+    assert estimate["texels_per_pixel"] == pytest.approx(2.0, rel=1e-6)
+    assert estimate["resolution"] == 20
 
 
 def test_trim_without_resolution_uses_the_cameras(tmp_path):

@@ -154,23 +154,25 @@ def _staf_image_node(parent, name, typ, t, curve):
 #: name into GLSL identifiers as it is (``i_geomprop_<name>``, ``HdGet_<name>()``).
 TIME_SCALE_PRIMVAR = "staf_timeScale"
 TIME_OFFSET_PRIMVAR = "staf_timeOffset"
+#: Each time primvar with the value it has where it is not authored (t' = t).
+TIME_PRIMVARS = {TIME_SCALE_PRIMVAR: 1.0, TIME_OFFSET_PRIMVAR: 0.0}
 
 
 def _effective_time(parent, time: float):
     """The node giving the global time each shaded point sees: ``time`` scaled and
     offset by the geometry's time primvars (1 and 0 where they are not authored)."""
-    def primvar(name, default):
+    def primvar(name):
         node = parent.addNode("geompropvalue", name, "float")
         node.setInputValue("geomprop", name, "string")
-        node.setInputValue("default", float(default), "float")
+        node.setInputValue("default", TIME_PRIMVARS[name], "float")
         return node
 
     scaled = parent.addNode("multiply", "scaled_time", "float")
     scaled.setInputValue("in1", float(time), "float")
-    scaled.addInput("in2", "float").setConnectedNode(primvar(TIME_SCALE_PRIMVAR, 1.0))
+    scaled.addInput("in2", "float").setConnectedNode(primvar(TIME_SCALE_PRIMVAR))
     shifted = parent.addNode("add", "effective_global_time", "float")
     shifted.addInput("in1", "float").setConnectedNode(scaled)
-    shifted.addInput("in2", "float").setConnectedNode(primvar(TIME_OFFSET_PRIMVAR, 0.0))
+    shifted.addInput("in2", "float").setConnectedNode(primvar(TIME_OFFSET_PRIMVAR))
     return shifted
 
 
@@ -337,5 +339,6 @@ def generate(material, target: str):
     return {s.getName(): s.getSourceCode() for s in stages}
 
 
-__all__ = ["TARGETS", "TIME_OFFSET_PRIMVAR", "TIME_SCALE_PRIMVAR", "bake_textures", "flatten",
-           "generate", "material_document", "staf_library", "standard_libraries", "validate"]
+__all__ = ["TARGETS", "TIME_OFFSET_PRIMVAR", "TIME_PRIMVARS", "TIME_SCALE_PRIMVAR",
+           "bake_textures", "flatten", "generate", "material_document", "staf_library",
+           "standard_libraries", "validate"]
