@@ -395,7 +395,7 @@ def cmd_scatter(args) -> int:
     summary = scatter(args.asset, args.out, count=args.count,
                       rate_range=parse_range(args.rate_range, "rate"),
                       offset_range=parse_range(args.offset_range, "offset"), seed=args.seed,
-                      frames=args.frames, overwrite=args.overwrite)
+                      frames=args.frames, prototype=args.on, overwrite=args.overwrite)
     if args.json:
         _print_json(summary)
     else:
@@ -794,6 +794,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--frames", type=int, default=24,
                    help="time codes 1..N; the global time runs from 0 to 1 over them")
+    p.add_argument("--on", metavar="LAYER[:/PRIM]",
+                   help="instance this prop (the layer's default prim or PRIM; its meshes "
+                        "need st) instead of a card of the sample's aspect")
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=cmd_scatter)
 

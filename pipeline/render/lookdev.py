@@ -163,6 +163,23 @@ def look_at(eye, target, up=(0.0, 1.0, 0.0)):
     return m
 
 
+def define_camera(stage, path, eye, target, *, focal: float, aperture=(24.0, 24.0),
+                  clipping=None):
+    """A ``UsdGeom.Camera`` at ``path`` looking from ``eye`` at ``target`` (+y up);
+    ``focal`` and ``aperture`` (horizontal, vertical) in mm, ``clipping`` (near, far)
+    or USD's default."""
+    from pxr import Gf, UsdGeom
+
+    camera = UsdGeom.Camera.Define(stage, path)
+    camera.CreateFocalLengthAttr(float(focal))
+    camera.CreateHorizontalApertureAttr(float(aperture[0]))
+    camera.CreateVerticalApertureAttr(float(aperture[1]))
+    if clipping is not None:
+        camera.CreateClippingRangeAttr(Gf.Vec2f(*map(float, clipping)))
+    camera.AddTransformOp().Set(Gf.Matrix4d(*look_at(eye, target).ravel().tolist()))
+    return camera
+
+
 def board(half_height: float):
     """A flat board in the z = 0 plane facing +z, x in [-1, 1], y in [-h, h], st (0, 0) at
     its bottom-left: ``(points, counts, indices, normals, st)`` for :func:`define_mesh`."""
@@ -287,12 +304,7 @@ def lookdev_stage(asset_layer: str | os.PathLike, out_path: str | os.PathLike, t
         dome.CreateTextureFileAttr(Sdf.AssetPath(f"./{sky.name}"))
         dome.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
         dome.CreateIntensityAttr(1.0)
-    camera = UsdGeom.Camera.Define(stage, "/Lookdev/Camera")
-    camera.CreateFocalLengthAttr(focal)
-    camera.CreateHorizontalApertureAttr(24.0)
-    camera.CreateVerticalApertureAttr(24.0)
-    camera.CreateClippingRangeAttr(Gf.Vec2f(0.05, 10000.0))
-    camera.AddTransformOp().Set(Gf.Matrix4d(*look_at(eye, target).ravel().tolist()))
+    define_camera(stage, "/Lookdev/Camera", eye, target, focal=focal, clipping=(0.05, 10000.0))
     key = UsdLux.DistantLight.Define(stage, "/Lookdev/Key")
     # The sun's apparent size, normalized: the intensity is the illuminance it gives a
     # surface facing it, in every renderer that follows UsdLux.

@@ -280,11 +280,11 @@ def test_mitsuba_renders_the_package_as_the_version_folder(packaged, tmp_path):
 def test_textures_a_renderer_opens_by_name_come_out_of_the_package(tmp_path):
     """A usdz shot whose dome and preview-surface textures live in the package: Mitsuba
     gets copies (kept as long as the scene description), and renders as from files."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, UsdUtils
+    from pxr import Sdf, Usd, UsdGeom, UsdLux, UsdShade, UsdUtils
 
     from pipeline.core.exr import write_exr
     from pipeline.core.usd_stage import open_stage
-    from pipeline.render.lookdev import define_mesh, look_at, uv_sphere
+    from pipeline.render.lookdev import define_camera, define_mesh, uv_sphere
     from pipeline.render.mitsuba_scene import MitsubaScene
     from pipeline.render.usd_scene import read_scene
 
@@ -310,11 +310,7 @@ def test_textures_a_renderer_opens_by_name_come_out_of_the_package(tmp_path):
     define_mesh(stage, "/W/Ball", uv_sphere(0.5, 32, 16), material)
     dome = UsdLux.DomeLight.Define(stage, "/W/Dome")
     dome.CreateTextureFileAttr("./tex/sky.exr")
-    camera = UsdGeom.Camera.Define(stage, "/W/Camera")
-    camera.CreateFocalLengthAttr(60.0)
-    camera.CreateHorizontalApertureAttr(24.0)
-    camera.CreateVerticalApertureAttr(24.0)
-    camera.AddTransformOp().Set(Gf.Matrix4d(*look_at((0, 0, 3), (0, 0, 0)).ravel().tolist()))
+    define_camera(stage, "/W/Camera", (0, 0, 3), (0, 0, 0), focal=60.0)
     stage.GetRootLayer().Save()
     assert UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(tmp_path / "shot.usda")),
                                          str(tmp_path / "shot.usdz"))

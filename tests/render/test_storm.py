@@ -380,10 +380,10 @@ def test_dome_lights_light_alike_in_storm_and_mitsuba(tmp_path):
     agree in orientation (each half of the sphere its own colour mix) and level, within
     Storm's prefiltered irradiance (1.5% low on a constant dome). A dome's colour tint is
     another matter: Storm's MaterialX lighting takes only its brightest channel."""
-    from pxr import Gf, Usd, UsdGeom, UsdLux, UsdShade
+    from pxr import Usd, UsdGeom, UsdLux, UsdShade
 
     from pipeline.core.exr import write_exr
-    from pipeline.render.lookdev import define_mesh, look_at, uv_sphere
+    from pipeline.render.lookdev import define_camera, define_mesh, uv_sphere
     from pipeline.render.shot import render
 
     p = np.zeros((2, 2, 5))
@@ -405,11 +405,7 @@ def test_dome_lights_light_alike_in_storm_and_mitsuba(tmp_path):
     dome.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
     dome.CreateExposureAttr(0.5)
     dome.AddRotateYOp().Set(30.0)
-    camera = UsdGeom.Camera.Define(stage, "/W/Camera")
-    camera.CreateFocalLengthAttr(60.0)
-    camera.CreateHorizontalApertureAttr(24.0)
-    camera.CreateVerticalApertureAttr(24.0)
-    camera.AddTransformOp().Set(Gf.Matrix4d(*look_at((0, 0, 3), (0, 0, 0)).ravel().tolist()))
+    define_camera(stage, "/W/Camera", (0, 0, 3), (0, 0, 0), focal=60.0)
     stage.GetRootLayer().Save()
     images = {}
     for renderer in ("storm", "mitsuba"):

@@ -265,8 +265,6 @@ def test_staf_scatter_writes_a_shot_of_instances_each_at_its_own_time(asset, tmp
     from pxr import Usd, UsdGeom
 
     from pipeline.cli import main
-    from pipeline.core.brdf import rho_normalized
-    from pipeline.render.scatter import SUN_DIRECTION
     from pipeline.render.shot import render
 
     layer, model = asset
@@ -292,20 +290,9 @@ def test_staf_scatter_writes_a_shot_of_instances_each_at_its_own_time(asset, tmp
                     resolution=(480, 270))
     assert report["warnings"] == []
     image = read_exr_channels(tmp_path / "frames" / "frame_0000.exr", tuple("RGB"))
-    centres, eye = _card_centres_in_pixels(shot, (480, 270))
     positions = np.array(UsdGeom.PointInstancer(stage.GetPrimAtPath("/Shot/Props"))
                          .GetPositionsAttr().Get(), np.float64)
-    for i, (x, y) in enumerate(centres):
-        t = rates[i] * 0.5 + offsets[i]
-        params = model.evaluate(t)[ROWS // 2 - 1:ROWS // 2 + 1,
-                                   COLS // 2 - 1:COLS // 2 + 1].reshape(-1, 5)
-        wo = (eye - positions[i]) / np.linalg.norm(eye - positions[i])
-        wi = np.broadcast_to(SUN_DIRECTION, (4, 3))
-        near = rho_normalized(params[:, :3], params[:, 3], params[:, 4], wi,
-                              np.broadcast_to(wo, (4, 3))) / np.pi * SUN_DIRECTION[2]
-        pixel = image[int(y), int(x)]
-        assert (pixel >= near.min(0) * 0.97).all() and (pixel <= near.max(0) * 1.03).all(), \
-            (i, t, pixel, near)
+    _assert_centres_show_their_time(shot, image, model, positions, rates * 0.5 + offsets)
     with pytest.raises(InputError, match="rates must be > 0"):
         from pipeline.render.scatter import scatter
 
@@ -313,14 +300,94 @@ def test_staf_scatter_writes_a_shot_of_instances_each_at_its_own_time(asset, tmp
     assert not (tmp_path / "bad.usda").exists()
 
 
-def _card_centres_in_pixels(shot, resolution):
-    """Pixel (x, y) of every instance's centre through the shot's camera; the camera's
-    position."""
+def test_staf_scatter_on_a_given_prop_binds_the_asset_over_its_own_material(asset, tmp_path,
+                                                                          capsys):
+    """--on LAYER: the prop (moved off the origin, with a material of its own) is the
+    prototype; each instance wears the asset's material at its own time, centred on the
+    grid; a prop without st is refused and nothing is written."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
+
+    from pipeline.cli import main
+    from pipeline.render.lookdev import board, define_mesh
+    from pipeline.render.shot import render
+    from pipeline.render.usd_scene import read_scene
+
+    layer, model = asset
+    prop = Usd.Stage.CreateNew(str(tmp_path / "plank.usda"))
+    root = UsdGeom.Xform.Define(prop, "/Plank")
+    root.AddTranslateOp().Set(Gf.Vec3d(5, 2, -1))
+    prop.SetDefaultPrim(root.GetPrim())
+    red = UsdShade.Material.Define(prop, "/Plank/Red")
+    surface = UsdShade.Shader.Define(prop, "/Plank/Red/Surface")
+    surface.CreateIdAttr("UsdPreviewSurface")
+    surface.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set((0.8, 0.1, 0.1))
+    red.CreateSurfaceOutput().ConnectToSource(surface.ConnectableAPI(), "surface")
+    define_mesh(prop, "/Plank/Board", board(ROWS / COLS), red)
+    prop.GetRootLayer().Save()
+    shot = tmp_path / "planks.usda"
+    assert main(["scatter", str(layer), "--out", str(shot), "--count", "4", "--on",
+                 str(tmp_path / "plank.usda"), "--offset-range", "0:0.6", "--seed", "2",
+                 "--frames", "3", "--json"]) == 0
+    import json
+
+    offsets = np.array(json.loads(capsys.readouterr().out)["offsets"])
+    stage = Usd.Stage.Open(str(shot))
+    scene = read_scene(stage, 2.0)
+    assert len(scene.meshes) == 4
+    centres = np.array([m.positions.mean(0) for m in scene.meshes], np.float64)
+    assert np.abs(centres[:, 2]).max() < 1e-5 and len(np.unique(centres[:, :2], axis=0)) == 4
+    # The grid (3 across, 2 down: about 16:9) centred on the camera's axis.
+    np.testing.assert_allclose(centres[:, :2].min(0) + centres[:, :2].max(0), 0.0, atol=1e-5)
+    assert len(np.unique(centres[:, 0].round(4))) == 3
+    for mesh, offset in zip(scene.meshes, offsets, strict=True):
+        assert scene.materials[mesh.material].kind == "staf"
+        np.testing.assert_allclose(mesh.time_offset, offset, rtol=1e-6)
+    report = render(shot, tmp_path / "frames", [2.0], renderer="mitsuba", spp=64,
+                    resolution=(480, 270))
+    assert report["warnings"] == []
+    image = read_exr_channels(tmp_path / "frames" / "frame_0000.exr", tuple("RGB"))
+    _assert_centres_show_their_time(shot, image, model, centres, 0.5 + offsets)
+    # Without st the maps have nowhere to go; a missing layer is named.
+    UsdGeom.PrimvarsAPI(prop.GetPrimAtPath("/Plank/Board")).RemovePrimvar("st")
+    prop.GetRootLayer().Save()
+    for target, reason in (("plank.usda", "no mesh with primvars:st under /Plank"),
+                           ("plank.usda:/Nope", "no such prim"),
+                           ("missing.usda", "no such USD file")):
+        assert main(["scatter", str(layer), "--out", str(tmp_path / "bad.usda"), "--count",
+                     "2", "--on", str(tmp_path / target)]) == 1
+        assert reason in capsys.readouterr().err
+        assert not (tmp_path / "bad.usda").exists()
+
+
+def _assert_centres_show_their_time(shot, image, model, centres, times):
+    """Each flat prop's centre (world ``centres`` (N, 3), st (0.5, 0.5), facing +z) in
+    ``image`` is the model at its own time under the shot's sun, seen from its camera
+    (the centre lies between four texels: they bound it, within 3%)."""
+    from pipeline.core.brdf import rho_normalized
+    from pipeline.render.scatter import SUN_DIRECTION
+
+    pixels, eye = _card_centres_in_pixels(shot, image.shape[1::-1], centres)
+    for i, ((x, y), t) in enumerate(zip(pixels, times, strict=True)):
+        params = model.evaluate(t)[ROWS // 2 - 1:ROWS // 2 + 1,
+                                   COLS // 2 - 1:COLS // 2 + 1].reshape(-1, 5)
+        wo = (eye - centres[i]) / np.linalg.norm(eye - centres[i])
+        wi = np.broadcast_to(SUN_DIRECTION, (4, 3))
+        near = rho_normalized(params[:, :3], params[:, 3], params[:, 4], wi,
+                              np.broadcast_to(wo, (4, 3))) / np.pi * SUN_DIRECTION[2]
+        pixel = image[int(y), int(x)]
+        assert (pixel >= near.min(0) * 0.97).all() and (pixel <= near.max(0) * 1.03).all(), \
+            (i, t, pixel, near)
+
+
+def _card_centres_in_pixels(shot, resolution, positions=None):
+    """Pixel (x, y) of every instance's centre (or of world ``positions`` (N, 3))
+    through the shot's camera; the camera's position."""
     from pxr import Usd, UsdGeom
 
     stage = Usd.Stage.Open(str(shot))
-    props = UsdGeom.PointInstancer(stage.GetPrimAtPath("/Shot/Props"))
-    positions = np.array(props.GetPositionsAttr().Get(), np.float64)
+    if positions is None:
+        props = UsdGeom.PointInstancer(stage.GetPrimAtPath("/Shot/Props"))
+        positions = np.array(props.GetPositionsAttr().Get(), np.float64)
     gf = UsdGeom.Camera(stage.GetPrimAtPath("/Shot/Camera")).GetCamera(1.0)
     eye = np.array(gf.transform.ExtractTranslation())
     width, height = resolution
