@@ -8,7 +8,9 @@ becomes a bitmap); anything else a grey diffuse. Lights: distant ->
 ``directional``, sphere -> an emitting ``sphere`` (``point`` when treated as a
 point), rect/disk -> emitting ``rectangle``/``disk`` facing the light's -z, dome ->
 ``envmap`` (same latitude-longitude orientation as USD's, +y up) or
-``constant``.
+``constant``. Meshes that share a material (and have the same vertex data)
+become one Mitsuba mesh: a PointInstancer's thousand copies are one shape,
+not a thousand targets of every BSDF and attribute call.
 
 :meth:`MitsubaScene.render` sets each STAF material's global time from its
 ``inputs:staf:time`` at the frame's time code (``dr.opaque``: no recompile)
@@ -16,6 +18,8 @@ and renders. A static scene is built once for all frames.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 
@@ -35,6 +39,43 @@ def _transform(mi, matrix):
 
 def _rgb(value):
     return {"type": "rgb", "value": [float(v) for v in np.broadcast_to(value, 3)]}
+
+
+def merged_meshes(meshes: list) -> list:
+    """``meshes`` (:class:`~pipeline.render.usd_scene.Mesh`, unrolled corners) joined
+    into one per material and kind of vertex data (normals or not, ``st`` or not), in
+    their first mesh's order; time primvars where any of a group has them (the others
+    at their defaults)."""
+    from ..core.shading.materialx import TIME_PRIMVARS
+
+    groups: dict = {}
+    for mesh in meshes:
+        key = (mesh.material, mesh.normals is None, mesh.uvs is None)
+        groups.setdefault(key, []).append(mesh)
+    out = []
+    for group in groups.values():
+        if len(group) == 1:
+            out.append(group[0])
+            continue
+
+        def joined(field, group=group):
+            parts = [getattr(m, field) for m in group]
+            return None if parts[0] is None else np.concatenate(parts)
+
+        times = []
+        for field, default in zip(("time_scale", "time_offset"), TIME_PRIMVARS.values(),
+                                  strict=True):
+            if all(getattr(m, field) is None for m in group):
+                times.append(None)
+                continue
+            times.append(np.concatenate([
+                np.full(len(m.positions), default, np.float32) if getattr(m, field) is None
+                else getattr(m, field) for m in group]))
+        out.append(dataclasses.replace(
+            group[0], path=f"{group[0].path} (+{len(group) - 1} meshes)",
+            positions=joined("positions"), normals=joined("normals"), uvs=joined("uvs"),
+            time_scale=times[0], time_offset=times[1]))
+    return out
 
 
 class MitsubaScene:
@@ -74,7 +115,7 @@ class MitsubaScene:
         scene = {"type": "scene",
                  "integrator": integrator or {"type": "path", "max_depth": int(max_depth)},
                  "sensor": self._sensor(description.camera, width, height, spp)}
-        for i, mesh in enumerate(description.meshes):
+        for i, mesh in enumerate(merged_meshes(description.meshes)):
             scene[f"mesh_{i}"] = self._mesh(mesh)
         for i, sphere in enumerate(description.spheres):
             scene[f"sphere_{i}"] = {

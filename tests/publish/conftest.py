@@ -57,3 +57,16 @@ def blender_problems():
         return {key: found for key, found in result["errors"].items() if found}
 
     return check
+
+
+@pytest.fixture
+def flip_byte():
+    """``flip_byte(path)``: damage a file in place by flipping the bits of its middle
+    byte (a file that still opens, whose checksum no longer matches)."""
+
+    def flip(path):
+        data = bytearray(path.read_bytes())
+        data[len(data) // 2] ^= 0xFF
+        path.write_bytes(bytes(data))
+
+    return flip

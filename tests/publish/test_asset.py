@@ -217,12 +217,10 @@ def test_concurrent_publishes_get_distinct_versions(model_dir, tmp_path):
         assert Usd.ModelAPI(stage.GetDefaultPrim()).GetAssetVersion() == p.parent.name
 
 
-def test_verify_detects_a_corrupted_texture(model_dir, tmp_path):
+def test_verify_detects_a_corrupted_texture(model_dir, tmp_path, flip_byte):
     entry = publish(model_dir, "check", tmp_path)
     texture = entry.parent / "textures" / "Ks_A.exr"
-    data = bytearray(texture.read_bytes())
-    data[len(data) // 2] ^= 0xFF
-    texture.write_bytes(bytes(data))
+    flip_byte(texture)
     with pytest.raises(InputError, match=r"Ks_A\.exr: checksum differs"):
         verify(entry)
     texture.unlink()

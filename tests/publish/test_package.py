@@ -181,12 +181,10 @@ def test_an_existing_package_is_never_replaced(packaged):
         usdz.write_bytes(before)
 
 
-def test_a_damaged_version_is_refused_and_nothing_is_written(model_dir, tmp_path):
+def test_a_damaged_version_is_refused_and_nothing_is_written(model_dir, tmp_path, flip_byte):
     entry = publish(model_dir, "damaged", tmp_path)
     texture = entry.parent / "textures" / "Ks_D.exr"
-    data = bytearray(texture.read_bytes())
-    data[len(data) // 2] ^= 0x01
-    texture.write_bytes(bytes(data))
+    flip_byte(texture)
     before = _files(tmp_path)
     with pytest.raises(InputError, match=r"Ks_D\.exr: checksum differs"):
         package(entry)

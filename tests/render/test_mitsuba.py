@@ -193,3 +193,27 @@ def test_parameters_below_the_physical_range_render_clamped(scene_and_model):
     assert (image >= 0).all()
     np.testing.assert_allclose(image, exact, rtol=1e-5, atol=1e-6)
     assert model_key(shifted) != model_key(model)
+
+
+def test_meshes_that_share_a_material_become_one_shape_with_their_times():
+    """A PointInstancer's copies join into one Mitsuba mesh per material and kind of
+    vertex data; a copy without time primvars gets their defaults there."""
+    from pipeline.render.mitsuba_scene import merged_meshes
+    from pipeline.render.usd_scene import Mesh
+
+    def mesh(path, material, *, offset=None, normals=True):
+        corners = np.arange(9, dtype=np.float32).reshape(3, 3) + len(path)
+        return Mesh(path, corners, corners if normals else None,
+                    np.zeros((3, 2), np.float32), material,
+                    time_offset=None if offset is None else np.full(3, offset, np.float32))
+
+    meshes = [mesh("/a", "/M", offset=0.3), mesh("/b", "/M"), mesh("/c", "/N"),
+              mesh("/d", "/M", normals=False), mesh("/e", "/M", offset=-0.2)]
+    merged = merged_meshes(meshes)
+    assert [m.material for m in merged] == ["/M", "/N", "/M"]
+    joined = merged[0]
+    np.testing.assert_array_equal(joined.positions, np.concatenate(
+        [meshes[k].positions for k in (0, 1, 4)]))
+    np.testing.assert_allclose(joined.time_offset, [0.3] * 3 + [0.0] * 3 + [-0.2] * 3)
+    assert joined.time_scale is None  # none of them authors it: the BSDF's default
+    assert merged[1] is meshes[2] and merged[2] is meshes[3]
