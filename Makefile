@@ -47,6 +47,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_mitsuba.py
 	$(PY) benchmarks/bench_storm.py
 	$(PY) benchmarks/bench_coherence.py --quick
+	$(PY) benchmarks/bench_instances.py
 	$(VENV)/bin/staf bench fit --out build/bench-fit
 
 clean:
