@@ -50,9 +50,39 @@ def _time_streams(mesh, scale: float = 1.0, offset: float = 0.0) -> None:
         mesh.addStream(stream)
 
 
+def _buffer(image) -> np.ndarray:
+    """``(height, width, channels)`` float32 view of a float ``MaterialXRender.Image``'s
+    buffer, rows in the image's order (GL: the bottom row first); valid only while the
+    image lives (callers: :func:`image_pixels`, :func:`set_image_pixels`). The binding
+    gives the buffer only as an address, so numpy reaches it through ctypes instead of
+    one ``getTexelColor``/``setTexelColor`` call per pixel."""
+    import ctypes
+
+    import MaterialX.PyMaterialXRender as mr
+
+    if image.getBaseType() != mr.BaseType.FLOAT:
+        raise StafError(f"GLSL render: a {image.getBaseType()} image where float was expected")
+    height, width, channels = image.getHeight(), image.getWidth(), image.getChannelCount()
+    address = image.getResourceBuffer()
+    if not address:
+        raise StafError("GLSL render: an image without pixels")
+    buffer = (ctypes.c_float * (height * width * channels)).from_address(address)
+    return np.ctypeslib.as_array(buffer).reshape(height, width, channels)
+
+
+def image_pixels(image) -> np.ndarray:
+    """A copy of a float ``MaterialXRender.Image``'s pixels, ``(height, width,
+    channels)`` float32, rows in the image's order (GL: the bottom row first)."""
+    return _buffer(image).copy()
+
+
+def set_image_pixels(image, pixels: np.ndarray) -> None:
+    """Write ``(height, width, channels)`` ``pixels`` into a float image's buffer."""
+    _buffer(image)[:] = pixels
+
+
 def _oiio_loader():
     """A MaterialX image loader reading EXR (any OpenImageIO format) as float."""
-    import MaterialX as mx
     import MaterialX.PyMaterialXRender as mr
 
     from ..core.color import read_image
@@ -75,9 +105,7 @@ def _oiio_loader():
             if channels == 1:  # a single channel reads as grey, like GL's swizzle
                 padded[..., 1] = padded[..., 2] = padded[..., 0]
             padded[..., 3] = 1.0 if channels < 4 else padded[..., 3]
-            for y in range(height):
-                for x in range(width):
-                    image.setTexelColor(x, y, mx.Color4(*map(float, padded[y, x])))
+            set_image_pixels(image, padded)
             return image
 
     return OiioImageLoader()
@@ -158,8 +186,7 @@ class GlslRender:
         geometry, in GL row order (row 0 is the bottom of the image)."""
         self._run(material, self.renderer.render)
         image = self.renderer.captureImage(None)
-        return np.array([[list(image.getTexelColor(x, y))[:3] for x in range(width)]
-                         for y in range(height)], np.float64)
+        return image_pixels(image)[:height, :width, :3].astype(np.float64)
 
     def unlit(self, material) -> np.ndarray:
         """``(rows, cols, 3)`` emission of an unlit material at every texel centre.
@@ -170,17 +197,13 @@ class GlslRender:
         mu, mv = 1.0 / self.cols, 1.0 / self.rows
         self._run(material, lambda: self.renderer.renderTextureSpace(
             mx.Vector2(-mu, -mv), mx.Vector2(1 + mu, 1 + mv)))
-        image = self.renderer.captureImage(None)
+        image = image_pixels(self.renderer.captureImage(None))
         k = self.k
-        out = np.empty((self.rows, self.cols, 3), np.float32)
-        # Image x runs along u, y along v from the bottom (v = 0) up.
-        for r in range(self.rows):
-            for c in range(self.cols):
-                x = (c + 1) * k + k // 2
-                y = (self.rows - r) * k + k // 2
-                color = image.getTexelColor(x, y)
-                out[r, c] = (color[0], color[1], color[2])
-        return out
+        # Image x runs along u, y along v from the bottom (v = 0) up: texel (r, c)'s
+        # centre is pixel ((c + 1) k + k // 2, (rows - r) k + k // 2).
+        ys = (self.rows - np.arange(self.rows)) * k + k // 2
+        xs = (np.arange(self.cols) + 1) * k + k // 2
+        return image[ys[:, None], xs[None, :], :3].astype(np.float32)
 
 
 def directional_light_document(direction, intensity: float = 1.0):
