@@ -879,25 +879,35 @@ def _main(argv: list[str] | None) -> int:
         return _interrupted(interrupts)
     try:
         if args.command in USD_COMMANDS:
-            with interrupts.held():  # OpenUSD's loader prints and swallows a Ctrl-C
-                import pxr.Usd  # noqa: F401
+            # OpenUSD's module loader prints and swallows a Ctrl-C, and loads a module's
+            # dependencies (pxr.Sdr under UsdShade) on first import: all of them here.
+            with interrupts.held():
+                import pxr.Sdr
+                import pxr.Usd
+                import pxr.UsdGeom
+                import pxr.UsdLux
+                import pxr.UsdRender
+                import pxr.UsdShade
+                import pxr.UsdUtils
+                import pxr.UsdValidation  # noqa: F401
             interrupts.check()
         status = args.func(args)
     except KeyboardInterrupt:
         return _interrupted(interrupts)
-    except (StafError, OSError) as exc:
+    except Exception as exc:
+        if interrupts.pending() is not None and not args.debug:
+            # A library turned the interrupt into an error of its own (pybind11: an
+            # ImportError "initialization failed" when Ctrl-C lands in a module's init).
+            return _interrupted(interrupts)
         if args.debug:
             raise
-        print(f"staf: error: {_one_line(exc, _output_of(args))}", file=sys.stderr)
-        return 1
-    except Exception as exc:  # a bug: one line, and the way to the traceback
-        if args.debug:
-            raise
-        if type(exc).__module__.startswith("pxr") and type(exc).__name__ == "ErrorException":
+        if isinstance(exc, StafError | OSError):
+            print(f"staf: error: {_one_line(exc, _output_of(args))}", file=sys.stderr)
+        elif type(exc).__module__.startswith("pxr") and type(exc).__name__ == "ErrorException":
             print(f"staf: error: {_usd_reason(exc)}", file=sys.stderr)
-            return 1
-        print(f"staf: internal error: {type(exc).__name__}: {_one_line(exc)} (a bug; rerun "
-              "with staf --debug for the traceback)", file=sys.stderr)
+        else:  # a bug: one line, and the way to the traceback
+            print(f"staf: internal error: {type(exc).__name__}: {_one_line(exc)} (a bug; "
+                  "rerun with staf --debug for the traceback)", file=sys.stderr)
         return 1
     if interrupts.pending() is not None:  # received where a library swallowed it
         return _interrupted(interrupts)

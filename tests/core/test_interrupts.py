@@ -141,3 +141,24 @@ def test_sigint_at_any_moment_of_a_publish_changes_nothing_or_finishes_it(model_
             verify(root / "leaf" / "v001")
         outcomes.add(code)
     assert outcomes == {0, 130}  # both sides of the commit were reached
+
+
+@pytest.mark.parametrize("error", [ImportError("initialization failed"),
+                                   OSError("write failed")])
+def test_an_error_a_library_makes_of_an_interrupt_exits_as_interrupted(monkeypatch, capsys,
+                                                                        error):
+    """pybind11 turns a KeyboardInterrupt inside a module's init into an ImportError
+    (seen: Ctrl-C while a publish imported MaterialX): with the interrupt recorded, the
+    run exits as interrupted, not as an internal error."""
+    from pipeline import cli
+
+    def command(args):
+        interrupts._state["pending"] = signal.SIGTERM  # what the handler records
+        raise error
+
+    monkeypatch.setattr(cli, "cmd_verify", command)
+    try:
+        assert cli.main(["verify", "anything"]) == 143
+    finally:
+        interrupts.acknowledge()  # nothing pending for the tests after this one
+    assert capsys.readouterr().err.strip() == "staf: interrupted; nothing was changed"
