@@ -51,6 +51,7 @@ def cmd_fit_staf(args) -> int:
     from .fit import fit_staf
     from .fit import parts as fit_parts
     from .fit.report import format_fit_table
+    from .fit.staf_fit import fits_in_memory
 
     check_output_dir(args.out, overwrite=args.overwrite, inputs=[args.tsv_dir])
     if args.report is not None and Path(args.report).is_dir():
@@ -61,12 +62,19 @@ def cmd_fit_staf(args) -> int:
         raise InputError("--workers/--scheduler run the one-curve fit only, for now "
                          "(drop them or use --curves 1)")
     parts = None
-    if args.curves == "1":
+    header = TsvBrdf.read_header(args.tsv_dir) if args.curves == "1" else None
+    if header is not None and not distributed and fits_in_memory(header):
+        # A stack that fits in memory is fitted from it: staging it to disk as bands
+        # (and reading them back) cost more than the fit of a small sample.
+        model, report = fit_staf(TsvBrdf.read(args.tsv_dir), _fit_options(args),
+                                 progress=_fit_progress())
+        data = report.to_json()
+    elif header is not None:
         from .core.cluster import dask_client
 
-        # The one-curve fit reads the folder band by band (here or on the workers):
-        # no process holds the whole stack.
-        tsv = TsvBrdf.read_header(args.tsv_dir)
+        # Too large to hold, or fitted on a cluster: the folder is read band by band
+        # (here or on the workers), and no process holds the whole stack.
+        tsv = header
         parts = fit_parts.parts_dir(args.out)
         with fit_parts.kept_for_rerun(parts, after_crash=distributed), \
                 dask_client(args.scheduler, args.workers) as client:
@@ -211,6 +219,17 @@ def cmd_synth(args) -> int:
                      "seed": args.seed})
     else:
         print(args.out)
+    return 0
+
+
+def cmd_compile_kernels(args) -> int:
+    from .fit.staf_fit import compile_kernels
+
+    seconds = compile_kernels()
+    if args.json:
+        _print_json({"seconds": round(seconds, 2)})
+    else:
+        print(f"compiled (or found cached) the fit's kernels in {seconds:.1f} s")
     return 0
 
 
@@ -651,6 +670,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--truth-out", type=Path, help="also write the ground-truth model")
     p.set_defaults(func=cmd_synth)
+
+    p = sub.add_parser("compile-kernels",
+                       help="compile the STAF fit's numba kernels into their cache, once per "
+                            "machine (make setup runs it; a farm node's image should too)")
+    p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    p.set_defaults(func=cmd_compile_kernels)
 
     bench = sub.add_parser("bench", help="benchmarks").add_subparsers(dest="what", required=True)
     p = common(bench.add_parser("fit", help="sweep the fit's speed/accuracy knobs"))

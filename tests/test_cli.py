@@ -40,6 +40,25 @@ def test_fit_writes_model_and_report(fitted):
     assert StafModel.read(fitted / "model").shape == (24, 24)
 
 
+def test_a_stack_too_large_to_hold_is_fitted_band_by_band_to_the_same_model(fitted, tmp_path,
+                                                                            monkeypatch):
+    """The module fit read the 24x24x12 stack whole (it fits in memory); with no memory
+    to spare, the same command stages it band by band on disk and fits the same maps,
+    leaving no parts behind."""
+    import pipeline.fit.staf_fit as staf_fit
+
+    seen = []
+    real = staf_fit.fits_in_memory
+    monkeypatch.setattr(staf_fit, "fits_in_memory",
+                        lambda header: seen.append(real(header)) or real(header, share=0.0))
+    assert main(["fit", "staf", str(fitted / "tsv"), "--out", str(tmp_path / "model")]) == 0
+    assert seen == [True]  # it would have fitted in memory
+    staged, held = StafModel.read(tmp_path / "model"), StafModel.read(fitted / "model")
+    for name in "ADRO":
+        np.testing.assert_array_equal(getattr(staged, name), getattr(held, name))
+    assert not list(tmp_path.glob(".*.parts"))
+
+
 @pytest.mark.parametrize("t", [-0.5, 0.0, 0.37, 1.0, 1.8])
 def test_eval_writes_the_model_at_a_global_time(fitted, tmp_path, t):
     out = tmp_path / f"eval_{t}.exr"

@@ -27,7 +27,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import gaussian_filter
 
 from .errors import InputError
 from .params import N_PARAMETERS, PARAMETER_NAMES
@@ -87,6 +86,8 @@ _PROCESS_TERMS: dict[str, tuple[_Term, _Term, _Term]] = {
 
 def smooth_field(shape: tuple[int, int], scale: float, rng: np.random.Generator) -> np.ndarray:
     """Zero-mean, unit-variance smooth random field of correlation length ``scale`` (pixels)."""
+    from scipy.ndimage import gaussian_filter  # here: every command's parser imports PROCESSES
+
     field = gaussian_filter(rng.standard_normal(shape), sigma=max(scale, 0.5), mode="wrap")
     field -= field.mean()
     std = field.std()

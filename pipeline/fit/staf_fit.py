@@ -28,6 +28,7 @@ the few pixels they sample, never the whole stack.
 from __future__ import annotations
 
 import contextlib
+import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -192,12 +193,20 @@ def screen_observations(values: np.ndarray, valid: np.ndarray, scale: float | No
 
 
 def _constant_fit(values: np.ndarray, ok: np.ndarray):
-    """Per pixel: observation count, mean and residual sum of squares of the mean."""
-    w64 = ok.astype(np.float64)
-    pv = np.where(ok, values, 0.0).astype(np.float64)
-    mean = (pv * w64).sum(1) / np.maximum(w64.sum(1), 1e-300)
-    cost_const = (w64 * (pv - mean[:, None]) ** 2).sum(1)
-    return ok.sum(axis=1), mean, cost_const
+    """Per pixel: observation count, mean and residual sum of squares of the mean.
+
+    ``values, ok``: ``(P, F)`` (where ``ok`` is False the value is not used, NaN
+    included). Returns ``(P,)`` counts and float64 mean and sum of squares (0 for a
+    pixel without observations).
+    """
+    # Sums accumulate in float64 from the float32 values; one float64 temporary (the
+    # deviations) where the version before made four (1.3 s of a 400x400x30 fit).
+    observed = np.where(ok, values, np.zeros((), values.dtype))
+    n_obs = ok.sum(axis=1)
+    mean = observed.sum(axis=1, dtype=np.float64) / np.maximum(n_obs, 1)
+    deviation = observed - mean[:, None]
+    deviation *= ok
+    return n_obs, mean, np.einsum("ij,ij->i", deviation, deviation)
 
 
 def noise_sigma(temporal: np.ndarray | None, spatial: np.ndarray | None) -> float:
@@ -987,6 +996,37 @@ def fit_staf(
         return _assemble(tsv, options, (fit_one_parameter(source, times, k, options, run,
                                                           progress, measured.get(name))
                                         for k, name in enumerate(PARAMETER_NAMES)), start)
+
+
+def compile_kernels() -> float:
+    """Compile the STAF fit's numba kernels into numba's cache (once per machine and
+    version: ``make setup`` and ``staf compile-kernels`` run it), so that the first
+    real fit does not pay the compilation (~11 s on a 2-core machine). Fits a small
+    synthetic stack: the kernels are compiled for the argument types a real fit
+    passes. Returns the seconds it took (about 2 when the cache was already there)."""
+    from ..core.synthetic import synthesize
+
+    start = time.perf_counter()
+    fit_staf(synthesize("rusting", (24, 24), 12, seed=0).tsv)
+    return time.perf_counter() - start
+
+
+#: Share of the machine's memory a TSV-BRDF stack may take to be fitted from memory
+#: (:func:`fits_in_memory`); the fit's own arrays are a few bands on top.
+MEMORY_SHARE = 0.25
+
+
+def fits_in_memory(header: TsvHeader, share: float = MEMORY_SHARE) -> bool:
+    """Whether the stack of ``header`` (float32 values and a validity byte per
+    parameter, frame and texel) takes at most ``share`` of this machine's physical
+    memory: then it is read whole and fitted in-process, with no bands staged on disk."""
+    h, w = header.shape
+    stack = h * w * header.n_frames * N_PARAMETERS * (4 + 1)
+    try:
+        memory = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, OSError, ValueError):  # not POSIX: stage, as before
+        return False
+    return stack <= share * memory
 
 
 def measured_noise(metadata: dict) -> dict[str, float]:

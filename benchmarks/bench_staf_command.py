@@ -1,0 +1,116 @@
+"""Benchmark: the whole ``staf fit staf`` command, today against a baseline revision (issue 20).
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_staf_command.py [--sizes 100,200,400] [--frames 30]
+        [--repeats 3] [--baseline REV] [--out DIR]
+
+Times what a user waits for: ``python -m pipeline fit staf TSV --out MODEL`` as a
+new process, on synthetic rusting stacks of ``--sizes`` squared texels over
+``--frames`` frames (written once by ``staf synth``). The same command runs from
+this checkout and from a ``git worktree`` of ``--baseline`` (default: the commit
+before issue 20's work), with the same interpreter and packages, alternating,
+``--repeats`` times each: medians and the ratio. Warm runs reuse numba's cache;
+one cold run per checkout and size starts from an empty cache
+(``NUMBA_CACHE_DIR``), and one first fit after ``staf compile-kernels`` (what
+``make setup`` leaves on a fresh machine) shows what a new install pays. The fitted maps of both are
+compared (largest difference per factor map).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+BASELINE = "cdf9a4f"
+
+
+def _fit(code: Path, tsv: Path, out: Path, cache: Path) -> float:
+    env = {**os.environ, "PYTHONPATH": str(code), "NUMBA_CACHE_DIR": str(cache)}
+    shutil.rmtree(out, ignore_errors=True)
+    start = time.perf_counter()
+    done = subprocess.run([sys.executable, "-m", "pipeline", "fit", "staf", str(tsv), "--out",
+                           str(out)], cwd=code, env=env, capture_output=True, text=True)
+    seconds = time.perf_counter() - start
+    if done.returncode != 0:
+        raise SystemExit(f"fit from {code} failed:\n{done.stderr[-2000:]}")
+    return seconds
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", default="100,200,400")
+    parser.add_argument("--frames", type=int, default=30)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--baseline", default=BASELINE)
+    parser.add_argument("--out", type=Path, default=Path("build/bench-staf-command"))
+    args = parser.parse_args(argv)
+    from pipeline.core.staf import StafModel
+
+    sizes = [int(s) for s in args.sizes.split(",")]
+    work = Path(tempfile.mkdtemp(prefix="bench-staf-"))
+    baseline = work / "baseline"
+    subprocess.run(["git", "worktree", "add", "--detach", str(baseline), args.baseline],
+                   cwd=ROOT, check=True, capture_output=True)
+    rows = []
+    try:
+        for size in sizes:
+            tsv = work / f"tsv{size}"
+            subprocess.run([sys.executable, "-m", "pipeline", "synth", "--process", "rusting",
+                            "--size", str(size), "--frames", str(args.frames), "--out",
+                            str(tsv)], cwd=ROOT, check=True, capture_output=True)
+            row = {"size": size, "frames": args.frames}
+            for name, code in (("today", ROOT), ("baseline", baseline)):
+                cold = work / f"cache-{name}-{size}"
+                row[f"{name}_cold_s"] = _fit(code, tsv, work / f"m-{name}", cold)
+            # A fresh install as make setup leaves it: the kernels compiled, no fit run yet.
+            installed = work / f"cache-setup-{size}"
+            start = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "pipeline", "compile-kernels"], cwd=ROOT,
+                           env={**os.environ, "PYTHONPATH": str(ROOT),
+                                "NUMBA_CACHE_DIR": str(installed)}, check=True,
+                           capture_output=True)
+            row["compile_kernels_s"] = time.perf_counter() - start
+            row["today_after_setup_s"] = _fit(ROOT, tsv, work / "m-today", installed)
+            warm = {name: [] for name in ("today", "baseline")}
+            for _ in range(args.repeats):
+                for name, code in (("today", ROOT), ("baseline", baseline)):
+                    warm[name].append(_fit(code, tsv, work / f"m-{name}",
+                                           work / f"cache-{name}-{size}"))
+            for name, values in warm.items():
+                row[f"{name}_warm_s"] = float(np.median(values))
+            row["speedup_warm"] = row["baseline_warm_s"] / row["today_warm_s"]
+            row["speedup_cold"] = row["baseline_cold_s"] / row["today_cold_s"]
+            today, base = (StafModel.read(work / f"m-{n}") for n in ("today", "baseline"))
+            row["max_difference"] = {f: float(np.abs(getattr(today, f) - getattr(base, f))
+                                              .max()) for f in "ADRO"}
+            rows.append(row)
+            print(f"{size}x{size}x{args.frames}: today {row['today_warm_s']:.2f} s warm "
+                  f"({row['today_cold_s']:.2f} s cold, {row['today_after_setup_s']:.2f} s "
+                  f"first fit after setup), baseline {args.baseline} "
+                  f"{row['baseline_warm_s']:.2f} s ({row['baseline_cold_s']:.2f} s): "
+                  f"{row['speedup_warm']:.2f}x warm, {row['speedup_cold']:.2f}x cold; "
+                  f"largest map difference {max(row['max_difference'].values()):.2e}",
+                  flush=True)
+    finally:
+        subprocess.run(["git", "worktree", "remove", "--force", str(baseline)], cwd=ROOT,
+                       capture_output=True)
+        shutil.rmtree(work, ignore_errors=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "bench_staf_command.json").write_text(json.dumps(
+        {"baseline": args.baseline, "rows": rows}, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
