@@ -99,11 +99,11 @@ def _time_primvar_pairs(stage) -> tuple[np.ndarray, np.ndarray]:
             # What the instancer does not author, its prototypes' own primvars give.
             gprims = [p for root in prototypes for p in Usd.PrimRange(root)
                       if p.IsA(UsdGeom.Gprim)]
+            own = [authored(p) for p in gprims] if None in found else []
             for k, default in enumerate(TIME_PRIMVARS.values()):
-                if found[k] is None and gprims:
-                    own = [authored(p)[k] for p in gprims]
-                    values = [v for v, _ in filter(None, own)]
-                    if any(o is None for o in own):
+                if found[k] is None and own:
+                    values = [p[k][0] for p in own if p[k] is not None]
+                    if any(p[k] is None for p in own):
                         values.append(np.array([default]))
                     found[k] = (np.unique(np.concatenate(values)), "choices")
         elif prim.IsA(UsdGeom.Gprim):
@@ -220,6 +220,7 @@ def scene_resolution(scene: str | os.PathLike, shape: tuple[int, int]) -> dict:
     fewest = np.inf
     for code in map(float, frames):
         cache = UsdGeom.XformCache(code)
+        placements = {}  # per instancer at this frame: (indices, transforms)
         for prim, triangles, instanced in measured:
             if triangles is None:
                 continue
@@ -228,7 +229,10 @@ def scene_resolution(scene: str | os.PathLike, shape: tuple[int, int]) -> dict:
                 points, duv = triangles(code, FOOTPRINT_TRIANGLES)
             else:  # USD row vectors: mesh -> prototype root -> instance -> instancer -> world
                 instancer, j, root = instanced
-                _, indices, transforms = instance_placements(instancer, code)
+                key = instancer.GetPath()
+                if key not in placements:
+                    placements[key] = instance_placements(instancer, code)[1:]
+                indices, transforms = placements[key]
                 placed = transforms[indices == j].transpose(0, 2, 1)
                 if not len(placed):
                     continue

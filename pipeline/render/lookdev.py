@@ -180,6 +180,29 @@ def define_camera(stage, path, eye, target, *, focal: float, aperture=(24.0, 24.
     return camera
 
 
+def relative_reference(layer, out) -> str:
+    """The path of ``layer`` as a layer written at ``out`` references it: relative, so
+    that the two move together (``layer`` as given when they are on different drives)."""
+    try:
+        return os.path.relpath(layer, Path(out).resolve().parent)
+    except ValueError:  # another drive
+        return str(layer)
+
+
+def referenced_asset(stage, path, asset_layer, out):
+    """A prim at ``path`` referencing a published asset's entry layer (relative to the
+    stage's file ``out``), with the asset's own preview geometry made invisible: the
+    stage draws the material on geometry of its own."""
+    from pxr import Usd, UsdGeom
+
+    asset = stage.DefinePrim(path)
+    asset.GetReferences().AddReference(relative_reference(asset_layer, out))
+    for prim in Usd.PrimRange(asset):
+        if prim.IsA(UsdGeom.Gprim):
+            UsdGeom.Imageable(prim).MakeInvisible()
+    return asset
+
+
 def board(half_height: float):
     """A flat board in the z = 0 plane facing +z, x in [-1, 1], y in [-h, h], st (0, 0) at
     its bottom-left: ``(points, counts, indices, normals, st)`` for :func:`define_mesh`."""
@@ -258,15 +281,7 @@ def lookdev_stage(asset_layer: str | os.PathLike, out_path: str | os.PathLike, t
     stage.SetEndTimeCode(max(times))
     root = UsdGeom.Xform.Define(stage, "/Lookdev")
     stage.SetDefaultPrim(root.GetPrim())
-    asset = stage.DefinePrim("/Lookdev/Asset")
-    try:
-        reference = os.path.relpath(asset_layer, out_path.resolve().parent)
-    except ValueError:  # another drive
-        reference = str(asset_layer)
-    asset.GetReferences().AddReference(reference)
-    for prim in Usd.PrimRange(asset):  # the asset's own preview card stays out of the shot
-        if prim.IsA(UsdGeom.Gprim):
-            UsdGeom.Imageable(prim).MakeInvisible()
+    asset = referenced_asset(stage, "/Lookdev/Asset", asset_layer, out_path)
     material = _staf_material(stage, asset)
     time_input = material.CreateInput("staf:time", Sdf.ValueTypeNames.Float)
     for t in times:

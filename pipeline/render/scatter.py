@@ -19,7 +19,15 @@ import numpy as np
 
 from ..core.errors import InputError
 from ..core.folders import atomic_output_file
-from .lookdev import _staf_material, board, define_camera, define_mesh, look_at
+from .lookdev import (
+    _staf_material,
+    board,
+    define_camera,
+    define_mesh,
+    look_at,
+    referenced_asset,
+    relative_reference,
+)
 
 #: Gap between neighbouring props, as a share of a prop's width (and height).
 GAP = 0.2
@@ -69,9 +77,8 @@ def _prototype(stage, path: str, layer: Path, prim_path: str | None, material,
     if not prim:
         raise InputError(f"{what}: no such prim" if prim_path else
                          f"{what}: the layer has no default prim (name one: LAYER:/PRIM)")
-    meshes = [p for p in Usd.PrimRange(prim) if p.IsA(UsdGeom.Mesh) and
-              UsdGeom.PrimvarsAPI(p).GetPrimvar("st").HasValue()]
-    if not meshes:
+    if not any(p.IsA(UsdGeom.Mesh) and UsdGeom.PrimvarsAPI(p).GetPrimvar("st").HasValue()
+               for p in Usd.PrimRange(prim)):
         raise InputError(f"{what}: no mesh with primvars:st under {prim.GetPath()} (the "
                          "material's maps need texture coordinates)")
     bounds = UsdGeom.BBoxCache(Usd.TimeCode.Default(),
@@ -80,12 +87,8 @@ def _prototype(stage, path: str, layer: Path, prim_path: str | None, material,
     if box.IsEmpty():
         raise InputError(f"{what}: {prim.GetPath()} has no extent")
     root = stage.DefinePrim(path)
-    try:
-        reference = os.path.relpath(layer.resolve(), out.resolve().parent)
-    except ValueError:
-        reference = str(layer.resolve())
-    root.GetReferences().AddReference(reference, Sdf.Path(prim_path) if prim_path else
-                                      Sdf.Path())
+    root.GetReferences().AddReference(relative_reference(layer.resolve(), out),
+                                      Sdf.Path(prim_path) if prim_path else Sdf.Path())
     UsdShade.MaterialBindingAPI.Apply(root).Bind(
         material, UsdShade.Tokens.strongerThanDescendants)
     return np.array(box.GetMin(), np.float64), np.array(box.GetMax(), np.float64)
@@ -146,15 +149,7 @@ def scatter(asset: str | os.PathLike, out: str | os.PathLike, *, count: int,
         stage.SetEndTimeCode(frames)
         root = UsdGeom.Xform.Define(stage, "/Shot")
         stage.SetDefaultPrim(root.GetPrim())
-        source = stage.DefinePrim("/Shot/Asset")
-        try:  # relative, so that the shot and the assets move together
-            reference = os.path.relpath(layer, out.resolve().parent)
-        except ValueError:  # another drive
-            reference = str(layer)
-        source.GetReferences().AddReference(reference)
-        for prim in Usd.PrimRange(source):  # its own preview card stays out of the shot
-            if prim.IsA(UsdGeom.Gprim):
-                UsdGeom.Imageable(prim).MakeInvisible()
+        source = referenced_asset(stage, "/Shot/Asset", layer, out)
         material = _staf_material(stage, source)
         time = material.CreateInput("staf:time", Sdf.ValueTypeNames.Float)
         for frame in range(1, frames + 1):
