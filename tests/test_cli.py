@@ -278,9 +278,13 @@ def test_eval_reads_a_published_asset(fitted, tmp_path):
         done = run("eval", source, "--time", "0.35", "--out", tmp_path / name)
         assert done.returncode == 0, done.stderr
     a, b = read_exr(tmp_path / "model.exr"), read_exr(tmp_path / "asset.exr")
-    for p in PARAMETER_NAMES:  # float32 storage: a few ulps
-        np.testing.assert_allclose(b[p], a[p], rtol=0,
-                                   atol=4 * np.finfo(np.float32).eps * np.abs(a[p]).max())
+    from pipeline.core.staf import StafModel
+    from pipeline.publish.encoding import encoding_bound
+
+    bound = encoding_bound(StafModel.read(fitted / "model"), 0.35)
+    for k, p in enumerate(PARAMETER_NAMES):  # as the textures' encodings allow
+        assert np.abs(b[p] - a[p]).max() <= bound[k] + 4 * np.finfo(np.float32).eps * \
+            np.abs(a[p]).max()
 
 
 def test_publish_for_a_scene_through_the_command_line(fitted, tmp_path):

@@ -225,6 +225,49 @@ class StafModel:
         return replace(self, A=A, D=D, R=R, O=O, phi=tuple(sets[0]),
                        extra_phi=tuple(tuple(c) for c in sets[1:]))
 
+    def texture_gauge(self) -> StafModel:
+        """The same model in the gauge that half-float textures store best.
+
+        Two exact transforms (every prediction unchanged, to float rounding):
+
+        - every phi spans exactly [0, 1] over its samples: ``phi -> (phi - lo) /
+          (hi - lo)``, ``A -> A (hi - lo)``, ``D -> D + A lo``. In the paper's gauge
+          (:meth:`normalized`, <A> = 1) ``A phi`` and ``D`` cancel over much of J,
+          so both carry more digits than the parameter; here ``D`` is the
+          parameter where phi is lowest and ``A`` its whole change. A flat curve
+          is left as it is.
+        - every parameter's largest rate sits just below a power of two:
+          ``R -> s R``, ``O -> s O``, ``J -> s J``. A texel's rounding error in R
+          moves its effective time in proportion to R, so the largest rates cost
+          the most; at the top of a binade they get a float's finest relative step.
+
+        Each curve set is mapped by its own phi range; the rate scale of a
+        parameter is shared by all sets. The gauge of a model in this gauge is
+        itself, bit for bit.
+        """
+        A, D = self.A.astype(np.float64), self.D.astype(np.float64)
+        R, O = self.R.astype(np.float64), self.O.astype(np.float64)
+        sets = [list(c) for c in self.curve_sets]
+        labels = self.label_map()
+        for k in range(N_PARAMETERS):
+            top = float(R[..., k].max())
+            scale = 2.0 ** np.ceil(np.log2(top)) * (1 - 2.0**-11) / top
+            R[..., k] *= scale
+            O[..., k] *= scale
+            for c, curves in enumerate(sets):
+                member = labels == c
+                samples = curves[k].samples
+                lo, hi = float(samples.min()), float(samples.max())
+                if hi > lo:
+                    D[member, k] += A[member, k] * lo
+                    A[member, k] *= hi - lo
+                    # clipped: rounding leaves -1e-17 where the curve is lowest
+                    samples = np.clip((samples - lo) / (hi - lo), 0.0, 1.0)
+                j0, j1 = curves[k].domain
+                curves[k] = PhiCurve((j0 * scale, j1 * scale), samples)
+        return replace(self, A=A, D=D, R=R, O=O, phi=tuple(sets[0]),
+                       extra_phi=tuple(tuple(c) for c in sets[1:]))
+
     # ------------------------------------------------------------------ I/O
     def write(
         self,

@@ -39,6 +39,7 @@ from ..core.folders import (
 from ..core.params import PARAMETER_GROUPS as GROUPS
 from ..core.shading.usd_material import COLOR_SPACES, define_material
 from ..core.staf import StafModel
+from .encoding import ERROR_BUDGET, EXACT, TIMES, Encoding, choose_encodings
 from .validate import validation_problems
 
 NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
@@ -83,9 +84,11 @@ EXR_HEADER_PAGE = 4096
 
 
 def _write_texture(path: Path, planes: list[np.ndarray],
-                   levels: list[list[np.ndarray]] | None = None) -> None:
-    """A tiled, MIP-mapped float EXR of ``planes`` (``(H, W)`` each, one per channel),
-    at least :data:`EXR_HEADER_PAGE` bytes long.
+                   levels: list[list[np.ndarray]] | None = None,
+                   encoding: Encoding = EXACT) -> None:
+    """A tiled, MIP-mapped EXR of ``planes`` (``(H, W)`` each, one per channel) stored
+    as ``encoding`` says (:mod:`pipeline.publish.encoding`), at least
+    :data:`EXR_HEADER_PAGE` bytes long.
 
     ``levels``: the planes of MIP levels 1, 2 ... (:func:`pipeline.fit.downsample.
     mip_shapes`), written as they are; without them OpenImageIO box-filters the
@@ -93,16 +96,20 @@ def _write_texture(path: Path, planes: list[np.ndarray],
     is written again with a ``stafHeaderPadding`` header string making up the rest,
     so that it opens in Storm from a package too.
     """
-    _write_texture_once(path, planes, levels)
+    planes = [encoding.stored(p) for p in planes]
+    if levels is not None:
+        levels = [[encoding.stored(p) for p in level] for level in levels]
+    _write_texture_once(path, planes, levels, encoding)
     short = EXR_HEADER_PAGE - path.stat().st_size
     if short > 0:
-        _write_texture_once(path, planes, levels, padding=" " * (short + 64))
+        _write_texture_once(path, planes, levels, encoding, padding=" " * (short + 64))
         if path.stat().st_size < EXR_HEADER_PAGE:
             raise StafError(f"{path}: {path.stat().st_size} bytes after padding, fewer than "
                             f"an EXR header page ({EXR_HEADER_PAGE})")
 
 
-def _write_texture_once(path: Path, planes, levels, padding: str = "") -> None:
+def _write_texture_once(path: Path, planes, levels, encoding: Encoding,
+                        padding: str = "") -> None:
     from ..core.interrupts import native
 
     oiio = native("OpenImageIO")
@@ -112,7 +119,9 @@ def _write_texture_once(path: Path, planes, levels, padding: str = "") -> None:
 
     if levels is None:
         spec = oiio.ImageSpec()
-        spec.attribute("compression", "zip")
+        spec.set_format(oiio.TypeDesc(encoding.pixel_type))
+        spec.attribute("compression", encoding.compression)
+        spec.attribute("DateTime", "")  # no write time: the same texture, the same bytes
         source = oiio.ImageBuf(pixels(planes))
         if padding:
             source.specmod().attribute("stafHeaderPadding", padding)
@@ -126,11 +135,13 @@ def _write_texture_once(path: Path, planes, levels, padding: str = "") -> None:
     try:
         for i, level in enumerate([planes, *levels]):
             data = pixels(level)
-            spec = oiio.ImageSpec(data.shape[1], data.shape[0], data.shape[2], "float")
+            spec = oiio.ImageSpec(data.shape[1], data.shape[0], data.shape[2],
+                                  encoding.pixel_type)
             spec.tile_width = spec.tile_height = 64
-            spec.attribute("compression", "zip")
+            spec.attribute("compression", encoding.compression)
             spec.attribute("textureformat", "Plain Texture")
             spec.attribute("wrapmodes", "black,black")
+            spec.attribute("DateTime", "")  # no write time: the same texture, the same bytes
             if padding and i == 0:
                 spec.attribute("stafHeaderPadding", padding)
             if not (out.open(str(path), spec, "Create" if i == 0 else "AppendMIPLevel")
@@ -283,7 +294,7 @@ def trim(asset: str | os.PathLike, scene: str | os.PathLike, *,
         raise InputError(f"{asset}: is a trimmed package already; trim the full asset")
     model = read_asset(version_dir)
     return _run_steps(collect(model, version_dir, version_dir.parent, name, for_scene=scene,
-                              resolution=resolution))
+                              resolution=resolution, in_texture_gauge=True))
 
 
 #: The folder of an asset's trimmed streams: ``ROOT/NAME/shots/SHOT/vNNN``.
@@ -318,7 +329,9 @@ def _version_dir(path: Path) -> Path:
 @dataclass
 class Collected:
     """What :func:`collect` gathers: the model to publish (trimmed for a shot if asked),
-    where it came from, and the version stream it goes to."""
+    where it came from, and the version stream it goes to. ``in_texture_gauge``: the
+    model is a published one's (its values as stored), kept in the gauge it came in so
+    that trimming rounds nothing again."""
 
     model: StafModel
     source: Path
@@ -326,6 +339,7 @@ class Collected:
     stream: Path
     trim_report: dict | None
     started: float
+    in_texture_gauge: bool = False
 
 
 @dataclass
@@ -336,8 +350,10 @@ class Extracted:
     collected: Collected
     staging: Path
     version: int
+    model: StafModel
     textures: dict
     mip_report: dict
+    encoding_report: dict
     problems: list[str] | None = None
 
 
@@ -350,7 +366,7 @@ class Integrated:
 
 
 def collect(model: StafModel, source: Path, asset_dir: Path, name: str, *, for_scene=None,
-            resolution=None) -> Collected:
+            resolution=None, in_texture_gauge: bool = False) -> Collected:
     """The first step: trim ``model`` for the shot if asked (:func:`trim_stream`) and check
     the destination; nothing is written."""
     t0 = time.time()
@@ -377,7 +393,7 @@ def collect(model: StafModel, source: Path, asset_dir: Path, name: str, *, for_s
     _check_destination(asset_dir.parent, asset_dir)
     if stream != asset_dir:
         _check_destination(stream.parent, stream)
-    return Collected(model, Path(source), name, stream, trim_report, t0)
+    return Collected(model, Path(source), name, stream, trim_report, t0, in_texture_gauge)
 
 
 @contextlib.contextmanager
@@ -431,20 +447,30 @@ def _check_destination(root: Path, asset_dir: Path) -> None:
 
 
 def extract(collected: Collected, staging: Path) -> Extracted:
-    """Write the version into ``staging``: textures (with their MIP levels), layers,
-    report and manifest, numbered as the stream's next version."""
-    model = collected.model
+    """Write the version into ``staging``, numbered as the stream's next version: the
+    model in its texture gauge (:meth:`~pipeline.core.staf.StafModel.texture_gauge`),
+    its factor textures (with their MIP levels) each encoded by measured error
+    (:func:`~pipeline.publish.encoding.choose_encodings`), textures identical to an
+    earlier version's as hard links to it (:func:`_link_unchanged`), layers, report
+    and manifest."""
+    model = collected.model if collected.in_texture_gauge else \
+        collected.model.texture_gauge()
     tex_dir = staging / "textures"
     tex_dir.mkdir()
     textures: dict[str, dict[str, str]] = {}
     mips, mip_report = _mip_levels(model)
+    encodings, error = choose_encodings(model)
+    encoded = {}
     for group, ks in GROUPS.items():
         textures[group] = {}
         for factor in ("A", "D", "R", "O"):
             file = f"{group}_{factor}.exr"
+            encoding = encodings[group][factor]
             _write_texture(tex_dir / file, [getattr(model, factor)[..., k] for k in ks],
                            None if mips is None else
-                           [[getattr(m, factor)[..., k] for k in ks] for m in mips])
+                           [[getattr(m, factor)[..., k] for k in ks] for m in mips],
+                           encoding)
+            encoded[file] = {**encoding.as_dict(), "bytes": (tex_dir / file).stat().st_size}
             textures[group][factor] = f"./textures/{file}"
         file = f"{group}_phi.exr"
         _write_texture(tex_dir / file, [np.asarray(model.phi[k].samples,
@@ -459,16 +485,83 @@ def extract(collected: Collected, staging: Path) -> Extracted:
         _write_texture(tex_dir / "curve_labels.exr", [model.labels.astype(np.float32)])
         for group in textures:
             textures[group]["labels"] = "./textures/curve_labels.exr"
+    encoding_report = {
+        "gauge": "texture_gauge: phi over [0, 1], largest rate below a power of two",
+        "error_budget": ERROR_BUDGET, "times": [float(TIMES[0]), float(TIMES[-1]), TIMES.size],
+        "textures": encoded, "evaluation_error": {k: round(v, 7) for k, v in error.items()},
+        "shared": _link_unchanged(tex_dir, _asset_root(collected.stream))}
     extracted = Extracted(collected, staging, max(versions(collected.stream), default=0) + 1,
-                          textures, mip_report)
+                          model, textures, mip_report, encoding_report)
     _stamp(extracted)
     return extracted
+
+
+def _asset_root(stream: Path) -> Path:
+    """``ROOT/NAME`` of a version stream (itself, or ``ROOT/NAME/shots/SHOT``'s)."""
+    return stream.parent.parent if stream.parent.name == SHOTS else stream
+
+
+def _published_files(asset_dir: Path) -> dict[str, Path]:
+    """sha256 -> a file of a published version of the asset (its own and its shot
+    streams'), from their manifests; the newest version's first."""
+    manifests = sorted((*asset_dir.glob(f"v*/{MANIFEST}"),
+                        *asset_dir.glob(f"{SHOTS}/*/v*/{MANIFEST}")),
+                       key=lambda p: p.stat().st_mtime, reverse=True)
+    out: dict[str, Path] = {}
+    for manifest in manifests:
+        if not VERSION_RE.fullmatch(manifest.parent.name):
+            continue
+        with contextlib.suppress(InputError):
+            files = read_json_object(manifest).get("files")
+            for rel, digest in (files.items() if isinstance(files, dict) else ()):
+                out.setdefault(digest, manifest.parent / rel)
+    return out
+
+
+def _link_unchanged(tex_dir: Path, asset_dir: Path) -> dict[str, str]:
+    """Replace each staged texture that an earlier version holds byte for byte with a
+    hard link to that file; ``{texture: the file it links to, relative to ROOT/NAME}``.
+
+    A version's files are read-only once integrated (:func:`_seal`), so a linked file
+    cannot change under an older version; the earlier file is checked against its
+    digest before it is shared, and a link that cannot be made (another file system,
+    no permission) leaves the written copy."""
+    published = _published_files(asset_dir) if asset_dir.is_dir() else {}
+    shared = {}
+    for path in sorted(tex_dir.iterdir()):
+        earlier = published.get(digest := _sha256(path))
+        if earlier is None or earlier.is_symlink() or not earlier.is_file() or \
+                earlier.stat().st_size != path.stat().st_size or _sha256(earlier) != digest:
+            continue
+        link = path.with_name(f".{path.name}.link")
+        try:
+            os.link(earlier, link)
+            os.replace(link, path)
+        except OSError:
+            link.unlink(missing_ok=True)
+            continue
+        shared[path.name] = str(earlier.relative_to(asset_dir))
+    return shared
+
+
+def _seal(version_dir: Path, *, writable: bool = False) -> None:
+    """Make a version's files read-only (``writable``: its own layers, report and
+    manifest writable again, to restamp them; never the textures, which may be
+    shared with another version)."""
+    for path in version_dir.rglob("*"):
+        if not path.is_file() or path.is_symlink():
+            continue
+        if writable and path.parent.name == "textures":
+            continue
+        mode = path.stat().st_mode
+        path.chmod(mode | 0o200 if writable else mode & ~0o222)
 
 
 def _stamp(extracted: Extracted) -> None:
     """The parts that carry the version number: layers, report, manifest."""
     c, staging, version = extracted.collected, extracted.staging, extracted.version
-    _entry_layer(staging / f"{c.name}.usda", c.name, version, c.model, extracted.textures)
+    _entry_layer(staging / f"{c.name}.usda", c.name, version, extracted.model,
+                 extracted.textures)
     (staging / "report.json").unlink(missing_ok=True)
     (staging / MANIFEST).unlink(missing_ok=True)
     payload = sorted(p for p in staging.rglob("*") if p.is_file())
@@ -476,8 +569,11 @@ def _stamp(extracted: Extracted) -> None:
         "format": "staf-publish-report", "version": 1, "asset": c.name,
         "asset_version": f"v{version:03d}", "model": str(c.source.resolve()),
         "files": len(payload), "bytes": sum(p.stat().st_size for p in payload),
+        "bytes_shared": sum((staging / "textures" / f).stat().st_size
+                            for f in extracted.encoding_report["shared"]),
         "seconds": round(time.time() - c.started, 3), "trim": c.trim_report,
-        "mip_levels": extracted.mip_report, "ok": True}, indent=1) + "\n")
+        "mip_levels": extracted.mip_report, "encoding": extracted.encoding_report,
+        "ok": True}, indent=1) + "\n")
     files = sorted(p for p in staging.rglob("*") if p.is_file() and p.name != MANIFEST)
     manifest = {"format": "staf-asset-manifest", "version": 1, "asset": c.name,
                 "asset_version": f"v{version:03d}",
@@ -514,6 +610,7 @@ def integrate(extracted: Extracted) -> Integrated:
     while True:
         target = c.stream / f"v{extracted.version:03d}"
         with interrupts.deferred():
+            _seal(extracted.staging)
             try:
                 os.rename(extracted.staging, target)  # atomic; fails if the number is taken
             except OSError:
@@ -524,6 +621,7 @@ def integrate(extracted: Extracted) -> Integrated:
                 _update_latest(c.stream, c.name)
                 return Integrated(target, target / f"{c.name}.usda")
         extracted.version = max(versions(c.stream), default=extracted.version) + 1
+        _seal(extracted.staging, writable=True)
         _stamp(extracted)
         validate(extracted)
 

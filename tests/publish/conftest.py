@@ -62,9 +62,11 @@ def blender_problems():
 @pytest.fixture
 def flip_byte():
     """``flip_byte(path)``: damage a file in place by flipping the bits of its middle
-    byte (a file that still opens, whose checksum no longer matches)."""
+    byte (a file that still opens, whose checksum no longer matches). Published files
+    are read-only: it makes the file writable first, as its owner could."""
 
     def flip(path):
+        path.chmod(path.stat().st_mode | 0o200)
         data = bytearray(path.read_bytes())
         data[len(data) // 2] ^= 0xFF
         path.write_bytes(bytes(data))

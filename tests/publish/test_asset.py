@@ -115,19 +115,27 @@ def test_publish_writes_a_valid_versioned_asset(model_dir, tmp_path):
     assert Sdf.Layer.FindOrOpen(str(first)).GetFileFormat().formatId == "usda"
 
 
-def test_textures_hold_the_model_exactly(model_dir, tmp_path):
+def test_textures_hold_the_model_as_their_encodings_say(model_dir, tmp_path):
+    """The factor textures hold the model in its texture gauge, each value exactly as
+    its encoding stores it (half, or float with rounded mantissa), in the pixel type
+    the report names; the MIP levels are the fitted ones, stored the same way."""
     import OpenImageIO as oiio
 
     from pipeline.core.staf import StafModel
+    from pipeline.publish.encoding import Encoding
 
     entry = publish(model_dir, "tex", tmp_path)
-    model = StafModel.read(model_dir)
+    model = StafModel.read(model_dir).texture_gauge()
+    report = json.loads((entry.parent / "report.json").read_text())["encoding"]
+    encoding = Encoding(**{k: v for k, v in report["textures"]["Kd_R.exr"].items()
+                           if k != "bytes"})
     inp = oiio.ImageInput.open(str(entry.parent / "textures" / "Kd_R.exr"))
     spec = inp.spec()
     assert spec.tile_width > 0 and inp.seek_subimage(0, 1)  # tiled and mip-mapped
     inp.seek_subimage(0, 0)
+    assert str(inp.spec().format) == encoding.pixel_type
     pixels = np.asarray(inp.read_image(0, 0, 0, 3, "float")).reshape(8, 10, 3)
-    np.testing.assert_array_equal(pixels, model.R[..., :3])
+    np.testing.assert_array_equal(pixels, encoding.stored(model.R[..., :3]))
     # The coarser levels are the fitted ones (each predicting its footprint's
     # average), in the floor-halving chain Hydra Storm accepts as authored levels.
     fitted = mip_levels(model)
@@ -137,7 +145,8 @@ def test_textures_hold_the_model_exactly(model_dir, tmp_path):
         h, w = expected.shape
         assert (inp.spec().height, inp.spec().width) == (h, w)
         pixels = np.asarray(inp.read_image(0, level, 0, 3, "float")).reshape(h, w, 3)
-        np.testing.assert_allclose(pixels, expected.R[..., :3], rtol=1e-6, atol=1e-7)
+        stored = encoding.stored(expected.R[..., :3])
+        np.testing.assert_allclose(pixels, stored, rtol=1e-6, atol=1e-7)
     assert not inp.seek_subimage(0, len(fitted) + 1)
     inp.close()
     report = json.loads((entry.parent / "report.json").read_text())["mip_levels"]
@@ -273,17 +282,24 @@ def test_a_shot_binding_the_material_to_its_mesh_composes_and_validates(model_di
 
 @pytest.mark.parametrize("t", [-0.4, 0.0, 0.3, 1.0, 1.7])
 def test_the_asset_alone_evaluates_like_the_model(model_dir, tmp_path, t):
-    """Must show: eval from the published layer + textures equals the model within the
-    storage precision (float32 textures and curve samples: a few float32 ulps)."""
+    """Must show: eval from the published layer + textures equals the model within what
+    the texture encodings allow (:func:`~pipeline.publish.encoding.encoding_bound`,
+    plus a few float32 ulps), and the report's measured error is within the budget
+    of four textures."""
     from pipeline.core.shading.usd_material import read_asset
     from pipeline.core.staf import StafModel
+    from pipeline.publish.encoding import ERROR_BUDGET, encoding_bound
 
     entry = publish(model_dir, "evaluable", tmp_path)
     model = StafModel.read(model_dir)
+    expected = model.evaluate(t)
+    bound = encoding_bound(model, t) + 4 * np.finfo(np.float32).eps * np.abs(expected).max()
     for source in (entry, entry.parent, tmp_path / "evaluable" / "evaluable.usda"):
-        expected = model.evaluate(t)
-        ulps = 4 * np.finfo(np.float32).eps * np.abs(expected).max()
-        np.testing.assert_allclose(read_asset(source).evaluate(t), expected, rtol=0, atol=ulps)
+        difference = np.abs(read_asset(source).evaluate(t) - expected).max(axis=(0, 1))
+        assert (difference <= bound).all(), (difference, bound)
+    report = json.loads((entry.parent / "report.json").read_text())["encoding"]
+    assert 0 < max(report["evaluation_error"].values()) <= 4 * ERROR_BUDGET
+    assert all(e["max_error"] <= ERROR_BUDGET for e in report["textures"].values())
 
 
 def test_read_asset_refuses_what_is_not_an_asset(tmp_path):
@@ -319,6 +335,7 @@ def test_a_model_with_several_curve_sets_publishes_and_reads_back(tmp_path):
     from pipeline.core.shading.usd_material import read_asset
     from pipeline.core.synthetic import step_and_bump_truth
     from pipeline.publish.asset import publish, verify
+    from pipeline.publish.encoding import encoding_bound
 
     model = step_and_bump_truth((8, 10))
     model.write(tmp_path / "model")
@@ -328,7 +345,8 @@ def test_a_model_with_several_curve_sets_publishes_and_reads_back(tmp_path):
     assert back.n_curves == 2
     np.testing.assert_array_equal(back.labels, model.labels)
     for t in (-0.1, 0.4, 1.2):
-        np.testing.assert_allclose(back.evaluate(t), model.evaluate(t), atol=1e-6)
+        difference = np.abs(back.evaluate(t) - model.evaluate(t)).max(axis=(0, 1))
+        assert (difference <= encoding_bound(model, t) + 1e-6).all()
     stage = Usd.Stage.Open(str(layer))
     prim = stage.GetPrimAtPath("/apple/mtl/STAF")
     assert prim.GetAttribute("staf:curveCount").Get() == 2

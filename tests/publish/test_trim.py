@@ -13,6 +13,7 @@ from pipeline.core.staf import StafModel
 from pipeline.core.synthetic import make_truth
 from pipeline.fit.downsample import box_downsampled, downsample_error
 from pipeline.publish.asset import publish, trim, verify, versions
+from pipeline.publish.encoding import encoding_bound
 from pipeline.publish.trim import scene_times, trim_model
 
 
@@ -64,10 +65,12 @@ def test_trimmed_asset_equals_the_full_one_on_the_scene_frames(model_dir, tmp_pa
         "./v001/plank.usda"
     assert verify(trimmed.parent)["version"] == "v001"
     a, b = read_asset(full), read_asset(trimmed)
-    for t in times:  # the same curve samples; the domain's ends differ in float32 ulps
-        expected = a.evaluate(t)
-        ulps = 8 * np.finfo(np.float32).eps * np.abs(expected).max()
-        np.testing.assert_allclose(b.evaluate(t), expected, rtol=0, atol=ulps)
+    model = StafModel.read(model_dir)
+    for t in times:  # each as close to the model as its texture encodings allow
+        expected = model.evaluate(t)
+        bound = encoding_bound(model, t) + 8 * np.finfo(np.float32).eps * np.abs(expected).max()
+        for asset in (a, b):
+            assert (np.abs(asset.evaluate(t) - expected).max(axis=(0, 1)) <= bound).all()
     report = json.loads((trimmed.parent / "report.json").read_text())["trim"]
     assert report["time_range"] == pytest.approx([0.2, 0.35])
     kept = [p["kept_samples"] for p in report["parameters"].values()]
@@ -150,10 +153,12 @@ def test_a_multi_curve_asset_publishes_trimmed_for_a_shot(tmp_path):
     times = np.linspace(0.5, 0.75, 6)
     scene = shot(tmp_path / "shot.usda", full.parent.parent / "apple.usda", times)
     trimmed = trim(full.parent, scene)
-    back = read_asset(trimmed)
+    back, published = read_asset(trimmed), read_asset(full)
     assert back.n_curves == 2
-    for t in times:
-        np.testing.assert_allclose(back.evaluate(t), model.evaluate(t), rtol=0, atol=1e-6)
+    for t in times:  # the published values, trimmed without rounding them again
+        np.testing.assert_allclose(back.evaluate(t), published.evaluate(t), rtol=0, atol=1e-6)
+        assert (np.abs(back.evaluate(t) - model.evaluate(t)).max(axis=(0, 1)) <=
+                encoding_bound(model, t) + 1e-6).all()
     report = json.loads((trimmed.parent / "report.json").read_text())["trim"]
     assert report["bytes_left_out"] > 0
     assert max(e["max"] for e in report["error_against_full"]["parameters"].values()) < 1e-5
@@ -214,9 +219,15 @@ def test_staf_trim_trims_a_published_version_into_its_shot_stream(model_dir, tmp
     for source in (asset_dir / "plank.usda", full, full.parent):  # pointer, layer, folder
         trimmed = trim(source, scene)
         assert trimmed.parents[1] == asset_dir / "shots" / "sh010"
-        a, b = read_asset(from_model), read_asset(trimmed)
+        # From the asset: its published values, trimmed without rounding them again;
+        # from the model: rounded once in the trimmed gauge. Both within the bound.
+        a, b, published = read_asset(from_model), read_asset(trimmed), read_asset(full)
         for t in times:
-            np.testing.assert_allclose(b.evaluate(t), a.evaluate(t), rtol=0, atol=1e-6)
+            np.testing.assert_allclose(b.evaluate(t), published.evaluate(t), rtol=0,
+                                       atol=1e-6)
+            expected = StafModel.read(model_dir).evaluate(t)
+            assert (np.abs(a.evaluate(t) - expected).max(axis=(0, 1)) <=
+                    encoding_bound(StafModel.read(model_dir), t) + 1e-6).all()
     assert [p.parent.name for p in (asset_dir / "shots" / "sh010").glob("v*/plank.usda")] \
         and versions(asset_dir / "shots" / "sh010") == [1, 2, 3, 4]
     assert versions(asset_dir) == [1]

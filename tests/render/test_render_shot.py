@@ -11,6 +11,7 @@ import pipeline.publish  # noqa: F401
 from pipeline.core.brdf import rho_normalized
 from pipeline.core.errors import InputError
 from pipeline.core.exr import read_exr, read_exr_channels
+from pipeline.core.shading.usd_material import read_asset
 from pipeline.core.synthetic import make_truth, static_sample
 from pipeline.render.usd_scene import read_scene
 
@@ -24,7 +25,10 @@ def asset(tmp_path_factory):
     root = tmp_path_factory.mktemp("assets")
     model = make_truth("rusting", (ROWS, COLS), seed=3)  # non-monotonic Kd phi, textured
     model.write(root / "model")
-    return publish(root / "model", "rust", root / "published"), model
+    layer = publish(root / "model", "rust", root / "published")
+    # What the renderers must show exactly is the asset as published (its textures'
+    # encodings are checked against the model in tests/publish/test_encoding.py).
+    return layer, read_asset(layer)
 
 
 def _flat_shot(tmp_path, asset_layer, wi):

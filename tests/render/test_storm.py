@@ -14,6 +14,7 @@ import pytest
 
 from pipeline.core.errors import StafError
 from pipeline.core.exr import read_exr_channels
+from pipeline.core.shading.usd_material import read_asset
 from pipeline.core.synthetic import make_truth, static_sample
 from pipeline.publish.asset import publish
 from pipeline.render.texel_check import interpolated_parameters
@@ -27,7 +28,10 @@ def asset(tmp_path_factory):
     root = tmp_path_factory.mktemp("storm")
     model = make_truth("rusting", (ROWS, COLS), seed=3)  # textured, non-monotonic phi
     model.write(root / "model")
-    return publish(root / "model", "rust", root / "assets"), model
+    layer = publish(root / "model", "rust", root / "assets")
+    # What the renderers must show exactly is the asset as published (its textures'
+    # encodings are checked against the model in tests/publish/test_encoding.py).
+    return layer, read_asset(layer)
 
 
 @pytest.fixture(scope="module")

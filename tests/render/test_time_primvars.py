@@ -11,6 +11,7 @@ import pytest
 import pipeline.publish  # noqa: F401  (registers the schema plugin)
 from pipeline.core.errors import InputError, StafError
 from pipeline.core.exr import read_exr_channels
+from pipeline.core.shading.usd_material import read_asset
 from pipeline.core.synthetic import make_truth
 from pipeline.publish.asset import publish
 from pipeline.render.texel_check import board_shot, interpolated_parameters, interpolated_radiance
@@ -26,7 +27,10 @@ def asset(tmp_path_factory):
     root = tmp_path_factory.mktemp("primvars")
     model = make_truth("rusting", (ROWS, COLS), seed=3)
     model.write(root / "model")
-    return publish(root / "model", "rust", root / "assets"), model
+    layer = publish(root / "model", "rust", root / "assets")
+    # What the renderers must show exactly is the asset as published (its textures'
+    # encodings are checked against the model in tests/publish/test_encoding.py).
+    return layer, read_asset(layer)
 
 
 def _with_primvars(shot, prim_path, *, scale=None, offset=None, ramp=None):
