@@ -108,8 +108,11 @@ def run_demo(out: Path, *, frames: int = 12, texels: int = 32,
     t0 = clock()
     entry = publish(out / "model", f"demo_{process}", out / "assets")
     asset_diff = float(np.abs(read_asset(entry).evaluate(t_mid) - back.evaluate(t_mid)).max())
+    encoding = json.loads((entry.parent / "report.json").read_text())["encoding"]
     stages.append(("publish USD asset, eval from it", clock() - t0,
-                   f"{entry.parent.name}, max |asset - model| {asset_diff:.1e}"))
+                   f"{entry.parent.name}, max |asset - model| {asset_diff:.1e} (textures' "
+                   f"encoding: at most {max(encoding['evaluation_error'].values()):.2%} "
+                   "of a parameter's range)"))
 
     from .render.shot import render
 
