@@ -134,7 +134,7 @@ def radiance_variance(radiance: np.ndarray, sensor: dict, exposures_s) -> np.nda
     return out
 
 
-@numba.njit
+@numba.njit(cache=True)  # compiled at set-up (staf compile-kernels), not per process
 def _merge_variance(L, exposures, gain, headroom, read2, out):
     """:func:`radiance_variance` of every value of ``L`` (flat), into ``out``; exposures
     ascending. One pass per value: this runs on every pixel of every image."""
