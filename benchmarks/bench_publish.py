@@ -81,22 +81,12 @@ def _root_growth(code: Path, model: Path, scratch: Path) -> dict:
             "second_publish_adds": _du(root / "bench") - one}
 
 
-def _stored_model(model, encodings):
-    from pipeline.core.params import PARAMETER_GROUPS
-
-    maps = {f: np.array(getattr(model, f)) for f in "ADRO"}
-    for group, ks in PARAMETER_GROUPS.items():
-        for f in "ADRO":
-            maps[f][..., list(ks)] = encodings[group][f].stored(maps[f][..., list(ks)])
-    return dataclasses.replace(model, **maps)
-
-
 def _encodings_table(model_dir: Path, scratch: Path) -> list[dict]:
     from pipeline.core.params import PARAMETER_GROUPS, PARAMETER_NAMES
     from pipeline.core.staf import StafModel
     from pipeline.fit import mip_levels
     from pipeline.publish.asset import _write_texture
-    from pipeline.publish.encoding import TIMES, Encoding, choose_encodings
+    from pipeline.publish.encoding import TIMES, Encoding, choose_encodings, stored_factors
 
     paper = StafModel.read(model_dir)
     exact = paper.evaluate_frames(TIMES)
@@ -133,7 +123,8 @@ def _encodings_table(model_dir: Path, scratch: Path) -> list[dict]:
                                [[getattr(m, f)[..., k] for k in ks] for m in levels[gauge]],
                                encodings[group][f])
         seconds = time.perf_counter() - t0
-        back = _stored_model(model, encodings).evaluate_frames(TIMES)
+        back = dataclasses.replace(model, **stored_factors(model, encodings)) \
+            .evaluate_frames(TIMES)
         error = np.abs(back - exact).max(axis=(0, 1, 2)) / span
         pixel_types = sorted({e.pixel_type for d in encodings.values() for e in d.values()})
         rows.append({"encoding": name, "gauge": gauge, "pixel_types": pixel_types,

@@ -229,7 +229,7 @@ def cmd_compile_kernels(args) -> int:
     if args.json:
         _print_json({"seconds": round(seconds, 2)})
     else:
-        print(f"compiled (or found cached) the fit's kernels in {seconds:.1f} s")
+        print(f"compiled (or found cached) the fits' kernels in {seconds:.1f} s")
     return 0
 
 
@@ -672,8 +672,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_synth)
 
     p = sub.add_parser("compile-kernels",
-                       help="compile the STAF fit's numba kernels into their cache, once per "
-                            "machine (make setup runs it; a farm node's image should too)")
+                       help="compile the STAF and BRDF fits' numba kernels into their "
+                            "cache, once per machine (make setup runs it; a farm node's "
+                            "image should too)")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.set_defaults(func=cmd_compile_kernels)
 

@@ -80,6 +80,18 @@ class PhiCurve:
         s = self.samples
         return np.where(finite, s[k] + frac * (s[k + 1] - s[k]), np.nan)
 
+    def at_float32(self, effective_time: np.ndarray) -> np.ndarray:
+        """:meth:`__call__` in float32 arithmetic, for finite float32 effective times
+        (any shape): the same clamped linear interpolant, a quarter of the memory
+        traffic, for callers that evaluate millions of texels and times."""
+        samples = np.asarray(self.samples, np.float32)
+        x = (effective_time - np.float32(self.domain[0])) * np.float32(1.0 / self.step)
+        np.clip(x, 0.0, samples.size - 1, out=x)
+        k = np.minimum(x.astype(np.int32), samples.size - 2)
+        x -= k
+        low = samples[k]
+        return low + x * (samples[k + 1] - low)
+
     def derivative(self, effective_time) -> np.ndarray:
         """d phi / d t' of the interpolant; 0 where t' is clamped (outside J)."""
         t = np.asarray(effective_time, dtype=np.float64)

@@ -15,7 +15,7 @@ rounded to 11 bits 9.9 MB; among EXR's lossless compressions zip is the
 smallest on these data (piz, rle and none are 10-50% larger).
 
 Half floats carry 11 significant bits, so the model is first put in the gauge
-where that matters least (:meth:`~pipeline.core.staf.StafModel.unit_curves`).
+where that matters least (:meth:`~pipeline.core.staf.StafModel.texture_gauge`).
 """
 
 from __future__ import annotations
@@ -98,7 +98,8 @@ class _Reference:
     texels and ``times``, and the largest difference a set of stored factors makes.
 
     Evaluated in chunks of texels, in threads (numpy releases the GIL), so memory stays
-    flat in the map size and the temporaries stay in cache."""
+    flat in the map size and the temporaries stay in cache. A context manager: leaving
+    it stops the threads."""
 
     def __init__(self, model, times):
         self.model = model
@@ -115,6 +116,12 @@ class _Reference:
             lows, highs = zip(*self._map(extremes), strict=True)
             self.span[k] = max(highs) - min(lows)
 
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self._pool.shutdown()
+
     def _map(self, fn):
         n = self.labels.size
         return list(self._pool.map(fn, [slice(a, a + CHUNK) for a in range(0, n, CHUNK)]))
@@ -128,24 +135,12 @@ class _Reference:
         if phi is None:
             tau = R * self.times - O
             if self.model.n_curves > 1:
-                phi = np.choose(self.labels[sl], [self._phi(c[k], tau)
+                phi = np.choose(self.labels[sl], [c[k].at_float32(tau)
                                                   for c in self.model.curve_sets])
             else:
-                phi = self._phi(self.model.phi[k], tau)
+                phi = self.model.phi[k].at_float32(tau)
         with np.errstate(invalid="ignore", over="ignore"):
             return np.maximum(A * phi + D, np.float32(PARAMETER_MINIMUM[k])), phi
-
-    @staticmethod
-    def _phi(curve, tau):
-        """phi at effective times ``tau`` (float32): the curve's linear interpolation,
-        clamped to J, as :class:`~pipeline.core.phi.PhiCurve` computes it."""
-        samples = np.asarray(curve.samples, np.float32)
-        x = (tau - np.float32(curve.domain[0])) * np.float32(1.0 / curve.step)
-        np.clip(x, 0.0, samples.size - 1, out=x)
-        i = np.minimum(x.astype(np.int32), samples.size - 2)
-        x -= i
-        low = samples[i]
-        return low + x * (samples[i + 1] - low)
 
     def error(self, k, stored: dict[str, np.ndarray]) -> float:
         """Largest ``|parameter k from stored - exact|`` as a fraction of its range (inf
@@ -198,7 +193,7 @@ def choose_encodings(model, *, budget: float = ERROR_BUDGET,
     ----------
     model
         A :class:`~pipeline.core.staf.StafModel` (best in the gauge of
-        :meth:`~pipeline.core.staf.StafModel.unit_curves`).
+        :meth:`~pipeline.core.staf.StafModel.texture_gauge`).
     budget
         Largest error one texture may add, as a fraction of each parameter's
         range over the texels and ``times``.
@@ -214,16 +209,24 @@ def choose_encodings(model, *, budget: float = ERROR_BUDGET,
     """
     if not budget > 0:
         raise ValueError(f"error budget must be positive, got {budget}")
-    ref = _Reference(model, times)
-    encodings = {group: {f: _choose(ref, f, ks, budget) for f in FACTORS}
-                 for group, ks in PARAMETER_GROUPS.items()}
-    error = {}
-    for group, ks in PARAMETER_GROUPS.items():
-        for k in ks:
-            stored = {f: encodings[group][f].stored(getattr(model, f)[..., k])
-                      for f in FACTORS}
-            error[PARAMETER_NAMES[k]] = ref.error(k, stored)
+    with _Reference(model, times) as ref:
+        encodings = {group: {f: _choose(ref, f, ks, budget) for f in FACTORS}
+                     for group, ks in PARAMETER_GROUPS.items()}
+        stored = stored_factors(model, encodings)
+        error = {name: ref.error(k, {f: stored[f][..., k] for f in FACTORS})
+                 for k, name in enumerate(PARAMETER_NAMES)}
     return encodings, error
+
+
+def stored_factors(model, encodings) -> dict[str, np.ndarray]:
+    """``{factor: (H, W, 5) float32}``: ``model``'s factor maps as the textures of
+    ``encodings`` (``{group: {factor: Encoding}}``, as :func:`choose_encodings` gives;
+    a missing one exact) hold them."""
+    out = {f: np.array(getattr(model, f), np.float32) for f in FACTORS}
+    for group, ks in PARAMETER_GROUPS.items():
+        for f, encoding in encodings.get(group, {}).items():
+            out[f][..., list(ks)] = encoding.stored(out[f][..., list(ks)])
+    return out
 
 
 def encoding_bound(model, t: float, *, budget: float = ERROR_BUDGET) -> np.ndarray:
@@ -236,6 +239,7 @@ def encoding_bound(model, t: float, *, budget: float = ERROR_BUDGET) -> np.ndarr
     window a rounded rate moves effective time in proportion to ``|t|``, so the
     bound grows with it. ``model``: the exact model, in any gauge.
     """
-    ref = _Reference(model, TIMES)
+    with _Reference(model, TIMES) as ref:
+        span = ref.span
     reach = max(1.0, abs(float(t)) / max(abs(float(TIMES[0])), abs(float(TIMES[-1]))))
-    return len(FACTORS) * budget * ref.span * reach
+    return len(FACTORS) * budget * span * reach

@@ -59,3 +59,14 @@ def test_polynomial_and_json_round_trip():
 def test_invalid_curves_are_refused(domain, samples, match):
     with pytest.raises(InputError, match=match):
         PhiCurve(domain, samples)
+
+
+def test_the_float32_interpolant_is_the_curve_to_float32_rounding():
+    """Inside J, at its ends, outside it and exactly on the samples."""
+    phi = PhiCurve.from_polynomial([0.6, -2.5, 2.2, 0.0], (-0.3, 1.7), 64)
+    s = np.concatenate([np.linspace(-1.0, 2.5, 1001), phi.grid()]).astype(np.float32)
+    out = phi.at_float32(s)
+    assert out.dtype == np.float32
+    scale = np.abs(phi.samples).max()
+    np.testing.assert_allclose(out, phi(s), rtol=0, atol=8 * np.finfo(np.float32).eps * scale)
+    assert out[0] == np.float32(phi.samples[0]) and out[1000] == np.float32(phi.samples[-1])

@@ -17,6 +17,7 @@ from pipeline.publish.encoding import (
     choose_encodings,
     encoding_bound,
     round_mantissa,
+    stored_factors,
 )
 
 
@@ -48,14 +49,8 @@ def _measured(model, encodings):
     """The model evaluated from its stored factors (``{group: {factor: Encoding}}``,
     missing ones exact), against the exact one, as a fraction of each parameter's
     range over TIMES (independent of the module's own evaluation: StafModel.evaluate)."""
-    from pipeline.core.params import PARAMETER_GROUPS
-
-    stored = {f: np.array(getattr(model, f)) for f in "ADRO"}
-    for group, ks in PARAMETER_GROUPS.items():
-        for f, encoding in encodings.get(group, {}).items():
-            stored[f][..., list(ks)] = encoding.stored(stored[f][..., list(ks)])
     exact = model.evaluate_frames(TIMES)
-    back = dataclasses.replace(model, **stored).evaluate_frames(TIMES)
+    back = dataclasses.replace(model, **stored_factors(model, encodings)).evaluate_frames(TIMES)
     return np.abs(back - exact).max(axis=(0, 1, 2)) / np.ptp(exact, axis=(0, 1, 2))
 
 
@@ -137,10 +132,7 @@ def test_encoding_bound_holds_outside_the_window():
     model = make_truth("charring", (12, 12), seed=5)
     gauged = model.texture_gauge()
     encodings, _ = choose_encodings(gauged)
-    stored = {f: np.concatenate([encodings[g][f].stored(getattr(gauged, f)[..., list(ks)])
-                                 for g, ks in (("Kd", (0, 1, 2)), ("Ks", (3,)),
-                                               ("sigma", (4,)))], -1) for f in "ADRO"}
-    back = dataclasses.replace(gauged, **stored)
+    back = dataclasses.replace(gauged, **stored_factors(gauged, encodings))
     for t in (-1.5, 0.5, 2.5):
         difference = np.abs(back.evaluate(t) - model.evaluate(t)).max(axis=(0, 1))
         assert (difference <= encoding_bound(model, t) + 1e-6).all()
