@@ -46,12 +46,12 @@ def _print_json(data) -> None:
 
 # ---------------------------------------------------------------- commands
 def cmd_fit_staf(args) -> int:
+    from concurrent.futures import ThreadPoolExecutor
+
     from .core.folders import check_output_dir, write_text_atomic
     from .core.tsv import TsvBrdf
-    from .fit import fit_staf
     from .fit import parts as fit_parts
-    from .fit.report import format_fit_table
-    from .fit.staf_fit import fits_in_memory
+    from .fit.tiles import fits_in_memory
 
     check_output_dir(args.out, overwrite=args.overwrite, inputs=[args.tsv_dir])
     if args.report is not None and Path(args.report).is_dir():
@@ -61,13 +61,25 @@ def cmd_fit_staf(args) -> int:
     if args.curves != "1" and distributed:
         raise InputError("--workers/--scheduler run the one-curve fit only, for now "
                          "(drop them or use --curves 1)")
+    try:
+        curves = args.curves if args.curves == "auto" else int(args.curves)
+    except ValueError:
+        raise InputError(f"--curves {args.curves!r}: expected auto or a number") from None
     parts = None
     header = TsvBrdf.read_header(args.tsv_dir) if args.curves == "1" else None
-    if header is not None and not distributed and fits_in_memory(header):
+    in_memory = header is None or (not distributed and fits_in_memory(header))
+    with ThreadPoolExecutor(max_workers=1) as reader:
+        # The frames decode (without the GIL) on the other core while the fit's
+        # modules import: 0.4 s of a 400x400x30 fit.
+        stack = reader.submit(TsvBrdf.read, args.tsv_dir) if in_memory else None
+        from .fit import fit_staf
+        from .fit.report import format_fit_table
+
+        tsv = stack.result() if stack is not None else None
+    if header is not None and tsv is not None:
         # A stack that fits in memory is fitted from it: staging it to disk as bands
         # (and reading them back) cost more than the fit of a small sample.
-        model, report = fit_staf(TsvBrdf.read(args.tsv_dir), _fit_options(args),
-                                 progress=_fit_progress())
+        model, report = fit_staf(tsv, _fit_options(args), progress=_fit_progress())
         data = report.to_json()
     elif header is not None:
         from .core.cluster import dask_client
@@ -84,11 +96,6 @@ def cmd_fit_staf(args) -> int:
     else:
         from .fit.multi import curves_json, fit_staf_curves
 
-        tsv = TsvBrdf.read(args.tsv_dir)
-        try:
-            curves = args.curves if args.curves == "auto" else int(args.curves)
-        except ValueError:
-            raise InputError(f"--curves {args.curves!r}: expected auto or a number") from None
         model, multi = fit_staf_curves(tsv, curves, _fit_options(args),
                                        progress=_fit_progress())
         report = multi["fit"]

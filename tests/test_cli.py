@@ -45,11 +45,11 @@ def test_a_stack_too_large_to_hold_is_fitted_band_by_band_to_the_same_model(fitt
     """The module fit read the 24x24x12 stack whole (it fits in memory); with no memory
     to spare, the same command stages it band by band on disk and fits the same maps,
     leaving no parts behind."""
-    import pipeline.fit.staf_fit as staf_fit
+    import pipeline.fit.tiles as tiles
 
     seen = []
-    real = staf_fit.fits_in_memory
-    monkeypatch.setattr(staf_fit, "fits_in_memory",
+    real = tiles.fits_in_memory
+    monkeypatch.setattr(tiles, "fits_in_memory",
                         lambda header: seen.append(real(header)) or real(header, share=0.0))
     assert main(["fit", "staf", str(fitted / "tsv"), "--out", str(tmp_path / "model")]) == 0
     assert seen == [True]  # it would have fitted in memory

@@ -118,18 +118,24 @@ def _varpro_cost(u, off, t, p, w, samples, j0, inv_step, last, sw, sp, spp):
     return max(spp - a * sgp - d * sp, 0.0), a, d
 
 
-@numba.njit(fastmath=_FASTMATH)
-def _reduced_normal_equations(u, off, a, d, t, p, w, samples, j0, inv_step, last, sw, out):
-    """Gauss-Newton system of the projected problem in (log R, O).
+#: Entries of the per-point sums of :func:`_projection_sums`.
+_SG, _SGG, _SGP, _SE1, _SE2, _SGE1, _SGE2, _S11, _S12, _S22, _SPE1, _SPE2 = range(12)
+_N_SUMS = 12
 
-    With A, D eliminated (Kaufman's variable projection), the Jacobian
-    columns ``dm/dlogR = A phi' R t`` and ``dm/dO = -A phi'`` are projected
-    onto the complement of span{phi, 1}. Writes (h11, h12, h22, b1, b2) to
-    ``out``; returns False when phi is constant over the frames.
+
+@numba.njit(fastmath=_FASTMATH)
+def _projection_sums(u, off, t, p, w, samples, j0, inv_step, last, s):
+    """One pass over the frames at (log R, O): every weighted sum that the projected
+    residual (:func:`_cost_from_sums`) and its Gauss-Newton system
+    (:func:`_normal_from_sums`) are formed from, written to ``s`` (``_N_SUMS``,).
+
+    A Levenberg-Marquardt step that is accepted needs both at its new point: one
+    pass instead of two. Each sum accumulates exactly as in :func:`_varpro_cost`.
     """
     rate = np.exp(u)
     sg = 0.0
     sgg = 0.0
+    sgp = 0.0
     se1 = 0.0
     se2 = 0.0
     sge1 = 0.0
@@ -147,6 +153,7 @@ def _reduced_normal_equations(u, off, a, d, t, p, w, samples, j0, inv_step, last
             e2 = -dg
             sg += wj * g
             sgg += wj * g * g
+            sgp += wj * g * p[j]
             se1 += wj * e1
             se2 += wj * e2
             sge1 += wj * g * e1
@@ -156,6 +163,50 @@ def _reduced_normal_equations(u, off, a, d, t, p, w, samples, j0, inv_step, last
             s22 += wj * e2 * e2
             spe1 += wj * p[j] * e1
             spe2 += wj * p[j] * e2
+    s[_SG] = sg
+    s[_SGG] = sgg
+    s[_SGP] = sgp
+    s[_SE1] = se1
+    s[_SE2] = se2
+    s[_SGE1] = sge1
+    s[_SGE2] = sge2
+    s[_S11] = s11
+    s[_S12] = s12
+    s[_S22] = s22
+    s[_SPE1] = spe1
+    s[_SPE2] = spe2
+
+
+@numba.njit(inline="always", fastmath=_FASTMATH)
+def _cost_from_sums(s, sw, sp, spp):
+    """(cost, A, D) of :func:`_varpro_cost` from the sums of :func:`_projection_sums`."""
+    sg = s[_SG]
+    sgg = s[_SGG]
+    sgp = s[_SGP]
+    det = sw * sgg - sg * sg
+    if det <= 1e-12 * (sw * sgg + 1e-300):
+        return max(spp - sp * sp / sw, 0.0), 0.0, sp / sw
+    a = (sw * sgp - sg * sp) / det
+    d = (sp - a * sg) / sw
+    return max(spp - a * sgp - d * sp, 0.0), a, d
+
+
+@numba.njit(fastmath=_FASTMATH)
+def _normal_from_sums(s, a, d, sw, out):
+    """Gauss-Newton system of the projected problem in (log R, O).
+
+    With A, D eliminated (Kaufman's variable projection), the Jacobian
+    columns ``dm/dlogR = A phi' R t`` and ``dm/dO = -A phi'`` are projected
+    onto the complement of span{phi, 1}. From the sums of
+    :func:`_projection_sums` at the point and its (A, D), writes (h11, h12,
+    h22, b1, b2) to ``out``; returns False when phi is constant over the frames.
+    """
+    sg = s[_SG]
+    sgg = s[_SGG]
+    se1 = s[_SE1]
+    se2 = s[_SE2]
+    sge1 = s[_SGE1]
+    sge2 = s[_SGE2]
     det = sgg * sw - sg * sg
     if det <= 1e-12 * (sw * sgg + 1e-300):
         return False
@@ -164,11 +215,11 @@ def _reduced_normal_equations(u, off, a, d, t, p, w, samples, j0, inv_step, last
     q12 = (sge1 * (sw * sge2 - sg * se2) + se1 * (sgg * se2 - sg * sge2)) / det
     q22 = (sge2 * (sw * sge2 - sg * se2) + se2 * (sgg * se2 - sg * sge2)) / det
     a2 = a * a
-    out[0] = max(a2 * (s11 - q11), 0.0)
-    out[1] = a2 * (s12 - q12)
-    out[2] = max(a2 * (s22 - q22), 0.0)
-    out[3] = a * (spe1 - a * sge1 - d * se1)
-    out[4] = a * (spe2 - a * sge2 - d * se2)
+    out[0] = max(a2 * (s[_S11] - q11), 0.0)
+    out[1] = a2 * (s[_S12] - q12)
+    out[2] = max(a2 * (s[_S22] - q22), 0.0)
+    out[3] = a * (s[_SPE1] - a * sge1 - d * se1)
+    out[4] = a * (s[_SPE2] - a * sge2 - d * se2)
     return True
 
 
@@ -183,18 +234,20 @@ def _prior_cost(u, off, prior):
 
 @numba.njit(fastmath=_FASTMATH)
 def _levenberg_marquardt(u, off, t, p, w, samples, j0, inv_step, last, sw, sp, spp,
-                         max_iter, rel_tol, a_max, prior, sys):
+                         max_iter, rel_tol, a_max, prior, sys, here, trial):
     """Minimize the projected Eq. 6 residual plus the prior's term over (log R, O) from
     one start.
 
-    Returns (total, data cost, A, D, log R, O): total = data cost + prior term.
+    ``here``, ``trial``: ``(_N_SUMS,)`` work rows, the sums at the current point and
+    at the point tried. Returns (total, data cost, A, D, log R, O): total = data
+    cost + prior term.
     """
-    cost, a, d = _varpro_cost(u, off, t, p, w, samples, j0, inv_step, last, sw, sp, spp)
+    _projection_sums(u, off, t, p, w, samples, j0, inv_step, last, here)
+    cost, a, d = _cost_from_sums(here, sw, sp, spp)
     total = cost + _prior_cost(u, off, prior)
     lam = 1e-3
     for _ in range(max_iter):
-        if not _reduced_normal_equations(u, off, a, d, t, p, w, samples, j0, inv_step, last,
-                                         sw, sys):
+        if not _normal_from_sums(here, a, d, sw, sys):
             break
         # The prior's Gauss-Newton terms: its curvature and its pull towards (ru, ro).
         h11 = sys[0] + prior[2]
@@ -215,7 +268,8 @@ def _levenberg_marquardt(u, off, t, p, w, samples, j0, inv_step, last, sw, sp, s
             # Beyond e^+-12 the pixel is a step (or flat) and log R only drifts.
             nu = min(max(nu, -12.0), 12.0)
             no = off + (m11 * b2 - h12 * b1) / det
-            c, na, nd = _varpro_cost(nu, no, t, p, w, samples, j0, inv_step, last, sw, sp, spp)
+            _projection_sums(nu, no, t, p, w, samples, j0, inv_step, last, trial)
+            c, na, nd = _cost_from_sums(trial, sw, sp, spp)
             ct = c + _prior_cost(nu, no, prior)
             if ct <= total and abs(na) <= a_max:
                 accepted = True
@@ -225,6 +279,7 @@ def _levenberg_marquardt(u, off, t, p, w, samples, j0, inv_step, last, sw, sp, s
             break
         improvement = total - ct
         u, off, cost, total, a, d = nu, no, c, ct, na, nd
+        here, trial = trial, here
         lam = max(lam * 0.3, 1e-12)
         if improvement <= rel_tol * total + 1e-300:
             break
@@ -246,11 +301,13 @@ def _eq6_kernel(t, values, weights, samples, j0, step, cand_logr, cand_o, cand_g
         best_u = ws[1, :n_starts]
         best_o = ws[2, :n_starts]
         sys = ws[3, :5]
+        here = ws[4, :_N_SUMS]
+        trial = ws[5, :_N_SUMS]
         for i in range(chunk * n_pix // n_chunks, (chunk + 1) * n_pix // n_chunks):
             _solve_pixel(t, values[i], weights[i], samples, j0, 1.0 / step, samples.size - 1,
                          cand_logr, cand_o, cand_g, top_idx[i], top_ssr[i], init_logr[i],
                          init_o[i], max_iter, rel_tol, a_max, good_fit, prior[i], out[i],
-                         best_cost, best_u, best_o, sys)
+                         best_cost, best_u, best_o, sys, here, trial)
 
 
 @numba.njit(fastmath=_FASTMATH)
@@ -273,7 +330,7 @@ def _keep_best(ssr, u, off, best_cost, best_u, best_o):
 @numba.njit(fastmath=_FASTMATH)
 def _solve_pixel(t, p, w, samples, j0, inv_step, last, cand_logr, cand_o, cand_g, top_idx,
                  top_ssr, init_u, init_o, max_iter, rel_tol, a_max, good_fit, prior, o,
-                 best_cost, best_u, best_o, sys):
+                 best_cost, best_u, best_o, sys, here, trial):
     n_frames = t.size
     n_cand = cand_logr.size
     n_starts = best_cost.size
@@ -348,7 +405,7 @@ def _solve_pixel(t, p, w, samples, j0, inv_step, last, cand_logr, cand_o, cand_g
             break
         total, cost, a, d, u, off = _levenberg_marquardt(
             best_u[k], best_o[k], t, p, w, samples, j0, inv_step, last, sw, sp, spp, max_iter,
-            rel_tol, a_max, prior, sys)
+            rel_tol, a_max, prior, sys, here, trial)
         if total < final:
             final = total
             o[_A] = a
@@ -361,8 +418,8 @@ def _solve_pixel(t, p, w, samples, j0, inv_step, last, cand_logr, cand_o, cand_g
     if not final < np.inf:
         return
     # Covariance of (log R, O) with A, D profiled out: the inverse reduced Hessian.
-    if _reduced_normal_equations(o[_LOGR], o[_O], o[_A], o[_D], t, p, w, samples, j0, inv_step,
-                                 last, sw, sys):
+    _projection_sums(o[_LOGR], o[_O], t, p, w, samples, j0, inv_step, last, here)
+    if _normal_from_sums(here, o[_A], o[_D], sw, sys):
         h11, h12, h22 = sys[0], sys[1], sys[2]
         det = h11 * h22 - h12 * h12
         if det > 1e-12 * (h11 * h22 + 1e-300):
@@ -396,19 +453,21 @@ def coarse_phi(phi: PhiCurve, grid: int) -> PhiCurve | None:
 
 
 def screen_candidates(values: np.ndarray, g: np.ndarray, n_best: int, a_max: float = np.inf):
-    """The best few candidates of every fully observed pixel, by one matrix product.
+    """The best few candidates of every fully observed pixel, in one pass over the pixels.
 
     With all frames observed at unit weight, the variable-projection residual
     of candidate c is ``sum (p - mean p)^2 - (p . u_c)^2`` where ``u_c`` is
     ``phi(R_c t - O_c)`` centred and scaled to unit length, and the amplitude
-    is ``A_c = (p . u_c) / |g_c - mean g_c|``. Screening all candidates of all
-    pixels is then one GEMM instead of a loop per pixel.
+    is ``A_c = (p . u_c) / |g_c - mean g_c|``. The projections of a pixel on
+    every candidate are one vector update per frame, kept in cache while its
+    best few are picked (a matrix product over all pixels wrote and read them
+    back from memory: 3x slower at 214 candidates).
 
     Parameters
     ----------
     values
-        ``(P, F)`` observations (rows with missing frames get nonsense here;
-        the kernel screens those itself).
+        ``(P, F)`` float64 observations (rows with missing frames get nonsense
+        here; the kernel screens those itself).
     g
         ``(C, F)`` candidate curves at the frame times.
 
@@ -426,44 +485,84 @@ def screen_candidates(values: np.ndarray, g: np.ndarray, n_best: int, a_max: flo
     usable = norm > 1e-6 * np.sqrt((g**2).sum(axis=1)) + 1e-300
     unit = np.zeros_like(centred)
     unit[usable] = centred[usable] / norm[usable, None]
-    proj = values @ unit.T  # (P, C)
-    centred_values = values - values.mean(axis=1, keepdims=True)
-    total = np.einsum("ij,ij->i", centred_values, centred_values)
     k = min(n_best, g.shape[0])
     top_idx = np.empty((values.shape[0], k), np.int64)
     top_ssr = np.empty((values.shape[0], k))
     amp_limit = a_max * np.where(usable, norm, 0.0) if np.isfinite(a_max) else np.where(
         usable, np.inf, 0.0)
-    _select_top(proj, amp_limit, total, top_idx, top_ssr)
+    workspace = np.empty((max(min(values.shape[0], 256), 1), g.shape[0]))
+    _screen_kernel(np.ascontiguousarray(values, np.float64), np.ascontiguousarray(unit.T),
+                   amp_limit, workspace, top_idx, top_ssr)
     return top_idx, top_ssr
 
 
 @numba.njit(parallel=True, fastmath=_FASTMATH, cache=True)
-def _select_top(proj, amp_limit, total, top_idx, top_ssr):
-    """Per row, the K columns of largest proj^2 with |proj| <= amp_limit."""
-    n_pix, n_cand = proj.shape
+def _screen_kernel(values, unit_t, amp_limit, workspace, top_idx, top_ssr):
+    """Per pixel, the K candidates of largest projection^2 with |projection| <= amp_limit.
+
+    ``values`` ``(P, F)``, ``unit_t`` ``(F, C)`` the unit candidate curves,
+    ``workspace`` ``(chunks, C)``: each chunk of pixels its own row of projections.
+    """
+    n_pix, n_frames = values.shape
+    n_cand = unit_t.shape[1]
     k_best = top_idx.shape[1]
-    for i in numba.prange(n_pix):
-        # Work in this pixel's own output rows (no allocation in the prange body).
-        gains = top_ssr[i]
-        idx = top_idx[i]
-        for k in range(k_best):
-            gains[k] = -1.0
-            idx[k] = -1
-        for c in range(n_cand):
-            v = proj[i, c]
-            gain = v * v
-            if gain <= gains[k_best - 1] or abs(v) > amp_limit[c]:
-                continue
-            k = k_best - 1
-            while k > 0 and gains[k - 1] < gain:
-                gains[k] = gains[k - 1]
-                idx[k] = idx[k - 1]
-                k -= 1
-            gains[k] = gain
-            idx[k] = c
-        for k in range(k_best):
-            gains[k] = max(total[i] - gains[k], 0.0) if idx[k] >= 0 else np.inf
+    n_chunks = workspace.shape[0]
+    for chunk in numba.prange(n_chunks):
+        proj = workspace[chunk]
+        for i in range(chunk * n_pix // n_chunks, (chunk + 1) * n_pix // n_chunks):
+            p = values[i]
+            mean = 0.0
+            for j in range(n_frames):
+                mean += p[j]
+            mean /= n_frames
+            total = 0.0
+            for c in range(n_cand):
+                proj[c] = 0.0
+            # The candidates are centred, so p . u_c = (p - mean p) . u_c; the
+            # centred values also keep the small projections' digits.
+            for j in range(n_frames):
+                pj = p[j] - mean
+                total += pj * pj
+            # Four frames per sweep over the candidates: a quarter of the loads and
+            # stores of the projections, the inner loop in SIMD lanes.
+            j = 0
+            while j + 4 <= n_frames:
+                p0 = p[j] - mean
+                p1 = p[j + 1] - mean
+                p2 = p[j + 2] - mean
+                p3 = p[j + 3] - mean
+                r0 = unit_t[j]
+                r1 = unit_t[j + 1]
+                r2 = unit_t[j + 2]
+                r3 = unit_t[j + 3]
+                for c in range(n_cand):
+                    proj[c] += (p0 * r0[c] + p1 * r1[c]) + (p2 * r2[c] + p3 * r3[c])
+                j += 4
+            while j < n_frames:
+                pj = p[j] - mean
+                row = unit_t[j]
+                for c in range(n_cand):
+                    proj[c] += pj * row[c]
+                j += 1
+            gains = top_ssr[i]
+            idx = top_idx[i]
+            for k in range(k_best):
+                gains[k] = -1.0
+                idx[k] = -1
+            for c in range(n_cand):
+                v = proj[c]
+                gain = v * v
+                if gain <= gains[k_best - 1] or abs(v) > amp_limit[c]:
+                    continue
+                k = k_best - 1
+                while k > 0 and gains[k - 1] < gain:
+                    gains[k] = gains[k - 1]
+                    idx[k] = idx[k - 1]
+                    k -= 1
+                gains[k] = gain
+                idx[k] = c
+            for k in range(k_best):
+                gains[k] = max(total - gains[k], 0.0) if idx[k] >= 0 else np.inf
 
 
 def candidate_grid(phi: PhiCurve, times: np.ndarray, size: int = 12, *, extreme: bool = True):
@@ -614,7 +713,7 @@ def solve_eq6(
             logr, offset, g = np.zeros(1), np.zeros(1), stage(times)[None, :]
         g = np.ascontiguousarray(g)
         top_idx, top_ssr = screen_candidates(values, g, n_starts, a_max)
-        workspace = np.empty((max(min(n_pix, 256), 1), 4, max(n_starts, 5)))
+        workspace = np.empty((max(min(n_pix, 256), 1), 6, max(n_starts, _N_SUMS)))
         _eq6_kernel(times, values, weights, np.ascontiguousarray(stage.samples),
                     stage.domain[0], stage.step, logr, offset, g, top_idx, top_ssr, init_logr,
                     init_o, prior_rows, n_starts, int(max_iter), float(rel_tol),

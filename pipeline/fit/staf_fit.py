@@ -28,7 +28,6 @@ the few pixels they sample, never the whole stack.
 from __future__ import annotations
 
 import contextlib
-import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -373,13 +372,15 @@ def forget_screened() -> None:
 
 
 def solve_band(source, k, y0, y1, times, scale, phi, settings, noise_var, span, options,
-               neutral_only=False, tick=None) -> dict:
+               neutral_only=False, constant=None, tick=None) -> dict:
     """Second pass over rows ``y0:y1`` of parameter ``k``: Eq. 6 with ``phi`` fixed,
     what the data determines, the neutral solution where nothing changes (a task
     of the tiled fit).
 
     ``settings``: :func:`full_resolution_settings`; ``span``: the length of J.
     ``neutral_only``: R = 1, O = 0 everywhere (two distinct frame times).
+    ``constant``: the band's ``(n_obs, cost_const)`` from :func:`screen_band`, which
+    the change test weighs Eq. 6 against (computed here without it).
     ``tick(n)`` is told of every finished chunk of pixels.
 
     Returns
@@ -389,7 +390,6 @@ def solve_band(source, k, y0, y1, times, scale, phi, settings, noise_var, span, 
     """
     values, weights, _ = _screened_block(source, k, y0, y1, scale, options.negative_tolerance,
                                          keep=bool(options.coherence) and not neutral_only)
-    ok = weights > 0
     if neutral_only:
         A, D, cost = _neutral_solution(times, values, weights, phi)
         if tick:
@@ -404,7 +404,8 @@ def solve_band(source, k, y0, y1, times, scale, phi, settings, noise_var, span, 
             out[key][sl] = getattr(res, key)
         if tick:
             tick(sl.stop - sl.start)
-    n_obs, _, cost_const = _constant_fit(values, ok)
+    n_obs, cost_const = (constant if constant is not None
+                         else _constant_fit(values, weights > 0)[::2])
     significant, identifiable, confidence = _assess(SimpleNamespace(**out), cost_const, n_obs,
                                                     noise_var, span, options)
     neutral = (n_obs >= 2) & ~significant
@@ -730,7 +731,8 @@ def fit_parameter(
     t0 = clock()
     span = domain[1] - domain[0]
     parts = run(solve_band, [(source, k, y0, y1, times, scale, phi, settings, noise_var, span,
-                              options) for y0, y1 in bands], f"{name}-solve", progress, sizes)
+                              options, False, (n_obs[y0 * w:y1 * w], cost_const[y0 * w:y1 * w]))
+                             for y0, y1 in bands], f"{name}-solve", progress, sizes)
     report.timings_s["full_resolution"] = clock() - t0
     t0 = clock()
     significant = _gather(parts, "significant")
@@ -1012,24 +1014,6 @@ def compile_kernels() -> float:
     fit_staf(synthesize("rusting", (24, 24), 12, seed=0).tsv)
     radiance_variance(np.ones((2, 2), np.float32), {}, [1e-3, 1e-2])  # as _stack passes
     return time.perf_counter() - start
-
-
-#: Share of the machine's memory a TSV-BRDF stack may take to be fitted from memory
-#: (:func:`fits_in_memory`); the fit's own arrays are a few bands on top.
-MEMORY_SHARE = 0.25
-
-
-def fits_in_memory(header: TsvHeader, share: float = MEMORY_SHARE) -> bool:
-    """Whether the stack of ``header`` (float32 values and a validity byte per
-    parameter, frame and texel) takes at most ``share`` of this machine's physical
-    memory: then it is read whole and fitted in-process, with no bands staged on disk."""
-    h, w = header.shape
-    stack = h * w * header.n_frames * N_PARAMETERS * (4 + 1)
-    try:
-        memory = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (AttributeError, OSError, ValueError):  # not POSIX: stage, as before
-        return False
-    return stack <= share * memory
 
 
 def measured_noise(metadata: dict) -> dict[str, float]:

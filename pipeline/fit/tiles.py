@@ -26,7 +26,7 @@ import numpy as np
 from ..core.errors import InputError
 from ..core.exr import read_exr_rows
 from ..core.params import N_PARAMETERS, PARAMETER_NAMES
-from ..core.tsv import frame_parameters
+from ..core.tsv import TsvHeader, frame_parameters
 
 
 def tile_bands(shape: tuple[int, int], tile_pixels: int) -> list[tuple[int, int]]:
@@ -34,6 +34,24 @@ def tile_bands(shape: tuple[int, int], tile_pixels: int) -> list[tuple[int, int]
     h, w = shape
     rows = max(1, int(tile_pixels) // max(w, 1))
     return [(y0, min(y0 + rows, h)) for y0 in range(0, h, rows)]
+
+
+#: Share of the machine's memory a TSV-BRDF stack may take to be fitted from memory
+#: (:func:`fits_in_memory`); the fit's own arrays are a few bands on top.
+MEMORY_SHARE = 0.25
+
+
+def fits_in_memory(header: TsvHeader, share: float = MEMORY_SHARE) -> bool:
+    """Whether the stack of ``header`` (float32 values and a validity byte per
+    parameter, frame and texel) takes at most ``share`` of this machine's physical
+    memory: then it is read whole and fitted in-process, with no bands staged on disk."""
+    h, w = header.shape
+    stack = h * w * header.n_frames * N_PARAMETERS * (4 + 1)
+    try:
+        memory = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, OSError, ValueError):  # not POSIX: stage, as before
+        return False
+    return stack <= share * memory
 
 
 class MemoryTiles:
