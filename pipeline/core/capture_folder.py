@@ -26,7 +26,7 @@ import numpy as np
 from .errors import InputError
 from .exr import read_exr
 from .folders import read_header, read_json_object
-from .geometry import PinholeCamera
+from .geometry import PinholeCamera, TexelResampler
 
 FORMAT = "staf-capture"
 VERSION = 1
@@ -134,37 +134,119 @@ def radiance_variance(radiance: np.ndarray, sensor: dict, exposures_s) -> np.nda
     return out
 
 
+def resample_radiance(resampler: TexelResampler, planes: np.ndarray, sensor: dict,
+                      exposures_s, mask: np.ndarray | None = None):
+    """A camera's HDR images resampled onto the texel grid, with their variance.
+
+    What :class:`~pipeline.core.geometry.TexelResampler` gives with
+    :func:`radiance_variance` as the pixel noise model, in one pass over the
+    texels without the ``(..., 4, T)`` gathered copies.
+
+    Parameters
+    ----------
+    resampler
+        The camera's resampler.
+    planes
+        ``(N, H, W)`` float32 radiance images of that camera (NaN: no usable
+        exposure).
+    sensor, exposures_s
+        As :func:`radiance_variance`.
+    mask
+        Optional ``(M, H, W)`` bool, ``N`` a multiple of ``M``: pixels outside it count
+        as NaN, mask ``j // (N // M)`` for image ``j`` (one mask for the colour
+        channels of a light).
+
+    Returns
+    -------
+    ``(values, variance)``, ``(N, T)`` float32: NaN and inf where the texel is
+    outside the view or a pixel it interpolates (with a non-zero weight) is NaN.
+    """
+    planes = np.ascontiguousarray(planes, np.float32)
+    n, h, w = planes.shape
+    if (h, w) != (resampler.camera.height, resampler.camera.width):
+        raise InputError(f"resampling: image is {w}x{h}, the camera "
+                         f"{resampler.camera.width}x{resampler.camera.height}")
+    if mask is not None and (mask.shape[1:] != (h, w) or n % max(len(mask), 1)):
+        raise ValueError(f"resampling: mask {mask.shape} does not fit images {planes.shape}")
+    values = np.empty((n, resampler.inside.size), np.float32)
+    variance = np.empty_like(values)
+    _resample_merged(planes.reshape(n, h * w),
+                     np.zeros((0, 0), bool) if mask is None
+                     else np.ascontiguousarray(mask, bool).reshape(len(mask), h * w),
+                     resampler.index, resampler.weight.astype(np.float32), resampler.inside,
+                     np.sort(np.asarray(exposures_s, np.float64)),
+                     float(sensor.get("gain", 1.0)),
+                     float(sensor.get("saturation", np.inf))
+                     - float(sensor.get("black_level", 0.0)),
+                     float(sensor.get("read_noise", 0.0)) ** 2, values, variance)
+    return values, variance
+
+
+@numba.njit(parallel=True, cache=True)
+def _resample_merged(planes, mask, index, weight, inside, exposures, gain, headroom, read2,
+                     values, variance):
+    """:func:`resample_radiance`'s loop: per image and texel, the bilinear sum of its four
+    pixels and of their variances (weights squared)."""
+    masked = mask.shape[0] > 0
+    per_mask = planes.shape[0] // mask.shape[0] if masked else 1
+    for j in numba.prange(planes.shape[0]):
+        image = planes[j]
+        m = j // per_mask
+        for t in range(inside.size):
+            if not inside[t]:
+                values[j, t] = np.nan
+                variance[j, t] = np.inf
+                continue
+            v = np.float32(0.0)
+            var = np.float32(0.0)
+            for k in range(4):
+                wk = weight[k, t]
+                if wk > 0:
+                    pixel = image[index[k, t]]
+                    if masked and not mask[m, index[k, t]]:
+                        pixel = np.float32(np.nan)
+                    v += pixel * wk
+                    var += np.float32(_pixel_variance(pixel, exposures, gain, headroom,
+                                                      read2)) * (wk * wk)
+            values[j, t] = v
+            variance[j, t] = var
+
+
+@numba.njit(inline="always")
+def _pixel_variance(radiance, exposures, gain, headroom, read2):
+    """:func:`radiance_variance` of one value; exposures ascending."""
+    if not radiance == radiance:  # NaN
+        return np.nan
+    radiance = max(radiance, 0.0)
+    num = 0.0
+    den = 0.0
+    expected = 0.0
+    below_prev = 1.0
+    usable = 1.0
+    for k in range(exposures.size):
+        t = exposures[k]
+        var_counts = radiance * gain * t + read2
+        margin = headroom - radiance * gain * t
+        if margin * margin >= 64.0 * var_counts:  # beyond 8 deviations
+            below = 1.0 if margin > 0 else 0.0
+        else:
+            below = 0.5 * math.erfc(-margin / math.sqrt(2.0 * var_counts))
+        below = min(below, below_prev)  # a longer exposure saturates first
+        if k == 0:
+            usable = below
+        else:
+            expected += (below_prev - below) * num / (den * den)
+        num += var_counts / (gain * gain)
+        den += t
+        below_prev = below
+    expected += below_prev * num / (den * den)
+    # Given that the shot was usable at all (saturated in every exposure it is not).
+    return expected / usable if usable > 1e-9 else np.inf
+
+
 @numba.njit(cache=True)  # compiled at set-up (staf compile-kernels), not per process
 def _merge_variance(L, exposures, gain, headroom, read2, out):
     """:func:`radiance_variance` of every value of ``L`` (flat), into ``out``; exposures
     ascending. One pass per value: this runs on every pixel of every image."""
     for i in range(L.size):
-        radiance = L[i]
-        if not radiance == radiance:  # NaN
-            out[i] = np.nan
-            continue
-        radiance = max(radiance, 0.0)
-        num = 0.0
-        den = 0.0
-        expected = 0.0
-        below_prev = 1.0
-        usable = 1.0
-        for k in range(exposures.size):
-            t = exposures[k]
-            var_counts = radiance * gain * t + read2
-            margin = headroom - radiance * gain * t
-            if margin * margin >= 64.0 * var_counts:  # beyond 8 deviations
-                below = 1.0 if margin > 0 else 0.0
-            else:
-                below = 0.5 * math.erfc(-margin / math.sqrt(2.0 * var_counts))
-            below = min(below, below_prev)  # a longer exposure saturates first
-            if k == 0:
-                usable = below
-            else:
-                expected += (below_prev - below) * num / (den * den)
-            num += var_counts / (gain * gain)
-            den += t
-            below_prev = below
-        expected += below_prev * num / (den * den)
-        # Given that the shot was usable at all (saturated in every exposure it is not).
-        out[i] = expected / usable if usable > 1e-9 else np.inf
+        out[i] = _pixel_variance(L[i], exposures, gain, headroom, read2)

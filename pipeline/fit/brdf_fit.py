@@ -41,6 +41,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import NamedTuple
 
+import numba
 import numpy as np
 
 from ..core.brdf import half_angle
@@ -49,7 +50,7 @@ from ..core.capture_folder import (
     CHANNELS,
     CaptureFolder,
     led_channel,
-    radiance_variance,
+    resample_radiance,
 )
 from ..core.errors import FitError, InputError
 from ..core.geometry import GeometricCalibration, TexelGrid, TexelResampler
@@ -142,14 +143,153 @@ class SpecularFit:
     stderr: np.ndarray
 
 
-def _moments(weight, wrho, lobe):
-    """Weighted sums of the normal equations, per channel: S_g, S_gg, S_grho, ``(T, 3)``.
+#: Lobe values below ``exp(-LOBE_CUTOFF)`` of their peak count as 0 in the sigma search:
+#: e^-50 = 2e-22, below float64's resolution of any sum with an observation in the lobe,
+#: and most of the pairs of a narrow lobe never reach an exponential.
+LOBE_CUTOFF = 50.0
 
-    Batched matrix products (BLAS): several times faster than ``einsum`` here.
+
+@numba.njit(parallel=True, cache=True, error_model="numpy")
+def _lobe_errors(th2, inv4cc, rho, weight, inv_s2, out):
+    """Weighted squared error of the closed-form (Kd, Ks >= 0) solve at each trial sigma.
+
+    One pass over a texel's observations per sigma, its sums in float64
+    registers, in place of a lobe array and three matrix products per sigma
+    over all texels (which read every observation from memory each time).
+
+    Parameters
+    ----------
+    th2, inv4cc
+        ``(T, P)`` float32 squared half angle and ``1 / (4 cos_i cos_o)``.
+    rho, weight
+        ``(T, P, 3)`` float32 observations and weights (0: unusable; ``rho``
+        finite where the weight is not 0).
+    inv_s2
+        ``(T, S)`` float32 ``-1 / sigma^2`` of every texel's trial sigmas.
+    out
+        ``(T, S)`` float64, the errors (inf where a channel has no observation).
     """
-    g = lobe.astype(np.float64)[:, None, :]
-    return (np.matmul(g, weight)[:, 0], np.matmul(g * g, weight)[:, 0],
-            np.matmul(g, wrho)[:, 0])
+    n_tex, n_pairs = th2.shape
+    cutoff = np.float32(-LOBE_CUTOFF)
+    for i in numba.prange(n_tex):
+        sw = np.zeros(3)
+        sr = np.zeros(3)
+        srr = np.zeros(3)
+        sg = np.zeros(3)
+        sgg = np.zeros(3)
+        sgr = np.zeros(3)
+        for p in range(n_pairs):
+            for c in range(3):
+                w = np.float64(weight[i, p, c])
+                r = np.float64(rho[i, p, c])
+                sw[c] += w
+                sr[c] += w * r
+                srr[c] += w * r * r
+        for k in range(inv_s2.shape[1]):
+            sg[:] = 0.0
+            sgg[:] = 0.0
+            sgr[:] = 0.0
+            for p in range(n_pairs):
+                x = th2[i, p] * inv_s2[i, k]
+                if x < cutoff:
+                    continue
+                g = np.float64(np.exp(x) * inv4cc[i, p])
+                for c in range(3):
+                    wg = np.float64(weight[i, p, c]) * g
+                    sg[c] += wg
+                    sgg[c] += wg * g
+                    sgr[c] += wg * np.float64(rho[i, p, c])
+            var_g = 0.0
+            cov = 0.0
+            for c in range(3):
+                var_g += sgg[c] - sg[c] * sg[c] / sw[c]
+                cov += sgr[c] - sr[c] * sg[c] / sw[c]
+            ks = max(cov / var_g, 0.0) if var_g > 0 else 0.0
+            sse = 0.0
+            for c in range(3):
+                kd = (sr[c] - ks * sg[c]) / sw[c]
+                sse += (srr[c] - 2 * kd * sr[c] - 2 * ks * sgr[c] + sw[c] * kd * kd
+                        + 2 * kd * ks * sg[c] + ks * ks * sgg[c])
+            out[i, k] = max(sse, 0.0) if np.isfinite(sse) else np.inf
+
+
+@numba.njit(parallel=True, cache=True, error_model="numpy")
+def _observation_weights(rho, valid, variance, rho0, weight):
+    """Per observation its weight (inverse variance, 1 without ``variance``; 0 where
+    unusable: not ``valid``, any channel non-finite or of non-positive weight) and its
+    value (0 where unusable), float32 ``(T, P, 3)`` into ``rho0`` and ``weight``.
+    ``variance``: ``(T, P, 3)`` or ``(0, 0, 0)`` for unit variance."""
+    unit = variance.shape[0] == 0
+    for i in numba.prange(rho.shape[0]):
+        for p in range(rho.shape[1]):
+            ok = valid[i, p]
+            for c in range(3):
+                w = np.float32(1.0) if unit else np.float32(1.0) / variance[i, p, c]
+                ok = ok and np.isfinite(rho[i, p, c]) and np.isfinite(w) and w > 0
+            for c in range(3):
+                if ok:
+                    rho0[i, p, c] = rho[i, p, c]
+                    weight[i, p, c] = np.float32(1.0) if unit else (
+                        np.float32(1.0) / variance[i, p, c])
+                else:
+                    rho0[i, p, c] = 0.0
+                    weight[i, p, c] = 0.0
+
+
+#: Columns of :func:`_lobe_sums`' per-channel sums (``w``: weight, ``m``: the weight
+#: squared times the noise variance, ``g``: the lobe, ``d``: its sigma derivative).
+_SW, _SR, _SRR, _SG, _SGG, _SGR, _SD, _SGD, _SDD, _MW, _MG, _MGG, _MD, _MGD, _MDD = range(15)
+
+
+@numba.njit(parallel=True, cache=True)
+def _lobe_sums(theta_h, inv4cc, rho, weight, noise_variance, sigma, sums, lobe_samples):
+    """Every sum over a texel's observations that the solve at its sigma and the
+    standard errors are formed from: ``sums`` ``(T, 3, 15)`` float64 (columns above),
+    ``lobe_samples`` ``(T,)`` the usable observations with ``theta_h < sigma``.
+
+    ``noise_variance``: ``(T, P, 3)``, or ``(0, 0, 0)`` to propagate the weights'
+    own variance (``m = w``). The lobe and its derivative are formed in float32
+    as the search formed them.
+    """
+    own = noise_variance.shape[0] == 0
+    for i in numba.prange(theta_h.shape[0]):
+        s = sums[i]
+        s[:] = 0.0
+        s2 = np.float32(sigma[i]) ** 2
+        s3 = np.float32(sigma[i]) ** 3
+        count = 0
+        for p in range(theta_h.shape[1]):
+            th = theta_h[i, p]
+            th2 = th * th
+            g32 = np.exp(-th2 / s2) * inv4cc[i, p]
+            g = np.float64(g32)
+            d = np.float64(g32 * (np.float32(2.0) * th2 / s3))
+            used = False
+            for c in range(3):
+                w = np.float64(weight[i, p, c])
+                if w == 0.0:
+                    continue
+                used = True
+                r = np.float64(rho[i, p, c])
+                m = w if own else w * w * np.float64(noise_variance[i, p, c])
+                s[c, _SW] += w
+                s[c, _SR] += w * r
+                s[c, _SRR] += w * r * r
+                s[c, _SG] += w * g
+                s[c, _SGG] += w * g * g
+                s[c, _SGR] += w * g * r
+                s[c, _SD] += w * d
+                s[c, _SGD] += w * g * d
+                s[c, _SDD] += w * d * d
+                s[c, _MW] += m
+                s[c, _MG] += m * g
+                s[c, _MGG] += m * g * g
+                s[c, _MD] += m * d
+                s[c, _MGD] += m * g * d
+                s[c, _MDD] += m * d * d
+            if used and th < sigma[i]:
+                count += 1
+        lobe_samples[i] = count
 
 
 def _solve(S_w, S_r, S_rr, S_g, S_gg, S_gr):
@@ -199,35 +339,30 @@ def fit_specular(rho: np.ndarray, theta_h: np.ndarray, inv4cc: np.ndarray, valid
         Optional ``(T, P, 3)``: the part of ``variance`` whose propagation
         ``stderr`` reports (default all of it; without either, unit variance).
     """
-    valid = valid & np.isfinite(rho).all(-1)
-    if variance is None:
-        weight = valid[..., None].astype(np.float32) * np.ones(3, np.float32)
-    else:
-        with np.errstate(divide="ignore"):
-            weight = np.where(valid[..., None], 1.0 / np.asarray(variance, np.float32), 0)
-        weight = np.where(np.isfinite(weight), weight, 0).astype(np.float32)
-    valid = valid & (weight > 0).all(-1)
-    weight = (weight * valid[..., None]).astype(np.float64)
-    rho0 = np.where(valid[..., None], rho, 0.0).astype(np.float64)
-    wrho = weight * rho0
-    th2 = (theta_h.astype(np.float32)) ** 2
-    inv4cc = inv4cc.astype(np.float32)
-    S_w = weight.sum(1)
-    S_r = wrho.sum(1)
-    S_rr = (wrho * rho0).sum(1)
+    rho = np.ascontiguousarray(rho, np.float32)
+    rho0, weight = np.empty_like(rho), np.empty_like(rho)
+    none3 = np.zeros((0, 0, 0), np.float32)
+    _observation_weights(rho, np.ascontiguousarray(valid, bool),
+                         none3 if variance is None else np.ascontiguousarray(variance, np.float32),
+                         rho0, weight)
+    theta_h = np.ascontiguousarray(theta_h, np.float32)
+    th2 = theta_h**2
+    inv4cc = np.ascontiguousarray(inv4cc, np.float32)
 
     def errors(sigma_t):
-        """Weighted squared error of every texel at its own sigma, ``(T,)``."""
-        inv_s2 = np.float32(-1.0) / np.asarray(sigma_t, np.float32) ** 2
-        lobe = np.exp(th2 * (inv_s2[:, None] if np.ndim(inv_s2) else inv_s2)) * inv4cc
-        return _solve(S_w, S_r, S_rr, *_moments(weight, wrho, lobe))[2]
+        """Weighted squared error of every texel at each of its trial sigmas ``(T, S)``."""
+        inv_s2 = np.ascontiguousarray(np.float32(-1.0) / np.asarray(sigma_t, np.float32) ** 2)
+        out = np.empty(inv_s2.shape)
+        _lobe_errors(th2, inv4cc, rho0, weight, inv_s2, out)
+        return out
 
     # Coarse: the whole grid. Fine: 9 points over the best coarse cell's neighbours.
+    n_tex = len(th2)
     log_s = np.log(sigmas)
-    centre = log_s[_argmin_finite(np.stack([errors(s) for s in sigmas]))]
+    centre = log_s[_argmin_finite(errors(np.broadcast_to(sigmas, (n_tex, len(sigmas)))).T)]
     step = (log_s[1] - log_s[0]) / 4
     offsets = np.arange(-4, 5) * step
-    fine = np.stack([errors(np.exp(centre + d)) for d in offsets])
+    fine = errors(np.exp(centre[:, None] + offsets[None, :])).T
     best = _argmin_finite(fine)
     k = np.clip(best, 1, len(offsets) - 2)
     t = np.arange(fine.shape[1])
@@ -237,18 +372,20 @@ def fit_specular(rho: np.ndarray, theta_h: np.ndarray, inv4cc: np.ndarray, valid
         shift = np.where((denom > 0) & np.isfinite(denom), 0.5 * (y0 - y2) / denom, 0.0)
     refined = centre + offsets[k] + np.clip(shift, -1, 1) * step
     sigma = np.exp(np.clip(refined, log_s[0], log_s[-1]))
-    lobe = np.exp(-th2 / (sigma.astype(np.float32) ** 2)[:, None]) * inv4cc
-    S_g, S_gg, S_gr = _moments(weight, wrho, lobe)
-    kd, ks, sse = _solve(S_w, S_r, S_rr, S_g, S_gg, S_gr)
-    n_obs = valid.sum(1)
-    if noise_variance is None:
-        meat = weight
-    else:
-        meat = weight**2 * np.where(valid[..., None], noise_variance, 0.0)
-    rel_se, stderr = _standard_errors(lobe, th2, weight, meat, ks, sigma, sse, n_obs)
+    # The solve at the chosen sigma and its standard errors, from float64 sums.
+    sums = np.empty((n_tex, 3, 15))
+    lobe_samples = np.empty(n_tex, np.int64)
+    _lobe_sums(theta_h, inv4cc, rho0, weight,
+               none3 if noise_variance is None
+               else np.ascontiguousarray(noise_variance, np.float32),
+               sigma, sums, lobe_samples)
+    S_w = sums[..., _SW]
+    kd, ks, sse = _solve(S_w, sums[..., _SR], sums[..., _SRR], sums[..., _SG],
+                         sums[..., _SGG], sums[..., _SGR])
+    n_obs = (weight[..., 0] > 0).sum(1)
+    rel_se, stderr = _standard_errors(sums, ks, sigma, sse, n_obs)
     with np.errstate(divide="ignore", invalid="ignore"):
         rms = np.sqrt(sse / S_w.sum(-1))  # weighted: ~1 when the noise model holds
-    lobe_samples = (valid & (theta_h < sigma[:, None])).sum(1)
     none = n_obs == 0
     kd[none] = np.nan
     ks, sigma = np.where(none, np.nan, ks), np.where(none, np.nan, sigma)
@@ -256,31 +393,27 @@ def fit_specular(rho: np.ndarray, theta_h: np.ndarray, inv4cc: np.ndarray, valid
                        stderr)
 
 
-def _information(lobe, dg, ks, weight):
-    """``(T, 5, 5)`` ``J^T W J`` of the unknowns (Kd RGB, Ks, sigma) with per-observation
-    weights ``weight`` ``(T, P, 3)``; ``dg``: ``d g / d sigma``."""
-    def wsum(x):
-        return np.matmul(x.astype(np.float64)[:, None, :], weight)[:, 0]
-
-    S_w, S_g, S_gg = weight.sum(1), wsum(lobe), wsum(lobe * lobe).sum(-1)
-    S_d = wsum(dg)
-    S_gd, S_dd = wsum(lobe * dg).sum(-1), wsum(dg * dg).sum(-1)
+def _information(S_w, S_g, S_gg, S_d, S_gd, S_dd, ks):
+    """``(T, 5, 5)`` ``J^T W J`` of the unknowns (Kd RGB, Ks, sigma) from the per-channel
+    weighted sums ``(T, 3)`` of the lobe ``g``, its sigma derivative ``d`` and their
+    products (:func:`_lobe_sums`)."""
     info = np.zeros((len(S_w), 5, 5))
     for c in range(3):
         info[:, c, c] = S_w[:, c]
         info[:, c, 3] = info[:, 3, c] = S_g[:, c]
         info[:, c, 4] = info[:, 4, c] = ks * S_d[:, c]
-    info[:, 3, 3] = S_gg
-    info[:, 3, 4] = info[:, 4, 3] = ks * S_gd
-    info[:, 4, 4] = ks**2 * S_dd
+    info[:, 3, 3] = S_gg.sum(-1)
+    info[:, 3, 4] = info[:, 4, 3] = ks * S_gd.sum(-1)
+    info[:, 4, 4] = ks**2 * S_dd.sum(-1)
     return info
 
 
-def _standard_errors(lobe, th2, weight, meat, ks, sigma, sse, n_obs):
+def _standard_errors(sums, ks, sigma, sse, n_obs):
     """Standard errors of the five unknowns (Kd RGB, Ks, sigma) of every texel.
 
     From the Gauss-Newton covariance of all five, so the strong Ks-sigma
-    correlation (a wider lobe trades for a weaker one) is in it. Returns
+    correlation (a wider lobe trades for a weaker one) is in it. ``sums``:
+    :func:`_lobe_sums`' ``(T, 3, 15)``. Returns
 
     - ``(T, 2)``: of Ks and sigma relative to their values, ``s^2 H^-1`` with
       ``H = J^T W J`` and ``s^2`` the weighted residual variance (about 1 when
@@ -292,8 +425,7 @@ def _standard_errors(lobe, th2, weight, meat, ks, sigma, sse, n_obs):
     Infinite where Ks is 0 (sigma is then not determined at all) or the system
     is singular.
     """
-    dg = lobe * (2 * th2 / (sigma.astype(np.float32) ** 3)[:, None])  # d g / d sigma
-    info = _information(lobe, dg, ks, weight)
+    info = _information(*(sums[..., k] for k in (_SW, _SG, _SGG, _SD, _SGD, _SDD)), ks)
     T = len(info)
     rel = np.full((T, 2), np.inf)
     absolute = np.full((T, 5), np.inf)
@@ -312,7 +444,7 @@ def _standard_errors(lobe, th2, weight, meat, ks, sigma, sse, n_obs):
     # < 0: round-off of a singular system
     se = np.sqrt(np.where(var >= 0, var, np.inf))
     rel[ok] = np.where(good[:, None], se / np.stack([ks[ok], sigma[ok]], 1), np.inf)
-    M = info[ok] if meat is weight else _information(lobe, dg, ks, meat)[ok]
+    M = _information(*(sums[ok][..., k] for k in (_MW, _MG, _MGG, _MD, _MGD, _MDD)), ks[ok])
     var = np.diagonal(inv @ M @ inv, axis1=1, axis2=2)
     absolute[ok] = np.where(good[:, None] & (var >= 0), np.sqrt(np.abs(var)), np.inf)
     return rel, absolute
@@ -446,11 +578,12 @@ def _stack(folder: CaptureFolder, unit: str, cameras, leds, resamplers, grid, se
                     planes[li, k] = image
         if mask_from is not None:
             masks[c] = mask_from(planes, c)
-        if masks is not None and c in masks:
-            planes = np.where(masks[c][:, None], planes, np.nan)
         cols = slice(ci * len(leds), (ci + 1) * len(leds))
-        values, texel_var = resamplers[ci](  # (L, 3, T) each
-            planes, lambda pixels, c=c: radiance_variance(pixels, sensors[c], exposures_s))
+        values, texel_var = resample_radiance(  # (L * 3, T) each
+            resamplers[ci], planes.reshape(-1, cam.height, cam.width), sensors[c],
+            exposures_s, None if masks is None else masks.get(c))
+        values = values.reshape(len(leds), 3, -1)
+        texel_var = texel_var.reshape(len(leds), 3, -1)
         out[:, cols] = np.transpose(values, (2, 0, 1))
         var[:, cols] = np.transpose(texel_var, (2, 0, 1))
     return out, var
@@ -695,6 +828,28 @@ def fit_brdf(capture_dir: str | os.PathLike, options: BrdfOptions | None = None,
               "frames": frame_report, "wall_s": round(time.perf_counter() - t_start, 3),
               "frame_channels": {k: v.reshape(F, n, n) for k, v in channels.items()}}
     return tsv, report
+
+
+def compile_kernels() -> None:
+    """Compile this fit's numba kernels for the argument types a real fit passes
+    (:func:`pipeline.fit.staf_fit.compile_kernels`, at set-up): the resampling of a
+    camera's images with and without a mask, and the estimator with and without
+    variances."""
+    from ..core.geometry import PinholeCamera
+
+    grid = TexelGrid(4, 0.1)
+    resampler = TexelResampler(PinholeCamera.look_at((0.0, 0.0, 0.5), width=8, height=6), grid)
+    planes = np.ones((6, 6, 8), np.float32)
+    for mask in (None, np.ones((2, 6, 8), bool)):
+        resample_radiance(resampler, planes, {}, [1e-3, 1e-2], mask)
+    rng = np.random.default_rng(0)
+    theta = rng.uniform(0.0, 1.0, (16, 12)).astype(np.float32)
+    inv4cc = np.full(theta.shape, 0.3, np.float32)
+    rho = rng.uniform(0.1, 1.0, (16, 12, 3)).astype(np.float32)
+    var = np.full(rho.shape, 1e-3, np.float32)
+    valid = np.ones(theta.shape, bool)
+    fit_specular(rho, theta, inv4cc, valid, BrdfOptions().sigma_grid)
+    fit_specular(rho, theta, inv4cc, valid, BrdfOptions().sigma_grid, var, var)
 
 
 def measurement_noise(stderr: np.ndarray, valid: np.ndarray) -> dict:

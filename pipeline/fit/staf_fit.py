@@ -1003,16 +1003,16 @@ def fit_staf(
 def compile_kernels() -> float:
     """Compile the fits' numba kernels into numba's cache (once per machine and
     version: ``make setup`` and ``staf compile-kernels`` run it), so that the first
-    real fit does not pay the compilation (~11 s on a 2-core machine; the BRDF fit's
-    HDR variance model 0.6 s in every process). Fits a small synthetic stack: the
+    real fit does not pay the compilation (~11 s on a 2-core machine for the STAF
+    fit, ~6 s for the BRDF fit's). Fits a small synthetic stack: the
     kernels are compiled for the argument types a real fit passes. Returns the
     seconds it took (about 2 when the cache was already there)."""
-    from ..core.capture_folder import radiance_variance
     from ..core.synthetic import synthesize
+    from .brdf_fit import compile_kernels as compile_brdf_kernels
 
     start = time.perf_counter()
     fit_staf(synthesize("rusting", (24, 24), 12, seed=0).tsv)
-    radiance_variance(np.ones((2, 2), np.float32), {}, [1e-3, 1e-2])  # as _stack passes
+    compile_brdf_kernels()
     return time.perf_counter() - start
 
 

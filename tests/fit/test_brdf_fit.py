@@ -166,3 +166,46 @@ def test_frontal_standard_error_is_that_of_the_weighted_mean():
     # 4-sigma clip, which keeps 99.99% of Gaussian observations).
     np.testing.assert_allclose(stderr, np.sqrt(1 / (1 / noise_var).sum(1)), rtol=1e-3)
     np.testing.assert_allclose(out.std(0) / stderr.mean(0), 1.0, atol=0.05)
+
+
+def _closed_form_error(rho, theta, inv4cc, weight, sigma):
+    """Weighted squared error of the (Kd, Ks >= 0) solve at one sigma, every lobe value
+    kept: float64 sums of the float32 lobe the search forms."""
+    lobe = (np.exp(np.float32(-1.0) / np.float32(sigma) ** 2 * theta.astype(np.float32) ** 2)
+            * inv4cc.astype(np.float32)).astype(np.float64)[..., None]
+    r, w = rho.astype(np.float64), weight.astype(np.float64)
+    S_w, S_r, S_rr = w.sum(1), (w * r).sum(1), (w * r * r).sum(1)
+    S_g, S_gg, S_gr = (w * lobe).sum(1), (w * lobe**2).sum(1), (w * lobe * r).sum(1)
+    var_g = (S_gg - S_g**2 / S_w).sum(-1)
+    ks = np.where(var_g > 0, np.clip((S_gr - S_r * S_g / S_w).sum(-1) / var_g, 0, None), 0)
+    kd = (S_r - ks[:, None] * S_g) / S_w
+    k = ks[:, None]
+    return (S_rr - 2 * kd * S_r - 2 * k * S_gr + S_w * kd**2 + 2 * kd * k * S_g
+            + k**2 * S_gg).sum(-1), S_rr.sum(-1)
+
+
+@pytest.mark.parametrize("sigma", [0.01, 0.03, 0.1, 0.3, 1.0])
+def test_the_sigma_search_error_is_the_closed_form_solve_with_every_observation(texels,
+                                                                                 sigma):
+    """The search skips lobe values below e^-50 of their peak (most pairs of a narrow
+    lobe): its error at each sigma is still the weighted solve over all observations,
+    to the rounding of the float32 lobe values."""
+    from pipeline.fit.brdf_fit import _lobe_errors
+
+    kd, ks, sigma_true = texels
+    rng = np.random.default_rng(5)
+    rho, theta, inv4cc = observations(kd, ks, sigma_true, rng, noise=0.01)
+    weight = rng.uniform(0.5, 2.0, rho.shape).astype(np.float32)
+    weight[:, ::7] = 0.0  # unusable pairs
+    rho = np.where(weight > 0, rho, 0).astype(np.float32)
+    th2 = np.ascontiguousarray(theta, np.float32) ** 2
+    out = np.empty((len(ks), 1))
+    _lobe_errors(th2, np.ascontiguousarray(inv4cc, np.float32), rho, weight,
+                 np.full((len(ks), 1), np.float32(-1.0) / np.float32(sigma) ** 2), out)
+    expected, scale = _closed_form_error(rho, theta, inv4cc, weight, sigma)
+    skipped = (th2 / np.float32(sigma) ** 2 > 50).mean()
+    if sigma <= 0.03:
+        assert skipped > 0.4  # the cut-off is what the narrow trials run on
+    # The kernel's float32 exponential and NumPy's may differ by an ulp (6e-8) in a lobe
+    # value; the error, a small difference of large sums, moves by up to ~1e-6 of itself.
+    np.testing.assert_allclose(out[:, 0], expected, rtol=2e-6, atol=1e-9 * scale.max())
