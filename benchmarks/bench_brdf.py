@@ -97,16 +97,17 @@ def main(argv=None) -> int:
         obs = CaptureObservations(capture, options)
         unit = obs.frames[0]
         rho, var, usable, _ = obs.frame(unit)
+        geometry = obs.geometry()
         prep = time.perf_counter() - t0
         t0 = time.perf_counter()
-        values, valid, _, _ = estimate_frame(rho, var, usable, obs.geometry, options)
+        values, valid, _, _ = estimate_frame(rho, var, usable, geometry, options)
         project_s = time.perf_counter() - t0
         T = rho.shape[0]
         rng = np.random.default_rng(0)
         texels = rng.choice(T, size=min(args.baseline_texels, T), replace=False)
         t0 = time.perf_counter()
-        base = np.array([baseline_texel(rho[t], var[t], usable[t], obs.geometry.theta_h[t],
-                                        obs.geometry.inv4cc[t]) for t in texels])
+        base = np.array([baseline_texel(rho[t], var[t], usable[t], geometry.theta_h[t],
+                                        geometry.inv4cc[t]) for t in texels])
         base_s = (time.perf_counter() - t0) / len(texels) * T
         truth_model = StafModel.read(capture / "truth" / "model")
         truth = truth_model.evaluate(0.0).reshape(T, 5)  # the first frame is at time 0

@@ -27,14 +27,17 @@ image of the same pair (``rho_n``, DESIGN.md section 2). Per texel then:
 
 Saturated and missing observations (NaN in the capture), pairs the white
 standard does not light, and grazing geometry (``cos < min_cos``) are
-excluded, never averaged in. Frames are streamed: one frame of observations
-is in memory at a time.
+excluded, never averaged in. Frames are streamed, and so are texels: a
+frame's images are resampled camera by camera into a scratch folder and
+estimated a range of texels at a time, so memory stays flat in the number
+of texels and frames.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import tempfile
 import time
 import warnings
 from dataclasses import asdict, dataclass
@@ -519,8 +522,9 @@ class _Geometry:
 
 
 def _geometry(calibration: GeometricCalibration, cameras: list[int], leds: list[int],
-              grid: TexelGrid, options: BrdfOptions) -> _Geometry:
-    points = grid.points().reshape(-1, 3)
+              grid: TexelGrid, options: BrdfOptions, texels: slice = slice(None)) -> _Geometry:
+    """The pair geometry at the texels ``texels`` (flat indices) of the grid."""
+    points = grid.points().reshape(-1, 3)[texels]
     normal = np.array([0.0, 0.0, 1.0])
     pairs = [(c, led) for c in cameras for led in leds]
     wi_all = {}
@@ -528,11 +532,14 @@ def _geometry(calibration: GeometricCalibration, cameras: list[int], leds: list[
         d = calibration.leds[led] - points
         wi_all[led] = d / np.linalg.norm(d, axis=-1, keepdims=True)
     theta, inv, usable = [], [], []
+    # The frontal camera is the one most overhead over the whole sample, whatever the range.
+    all_points = grid.points().reshape(-1, 3)
     view_z = []
     for c in cameras:
+        d = calibration.cameras[c].center - all_points
+        view_z.append(float(np.mean(d[:, 2] / np.linalg.norm(d, axis=-1))))
         d = calibration.cameras[c].center - points
         wo = d / np.linalg.norm(d, axis=-1, keepdims=True)
-        view_z.append(float(np.mean(wo[:, 2])))
         for led in leds:
             wi = wi_all[led]
             cos_i, cos_o = wi[:, 2], wo[:, 2]
@@ -552,45 +559,47 @@ def _geometry(calibration: GeometricCalibration, cameras: list[int], leds: list[
                      np.stack(inv, 1).astype(np.float32), np.stack(usable, 1), frontal, allowed)
 
 
-def _stack(folder: CaptureFolder, unit: str, cameras, leds, resamplers, grid, sensors,
-           exposures_s, masks: dict | None = None, mask_from=None):
-    """``(T, P, 3)`` resampled images of a unit and their variances (NaN / inf where missing).
+class _ScratchUnit:
+    """One unit's resampled images in a scratch folder, one file per camera: its ``(T, L,
+    3)`` float32 texel values, then their variances, texel-major, so that a range of
+    texels of every camera is read back in one piece per camera and no process holds a
+    unit's ``(T, P, 3)`` observations whole (2.5 GB each at 400x400 texels and 1280
+    pairs)."""
 
-    ``masks`` (camera -> ``(L, H, W)`` bool) blanks pixels before resampling, so a
-    texel next to one is dropped rather than averaged with it. ``mask_from``,
-    when given, is called with each camera's ``(L, 3, H, W)`` planes and fills
-    ``masks`` (the white standard's pass).
-    """
-    shape = (grid.n * grid.n, len(cameras) * len(leds), 3)
-    out = np.full(shape, np.nan, np.float32)
-    var = np.full(shape, np.inf, np.float32)
-    for ci, c in enumerate(cameras):
-        images = folder.images(unit, c)
-        if not images:
-            continue
-        cam = resamplers[ci].camera
-        planes = np.full((len(leds), 3, cam.height, cam.width), np.nan, np.float32)
-        for li, led in enumerate(leds):
-            name = led_channel(led)
-            for k, ch in enumerate(CHANNELS):
-                image = images.get(f"{name}.{ch}")
-                if image is not None:
-                    planes[li, k] = image
-        if mask_from is not None:
-            masks[c] = mask_from(planes, c)
-        cols = slice(ci * len(leds), (ci + 1) * len(leds))
-        values, texel_var = resample_radiance(  # (L * 3, T) each
-            resamplers[ci], planes.reshape(-1, cam.height, cam.width), sensors[c],
-            exposures_s, None if masks is None else masks.get(c))
-        values = values.reshape(len(leds), 3, -1)
-        texel_var = texel_var.reshape(len(leds), 3, -1)
-        out[:, cols] = np.transpose(values, (2, 0, 1))
-        var[:, cols] = np.transpose(texel_var, (2, 0, 1))
-    return out, var
+    def __init__(self, folder: Path, n_texels: int, n_cameras: int, n_leds: int):
+        self.folder, self.shape = folder, (n_texels, n_leds, 3)
+        self.present = np.zeros(n_cameras, bool)
+        self.any_finite = False
+        folder.mkdir(parents=True, exist_ok=True)
+
+    def write(self, ci: int, values: np.ndarray, variance: np.ndarray) -> None:
+        """Camera ``ci``'s ``(L, 3, T)`` values and variances."""
+        with open(self.folder / f"cam{ci:02d}.f32", "wb") as f:
+            for arr in (values, variance):
+                f.write(np.ascontiguousarray(np.transpose(arr, (2, 0, 1)), np.float32).data)
+        self.present[ci] = True
+        self.any_finite = self.any_finite or bool(np.isfinite(values).any())
+
+    def read(self, t0: int, t1: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(t1 - t0, P, 3)`` values and variances of texels ``t0:t1`` (NaN / inf for a
+        camera without images)."""
+        n_tex, n_leds, _ = self.shape
+        rows = t1 - t0
+        values = np.full((rows, len(self.present) * n_leds, 3), np.nan, np.float32)
+        variance = np.full(values.shape, np.inf, np.float32)
+        per_texel = n_leds * 3
+        for ci in np.flatnonzero(self.present):
+            cols = slice(ci * n_leds, (ci + 1) * n_leds)
+            with open(self.folder / f"cam{ci:02d}.f32", "rb") as f:
+                for k, out in enumerate((values, variance)):
+                    f.seek(4 * per_texel * (k * n_tex + t0))
+                    out[:, cols] = np.fromfile(f, np.float32, rows * per_texel).reshape(
+                        rows, n_leds, 3)
+        return values, variance
 
 
 class FrameObservations(NamedTuple):
-    """One frame's observations of every texel (:meth:`CaptureObservations.frame`).
+    """One frame's observations of a range of texels (:meth:`CaptureObservations.frame`).
 
     Attributes
     ----------
@@ -614,19 +623,30 @@ class FrameObservations(NamedTuple):
     noise_variance: np.ndarray
 
 
+#: Observations per texel range the frame is estimated in (texels x pairs): ~50 MB per
+#: ``(T, P, 3)`` float32 array of the range, whatever the grid and the dome.
+CHUNK_OBSERVATIONS = 1 << 22
+
+
 class CaptureObservations:
     """A calibrated capture folder, ready to give every frame's observations per texel.
 
     Setting up reads the calibration, builds the texel grid, the light/view
     geometry of every pair at every texel and the white standard's resampled
-    reference (once); :meth:`frame` then resamples and normalizes one frame.
+    reference (once, into a scratch folder); :meth:`estimate` then resamples
+    one frame into the scratch folder, camera by camera, and estimates it range
+    of texels by range (:data:`CHUNK_OBSERVATIONS`), so memory stays flat in
+    the number of texels. Use as a context manager (or :meth:`close`) to remove
+    the scratch folder; it goes at exit otherwise.
 
     Attributes
     ----------
-    folder, calibration, grid, geometry
-        The capture, its calibration, the texel grid and the pair geometry.
+    folder, calibration, grid
+        The capture, its calibration and the texel grid.
     frames
         Names of the complete frame units, in time order.
+    ranges
+        ``[(t0, t1), ...]`` the texel ranges.
     """
 
     def __init__(self, capture_dir: str | os.PathLike, options: BrdfOptions):
@@ -646,46 +666,126 @@ class CaptureObservations:
         self.grid = TexelGrid(n, self.sample_size_m)
         self.cameras = [c for c in folder.camera_indices if c < len(calibration.cameras)]
         self.leds = [int(i) for i in folder.plan["leds"]]
-        self.geometry = _geometry(calibration, self.cameras, self.leds, self.grid, options)
+        n_tex, n_pairs = n * n, len(self.cameras) * len(self.leds)
+        step = max(1, CHUNK_OBSERVATIONS // max(n_pairs, 1))
+        self.ranges = [(t0, min(t0 + step, n_tex)) for t0 in range(0, n_tex, step)]
+        self._scratch = tempfile.TemporaryDirectory(prefix="staf-brdf-")
+        scratch = Path(self._scratch.name)
+        # The pair geometry of every range, computed once for all frames.
+        self._geometry_files = []
+        for r, (t0, t1) in enumerate(self.ranges):
+            g = _geometry(calibration, self.cameras, self.leds, self.grid, options,
+                          slice(t0, t1))
+            file = scratch / f"geometry{r:04d}.npz"
+            np.savez(file, theta_h=g.theta_h, inv4cc=g.inv4cc, usable=g.usable,
+                     frontal_allowed=g.frontal_allowed)
+            self._geometry_files.append(file)
+        self.pairs, self.frontal = g.pairs, g.frontal
         self.resamplers = [TexelResampler(calibration.cameras[c], self.grid)
                            for c in self.cameras]
         self.sensors = {int(c["index"]): c.get("sensor", {}) for c in folder.manifest["cameras"]}
         self.exposures = [us * 1e-6 for us in folder.plan["exposures_us"]]
         self.masks: dict[int, np.ndarray] = {}
-        shots = int(folder.plan.get("white_shots", 1))
-        self.white, self.white_var = self._stack("calibration/white", self._lit)
-        self.white_var /= shots  # the unit holds the mean of that many shots
-        if not np.isfinite(self.white).any():
+        self._white_shots = int(folder.plan.get("white_shots", 1))
+        self._white = self._resample("calibration/white", scratch / "white", self._lit)
+        if not self._white.any_finite:
             raise InputError(f"{folder.path}: the white-standard unit has no usable image")
+        self._sample = scratch / "sample"
+
+    def close(self) -> None:
+        """Remove the scratch folder."""
+        self._scratch.cleanup()
+
+    def __enter__(self) -> CaptureObservations:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def geometry(self, r: int | None = None) -> _Geometry:
+        """The pair geometry of texel range ``r`` (None: of every texel, computed)."""
+        if r is None:
+            return _geometry(self.calibration, self.cameras, self.leds, self.grid,
+                             self.options)
+        with np.load(self._geometry_files[r]) as g:
+            return _Geometry(self.pairs, g["theta_h"], g["inv4cc"], g["usable"], self.frontal,
+                             g["frontal_allowed"])
 
     def _lit(self, planes, camera):
         """Pixels the white standard measures: bright enough against the pair's brightest
         pixel and the dark noise. The rest (off the standard, grazing) blank the
         sample too, before resampling."""
         sensor, opts = self.sensors[camera], self.options
-        shots = int(self.folder.plan.get("white_shots", 1))
         floor = opts.white_dark_sigmas * float(sensor.get("read_noise", 2.0)) / (
-            float(sensor.get("gain", 1.0)) * max(self.exposures)) / np.sqrt(shots)
+            float(sensor.get("gain", 1.0)) * max(self.exposures)) / np.sqrt(self._white_shots)
         with np.errstate(invalid="ignore"):
             bright = np.nanmax(np.where(np.isfinite(planes), planes, -np.inf), axis=(2, 3))
             ok = (planes > opts.white_min_fraction * bright[..., None, None]) & (planes > floor)
         return ok.all(axis=1)
 
-    def _stack(self, unit: str, mask_from=None):
-        return _stack(self.folder, unit, self.cameras, self.leds, self.resamplers, self.grid,
-                      self.sensors, self.exposures, self.masks, mask_from)
+    def _resample(self, unit: str, scratch: Path, mask_from=None) -> _ScratchUnit:
+        """Every camera's images of ``unit`` resampled onto the texels, into ``scratch``.
 
-    def frame(self, unit: str) -> FrameObservations:
-        """The observations of one frame, normalized by the white standard."""
-        sample, sample_var = self._stack(unit)
+        ``self.masks`` (camera -> ``(L, H, W)`` bool) blanks pixels before resampling,
+        so a texel next to one is dropped rather than averaged with it. ``mask_from``,
+        when given, is called with each camera's ``(L, 3, H, W)`` planes and fills
+        ``self.masks`` (the white standard's pass).
+        """
+        leds = self.leds
+        out = _ScratchUnit(scratch, self.grid.n**2, len(self.cameras), len(leds))
+        for ci, c in enumerate(self.cameras):
+            images = self.folder.images(unit, c)
+            if not images:
+                continue
+            cam = self.resamplers[ci].camera
+            planes = np.full((len(leds), 3, cam.height, cam.width), np.nan, np.float32)
+            for li, led in enumerate(leds):
+                name = led_channel(led)
+                for k, ch in enumerate(CHANNELS):
+                    image = images.get(f"{name}.{ch}")
+                    if image is not None:
+                        planes[li, k] = image
+            del images
+            if mask_from is not None:
+                self.masks[c] = mask_from(planes, c)
+            values, variance = resample_radiance(  # (L * 3, T) each
+                self.resamplers[ci], planes.reshape(-1, cam.height, cam.width),
+                self.sensors[c], self.exposures, self.masks.get(c))
+            out.write(ci, values.reshape(len(leds), 3, -1), variance.reshape(len(leds), 3, -1))
+        return out
+
+    def _observations(self, sample: _ScratchUnit, r: int) -> FrameObservations:
+        t0, t1 = self.ranges[r]
+        values, values_var = sample.read(t0, t1)
+        white, white_var = self._white.read(t0, t1)
+        white_var /= self._white_shots  # the unit holds the mean of that many shots
         with np.errstate(divide="ignore", invalid="ignore"):
-            rho = sample / self.white
-            noise_var = rho**2 * sample_var / sample**2
-            rho_var = noise_var + rho**2 * self.white_var / self.white**2
+            rho = values / white
+            noise_var = rho**2 * values_var / values**2
+            rho_var = noise_var + rho**2 * white_var / white**2
         finite = np.isfinite(rho_var) & (rho_var > 0)
         return FrameObservations(rho, np.where(finite, rho_var, np.inf),
-                                 self.geometry.usable & np.isfinite(rho).all(-1),
+                                 self.geometry(r).usable & np.isfinite(rho).all(-1),
                                  np.where(finite, noise_var, np.inf))
+
+    def frame(self, unit: str) -> FrameObservations:
+        """The observations of one frame at every texel, normalized by the white standard
+        (whole, ``(T, P, 3)``: for a small grid, or a look at one frame)."""
+        sample = self._resample(unit, self._sample)
+        parts = [self._observations(sample, r) for r in range(len(self.ranges))]
+        return FrameObservations(*(np.concatenate(x) for x in zip(*parts, strict=True)))
+
+    def estimate(self, unit: str):
+        """The TSV-BRDF of one frame, range of texels by range: as :func:`estimate_frame`."""
+        sample = self._resample(unit, self._sample)
+        parts = []
+        for r in range(len(self.ranges)):
+            o = self._observations(sample, r)
+            parts.append(_estimate_texels(o.rho, o.variance, o.usable, self.geometry(r),
+                                          self.options, o.noise_variance))
+            del o
+        return _frame_result({k: np.concatenate([p[k] for p in parts]) for k in parts[0]},
+                             self.options)
 
 
 def estimate_frame(rho, rho_var, usable, geometry: _Geometry, options: BrdfOptions,
@@ -703,6 +803,14 @@ def estimate_frame(rho, rho_var, usable, geometry: _Geometry, options: BrdfOptio
     (standard errors by the noise model, NaN where a parameter is not valid)
     and the frame's report entry.
     """
+    return _frame_result(_estimate_texels(rho, rho_var, usable, geometry, options, noise_var),
+                         options)
+
+
+def _estimate_texels(rho, rho_var, usable, geometry: _Geometry, options: BrdfOptions,
+                     noise_var=None) -> dict:
+    """What :func:`estimate_frame` finds per texel before the frame-wide Kd scale: the
+    joint fit, the frontal Kd and their standard errors (``(T, ...)`` arrays)."""
     spec = fit_specular(rho, geometry.theta_h, geometry.inv4cc, usable, options.sigma_grid,
                         rho_var, noise_var)
     fr = geometry.frontal
@@ -714,11 +822,6 @@ def estimate_frame(rho, rho_var, usable, geometry: _Geometry, options: BrdfOptio
     determined = (spec.lobe_samples >= options.min_lobe_samples) & \
         (spec.ks_rel_se <= options.max_rel_se) & \
         (spec.sigma_rel_se <= options.max_rel_se) & np.isfinite(spec.sigma)
-    both = determined & (count >= 3) & (kd_front > 0).all(-1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.nanmean(np.where(both[:, None], spec.kd / kd_front, np.nan), axis=0) \
-            if both.any() else np.ones(3)
-    kd = kd_front * ratio
     # The paper's premise - lights 30 degrees off the mirror direction see only the
     # diffuse term - fails under wide, bright lobes (Ks 30, sigma 0.5): there Kd is a
     # small residual of a large fitted lobe, and the joint estimate, which weighs
@@ -727,22 +830,36 @@ def estimate_frame(rho, rho_var, usable, geometry: _Geometry, options: BrdfOptio
         warnings.simplefilter("ignore", RuntimeWarning)  # texels without frontal data
         lobe_share = np.nanmedian(np.where(geometry.frontal_allowed, lobe, np.nan), axis=1) \
             / np.nanmean(kd_front, axis=1)
-    use_joint = determined & (lobe_share > options.frontal_max_lobe_share)
-    kd[use_joint] = spec.kd[use_joint]
-    values = np.concatenate([kd, spec.ks[:, None], spec.sigma[:, None]], axis=1)
+    return {"kd": spec.kd, "ks": spec.ks, "sigma": spec.sigma, "stderr": spec.stderr,
+            "lobe_samples": spec.lobe_samples, "observations": spec.observations,
+            "kd_front": kd_front, "count": count, "kd_front_se": kd_front_se,
+            "determined": determined, "lobe_share": lobe_share}
+
+
+def _frame_result(t: dict, options: BrdfOptions):
+    """:func:`estimate_frame`'s result from every texel's :func:`_estimate_texels`."""
+    determined, count, kd_front = t["determined"], t["count"], t["kd_front"]
+    both = determined & (count >= 3) & (kd_front > 0).all(-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.nanmean(np.where(both[:, None], t["kd"] / kd_front, np.nan), axis=0) \
+            if both.any() else np.ones(3)
+    kd = kd_front * ratio
+    use_joint = determined & (t["lobe_share"] > options.frontal_max_lobe_share)
+    kd[use_joint] = t["kd"][use_joint]
+    values = np.concatenate([kd, t["ks"][:, None], t["sigma"][:, None]], axis=1)
     valid = np.zeros(values.shape, bool)
     valid[:, :3] = ((count >= 3) & np.isfinite(kd).all(-1))[:, None]
     valid[:, 3] = valid[:, 4] = determined
-    stderr = np.concatenate([np.where(use_joint[:, None], spec.stderr[:, :3],
-                                      kd_front_se * ratio), spec.stderr[:, 3:]], axis=1)
+    stderr = np.concatenate([np.where(use_joint[:, None], t["stderr"][:, :3],
+                                      t["kd_front_se"] * ratio), t["stderr"][:, 3:]], axis=1)
     stderr = np.where(valid, stderr, np.nan).astype(np.float32)
-    channels = {"lobe_samples": spec.lobe_samples,
+    channels = {"lobe_samples": t["lobe_samples"],
                 **{f"stderr.{p}": stderr[:, k] for k, p in enumerate(PARAMETER_NAMES)}}
     entry = {
         "kd_ratio_joint_over_frontal": [float(v) for v in ratio],
         "kd_valid": float(valid[:, 0].mean()), "kd_from_joint_fit": float(use_joint.mean()),
         "specular_determined": float(determined.mean()),
-        "median_observations": float(np.median(spec.observations))}
+        "median_observations": float(np.median(t["observations"]))}
     return values.astype(np.float32), valid, channels, entry
 
 
@@ -777,8 +894,13 @@ def fit_brdf(capture_dir: str | os.PathLike, options: BrdfOptions | None = None,
     """
     t_start = time.perf_counter()
     options = options or BrdfOptions()
-    obs = CaptureObservations(capture_dir, options)
-    folder, geometry, frames = obs.folder, obs.geometry, obs.frames
+    with CaptureObservations(capture_dir, options) as obs:
+        return _fit_frames(obs, capture_dir, options, progress, client, parts_dir, t_start)
+
+
+def _fit_frames(obs, capture_dir, options, progress, client, parts_dir, t_start):
+    """:func:`fit_brdf` with its observations set up."""
+    folder, frames = obs.folder, obs.frames
     n, size, sim = obs.grid.n, obs.sample_size_m, obs.simulation
     F, T = len(frames), n * n
     values = np.full((F, T, N_PARAMETERS), np.nan, np.float32)
@@ -802,9 +924,7 @@ def fit_brdf(capture_dir: str | os.PathLike, options: BrdfOptions | None = None,
             keep(f, *result)
     for f, unit in enumerate(frames if client is None else []):
         t0 = time.perf_counter()
-        o = obs.frame(unit)
-        *result, entry = estimate_frame(o.rho, o.variance, o.usable, geometry, options,
-                                        o.noise_variance)
+        *result, entry = obs.estimate(unit)
         entry["unit"], entry["seconds"] = unit, round(time.perf_counter() - t0, 3)
         keep(f, *result, entry)
         if progress is not None:
@@ -823,8 +943,8 @@ def fit_brdf(capture_dir: str | os.PathLike, options: BrdfOptions | None = None,
                    "sample_size_m": size, **({"simulation": sim} if sim else {}),
                    "measurement_noise": measurement_noise(stderr, valid)})
     report = {"format": "staf-brdf-report", "version": 1, "options": asdict(options),
-              "texels": n, "sample_size_m": size, "pairs": len(geometry.pairs),
-              "frontal_camera": geometry.pairs[geometry.frontal[0]][0],
+              "texels": n, "sample_size_m": size, "pairs": len(obs.pairs),
+              "frontal_camera": obs.pairs[obs.frontal[0]][0],
               "frames": frame_report, "wall_s": round(time.perf_counter() - t_start, 3),
               "frame_channels": {k: v.reshape(F, n, n) for k, v in channels.items()}}
     return tsv, report

@@ -42,17 +42,13 @@ def brdf_frame_part(capture_dir: str, options, unit: str, part: str) -> dict:
     """Fit one frame on a worker into ``part`` (.npz); its report entry. Skips a finished part."""
     import time
 
-    from .brdf_fit import estimate_frame
-
     part = Path(part)
     if part.is_file():
         with np.load(part, allow_pickle=False) as data:
             return json.loads(str(data["entry"]))
     t0 = time.perf_counter()
     obs = _observations(capture_dir, options)
-    o = obs.frame(unit)
-    out, ok, channels, entry = estimate_frame(o.rho, o.variance, o.usable, obs.geometry,
-                                              options, o.noise_variance)
+    out, ok, channels, entry = obs.estimate(unit)
     entry["unit"], entry["seconds"] = unit, round(time.perf_counter() - t0, 3)
     entry["worker_pid"] = os.getpid()
     tmp = part.with_name(f".{part.stem}.{os.getpid()}.tmp.npz")

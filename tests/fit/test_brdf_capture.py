@@ -109,3 +109,32 @@ def test_standard_errors_predict_the_frame_to_frame_scatter(static_twice):
     for k, name in enumerate(("Kd.R", "Kd.G", "Kd.B", "Ks", "sigma")):
         se = channels[f"stderr.{name}"][tsv.valid[..., k]]
         assert sigma[name] == pytest.approx(np.sqrt(np.mean(se.astype(float) ** 2)), rel=1e-6)
+
+
+def test_a_frame_estimated_range_by_range_is_the_frame_estimated_whole(fitted, monkeypatch,
+                                                                       tmp_path):
+    """Estimating a frame a range of texels at a time (its resampled images read back
+    from the scratch folder) gives what estimating its observations whole gives, and the
+    scratch folder goes when the observations close."""
+    import tempfile
+
+    from pipeline.fit import brdf_fit
+
+    tsv, report, _ = fitted
+    capture = report["frames"][0]["unit"]
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    monkeypatch.setattr(brdf_fit, "CHUNK_OBSERVATIONS", 64 * 1280)  # 64 texels a range
+    with brdf_fit.CaptureObservations(tsv.metadata["capture"], brdf_fit.BrdfOptions()) as obs:
+        step = brdf_fit.CHUNK_OBSERVATIONS // len(obs.pairs)
+        assert len(obs.ranges) == -(-N * N // step) > 1
+        values, valid, channels, entry = obs.estimate(capture)
+        whole = brdf_fit.estimate_frame(*obs.frame(capture)[:3], obs.geometry(),
+                                        brdf_fit.BrdfOptions(), obs.frame(capture)[3])
+        assert list(tmp_path.glob("staf-brdf-*"))
+    np.testing.assert_array_equal(valid, whole[1])
+    np.testing.assert_array_equal(values, whole[0])
+    for name, arr in channels.items():
+        np.testing.assert_array_equal(arr, whole[2][name])
+    assert entry == whole[3]
+    np.testing.assert_array_equal(values[valid], tsv.values[0].reshape(-1, 5)[valid])
+    assert not list(tmp_path.glob("staf-brdf-*"))

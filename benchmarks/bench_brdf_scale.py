@@ -1,0 +1,223 @@
+"""Benchmark: the BRDF fit per texel and frame, and its peak memory, today against a baseline.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_brdf_scale.py [--texels 32,64,128] [--frames 2]
+        [--repeats 2] [--baseline REV] [--today-only 400] [--knobs-texels 64] [--out DIR]
+
+For each ``--texels`` size, a simulated capture (drying sample, the paper's
+dome: 16 cameras x 80 LEDs above the sample x 2 exposures, 128x96 cameras,
+``--frames`` frames; made once, kept in ``--out``) is fitted by
+``fit_brdf`` in a new process, from this checkout and from a ``git
+worktree`` of ``--baseline`` (default: the commit before issue 20's BRDF
+work), alternating, ``--repeats`` times each (``--today-only`` sizes: this
+checkout alone, once: the baseline holds a frame's observations whole, 34
+GB at 400x400 texels, more than the machine has). Per run: the seconds of each
+frame (resampling, normalization and estimation, as the report times them),
+the set-up (calibration, geometry, the white standard) and the process's
+peak resident memory. The first fitted frame is compared with the
+simulator's truth (relative errors of Kd, Ks and sigma where determined),
+and the two fits with each other.
+
+Then, on the ``--knobs-texels`` capture with today's code, the estimator's
+knobs against the truth: the sigma grid (``sigma_steps``) and observation
+subsampling (every k-th light of each camera), the estimator's time each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_brdf import rel_errors
+
+ROOT = Path(__file__).resolve().parents[1]
+BASELINE = "7872972"
+
+_CHILD = """
+import json, resource, sys, time
+import numpy as np
+from pipeline.fit.brdf_fit import BrdfOptions, fit_brdf
+start = time.perf_counter()
+tsv, report = fit_brdf(sys.argv[1], BrdfOptions())
+wall = time.perf_counter() - start
+np.savez(sys.argv[2], values=tsv.values, valid=tsv.valid)
+frames = [f["seconds"] for f in report["frames"]]
+print(json.dumps({"wall_s": wall, "frame_s": frames, "setup_s": wall - sum(frames),
+                  "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
+
+def _capture(folder: Path, texels: int, frames: int) -> Path:
+    from pipeline.capture.calibration import calibrate_capture
+    from pipeline.capture.run import run_capture
+
+    capture = folder / f"capture{texels}"
+    if not (capture / "calibration.json").is_file():
+        run_capture(capture, frames=frames, interval_s=60.0, sim="drying", texels=texels)
+        calibrate_capture(capture)
+    return capture
+
+
+def _fit(code: Path, capture: Path, out: Path) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(code)}
+    done = subprocess.run([sys.executable, "-c", _CHILD, str(capture), str(out)], cwd=code,
+                          env=env, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"fit from {code} failed:\n{done.stderr[-2000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _truth(capture: Path) -> np.ndarray:
+    """``(T, 5)`` the simulator's parameters at the first frame (its time is 0)."""
+    from pipeline.core.staf import StafModel
+
+    return StafModel.read(capture / "truth" / "model").evaluate(0.0).reshape(-1, 5)
+
+
+def _errors(npz: Path, truth: np.ndarray) -> dict:
+    """Errors of the first fitted frame against the truth."""
+    with np.load(npz) as d:
+        return rel_errors(d["values"][0].reshape(-1, 5), truth, d["valid"][0].reshape(-1, 5))
+
+
+def _median(rows, key):
+    return float(np.median([r[key] for r in rows]))
+
+
+def _subsample(obs, rho, var, usable, geometry, stride):
+    """The observations and geometry of every ``stride``-th light of each camera."""
+    from pipeline.fit.brdf_fit import _Geometry
+
+    n_leds = len(obs.leds)
+    keep = np.flatnonzero(np.arange(len(geometry.pairs)) % n_leds % stride == 0)
+    frontal_keep = np.isin(geometry.frontal, keep)
+    position = {p: i for i, p in enumerate(keep)}
+    sub = _Geometry([geometry.pairs[p] for p in keep], geometry.theta_h[:, keep],
+                    geometry.inv4cc[:, keep], geometry.usable[:, keep],
+                    np.array([position[p] for p in geometry.frontal[frontal_keep]]),
+                    geometry.frontal_allowed[:, frontal_keep])
+    return rho[:, keep], var[:, keep], usable[:, keep], sub
+
+
+def knobs(capture: Path, truth: np.ndarray) -> list[dict]:
+    """Error against the estimator's time for the sigma grid and light subsampling."""
+    from pipeline.fit.brdf_fit import BrdfOptions, CaptureObservations, estimate_frame
+
+    rows = []
+    with CaptureObservations(capture, BrdfOptions()) as obs:
+        o = obs.frame(obs.frames[0])
+        geometry = obs.geometry()
+        estimate_frame(o.rho[:8], o.variance[:8], o.usable[:8],
+                       dataclasses.replace(geometry, theta_h=geometry.theta_h[:8],
+                                           inv4cc=geometry.inv4cc[:8],
+                                           usable=geometry.usable[:8],
+                                           frontal_allowed=geometry.frontal_allowed[:8]),
+                       BrdfOptions(), o.noise_variance[:8])  # compiled before timing
+        for steps, stride in ((9, 1), (17, 1), (33, 1), (65, 1), (33, 2), (33, 4), (17, 2)):
+            options = BrdfOptions(sigma_steps=steps)
+            rho, var, usable, g = _subsample(obs, o.rho, o.variance, o.usable, geometry,
+                                             stride)
+            _, _, _, nv = _subsample(obs, o.rho, o.noise_variance, o.usable, geometry, stride)
+            start = time.perf_counter()
+            values, valid, _, _ = estimate_frame(rho, var, usable, g, options, nv)
+            seconds = time.perf_counter() - start
+            err = rel_errors(values, truth, valid)
+            rows.append({"sigma_steps": steps, "light_stride": stride, "pairs": len(g.pairs),
+                         "estimate_s": seconds, "ms_per_texel": 1e3 * seconds / len(values),
+                         "determined": float(valid[:, 3].mean()), "errors": err})
+            print(f"  sigma_steps {steps:3d}, every {stride} light ({len(g.pairs)} pairs): "
+                  f"{1e3 * seconds / len(values):.3f} ms/texel, determined "
+                  f"{valid[:, 3].mean():.1%}, Kd p95 {err['Kd']['p95']:.2%}, Ks p95 "
+                  f"{err['Ks']['p95']:.2%}, sigma p95 {err['sigma']['p95']:.2%}")
+    return rows
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--texels", default="32,64,128")
+    parser.add_argument("--frames", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--baseline", default=BASELINE)
+    parser.add_argument("--today-only", default="")
+    parser.add_argument("--knobs-texels", type=int, default=64)
+    parser.add_argument("--out", type=Path, default=Path("build/bench-brdf-scale"))
+    args = parser.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix="bench-brdf-"))
+    baseline = work / "baseline"
+    subprocess.run(["git", "worktree", "add", "--detach", str(baseline), args.baseline],
+                   cwd=ROOT, check=True, capture_output=True)
+    rows = []
+    try:
+        alone = [int(s) for s in args.today_only.split(",") if s]
+        for n in [int(s) for s in args.texels.split(",")] + alone:
+            capture = _capture(args.out, n, args.frames)
+            truth = _truth(capture)
+            codes = (("today", ROOT),) if n in alone else (("today", ROOT), ("baseline",
+                                                                            baseline))
+            runs = {name: [] for name, _ in codes}
+            for rep in range(1 if n in alone else args.repeats):
+                for name, code in codes:
+                    runs[name].append(_fit(code, capture, work / f"{name}-{n}-{rep}.npz"))
+            row = {"texels": n, "frames": args.frames}
+            for name in runs:
+                # The first frame of a process loads (or compiles) the kernels: the
+                # steady state is the later frames.
+                later = [r["frame_s"][-1] for r in runs[name]]
+                row[name] = {"wall_s": _median(runs[name], "wall_s"),
+                             "setup_s": _median(runs[name], "setup_s"),
+                             "frame_s": float(np.median(later)),
+                             "ms_per_texel_frame": 1e3 * float(np.median(later)) / n**2,
+                             "peak_rss_mb": _median(runs[name], "peak_rss_mb"),
+                             "errors": _errors(work / f"{name}-{n}-0.npz", truth)}
+            if n in alone:
+                t = row["today"]
+                rows.append(row)
+                print(f"{n}x{n} texels (today only): frame {t['frame_s']:.2f} s "
+                      f"({t['ms_per_texel_frame']:.3f} ms/texel-frame), set-up "
+                      f"{t['setup_s']:.2f} s, peak RSS {t['peak_rss_mb']:.0f} MB; Kd p95 "
+                      f"{t['errors']['Kd']['p95']:.2%}")
+                continue
+            with np.load(work / f"today-{n}-0.npz") as a, \
+                    np.load(work / f"baseline-{n}-0.npz") as b:
+                both = a["valid"] & b["valid"]
+                row["same_valid"] = bool(np.array_equal(a["valid"], b["valid"]))
+                row["max_rel_difference"] = float(np.max(
+                    np.abs(a["values"][both] - b["values"][both])
+                    / np.maximum(np.abs(b["values"][both]), 1e-12)))
+            t, b = row["today"], row["baseline"]
+            row["speedup_frame"] = b["frame_s"] / t["frame_s"]
+            rows.append(row)
+            print(f"{n}x{n} texels: frame {t['frame_s']:.2f} s ({t['ms_per_texel_frame']:.3f} "
+                  f"ms/texel-frame) vs {b['frame_s']:.2f} s ({b['ms_per_texel_frame']:.3f}): "
+                  f"{row['speedup_frame']:.2f}x; set-up {t['setup_s']:.2f} vs "
+                  f"{b['setup_s']:.2f} s; peak RSS {t['peak_rss_mb']:.0f} vs "
+                  f"{b['peak_rss_mb']:.0f} MB; same masks {row['same_valid']}, largest "
+                  f"difference {row['max_rel_difference']:.1e}; Kd p95 "
+                  f"{t['errors']['Kd']['p95']:.2%} / {b['errors']['Kd']['p95']:.2%}")
+        capture = _capture(args.out, args.knobs_texels, args.frames)
+        print(f"knobs at {args.knobs_texels}x{args.knobs_texels} texels (today's code):")
+        knob_rows = knobs(capture, _truth(capture))
+    finally:
+        subprocess.run(["git", "worktree", "remove", "--force", str(baseline)], cwd=ROOT,
+                       capture_output=True)
+    result = {"baseline": args.baseline, "machine_cpus": os.cpu_count(), "sizes": rows,
+              "knobs": knob_rows}
+    (args.out / "bench_brdf_scale.json").write_text(json.dumps(result, indent=1) + "\n")
+    print(f"written {args.out / 'bench_brdf_scale.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
