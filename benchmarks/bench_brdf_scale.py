@@ -21,7 +21,9 @@ and the two fits with each other.
 
 Then, on the ``--knobs-texels`` capture with today's code, the estimator's
 knobs against the truth: the sigma grid (``sigma_steps``) and observation
-subsampling (every k-th light of each camera), the estimator's time each.
+subsampling (every k-th light of each camera), the estimator's time each (the
+fastest of three). ``--texels "" --today-only ""`` runs the knobs alone and
+keeps the sizes of the previous run's JSON.
 """
 
 from __future__ import annotations
@@ -110,7 +112,7 @@ def _subsample(obs, rho, var, usable, geometry, stride):
     return rho[:, keep], var[:, keep], usable[:, keep], sub
 
 
-def knobs(capture: Path, truth: np.ndarray) -> list[dict]:
+def knobs(capture: Path, truth: np.ndarray, repeats: int = 3) -> list[dict]:
     """Error against the estimator's time for the sigma grid and light subsampling."""
     from pipeline.fit.brdf_fit import BrdfOptions, CaptureObservations, estimate_frame
 
@@ -128,10 +130,13 @@ def knobs(capture: Path, truth: np.ndarray) -> list[dict]:
             options = BrdfOptions(sigma_steps=steps)
             rho, var, usable, g = _subsample(obs, o.rho, o.variance, o.usable, geometry,
                                              stride)
-            _, _, _, nv = _subsample(obs, o.rho, o.noise_variance, o.usable, geometry, stride)
-            start = time.perf_counter()
-            values, valid, _, _ = estimate_frame(rho, var, usable, g, options, nv)
-            seconds = time.perf_counter() - start
+            _, nv, _, _ = _subsample(obs, o.rho, o.noise_variance, o.usable, geometry, stride)
+            times = []
+            for _ in range(repeats):  # the fastest of a few: the machine's noise is one-sided
+                start = time.perf_counter()
+                values, valid, _, _ = estimate_frame(rho, var, usable, g, options, nv)
+                times.append(time.perf_counter() - start)
+            seconds = min(times)
             err = rel_errors(values, truth, valid)
             rows.append({"sigma_steps": steps, "light_stride": stride, "pairs": len(g.pairs),
                          "estimate_s": seconds, "ms_per_texel": 1e3 * seconds / len(values),
@@ -153,6 +158,7 @@ def main(argv=None) -> int:
     parser.add_argument("--knobs-texels", type=int, default=64)
     parser.add_argument("--out", type=Path, default=Path("build/bench-brdf-scale"))
     args = parser.parse_args(argv)
+    args.out = args.out.resolve()
     args.out.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix="bench-brdf-"))
     baseline = work / "baseline"
@@ -161,7 +167,7 @@ def main(argv=None) -> int:
     rows = []
     try:
         alone = [int(s) for s in args.today_only.split(",") if s]
-        for n in [int(s) for s in args.texels.split(",")] + alone:
+        for n in [int(s) for s in args.texels.split(",") if s] + alone:
             capture = _capture(args.out, n, args.frames)
             truth = _truth(capture)
             codes = (("today", ROOT),) if n in alone else (("today", ROOT), ("baseline",
@@ -206,17 +212,25 @@ def main(argv=None) -> int:
                   f"{b['peak_rss_mb']:.0f} MB; same masks {row['same_valid']}, largest "
                   f"difference {row['max_rel_difference']:.1e}; Kd p95 "
                   f"{t['errors']['Kd']['p95']:.2%} / {b['errors']['Kd']['p95']:.2%}")
+        result = {"baseline": args.baseline, "machine_cpus": os.cpu_count(), "sizes": rows}
+        previous = args.out / "bench_brdf_scale.json"
+        if not rows and previous.is_file():  # knobs only: keep the sizes measured before
+            result = {**json.loads(previous.read_text()), **result, "sizes": json.loads(
+                previous.read_text()).get("sizes", [])}
+        _write(args.out, result)
         capture = _capture(args.out, args.knobs_texels, args.frames)
         print(f"knobs at {args.knobs_texels}x{args.knobs_texels} texels (today's code):")
-        knob_rows = knobs(capture, _truth(capture))
+        result["knobs"] = knobs(capture, _truth(capture))
+        _write(args.out, result)
     finally:
         subprocess.run(["git", "worktree", "remove", "--force", str(baseline)], cwd=ROOT,
                        capture_output=True)
-    result = {"baseline": args.baseline, "machine_cpus": os.cpu_count(), "sizes": rows,
-              "knobs": knob_rows}
-    (args.out / "bench_brdf_scale.json").write_text(json.dumps(result, indent=1) + "\n")
-    print(f"written {args.out / 'bench_brdf_scale.json'}")
     return 0
+
+
+def _write(out: Path, result: dict) -> None:
+    (out / "bench_brdf_scale.json").write_text(json.dumps(result, indent=1) + "\n")
+    print(f"written {out / 'bench_brdf_scale.json'}")
 
 
 if __name__ == "__main__":

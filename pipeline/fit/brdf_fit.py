@@ -55,7 +55,7 @@ from ..core.capture_folder import (
     led_channel,
     resample_radiance,
 )
-from ..core.errors import FitError, InputError
+from ..core.errors import FitError, InputError, StafError
 from ..core.geometry import GeometricCalibration, TexelGrid, TexelResampler
 from ..core.params import N_PARAMETERS, PARAMETER_NAMES
 from ..core.times import TimeInfo
@@ -574,9 +574,17 @@ class _ScratchUnit:
 
     def write(self, ci: int, values: np.ndarray, variance: np.ndarray) -> None:
         """Camera ``ci``'s ``(L, 3, T)`` values and variances."""
-        with open(self.folder / f"cam{ci:02d}.f32", "wb") as f:
-            for arr in (values, variance):
-                f.write(np.ascontiguousarray(np.transpose(arr, (2, 0, 1)), np.float32).data)
+        file = self.folder / f"cam{ci:02d}.f32"
+        try:
+            with open(file, "wb") as f:
+                for arr in (values, variance):
+                    f.write(np.ascontiguousarray(np.transpose(arr, (2, 0, 1)),
+                                                 np.float32).data)
+        except OSError as exc:
+            raise StafError(f"{file}: the BRDF fit's scratch could not be written "
+                            f"({exc.strerror or exc}); point TMPDIR at a folder with "
+                            f"{2 * values.nbytes * len(self.present) / 1e9:.1f} GB free "
+                            "per unit") from None
         self.present[ci] = True
         self.any_finite = self.any_finite or bool(np.isfinite(values).any())
 
