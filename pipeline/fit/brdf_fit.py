@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 import time
 import warnings
@@ -631,6 +632,25 @@ class FrameObservations(NamedTuple):
     noise_variance: np.ndarray
 
 
+#: Scratch folders are ``$TMPDIR/staf-brdf-<pid>-*``: the pid says whose they are.
+SCRATCH_PREFIX = "staf-brdf-"
+
+
+def _remove_orphaned_scratch() -> None:
+    """Remove the scratch folders of processes that are gone (a cluster's workers are
+    stopped without running exit handlers, and their folders would stay)."""
+    for folder in Path(tempfile.gettempdir()).glob(f"{SCRATCH_PREFIX}*-*"):
+        pid = folder.name[len(SCRATCH_PREFIX):].split("-", 1)[0]
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            shutil.rmtree(folder, ignore_errors=True)
+        except PermissionError:  # alive, someone else's
+            pass
+
+
 #: Observations per texel range the frame is estimated in (texels x pairs): ~50 MB per
 #: ``(T, P, 3)`` float32 array of the range, whatever the grid and the dome.
 CHUNK_OBSERVATIONS = 1 << 22
@@ -677,8 +697,17 @@ class CaptureObservations:
         n_tex, n_pairs = n * n, len(self.cameras) * len(self.leds)
         step = max(1, CHUNK_OBSERVATIONS // max(n_pairs, 1))
         self.ranges = [(t0, min(t0 + step, n_tex)) for t0 in range(0, n_tex, step)]
-        self._scratch = tempfile.TemporaryDirectory(prefix="staf-brdf-")
-        scratch = Path(self._scratch.name)
+        _remove_orphaned_scratch()
+        self._scratch = tempfile.TemporaryDirectory(prefix=f"{SCRATCH_PREFIX}{os.getpid()}-")
+        try:
+            self._set_up(Path(self._scratch.name))
+        except BaseException:
+            self.close()  # a capture that cannot be fitted leaves no scratch behind
+            raise
+
+    def _set_up(self, scratch: Path) -> None:
+        """The pair geometry of every texel range and the white standard, into ``scratch``."""
+        calibration, options, folder = self.calibration, self.options, self.folder
         # The pair geometry of every range, computed once for all frames.
         self._geometry_files = []
         for r, (t0, t1) in enumerate(self.ranges):

@@ -115,7 +115,9 @@ def test_a_frame_estimated_range_by_range_is_the_frame_estimated_whole(fitted, m
                                                                        tmp_path):
     """Estimating a frame a range of texels at a time (its resampled images read back
     from the scratch folder) gives what estimating its observations whole gives, and the
-    scratch folder goes when the observations close."""
+    scratch folder goes when the observations close (or, when its process was killed,
+    with the next set-up)."""
+    import os
     import tempfile
 
     from pipeline.fit import brdf_fit
@@ -124,17 +126,23 @@ def test_a_frame_estimated_range_by_range_is_the_frame_estimated_whole(fitted, m
     capture = report["frames"][0]["unit"]
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     monkeypatch.setattr(brdf_fit, "CHUNK_OBSERVATIONS", 64 * 1280)  # 64 texels a range
+    # A killed worker's scratch goes with the next set-up; a live process's stays.
+    orphan = tmp_path / "staf-brdf-999999999-abc"  # beyond any pid
+    alive = tmp_path / f"staf-brdf-{os.getppid()}-def"
+    for folder in (orphan, alive):
+        (folder / "white").mkdir(parents=True)
     with brdf_fit.CaptureObservations(tsv.metadata["capture"], brdf_fit.BrdfOptions()) as obs:
+        assert not orphan.exists() and alive.exists()
         step = brdf_fit.CHUNK_OBSERVATIONS // len(obs.pairs)
         assert len(obs.ranges) == -(-N * N // step) > 1
         values, valid, channels, entry = obs.estimate(capture)
         whole = brdf_fit.estimate_frame(*obs.frame(capture)[:3], obs.geometry(),
                                         brdf_fit.BrdfOptions(), obs.frame(capture)[3])
-        assert list(tmp_path.glob("staf-brdf-*"))
+        assert len(list(tmp_path.glob("staf-brdf-*"))) == 2
     np.testing.assert_array_equal(valid, whole[1])
     np.testing.assert_array_equal(values, whole[0])
     for name, arr in channels.items():
         np.testing.assert_array_equal(arr, whole[2][name])
     assert entry == whole[3]
     np.testing.assert_array_equal(values[valid], tsv.values[0].reshape(-1, 5)[valid])
-    assert not list(tmp_path.glob("staf-brdf-*"))
+    assert list(tmp_path.glob("staf-brdf-*")) == [alive]
