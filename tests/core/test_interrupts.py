@@ -16,6 +16,16 @@ from pipeline.core.synthetic import make_truth
 STAF = str(Path(sys.executable).with_name("staf"))
 
 
+def _until_received(timeout_s: float = 10.0) -> None:
+    """Wait for this process's handler to record a signal sent to it. A process-directed
+    signal may land on another thread (numba's OpenMP workers, once a parallel kernel
+    ran); its handler then runs when the main thread next checks, and on a loaded
+    machine later than a fixed sleep."""
+    deadline = time.monotonic() + timeout_s
+    while interrupts.pending() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+
+
 def test_an_interrupt_in_a_commit_waits_for_it_and_one_before_stops_it(tmp_path):
     interrupts.install()
     try:
@@ -32,7 +42,7 @@ def test_an_interrupt_in_a_commit_waits_for_it_and_one_before_stops_it(tmp_path)
     try:
         with interrupts.deferred():  # a commit: the signal is held until it is done
             os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.05)
+            _until_received()
             (tmp_path / "committed").write_text("both renames")
             interrupts.record_committed(tmp_path / "committed")
         assert interrupts.pending() == signal.SIGINT
@@ -55,7 +65,7 @@ def test_an_interrupt_while_an_extension_loads_waits_for_the_next_check(monkeypa
 
     def import_module(name):  # a slow extension import, interrupted in the middle
         os.kill(os.getpid(), signal.SIGINT)
-        time.sleep(0.05)
+        _until_received()
         loaded.append(name)
         return object()
 
