@@ -26,7 +26,14 @@ def _until_received(timeout_s: float = 10.0) -> None:
         time.sleep(0.01)
 
 
+def _handled_sigint() -> None:
+    """Start from a handled SIGINT: a run started in the background by a shell without
+    job control inherits it ignored, and ``install`` rightly keeps it so."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def test_an_interrupt_in_a_commit_waits_for_it_and_one_before_stops_it(tmp_path):
+    _handled_sigint()
     interrupts.install()
     try:
         with atomic_output_dir(tmp_path / "out") as staging:
@@ -71,6 +78,7 @@ def test_an_interrupt_while_an_extension_loads_waits_for_the_next_check(monkeypa
 
     monkeypatch.delitem(sys.modules, "an_extension", raising=False)
     monkeypatch.setattr(importlib, "import_module", import_module)
+    _handled_sigint()
     interrupts.install()
     try:
         module = interrupts.native("an_extension")  # not cut short
