@@ -230,12 +230,10 @@ def _observation_weights(rho, valid, variance, rho0, weight):
             for c in range(3):
                 w = np.float32(1.0) if unit else np.float32(1.0) / variance[i, p, c]
                 ok = ok and np.isfinite(rho[i, p, c]) and np.isfinite(w) and w > 0
-            for c in range(3):
-                if ok:
-                    rho0[i, p, c] = rho[i, p, c]
-                    weight[i, p, c] = np.float32(1.0) if unit else (
-                        np.float32(1.0) / variance[i, p, c])
-                else:
+                rho0[i, p, c] = rho[i, p, c]
+                weight[i, p, c] = w
+            if not ok:  # one unusable channel makes the whole pair unusable
+                for c in range(3):
                     rho0[i, p, c] = 0.0
                     weight[i, p, c] = 0.0
 
@@ -608,7 +606,8 @@ class _ScratchUnit:
 
 
 class FrameObservations(NamedTuple):
-    """One frame's observations of a range of texels (:meth:`CaptureObservations.frame`).
+    """One frame's observations of a set of texels: a range (:meth:`CaptureObservations.estimate`)
+    or all of them (:meth:`CaptureObservations.frame`).
 
     Attributes
     ----------
