@@ -230,13 +230,15 @@ def cmd_synth(args) -> int:
 
 
 def cmd_compile_kernels(args) -> int:
+    from .capture.camera import compile_kernels as compile_capture_kernels
     from .fit.staf_fit import compile_kernels
 
-    seconds = compile_kernels()
+    seconds = compile_kernels() + compile_capture_kernels()
     if args.json:
         _print_json({"seconds": round(seconds, 2)})
     else:
-        print(f"compiled (or found cached) the fits' kernels in {seconds:.1f} s")
+        print(f"compiled (or found cached) the fits' and the capture's kernels in "
+              f"{seconds:.1f} s")
     return 0
 
 
@@ -679,9 +681,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_synth)
 
     p = sub.add_parser("compile-kernels",
-                       help="compile the STAF and BRDF fits' numba kernels into their "
-                            "cache, once per machine (make setup runs it; a farm node's "
-                            "image should too)")
+                       help="compile the STAF and BRDF fits' and the capture's numba "
+                            "kernels into their cache, once per machine (make setup runs "
+                            "it; a farm node's image should too)")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.set_defaults(func=cmd_compile_kernels)
 

@@ -12,15 +12,17 @@ pinhole model at a known pose, and digitizes it with a 12-bit sensor model
 from __future__ import annotations
 
 import threading
+import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 
+import numba
 import numpy as np
 
 from ..core.brdf import rho_normalized
 from ..core.errors import DeviceError
 from ..core.geometry import PinholeCamera
-from .hdr import SensorResponse
+from .hdr import SensorResponse, merge_exposures
 
 POISSON_LIMIT = 30.0
 """Electrons above which the simulated shot noise is drawn from its Gaussian limit."""
@@ -204,6 +206,9 @@ class SimulatedCamera(Camera):
         self._open = False
 
     def open(self) -> None:
+        # Loads the sensor kernel (0.3 s, once per process) now rather than at the first
+        # trigger, where a real camera answers in microseconds and the controller waits.
+        _digitize(np.zeros(1), 1.0, 0.0, 0.0, np.random.default_rng(0), np.empty(1, np.uint16))
         self._open = True
 
     def close(self) -> None:
@@ -239,16 +244,11 @@ class SimulatedCamera(Camera):
         t = self.exposure_s if exposure_s is None else exposure_s
         key = [trigger_id] if noise_key is None else list(noise_key)
         rng = np.random.default_rng([self.seed, self.index, *key])
-        signal = np.clip(self.sensor.gain * t * self.radiance(lights), 0, None).astype(np.float32)
-        # Shot noise is Poisson; above POISSON_LIMIT electrons (and at 0) its Gaussian
-        # limit - same mean and variance, far cheaper - joins the read noise in one draw.
-        z = rng.standard_normal(signal.shape, dtype=np.float32)
-        counts = signal + np.sqrt(signal + np.float32(self.read_noise**2)) * z
-        dim = (signal > 0) & (signal < POISSON_LIMIT)
-        if dim.any():
-            counts[dim] = rng.poisson(signal[dim]) + self.read_noise * z[dim]
-        counts += np.float32(self.sensor.black_level + 0.5)  # round half up in the cast
-        self._frame = np.clip(counts, 0, 4095).astype(np.uint16)
+        radiance = np.ascontiguousarray(self.radiance(lights))
+        frame = np.empty(radiance.shape, np.uint16)
+        _digitize(radiance.reshape(-1), self.sensor.gain * t, float(self.read_noise),
+                  float(self.sensor.black_level), rng, frame.reshape(-1))
+        self._frame = frame
         self._trigger_id = trigger_id
         self._ready.set()
 
@@ -265,3 +265,36 @@ class SimulatedCamera(Camera):
         self._ready.clear()
         frame, self._frame = self._frame, None
         return frame
+
+
+def compile_kernels() -> float:
+    """Compile the capture's numba kernels (the simulated sensor, the HDR merge of raw
+    frames and of float images) into numba's cache, for ``staf compile-kernels``;
+    the seconds it took."""
+    start = time.perf_counter()
+    frame = np.empty(4, np.uint16)
+    _digitize(np.zeros(4), 1.0, 2.0, 64.0, np.random.default_rng(0), frame)
+    for images in ([frame, frame], [frame.astype(np.float64)] * 2,
+                   [frame.astype(np.float32)] * 2):
+        merge_exposures(images, (0.002, 0.082))
+    return time.perf_counter() - start
+
+
+@numba.njit(nogil=True, cache=True)  # compiled at set-up (staf compile-kernels)
+def _digitize(radiance, scale, read_noise, black_level, rng, out):
+    """One 12-bit frame: ``radiance`` ``(N,)`` times ``scale`` (gain x exposure) electrons,
+    with shot and read noise, offset by the black level, clipped to the ADC's range.
+
+    Shot noise is Poisson; above :data:`POISSON_LIMIT` electrons (and at 0) its Gaussian
+    limit - same mean and variance, far cheaper - joins the read noise in one draw. One
+    pass per pixel (a 1300x1030 RGB frame took 0.3 s in whole-array NumPy)."""
+    read2 = read_noise * read_noise
+    for i in range(radiance.size):
+        signal = max(scale * radiance[i], 0.0)
+        z = rng.standard_normal()
+        if 0.0 < signal < POISSON_LIMIT:
+            counts = rng.poisson(signal) + read_noise * z
+        else:
+            counts = signal + np.sqrt(signal + read2) * z
+        counts += black_level + 0.5  # round half up in the cast
+        out[i] = np.uint16(min(max(counts, 0.0), 4095.0))

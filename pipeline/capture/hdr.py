@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 DEFAULT_EXPOSURES_S = (0.002, 0.082)
@@ -96,22 +97,58 @@ def merge_exposures(images, exposures_s=DEFAULT_EXPOSURES_S,
     """
     sensor = sensor or SensorResponse()
     exposures = np.asarray(exposures_s, np.float64)
-    stack = np.stack([np.asarray(im, np.float64) for im in images])
-    if stack.shape[0] != exposures.size:
-        raise ValueError(f"{stack.shape[0]} images but {exposures.size} exposure times")
+    images = [np.asarray(im) for im in images]
+    if len(images) != exposures.size:
+        raise ValueError(f"{len(images)} images but {exposures.size} exposure times")
     if not (exposures > 0).all():
         raise ValueError(f"exposure times must be positive, got {exposures.tolist()}")
-    t = exposures.reshape((-1,) + (1,) * (stack.ndim - 1))
-    finite = np.isfinite(stack)
-    unsaturated = finite & (stack < sensor.saturation)
-    estimate = (np.where(finite, stack, 0.0) - sensor.black_level) / (sensor.gain * t)
-    weight = np.where(unsaturated, t, 0.0)
-    total = weight.sum(axis=0)
-    merged = (weight * estimate).sum(axis=0) / np.where(total > 0, total, 1.0)
-    all_saturated = finite.any(axis=0) & ~unsaturated.any(axis=0)
-    # Saturated everywhere: the shortest exposure's value bounds the radiance from below.
+    shapes = {im.shape for im in images}
+    if len(shapes) != 1:
+        raise ValueError(f"images of different shapes: {sorted(shapes)}")
+    # Raw frames stay in their own type (uint16: a quarter of float64's bytes).
+    dtype = np.result_type(*images) if images else np.float64
+    if dtype.kind not in "uif":
+        raise ValueError(f"images must be numbers, got {dtype}")
+    shape = next(iter(shapes)) if images else ()
+    stack = np.stack([im.reshape(-1) for im in images]).astype(dtype, copy=False)
+    radiance = np.empty(stack.shape[1], np.float32)
+    valid = np.empty(stack.shape[1], bool)
+    saturated = np.empty(stack.shape[1], bool)
+    _merge(stack, exposures, float(sensor.black_level), float(sensor.gain),
+           float(sensor.saturation), radiance, valid, saturated)
+    return HdrImage(radiance.reshape(shape), valid.reshape(shape), saturated.reshape(shape))
+
+
+@numba.njit(nogil=True, cache=True)  # compiled at set-up (staf compile-kernels)
+def _merge(stack, exposures, black, gain, saturation, radiance, valid, saturated):
+    """:func:`merge_exposures` per pixel: ``stack`` ``(K, N)`` raw values, outputs ``(N,)``.
+
+    Float64 throughout, each sum in exposure order, so a pixel's radiance is what the
+    same arithmetic on whole arrays gives; one pass instead of a dozen ``(K, N)``
+    temporaries (a 1300x1030 RGB pair took 0.35 s so)."""
     shortest = np.argmin(exposures)
-    lower_bound = (sensor.saturation - sensor.black_level) / (sensor.gain * exposures[shortest])
-    radiance = np.where(total > 0, merged, np.where(all_saturated, lower_bound, np.nan))
-    valid = (total > 0) | all_saturated
-    return HdrImage(radiance.astype(np.float32), valid, all_saturated)
+    lower_bound = (saturation - black) / (gain * exposures[shortest])
+    for i in range(stack.shape[1]):
+        total = 0.0
+        merged = 0.0
+        any_finite = False
+        any_unsaturated = False
+        for k in range(stack.shape[0]):
+            value = np.float64(stack[k, i])
+            if not np.isfinite(value):
+                continue
+            any_finite = True
+            if value < saturation:
+                any_unsaturated = True
+                t = exposures[k]
+                total += t
+                merged += t * ((value - black) / (gain * t))
+        all_saturated = any_finite and not any_unsaturated
+        if total > 0:
+            radiance[i] = np.float32(merged / total)
+        elif all_saturated:
+            radiance[i] = np.float32(lower_bound)
+        else:
+            radiance[i] = np.float32(np.nan)
+        valid[i] = total > 0 or all_saturated
+        saturated[i] = all_saturated

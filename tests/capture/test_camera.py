@@ -120,3 +120,21 @@ def test_dome_controller_triggers_the_simulated_cameras():
     # ~2200 DN in the long exposure: 2% shot noise per pixel, far less on average.
     np.testing.assert_allclose(hdr.radiance[inside], L[inside], rtol=0.1)
     assert hdr.radiance[inside].mean() == pytest.approx(L[inside].mean(), rel=0.01)
+
+
+def test_sensor_noise_either_side_of_the_poisson_limit():
+    """Below POISSON_LIMIT electrons shot noise is drawn as Poisson, above it as its
+    Gaussian limit: the mean and the variance are continuous across it, dark pixels
+    carry read noise alone, and the rounding adds 1/12 DN^2."""
+    from pipeline.capture.camera import POISSON_LIMIT, _digitize
+
+    n, read_noise = 400_000, 2.0
+    rng = np.random.default_rng(11)
+    for electrons in (0.0, 0.5, 3.0, POISSON_LIMIT - 1, POISSON_LIMIT + 1, 1000.0):
+        out = np.empty(n, np.uint16)
+        _digitize(np.full(n, electrons / 7.0), 7.0, read_noise, 64.0, rng, out)
+        counts = out.astype(np.float64) - 64.0
+        var = electrons + read_noise**2 + 1 / 12
+        # 5 standard errors of the mean and of the variance (Gaussian: var * sqrt(2 / n)).
+        assert abs(counts.mean() - electrons) < 5 * np.sqrt(var / n), electrons
+        assert abs(counts.var() - var) < 5 * var * np.sqrt(2 / n), electrons

@@ -113,7 +113,12 @@ def test_white_sample_reads_one_at_every_pair_of_a_captured_session(tmp_path):
             if led in horizon:  # at most a degree above the plane as built: noise, no claim
                 continue
             assert valid.any(axis=-1).mean() > 0.1, (cam, led)
-            worst = max(worst, abs(float(np.nanmean(rho[valid])) - 1.0))
+            # In standard errors of the pair's mean, from its own pixels' scatter (the
+            # white sample is uniform, so the scatter is the noise): over 1120 pairs a
+            # deviation beyond 4.5 of them has a 1% chance (1120 x 7e-6).
+            values = rho[valid]
+            z = abs(float(np.mean(values)) - 1.0) / (np.std(values) / np.sqrt(values.size))
+            worst = max(worst, z)
             pairs += 1
     assert pairs == 16 * 70
-    assert worst < 0.01
+    assert worst < 4.5
