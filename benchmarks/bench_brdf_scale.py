@@ -4,6 +4,7 @@ Usage::
 
     .venv/bin/python benchmarks/bench_brdf_scale.py [--texels 32,64,128] [--frames 2]
         [--repeats 2] [--baseline REV] [--today-only 400] [--knobs-texels 64] [--out DIR]
+        [--paper 400] [--paper-baseline REV] [--no-knobs]
 
 For each ``--texels`` size, a simulated capture (drying sample, the paper's
 dome: 16 cameras x 80 LEDs above the sample x 2 exposures, 128x96 cameras,
@@ -19,8 +20,14 @@ peak resident memory. The first fitted frame is compared with the
 simulator's truth (relative errors of Kd, Ks and sigma where determined),
 and the two fits with each other.
 
-Then, on the ``--knobs-texels`` capture with today's code, the estimator's
-knobs against the truth: the sigma grid (``sigma_steps``) and observation
+``--paper`` sizes: the same, end to end, with the paper's 1300x1030 cameras (the
+capture, ~25 minutes and ~20 GB for 2 frames at 400x400 texels, is made once and
+kept), from this checkout and from ``--paper-baseline`` (the commit before they fitted
+in 4 GiB), once each: every frame's seconds, the set-up, the peak memory, errors
+against the truth, and whether the two fits are identical.
+
+Then (unless ``--no-knobs``), on the ``--knobs-texels`` capture with today's code,
+the estimator's knobs against the truth: the sigma grid (``sigma_steps``) and observation
 subsampling (every k-th light of each camera), the estimator's time each (the
 fastest of three). ``--texels "" --today-only ""`` runs the knobs alone and
 keeps the sizes of the previous run's JSON.
@@ -45,6 +52,11 @@ from bench_brdf import rel_errors
 
 ROOT = Path(__file__).resolve().parents[1]
 BASELINE = "7872972"
+#: The paper's cameras (Basler, 1300x1030), and the commit before they could be fitted
+#: within 4 GiB (it holds a camera's images as float32 planes and the white standard's
+#: pixel masks of every camera).
+PAPER_RESOLUTION = (1300, 1030)
+PAPER_BASELINE = "9395fd2"
 
 _CHILD = """
 import json, resource, sys, time
@@ -60,14 +72,19 @@ print(json.dumps({"wall_s": wall, "frame_s": frames, "setup_s": wall - sum(frame
 """
 
 
-def _capture(folder: Path, texels: int, frames: int) -> Path:
+def _capture(folder: Path, texels: int, frames: int, resolution=(128, 96)) -> Path:
     from pipeline.capture.calibration import calibrate_capture
     from pipeline.capture.run import run_capture
 
-    capture = folder / f"capture{texels}"
+    capture = folder / (f"capture{texels}" if tuple(resolution) == (128, 96)
+                        else f"capture{texels}-{resolution[0]}x{resolution[1]}")
     if not (capture / "calibration.json").is_file():
-        run_capture(capture, frames=frames, interval_s=60.0, sim="drying", texels=texels)
+        start = time.perf_counter()
+        run_capture(capture, frames=frames, interval_s=60.0, sim="drying", texels=texels,
+                    resolution=tuple(resolution), progress=True)
         calibrate_capture(capture)
+        print(f"captured and calibrated {capture} in {time.perf_counter() - start:.0f} s",
+              flush=True)
     return capture
 
 
@@ -156,6 +173,9 @@ def main(argv=None) -> int:
     parser.add_argument("--baseline", default=BASELINE)
     parser.add_argument("--today-only", default="")
     parser.add_argument("--knobs-texels", type=int, default=64)
+    parser.add_argument("--paper", default="")
+    parser.add_argument("--paper-baseline", default=PAPER_BASELINE)
+    parser.add_argument("--no-knobs", action="store_true")
     parser.add_argument("--out", type=Path, default=Path("build/bench-brdf-scale"))
     args = parser.parse_args(argv)
     args.out = args.out.resolve()
@@ -212,12 +232,17 @@ def main(argv=None) -> int:
                   f"{b['peak_rss_mb']:.0f} MB; same masks {row['same_valid']}, largest "
                   f"difference {row['max_rel_difference']:.1e}; Kd p95 "
                   f"{t['errors']['Kd']['p95']:.2%} / {b['errors']['Kd']['p95']:.2%}")
-        result = {"baseline": args.baseline, "machine_cpus": os.cpu_count(), "sizes": rows}
+        paper = [_paper_row(args, n, work) for n in (int(s) for s in args.paper.split(",") if s)]
+        result = {"baseline": args.baseline, "machine_cpus": os.cpu_count(), "sizes": rows,
+                  "paper": paper}
         previous = args.out / "bench_brdf_scale.json"
-        if not rows and previous.is_file():  # knobs only: keep the sizes measured before
-            result = {**json.loads(previous.read_text()), **result, "sizes": json.loads(
-                previous.read_text()).get("sizes", [])}
+        if previous.is_file():  # parts not run this time: keep what was measured before
+            before = json.loads(previous.read_text())
+            result = {**before, **result, "sizes": rows or before.get("sizes", []),
+                      "paper": paper or before.get("paper", [])}
         _write(args.out, result)
+        if args.no_knobs:
+            return 0
         capture = _capture(args.out, args.knobs_texels, args.frames)
         print(f"knobs at {args.knobs_texels}x{args.knobs_texels} texels (today's code):")
         result["knobs"] = knobs(capture, _truth(capture))
@@ -226,6 +251,43 @@ def main(argv=None) -> int:
         subprocess.run(["git", "worktree", "remove", "--force", str(baseline)], cwd=ROOT,
                        capture_output=True)
     return 0
+
+
+def _paper_row(args, n: int, work: Path) -> dict:
+    """An ``n`` x ``n``-texel frame seen by cameras at the paper's resolution, fitted by this
+    checkout and by ``--paper-baseline`` (each once: minutes per run), end to end."""
+    capture = _capture(args.out, n, args.frames, PAPER_RESOLUTION)
+    truth = _truth(capture)
+    code = {"today": ROOT}
+    if args.paper_baseline:
+        code["baseline"] = work / "paper-baseline"
+        subprocess.run(["git", "worktree", "add", "--detach", str(code["baseline"]),
+                        args.paper_baseline], cwd=ROOT, check=True, capture_output=True)
+    row = {"texels": n, "resolution": list(PAPER_RESOLUTION), "frames": args.frames,
+           "paper_baseline": args.paper_baseline}
+    try:
+        for name, path in code.items():
+            npz = work / f"paper-{name}-{n}.npz"
+            run = _fit(path, capture, npz)
+            row[name] = {**run, "errors": _errors(npz, truth)}
+            print(f"{n}x{n} texels, {PAPER_RESOLUTION[0]}x{PAPER_RESOLUTION[1]} cameras "
+                  f"({name}): frames {', '.join(f'{s:.1f}' for s in run['frame_s'])} s, "
+                  f"set-up {run['setup_s']:.1f} s, peak RSS {run['peak_rss_mb']:.0f} MB; "
+                  f"Kd / Ks / sigma p95 {row[name]['errors']['Kd']['p95']:.2%} / "
+                  f"{row[name]['errors']['Ks']['p95']:.2%} / "
+                  f"{row[name]['errors']['sigma']['p95']:.2%}", flush=True)
+        if "baseline" in row:
+            with np.load(work / f"paper-today-{n}.npz") as a, \
+                    np.load(work / f"paper-baseline-{n}.npz") as b:
+                row["same_valid"] = bool(np.array_equal(a["valid"], b["valid"]))
+                row["identical"] = bool(np.array_equal(a["values"], b["values"],
+                                                       equal_nan=True))
+            print(f"  same masks {row['same_valid']}, identical values {row['identical']}")
+    finally:
+        if "baseline" in code:
+            subprocess.run(["git", "worktree", "remove", "--force", str(code["baseline"])],
+                           cwd=ROOT, capture_output=True)
+    return row
 
 
 def _write(out: Path, result: dict) -> None:

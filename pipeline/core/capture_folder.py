@@ -22,9 +22,11 @@ from pathlib import Path
 
 import numba
 import numpy as np
+from numba import types
+from numba.extending import overload
 
 from .errors import InputError
-from .exr import read_exr
+from .exr import read_exr, read_exr_interleaved
 from .folders import read_header, read_json_object
 from .geometry import PinholeCamera, TexelResampler
 
@@ -99,6 +101,17 @@ class CaptureFolder:
             return {}
         return read_exr(file)
 
+    def pixels(self, unit: str, camera: int, rows: tuple[int, int] | None = None
+               ) -> tuple[np.ndarray, tuple[str, ...]] | None:
+        """One camera's image of ``unit`` (or its rows ``first:stop``), every channel
+        interleaved as stored (:func:`~pipeline.core.exr.read_exr_interleaved`); None if
+        it has none."""
+        file = self.path / unit / camera_file(camera)
+        if not file.is_file():
+            self.unit(unit)
+            return None
+        return read_exr_interleaved(file, rows)
+
 
 def radiance_variance(radiance: np.ndarray, sensor: dict, exposures_s) -> np.ndarray:
     """Variance of merged HDR radiance, from the sensor's noise model.
@@ -134,46 +147,76 @@ def radiance_variance(radiance: np.ndarray, sensor: dict, exposures_s) -> np.nda
     return out
 
 
-def resample_radiance(resampler: TexelResampler, planes: np.ndarray, sensor: dict,
-                      exposures_s, mask: np.ndarray | None = None):
+def light_columns(names, leds) -> np.ndarray:
+    """``(L, 3)`` int: the column of each light's R, G and B in a camera image's channel
+    ``names`` (:func:`~pipeline.core.exr.read_exr_interleaved`), -1 where it has none."""
+    where = {name: k for k, name in enumerate(names)}
+    return np.array([[where.get(f"{led_channel(led)}.{ch}", -1) for ch in CHANNELS]
+                     for led in leds], np.int64).reshape(-1, 3)
+
+
+def channel_maxima(pixels: np.ndarray) -> np.ndarray:
+    """``(C,)`` float32: each channel's largest finite value of ``(H, W, C)`` pixels
+    (half or float32); -inf for a channel without one."""
+    pixels = _decodable(pixels)
+    rows = np.empty((pixels.shape[0], pixels.shape[2]), np.float32)
+    _row_maxima(pixels, _HALF, rows)
+    return rows.max(axis=0) if len(rows) else np.full(pixels.shape[2], -np.inf, np.float32)
+
+
+def resample_radiance(resampler: TexelResampler, pixels: np.ndarray, columns: np.ndarray,
+                      sensor: dict, exposures_s, threshold: np.ndarray | None = None):
     """A camera's HDR images resampled onto the texel grid, with their variance.
 
     What :class:`~pipeline.core.geometry.TexelResampler` gives with
     :func:`radiance_variance` as the pixel noise model, in one pass over the
-    texels without the ``(..., 4, T)`` gathered copies.
+    texels straight from the image as read (half floats decoded in the pass), without
+    ``float32`` copies of the image or ``(..., 4, T)`` gathered ones.
 
     Parameters
     ----------
     resampler
         The camera's resampler.
-    planes
-        ``(N, H, W)`` float32 radiance images of that camera (NaN: no usable
-        exposure).
+    pixels
+        ``(H, W, C)`` float16 or float32 radiance of that camera, its channels
+        interleaved as read (NaN: no usable exposure); or only the rows
+        ``resampler.rows`` of it.
+    columns
+        ``(L, 3)`` int: the channel of each light's colours (:func:`light_columns`); -1:
+        missing, NaN.
     sensor, exposures_s
         As :func:`radiance_variance`.
-    mask
-        Optional ``(M, H, W)`` bool, ``N`` a multiple of ``M``: pixels outside it count
-        as NaN, mask ``j // (N // M)`` for image ``j`` (one mask for the colour
-        channels of a light).
+    threshold
+        Optional ``(L, 3)``: a pixel counts as NaN for light ``l`` unless each of its
+        three colours exceeds the light's thresholds (the pixels the white standard
+        measures); NaN fails.
 
     Returns
     -------
-    ``(values, variance)``, ``(N, T)`` float32: NaN and inf where the texel is
-    outside the view or a pixel it interpolates (with a non-zero weight) is NaN.
+    ``(values, variance)``, ``(T, L, 3)`` float32, texel-major: NaN and inf where the
+    texel is outside the view or a pixel it interpolates (with a non-zero weight) is NaN.
     """
-    planes = np.ascontiguousarray(planes, np.float32)
-    n, h, w = planes.shape
-    if (h, w) != (resampler.camera.height, resampler.camera.width):
+    pixels = _decodable(pixels)
+    h, w, _ = pixels.shape
+    first, stop = resampler.rows
+    if w != resampler.camera.width or h not in (resampler.camera.height, stop - first):
         raise InputError(f"resampling: image is {w}x{h}, the camera "
-                         f"{resampler.camera.width}x{resampler.camera.height}")
-    if mask is not None and (mask.shape[1:] != (h, w) or n % max(len(mask), 1)):
-        raise ValueError(f"resampling: mask {mask.shape} does not fit images {planes.shape}")
-    values = np.empty((n, resampler.inside.size), np.float32)
+                         f"{resampler.camera.width}x{resampler.camera.height} (rows "
+                         f"{first}:{stop} used)")
+    index = resampler.index if h == resampler.camera.height else resampler.index - first * w
+    columns = np.ascontiguousarray(columns, np.int64)
+    if columns.ndim != 2 or columns.shape[1] != 3 or (columns >= pixels.shape[2]).any():
+        raise ValueError(f"resampling: columns {columns.shape} do not fit {pixels.shape[2]} "
+                         "channels")
+    if threshold is not None and np.shape(threshold) != columns.shape:
+        raise ValueError(f"resampling: threshold {np.shape(threshold)} does not fit the "
+                         f"columns {columns.shape}")
+    values = np.empty((resampler.inside.size, *columns.shape), np.float32)
     variance = np.empty_like(values)
-    _resample_merged(planes.reshape(n, h * w),
-                     np.zeros((0, 0), bool) if mask is None
-                     else np.ascontiguousarray(mask, bool).reshape(len(mask), h * w),
-                     resampler.index, resampler.weight.astype(np.float32), resampler.inside,
+    _resample_pixels(pixels.reshape(h * w, -1), _HALF, columns,
+                     np.zeros((0, 3), np.float32) if threshold is None
+                     else np.ascontiguousarray(threshold, np.float32),
+                     index, resampler.weight.astype(np.float32), resampler.inside,
                      np.sort(np.asarray(exposures_s, np.float64)),
                      float(sensor.get("gain", 1.0)),
                      float(sensor.get("saturation", np.inf))
@@ -182,34 +225,82 @@ def resample_radiance(resampler: TexelResampler, planes: np.ndarray, sensor: dic
     return values, variance
 
 
+#: float16 bit pattern -> float32 value: the kernels decode half pixels by lookup (numba
+#: has no CPU half type); 256 KB, in cache.
+_HALF = np.arange(1 << 16, dtype=np.uint32).astype(np.uint16).view(np.float16).astype(
+    np.float32)
+
+
+def _decodable(pixels: np.ndarray) -> np.ndarray:
+    """``pixels`` as the kernels take them: half as its bit patterns, else float32."""
+    pixels = np.asarray(pixels)
+    if pixels.ndim != 3:
+        raise ValueError(f"resampling: pixels must be (H, W, C), got {pixels.shape}")
+    if pixels.dtype == np.float16:
+        return np.ascontiguousarray(pixels).view(np.uint16)
+    return np.ascontiguousarray(pixels, np.float32)
+
+
+def _decode(pixels, half, p, c):
+    """Pixel ``p``'s channel ``c`` as float32 (compiled through :func:`_decode_impl`)."""
+
+
+@overload(_decode, inline="always")
+def _decode_impl(pixels, half, p, c):
+    if pixels.dtype == types.uint16:
+        return lambda pixels, half, p, c: half[pixels[p, c]]
+    return lambda pixels, half, p, c: pixels[p, c]
+
+
 @numba.njit(parallel=True, cache=True)
-def _resample_merged(planes, mask, index, weight, inside, exposures, gain, headroom, read2,
-                     values, variance):
-    """:func:`resample_radiance`'s loop: per image and texel, the bilinear sum of its four
-    pixels and of their variances (weights squared)."""
-    masked = mask.shape[0] > 0
-    per_mask = planes.shape[0] // mask.shape[0] if masked else 1
-    for j in numba.prange(planes.shape[0]):
-        image = planes[j]
-        m = j // per_mask
-        for t in range(inside.size):
-            if not inside[t]:
-                values[j, t] = np.nan
-                variance[j, t] = np.inf
-                continue
-            v = np.float32(0.0)
-            var = np.float32(0.0)
+def _row_maxima(pixels, half, out):
+    """:func:`channel_maxima` per image row."""
+    for r in numba.prange(pixels.shape[0]):
+        for c in range(pixels.shape[2]):
+            out[r, c] = -np.inf
+        for x in range(pixels.shape[1]):
+            for c in range(pixels.shape[2]):
+                v = _decode(pixels[r], half, x, c)
+                if np.isfinite(v) and v > out[r, c]:
+                    out[r, c] = v
+
+
+@numba.njit(parallel=True, cache=True)
+def _resample_pixels(pixels, half, columns, threshold, index, weight, inside, exposures, gain,
+                     headroom, read2, values, variance):
+    """:func:`resample_radiance`'s loop: per texel and light, the bilinear sum of its four
+    pixels and of their variances (weights squared), each colour in exposure order."""
+    masked = threshold.shape[0] > 0
+    for t in numba.prange(inside.size):
+        if not inside[t]:
+            values[t] = np.nan
+            variance[t] = np.inf
+            continue
+        for li in range(columns.shape[0]):
+            v = values[t, li]
+            var = variance[t, li]
+            v[:] = 0.0
+            var[:] = 0.0
             for k in range(4):
                 wk = weight[k, t]
-                if wk > 0:
-                    pixel = image[index[k, t]]
-                    if masked and not mask[m, index[k, t]]:
-                        pixel = np.float32(np.nan)
-                    v += pixel * wk
-                    var += np.float32(_pixel_variance(pixel, exposures, gain, headroom,
-                                                      read2)) * (wk * wk)
-            values[j, t] = v
-            variance[j, t] = var
+                if not wk > 0:
+                    continue
+                p = index[k, t]
+                lit = True
+                if masked:
+                    for ch in range(3):
+                        col = columns[li, ch]
+                        value = _decode(pixels, half, p, col) if col >= 0 else np.nan
+                        if not value > threshold[li, ch]:
+                            lit = False
+                for ch in range(3):
+                    col = columns[li, ch]
+                    pixel = np.float32(np.nan)
+                    if lit and col >= 0:
+                        pixel = _decode(pixels, half, p, col)
+                    v[ch] += pixel * wk
+                    var[ch] += np.float32(_pixel_variance(pixel, exposures, gain, headroom,
+                                                          read2)) * (wk * wk)
 
 
 @numba.njit(inline="always")

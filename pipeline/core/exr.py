@@ -138,6 +138,45 @@ def image_input(path: str | os.PathLike):
         inp.close()
 
 
+def read_exr_interleaved(path: str | os.PathLike, rows: tuple[int, int] | None = None
+                         ) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Every channel of an EXR in one ``(H, W, C)`` array, as the file interleaves them
+    (``rows``: only rows ``first:stop``, row 0 the top one, decoding only the scanline
+    blocks that hold them; ``(stop - first, W, C)``).
+
+    Half channels stay half (``float16``: a camera image of the paper's dome, 1300x1030
+    pixels x 80 lights x RGB, is 643 MB so and 1.3 GB as ``float32``); a file with any
+    other channel type is read as ``float32``. One decode (OpenImageIO, on its threads)
+    and no per-channel copies.
+
+    Returns
+    -------
+    ``(pixels, names)``: the array and its channel names in order.
+
+    Raises
+    ------
+    InputError
+        When the file is missing or unreadable.
+    """
+    from .interrupts import native
+
+    oiio = native("OpenImageIO")
+
+    with image_input(path) as inp:
+        spec = inp.spec()
+        formats = list(spec.channelformats) or [spec.format]
+        half = all(f == oiio.HALF for f in formats)
+        y0, y1 = (0, spec.height) if rows is None else rows
+        if not 0 <= y0 < y1 <= spec.height:
+            raise InputError(f"{path}: rows {y0}:{y1} are outside its {spec.height} rows")
+        pixels = inp.read_scanlines(0, 0, spec.y + y0, spec.y + y1, 0, 0, spec.nchannels,
+                                    oiio.HALF if half else oiio.FLOAT)
+        if pixels is None:
+            raise InputError(f"{path}: rows {y0}:{y1} unreadable ({inp.geterror()})")
+    pixels = np.asarray(pixels).reshape(y1 - y0, spec.width, spec.nchannels)
+    return pixels, tuple(spec.channelnames)
+
+
 def read_exr_rows(path: str | os.PathLike, y0: int, y1: int) -> dict[str, np.ndarray]:
     """Read rows ``y0:y1`` (row 0 the top row) of every channel of a scanline EXR.
 
@@ -155,17 +194,6 @@ def read_exr_rows(path: str | os.PathLike, y0: int, y1: int) -> dict[str, np.nda
     InputError
         When the file is missing or unreadable, or the rows are outside it.
     """
-    from .interrupts import native
-
-    oiio = native("OpenImageIO")
-
-    with image_input(path) as inp:
-        spec = inp.spec()
-        if not 0 <= y0 < y1 <= spec.height:
-            raise InputError(f"{path}: rows {y0}:{y1} are outside its {spec.height} rows")
-        pixels = inp.read_scanlines(0, 0, spec.y + y0, spec.y + y1, 0, 0, spec.nchannels,
-                                    oiio.FLOAT)
-        if pixels is None:
-            raise InputError(f"{path}: rows {y0}:{y1} unreadable ({inp.geterror()})")
-    pixels = np.asarray(pixels, np.float32).reshape(y1 - y0, spec.width, spec.nchannels)
-    return {name: pixels[..., c] for c, name in enumerate(spec.channelnames)}
+    pixels, names = read_exr_interleaved(path, (y0, y1))
+    pixels = pixels.astype(np.float32, copy=False)
+    return {name: pixels[..., c] for c, name in enumerate(names)}

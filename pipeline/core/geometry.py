@@ -145,6 +145,9 @@ class TexelResampler:
     ----------
     inside
         ``(n * n,)`` bool: the texel projects into the image, in front of the camera.
+    index, weight
+        ``(4, n * n)``: each texel's four pixels (flat indices, row-major) and
+        bilinear weights.
     """
 
     def __init__(self, camera: PinholeCamera, grid: TexelGrid):
@@ -193,6 +196,13 @@ class TexelResampler:
         variance = np.einsum("...kt,kt->...t", var.astype(np.float32), weight**2)
         variance[..., ~self.inside] = np.inf
         return values, variance
+
+    @property
+    def rows(self) -> tuple[int, int]:
+        """``(first, stop)``: the image rows holding every pixel the texels in view
+        interpolate (``(0, 0)`` when none is in view): a reader need decode no others."""
+        used = self.index[:, self.inside] // self.camera.width
+        return (int(used.min()), int(used.max()) + 1) if used.size else (0, 0)
 
     @property
     def weight_energy(self) -> np.ndarray:

@@ -48,12 +48,11 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from ..core.brdf import half_angle
 from ..core.capture_folder import (
     CALIBRATION,
-    CHANNELS,
     CaptureFolder,
-    led_channel,
+    channel_maxima,
+    light_columns,
     resample_radiance,
 )
 from ..core.errors import FitError, InputError, StafError
@@ -520,42 +519,75 @@ class _Geometry:
     frontal_allowed: np.ndarray       # (T, Pf) far from the mirror direction
 
 
-def _geometry(calibration: GeometricCalibration, cameras: list[int], leds: list[int],
-              grid: TexelGrid, options: BrdfOptions, texels: slice = slice(None)) -> _Geometry:
-    """The pair geometry at the texels ``texels`` (flat indices) of the grid."""
-    points = grid.points().reshape(-1, 3)[texels]
-    normal = np.array([0.0, 0.0, 1.0])
-    pairs = [(c, led) for c in cameras for led in leds]
-    wi_all = {}
-    for led in leds:
-        d = calibration.leds[led] - points
-        wi_all[led] = d / np.linalg.norm(d, axis=-1, keepdims=True)
-    theta, inv, usable = [], [], []
-    # The frontal camera is the one most overhead over the whole sample, whatever the range.
-    all_points = grid.points().reshape(-1, 3)
+def _frontal_camera(calibration: GeometricCalibration, cameras: list[int],
+                    grid: TexelGrid) -> int:
+    """The camera most overhead over the whole sample (the frontal Kd's)."""
+    points = grid.points().reshape(-1, 3)
     view_z = []
     for c in cameras:
-        d = calibration.cameras[c].center - all_points
-        view_z.append(float(np.mean(d[:, 2] / np.linalg.norm(d, axis=-1))))
         d = calibration.cameras[c].center - points
-        wo = d / np.linalg.norm(d, axis=-1, keepdims=True)
-        for led in leds:
-            wi = wi_all[led]
-            cos_i, cos_o = wi[:, 2], wo[:, 2]
-            ok = (cos_i >= options.min_cos) & (cos_o >= options.min_cos)
-            theta.append(half_angle(wi, wo, normal))
-            with np.errstate(divide="ignore"):
-                inv.append(np.where(ok, 1.0 / (4 * cos_i * cos_o), 0.0))
-            usable.append(ok)
-    frontal_cam = cameras[int(np.argmax(view_z))]
+        view_z.append(float(np.mean(d[:, 2] / np.linalg.norm(d, axis=-1))))
+    return cameras[int(np.argmax(view_z))]
+
+
+def _geometry(calibration: GeometricCalibration, cameras: list[int], leds: list[int],
+              grid: TexelGrid, options: BrdfOptions, texels: slice = slice(None),
+              frontal_cam: int | None = None) -> _Geometry:
+    """The pair geometry at the texels ``texels`` (flat indices) of the grid
+    (``frontal_cam``: :func:`_frontal_camera`, found when not given)."""
+    points = np.ascontiguousarray(grid.points().reshape(-1, 3)[texels], np.float64)
+    normal = np.array([0.0, 0.0, 1.0])
+    pairs = [(c, led) for c in cameras for led in leds]
+    theta = np.empty((len(points), len(pairs)), np.float32)
+    inv, usable = np.empty_like(theta), np.empty(theta.shape, bool)
+    _pair_geometry(points, np.array([calibration.leds[led] for led in leds], np.float64),
+                   np.array([calibration.cameras[c].center for c in cameras], np.float64),
+                   float(options.min_cos), theta, inv, usable)
+    if frontal_cam is None:
+        frontal_cam = _frontal_camera(calibration, cameras, grid)
     frontal = np.array([p for p, (c, _) in enumerate(pairs) if c == frontal_cam])
-    d = calibration.cameras[frontal_cam].center - points
-    wo = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    wo = _unit(calibration.cameras[frontal_cam].center - points)
     mirror = 2 * wo[:, 2:3] * normal - wo
     limit = np.cos(np.radians(options.mirror_exclusion_deg))
-    allowed = np.stack([np.sum(wi_all[pairs[p][1]] * mirror, -1) <= limit for p in frontal], 1)
-    return _Geometry(pairs, np.stack(theta, 1).astype(np.float32),
-                     np.stack(inv, 1).astype(np.float32), np.stack(usable, 1), frontal, allowed)
+    allowed = np.stack([np.sum(_unit(calibration.leds[pairs[p][1]] - points) * mirror, -1)
+                        <= limit for p in frontal], 1)
+    return _Geometry(pairs, theta, inv, usable, frontal, allowed)
+
+
+def _unit(d: np.ndarray) -> np.ndarray:
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+@numba.njit(parallel=True, cache=True, error_model="numpy")
+def _pair_geometry(points, leds, centers, min_cos, theta_h, inv4cc, usable):
+    """Per texel ``(T, 3)`` and pair (camera-major, ``(P,)`` = cameras x LEDs): the half
+    angle (:func:`~pipeline.core.brdf.half_angle`, normal +z), ``1 / (4 cos_i cos_o)``
+    and whether both cosines reach ``min_cos`` (0 and False where not), in one pass
+    instead of a ``(T, 3)`` float64 pass per pair (40 s at 400x400 texels)."""
+    n_leds = leds.shape[0]
+    for t in numba.prange(points.shape[0]):
+        px, py, pz = points[t, 0], points[t, 1], points[t, 2]
+        wi = np.empty((n_leds, 3))
+        for j in range(n_leds):
+            ix, iy, iz = leds[j, 0] - px, leds[j, 1] - py, leds[j, 2] - pz
+            norm = np.sqrt(ix * ix + iy * iy + iz * iz)
+            wi[j, 0], wi[j, 1], wi[j, 2] = ix / norm, iy / norm, iz / norm
+        for c in range(centers.shape[0]):
+            ox, oy, oz = centers[c, 0] - px, centers[c, 1] - py, centers[c, 2] - pz
+            norm = np.sqrt(ox * ox + oy * oy + oz * oz)
+            ox, oy, oz = ox / norm, oy / norm, oz / norm
+            for j in range(n_leds):
+                ix, iy, iz = wi[j, 0], wi[j, 1], wi[j, 2]
+                hx, hy, hz = ix + ox, iy + oy, iz + oz
+                tangential = np.sqrt(hx * hx + hy * hy)
+                p = c * n_leds + j
+                if abs(hz) + tangential == 0:
+                    theta_h[t, p] = np.pi / 2
+                else:
+                    theta_h[t, p] = np.arctan2(tangential, hz)
+                ok = iz >= min_cos and oz >= min_cos
+                usable[t, p] = ok
+                inv4cc[t, p] = 1.0 / (4 * iz * oz) if ok else 0.0
 
 
 class _ScratchUnit:
@@ -572,13 +604,12 @@ class _ScratchUnit:
         folder.mkdir(parents=True, exist_ok=True)
 
     def write(self, ci: int, values: np.ndarray, variance: np.ndarray) -> None:
-        """Camera ``ci``'s ``(L, 3, T)`` values and variances."""
+        """Camera ``ci``'s ``(T, L, 3)`` values and variances."""
         file = self.folder / f"cam{ci:02d}.f32"
         try:
             with open(file, "wb") as f:
                 for arr in (values, variance):
-                    f.write(np.ascontiguousarray(np.transpose(arr, (2, 0, 1)),
-                                                 np.float32).data)
+                    f.write(np.ascontiguousarray(arr, np.float32).data)
         except OSError as exc:
             raise StafError(f"{file}: the BRDF fit's scratch could not be written "
                             f"({exc.strerror or exc}); point TMPDIR at a folder with "
@@ -709,9 +740,10 @@ class CaptureObservations:
         calibration, options, folder = self.calibration, self.options, self.folder
         # The pair geometry of every range, computed once for all frames.
         self._geometry_files = []
+        frontal_cam = _frontal_camera(calibration, self.cameras, self.grid)
         for r, (t0, t1) in enumerate(self.ranges):
             g = _geometry(calibration, self.cameras, self.leds, self.grid, options,
-                          slice(t0, t1))
+                          slice(t0, t1), frontal_cam)
             file = scratch / f"geometry{r:04d}.npz"
             np.savez(file, theta_h=g.theta_h, inv4cc=g.inv4cc, usable=g.usable,
                      frontal_allowed=g.frontal_allowed)
@@ -721,9 +753,8 @@ class CaptureObservations:
                            for c in self.cameras]
         self.sensors = {int(c["index"]): c.get("sensor", {}) for c in folder.manifest["cameras"]}
         self.exposures = [us * 1e-6 for us in folder.plan["exposures_us"]]
-        self.masks: dict[int, np.ndarray] = {}
         self._white_shots = int(folder.plan.get("white_shots", 1))
-        self._white = self._resample("calibration/white", scratch / "white", self._lit)
+        self._white = self._resample("calibration/white", scratch / "white", white=True)
         if not self._white.any_finite:
             raise InputError(f"{folder.path}: the white-standard unit has no usable image")
         self._sample = scratch / "sample"
@@ -747,68 +778,61 @@ class CaptureObservations:
             return _Geometry(self.pairs, g["theta_h"], g["inv4cc"], g["usable"], self.frontal,
                              g["frontal_allowed"])
 
-    def _lit(self, planes, camera):
-        """Pixels the white standard measures: bright enough against the pair's brightest
-        pixel and the dark noise. The rest (off the standard, grazing) blank the
-        sample too, before resampling."""
+    def _lit(self, pixels: np.ndarray, columns: np.ndarray, camera: int) -> np.ndarray:
+        """``(L, 3)`` thresholds of the pixels the white standard measures: bright enough
+        against the light's brightest pixel (in the rows read, those the texels use) and
+        the dark noise. The rest (off the
+        standard, grazing) are NaN in the white standard's texels, before resampling,
+        so a texel next to one is dropped rather than averaged with it; the sample's
+        texels there are then NaN too (divided by the standard's)."""
         sensor, opts = self.sensors[camera], self.options
         floor = opts.white_dark_sigmas * float(sensor.get("read_noise", 2.0)) / (
             float(sensor.get("gain", 1.0)) * max(self.exposures)) / np.sqrt(self._white_shots)
-        with np.errstate(invalid="ignore"):
-            bright = np.nanmax(np.where(np.isfinite(planes), planes, -np.inf), axis=(2, 3))
-            ok = (planes > opts.white_min_fraction * bright[..., None, None]) & (planes > floor)
-        return ok.all(axis=1)
+        bright = np.where(columns >= 0, channel_maxima(pixels)[columns], -np.inf)
+        return np.maximum(opts.white_min_fraction * bright.astype(np.float32),
+                          np.float32(floor))
 
-    def _resample(self, unit: str, scratch: Path, mask_from=None) -> _ScratchUnit:
-        """Every camera's images of ``unit`` resampled onto the texels, into ``scratch``.
-
-        ``self.masks`` (camera -> ``(L, H, W)`` bool) blanks pixels before resampling,
-        so a texel next to one is dropped rather than averaged with it. ``mask_from``,
-        when given, is called with each camera's ``(L, 3, H, W)`` planes and fills
-        ``self.masks`` (the white standard's pass).
-        """
-        leds = self.leds
-        out = _ScratchUnit(scratch, self.grid.n**2, len(self.cameras), len(leds))
+    def _resample(self, unit: str, scratch: Path, white: bool = False) -> _ScratchUnit:
+        """Every camera's images of ``unit`` resampled onto the texels, into ``scratch``,
+        one camera's image in memory at a time, and of it only the rows the texels use
+        (half, as stored: 643 MB for all rows at the paper's 1300x1030 pixels and 80
+        lights). ``white``: the white standard's unit, whose
+        pixels outside :meth:`_lit` are left out."""
+        out = _ScratchUnit(scratch, self.grid.n**2, len(self.cameras), len(self.leds))
         for ci, c in enumerate(self.cameras):
-            images = self.folder.images(unit, c)
-            if not images:
+            rows = self.resamplers[ci].rows
+            if rows[1] == rows[0]:
+                continue  # no texel in view
+            image = self.folder.pixels(unit, c, rows)
+            if image is None:
                 continue
-            cam = self.resamplers[ci].camera
-            planes = np.full((len(leds), 3, cam.height, cam.width), np.nan, np.float32)
-            for li, led in enumerate(leds):
-                name = led_channel(led)
-                for k, ch in enumerate(CHANNELS):
-                    image = images.get(f"{name}.{ch}")
-                    if image is not None:
-                        planes[li, k] = image
-            del images
-            if mask_from is not None:
-                self.masks[c] = mask_from(planes, c)
-            values, variance = resample_radiance(  # (L * 3, T) each
-                self.resamplers[ci], planes.reshape(-1, cam.height, cam.width),
-                self.sensors[c], self.exposures, self.masks.get(c))
-            out.write(ci, values.reshape(len(leds), 3, -1), variance.reshape(len(leds), 3, -1))
+            pixels, names = image
+            columns = light_columns(names, self.leds)
+            values, variance = resample_radiance(  # (T, L, 3) each
+                self.resamplers[ci], pixels, columns, self.sensors[c], self.exposures,
+                self._lit(pixels, columns, c) if white else None)
+            del pixels, image
+            out.write(ci, values, variance)
         return out
 
-    def _observations(self, sample: _ScratchUnit, r: int) -> FrameObservations:
+    def _observations(self, sample: _ScratchUnit, r: int, geometry: _Geometry
+                      ) -> FrameObservations:
         t0, t1 = self.ranges[r]
         values, values_var = sample.read(t0, t1)
         white, white_var = self._white.read(t0, t1)
-        white_var /= self._white_shots  # the unit holds the mean of that many shots
-        with np.errstate(divide="ignore", invalid="ignore"):
-            rho = values / white
-            noise_var = rho**2 * values_var / values**2
-            rho_var = noise_var + rho**2 * white_var / white**2
-        finite = np.isfinite(rho_var) & (rho_var > 0)
-        return FrameObservations(rho, np.where(finite, rho_var, np.inf),
-                                 self.geometry(r).usable & np.isfinite(rho).all(-1),
-                                 np.where(finite, noise_var, np.inf))
+        usable = geometry.usable.copy()
+        rho, rho_var, noise_var = (np.empty_like(values) for _ in range(3))
+        # The white unit holds the mean of that many shots.
+        _normalize(values, values_var, white, white_var, np.float32(self._white_shots), usable,
+                   rho, rho_var, noise_var)
+        return FrameObservations(rho, rho_var, usable, noise_var)
 
     def frame(self, unit: str) -> FrameObservations:
         """The observations of one frame at every texel, normalized by the white standard
         (whole, ``(T, P, 3)``: for a small grid, or a look at one frame)."""
         sample = self._resample(unit, self._sample)
-        parts = [self._observations(sample, r) for r in range(len(self.ranges))]
+        parts = [self._observations(sample, r, self.geometry(r))
+                 for r in range(len(self.ranges))]
         return FrameObservations(*(np.concatenate(x) for x in zip(*parts, strict=True)))
 
     def estimate(self, unit: str):
@@ -816,12 +840,38 @@ class CaptureObservations:
         sample = self._resample(unit, self._sample)
         parts = []
         for r in range(len(self.ranges)):
-            o = self._observations(sample, r)
-            parts.append(_estimate_texels(o.rho, o.variance, o.usable, self.geometry(r),
+            geometry = self.geometry(r)
+            o = self._observations(sample, r, geometry)
+            parts.append(_estimate_texels(o.rho, o.variance, o.usable, geometry,
                                           self.options, o.noise_variance))
             del o
         return _frame_result({k: np.concatenate([p[k] for p in parts]) for k in parts[0]},
                              self.options)
+
+
+@numba.njit(parallel=True, cache=True, error_model="numpy")
+def _normalize(values, values_var, white, white_var, white_shots, usable, rho, rho_var,
+               noise_var):
+    """Per texel, pair and colour (``(T, P, 3)`` float32): the sample's value over the white
+    standard's, the ratio's variance (both images' noise; inf where not finite and
+    positive) and the sample's share of it. ``usable`` ``(T, P)``, geometric on entry,
+    is cleared where a colour's ratio is not finite. One pass in float32 instead of a
+    dozen whole-range temporaries."""
+    for t in numba.prange(values.shape[0]):
+        for p in range(values.shape[1]):
+            ok = usable[t, p]
+            for ch in range(3):
+                v, w = values[t, p, ch], white[t, p, ch]
+                r = v / w
+                r2 = r * r
+                nv = r2 * values_var[t, p, ch] / (v * v)
+                rv = nv + r2 * (white_var[t, p, ch] / white_shots) / (w * w)
+                finite = np.isfinite(rv) and rv > 0
+                rho[t, p, ch] = r
+                rho_var[t, p, ch] = rv if finite else np.inf
+                noise_var[t, p, ch] = nv if finite else np.inf
+                ok = ok and np.isfinite(r)
+            usable[t, p] = ok
 
 
 def estimate_frame(rho, rho_var, usable, geometry: _Geometry, options: BrdfOptions,
@@ -989,16 +1039,25 @@ def _fit_frames(obs, capture_dir, options, progress, client, parts_dir, t_start)
 def compile_kernels() -> None:
     """Compile this fit's numba kernels for the argument types a real fit passes
     (:func:`pipeline.fit.staf_fit.compile_kernels`, at set-up): the resampling of a
-    camera's images with and without a mask, and the estimator with and without
-    variances."""
+    camera's half and float images with and without thresholds, the pair geometry,
+    the normalization and the estimator with and without variances."""
     from ..core.geometry import PinholeCamera
 
     grid = TexelGrid(4, 0.1)
     resampler = TexelResampler(PinholeCamera.look_at((0.0, 0.0, 0.5), width=8, height=6), grid)
-    planes = np.ones((6, 6, 8), np.float32)
-    for mask in (None, np.ones((2, 6, 8), bool)):
-        resample_radiance(resampler, planes, {}, [1e-3, 1e-2], mask)
+    columns = light_columns(("led000.R", "led000.G", "led000.B", "led001.R"), [0, 1])
+    for dtype in (np.float16, np.float32):
+        pixels = np.ones((6, 8, 4), dtype)
+        channel_maxima(pixels)
+        for threshold in (None, np.zeros((2, 3), np.float32)):
+            resample_radiance(resampler, pixels, columns, {}, [1e-3, 1e-2], threshold)
+    theta = np.empty((2, 2), np.float32)
+    _pair_geometry(np.zeros((2, 3)), np.ones((1, 3)), np.ones((2, 3)), 0.1, theta,
+                   np.empty_like(theta), np.empty(theta.shape, bool))
     rng = np.random.default_rng(0)
+    values = np.ones((2, 2, 3), np.float32)
+    _normalize(values, values, values, values, np.float32(4), np.ones((2, 2), bool),
+               *(np.empty_like(values) for _ in range(3)))
     theta = rng.uniform(0.0, 1.0, (16, 12)).astype(np.float32)
     inv4cc = np.full(theta.shape, 0.3, np.float32)
     rho = rng.uniform(0.1, 1.0, (16, 12, 3)).astype(np.float32)

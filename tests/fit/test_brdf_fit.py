@@ -209,3 +209,38 @@ def test_the_sigma_search_error_is_the_closed_form_solve_with_every_observation(
     # The kernel's float32 exponential and NumPy's may differ by an ulp (6e-8) in a lobe
     # value; the error, a small difference of large sums, moves by up to ~1e-6 of itself.
     np.testing.assert_allclose(out[:, 0], expected, rtol=2e-6, atol=1e-9 * scale.max())
+
+
+def test_pair_geometry_is_the_half_angle_and_cosines_of_every_pair():
+    """The compiled pair geometry against :func:`half_angle` and the cosines in NumPy, at
+    texels under and beside the lights, LEDs near the horizon (cosines about min_cos)
+    and one straight opposite a camera (no half vector: pi / 2)."""
+    from pipeline.core.brdf import half_angle
+    from pipeline.fit.brdf_fit import _pair_geometry
+
+    rng = np.random.default_rng(8)
+    points = np.c_[rng.uniform(-0.05, 0.05, (50, 2)), np.zeros(50)]
+    points[0] = 0.0
+    azimuth = rng.uniform(0, 2 * np.pi, 9)
+    elevation = np.r_[np.radians([0.5, 2.0, 2.9, 3.1]), rng.uniform(0.1, 1.5, 5)]
+    leds = 0.5 * np.c_[np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth),
+                       np.sin(elevation)]
+    centers = np.array([[0.0, 0.0, 0.5], [0.3, -0.2, 0.25], [0.1, 0.4, 0.03]])
+    leds[0] = 2 * points[0] - centers[1]  # at texel 0, exactly opposite camera 1: wi = -wo
+    min_cos = float(np.sin(np.radians(3.0)))
+    theta = np.empty((50, 27), np.float32)
+    inv, usable = np.empty_like(theta), np.empty(theta.shape, bool)
+    _pair_geometry(points, leds, centers, min_cos, theta, inv, usable)
+    for c, center in enumerate(centers):
+        wo = (center - points) / np.linalg.norm(center - points, axis=-1, keepdims=True)
+        for j, led in enumerate(leds):
+            wi = (led - points) / np.linalg.norm(led - points, axis=-1, keepdims=True)
+            p = c * len(leds) + j
+            np.testing.assert_array_equal(theta[:, p], half_angle(wi, wo).astype(np.float32))
+            ok = (wi[:, 2] >= min_cos) & (wo[:, 2] >= min_cos)
+            np.testing.assert_array_equal(usable[:, p], ok)
+            with np.errstate(divide="ignore"):
+                ref = np.where(ok, 1 / (4 * wi[:, 2] * wo[:, 2]), 0.0).astype(np.float32)
+            np.testing.assert_array_equal(inv[:, p], ref)
+    assert theta[0, len(leds)] == np.float32(np.pi / 2)
+    assert usable.any() and not usable.all()
