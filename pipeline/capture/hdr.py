@@ -98,6 +98,8 @@ def merge_exposures(images, exposures_s=DEFAULT_EXPOSURES_S,
     sensor = sensor or SensorResponse()
     exposures = np.asarray(exposures_s, np.float64)
     images = [np.asarray(im) for im in images]
+    if not images:
+        raise ValueError("no images to merge")
     if len(images) != exposures.size:
         raise ValueError(f"{len(images)} images but {exposures.size} exposure times")
     if not (exposures > 0).all():
@@ -106,10 +108,10 @@ def merge_exposures(images, exposures_s=DEFAULT_EXPOSURES_S,
     if len(shapes) != 1:
         raise ValueError(f"images of different shapes: {sorted(shapes)}")
     # Raw frames stay in their own type (uint16: a quarter of float64's bytes).
-    dtype = np.result_type(*images) if images else np.float64
+    dtype = np.result_type(*images)
     if dtype.kind not in "uif":
         raise ValueError(f"images must be numbers, got {dtype}")
-    shape = next(iter(shapes)) if images else ()
+    shape = images[0].shape
     stack = np.stack([im.reshape(-1) for im in images]).astype(dtype, copy=False)
     radiance = np.empty(stack.shape[1], np.float32)
     valid = np.empty(stack.shape[1], bool)

@@ -95,22 +95,24 @@ class CaptureFolder:
 
     def images(self, unit: str, camera: int) -> dict[str, np.ndarray]:
         """Every channel of one camera's image of ``unit`` (empty if it has none)."""
-        file = self.path / unit / camera_file(camera)
-        if not file.is_file():
-            self.unit(unit)  # a missing unit is an error; a missing camera is not
-            return {}
-        return read_exr(file)
+        file = self._camera_file(unit, camera)
+        return {} if file is None else read_exr(file)
 
     def pixels(self, unit: str, camera: int, rows: tuple[int, int] | None = None
                ) -> tuple[np.ndarray, tuple[str, ...]] | None:
         """One camera's image of ``unit`` (or its rows ``first:stop``), every channel
         interleaved as stored (:func:`~pipeline.core.exr.read_exr_interleaved`); None if
         it has none."""
+        file = self._camera_file(unit, camera)
+        return None if file is None else read_exr_interleaved(file, rows)
+
+    def _camera_file(self, unit: str, camera: int) -> Path | None:
+        """The file of one camera's image of ``unit``; None if it has none."""
         file = self.path / unit / camera_file(camera)
         if not file.is_file():
-            self.unit(unit)
+            self.unit(unit)  # a missing unit is an error; a missing camera is not
             return None
-        return read_exr_interleaved(file, rows)
+        return file
 
 
 def radiance_variance(radiance: np.ndarray, sensor: dict, exposures_s) -> np.ndarray:

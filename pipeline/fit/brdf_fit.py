@@ -781,10 +781,10 @@ class CaptureObservations:
     def _lit(self, pixels: np.ndarray, columns: np.ndarray, camera: int) -> np.ndarray:
         """``(L, 3)`` thresholds of the pixels the white standard measures: bright enough
         against the light's brightest pixel (in the rows read, those the texels use) and
-        the dark noise. The rest (off the
-        standard, grazing) are NaN in the white standard's texels, before resampling,
-        so a texel next to one is dropped rather than averaged with it; the sample's
-        texels there are then NaN too (divided by the standard's)."""
+        the dark noise. The rest (off the standard, grazing) are NaN in the white
+        standard's texels, before resampling, so a texel next to one is dropped rather
+        than averaged with it; the sample's texels there are then NaN too (divided by
+        the standard's)."""
         sensor, opts = self.sensors[camera], self.options
         floor = opts.white_dark_sigmas * float(sensor.get("read_noise", 2.0)) / (
             float(sensor.get("gain", 1.0)) * max(self.exposures)) / np.sqrt(self._white_shots)
@@ -796,8 +796,8 @@ class CaptureObservations:
         """Every camera's images of ``unit`` resampled onto the texels, into ``scratch``,
         one camera's image in memory at a time, and of it only the rows the texels use
         (half, as stored: 643 MB for all rows at the paper's 1300x1030 pixels and 80
-        lights). ``white``: the white standard's unit, whose
-        pixels outside :meth:`_lit` are left out."""
+        lights). ``white``: the white standard's unit, whose pixels outside
+        :meth:`_lit` are left out."""
         out = _ScratchUnit(scratch, self.grid.n**2, len(self.cameras), len(self.leds))
         for ci, c in enumerate(self.cameras):
             rows = self.resamplers[ci].rows

@@ -61,3 +61,7 @@ def test_bad_arguments_are_refused():
         merge_exposures([np.zeros(2)], (0.0,), SENSOR)
     with pytest.raises(ValueError, match="2 images but 1"):
         merge_exposures([np.zeros(2), np.zeros(2)], (0.1,), SENSOR)
+    with pytest.raises(ValueError, match="no images"):
+        merge_exposures([], (), SENSOR)
+    with pytest.raises(ValueError, match="different shapes"):
+        merge_exposures([np.zeros(2), np.zeros(3)], T, SENSOR)
