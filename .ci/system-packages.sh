@@ -2,7 +2,8 @@
 # System packages the project needs on Debian, installed when set-up runs as root:
 # python3-venv (the virtual environment), xvfb and libgl1-mesa-dri (headless MaterialX
 # GLSL renders), glslang-tools (compiling generated GLSL), libllvm19 (Mitsuba's LLVM
-# variants; Debian 12 has it in bookworm's updates).
+# variants; Debian 12 has it in bookworm's updates), gcc (the STAF fit's compiled Eq. 6
+# kernels are built with the package).
 set -euo pipefail
 need=()
 python3 -c 'import venv, ensurepip' 2>/dev/null || need+=(python3-venv)
@@ -10,6 +11,7 @@ command -v Xvfb >/dev/null || need+=(xvfb)
 command -v glslangValidator >/dev/null || need+=(glslang-tools)
 dpkg -s libgl1-mesa-dri >/dev/null 2>&1 || need+=(libgl1-mesa-dri)
 dpkg -s libllvm19 >/dev/null 2>&1 || need+=(libllvm19)
+command -v gcc >/dev/null || need+=(gcc)
 if [ "${#need[@]}" -gt 0 ]; then
     apt-get update -qq
     DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need[@]}"

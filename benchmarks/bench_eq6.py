@@ -8,14 +8,14 @@ Usage::
 One run, one synthetic sample (default: ``drying``, 400x400, 30 frames, 1%
 noise, all five parameters):
 
-1. numba warm-up: ``solve_eq6`` on a few pixels; its time (compilation, or
-   loading numba's on-disk cache) is reported separately;
+1. warm-up: ``solve_eq6`` on a few pixels; its time (the compiled kernels
+   load, their thread pool starts) is reported separately;
 2. ``fit_staf`` on the sample, untraced: its per-parameter phase timings
    (the subset iteration of one parameter, 400 pixels x 5 iterations, has
    the floor <= 1 s) and its fitted phi curves, which serve as *the same
    phi* for both methods below;
 3. ``fit_staf`` again under :mod:`tracemalloc` (numpy's allocations are
-   traced; the numba kernel allocates nothing large): peak traced memory vs.
+   traced; the compiled kernels allocate nothing large): peak traced memory vs.
    the input stack's ``tsv.values.nbytes`` (floor: <= 3x), and ``ru_maxrss``;
 4. the project's step: ``solve_eq6`` on all pixels of all 5 parameters with
    that phi and the keywords of the fit's own full-resolution call
@@ -32,8 +32,8 @@ noise, all five parameters):
    sample, for both methods, and the project's over all pixels (floor:
    project RMS <= 1.02 x baseline RMS, per parameter and pooled).
 
-The baseline runs in one Python thread; the project's kernel uses all numba
-threads (printed). Nothing in the environment is changed. The exit status
+The baseline runs in one Python thread; the project's kernels use a thread per
+core (printed). Nothing in the environment is changed. The exit status
 is 0 unless ``--strict`` is given and a floor fails.
 """
 
@@ -47,7 +47,6 @@ import sys
 import time
 import tracemalloc
 
-import numba
 import numpy as np
 from threadpoolctl import threadpool_limits
 
@@ -123,7 +122,7 @@ def main(argv=None) -> int:
         "seed": args.seed, "baseline_pixels": args.baseline_pixels,
         "baseline_start": args.baseline_start, "baseline_jac": args.baseline_jac,
         "solver_iterations": options.solver_iterations, "grid": options.grid,
-        "numba_threads": numba.get_num_threads(), "repeat": args.repeat,
+        "kernel_threads": eq6._kernels()["threads"], "repeat": args.repeat,
     }}
 
     out["loadavg_start"] = os.getloadavg()[0]
@@ -136,16 +135,13 @@ def main(argv=None) -> int:
           f"stack {_mib(tsv.values.nbytes):.1f} MiB; synthesized in {out['synthesize_s']:.1f} s",
           flush=True)
 
-    # 1. numba warm-up on a few pixels.
+    # 1. warm-up on a few pixels (the compiled kernels load, the thread pool starts).
     few = parameter_series(tsv.values, 0, np.arange(min(8, n_pix)))
     t0 = clock()
     solve_eq6(times, few, np.ones_like(few), sample.truth.phi[0],
               max_iter=options.solver_iterations, grid=options.grid)
     out["compile_s"] = clock() - t0
-    stats = getattr(getattr(eq6, "_eq6_kernel", None), "stats", None)
-    out["numba_cache_hit"] = bool(stats.cache_hits) if stats is not None else None
-    print(f"numba first call (compile or cache load): {out['compile_s']:.2f} s "
-          f"(cache hit: {out['numba_cache_hit']})", flush=True)
+    print(f"first call (the kernels load): {out['compile_s']:.2f} s", flush=True)
 
     # 2. the fit: timings and the phi both methods share.
     t0 = clock()
@@ -257,7 +253,7 @@ def _print_table(args, out, subset) -> None:
     floors = out["floors"]
     line = "-" * 92
     print(f"\n{line}\nEq. 6 benchmark: {args.process} {w}x{h}x{args.frames}, 5 parameters, "
-          f"{args.noise:.0%} noise; numba threads {out['config']['numba_threads']}; "
+          f"{args.noise:.0%} noise; kernel threads {out['config']['kernel_threads']}; "
           f"baseline on {base['pixels_per_parameter']} px/param\n"
           f"1-min load average at start {out['loadavg_start']:.2f}, at end "
           f"{out['loadavg_end']:.2f} (other processes distort the timings)\n{line}")
@@ -275,7 +271,7 @@ def _print_table(args, out, subset) -> None:
           f"{proj['rms_all']:>10.5f}")
     print(line)
     print(f"project full-res Eq. 6 (solve_eq6, all {h * w} px x 5): {proj['full_res_s']:.2f} s "
-          f"(+ {proj['layout_s']:.2f} s pixel-major layout; numba first call "
+          f"(+ {proj['layout_s']:.2f} s pixel-major layout; first call "
           f"{out['compile_s']:.2f} s excluded)")
     kw = proj["parameters"][PARAMETER_NAMES[0]]["solve_eq6_kwargs"]
     print("solve_eq6 keywords (as fit_staf's full-resolution call; a_max, good_fit per "

@@ -681,9 +681,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_synth)
 
     p = sub.add_parser("compile-kernels",
-                       help="compile the STAF and BRDF fits' and the capture's numba "
-                            "kernels into their cache, once per machine (make setup runs "
-                            "it; a farm node's image should too)")
+                       help="compile the BRDF fit's and the capture's numba kernels into "
+                            "their cache and check the STAF fit's compiled ones, once per "
+                            "machine (make setup runs it; a farm node's image should too)")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.set_defaults(func=cmd_compile_kernels)
 

@@ -63,7 +63,8 @@ def installed(tmp_path_factory):
         shutil.copy2(ROOT / name, source / name)
     for folder in ("pipeline", "mtlx", "usd_schemas"):
         shutil.copytree(ROOT / folder, source / folder,
-                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.nbi", "*.nbc"))
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.nbi", "*.nbc",
+                                                      "*.so"))
     dist = tmp / "dist"
     build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-index",
                             "--no-build-isolation", "-q", "-w", str(dist), str(source)],

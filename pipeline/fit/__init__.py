@@ -13,7 +13,7 @@ __all__ = ["FitOptions", "FitReport", "ParameterReport", "downsample_error",
 
 
 def __getattr__(name: str):
-    # The fit itself (numba kernels, scipy) loads on first use, not with its options.
+    # The fit itself (its compiled kernels, scipy) loads on first use, not with its options.
     if name in ("FitReport", "ParameterReport", "fit_staf"):
         from . import staf_fit
 

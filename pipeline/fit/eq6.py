@@ -28,19 +28,16 @@ of R and O) with its own noise estimate.
 
 from __future__ import annotations
 
+import ctypes
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from pathlib import Path
 
-import numba
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
 
+from ..core.errors import StafError
 from ..core.phi import PhiCurve
-
-# No fast-math: with it, LLVM may contract and reorder the sums differently in
-# a fresh compile and in the cached object code, and a pixel on the edge
-# between two local minima then lands in different ones (measured: different
-# fits of the same data before and after caching). Strict IEEE costs ~8%.
-_FASTMATH = False
 
 # Columns of the kernel's per-pixel output.
 _A, _D, _LOGR, _O, _COST, _COST_CONST, _NOBS, _VAR_LOGR, _VAR_O = range(9)
@@ -77,354 +74,61 @@ class Eq6Result:
     var_O: np.ndarray
 
 
-@numba.njit(inline="always", fastmath=_FASTMATH)
-def _phi_eval(s, samples, j0, inv_step, last):
-    """phi and dphi/dt' of the clamped linear interpolant at effective time s."""
-    x = (s - j0) * inv_step
-    if x <= 0.0:
-        return samples[0], 0.0
-    if x >= last:
-        return samples[last], 0.0
-    k = int(x)
-    if k >= last:
-        k = last - 1
-    f = x - k
-    lo = samples[k]
-    hi = samples[k + 1]
-    return lo + f * (hi - lo), (hi - lo) * inv_step
+#: Pixels per task of the compiled kernels' thread pool: a few tasks per thread keep
+#: the threads busy when pixels need different numbers of starts.
+_TASK_PIXELS = 2048
+
+_KERNELS: dict = {}
 
 
-@numba.njit(fastmath=_FASTMATH)
-def _varpro_cost(u, off, t, p, w, samples, j0, inv_step, last, sw, sp, spp):
-    """Residual of the best (A, D) for fixed (log R, O): variable projection.
+def _kernels():
+    """The compiled kernels (``_eq6.c``, built with the package) and a thread pool.
 
-    Returns (cost, A, D); A = 0 when phi is constant over the pixel's frames.
+    ctypes releases the GIL for the call, so the pool's threads run the kernels on
+    every core; the kernels are ahead-of-time compiled C, so a fit pays no JIT
+    start-up or cache load (numba's took 0.6 s of every ``staf fit staf``).
     """
-    rate = np.exp(u)
-    sg = 0.0
-    sgg = 0.0
-    sgp = 0.0
-    for j in range(t.size):
-        if w[j] > 0.0:
-            g, _ = _phi_eval(rate * t[j] - off, samples, j0, inv_step, last)
-            sg += w[j] * g
-            sgg += w[j] * g * g
-            sgp += w[j] * g * p[j]
-    det = sw * sgg - sg * sg
-    if det <= 1e-12 * (sw * sgg + 1e-300):
-        return max(spp - sp * sp / sw, 0.0), 0.0, sp / sw
-    a = (sw * sgp - sg * sp) / det
-    d = (sp - a * sg) / sw
-    return max(spp - a * sgp - d * sp, 0.0), a, d
+    if not _KERNELS:
+        try:
+            from . import _eq6
+        except ImportError as exc:
+            raise StafError("pipeline.fit._eq6, the compiled Eq. 6 kernels, is not built: "
+                            "run `make setup` (or `pip install -e .`) in the checkout") from exc
+        library = Path(_eq6.__file__)
+        source = Path(__file__).with_name("_eq6.c")
+        if source.exists() and source.stat().st_mtime > library.stat().st_mtime:
+            raise StafError(f"{library.name} is older than {source.name}: rebuild it with "
+                            "`make setup` (or `pip install -e .`)")
+        lib = ctypes.CDLL(str(library))
+        i64, f64, ptr = ctypes.c_int64, ctypes.c_double, ctypes.c_void_p
+        lib.staf_eq6_solve.restype = ctypes.c_int
+        lib.staf_eq6_solve.argtypes = [i64, i64, ptr, i64, ptr, ptr, ptr, i64, f64, f64,
+                                       ptr, ptr, ptr, i64, ptr, ptr, i64, ptr, ptr, i64,
+                                       ptr, i64, i64, f64, f64, f64, ptr]
+        lib.staf_eq6_screen.restype = ctypes.c_int
+        lib.staf_eq6_screen.argtypes = [i64, i64, ptr, i64, ptr, i64, ptr, i64, ptr, ptr]
+        threads = os.process_cpu_count() or 1
+        _KERNELS.update(lib=lib, threads=threads,
+                        pool=ThreadPoolExecutor(threads, thread_name_prefix="eq6"))
+    return _KERNELS
 
 
-#: Entries of the per-point sums of :func:`_projection_sums`.
-_SG, _SGG, _SGP, _SE1, _SE2, _SGE1, _SGE2, _S11, _S12, _S22, _SPE1, _SPE2 = range(12)
-_N_SUMS = 12
-
-
-@numba.njit(fastmath=_FASTMATH)
-def _projection_sums(u, off, t, p, w, samples, j0, inv_step, last, s):
-    """One pass over the frames at (log R, O): every weighted sum that the projected
-    residual (:func:`_cost_from_sums`) and its Gauss-Newton system
-    (:func:`_normal_from_sums`) are formed from, written to ``s`` (``_N_SUMS``,).
-
-    A Levenberg-Marquardt step that is accepted needs both at its new point: one
-    pass instead of two. Each sum accumulates exactly as in :func:`_varpro_cost`.
-    """
-    rate = np.exp(u)
-    sg = 0.0
-    sgg = 0.0
-    sgp = 0.0
-    se1 = 0.0
-    se2 = 0.0
-    sge1 = 0.0
-    sge2 = 0.0
-    s11 = 0.0
-    s12 = 0.0
-    s22 = 0.0
-    spe1 = 0.0
-    spe2 = 0.0
-    for j in range(t.size):
-        wj = w[j]
-        if wj > 0.0:
-            g, dg = _phi_eval(rate * t[j] - off, samples, j0, inv_step, last)
-            e1 = dg * rate * t[j]
-            e2 = -dg
-            sg += wj * g
-            sgg += wj * g * g
-            sgp += wj * g * p[j]
-            se1 += wj * e1
-            se2 += wj * e2
-            sge1 += wj * g * e1
-            sge2 += wj * g * e2
-            s11 += wj * e1 * e1
-            s12 += wj * e1 * e2
-            s22 += wj * e2 * e2
-            spe1 += wj * p[j] * e1
-            spe2 += wj * p[j] * e2
-    s[_SG] = sg
-    s[_SGG] = sgg
-    s[_SGP] = sgp
-    s[_SE1] = se1
-    s[_SE2] = se2
-    s[_SGE1] = sge1
-    s[_SGE2] = sge2
-    s[_S11] = s11
-    s[_S12] = s12
-    s[_S22] = s22
-    s[_SPE1] = spe1
-    s[_SPE2] = spe2
-
-
-@numba.njit(inline="always", fastmath=_FASTMATH)
-def _cost_from_sums(s, sw, sp, spp):
-    """(cost, A, D) of :func:`_varpro_cost` from the sums of :func:`_projection_sums`."""
-    sg = s[_SG]
-    sgg = s[_SGG]
-    sgp = s[_SGP]
-    det = sw * sgg - sg * sg
-    if det <= 1e-12 * (sw * sgg + 1e-300):
-        return max(spp - sp * sp / sw, 0.0), 0.0, sp / sw
-    a = (sw * sgp - sg * sp) / det
-    d = (sp - a * sg) / sw
-    return max(spp - a * sgp - d * sp, 0.0), a, d
-
-
-@numba.njit(fastmath=_FASTMATH)
-def _normal_from_sums(s, a, d, sw, out):
-    """Gauss-Newton system of the projected problem in (log R, O).
-
-    With A, D eliminated (Kaufman's variable projection), the Jacobian
-    columns ``dm/dlogR = A phi' R t`` and ``dm/dO = -A phi'`` are projected
-    onto the complement of span{phi, 1}. From the sums of
-    :func:`_projection_sums` at the point and its (A, D), writes (h11, h12,
-    h22, b1, b2) to ``out``; returns False when phi is constant over the frames.
-    """
-    sg = s[_SG]
-    sgg = s[_SGG]
-    se1 = s[_SE1]
-    se2 = s[_SE2]
-    sge1 = s[_SGE1]
-    sge2 = s[_SGE2]
-    det = sgg * sw - sg * sg
-    if det <= 1e-12 * (sw * sgg + 1e-300):
-        return False
-    # q_a^T M^-1 q_b with q_a = (sum g e_a, sum e_a), M = [[sgg, sg], [sg, sw]].
-    q11 = (sge1 * (sw * sge1 - sg * se1) + se1 * (sgg * se1 - sg * sge1)) / det
-    q12 = (sge1 * (sw * sge2 - sg * se2) + se1 * (sgg * se2 - sg * sge2)) / det
-    q22 = (sge2 * (sw * sge2 - sg * se2) + se2 * (sgg * se2 - sg * sge2)) / det
-    a2 = a * a
-    out[0] = max(a2 * (s[_S11] - q11), 0.0)
-    out[1] = a2 * (s[_S12] - q12)
-    out[2] = max(a2 * (s[_S22] - q22), 0.0)
-    out[3] = a * (s[_SPE1] - a * sge1 - d * se1)
-    out[4] = a * (s[_SPE2] - a * sge2 - d * se2)
-    return True
-
-
-@numba.njit(inline="always", fastmath=_FASTMATH)
-def _prior_cost(u, off, prior):
-    """The spatial prior's term: ``wu (log R - ru)^2 + wo (O - ro)^2`` (0 without one).
-    ``prior``: (ru, ro, wu, wo)."""
-    du = u - prior[0]
-    do = off - prior[1]
-    return prior[2] * du * du + prior[3] * do * do
-
-
-@numba.njit(fastmath=_FASTMATH)
-def _levenberg_marquardt(u, off, t, p, w, samples, j0, inv_step, last, sw, sp, spp,
-                         max_iter, rel_tol, a_max, prior, sys, here, trial):
-    """Minimize the projected Eq. 6 residual plus the prior's term over (log R, O) from
-    one start.
-
-    ``here``, ``trial``: ``(_N_SUMS,)`` work rows, the sums at the current point and
-    at the point tried. Returns (total, data cost, A, D, log R, O): total = data
-    cost + prior term.
-    """
-    _projection_sums(u, off, t, p, w, samples, j0, inv_step, last, here)
-    cost, a, d = _cost_from_sums(here, sw, sp, spp)
-    total = cost + _prior_cost(u, off, prior)
-    lam = 1e-3
-    for _ in range(max_iter):
-        if not _normal_from_sums(here, a, d, sw, sys):
-            break
-        # The prior's Gauss-Newton terms: its curvature and its pull towards (ru, ro).
-        h11 = sys[0] + prior[2]
-        h12 = sys[1]
-        h22 = sys[2] + prior[3]
-        b1 = sys[3] + prior[2] * (prior[0] - u)
-        b2 = sys[4] + prior[3] * (prior[1] - off)
-        eps = 1e-12 * max(h11, h22) + 1e-300
-        accepted = False
-        for _try in range(10):
-            m11 = h11 * (1.0 + lam) + eps
-            m22 = h22 * (1.0 + lam) + eps
-            det = m11 * m22 - h12 * h12
-            if det <= 0.0:
-                lam *= 10.0
-                continue
-            nu = u + (m22 * b1 - h12 * b2) / det
-            # Beyond e^+-12 the pixel is a step (or flat) and log R only drifts.
-            nu = min(max(nu, -12.0), 12.0)
-            no = off + (m11 * b2 - h12 * b1) / det
-            _projection_sums(nu, no, t, p, w, samples, j0, inv_step, last, trial)
-            c, na, nd = _cost_from_sums(trial, sw, sp, spp)
-            ct = c + _prior_cost(nu, no, prior)
-            if ct <= total and abs(na) <= a_max:
-                accepted = True
-                break
-            lam *= 10.0
-        if not accepted:
-            break
-        improvement = total - ct
-        u, off, cost, total, a, d = nu, no, c, ct, na, nd
-        here, trial = trial, here
-        lam = max(lam * 0.3, 1e-12)
-        if improvement <= rel_tol * total + 1e-300:
-            break
-    return total, cost, a, d, u, off
-
-
-@numba.njit(parallel=True, fastmath=_FASTMATH, cache=True)
-def _eq6_kernel(t, values, weights, samples, j0, step, cand_logr, cand_o, cand_g, top_idx,
-                top_ssr, init_logr, init_o, prior, n_starts, max_iter, rel_tol, a_max,
-                good_fit, workspace, out):
-    n_pix = values.shape[0]
-    n_chunks = workspace.shape[0]
-    for chunk in numba.prange(n_chunks):
-        # Each chunk owns a row of the caller's workspace. Arrays allocated inside
-        # a prange body may be hoisted out of it by numba and then shared
-        # between threads; passing them in keeps every thread on its own.
-        ws = workspace[chunk]
-        best_cost = ws[0, :n_starts]
-        best_u = ws[1, :n_starts]
-        best_o = ws[2, :n_starts]
-        sys = ws[3, :5]
-        here = ws[4, :_N_SUMS]
-        trial = ws[5, :_N_SUMS]
-        for i in range(chunk * n_pix // n_chunks, (chunk + 1) * n_pix // n_chunks):
-            _solve_pixel(t, values[i], weights[i], samples, j0, 1.0 / step, samples.size - 1,
-                         cand_logr, cand_o, cand_g, top_idx[i], top_ssr[i], init_logr[i],
-                         init_o[i], max_iter, rel_tol, a_max, good_fit, prior[i], out[i],
-                         best_cost, best_u, best_o, sys, here, trial)
-
-
-@numba.njit(fastmath=_FASTMATH)
-def _keep_best(ssr, u, off, best_cost, best_u, best_o):
-    """Insert a start into the sorted list of the best few."""
-    n_starts = best_cost.size
-    if not ssr < best_cost[n_starts - 1]:
-        return
-    k = n_starts - 1
-    while k > 0 and best_cost[k - 1] > ssr:
-        best_cost[k] = best_cost[k - 1]
-        best_u[k] = best_u[k - 1]
-        best_o[k] = best_o[k - 1]
-        k -= 1
-    best_cost[k] = ssr
-    best_u[k] = u
-    best_o[k] = off
-
-
-@numba.njit(fastmath=_FASTMATH)
-def _solve_pixel(t, p, w, samples, j0, inv_step, last, cand_logr, cand_o, cand_g, top_idx,
-                 top_ssr, init_u, init_o, max_iter, rel_tol, a_max, good_fit, prior, o,
-                 best_cost, best_u, best_o, sys, here, trial):
-    n_frames = t.size
-    n_cand = cand_logr.size
-    n_starts = best_cost.size
-    sw = 0.0
-    sp = 0.0
-    spp = 0.0
-    n = 0
-    for j in range(n_frames):
-        if w[j] > 0.0:
-            sw += w[j]
-            sp += w[j] * p[j]
-            spp += w[j] * p[j] * p[j]
-            n += 1
-    o[_NOBS] = n
-    o[_VAR_LOGR] = np.inf
-    o[_VAR_O] = np.inf
-    o[_LOGR] = 0.0
-    o[_O] = 0.0
-    o[_A] = 0.0
-    if n == 0:
-        o[_D] = 0.0
-        o[_COST] = 0.0
-        o[_COST_CONST] = 0.0
-        return
-    full = n == n_frames and sw == n_frames
-    mean = sp / sw
-    cost_const = max(spp - sp * mean, 0.0)
-    o[_COST_CONST] = cost_const
-    o[_D] = mean
-    o[_COST] = cost_const
-    for k in range(n_starts):
-        best_cost[k] = np.inf
-    if full:
-        # Fully observed pixels were screened for all pixels at once (BLAS).
-        for k in range(top_idx.size):
-            c = top_idx[k]
-            if c >= 0:
-                _keep_best(top_ssr[k] + _prior_cost(cand_logr[c], cand_o[c], prior),
-                           cand_logr[c], cand_o[c], best_cost, best_u, best_o)
+def _run_kernel(name: str, n_pix: int, *args) -> None:
+    """``name(p0, p1, *args)`` over pixel ranges covering ``[0, n_pix)``, on the pool's
+    threads (in this one when the call is small). ``args``: arrays are passed by
+    address (the caller keeps them alive), the rest as they are."""
+    kernels = _kernels()
+    fn = getattr(kernels["lib"], name)
+    args = [a.ctypes.data if isinstance(a, np.ndarray) else a for a in args]
+    n_tasks = min(-(-n_pix // _TASK_PIXELS), 4 * kernels["threads"])
+    bounds = [n_pix * k // max(n_tasks, 1) for k in range(max(n_tasks, 1) + 1)]
+    if n_tasks <= 1:
+        codes = [fn(0, n_pix, *args)]
     else:
-        # Variable projection over the candidate grid with this pixel's weights.
-        for c in range(n_cand):
-            sg = 0.0
-            sgg = 0.0
-            sgp = 0.0
-            for j in range(n_frames):
-                g = cand_g[c, j]
-                sg += w[j] * g
-                sgg += w[j] * g * g
-                sgp += w[j] * g * p[j]
-            det = sw * sgg - sg * sg
-            if det <= 1e-12 * (sw * sgg + 1e-300):
-                continue
-            a = (sw * sgp - sg * sp) / det
-            if abs(a) <= a_max:
-                _keep_best(spp - a * sgp - (sp - a * sg) / sw * sp
-                           + _prior_cost(cand_logr[c], cand_o[c], prior), cand_logr[c],
-                           cand_o[c], best_cost, best_u, best_o)
-    # Warm starts (a previous stage, the neighbours' solution), ranked with the prior.
-    for s in range(init_u.size):
-        ssr, a, _ = _varpro_cost(init_u[s], init_o[s], t, p, w, samples, j0, inv_step, last,
-                                 sw, sp, spp)
-        if abs(a) <= a_max:
-            _keep_best(ssr + _prior_cost(init_u[s], init_o[s], prior), init_u[s], init_o[s],
-                       best_cost, best_u, best_o)
-    if n < 2:
-        return
-    # Levenberg-Marquardt from each start; the lowest residual (with the prior) wins.
-    final = np.inf
-    for k in range(n_starts):
-        if not best_cost[k] < np.inf:
-            break
-        total, cost, a, d, u, off = _levenberg_marquardt(
-            best_u[k], best_o[k], t, p, w, samples, j0, inv_step, last, sw, sp, spp, max_iter,
-            rel_tol, a_max, prior, sys, here, trial)
-        if total < final:
-            final = total
-            o[_A] = a
-            o[_D] = d
-            o[_LOGR] = u
-            o[_O] = off
-            o[_COST] = cost
-        if final <= good_fit * n:
-            break  # consistent with the noise: no other start can do much better
-    if not final < np.inf:
-        return
-    # Covariance of (log R, O) with A, D profiled out: the inverse reduced Hessian.
-    _projection_sums(o[_LOGR], o[_O], t, p, w, samples, j0, inv_step, last, here)
-    if _normal_from_sums(here, o[_A], o[_D], sw, sys):
-        h11, h12, h22 = sys[0], sys[1], sys[2]
-        det = h11 * h22 - h12 * h12
-        if det > 1e-12 * (h11 * h22 + 1e-300):
-            o[_VAR_LOGR] = h22 / det
-            o[_VAR_O] = h11 / det
+        codes = list(kernels["pool"].map(lambda k: fn(bounds[k], bounds[k + 1], *args),
+                                         range(n_tasks)))
+    if any(codes):
+        raise MemoryError(f"{name}: out of memory for its work rows")
 
 
 def coarse_phi(phi: PhiCurve, grid: int) -> PhiCurve | None:
@@ -448,6 +152,8 @@ def coarse_phi(phi: PhiCurve, grid: int) -> PhiCurve | None:
     jumps = np.abs(phi.samples[window:] - phi.samples[:-window])
     if jumps.max() <= 0.5 * span:
         return None
+    from scipy.ndimage import gaussian_filter1d  # only a stiff phi needs it
+
     blurred = gaussian_filter1d(phi.samples, width, mode="nearest")
     return PhiCurve(phi.domain, blurred)
 
@@ -490,79 +196,12 @@ def screen_candidates(values: np.ndarray, g: np.ndarray, n_best: int, a_max: flo
     top_ssr = np.empty((values.shape[0], k))
     amp_limit = a_max * np.where(usable, norm, 0.0) if np.isfinite(a_max) else np.where(
         usable, np.inf, 0.0)
-    workspace = np.empty((max(min(values.shape[0], 256), 1), g.shape[0]))
-    _screen_kernel(np.ascontiguousarray(values, np.float64), np.ascontiguousarray(unit.T),
-                   amp_limit, workspace, top_idx, top_ssr)
+    values = np.ascontiguousarray(values, np.float64)
+    unit_t = np.ascontiguousarray(unit.T)
+    amp_limit = np.ascontiguousarray(amp_limit, np.float64)
+    _run_kernel("staf_eq6_screen", values.shape[0], values, values.shape[1], unit_t,
+                g.shape[0], amp_limit, k, top_idx, top_ssr)
     return top_idx, top_ssr
-
-
-@numba.njit(parallel=True, fastmath=_FASTMATH, cache=True)
-def _screen_kernel(values, unit_t, amp_limit, workspace, top_idx, top_ssr):
-    """Per pixel, the K candidates of largest projection^2 with |projection| <= amp_limit.
-
-    ``values`` ``(P, F)``, ``unit_t`` ``(F, C)`` the unit candidate curves,
-    ``workspace`` ``(chunks, C)``: each chunk of pixels its own row of projections.
-    """
-    n_pix, n_frames = values.shape
-    n_cand = unit_t.shape[1]
-    k_best = top_idx.shape[1]
-    n_chunks = workspace.shape[0]
-    for chunk in numba.prange(n_chunks):
-        proj = workspace[chunk]
-        for i in range(chunk * n_pix // n_chunks, (chunk + 1) * n_pix // n_chunks):
-            p = values[i]
-            mean = 0.0
-            for j in range(n_frames):
-                mean += p[j]
-            mean /= n_frames
-            total = 0.0
-            for c in range(n_cand):
-                proj[c] = 0.0
-            # The candidates are centred, so p . u_c = (p - mean p) . u_c; the
-            # centred values also keep the small projections' digits.
-            for j in range(n_frames):
-                pj = p[j] - mean
-                total += pj * pj
-            # Four frames per sweep over the candidates: a quarter of the loads and
-            # stores of the projections, the inner loop in SIMD lanes.
-            j = 0
-            while j + 4 <= n_frames:
-                p0 = p[j] - mean
-                p1 = p[j + 1] - mean
-                p2 = p[j + 2] - mean
-                p3 = p[j + 3] - mean
-                r0 = unit_t[j]
-                r1 = unit_t[j + 1]
-                r2 = unit_t[j + 2]
-                r3 = unit_t[j + 3]
-                for c in range(n_cand):
-                    proj[c] += (p0 * r0[c] + p1 * r1[c]) + (p2 * r2[c] + p3 * r3[c])
-                j += 4
-            while j < n_frames:
-                pj = p[j] - mean
-                row = unit_t[j]
-                for c in range(n_cand):
-                    proj[c] += pj * row[c]
-                j += 1
-            gains = top_ssr[i]
-            idx = top_idx[i]
-            for k in range(k_best):
-                gains[k] = -1.0
-                idx[k] = -1
-            for c in range(n_cand):
-                v = proj[c]
-                gain = v * v
-                if gain <= gains[k_best - 1] or abs(v) > amp_limit[c]:
-                    continue
-                k = k_best - 1
-                while k > 0 and gains[k - 1] < gain:
-                    gains[k] = gains[k - 1]
-                    idx[k] = idx[k - 1]
-                    k -= 1
-                gains[k] = gain
-                idx[k] = c
-            for k in range(k_best):
-                gains[k] = max(total - gains[k], 0.0) if idx[k] >= 0 else np.inf
 
 
 def candidate_grid(phi: PhiCurve, times: np.ndarray, size: int = 12, *, extreme: bool = True):
@@ -713,11 +352,13 @@ def solve_eq6(
             logr, offset, g = np.zeros(1), np.zeros(1), stage(times)[None, :]
         g = np.ascontiguousarray(g)
         top_idx, top_ssr = screen_candidates(values, g, n_starts, a_max)
-        workspace = np.empty((max(min(n_pix, 256), 1), 6, max(n_starts, _N_SUMS)))
-        _eq6_kernel(times, values, weights, np.ascontiguousarray(stage.samples),
-                    stage.domain[0], stage.step, logr, offset, g, top_idx, top_ssr, init_logr,
-                    init_o, prior_rows, n_starts, int(max_iter), float(rel_tol),
-                    float(a_max), float(good_fit), workspace, out)
+        samples = np.ascontiguousarray(stage.samples, np.float64)
+        logr, offset = np.ascontiguousarray(logr, np.float64), np.ascontiguousarray(offset)
+        _run_kernel("staf_eq6_solve", n_pix, times, times.size, values, weights, samples,
+                    samples.size, float(stage.domain[0]), float(stage.step), logr, offset, g,
+                    g.shape[0], top_idx, top_ssr, top_idx.shape[1], init_logr, init_o,
+                    init_logr.shape[1], prior_rows, n_starts, int(max_iter), float(rel_tol),
+                    float(a_max), float(good_fit), out)
         # The next (sharper) stage starts where this one ended.
         init_logr = np.ascontiguousarray(out[:, _LOGR, None])
         init_o = np.ascontiguousarray(out[:, _O, None])

@@ -1001,12 +1001,12 @@ def fit_staf(
 
 
 def compile_kernels() -> float:
-    """Compile the fits' numba kernels into numba's cache (once per machine and
+    """Compile the BRDF fit's numba kernels into numba's cache (once per machine and
     version: ``make setup`` and ``staf compile-kernels`` run it), so that the first
-    real fit does not pay the compilation (~11 s on a 2-core machine for the STAF
-    fit, ~6 s for the BRDF fit's). Fits a small synthetic stack: the
-    kernels are compiled for the argument types a real fit passes. Returns the
-    seconds it took (about 2 when the cache was already there)."""
+    real fit does not pay the compilation (~6 s on a 2-core machine), and check the
+    STAF fit's, which are compiled with the package (:mod:`pipeline.fit.eq6`), on a
+    small synthetic stack. Returns the seconds it took (about 2 when the cache was
+    already there)."""
     from ..core.synthetic import synthesize
     from .brdf_fit import compile_kernels as compile_brdf_kernels
 

@@ -109,3 +109,40 @@ def test_warm_starts_alone_converge_from_near_the_answer():
     assert np.all(quick.cost >= full.cost - 1e-9 * noise_var * t.size)
     assert np.percentile(quick.cost - full.cost, 99) < 0.05 * noise_var
     assert np.all(np.isfinite(quick.var_logR)) and np.all(np.isfinite(quick.var_O))
+
+
+def test_the_result_does_not_depend_on_how_the_pixels_are_split_over_threads(monkeypatch):
+    """The compiled kernels run on ranges of pixels in a thread pool: one range or a
+    hundred, each pixel's solution is the same, bit for bit (strict IEEE, one pixel's
+    sums in one thread in frame order)."""
+    from pipeline.fit import eq6
+
+    phi = rust_phi()
+    rng = np.random.default_rng(7)
+    n = 3000
+    t = np.linspace(0, 1, 30)
+    p = pixels(phi, t, rng.uniform(0.5, 2.0, n), rng.uniform(-0.5, 0.5, n),
+               np.exp(rng.uniform(-1, 1, n)), rng.uniform(-0.3, 0.3, n))
+    p += rng.normal(0, 0.01, p.shape).astype(np.float32)
+    w = (rng.random(p.shape) > 0.05).astype(np.float32)  # both paths: full and partial rows
+    whole = solve_eq6(t, p, w, phi)
+    monkeypatch.setattr(eq6, "_TASK_PIXELS", 29)
+    split = solve_eq6(t, p, w, phi)
+    for field in ("A", "D", "R", "O", "cost", "var_logR", "var_O"):
+        np.testing.assert_array_equal(getattr(split, field), getattr(whole, field), field)
+
+
+def test_kernels_not_built_is_a_clear_error(monkeypatch):
+    """A checkout whose compiled kernels were never built says how to build them."""
+    import sys
+
+    from pipeline.core.errors import StafError
+    from pipeline.fit import eq6
+
+    monkeypatch.setattr(eq6, "_KERNELS", {})
+    import pipeline.fit
+
+    monkeypatch.setitem(sys.modules, "pipeline.fit._eq6", None)  # the import fails
+    monkeypatch.delattr(pipeline.fit, "_eq6", raising=False)
+    with pytest.raises(StafError, match="not built: run `make setup`"):
+        solve_eq6(np.linspace(0, 1, 4), np.zeros((1, 4)), np.ones((1, 4)), rust_phi())

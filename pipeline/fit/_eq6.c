@@ -1,0 +1,517 @@
+/* The compiled kernels of Eq. 6 (pipeline/fit/eq6.py explains the method).
+ *
+ * Plain C called through ctypes, which releases the GIL: eq6.py runs these
+ * functions on ranges of pixels from a pool of Python threads. Compiled ahead
+ * of time (setuptools builds it with the package), so a fit pays no JIT start-up
+ * and no cache load.
+ *
+ * Strict IEEE arithmetic (no -ffast-math, no contraction into FMA: setup.py
+ * passes -ffp-contract=off): every sum accumulates in the order written here,
+ * frame after frame, so a fit gives the same maps on every machine and every
+ * thread count.
+ *
+ * The module is also a (method-less) Python extension, so that it is found,
+ * installed and packaged like any other.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+
+/* Columns of the per-pixel output (eq6.py: _A ... _VAR_O). */
+enum { OUT_A, OUT_D, OUT_LOGR, OUT_O, OUT_COST, OUT_COST_CONST, OUT_NOBS, OUT_VAR_LOGR,
+       OUT_VAR_O, N_OUT };
+
+/* Entries of the per-point sums of projection_sums. */
+enum { SG, SGG, SGP, SE1, SE2, SGE1, SGE2, S11, S12, S22, SPE1, SPE2, N_SUMS };
+
+/* Python's max(a, b) and min(a, b): the first argument unless the second is strictly
+ * larger (smaller), NaN included, as the NumPy reference of these kernels computes. */
+static inline double py_max(double a, double b) { return b > a ? b : a; }
+static inline double py_min(double a, double b) { return b < a ? b : a; }
+
+/* The piecewise-linear phi of J = [j0, j0 + last * step] and the point evaluated. */
+typedef struct {
+    const double *samples;
+    double j0;
+    double inv_step;
+    int64_t last;
+} Phi;
+
+/* phi and dphi/dt' of the clamped linear interpolant at effective time s. */
+static inline void phi_eval(const Phi *phi, double s, double *g, double *dg)
+{
+    double x = (s - phi->j0) * phi->inv_step;
+    if (x <= 0.0) {
+        *g = phi->samples[0];
+        *dg = 0.0;
+        return;
+    }
+    if (x >= (double)phi->last) {
+        *g = phi->samples[phi->last];
+        *dg = 0.0;
+        return;
+    }
+    int64_t k = (int64_t)x;
+    if (k >= phi->last)
+        k = phi->last - 1;
+    double f = x - (double)k;
+    double lo = phi->samples[k];
+    double hi = phi->samples[k + 1];
+    *g = lo + f * (hi - lo);
+    *dg = (hi - lo) * phi->inv_step;
+}
+
+/* One pixel's frames and the sums of its observations alone. */
+typedef struct {
+    const double *t;
+    const double *p;
+    const float *w;
+    int64_t n_frames;
+    double sw, sp, spp;
+} Pixel;
+
+/* One pass over the frames at (log R, O): every sum the projected residual and its
+ * Gauss-Newton system are formed from. An accepted Levenberg-Marquardt step needs
+ * both at its new point: one pass instead of two. */
+static void projection_sums(const Pixel *px, const Phi *phi, double u, double off, double *s)
+{
+    double rate = exp(u);
+    double sg = 0.0, sgg = 0.0, sgp = 0.0, se1 = 0.0, se2 = 0.0, sge1 = 0.0, sge2 = 0.0;
+    double s11 = 0.0, s12 = 0.0, s22 = 0.0, spe1 = 0.0, spe2 = 0.0;
+    for (int64_t j = 0; j < px->n_frames; j++) {
+        double wj = px->w[j];
+        if (wj > 0.0) {
+            double tj = px->t[j], pj = px->p[j];
+            double g, dg;
+            phi_eval(phi, rate * tj - off, &g, &dg);
+            double e1 = dg * rate * tj;
+            double e2 = -dg;
+            sg += wj * g;
+            sgg += wj * g * g;
+            sgp += wj * g * pj;
+            se1 += wj * e1;
+            se2 += wj * e2;
+            sge1 += wj * g * e1;
+            sge2 += wj * g * e2;
+            s11 += wj * e1 * e1;
+            s12 += wj * e1 * e2;
+            s22 += wj * e2 * e2;
+            spe1 += wj * pj * e1;
+            spe2 += wj * pj * e2;
+        }
+    }
+    s[SG] = sg;
+    s[SGG] = sgg;
+    s[SGP] = sgp;
+    s[SE1] = se1;
+    s[SE2] = se2;
+    s[SGE1] = sge1;
+    s[SGE2] = sge2;
+    s[S11] = s11;
+    s[S12] = s12;
+    s[S22] = s22;
+    s[SPE1] = spe1;
+    s[SPE2] = spe2;
+}
+
+/* The residual of the best (A, D) for fixed (log R, O) (variable projection) and that
+ * (A, D), from the sums of projection_sums (or of varpro_cost: SG, SGG, SGP). */
+static inline double cost_from_sums(const double *s, const Pixel *px, double *a_out,
+                                    double *d_out)
+{
+    double sw = px->sw, sp = px->sp, spp = px->spp;
+    double sg = s[SG], sgg = s[SGG], sgp = s[SGP];
+    double det = sw * sgg - sg * sg;
+    if (det <= 1e-12 * (sw * sgg + 1e-300)) {
+        *a_out = 0.0;
+        *d_out = sp / sw;
+        return py_max(spp - sp * sp / sw, 0.0);
+    }
+    double a = (sw * sgp - sg * sp) / det;
+    double d = (sp - a * sg) / sw;
+    *a_out = a;
+    *d_out = d;
+    return py_max(spp - a * sgp - d * sp, 0.0);
+}
+
+/* The residual of the best (A, D) for fixed (log R, O), with A: the one pass a start
+ * is ranked by needs three of projection_sums' sums. */
+static double varpro_cost(const Pixel *px, const Phi *phi, double u, double off, double *a_out)
+{
+    double rate = exp(u);
+    double s[3] = {0.0, 0.0, 0.0};
+    for (int64_t j = 0; j < px->n_frames; j++) {
+        if (px->w[j] > 0.0f) {
+            double g, dg;
+            phi_eval(phi, rate * px->t[j] - off, &g, &dg);
+            double w = px->w[j];
+            s[SG] += w * g;
+            s[SGG] += w * g * g;
+            s[SGP] += w * g * px->p[j];
+        }
+    }
+    double d;
+    return cost_from_sums(s, px, a_out, &d);
+}
+
+/* Gauss-Newton system of the projected problem in (log R, O) (Kaufman's variable
+ * projection: the Jacobian columns A phi' R t and -A phi' projected onto the
+ * complement of span{phi, 1}), as (h11, h12, h22, b1, b2); 0 when phi is constant
+ * over the frames. */
+static int normal_from_sums(const double *s, double a, double d, double sw, double *out)
+{
+    double sg = s[SG], sgg = s[SGG], se1 = s[SE1], se2 = s[SE2];
+    double sge1 = s[SGE1], sge2 = s[SGE2];
+    double det = sgg * sw - sg * sg;
+    if (det <= 1e-12 * (sw * sgg + 1e-300))
+        return 0;
+    /* q_a^T M^-1 q_b with q_a = (sum g e_a, sum e_a), M = [[sgg, sg], [sg, sw]]. */
+    double q11 = (sge1 * (sw * sge1 - sg * se1) + se1 * (sgg * se1 - sg * sge1)) / det;
+    double q12 = (sge1 * (sw * sge2 - sg * se2) + se1 * (sgg * se2 - sg * sge2)) / det;
+    double q22 = (sge2 * (sw * sge2 - sg * se2) + se2 * (sgg * se2 - sg * sge2)) / det;
+    double a2 = a * a;
+    out[0] = py_max(a2 * (s[S11] - q11), 0.0);
+    out[1] = a2 * (s[S12] - q12);
+    out[2] = py_max(a2 * (s[S22] - q22), 0.0);
+    out[3] = a * (s[SPE1] - a * sge1 - d * se1);
+    out[4] = a * (s[SPE2] - a * sge2 - d * se2);
+    return 1;
+}
+
+/* The spatial prior's term wu (log R - ru)^2 + wo (O - ro)^2; prior = (ru, ro, wu, wo). */
+static inline double prior_cost(double u, double off, const double *prior)
+{
+    double du = u - prior[0];
+    double d_o = off - prior[1];
+    return prior[2] * du * du + prior[3] * d_o * d_o;
+}
+
+typedef struct {
+    int64_t max_iter;
+    double rel_tol;
+    double a_max;
+    double good_fit;
+} Settings;
+
+typedef struct {
+    double total, cost, a, d, u, off;
+} Solution;
+
+/* Minimize the projected Eq. 6 residual plus the prior's term over (log R, O) from one
+ * start. here, trial: N_SUMS work rows. */
+static Solution levenberg_marquardt(const Pixel *px, const Phi *phi, double u, double off,
+                                    const Settings *set, const double *prior, double *here,
+                                    double *trial)
+{
+    double sys[5];
+    double a, d;
+    projection_sums(px, phi, u, off, here);
+    double cost = cost_from_sums(here, px, &a, &d);
+    double total = cost + prior_cost(u, off, prior);
+    double lam = 1e-3;
+    for (int64_t it = 0; it < set->max_iter; it++) {
+        if (!normal_from_sums(here, a, d, px->sw, sys))
+            break;
+        /* The prior's Gauss-Newton terms: its curvature and its pull towards (ru, ro). */
+        double h11 = sys[0] + prior[2];
+        double h12 = sys[1];
+        double h22 = sys[2] + prior[3];
+        double b1 = sys[3] + prior[2] * (prior[0] - u);
+        double b2 = sys[4] + prior[3] * (prior[1] - off);
+        double eps = 1e-12 * py_max(h11, h22) + 1e-300;
+        int accepted = 0;
+        double nu = 0.0, no = 0.0, c = 0.0, na = 0.0, nd = 0.0, ct = 0.0;
+        for (int tries = 0; tries < 10; tries++) {
+            double m11 = h11 * (1.0 + lam) + eps;
+            double m22 = h22 * (1.0 + lam) + eps;
+            double det = m11 * m22 - h12 * h12;
+            if (det <= 0.0) {
+                lam *= 10.0;
+                continue;
+            }
+            nu = u + (m22 * b1 - h12 * b2) / det;
+            /* Beyond e^+-12 the pixel is a step (or flat) and log R only drifts. */
+            nu = py_min(py_max(nu, -12.0), 12.0);
+            no = off + (m11 * b2 - h12 * b1) / det;
+            projection_sums(px, phi, nu, no, trial);
+            c = cost_from_sums(trial, px, &na, &nd);
+            ct = c + prior_cost(nu, no, prior);
+            if (ct <= total && fabs(na) <= set->a_max) {
+                accepted = 1;
+                break;
+            }
+            lam *= 10.0;
+        }
+        if (!accepted)
+            break;
+        double improvement = total - ct;
+        u = nu;
+        off = no;
+        cost = c;
+        total = ct;
+        a = na;
+        d = nd;
+        double *swap = here;
+        here = trial;
+        trial = swap;
+        lam = py_max(lam * 0.3, 1e-12);
+        if (improvement <= set->rel_tol * total + 1e-300)
+            break;
+    }
+    Solution sol = {total, cost, a, d, u, off};
+    return sol;
+}
+
+/* Insert a start into the sorted list of the best few. */
+static void keep_best(double ssr, double u, double off, int64_t n_starts, double *best_cost,
+                      double *best_u, double *best_o)
+{
+    if (!(ssr < best_cost[n_starts - 1]))
+        return;
+    int64_t k = n_starts - 1;
+    while (k > 0 && best_cost[k - 1] > ssr) {
+        best_cost[k] = best_cost[k - 1];
+        best_u[k] = best_u[k - 1];
+        best_o[k] = best_o[k - 1];
+        k--;
+    }
+    best_cost[k] = ssr;
+    best_u[k] = u;
+    best_o[k] = off;
+}
+
+/* The starts shared by all pixels: the candidate grid and its screen. */
+typedef struct {
+    const double *logr, *off, *g; /* (C,), (C,), (C, F) */
+    int64_t n_cand;
+    const int64_t *top_idx; /* (P, K): the screened candidates of fully observed pixels */
+    const double *top_ssr;
+    int64_t k_top;
+    const double *init_logr, *init_o; /* (P, I): warm starts */
+    int64_t n_init;
+    const double *prior; /* (P, 4) */
+} Starts;
+
+static void solve_pixel(int64_t i, const Pixel *px, const Phi *phi, const Starts *st,
+                        const Settings *set, int64_t n_starts, double *o, double *best_cost,
+                        double *best_u, double *best_o, double *here, double *trial)
+{
+    const int64_t n_frames = px->n_frames;
+    const float *w = px->w;
+    const double *p = px->p;
+    const double *prior = st->prior + 4 * i;
+    const double *init_u = st->init_logr + st->n_init * i;
+    const double *init_o = st->init_o + st->n_init * i;
+    Pixel pix = *px;
+    double sw = 0.0, sp = 0.0, spp = 0.0;
+    int64_t n = 0;
+    for (int64_t j = 0; j < n_frames; j++) {
+        if (w[j] > 0.0f) {
+            sw += w[j];
+            sp += w[j] * p[j];
+            spp += w[j] * p[j] * p[j];
+            n++;
+        }
+    }
+    pix.sw = sw;
+    pix.sp = sp;
+    pix.spp = spp;
+    o[OUT_NOBS] = (double)n;
+    o[OUT_VAR_LOGR] = INFINITY;
+    o[OUT_VAR_O] = INFINITY;
+    o[OUT_LOGR] = 0.0;
+    o[OUT_O] = 0.0;
+    o[OUT_A] = 0.0;
+    if (n == 0) {
+        o[OUT_D] = 0.0;
+        o[OUT_COST] = 0.0;
+        o[OUT_COST_CONST] = 0.0;
+        return;
+    }
+    int full = n == n_frames && sw == (double)n_frames;
+    double mean = sp / sw;
+    double cost_const = py_max(spp - sp * mean, 0.0);
+    o[OUT_COST_CONST] = cost_const;
+    o[OUT_D] = mean;
+    o[OUT_COST] = cost_const;
+    for (int64_t k = 0; k < n_starts; k++)
+        best_cost[k] = INFINITY;
+    if (full) {
+        /* Fully observed pixels were screened for all pixels at once (screen_kernel). */
+        const int64_t *top_idx = st->top_idx + st->k_top * i;
+        const double *top_ssr = st->top_ssr + st->k_top * i;
+        for (int64_t k = 0; k < st->k_top; k++) {
+            int64_t c = top_idx[k];
+            if (c >= 0)
+                keep_best(top_ssr[k] + prior_cost(st->logr[c], st->off[c], prior), st->logr[c],
+                          st->off[c], n_starts, best_cost, best_u, best_o);
+        }
+    } else {
+        /* Variable projection over the candidate grid with this pixel's weights. */
+        for (int64_t c = 0; c < st->n_cand; c++) {
+            const double *gc = st->g + c * n_frames;
+            double sg = 0.0, sgg = 0.0, sgp = 0.0;
+            for (int64_t j = 0; j < n_frames; j++) {
+                double g = gc[j];
+                sg += w[j] * g;
+                sgg += w[j] * g * g;
+                sgp += w[j] * g * p[j];
+            }
+            double det = sw * sgg - sg * sg;
+            if (det <= 1e-12 * (sw * sgg + 1e-300))
+                continue;
+            double a = (sw * sgp - sg * sp) / det;
+            if (fabs(a) <= set->a_max)
+                keep_best(spp - a * sgp - (sp - a * sg) / sw * sp
+                              + prior_cost(st->logr[c], st->off[c], prior),
+                          st->logr[c], st->off[c], n_starts, best_cost, best_u, best_o);
+        }
+    }
+    /* Warm starts (a previous stage, the neighbours' solution), ranked with the prior. */
+    for (int64_t s = 0; s < st->n_init; s++) {
+        double a;
+        double ssr = varpro_cost(&pix, phi, init_u[s], init_o[s], &a);
+        if (fabs(a) <= set->a_max)
+            keep_best(ssr + prior_cost(init_u[s], init_o[s], prior), init_u[s], init_o[s],
+                      n_starts, best_cost, best_u, best_o);
+    }
+    if (n < 2)
+        return;
+    /* Levenberg-Marquardt from each start; the lowest residual (with the prior) wins. */
+    double final = INFINITY;
+    for (int64_t k = 0; k < n_starts; k++) {
+        if (!(best_cost[k] < INFINITY))
+            break;
+        Solution sol = levenberg_marquardt(&pix, phi, best_u[k], best_o[k], set, prior, here,
+                                           trial);
+        if (sol.total < final) {
+            final = sol.total;
+            o[OUT_A] = sol.a;
+            o[OUT_D] = sol.d;
+            o[OUT_LOGR] = sol.u;
+            o[OUT_O] = sol.off;
+            o[OUT_COST] = sol.cost;
+        }
+        if (final <= set->good_fit * (double)n)
+            break; /* consistent with the noise: no other start can do much better */
+    }
+    if (!(final < INFINITY))
+        return;
+    /* Covariance of (log R, O) with A, D profiled out: the inverse reduced Hessian. */
+    double sys[5];
+    projection_sums(&pix, phi, o[OUT_LOGR], o[OUT_O], here);
+    if (normal_from_sums(here, o[OUT_A], o[OUT_D], sw, sys)) {
+        double h11 = sys[0], h12 = sys[1], h22 = sys[2];
+        double det = h11 * h22 - h12 * h12;
+        if (det > 1e-12 * (h11 * h22 + 1e-300)) {
+            o[OUT_VAR_LOGR] = h22 / det;
+            o[OUT_VAR_O] = h11 / det;
+        }
+    }
+}
+
+/* Eq. 6 for pixels [p0, p1): out (P, N_OUT). Returns 0, or -1 when out of memory. */
+int staf_eq6_solve(int64_t p0, int64_t p1, const double *t, int64_t n_frames,
+                   const double *values, const float *weights, const double *samples,
+                   int64_t n_samples, double j0, double step, const double *cand_logr,
+                   const double *cand_o, const double *cand_g, int64_t n_cand,
+                   const int64_t *top_idx, const double *top_ssr, int64_t k_top,
+                   const double *init_logr, const double *init_o, int64_t n_init,
+                   const double *prior, int64_t n_starts, int64_t max_iter, double rel_tol,
+                   double a_max, double good_fit, double *out)
+{
+    double *work = malloc(sizeof(double) * (size_t)(3 * n_starts + 2 * N_SUMS));
+    if (!work)
+        return -1;
+    double *best_cost = work, *best_u = work + n_starts, *best_o = work + 2 * n_starts;
+    double *here = work + 3 * n_starts, *trial = here + N_SUMS;
+    Phi phi = {samples, j0, 1.0 / step, n_samples - 1};
+    Starts st = {cand_logr, cand_o, cand_g, n_cand, top_idx, top_ssr, k_top,
+                 init_logr, init_o, n_init, prior};
+    Settings set = {max_iter, rel_tol, a_max, good_fit};
+    for (int64_t i = p0; i < p1; i++) {
+        Pixel px = {t, values + n_frames * i, weights + n_frames * i, n_frames, 0.0, 0.0, 0.0};
+        solve_pixel(i, &px, &phi, &st, &set, n_starts, out + N_OUT * i, best_cost, best_u,
+                    best_o, here, trial);
+    }
+    free(work);
+    return 0;
+}
+
+/* Per pixel of [p0, p1), the k_best candidates of largest projection^2 with
+ * |projection| <= amp_limit, as residuals (eq6.screen_candidates). values (P, F),
+ * unit_t (F, C): the unit candidate curves. Returns 0, or -1 when out of memory. */
+int staf_eq6_screen(int64_t p0, int64_t p1, const double *values, int64_t n_frames,
+                    const double *unit_t, int64_t n_cand, const double *amp_limit,
+                    int64_t k_best, int64_t *top_idx, double *top_ssr)
+{
+    double *proj = malloc(sizeof(double) * (size_t)(n_cand > 0 ? n_cand : 1));
+    if (!proj)
+        return -1;
+    for (int64_t i = p0; i < p1; i++) {
+        const double *p = values + n_frames * i;
+        double mean = 0.0;
+        for (int64_t j = 0; j < n_frames; j++)
+            mean += p[j];
+        mean /= (double)n_frames;
+        double total = 0.0;
+        for (int64_t c = 0; c < n_cand; c++)
+            proj[c] = 0.0;
+        /* The candidates are centred, so p . u_c = (p - mean p) . u_c; the centred
+         * values also keep the small projections' digits. */
+        for (int64_t j = 0; j < n_frames; j++) {
+            double pj = p[j] - mean;
+            total += pj * pj;
+        }
+        /* Four frames per sweep over the candidates: a quarter of the loads and stores
+         * of the projections, the inner loop in SIMD lanes. */
+        int64_t j = 0;
+        for (; j + 4 <= n_frames; j += 4) {
+            double q0 = p[j] - mean, q1 = p[j + 1] - mean;
+            double q2 = p[j + 2] - mean, q3 = p[j + 3] - mean;
+            const double *r0 = unit_t + n_cand * j, *r1 = r0 + n_cand;
+            const double *r2 = r1 + n_cand, *r3 = r2 + n_cand;
+            for (int64_t c = 0; c < n_cand; c++)
+                proj[c] += (q0 * r0[c] + q1 * r1[c]) + (q2 * r2[c] + q3 * r3[c]);
+        }
+        for (; j < n_frames; j++) {
+            double pj = p[j] - mean;
+            const double *row = unit_t + n_cand * j;
+            for (int64_t c = 0; c < n_cand; c++)
+                proj[c] += pj * row[c];
+        }
+        double *gains = top_ssr + k_best * i;
+        int64_t *idx = top_idx + k_best * i;
+        for (int64_t k = 0; k < k_best; k++) {
+            gains[k] = -1.0;
+            idx[k] = -1;
+        }
+        for (int64_t c = 0; c < n_cand; c++) {
+            double v = proj[c];
+            double gain = v * v;
+            if (gain <= gains[k_best - 1] || fabs(v) > amp_limit[c])
+                continue;
+            int64_t k = k_best - 1;
+            while (k > 0 && gains[k - 1] < gain) {
+                gains[k] = gains[k - 1];
+                idx[k] = idx[k - 1];
+                k--;
+            }
+            gains[k] = gain;
+            idx[k] = c;
+        }
+        for (int64_t k = 0; k < k_best; k++)
+            gains[k] = idx[k] >= 0 ? py_max(total - gains[k], 0.0) : INFINITY;
+    }
+    free(proj);
+    return 0;
+}
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_eq6",
+                                    "Compiled kernels of Eq. 6 (called through ctypes).", -1,
+                                    NULL};
+
+PyMODINIT_FUNC PyInit__eq6(void) { return PyModule_Create(&module); }
