@@ -14,7 +14,7 @@ STAMP  := $(VENV)/.installed
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml pipeline/fit/_eq6.c
+$(STAMP): pyproject.toml $(wildcard pipeline/fit/_*.c)
 	@if [ "$$(id -u)" = "0" ] && command -v apt-get >/dev/null 2>&1; then \
 	    bash .ci/system-packages.sh; \
 	fi

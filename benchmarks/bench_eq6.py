@@ -52,7 +52,7 @@ from threadpoolctl import threadpool_limits
 
 from pipeline.core.params import PARAMETER_NAMES
 from pipeline.core.synthetic import synthesize
-from pipeline.fit import eq6
+from pipeline.fit import kernels
 from pipeline.fit.bench import (
     baseline_point,
     parameter_series,
@@ -122,7 +122,7 @@ def main(argv=None) -> int:
         "seed": args.seed, "baseline_pixels": args.baseline_pixels,
         "baseline_start": args.baseline_start, "baseline_jac": args.baseline_jac,
         "solver_iterations": options.solver_iterations, "grid": options.grid,
-        "kernel_threads": eq6._kernels()["threads"], "repeat": args.repeat,
+        "kernel_threads": kernels.loaded()["threads"], "repeat": args.repeat,
     }}
 
     out["loadavg_start"] = os.getloadavg()[0]

@@ -14,7 +14,10 @@ before issue 20's work), with the same interpreter and packages, alternating,
 one cold run per checkout and size starts from an empty cache
 (``NUMBA_CACHE_DIR``), and one first fit after ``staf compile-kernels`` (what
 ``make setup`` leaves on a fresh machine) shows what a new install pays. The fitted maps of both are
-compared (largest difference per factor map).
+compared (largest difference per factor map), and so is each fit's error against the
+synthetic truth: the RMS over texels and frames of the model's evaluation minus the
+truth's, per parameter (the two codes' fits are the same model when these agree
+within their noise, whether or not the maps are the same bit for bit).
 """
 
 from __future__ import annotations
@@ -53,9 +56,12 @@ def main(argv=None) -> int:
     parser.add_argument("--frames", type=int, default=30)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--baseline", default=BASELINE)
+    parser.add_argument("--process", default="rusting", help="synthetic process")
     parser.add_argument("--out", type=Path, default=Path("build/bench-staf-command"))
     args = parser.parse_args(argv)
+    from pipeline.core.params import PARAMETER_NAMES
     from pipeline.core.staf import StafModel
+    from pipeline.core.tsv import TsvBrdf
 
     sizes = [int(s) for s in args.sizes.split(",")]
     work = Path(tempfile.mkdtemp(prefix="bench-staf-"))
@@ -66,10 +72,12 @@ def main(argv=None) -> int:
     try:
         for size in sizes:
             tsv = work / f"tsv{size}"
-            subprocess.run([sys.executable, "-m", "pipeline", "synth", "--process", "rusting",
+            truth = work / f"truth{size}"
+            subprocess.run([sys.executable, "-m", "pipeline", "synth", "--process", args.process,
                             "--size", str(size), "--frames", str(args.frames), "--out",
-                            str(tsv)], cwd=ROOT, check=True, capture_output=True)
-            row = {"size": size, "frames": args.frames}
+                            str(tsv), "--truth-out", str(truth)], cwd=ROOT, check=True,
+                           capture_output=True)
+            row = {"size": size, "frames": args.frames, "process": args.process}
             for name, code in (("today", ROOT), ("baseline", baseline)):
                 cold = work / f"cache-{name}-{size}"
                 row[f"{name}_cold_s"] = _fit(code, tsv, work / f"m-{name}", cold)
@@ -94,14 +102,23 @@ def main(argv=None) -> int:
             today, base = (StafModel.read(work / f"m-{n}") for n in ("today", "baseline"))
             row["max_difference"] = {f: float(np.abs(getattr(today, f) - getattr(base, f))
                                               .max()) for f in "ADRO"}
+            times = TsvBrdf.read_header(tsv).time.times
+            clean = StafModel.read(truth).evaluate_frames(times)
+            for name, model in (("today", today), ("baseline", base)):
+                error = model.evaluate_frames(times) - clean
+                row[f"{name}_error_rms"] = dict(zip(PARAMETER_NAMES, np.sqrt(np.mean(
+                    error.reshape(-1, error.shape[-1]).astype(np.float64) ** 2, axis=0))
+                    .tolist(), strict=True))
             rows.append(row)
             print(f"{size}x{size}x{args.frames}: today {row['today_warm_s']:.2f} s warm "
                   f"({row['today_cold_s']:.2f} s cold, {row['today_after_setup_s']:.2f} s "
                   f"first fit after setup), baseline {args.baseline} "
                   f"{row['baseline_warm_s']:.2f} s ({row['baseline_cold_s']:.2f} s): "
                   f"{row['speedup_warm']:.2f}x warm, {row['speedup_cold']:.2f}x cold; "
-                  f"largest map difference {max(row['max_difference'].values()):.2e}",
-                  flush=True)
+                  f"largest map difference {max(row['max_difference'].values()):.2e}; "
+                  "error against the truth (RMS) today / baseline: " + ", ".join(
+                      f"{p} {row['today_error_rms'][p]:.2e} / {row['baseline_error_rms'][p]:.2e}"
+                      for p in PARAMETER_NAMES), flush=True)
     finally:
         subprocess.run(["git", "worktree", "remove", "--force", str(baseline)], cwd=ROOT,
                        capture_output=True)

@@ -1,21 +1,12 @@
-/* The compiled kernels of Eq. 6 (pipeline/fit/eq6.py explains the method).
+/* The compiled kernels of Eq. 6 (pipeline/fit/eq6.py explains the method), called
+ * through ctypes on ranges of pixels from a pool of Python threads
+ * (pipeline/fit/kernels.py).
  *
- * Plain C called through ctypes, which releases the GIL: eq6.py runs these
- * functions on ranges of pixels from a pool of Python threads. Compiled ahead
- * of time (setuptools builds it with the package), so a fit pays no JIT start-up
- * and no cache load.
- *
- * Strict IEEE arithmetic (no -ffast-math, no contraction into FMA: setup.py
+ * Strict IEEE arithmetic (no -ffast-math, no contraction into FMA: pyproject.toml
  * passes -ffp-contract=off): every sum accumulates in the order written here,
  * frame after frame, so a fit gives the same maps on every machine and every
  * thread count.
- *
- * The module is also a (method-less) Python extension, so that it is found,
- * installed and packaged like any other.
  */
-#define PY_SSIZE_T_CLEAN
-#include <Python.h>
-
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -509,9 +500,3 @@ int staf_eq6_screen(int64_t p0, int64_t p1, const double *values, int64_t n_fram
     free(proj);
     return 0;
 }
-
-static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_eq6",
-                                    "Compiled kernels of Eq. 6 (called through ctypes).", -1,
-                                    NULL};
-
-PyMODINIT_FUNC PyInit__eq6(void) { return PyModule_Create(&module); }

@@ -44,11 +44,9 @@ valley it would crawl to is what the passes decide.
 from __future__ import annotations
 
 import numpy as np
-from scipy.ndimage import convolve, distance_transform_edt, median_filter
-from scipy.sparse import coo_array
-from scipy.sparse.csgraph import connected_components
 
 from .eq6 import solve_eq6
+from .grid import median5, nearest_valid, neighbour_mean, regions
 
 
 def reference_fields(u: np.ndarray, o: np.ndarray, use: np.ndarray, shape, *,
@@ -62,14 +60,9 @@ def reference_fields(u: np.ndarray, o: np.ndarray, use: np.ndarray, shape, *,
     h, w = shape
     if robust:
         grid = use.reshape(h, w)
-        if grid.any() and not grid.all():
-            _, (iy, ix) = distance_transform_edt(~grid, return_indices=True)
-            source = (iy * w + ix).reshape(-1)
-        else:
-            source = np.arange(h * w)
-        return tuple(_median5(f[source].reshape(h, w)).reshape(-1) for f in (u, o))
-    kernel = np.array([[0.0, 0.25, 0.0], [0.25, 0.0, 0.25], [0.0, 0.25, 0.0]])
-    return tuple(convolve(f.reshape(h, w), kernel, mode="nearest").reshape(-1) for f in (u, o))
+        source = nearest_valid(grid) if grid.any() and not grid.all() else np.arange(h * w)
+        return tuple(median5(f[source].reshape(h, w)).reshape(-1) for f in (u, o))
+    return tuple(neighbour_mean(f.reshape(h, w)).reshape(-1) for f in (u, o))
 
 
 #: Levenberg-Marquardt iterations of a re-solve: it starts at its neighbours' solution,
@@ -107,32 +100,19 @@ def minority_regions(u: np.ndarray, o: np.ndarray, use: np.ndarray, shape, seam_
     region's label (``(P,)`` int).
     """
     h, w = shape
-    idx = np.arange(h * w).reshape(h, w)
     grid_u, grid_o, grid_use = u.reshape(h, w), o.reshape(h, w), use.reshape(h, w)
-    rows, cols = [], []
-    for a, b in (((slice(None), slice(0, -1)), (slice(None), slice(1, None))),
-                 ((slice(0, -1), slice(None)), (slice(1, None), slice(None)))):
-        keep = (grid_use[a] & grid_use[b] & (np.abs(grid_u[a] - grid_u[b]) < seam_u)
-                & (np.abs(grid_o[a] - grid_o[b]) < seam_o))
-        rows.append(idx[a][keep])
-        cols.append(idx[b][keep])
-    rows, cols = np.concatenate(rows), np.concatenate(cols)
-    graph = coo_array((np.ones(rows.size, np.int8), (rows, cols)), shape=(h * w, h * w))
-    _, labels = connected_components(graph, directed=False)
+    right, down = ((grid_use[a] & grid_use[b] & (np.abs(grid_u[a] - grid_u[b]) < seam_u)
+                    & (np.abs(grid_o[a] - grid_o[b]) < seam_o))
+                   for a, b in (((slice(None), slice(0, -1)), (slice(None), slice(1, None))),
+                                ((slice(0, -1), slice(None)), (slice(1, None), slice(None)))))
+    labels = regions(right, down)
     counts = np.bincount(labels[use], minlength=labels.max() + 1)
     majority = use & (labels == np.argmax(counts))
     select = use & ~majority
     if not select.any() or not majority.any():
         return np.zeros(h * w, bool), u, o, labels
-    _, (iy, ix) = distance_transform_edt(~majority.reshape(h, w), return_indices=True)
-    nearest = (iy * w + ix).reshape(-1)
+    nearest = nearest_valid(majority.reshape(h, w))
     return select, u[nearest], o[nearest], labels
-
-
-def _median5(f: np.ndarray) -> np.ndarray:
-    """Separable 5x5 median (of the rows' medians): robust like the square one, 4x faster."""
-    return median_filter(median_filter(f, size=(1, 5), mode="nearest"), size=(5, 1),
-                         mode="nearest")
 
 
 def fixed_time_solution(times, values, weights, phi, R, O):

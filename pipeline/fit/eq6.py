@@ -28,16 +28,12 @@ of R and O) with its own noise estimate.
 
 from __future__ import annotations
 
-import ctypes
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from ..core.errors import StafError
 from ..core.phi import PhiCurve
+from .kernels import run_pixels
 
 # Columns of the kernel's per-pixel output.
 _A, _D, _LOGR, _O, _COST, _COST_CONST, _NOBS, _VAR_LOGR, _VAR_O = range(9)
@@ -72,63 +68,6 @@ class Eq6Result:
     n_obs: np.ndarray
     var_logR: np.ndarray
     var_O: np.ndarray
-
-
-#: Pixels per task of the compiled kernels' thread pool: a few tasks per thread keep
-#: the threads busy when pixels need different numbers of starts.
-_TASK_PIXELS = 2048
-
-_KERNELS: dict = {}
-
-
-def _kernels():
-    """The compiled kernels (``_eq6.c``, built with the package) and a thread pool.
-
-    ctypes releases the GIL for the call, so the pool's threads run the kernels on
-    every core; the kernels are ahead-of-time compiled C, so a fit pays no JIT
-    start-up or cache load (numba's took 0.6 s of every ``staf fit staf``).
-    """
-    if not _KERNELS:
-        try:
-            from . import _eq6
-        except ImportError as exc:
-            raise StafError("pipeline.fit._eq6, the compiled Eq. 6 kernels, is not built: "
-                            "run `make setup` (or `pip install -e .`) in the checkout") from exc
-        library = Path(_eq6.__file__)
-        source = Path(__file__).with_name("_eq6.c")
-        if source.exists() and source.stat().st_mtime > library.stat().st_mtime:
-            raise StafError(f"{library.name} is older than {source.name}: rebuild it with "
-                            "`make setup` (or `pip install -e .`)")
-        lib = ctypes.CDLL(str(library))
-        i64, f64, ptr = ctypes.c_int64, ctypes.c_double, ctypes.c_void_p
-        lib.staf_eq6_solve.restype = ctypes.c_int
-        lib.staf_eq6_solve.argtypes = [i64, i64, ptr, i64, ptr, ptr, ptr, i64, f64, f64,
-                                       ptr, ptr, ptr, i64, ptr, ptr, i64, ptr, ptr, i64,
-                                       ptr, i64, i64, f64, f64, f64, ptr]
-        lib.staf_eq6_screen.restype = ctypes.c_int
-        lib.staf_eq6_screen.argtypes = [i64, i64, ptr, i64, ptr, i64, ptr, i64, ptr, ptr]
-        threads = os.process_cpu_count() or 1
-        _KERNELS.update(lib=lib, threads=threads,
-                        pool=ThreadPoolExecutor(threads, thread_name_prefix="eq6"))
-    return _KERNELS
-
-
-def _run_kernel(name: str, n_pix: int, *args) -> None:
-    """``name(p0, p1, *args)`` over pixel ranges covering ``[0, n_pix)``, on the pool's
-    threads (in this one when the call is small). ``args``: arrays are passed by
-    address (the caller keeps them alive), the rest as they are."""
-    kernels = _kernels()
-    fn = getattr(kernels["lib"], name)
-    args = [a.ctypes.data if isinstance(a, np.ndarray) else a for a in args]
-    n_tasks = min(-(-n_pix // _TASK_PIXELS), 4 * kernels["threads"])
-    bounds = [n_pix * k // max(n_tasks, 1) for k in range(max(n_tasks, 1) + 1)]
-    if n_tasks <= 1:
-        codes = [fn(0, n_pix, *args)]
-    else:
-        codes = list(kernels["pool"].map(lambda k: fn(bounds[k], bounds[k + 1], *args),
-                                         range(n_tasks)))
-    if any(codes):
-        raise MemoryError(f"{name}: out of memory for its work rows")
 
 
 def coarse_phi(phi: PhiCurve, grid: int) -> PhiCurve | None:
@@ -199,7 +138,7 @@ def screen_candidates(values: np.ndarray, g: np.ndarray, n_best: int, a_max: flo
     values = np.ascontiguousarray(values, np.float64)
     unit_t = np.ascontiguousarray(unit.T)
     amp_limit = np.ascontiguousarray(amp_limit, np.float64)
-    _run_kernel("staf_eq6_screen", values.shape[0], values, values.shape[1], unit_t,
+    run_pixels("staf_eq6_screen", values.shape[0], values, values.shape[1], unit_t,
                 g.shape[0], amp_limit, k, top_idx, top_ssr)
     return top_idx, top_ssr
 
@@ -354,7 +293,7 @@ def solve_eq6(
         top_idx, top_ssr = screen_candidates(values, g, n_starts, a_max)
         samples = np.ascontiguousarray(stage.samples, np.float64)
         logr, offset = np.ascontiguousarray(logr, np.float64), np.ascontiguousarray(offset)
-        _run_kernel("staf_eq6_solve", n_pix, times, times.size, values, weights, samples,
+        run_pixels("staf_eq6_solve", n_pix, times, times.size, values, weights, samples,
                     samples.size, float(stage.domain[0]), float(stage.step), logr, offset, g,
                     g.shape[0], top_idx, top_ssr, top_idx.shape[1], init_logr, init_o,
                     init_logr.shape[1], prior_rows, n_starts, int(max_iter), float(rel_tol),

@@ -16,7 +16,6 @@ follows stiff and non-monotonic curves that a global polynomial rings on).
 from __future__ import annotations
 
 import numpy as np
-from scipy.interpolate import BSpline
 
 from ..core.errors import FitError
 from ..core.phi import PhiCurve
@@ -61,12 +60,56 @@ def phi_from_curves(
     return PhiCurve(domain, values)
 
 
-def _design(x: np.ndarray, domain: tuple[float, float], n_segments: int, degree: int = 3):
+#: Degree of the smooth phi's B-spline.
+_DEGREE = 3
+
+
+def _knots(domain: tuple[float, float], n_segments: int) -> np.ndarray:
+    """Clamped knots of ``n_segments`` equal intervals over J: ``(n_segments + 7,)``."""
     j0, j1 = domain
     inner = np.linspace(j0, j1, n_segments + 1)
-    knots = np.concatenate(([j0] * degree, inner, [j1] * degree))
-    xc = np.clip(x, j0, j1)
-    return BSpline.design_matrix(xc, knots, degree).tocsr(), knots
+    return np.concatenate(([j0] * _DEGREE, inner, [j1] * _DEGREE))
+
+
+def _basis(x: np.ndarray, knots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The cubic B-splines that are non-zero at each point (Cox-de Boor recursion).
+
+    ``x``: ``(n,)`` points in J (the knots' span; the last point of J belongs to its
+    last interval). Returns ``first`` ``(n,)`` int, the index of the first of the four
+    basis functions, and their values ``(n, 4)``, which sum to 1.
+    """
+    k = _DEGREE
+    m = np.searchsorted(knots, x, side="right") - 1
+    m = np.clip(m, k, knots.size - k - 2)  # the interval [knots[m], knots[m + 1])
+    values = np.zeros((x.size, k + 1))
+    values[:, 0] = 1.0
+    for j in range(1, k + 1):
+        saved = np.zeros(x.size)
+        for r in range(j):
+            right = knots[m + r + 1] - x
+            left = x - knots[m + r + 1 - j]
+            temp = values[:, r] / (right + left)
+            values[:, r] = saved + right * temp
+            saved = left * temp
+        values[:, j] = saved
+    return m - k, values
+
+
+def _normal_equations(first, values, w, y, n_basis):
+    """``B^T W B`` ``(n_basis, n_basis)`` and ``B^T W y`` ``(n_basis,)`` of the design
+    ``B`` given by :func:`_basis`."""
+    cols = first[:, None] + np.arange(_DEGREE + 1)
+    wv = values * w[:, None]
+    pairs = (cols[:, :, None] * n_basis + cols[:, None, :]).ravel()
+    gram = np.bincount(pairs, (wv[:, :, None] * values[:, None, :]).ravel(),
+                       minlength=n_basis * n_basis).reshape(n_basis, n_basis)
+    rhs = np.bincount(cols.ravel(), (wv * y[:, None]).ravel(), minlength=n_basis)
+    return gram, rhs
+
+
+def _evaluate(first, values, coef) -> np.ndarray:
+    """``B @ coef`` for the design of :func:`_basis`."""
+    return (values * coef[first[:, None] + np.arange(_DEGREE + 1)]).sum(axis=1)
 
 
 def fit_smooth_phi(
@@ -101,11 +144,10 @@ def fit_smooth_phi(
     x, y, w = effective_times[keep], targets[keep], weights[keep]
     if x.size < 4:
         raise FitError(f"phi estimation: only {x.size} usable observations")
-    B, knots = _design(x, domain, n_segments)
-    BtW = B.T.multiply(w[None, :]).tocsr()
-    G = (BtW @ B).toarray()
-    rhs = BtW @ y
-    n_basis = G.shape[0]
+    knots = _knots(domain, n_segments)
+    n_basis = knots.size - _DEGREE - 1
+    first, basis = _basis(np.clip(x, *domain), knots)
+    G, rhs = _normal_equations(first, basis, w, y, n_basis)
     Dm = np.diff(np.eye(n_basis), n=2, axis=0)
     P = Dm.T @ Dm
     scale = np.trace(G) / n_basis
@@ -119,7 +161,7 @@ def fit_smooth_phi(
             edf = float(np.trace(np.linalg.solve(M, G)))
         except np.linalg.LinAlgError:
             continue
-        rss = float(np.sum(w * (y - B @ coef) ** 2) / w.mean())
+        rss = float(np.sum(w * (y - _evaluate(first, basis, coef)) ** 2) / w.mean())
         denom = max(n_eff - edf, 1.0)
         gcv = n_eff * rss / denom**2
         if best is None or gcv < best[0]:
@@ -127,6 +169,5 @@ def fit_smooth_phi(
     if best is None:
         raise FitError("phi estimation: the smoothing-spline system is singular")
     _, coef, lam = best
-    spline = BSpline(knots, coef, 3, extrapolate=False)
     grid = np.linspace(domain[0], domain[1], n_samples)
-    return PhiCurve(domain, spline(grid)), float(lam)
+    return PhiCurve(domain, _evaluate(*_basis(grid, knots), coef)), float(lam)

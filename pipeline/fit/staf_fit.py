@@ -34,8 +34,6 @@ from dataclasses import asdict, dataclass, field
 from types import SimpleNamespace
 
 import numpy as np
-from scipy.ndimage import distance_transform_edt
-from scipy.special import chdtri
 from threadpoolctl import threadpool_limits
 
 from ..core.errors import FitError, InputError
@@ -52,9 +50,11 @@ from .coherence import (
     resolve,
 )
 from .eq6 import solve_eq6
+from .grid import nearest_valid
 from .options import FitOptions
 from .phi_estimate import fit_smooth_phi, phi_from_curves
 from .smoothing import default_bandwidth, smooth_curves
+from .special import chi2_isf
 from .tiles import MemoryTiles, tile_bands
 
 #: Global times at which the fit report counts values the renderers clamp.
@@ -485,11 +485,9 @@ def _neutral_solution(times, values, weights, phi):
 
 def _fill_from_nearest(maps: list[np.ndarray], valid: np.ndarray, shape) -> None:
     """Give pixels without data the factors of the nearest valid pixel, in place."""
-    if valid.all():
+    if valid.all() or not valid.any():  # nothing to fill, or nothing to fill from
         return
-    grid_valid = valid.reshape(shape)
-    _, (iy, ix) = distance_transform_edt(~grid_valid, return_indices=True)
-    src = (iy * shape[1] + ix).reshape(-1)
+    src = nearest_valid(valid.reshape(shape))
     for m in maps:
         m[:] = m[src]
 
@@ -630,8 +628,8 @@ def fit_parameter(
     report.noise_sigma = sigma
     report.noise_floor = float(np.sqrt(noise_var))  # sigma, floored for noise-free data
     dof = np.maximum(n_obs - 1, 1)
-    # chi2.isf(1e-3, dof) per dof, not per pixel (scipy.stats alone takes ~1 s to import)
-    threshold = chdtri(np.arange(n_frames + 1).clip(1), 1e-3)
+    # chi2.isf(1e-3, dof) per dof, not per pixel
+    threshold = chi2_isf(1e-3, np.arange(n_frames + 1).clip(1))
     changing = (n_obs >= 2) & (cost_const / noise_var > threshold[dof])
     report.pixels_changing = int(changing.sum())
     report.n_observations = int(n_obs.sum())

@@ -115,7 +115,7 @@ def test_the_result_does_not_depend_on_how_the_pixels_are_split_over_threads(mon
     """The compiled kernels run on ranges of pixels in a thread pool: one range or a
     hundred, each pixel's solution is the same, bit for bit (strict IEEE, one pixel's
     sums in one thread in frame order)."""
-    from pipeline.fit import eq6
+    from pipeline.fit import kernels
 
     phi = rust_phi()
     rng = np.random.default_rng(7)
@@ -126,7 +126,7 @@ def test_the_result_does_not_depend_on_how_the_pixels_are_split_over_threads(mon
     p += rng.normal(0, 0.01, p.shape).astype(np.float32)
     w = (rng.random(p.shape) > 0.05).astype(np.float32)  # both paths: full and partial rows
     whole = solve_eq6(t, p, w, phi)
-    monkeypatch.setattr(eq6, "_TASK_PIXELS", 29)
+    monkeypatch.setattr(kernels, "TASK_PIXELS", 29)
     split = solve_eq6(t, p, w, phi)
     for field in ("A", "D", "R", "O", "cost", "var_logR", "var_O"):
         np.testing.assert_array_equal(getattr(split, field), getattr(whole, field), field)
@@ -137,12 +137,12 @@ def test_kernels_not_built_is_a_clear_error(monkeypatch):
     import sys
 
     from pipeline.core.errors import StafError
-    from pipeline.fit import eq6
+    from pipeline.fit import kernels
 
-    monkeypatch.setattr(eq6, "_KERNELS", {})
+    monkeypatch.setattr(kernels, "_LOADED", {})
     import pipeline.fit
 
-    monkeypatch.setitem(sys.modules, "pipeline.fit._eq6", None)  # the import fails
-    monkeypatch.delattr(pipeline.fit, "_eq6", raising=False)
+    monkeypatch.setitem(sys.modules, "pipeline.fit._kernels", None)  # the import fails
+    monkeypatch.delattr(pipeline.fit, "_kernels", raising=False)
     with pytest.raises(StafError, match="not built: run `make setup`"):
         solve_eq6(np.linspace(0, 1, 4), np.zeros((1, 4)), np.ones((1, 4)), rust_phi())

@@ -1,0 +1,99 @@
+"""The STAF fit's compiled kernels (``_eq6.c``, ``_grid.c``): loading and running them.
+
+They are plain C functions in one library, built with the package (setuptools
+compiles ``pipeline.fit._kernels``; ``make setup`` in a checkout), called through
+ctypes. ctypes releases the GIL for the call, so a pool of Python threads runs a
+kernel on ranges of pixels on every core; ahead-of-time compiled, they cost a fit
+no JIT start-up or cache load (numba's took 0.6 s of every ``staf fit staf``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from ..core.errors import StafError
+
+#: Pixels per task of the thread pool: a few tasks per thread keep the threads busy
+#: when pixels need different amounts of work.
+TASK_PIXELS = 2048
+
+_I64, _F64, _PTR = ctypes.c_int64, ctypes.c_double, ctypes.c_void_p
+
+#: Each kernel's result and argument types.
+_SIGNATURES = {
+    "staf_eq6_solve": (ctypes.c_int, [_I64, _I64, _PTR, _I64, _PTR, _PTR, _PTR, _I64, _F64,
+                                      _F64, _PTR, _PTR, _PTR, _I64, _PTR, _PTR, _I64, _PTR,
+                                      _PTR, _I64, _PTR, _I64, _I64, _F64, _F64, _F64, _PTR]),
+    "staf_eq6_screen": (ctypes.c_int, [_I64, _I64, _PTR, _I64, _PTR, _I64, _PTR, _I64, _PTR,
+                                       _PTR]),
+    "staf_nearest_valid": (ctypes.c_int, [_I64, _I64, _PTR, _PTR]),
+    "staf_regions": (ctypes.c_int64, [_I64, _I64, _PTR, _PTR, _PTR]),
+}
+
+_LOADED: dict = {}
+
+
+def loaded() -> dict:
+    """``{"lib": the ctypes library, "threads": n, "pool": ThreadPoolExecutor}``, loaded
+    once per process.
+
+    Raises
+    ------
+    StafError
+        The library was never built, or is older than its sources (a checkout whose
+        C changed since ``make setup``).
+    """
+    if not _LOADED:
+        try:
+            from . import _kernels
+        except ImportError as exc:
+            raise StafError("pipeline.fit._kernels, the STAF fit's compiled kernels, is not "
+                            "built: run `make setup` (or `pip install -e .`) in the "
+                            "checkout") from exc
+        library = Path(_kernels.__file__)
+        built = library.stat().st_mtime
+        for source in sorted(Path(__file__).parent.glob("_*.c")):
+            if source.stat().st_mtime > built:
+                raise StafError(f"{library.name} is older than {source.name}: rebuild it "
+                                "with `make setup` (or `pip install -e .`)")
+        lib = ctypes.CDLL(str(library))
+        for name, (restype, argtypes) in _SIGNATURES.items():
+            getattr(lib, name).restype = restype
+            getattr(lib, name).argtypes = argtypes
+        threads = os.process_cpu_count() or 1
+        _LOADED.update(lib=lib, threads=threads,
+                       pool=ThreadPoolExecutor(threads, thread_name_prefix="staf-kernel"))
+    return _LOADED
+
+
+def _address(arg):
+    return arg.ctypes.data if isinstance(arg, np.ndarray) else arg
+
+
+def call(name: str, *args):
+    """``name(*args)`` in this thread: arrays by address (the caller keeps them alive and
+    C-contiguous, of the kernel's types), numbers as they are."""
+    return getattr(loaded()["lib"], name)(*map(_address, args))
+
+
+def run_pixels(name: str, n_pix: int, *args) -> None:
+    """``name(p0, p1, *args)`` over pixel ranges that cover ``[0, n_pix)``, on the pool's
+    threads (in this one when the call is small); ``args`` as :func:`call`'s. Each
+    pixel is computed by one call, so the result does not depend on the split."""
+    kernels = loaded()
+    fn = getattr(kernels["lib"], name)
+    args = [_address(a) for a in args]
+    n_tasks = max(min(-(-n_pix // TASK_PIXELS), 4 * kernels["threads"]), 1)
+    bounds = [n_pix * k // n_tasks for k in range(n_tasks + 1)]
+    if n_tasks == 1:
+        codes = [fn(0, n_pix, *args)]
+    else:
+        codes = list(kernels["pool"].map(lambda k: fn(bounds[k], bounds[k + 1], *args),
+                                         range(n_tasks)))
+    if any(codes):
+        raise MemoryError(f"{name}: out of memory for its work rows")
