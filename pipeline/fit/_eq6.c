@@ -10,6 +10,7 @@
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
+#include <string.h>
 
 /* Columns of the per-pixel output (eq6.py: _A ... _VAR_O). */
 enum { OUT_A, OUT_D, OUT_LOGR, OUT_O, OUT_COST, OUT_COST_CONST, OUT_NOBS, OUT_VAR_LOGR,
@@ -22,6 +23,17 @@ enum { SG, SGG, SGP, SE1, SE2, SGE1, SGE2, S11, S12, S22, SPE1, SPE2, N_SUMS };
  * larger (smaller), NaN included, as the NumPy reference of these kernels computes. */
 static inline double py_max(double a, double b) { return b > a ? b : a; }
 static inline double py_min(double a, double b) { return b < a ? b : a; }
+
+/* The pixels of a kernel call are shared by the threads that run it (one call each,
+ * pipeline/fit/kernels.py): each claims the next chunk of [*next, n_pix) until none is
+ * left, so threads that draw slow pixels take fewer chunks. Returns the chunk's first
+ * pixel, and its end in *end; n_pix when none is left. */
+static inline int64_t claim(int64_t *next, int64_t n_pix, int64_t chunk, int64_t *end)
+{
+    int64_t first = __atomic_fetch_add(next, chunk, __ATOMIC_RELAXED);
+    *end = first + chunk < n_pix ? first + chunk : n_pix;
+    return first < n_pix ? first : n_pix;
+}
 
 /* The piecewise-linear phi of J = [j0, j0 + last * step] and the point evaluated. */
 typedef struct {
@@ -189,6 +201,7 @@ typedef struct {
 
 typedef struct {
     double total, cost, a, d, u, off;
+    const double *sums; /* projection_sums at (u, off): one of the two work rows */
 } Solution;
 
 /* Minimize the projected Eq. 6 residual plus the prior's term over (log R, O) from one
@@ -252,7 +265,7 @@ static Solution levenberg_marquardt(const Pixel *px, const Phi *phi, double u, d
         if (improvement <= set->rel_tol * total + 1e-300)
             break;
     }
-    Solution sol = {total, cost, a, d, u, off};
+    Solution sol = {total, cost, a, d, u, off, here};
     return sol;
 }
 
@@ -371,8 +384,11 @@ static void solve_pixel(int64_t i, const Pixel *px, const Phi *phi, const Starts
     }
     if (n < 2)
         return;
-    /* Levenberg-Marquardt from each start; the lowest residual (with the prior) wins. */
+    /* Levenberg-Marquardt from each start; the lowest residual (with the prior) wins. Its
+     * sums are kept: the covariance below needs them, and the next start's run reuses
+     * the work rows. */
     double final = INFINITY;
+    double best_sums[N_SUMS];
     for (int64_t k = 0; k < n_starts; k++) {
         if (!(best_cost[k] < INFINITY))
             break;
@@ -385,6 +401,7 @@ static void solve_pixel(int64_t i, const Pixel *px, const Phi *phi, const Starts
             o[OUT_LOGR] = sol.u;
             o[OUT_O] = sol.off;
             o[OUT_COST] = sol.cost;
+            memcpy(best_sums, sol.sums, sizeof best_sums);
         }
         if (final <= set->good_fit * (double)n)
             break; /* consistent with the noise: no other start can do much better */
@@ -393,8 +410,7 @@ static void solve_pixel(int64_t i, const Pixel *px, const Phi *phi, const Starts
         return;
     /* Covariance of (log R, O) with A, D profiled out: the inverse reduced Hessian. */
     double sys[5];
-    projection_sums(&pix, phi, o[OUT_LOGR], o[OUT_O], here);
-    if (normal_from_sums(here, o[OUT_A], o[OUT_D], sw, sys)) {
+    if (normal_from_sums(best_sums, o[OUT_A], o[OUT_D], sw, sys)) {
         double h11 = sys[0], h12 = sys[1], h22 = sys[2];
         double det = h11 * h22 - h12 * h12;
         if (det > 1e-12 * (h11 * h22 + 1e-300)) {
@@ -404,9 +420,10 @@ static void solve_pixel(int64_t i, const Pixel *px, const Phi *phi, const Starts
     }
 }
 
-/* Eq. 6 for pixels [p0, p1): out (P, N_OUT). Returns 0, or -1 when out of memory. */
-int staf_eq6_solve(int64_t p0, int64_t p1, const double *t, int64_t n_frames,
-                   const double *values, const float *weights, const double *samples,
+/* Eq. 6 for the pixels this thread claims of [0, n_pix) (claim): out (P, N_OUT). Returns 0,
+ * or -1 when out of memory. */
+int staf_eq6_solve(int64_t *next, int64_t n_pix, int64_t chunk, const double *t,
+                   int64_t n_frames, const double *values, const float *weights, const double *samples,
                    int64_t n_samples, double j0, double step, const double *cand_logr,
                    const double *cand_o, const double *cand_g, int64_t n_cand,
                    const int64_t *top_idx, const double *top_ssr, int64_t k_top,
@@ -423,80 +440,129 @@ int staf_eq6_solve(int64_t p0, int64_t p1, const double *t, int64_t n_frames,
     Starts st = {cand_logr, cand_o, cand_g, n_cand, top_idx, top_ssr, k_top,
                  init_logr, init_o, n_init, prior};
     Settings set = {max_iter, rel_tol, a_max, good_fit};
-    for (int64_t i = p0; i < p1; i++) {
-        Pixel px = {t, values + n_frames * i, weights + n_frames * i, n_frames, 0.0, 0.0, 0.0};
-        solve_pixel(i, &px, &phi, &st, &set, n_starts, out + N_OUT * i, best_cost, best_u,
-                    best_o, here, trial);
-    }
+    int64_t end;
+    for (int64_t first; (first = claim(next, n_pix, chunk, &end)) < n_pix;)
+        for (int64_t i = first; i < end; i++) {
+            Pixel px = {t, values + n_frames * i, weights + n_frames * i, n_frames,
+                        0.0, 0.0, 0.0};
+            solve_pixel(i, &px, &phi, &st, &set, n_starts, out + N_OUT * i, best_cost,
+                        best_u, best_o, here, trial);
+        }
     free(work);
     return 0;
 }
 
-/* Per pixel of [p0, p1), the k_best candidates of largest projection^2 with
- * |projection| <= amp_limit, as residuals (eq6.screen_candidates). values (P, F),
- * unit_t (F, C): the unit candidate curves. Returns 0, or -1 when out of memory. */
-int staf_eq6_screen(int64_t p0, int64_t p1, const double *values, int64_t n_frames,
-                    const double *unit_t, int64_t n_cand, const double *amp_limit,
-                    int64_t k_best, int64_t *top_idx, double *top_ssr)
+/* The projections (p - mean p) . u_c of two pixels a and b on every candidate c, into
+ * proj_a and proj_b (n_cand,). Four frames per sweep over the candidates: a quarter of
+ * the loads and stores of the projections; two pixels per sweep share the candidates'
+ * loads; the inner loop runs in SIMD lanes over c, each candidate's sum in frame order. */
+static inline void project_pair(const double *restrict pa, double mean_a,
+                                const double *restrict pb, double mean_b,
+                                const double *restrict unit_t, int64_t n_frames, int64_t n_cand,
+                                double *restrict proj_a, double *restrict proj_b)
 {
-    double *proj = malloc(sizeof(double) * (size_t)(n_cand > 0 ? n_cand : 1));
+    for (int64_t c = 0; c < n_cand; c++) {
+        proj_a[c] = 0.0;
+        proj_b[c] = 0.0;
+    }
+    int64_t j = 0;
+    for (; j + 4 <= n_frames; j += 4) {
+        double a0 = pa[j] - mean_a, a1 = pa[j + 1] - mean_a;
+        double a2 = pa[j + 2] - mean_a, a3 = pa[j + 3] - mean_a;
+        double b0 = pb[j] - mean_b, b1 = pb[j + 1] - mean_b;
+        double b2 = pb[j + 2] - mean_b, b3 = pb[j + 3] - mean_b;
+        const double *restrict r0 = unit_t + n_cand * j;
+        const double *restrict r1 = r0 + n_cand;
+        const double *restrict r2 = r1 + n_cand;
+        const double *restrict r3 = r2 + n_cand;
+        for (int64_t c = 0; c < n_cand; c++) {
+            proj_a[c] += (a0 * r0[c] + a1 * r1[c]) + (a2 * r2[c] + a3 * r3[c]);
+            proj_b[c] += (b0 * r0[c] + b1 * r1[c]) + (b2 * r2[c] + b3 * r3[c]);
+        }
+    }
+    for (; j < n_frames; j++) {
+        double a = pa[j] - mean_a, b = pb[j] - mean_b;
+        const double *restrict row = unit_t + n_cand * j;
+        for (int64_t c = 0; c < n_cand; c++) {
+            proj_a[c] += a * row[c];
+            proj_b[c] += b * row[c];
+        }
+    }
+}
+
+/* Mean and centred sum of squares of a pixel's frames. */
+static inline double centred(const double *p, int64_t n_frames, double *total)
+{
+    double mean = 0.0;
+    for (int64_t j = 0; j < n_frames; j++)
+        mean += p[j];
+    mean /= (double)n_frames;
+    double sum = 0.0;
+    for (int64_t j = 0; j < n_frames; j++) {
+        double pj = p[j] - mean;
+        sum += pj * pj;
+    }
+    *total = sum;
+    return mean;
+}
+
+/* The k_best candidates of largest projection^2 with |projection| <= amp_limit, as
+ * residuals total - projection^2 (idx -1 and residual inf where fewer qualify). */
+static void pick_best(const double *proj, int64_t n_cand, const double *amp_limit,
+                      double total, int64_t k_best, int64_t *idx, double *gains)
+{
+    for (int64_t k = 0; k < k_best; k++) {
+        gains[k] = -1.0;
+        idx[k] = -1;
+    }
+    for (int64_t c = 0; c < n_cand; c++) {
+        double v = proj[c];
+        double gain = v * v;
+        if (gain <= gains[k_best - 1] || fabs(v) > amp_limit[c])
+            continue;
+        int64_t k = k_best - 1;
+        while (k > 0 && gains[k - 1] < gain) {
+            gains[k] = gains[k - 1];
+            idx[k] = idx[k - 1];
+            k--;
+        }
+        gains[k] = gain;
+        idx[k] = c;
+    }
+    for (int64_t k = 0; k < k_best; k++)
+        gains[k] = idx[k] >= 0 ? py_max(total - gains[k], 0.0) : INFINITY;
+}
+
+/* Per pixel this thread claims of [0, n_pix) (claim), the k_best candidates of largest projection^2 with
+ * |projection| <= amp_limit, as residuals (eq6.screen_candidates): the candidates are
+ * centred, so p . u_c = (p - mean p) . u_c, and the centred values keep the small
+ * projections' digits. values (P, F), unit_t (F, C): the unit candidate curves.
+ * Compiled for AVX2 too (picked at load time where the CPU has it). Returns 0, or -1
+ * when out of memory. */
+__attribute__((target_clones("avx2", "default"))) int
+staf_eq6_screen(int64_t *next, int64_t n_pix, int64_t chunk, const double *values,
+                int64_t n_frames, const double *unit_t, int64_t n_cand, const double *amp_limit,
+                int64_t k_best, int64_t *top_idx, double *top_ssr)
+{
+    double *proj = malloc(sizeof(double) * (size_t)(2 * (n_cand > 0 ? n_cand : 1)));
     if (!proj)
         return -1;
-    for (int64_t i = p0; i < p1; i++) {
-        const double *p = values + n_frames * i;
-        double mean = 0.0;
-        for (int64_t j = 0; j < n_frames; j++)
-            mean += p[j];
-        mean /= (double)n_frames;
-        double total = 0.0;
-        for (int64_t c = 0; c < n_cand; c++)
-            proj[c] = 0.0;
-        /* The candidates are centred, so p . u_c = (p - mean p) . u_c; the centred
-         * values also keep the small projections' digits. */
-        for (int64_t j = 0; j < n_frames; j++) {
-            double pj = p[j] - mean;
-            total += pj * pj;
+    double *proj_b = proj + (n_cand > 0 ? n_cand : 1);
+    int64_t end;
+    for (int64_t first; (first = claim(next, n_pix, chunk, &end)) < n_pix;)
+        for (int64_t i = first; i < end; i += 2) {
+            int64_t ib = i + 1 < end ? i + 1 : i; /* an odd last pixel is projected twice */
+            const double *pa = values + n_frames * i, *pb = values + n_frames * ib;
+            double total_a, total_b;
+            double mean_a = centred(pa, n_frames, &total_a);
+            double mean_b = centred(pb, n_frames, &total_b);
+            project_pair(pa, mean_a, pb, mean_b, unit_t, n_frames, n_cand, proj, proj_b);
+            pick_best(proj, n_cand, amp_limit, total_a, k_best, top_idx + k_best * i,
+                      top_ssr + k_best * i);
+            if (ib != i)
+                pick_best(proj_b, n_cand, amp_limit, total_b, k_best,
+                          top_idx + k_best * ib, top_ssr + k_best * ib);
         }
-        /* Four frames per sweep over the candidates: a quarter of the loads and stores
-         * of the projections, the inner loop in SIMD lanes. */
-        int64_t j = 0;
-        for (; j + 4 <= n_frames; j += 4) {
-            double q0 = p[j] - mean, q1 = p[j + 1] - mean;
-            double q2 = p[j + 2] - mean, q3 = p[j + 3] - mean;
-            const double *r0 = unit_t + n_cand * j, *r1 = r0 + n_cand;
-            const double *r2 = r1 + n_cand, *r3 = r2 + n_cand;
-            for (int64_t c = 0; c < n_cand; c++)
-                proj[c] += (q0 * r0[c] + q1 * r1[c]) + (q2 * r2[c] + q3 * r3[c]);
-        }
-        for (; j < n_frames; j++) {
-            double pj = p[j] - mean;
-            const double *row = unit_t + n_cand * j;
-            for (int64_t c = 0; c < n_cand; c++)
-                proj[c] += pj * row[c];
-        }
-        double *gains = top_ssr + k_best * i;
-        int64_t *idx = top_idx + k_best * i;
-        for (int64_t k = 0; k < k_best; k++) {
-            gains[k] = -1.0;
-            idx[k] = -1;
-        }
-        for (int64_t c = 0; c < n_cand; c++) {
-            double v = proj[c];
-            double gain = v * v;
-            if (gain <= gains[k_best - 1] || fabs(v) > amp_limit[c])
-                continue;
-            int64_t k = k_best - 1;
-            while (k > 0 && gains[k - 1] < gain) {
-                gains[k] = gains[k - 1];
-                idx[k] = idx[k - 1];
-                k--;
-            }
-            gains[k] = gain;
-            idx[k] = c;
-        }
-        for (int64_t k = 0; k < k_best; k++)
-            gains[k] = idx[k] >= 0 ? py_max(total - gains[k], 0.0) : INFINITY;
-    }
     free(proj);
     return 0;
 }

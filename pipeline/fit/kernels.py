@@ -18,19 +18,21 @@ import numpy as np
 
 from ..core.errors import StafError
 
-#: Pixels per task of the thread pool: a few tasks per thread keep the threads busy
-#: when pixels need different amounts of work.
-TASK_PIXELS = 2048
+#: Pixels the threads of a kernel call claim at a time: small enough that threads
+#: which draw slow pixels (several starts) take fewer chunks, large enough that the
+#: claims cost nothing.
+CHUNK_PIXELS = 64
 
 _I64, _F64, _PTR = ctypes.c_int64, ctypes.c_double, ctypes.c_void_p
 
 #: Each kernel's result and argument types.
 _SIGNATURES = {
-    "staf_eq6_solve": (ctypes.c_int, [_I64, _I64, _PTR, _I64, _PTR, _PTR, _PTR, _I64, _F64,
-                                      _F64, _PTR, _PTR, _PTR, _I64, _PTR, _PTR, _I64, _PTR,
-                                      _PTR, _I64, _PTR, _I64, _I64, _F64, _F64, _F64, _PTR]),
-    "staf_eq6_screen": (ctypes.c_int, [_I64, _I64, _PTR, _I64, _PTR, _I64, _PTR, _I64, _PTR,
-                                       _PTR]),
+    "staf_eq6_solve": (ctypes.c_int, [_PTR, _I64, _I64, _PTR, _I64, _PTR, _PTR, _PTR, _I64,
+                                      _F64, _F64, _PTR, _PTR, _PTR, _I64, _PTR, _PTR, _I64,
+                                      _PTR, _PTR, _I64, _PTR, _I64, _I64, _F64, _F64, _F64,
+                                      _PTR]),
+    "staf_eq6_screen": (ctypes.c_int, [_PTR, _I64, _I64, _PTR, _I64, _PTR, _I64, _PTR, _I64,
+                                       _PTR, _PTR]),
     "staf_nearest_valid": (ctypes.c_int, [_I64, _I64, _PTR, _PTR]),
     "staf_regions": (ctypes.c_int64, [_I64, _I64, _PTR, _PTR, _PTR]),
 }
@@ -82,18 +84,17 @@ def call(name: str, *args):
 
 
 def run_pixels(name: str, n_pix: int, *args) -> None:
-    """``name(p0, p1, *args)`` over pixel ranges that cover ``[0, n_pix)``, on the pool's
-    threads (in this one when the call is small); ``args`` as :func:`call`'s. Each
-    pixel is computed by one call, so the result does not depend on the split."""
+    """``name(next, n_pix, chunk, *args)`` on every thread at once, this one included:
+    the threads claim chunks of the ``n_pix`` pixels from the shared counter ``next``
+    until none is left (one ctypes call per thread, the balance inside). ``args`` as
+    :func:`call`'s. Each pixel is computed by one thread, in the same operations
+    whichever, so the result does not depend on the split."""
     kernels = loaded()
     fn = getattr(kernels["lib"], name)
-    args = [_address(a) for a in args]
-    n_tasks = max(min(-(-n_pix // TASK_PIXELS), 4 * kernels["threads"]), 1)
-    bounds = [n_pix * k // n_tasks for k in range(n_tasks + 1)]
-    if n_tasks == 1:
-        codes = [fn(0, n_pix, *args)]
-    else:
-        codes = list(kernels["pool"].map(lambda k: fn(bounds[k], bounds[k + 1], *args),
-                                         range(n_tasks)))
+    counter = np.zeros(1, np.int64)
+    args = [counter.ctypes.data, n_pix, CHUNK_PIXELS, *map(_address, args)]
+    helpers = min(kernels["threads"], -(-n_pix // CHUNK_PIXELS)) - 1
+    others = [kernels["pool"].submit(fn, *args) for _ in range(helpers)]
+    codes = [fn(*args)] + [f.result() for f in others]
     if any(codes):
         raise MemoryError(f"{name}: out of memory for its work rows")

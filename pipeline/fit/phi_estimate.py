@@ -75,8 +75,8 @@ def _basis(x: np.ndarray, knots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The cubic B-splines that are non-zero at each point (Cox-de Boor recursion).
 
     ``x``: ``(n,)`` points in J (the knots' span; the last point of J belongs to its
-    last interval). Returns ``first`` ``(n,)`` int, the index of the first of the four
-    basis functions, and their values ``(n, 4)``, which sum to 1.
+    last interval). Returns ``columns`` ``(n, 4)`` int, the indices of the four basis
+    functions, and their values ``(n, 4)``, which sum to 1.
     """
     k = _DEGREE
     m = np.searchsorted(knots, x, side="right") - 1
@@ -92,13 +92,12 @@ def _basis(x: np.ndarray, knots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             values[:, r] = saved + right * temp
             saved = left * temp
         values[:, j] = saved
-    return m - k, values
+    return (m - k)[:, None] + np.arange(k + 1), values
 
 
-def _normal_equations(first, values, w, y, n_basis):
+def _normal_equations(cols, values, w, y, n_basis):
     """``B^T W B`` ``(n_basis, n_basis)`` and ``B^T W y`` ``(n_basis,)`` of the design
     ``B`` given by :func:`_basis`."""
-    cols = first[:, None] + np.arange(_DEGREE + 1)
     wv = values * w[:, None]
     pairs = (cols[:, :, None] * n_basis + cols[:, None, :]).ravel()
     gram = np.bincount(pairs, (wv[:, :, None] * values[:, None, :]).ravel(),
@@ -107,9 +106,9 @@ def _normal_equations(first, values, w, y, n_basis):
     return gram, rhs
 
 
-def _evaluate(first, values, coef) -> np.ndarray:
+def _evaluate(cols, values, coef) -> np.ndarray:
     """``B @ coef`` for the design of :func:`_basis`."""
-    return (values * coef[first[:, None] + np.arange(_DEGREE + 1)]).sum(axis=1)
+    return (values * coef[cols]).sum(axis=1)
 
 
 def fit_smooth_phi(
@@ -146,8 +145,8 @@ def fit_smooth_phi(
         raise FitError(f"phi estimation: only {x.size} usable observations")
     knots = _knots(domain, n_segments)
     n_basis = knots.size - _DEGREE - 1
-    first, basis = _basis(np.clip(x, *domain), knots)
-    G, rhs = _normal_equations(first, basis, w, y, n_basis)
+    cols, basis = _basis(np.clip(x, *domain), knots)
+    G, rhs = _normal_equations(cols, basis, w, y, n_basis)
     Dm = np.diff(np.eye(n_basis), n=2, axis=0)
     P = Dm.T @ Dm
     scale = np.trace(G) / n_basis
@@ -161,7 +160,7 @@ def fit_smooth_phi(
             edf = float(np.trace(np.linalg.solve(M, G)))
         except np.linalg.LinAlgError:
             continue
-        rss = float(np.sum(w * (y - _evaluate(first, basis, coef)) ** 2) / w.mean())
+        rss = float(np.sum(w * (y - _evaluate(cols, basis, coef)) ** 2) / w.mean())
         denom = max(n_eff - edf, 1.0)
         gcv = n_eff * rss / denom**2
         if best is None or gcv < best[0]:

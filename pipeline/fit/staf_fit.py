@@ -28,8 +28,11 @@ the few pixels they sample, never the whole stack.
 from __future__ import annotations
 
 import contextlib
+import functools
+import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from types import SimpleNamespace
 
@@ -208,6 +211,16 @@ def _constant_fit(values: np.ndarray, ok: np.ndarray):
     return n_obs, mean, np.einsum("ij,ij->i", deviation, deviation)
 
 
+@functools.cache
+def _change_thresholds(n_frames: int) -> np.ndarray:
+    """``chi2.isf(1e-3, dof)`` for dof 0 (as 1) to ``n_frames``: the change test's
+    residual of a constant, in noise variances, per degree of freedom (the same for
+    every parameter of a stack)."""
+    threshold = chi2_isf(1e-3, np.arange(n_frames + 1).clip(1))
+    threshold.flags.writeable = False
+    return threshold
+
+
 def noise_sigma(temporal: np.ndarray | None, spatial: np.ndarray | None) -> float:
     """Robust noise standard deviation, model-free, from two sets of residuals.
 
@@ -336,39 +349,51 @@ def screen_band(source, k, y0, y1, times, scale, negative_tolerance, temporal_pi
     return out
 
 
-#: Per process, the screened bands of the parameter the coherence passes work on: each
+#: Per process and parameter, the screened bands the coherence passes work on: each
 #: pass reads every band again, and reading and screening cost a fifth of a pass.
-#: ``{"key": (k, scale, tolerance), "source": ..., "bands": {...}, "nbytes": ...}``.
+#: ``{k: {"key": (scale, tolerance), "source": ..., "bands": {...}, "nbytes": ...}}``,
+#: the parameters fitted at once (:data:`PARAMETER_THREADS`) at most.
 _SCREENED: dict = {}
 
-#: Most bytes :data:`_SCREENED` keeps (a sample too large for memory stays out of core).
+#: Most bytes :data:`_SCREENED` keeps per parameter (a sample too large for memory
+#: stays out of core).
 SCREENED_BYTES = 1 << 29
+
+#: Parameters an in-memory fit works on at once: one's NumPy passes (a core) beside the
+#: other's compiled kernels, which use every core (400x400x30: 3.8 -> 3.1 s).
+PARAMETER_THREADS = 2
 
 
 def _screened_block(source, k, y0, y1, scale, negative_tolerance, keep=True):
     """Rows ``y0:y1`` of parameter ``k`` screened: ``(values, weights, n_obs)``, ``(P, F)``
     float32 values and 0/1 weights and ``(P,)`` counts; kept in :data:`_SCREENED` when
     ``keep`` (the coherence passes read them again)."""
-    key = (k, scale, negative_tolerance)
-    if _SCREENED.get("key") != key or _SCREENED.get("source") is not source:
-        _SCREENED.clear()
-        _SCREENED.update(key=key, source=source, bands={}, nbytes=0)
-    bands = _SCREENED["bands"]
+    key = (scale, negative_tolerance)
+    cache = _SCREENED.get(k)
+    if cache is None or cache["key"] != key or cache["source"] is not source:
+        _SCREENED.pop(k, None)
+        while len(_SCREENED) >= PARAMETER_THREADS:  # a parameter another left behind
+            _SCREENED.pop(next(iter(_SCREENED)), None)
+        cache = _SCREENED[k] = {"key": key, "source": source, "bands": {}, "nbytes": 0}
+    bands = cache["bands"]
     if (y0, y1) in bands:
         return bands[(y0, y1)]
     values, valid = source.block(k, y0, y1)
     ok, _, _ = screen_observations(values, valid, scale, negative_tolerance)
     entry = (values, ok.astype(np.float32), ok.sum(axis=1))
     size = sum(a.nbytes for a in entry)
-    if keep and _SCREENED["nbytes"] + size <= SCREENED_BYTES:
+    if keep and cache["nbytes"] + size <= SCREENED_BYTES:
         bands[(y0, y1)] = entry
-        _SCREENED["nbytes"] += size
+        cache["nbytes"] += size
     return entry
 
 
-def forget_screened() -> None:
-    """Drop the screened bands kept for the coherence passes."""
-    _SCREENED.clear()
+def forget_screened(k: int | None = None) -> None:
+    """Drop the screened bands kept for the coherence passes: parameter ``k``'s, or all."""
+    if k is None:
+        _SCREENED.clear()
+    else:
+        _SCREENED.pop(k, None)
 
 
 def solve_band(source, k, y0, y1, times, scale, phi, settings, noise_var, span, options,
@@ -628,8 +653,7 @@ def fit_parameter(
     report.noise_sigma = sigma
     report.noise_floor = float(np.sqrt(noise_var))  # sigma, floored for noise-free data
     dof = np.maximum(n_obs - 1, 1)
-    # chi2.isf(1e-3, dof) per dof, not per pixel
-    threshold = chi2_isf(1e-3, np.arange(n_frames + 1).clip(1))
+    threshold = _change_thresholds(n_frames)
     changing = (n_obs >= 2) & (cost_const / noise_var > threshold[dof])
     report.pixels_changing = int(changing.sum())
     report.n_observations = int(n_obs.sum())
@@ -992,10 +1016,28 @@ def fit_staf(
 
         bands = staged_tiles(tsv, options, parts_dir, client)
     measured = measured_noise(tsv.metadata)
-    with threadpool_limits(limits=1, user_api="blas"), bands as (source, run):
-        return _assemble(tsv, options, (fit_one_parameter(source, times, k, options, run,
-                                                          progress, measured.get(name))
-                                        for k, name in enumerate(PARAMETER_NAMES)), start)
+    if progress is not None:
+        progress = _serialized(progress)
+    with threadpool_limits(limits=1, user_api="blas"), bands as (source, run), \
+            ThreadPoolExecutor(PARAMETER_THREADS if run is run_in_process else 1,
+                               thread_name_prefix="staf-parameter") as parameters:
+        # Parameters are independent (each its own generator, bands and cache): fitted
+        # side by side in memory, in order on a cluster (its workers are the parallelism).
+        return _assemble(tsv, options, parameters.map(
+            lambda k: fit_one_parameter(source, times, k, options, run, progress,
+                                        measured.get(PARAMETER_NAMES[k])),
+            range(N_PARAMETERS)), start)
+
+
+def _serialized(progress):
+    """``progress`` called by one thread at a time (the parameters' threads share it)."""
+    lock = threading.Lock()
+
+    def call(*args):
+        with lock:
+            progress(*args)
+
+    return call
 
 
 def compile_kernels() -> float:
@@ -1051,7 +1093,7 @@ def fit_one_parameter(source, times, k: int, options: FitOptions, run=run_in_pro
         try:
             return fit_parameter(k, times, source, options, run, tick, measured_sigma)
         finally:
-            forget_screened()  # the next parameter's bands replace them anyway
+            forget_screened(k)
     stats = run(screen_band, [(source, k, y0, y1, times, None, 0.0, (), 1, False)
                               for y0, y1 in tile_bands((h, w), options.tile_pixels)],
                 f"{name}-flat")

@@ -112,9 +112,9 @@ def test_warm_starts_alone_converge_from_near_the_answer():
 
 
 def test_the_result_does_not_depend_on_how_the_pixels_are_split_over_threads(monkeypatch):
-    """The compiled kernels run on ranges of pixels in a thread pool: one range or a
-    hundred, each pixel's solution is the same, bit for bit (strict IEEE, one pixel's
-    sums in one thread in frame order)."""
+    """The compiled kernels' threads claim chunks of pixels: whatever the chunks, each
+    pixel's solution is the same, bit for bit (strict IEEE, one pixel's sums in one
+    thread in frame order)."""
     from pipeline.fit import kernels
 
     phi = rust_phi()
@@ -126,7 +126,7 @@ def test_the_result_does_not_depend_on_how_the_pixels_are_split_over_threads(mon
     p += rng.normal(0, 0.01, p.shape).astype(np.float32)
     w = (rng.random(p.shape) > 0.05).astype(np.float32)  # both paths: full and partial rows
     whole = solve_eq6(t, p, w, phi)
-    monkeypatch.setattr(kernels, "TASK_PIXELS", 29)
+    monkeypatch.setattr(kernels, "CHUNK_PIXELS", 29)
     split = solve_eq6(t, p, w, phi)
     for field in ("A", "D", "R", "O", "cost", "var_logR", "var_O"):
         np.testing.assert_array_equal(getattr(split, field), getattr(whole, field), field)

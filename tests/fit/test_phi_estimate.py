@@ -12,14 +12,13 @@ def test_basis_is_scipys_design_matrix_at_every_point_and_knot():
     knots = _knots(domain, 16)
     rng = np.random.default_rng(0)
     x = np.concatenate([rng.uniform(*domain, 2000), knots[3:-3]])  # the ends and every knot
-    first, values = _basis(x, knots)
+    cols, values = _basis(x, knots)
     dense = np.zeros((x.size, knots.size - 4))
-    for a in range(4):
-        dense[np.arange(x.size), first + a] = values[:, a]
+    np.put_along_axis(dense, cols, values, axis=1)
     np.testing.assert_array_equal(dense, BSpline.design_matrix(x, knots, 3).toarray())
     np.testing.assert_allclose(values.sum(axis=1), 1.0, rtol=1e-15)  # a partition of unity
     coef = rng.normal(size=knots.size - 4)
-    np.testing.assert_array_equal(_evaluate(first, values, coef),
+    np.testing.assert_array_equal(_evaluate(cols, values, coef),
                                   BSpline(knots, coef, 3, extrapolate=False)(x))
 
 
