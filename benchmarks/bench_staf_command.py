@@ -39,7 +39,10 @@ BASELINE = "cdf9a4f"
 
 
 def _fit(code: Path, tsv: Path, out: Path, cache: Path) -> float:
-    env = {**os.environ, "PYTHONPATH": str(code), "NUMBA_CACHE_DIR": str(cache)}
+    # Bytecode caches written and used, as in a user's shell (some sandboxes set
+    # PYTHONDONTWRITEBYTECODE, which makes every run compile the modules it changed).
+    env = {**{k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"},
+           "PYTHONPATH": str(code), "NUMBA_CACHE_DIR": str(cache)}
     shutil.rmtree(out, ignore_errors=True)
     start = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "pipeline", "fit", "staf", str(tsv), "--out",

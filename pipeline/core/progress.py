@@ -10,9 +10,17 @@ import sys
 from collections.abc import Callable
 
 
+def _on_terminal() -> bool:
+    stream = sys.stderr
+    return stream is not None and hasattr(stream, "isatty") and stream.isatty()
+
+
 def progress_bar(desc: str, unit: str, *, unit_scale: bool = False
                  ) -> Callable[[int, int], None]:
-    """A ``progress(done, total)`` callback drawing one bar; it closes at ``done >= total``."""
+    """A ``progress(done, total)`` callback drawing one bar; it closes at ``done >= total``.
+    Without a terminal on stderr it does nothing (and tqdm is not even imported)."""
+    if not _on_terminal():
+        return lambda done, total: None
     state = {}
 
     def update(done: int, total: int) -> None:
