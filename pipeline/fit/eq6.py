@@ -289,7 +289,7 @@ def solve_eq6(
             logr, offset, g = np.zeros(0), np.zeros(0), np.zeros((0, times.size))
         else:
             logr, offset, g = np.zeros(1), np.zeros(1), stage(times)[None, :]
-        g = np.ascontiguousarray(g)
+        g = np.ascontiguousarray(g, np.float64)
         top_idx, top_ssr = screen_candidates(values, g, n_starts, a_max)
         samples = np.ascontiguousarray(stage.samples, np.float64)
         logr, offset = np.ascontiguousarray(logr, np.float64), np.ascontiguousarray(offset)

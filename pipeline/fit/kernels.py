@@ -38,6 +38,8 @@ _SIGNATURES = {
 }
 
 _LOADED: dict = {}
+# A forked child has the library but not the pool's threads: it loads afresh.
+os.register_at_fork(after_in_child=_LOADED.clear)
 
 
 def loaded() -> dict:
@@ -74,7 +76,11 @@ def loaded() -> dict:
 
 
 def _address(arg):
-    return arg.ctypes.data if isinstance(arg, np.ndarray) else arg
+    if not isinstance(arg, np.ndarray):
+        return arg
+    if not arg.flags.c_contiguous:
+        raise ValueError("a kernel's arrays must be C-contiguous")
+    return arg.ctypes.data
 
 
 def call(name: str, *args):

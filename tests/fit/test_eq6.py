@@ -146,3 +146,18 @@ def test_kernels_not_built_is_a_clear_error(monkeypatch):
     monkeypatch.delattr(pipeline.fit, "_kernels", raising=False)
     with pytest.raises(StafError, match="not built: run `make setup`"):
         solve_eq6(np.linspace(0, 1, 4), np.zeros((1, 4)), np.ones((1, 4)), rust_phi())
+
+
+@pytest.mark.filterwarnings("ignore:This process .* is multi-threaded:DeprecationWarning")
+def test_a_forked_child_runs_the_kernels_on_its_own_threads():
+    """The kernels' thread pool does not survive a fork: a child process loads the
+    library afresh and solves, rather than waiting on threads it does not have."""
+    import multiprocessing
+
+    phi = rust_phi()
+    t = np.linspace(0, 1, 12)
+    p = pixels(phi, t, np.ones(300), np.zeros(300), np.ones(300), np.zeros(300))
+    parent = solve_eq6(t, p, np.ones_like(p), phi)  # loads the kernels and starts the pool
+    with multiprocessing.get_context("fork").Pool(1) as pool:
+        child = pool.apply_async(solve_eq6, (t, p, np.ones_like(p), phi)).get(timeout=60)
+    np.testing.assert_array_equal(child.R, parent.R)
