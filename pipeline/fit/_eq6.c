@@ -1,5 +1,5 @@
 /* The compiled kernels of Eq. 6 (pipeline/fit/eq6.py explains the method), called
- * through ctypes on ranges of pixels from a pool of Python threads
+ * through ctypes by every thread of a pool at once, each claiming chunks of the pixels
  * (pipeline/fit/kernels.py).
  *
  * Strict IEEE arithmetic (no -ffast-math, no contraction into FMA: pyproject.toml
@@ -20,7 +20,7 @@ enum { OUT_A, OUT_D, OUT_LOGR, OUT_O, OUT_COST, OUT_COST_CONST, OUT_NOBS, OUT_VA
 enum { SG, SGG, SGP, SE1, SE2, SGE1, SGE2, S11, S12, S22, SPE1, SPE2, N_SUMS };
 
 /* Python's max(a, b) and min(a, b): the first argument unless the second is strictly
- * larger (smaller), NaN included, as the NumPy reference of these kernels computes. */
+ * larger (smaller), NaN included, as the numba kernels these replaced computed. */
 static inline double py_max(double a, double b) { return b > a ? b : a; }
 static inline double py_min(double a, double b) { return b < a ? b : a; }
 
@@ -35,7 +35,7 @@ static inline int64_t claim(int64_t *next, int64_t n_pix, int64_t chunk, int64_t
     return first < n_pix ? first : n_pix;
 }
 
-/* The piecewise-linear phi of J = [j0, j0 + last * step] and the point evaluated. */
+/* phi sampled at last + 1 points over J = [j0, j0 + last / inv_step], linear between. */
 typedef struct {
     const double *samples;
     double j0;
