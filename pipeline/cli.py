@@ -72,8 +72,6 @@ def cmd_fit_staf(args) -> int:
         # The frames decode (without the GIL) on the other core while the fit's
         # modules import: 0.4 s of a 400x400x30 fit.
         stack = reader.submit(TsvBrdf.read, args.tsv_dir) if in_memory else None
-        import scipy.special  # noqa: F401  (the fit's kernel smoothing: 0.2 s of imports)
-
         from .fit import fit_staf
         from .fit.report import format_fit_table
 

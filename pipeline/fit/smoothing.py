@@ -13,6 +13,11 @@ from __future__ import annotations
 
 import numpy as np
 
+# scipy's normal CDF, not math.erfc's: they differ in the last digit, and the subset
+# iteration, started from these curves, amplifies a last digit into another phi where
+# the data leaves it nearly free (the stability suite's extreme rates).
+from scipy.special import ndtr
+
 
 def default_bandwidth(times: np.ndarray) -> float:
     """Gaussian kernel bandwidth: the median spacing of distinct frame times."""
@@ -45,11 +50,6 @@ def gasser_mueller_weights(times: np.ndarray, eval_times: np.ndarray, bandwidth:
     distinct, inverse, counts = np.unique(times, return_inverse=True, return_counts=True)
     edges = np.concatenate(([-np.inf], 0.5 * (distinct[1:] + distinct[:-1]), [np.inf]))
     z = (np.asarray(eval_times, np.float64)[:, None] - edges[None, :]) / bandwidth
-    # scipy's normal CDF, not math.erfc's: they differ in the last digit, and the
-    # subset iteration, started from these curves, amplifies a last digit into another
-    # phi where the data leaves it nearly free (the stability suite's extreme rates).
-    from scipy.special import ndtr
-
     cell = ndtr(z[:, :-1]) - ndtr(z[:, 1:])  # (M, distinct)
     return cell[:, inverse] / counts[inverse][None, :]
 
