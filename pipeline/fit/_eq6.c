@@ -344,7 +344,7 @@ static void solve_pixel(int64_t i, const Pixel *px, const Phi *phi, const Starts
     for (int64_t k = 0; k < n_starts; k++)
         best_cost[k] = INFINITY;
     if (full) {
-        /* Fully observed pixels were screened for all pixels at once (screen_kernel). */
+        /* Fully observed pixels were screened for all pixels at once (staf_eq6_screen). */
         const int64_t *top_idx = st->top_idx + st->k_top * i;
         const double *top_ssr = st->top_ssr + st->k_top * i;
         for (int64_t k = 0; k < st->k_top; k++) {
