@@ -69,6 +69,9 @@ class ParameterReport:
 
     name: str
     rms: float = 0.0
+    #: The RMS of the full-resolution solve before the coherence step took its moves (the
+    #: step keeps ``rms`` within ``1 + coherence_rms_budget`` of it); ``rms`` without it.
+    rms_before_coherence: float = 0.0
     noise_sigma: float = 0.0
     noise_source: str = "residuals"
     noise_sigma_residuals: float = 0.0
@@ -523,6 +526,7 @@ def _flat_result(report, mean, n_obs, cost_const, sigma, shape):
     report.pixels_valid = int(factors.valid.sum())
     report.pixels_filled = mean.shape[0] - report.pixels_valid
     _residual_statistics(report, cost_const, n_obs, 1, sigma)
+    report.rms_before_coherence = report.rms
     return factors, report
 
 
@@ -552,6 +556,7 @@ def _two_frame_result(report, A, D, cost, n_obs, phi, shape) -> _Factors:
     _fill_from_nearest([A, D], valid, shape)
     (A, D, R, O), gauge = normalize_factors(A, D, R, O, valid)
     _residual_statistics(report, cost, n_obs, 2, report.noise_sigma)
+    report.rms_before_coherence = report.rms
     report.pixels_valid = int(valid.sum())
     report.pixels_filled = int(valid.size - valid.sum())
     phi = phi.reparametrized(*gauge)
@@ -685,7 +690,16 @@ def fit_parameter(
     curves = smooth_curves(sv, sw, times, tau, bandwidth)
     m = subset.size
     A, D, R, O = np.ones(m), np.zeros(m), np.ones(m), np.zeros(m)
-    reliable = aligned = np.ones(m, bool)
+    reliable = np.ones(m, bool)
+    # The first phi averages the curves as they are (R = 1, O = 0). A population of
+    # pixels that step within a frame interval (a tenth of the subset or more; a few
+    # barely move the mean) would put its step, at its own time, into that average: a
+    # step plus a slope, which the later iterations do not undo.
+    step_like = _step_like(sv, sw, times)
+    gradual = ~step_like
+    if not (step_like.sum() >= 0.1 * m and gradual.sum() >= max(2, m // 4)):
+        gradual = reliable
+    aligned = gradual
     # The subset iteration keeps to ordinary starts: a pixel jumping to a
     # 100x rate while phi is still blurred would stretch J (Eq. 3) for all.
     # At least one iteration: phi needs the aligned factors of one Eq. 6 pass.
@@ -706,6 +720,10 @@ def fit_parameter(
                         grid=options.grid, starts=options.starts, good_fit=good_fit,
                         init=(R, O) if it else None, extreme_starts=False)
         reliable, aligned = _subset_masks(res, n_obs[subset], noise_var, domain, times, options)
+        # Nor do they align phi later: their rate has no upper bound, and as J grows with
+        # it, more of their frames fall inside J and pass for informative.
+        if (aligned & gradual).sum() >= 2:
+            aligned = aligned & gradual
         if reliable.sum() < 2:
             raise FitError(f"parameter {name}: the subset iteration lost every changing pixel "
                            f"(iteration {it + 1}); the data may be too noisy to fit")
@@ -757,6 +775,8 @@ def fit_parameter(
                                                          "significant", "identifiable",
                                                          "confidence")}
     del parts
+    report.rms_before_coherence = float(np.sqrt(state["cost"][valid_px].sum()
+                                                / max(int(n_obs[valid_px].sum()), 1)))
     if options.coherence:
         t0 = clock()
         state, cohered = _cohere(state, cost_const, k, times, source, scale, phi, settings,
@@ -884,6 +904,32 @@ def _assess(res, cost_const, n_obs, noise_var, span, options):
     confidence = np.nan_to_num(confidence, nan=0.0)
     identifiable = significant & (z_rate <= 1.0) & (z_off <= 1.0)
     return significant, identifiable, confidence
+
+
+def _step_like(values: np.ndarray, weights: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """Pixels whose largest change between consecutive observations (in time order) is
+    more than half their range, and three times what the same range spread evenly over
+    their observations would give: a step within one frame interval (with few frames,
+    every curve is made of a few large changes).
+
+    ``values, weights``: ``(n, F)`` observations and 0/1 weights (values where the
+    weight is 0 are not read); ``times``: ``(F,)``. Returns ``(n,)`` bool (False for a
+    pixel with fewer than two observations).
+    """
+    order = np.argsort(times, kind="stable")
+    ok = weights[:, order] > 0
+    v = np.where(ok, values[:, order], np.nan)
+    # Each missing observation takes the last one before it, so a jump across a gap
+    # counts once.
+    last = np.maximum.accumulate(np.where(ok, np.arange(v.shape[1]), 0), axis=1)
+    filled = np.take_along_axis(v, last, axis=1)
+    jumps = np.abs(np.diff(filled, axis=1))
+    with np.errstate(invalid="ignore"):
+        largest = np.fmax.reduce(jumps, axis=1, initial=-np.inf)
+        spread = np.fmax.reduce(v, axis=1, initial=-np.inf) - np.fmin.reduce(v, axis=1,
+                                                                              initial=np.inf)
+        even = spread / np.maximum(ok.sum(axis=1) - 1, 1)
+        return (largest > 0.5 * spread) & (largest > 3.0 * even)
 
 
 def _subset_masks(res, n_obs, noise_var, domain, times, options):

@@ -45,6 +45,7 @@ def test_coherent_maps_interpolate_where_pixel_by_pixel_ones_blotch(fits, proces
     assert report.rms <= 1.045 * alone_report.rms
     for p, q in zip(report.parameters, alone_report.parameters, strict=True):
         assert p.rms <= 1.045 * q.rms + 1e-12, p.name
+        assert p.rms <= 1.045 * p.rms_before_coherence + 1e-12, p.name
         assert "coherence" in p.timings_s or p.flat
         assert q.pixels_cohered == 0 and 0 <= p.pixels_cohered <= p.pixels_valid
     assert sum(p.pixels_cohered for p in report.parameters) > 0
@@ -52,12 +53,20 @@ def test_coherent_maps_interpolate_where_pixel_by_pixel_ones_blotch(fits, proces
 
 def test_the_coherence_budget_keeps_the_residual_where_few_frames_fit_every_pixel():
     """Three frames: four factors fit every pixel exactly, so any coherent move costs; the
-    step takes moves only while each parameter's RMS stays within +4.5%."""
-    sample = synthesize("rusting", (24, 24), 3, noise=0.01, seed=2)
-    _, alone = fit_staf(sample.tsv, FitOptions(coherence=0))
-    _, coherent = fit_staf(sample.tsv)
-    for p, q in zip(coherent.parameters, alone.parameters, strict=True):
-        assert p.rms <= 1.045 * q.rms + 1e-12, (p.name, p.rms / max(q.rms, 1e-30))
+    step takes moves only while each parameter's RMS stays within +4.5% of its own
+    full-resolution solve's. (A fit without the step is no reference for the bound: it
+    solves to a tighter tolerance, and the step's re-solves often end lower than it.)"""
+    moved = 0
+    for seed in range(4):
+        sample = synthesize("rusting", (24, 24), 3, noise=0.01, seed=seed)
+        _, alone = fit_staf(sample.tsv, FitOptions(coherence=0))
+        _, coherent = fit_staf(sample.tsv)
+        for p, q in zip(coherent.parameters, alone.parameters, strict=True):
+            assert q.rms_before_coherence == q.rms
+            assert p.rms <= 1.045 * p.rms_before_coherence + 1e-12, (
+                seed, p.name, p.rms / max(p.rms_before_coherence, 1e-30))
+            moved += p.rms > p.rms_before_coherence
+    assert moved  # the budget was spent somewhere: the bound is what held it
 
 
 def test_reference_fields_take_the_median_of_changing_neighbours_then_the_mean():
