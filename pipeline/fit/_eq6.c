@@ -3,9 +3,11 @@
  * (pipeline/fit/kernels.py).
  *
  * Strict IEEE arithmetic (no -ffast-math, no contraction into FMA: pyproject.toml
- * passes -ffp-contract=off): every sum accumulates in the order written here,
- * frame after frame, so a fit gives the same maps on every machine and every
- * thread count.
+ * passes -ffp-contract=off): every sum accumulates in the order written here (the
+ * passes' in four SIMD lanes, frame j in lane j mod 4, the lanes added in a fixed order
+ * at the end; the screen's per candidate, frame after frame). The AVX2 and the generic
+ * builds of a function (target_clones) do the same operations lane by lane, so a fit
+ * gives the same maps on every x86-64 machine and every thread count.
  */
 #include <math.h>
 #include <stdint.h>
@@ -35,89 +37,137 @@ static inline int64_t claim(int64_t *next, int64_t n_pix, int64_t chunk, int64_t
     return first < n_pix ? first : n_pix;
 }
 
-/* phi sampled at last + 1 points over J = [j0, j0 + last / inv_step], linear between. */
+/* phi sampled at last + 1 points over J = [j0, j0 + last / inv_step], linear between, as
+ * segments: segments[2k] = samples[k] and segments[2k + 1] = samples[k + 1] - samples[k]
+ * for k < last, and (samples[last], 0) at k = last (the clamped end). */
 typedef struct {
     const double *samples;
     double j0;
     double inv_step;
     int64_t last;
+    const double *segments;
 } Phi;
 
-/* phi and dphi/dt' of the clamped linear interpolant at effective time s. */
-static inline void phi_eval(const Phi *phi, double s, double *g, double *dg)
+/* phi->segments from phi->samples into segments (2 (last + 1),). */
+static void phi_segments(const Phi *phi, double *segments)
 {
-    double x = (s - phi->j0) * phi->inv_step;
-    if (x <= 0.0) {
-        *g = phi->samples[0];
-        *dg = 0.0;
-        return;
+    for (int64_t k = 0; k < phi->last; k++) {
+        segments[2 * k] = phi->samples[k];
+        segments[2 * k + 1] = phi->samples[k + 1] - phi->samples[k];
     }
-    if (x >= (double)phi->last) {
-        *g = phi->samples[phi->last];
-        *dg = 0.0;
-        return;
-    }
-    int64_t k = (int64_t)x;
-    if (k >= phi->last)
-        k = phi->last - 1;
-    double f = x - (double)k;
-    double lo = phi->samples[k];
-    double hi = phi->samples[k + 1];
-    *g = lo + f * (hi - lo);
-    *dg = (hi - lo) * phi->inv_step;
+    segments[2 * phi->last] = phi->samples[phi->last];
+    segments[2 * phi->last + 1] = 0.0;
 }
 
-/* One pixel's frames and the sums of its observations alone. */
+/* One pixel's frames and the sums of its observations alone. The passes read lanes:
+ * times, values and weights, each n_lanes long (n_frames rounded up to a multiple of 4;
+ * the frames past the last, and those of weight 0, count as weight 0 and value 0). */
 typedef struct {
     const double *t;
     const double *p;
     const float *w;
     int64_t n_frames;
     double sw, sp, spp;
+    double *lanes;
+    int64_t n_lanes;
 } Pixel;
+
+/* Four frames in SIMD lanes (GCC vector extensions: AVX2 where the CPU has it, two
+ * SSE2 halves otherwise, the same IEEE operations lane by lane either way). */
+typedef double v4d __attribute__((vector_size(32)));
+typedef int64_t v4l __attribute__((vector_size(32)));
+typedef int32_t v4i __attribute__((vector_size(16)));
+typedef double v2d __attribute__((vector_size(16)));
+
+static inline __attribute__((always_inline)) v4d select4(v4l mask, v4d a, v4d b)
+{
+    return (v4d)((mask & (v4l)a) | (~mask & (v4l)b));
+}
+
+static inline __attribute__((always_inline)) double sum4(v4d v)
+{
+    return (v[0] + v[1]) + (v[2] + v[3]);
+}
+
+/* Frames j..j+3 of a pixel's lanes: times, values and weights. */
+static inline __attribute__((always_inline)) void load4(const Pixel *px, int64_t j, v4d *t,
+                                                        v4d *p, v4d *w)
+{
+    memcpy(t, px->lanes + j, sizeof *t);
+    memcpy(p, px->lanes + px->n_lanes + j, sizeof *p);
+    memcpy(w, px->lanes + 2 * px->n_lanes + j, sizeof *w);
+}
+
+/* phi and dphi/dt' of the clamped linear interpolant at four effective times. */
+static inline __attribute__((always_inline)) void phi_eval4(const Phi *phi, v4d s, v4d *g,
+                                                            v4d *dg)
+{
+    const v4d zero = {0.0, 0.0, 0.0, 0.0};
+    v4d x = (s - phi->j0) * phi->inv_step;
+    /* Clamped to [0, last], NaN to 0: at either end, f = 0 and the segment's start is
+     * phi's end value. Past the last sample the segment is flat (dphi = 0); before the
+     * first, dphi is masked to 0. */
+    v4l inside = x > 0.0;
+    x = select4(inside, x, zero);
+    x = select4(x < (double)phi->last, x, zero + (double)phi->last);
+    v4i k = __builtin_convertvector(x, v4i);
+    v2d s0, s1, s2, s3;
+    memcpy(&s0, phi->segments + 2 * k[0], sizeof s0);
+    memcpy(&s1, phi->segments + 2 * k[1], sizeof s1);
+    memcpy(&s2, phi->segments + 2 * k[2], sizeof s2);
+    memcpy(&s3, phi->segments + 2 * k[3], sizeof s3);
+    v4d a = __builtin_shufflevector(s0, s2, 0, 1, 2, 3);
+    v4d b = __builtin_shufflevector(s1, s3, 0, 1, 2, 3);
+    v4d lo = __builtin_shufflevector(a, b, 0, 4, 2, 6);
+    v4d rise = __builtin_shufflevector(a, b, 1, 5, 3, 7);
+    v4d f = x - __builtin_convertvector(k, v4d);
+    *g = lo + f * rise;
+    *dg = select4(inside, rise * phi->inv_step, zero);
+}
 
 /* One pass over the frames at (log R, O): every sum the projected residual and its
  * Gauss-Newton system are formed from. An accepted Levenberg-Marquardt step needs
- * both at its new point: one pass instead of two. */
-static void projection_sums(const Pixel *px, const Phi *phi, double u, double off, double *s)
+ * both at its new point: one pass instead of two. Frames j = l mod 4 accumulate in
+ * lane l, and the lanes are summed in a fixed order at the end. */
+__attribute__((target_clones("avx2", "default"))) static void
+projection_sums(const Pixel *px, const Phi *phi, double u, double off, double *s)
 {
     double rate = exp(u);
-    double sg = 0.0, sgg = 0.0, sgp = 0.0, se1 = 0.0, se2 = 0.0, sge1 = 0.0, sge2 = 0.0;
-    double s11 = 0.0, s12 = 0.0, s22 = 0.0, spe1 = 0.0, spe2 = 0.0;
-    for (int64_t j = 0; j < px->n_frames; j++) {
-        double wj = px->w[j];
-        if (wj > 0.0) {
-            double tj = px->t[j], pj = px->p[j];
-            double g, dg;
-            phi_eval(phi, rate * tj - off, &g, &dg);
-            double e1 = dg * rate * tj;
-            double e2 = -dg;
-            sg += wj * g;
-            sgg += wj * g * g;
-            sgp += wj * g * pj;
-            se1 += wj * e1;
-            se2 += wj * e2;
-            sge1 += wj * g * e1;
-            sge2 += wj * g * e2;
-            s11 += wj * e1 * e1;
-            s12 += wj * e1 * e2;
-            s22 += wj * e2 * e2;
-            spe1 += wj * pj * e1;
-            spe2 += wj * pj * e2;
-        }
+    const v4d zero = {0.0, 0.0, 0.0, 0.0};
+    v4d sg = zero, sgg = zero, sgp = zero, se1 = zero, se2 = zero, sge1 = zero;
+    v4d sge2 = zero, s11 = zero, s12 = zero, s22 = zero, spe1 = zero, spe2 = zero;
+    for (int64_t j = 0; j < px->n_lanes; j += 4) {
+        v4d t, p, w, g, dg;
+        load4(px, j, &t, &p, &w);
+        phi_eval4(phi, rate * t - off, &g, &dg);
+        v4d e1 = dg * rate * t;
+        v4d e2 = -dg;
+        v4d wg = w * g, we1 = w * e1, we2 = w * e2, wp = w * p;
+        sg += wg;
+        sgg += wg * g;
+        sgp += wg * p;
+        se1 += we1;
+        se2 += we2;
+        sge1 += wg * e1;
+        sge2 += wg * e2;
+        s11 += we1 * e1;
+        s12 += we1 * e2;
+        s22 += we2 * e2;
+        spe1 += wp * e1;
+        spe2 += wp * e2;
     }
-    s[SG] = sg;
-    s[SGG] = sgg;
-    s[SGP] = sgp;
-    s[SE1] = se1;
-    s[SE2] = se2;
-    s[SGE1] = sge1;
-    s[SGE2] = sge2;
-    s[S11] = s11;
-    s[S12] = s12;
-    s[S22] = s22;
-    s[SPE1] = spe1;
-    s[SPE2] = spe2;
+    s[SG] = sum4(sg);
+    s[SGG] = sum4(sgg);
+    s[SGP] = sum4(sgp);
+    s[SE1] = sum4(se1);
+    s[SE2] = sum4(se2);
+    s[SGE1] = sum4(sge1);
+    s[SGE2] = sum4(sge2);
+    s[S11] = sum4(s11);
+    s[S12] = sum4(s12);
+    s[S22] = sum4(s22);
+    s[SPE1] = sum4(spe1);
+    s[SPE2] = sum4(spe2);
 }
 
 /* The residual of the best (A, D) for fixed (log R, O) (variable projection) and that
@@ -142,20 +192,21 @@ static inline double cost_from_sums(const double *s, const Pixel *px, double *a_
 
 /* The residual of the best (A, D) for fixed (log R, O), with A: the one pass a start
  * is ranked by needs three of projection_sums' sums. */
-static double varpro_cost(const Pixel *px, const Phi *phi, double u, double off, double *a_out)
+__attribute__((target_clones("avx2", "default"))) static double
+varpro_cost(const Pixel *px, const Phi *phi, double u, double off, double *a_out)
 {
     double rate = exp(u);
-    double s[3] = {0.0, 0.0, 0.0};
-    for (int64_t j = 0; j < px->n_frames; j++) {
-        if (px->w[j] > 0.0f) {
-            double g, dg;
-            phi_eval(phi, rate * px->t[j] - off, &g, &dg);
-            double w = px->w[j];
-            s[SG] += w * g;
-            s[SGG] += w * g * g;
-            s[SGP] += w * g * px->p[j];
-        }
+    v4d sg = {0.0, 0.0, 0.0, 0.0}, sgg = sg, sgp = sg;
+    for (int64_t j = 0; j < px->n_lanes; j += 4) {
+        v4d t, p, w, g, dg;
+        load4(px, j, &t, &p, &w);
+        phi_eval4(phi, rate * t - off, &g, &dg);
+        v4d wg = w * g;
+        sg += wg;
+        sgg += wg * g;
+        sgp += wg * p;
     }
+    double s[3] = {sum4(sg), sum4(sgg), sum4(sgp)};
     double d;
     return cost_from_sums(s, px, a_out, &d);
 }
@@ -323,6 +374,10 @@ static void solve_pixel(int64_t i, const Pixel *px, const Phi *phi, const Starts
     pix.sw = sw;
     pix.sp = sp;
     pix.spp = spp;
+    for (int64_t j = 0; j < n_frames; j++) {
+        px->lanes[px->n_lanes + j] = w[j] > 0.0f ? p[j] : 0.0; /* 0 x NaN would be NaN */
+        px->lanes[2 * px->n_lanes + j] = w[j];
+    }
     o[OUT_NOBS] = (double)n;
     o[OUT_VAR_LOGR] = INFINITY;
     o[OUT_VAR_O] = INFINITY;
@@ -431,12 +486,18 @@ int staf_eq6_solve(int64_t *next, int64_t n_pix, int64_t chunk, const double *t,
                    const double *prior, int64_t n_starts, int64_t max_iter, double rel_tol,
                    double a_max, double good_fit, double *out)
 {
-    double *work = malloc(sizeof(double) * (size_t)(3 * n_starts + 2 * N_SUMS));
+    int64_t n_lanes = (n_frames + 3) / 4 * 4;
+    double *work = calloc((size_t)(3 * n_starts + 2 * N_SUMS + 3 * n_lanes + 2 * n_samples),
+                          sizeof(double));
     if (!work)
         return -1;
+    double *lanes = work + 3 * n_starts + 2 * N_SUMS;
+    memcpy(lanes, t, sizeof(double) * (size_t)n_frames);
     double *best_cost = work, *best_u = work + n_starts, *best_o = work + 2 * n_starts;
     double *here = work + 3 * n_starts, *trial = here + N_SUMS;
-    Phi phi = {samples, j0, 1.0 / step, n_samples - 1};
+    double *segments = lanes + 3 * n_lanes;
+    Phi phi = {samples, j0, 1.0 / step, n_samples - 1, segments};
+    phi_segments(&phi, segments);
     Starts st = {cand_logr, cand_o, cand_g, n_cand, top_idx, top_ssr, k_top,
                  init_logr, init_o, n_init, prior};
     Settings set = {max_iter, rel_tol, a_max, good_fit};
@@ -444,7 +505,7 @@ int staf_eq6_solve(int64_t *next, int64_t n_pix, int64_t chunk, const double *t,
     for (int64_t first; (first = claim(next, n_pix, chunk, &end)) < n_pix;)
         for (int64_t i = first; i < end; i++) {
             Pixel px = {t, values + n_frames * i, weights + n_frames * i, n_frames,
-                        0.0, 0.0, 0.0};
+                        0.0, 0.0, 0.0, lanes, n_lanes};
             solve_pixel(i, &px, &phi, &st, &set, n_starts, out + N_OUT * i, best_cost,
                         best_u, best_o, here, trial);
         }
@@ -452,46 +513,53 @@ int staf_eq6_solve(int64_t *next, int64_t n_pix, int64_t chunk, const double *t,
     return 0;
 }
 
-/* The projections (p - mean p) . u_c of two pixels a and b on every candidate c, into
- * proj_a and proj_b (n_cand,). Four frames per sweep over the candidates: a quarter of
- * the loads and stores of the projections; two pixels per sweep share the candidates'
- * loads; the inner loop runs in SIMD lanes over c, each candidate's sum in frame order. */
-static inline void project_pair(const double *restrict pa, double mean_a,
-                                const double *restrict pb, double mean_b,
-                                const double *restrict unit_t, int64_t n_frames, int64_t n_cand,
-                                double *restrict proj_a, double *restrict proj_b)
+/* Candidates per block of the projections: two SIMD vectors of each of four pixels'
+ * projections stay in registers over all the frames. */
+enum { BLOCK = 8, PIXELS = 4 };
+
+/* The projections p . u_c of four pixels' centred values (p: PIXELS rows of n_frames) on
+ * every candidate c, into proj (PIXELS rows of n_pad): blocks (n_pad / BLOCK, F, BLOCK)
+ * holds the unit candidate curves block by block, each block's frames in a row, padded
+ * with zeros to a multiple of BLOCK candidates. Each candidate's sum runs in frame order,
+ * in its SIMD lane. */
+static inline __attribute__((always_inline)) void
+project_four(const double *restrict p, const double *restrict blocks, int64_t n_frames,
+             int64_t n_pad, double *restrict proj)
 {
-    for (int64_t c = 0; c < n_cand; c++) {
-        proj_a[c] = 0.0;
-        proj_b[c] = 0.0;
-    }
-    int64_t j = 0;
-    for (; j + 4 <= n_frames; j += 4) {
-        double a0 = pa[j] - mean_a, a1 = pa[j + 1] - mean_a;
-        double a2 = pa[j + 2] - mean_a, a3 = pa[j + 3] - mean_a;
-        double b0 = pb[j] - mean_b, b1 = pb[j + 1] - mean_b;
-        double b2 = pb[j + 2] - mean_b, b3 = pb[j + 3] - mean_b;
-        const double *restrict r0 = unit_t + n_cand * j;
-        const double *restrict r1 = r0 + n_cand;
-        const double *restrict r2 = r1 + n_cand;
-        const double *restrict r3 = r2 + n_cand;
-        for (int64_t c = 0; c < n_cand; c++) {
-            proj_a[c] += (a0 * r0[c] + a1 * r1[c]) + (a2 * r2[c] + a3 * r3[c]);
-            proj_b[c] += (b0 * r0[c] + b1 * r1[c]) + (b2 * r2[c] + b3 * r3[c]);
+    const double *restrict p0 = p, *restrict p1 = p + n_frames;
+    const double *restrict p2 = p1 + n_frames, *restrict p3 = p2 + n_frames;
+    const double *restrict u = blocks;
+    for (int64_t c = 0; c < n_pad; c += BLOCK) {
+        const v4d zero = {0.0, 0.0, 0.0, 0.0};
+        v4d a0 = zero, a1 = zero, b0 = zero, b1 = zero;
+        v4d c0 = zero, c1 = zero, d0 = zero, d1 = zero;
+        for (int64_t j = 0; j < n_frames; j++, u += BLOCK) {
+            v4d lo, hi;
+            memcpy(&lo, u, sizeof lo);
+            memcpy(&hi, u + 4, sizeof hi);
+            a0 += p0[j] * lo;
+            a1 += p0[j] * hi;
+            b0 += p1[j] * lo;
+            b1 += p1[j] * hi;
+            c0 += p2[j] * lo;
+            c1 += p2[j] * hi;
+            d0 += p3[j] * lo;
+            d1 += p3[j] * hi;
         }
-    }
-    for (; j < n_frames; j++) {
-        double a = pa[j] - mean_a, b = pb[j] - mean_b;
-        const double *restrict row = unit_t + n_cand * j;
-        for (int64_t c = 0; c < n_cand; c++) {
-            proj_a[c] += a * row[c];
-            proj_b[c] += b * row[c];
-        }
+        memcpy(proj + c, &a0, sizeof a0);
+        memcpy(proj + c + 4, &a1, sizeof a1);
+        memcpy(proj + n_pad + c, &b0, sizeof b0);
+        memcpy(proj + n_pad + c + 4, &b1, sizeof b1);
+        memcpy(proj + 2 * n_pad + c, &c0, sizeof c0);
+        memcpy(proj + 2 * n_pad + c + 4, &c1, sizeof c1);
+        memcpy(proj + 3 * n_pad + c, &d0, sizeof d0);
+        memcpy(proj + 3 * n_pad + c + 4, &d1, sizeof d1);
     }
 }
 
-/* Mean and centred sum of squares of a pixel's frames. */
-static inline double centred(const double *p, int64_t n_frames, double *total)
+/* A pixel's frames p minus their mean into out (F,), and their sum of squares. */
+static inline __attribute__((always_inline)) double centred(const double *p, int64_t n_frames,
+                                                            double *out)
 {
     double mean = 0.0;
     for (int64_t j = 0; j < n_frames; j++)
@@ -499,36 +567,60 @@ static inline double centred(const double *p, int64_t n_frames, double *total)
     mean /= (double)n_frames;
     double sum = 0.0;
     for (int64_t j = 0; j < n_frames; j++) {
-        double pj = p[j] - mean;
-        sum += pj * pj;
+        out[j] = p[j] - mean;
+        sum += out[j] * out[j];
     }
-    *total = sum;
-    return mean;
+    return sum;
+}
+
+/* Candidate c into the sorted best few when its projection^2 beats the last of them and
+ * |projection| <= amp_limit (NaN gets in, as in the loop this replaced). */
+static inline __attribute__((always_inline)) void
+consider(const double *proj, const double *amp_limit, int64_t c, int64_t k_best, int64_t *idx,
+         double *gains)
+{
+    double v = proj[c];
+    double gain = v * v;
+    if (gain <= gains[k_best - 1] || fabs(v) > amp_limit[c])
+        return;
+    int64_t k = k_best - 1;
+    while (k > 0 && gains[k - 1] < gain) {
+        gains[k] = gains[k - 1];
+        idx[k] = idx[k - 1];
+        k--;
+    }
+    gains[k] = gain;
+    idx[k] = c;
 }
 
 /* The k_best candidates of largest projection^2 with |projection| <= amp_limit, as
- * residuals total - projection^2 (idx -1 and residual inf where fewer qualify). */
-static void pick_best(const double *proj, int64_t n_cand, const double *amp_limit,
-                      double total, int64_t k_best, int64_t *idx, double *gains)
+ * residuals total - projection^2 (idx -1 and residual inf where fewer qualify). Four
+ * candidates at a time are tested against the last of the best few, and only where
+ * one may get in are they considered one by one, in order (the last of the best only
+ * rises, so the others would not have got in either). */
+static inline __attribute__((always_inline)) void
+pick_best(const double *proj, int64_t n_cand, const double *amp_limit, double total,
+          int64_t k_best, int64_t *idx, double *gains)
 {
     for (int64_t k = 0; k < k_best; k++) {
         gains[k] = -1.0;
         idx[k] = -1;
     }
-    for (int64_t c = 0; c < n_cand; c++) {
-        double v = proj[c];
-        double gain = v * v;
-        if (gain <= gains[k_best - 1] || fabs(v) > amp_limit[c])
+    const v4l magnitude = {INT64_MAX, INT64_MAX, INT64_MAX, INT64_MAX};
+    int64_t c = 0;
+    for (; c + 4 <= n_cand; c += 4) {
+        v4d v, limit;
+        memcpy(&v, proj + c, sizeof v);
+        memcpy(&limit, amp_limit + c, sizeof limit);
+        v4l out = (v * v <= gains[k_best - 1]) | ((v4d)((v4l)v & magnitude) > limit);
+        v4l all = out & __builtin_shufflevector(out, out, 2, 3, 0, 1);
+        if ((all & __builtin_shufflevector(all, all, 1, 0, 3, 2))[0])
             continue;
-        int64_t k = k_best - 1;
-        while (k > 0 && gains[k - 1] < gain) {
-            gains[k] = gains[k - 1];
-            idx[k] = idx[k - 1];
-            k--;
-        }
-        gains[k] = gain;
-        idx[k] = c;
+        for (int64_t l = 0; l < 4; l++)
+            consider(proj, amp_limit, c + l, k_best, idx, gains);
     }
+    for (; c < n_cand; c++)
+        consider(proj, amp_limit, c, k_best, idx, gains);
     for (int64_t k = 0; k < k_best; k++)
         gains[k] = idx[k] >= 0 ? py_max(total - gains[k], 0.0) : INFINITY;
 }
@@ -544,25 +636,30 @@ staf_eq6_screen(int64_t *next, int64_t n_pix, int64_t chunk, const double *value
                 int64_t n_frames, const double *unit_t, int64_t n_cand, const double *amp_limit,
                 int64_t k_best, int64_t *top_idx, double *top_ssr)
 {
-    double *proj = malloc(sizeof(double) * (size_t)(2 * (n_cand > 0 ? n_cand : 1)));
-    if (!proj)
+    int64_t n_pad = (n_cand + BLOCK - 1) / BLOCK * BLOCK;
+    double *work = calloc((size_t)((n_frames + PIXELS) * (n_pad > 0 ? n_pad : 1)
+                                   + PIXELS * n_frames), sizeof(double));
+    if (!work)
         return -1;
-    double *proj_b = proj + (n_cand > 0 ? n_cand : 1);
+    double *blocks = work, *proj = blocks + n_frames * n_pad;
+    double *centred_p = proj + PIXELS * n_pad;
+    for (int64_t j = 0; j < n_frames; j++)
+        for (int64_t c = 0; c < n_cand; c++)
+            blocks[(c / BLOCK * n_frames + j) * BLOCK + c % BLOCK] = unit_t[n_cand * j + c];
     int64_t end;
     for (int64_t first; (first = claim(next, n_pix, chunk, &end)) < n_pix;)
-        for (int64_t i = first; i < end; i += 2) {
-            int64_t ib = i + 1 < end ? i + 1 : i; /* an odd last pixel is projected twice */
-            const double *pa = values + n_frames * i, *pb = values + n_frames * ib;
-            double total_a, total_b;
-            double mean_a = centred(pa, n_frames, &total_a);
-            double mean_b = centred(pb, n_frames, &total_b);
-            project_pair(pa, mean_a, pb, mean_b, unit_t, n_frames, n_cand, proj, proj_b);
-            pick_best(proj, n_cand, amp_limit, total_a, k_best, top_idx + k_best * i,
-                      top_ssr + k_best * i);
-            if (ib != i)
-                pick_best(proj_b, n_cand, amp_limit, total_b, k_best,
-                          top_idx + k_best * ib, top_ssr + k_best * ib);
+        for (int64_t i = first; i < end; i += PIXELS) {
+            /* A chunk's last pixels short of four are projected as copies of its last. */
+            double total[PIXELS];
+            for (int64_t l = 0; l < PIXELS; l++) {
+                int64_t il = i + l < end ? i + l : end - 1;
+                total[l] = centred(values + n_frames * il, n_frames, centred_p + n_frames * l);
+            }
+            project_four(centred_p, blocks, n_frames, n_pad, proj);
+            for (int64_t l = 0; l < PIXELS && i + l < end; l++)
+                pick_best(proj + n_pad * l, n_cand, amp_limit, total[l], k_best,
+                          top_idx + k_best * (i + l), top_ssr + k_best * (i + l));
         }
-    free(proj);
+    free(work);
     return 0;
 }

@@ -132,6 +132,49 @@ def test_the_result_does_not_depend_on_how_the_pixels_are_split_over_threads(mon
         np.testing.assert_array_equal(getattr(split, field), getattr(whole, field), field)
 
 
+def test_the_generic_build_of_the_kernels_gives_the_avx2_builds_results(monkeypatch, tmp_path):
+    """The kernels are compiled for AVX2 and for generic x86-64 and picked at load time;
+    both do the same IEEE operations lane by lane, so a machine without AVX2 fits the same
+    maps: the library built without the AVX2 clones (as the generic build runs) solves
+    the same pixels bit for bit, full and partial rows, through the screen and the
+    passes."""
+    import ctypes
+    import re
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    from pipeline.fit import kernels
+
+    if shutil.which("gcc") is None:
+        pytest.skip("gcc is a build requirement of the package; not on this machine")
+    sources = Path(kernels.__file__).parent
+    generic = tmp_path / "_eq6.c"
+    generic.write_text(re.sub(r'__attribute__\(\(target_clones\([^)]*\)\)\)', "",
+                              (sources / "_eq6.c").read_text()))
+    library = tmp_path / "generic.so"
+    subprocess.run(["gcc", "-O3", "-shared", "-fPIC", "-ffp-contract=off", "-fno-fast-math",
+                    "-Wno-psabi", "-o", str(library), str(generic), str(sources / "_grid.c"),
+                    "-lm"], check=True)
+    phi = rust_phi()
+    rng = np.random.default_rng(11)
+    n = 2000
+    t = np.linspace(0, 1, 30)
+    p = pixels(phi, t, rng.uniform(0.5, 2.0, n), rng.uniform(-0.5, 0.5, n),
+               np.exp(rng.uniform(-1, 1, n)), rng.uniform(-0.3, 0.3, n))
+    p += rng.normal(0, 0.01, p.shape).astype(np.float32)
+    w = (rng.random(p.shape) > 0.05).astype(np.float32)
+    dispatched = solve_eq6(t, p, w, phi)
+    lib = ctypes.CDLL(str(library))
+    for name, (restype, argtypes) in kernels._SIGNATURES.items():
+        getattr(lib, name).restype = restype
+        getattr(lib, name).argtypes = argtypes
+    monkeypatch.setitem(kernels.loaded(), "lib", lib)
+    plain = solve_eq6(t, p, w, phi)
+    for field in ("A", "D", "R", "O", "cost", "var_logR", "var_O"):
+        np.testing.assert_array_equal(getattr(plain, field), getattr(dispatched, field), field)
+
+
 def test_kernels_not_built_is_a_clear_error(monkeypatch):
     """A checkout whose compiled kernels were never built says how to build them."""
     import sys
