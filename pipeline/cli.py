@@ -69,8 +69,8 @@ def cmd_fit_staf(args) -> int:
     header = TsvBrdf.read_header(args.tsv_dir) if args.curves == "1" else None
     in_memory = header is None or (not distributed and fits_in_memory(header))
     with ThreadPoolExecutor(max_workers=1) as reader:
-        # The frames decode (without the GIL) on the other core while the fit's
-        # modules import: 0.4 s of a 400x400x30 fit.
+        # The frames decode (OpenEXR releases the GIL) on the other core while the
+        # fit's modules import.
         stack = reader.submit(TsvBrdf.read, args.tsv_dir) if in_memory else None
         from .fit import fit_staf
         from .fit.report import format_fit_table

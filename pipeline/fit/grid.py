@@ -2,8 +2,8 @@
 4-connected regions, the separable 5x5 median and the 4-neighbour mean.
 
 What ``scipy.ndimage`` and ``scipy.sparse.csgraph`` gave the fit, without their import
-(with ``scipy.interpolate``'s, 0.2 s of every ``staf fit staf`` beside
-``scipy.special``): the first two compiled (``_grid.c``), the others NumPy. Maps are
+(with ``scipy.interpolate``'s, 0.2 s of every ``staf fit staf``; the fit imports no
+scipy at all): the first two compiled (``_grid.c``), the others NumPy. Maps are
 ``(H, W)`` arrays or their flat ``(H * W,)`` form, row-major; edges replicate, as
 ``mode="nearest"``.
 """

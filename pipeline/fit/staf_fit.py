@@ -28,6 +28,7 @@ the few pixels they sample, never the whole stack.
 from __future__ import annotations
 
 import contextlib
+import functools
 import threading
 import time
 from collections.abc import Callable
@@ -36,7 +37,6 @@ from dataclasses import asdict, dataclass, field
 from types import SimpleNamespace
 
 import numpy as np
-from scipy.special import chdtri
 from threadpoolctl import threadpool_limits
 
 from ..core.errors import FitError, InputError
@@ -57,6 +57,7 @@ from .grid import nearest_valid
 from .options import FitOptions
 from .phi_estimate import fit_smooth_phi, phi_from_curves
 from .smoothing import default_bandwidth, smooth_curves
+from .special import chi2_isf
 from .tiles import MemoryTiles, tile_bands
 
 #: Global times at which the fit report counts values the renderers clamp.
@@ -211,6 +212,16 @@ def _constant_fit(values: np.ndarray, ok: np.ndarray):
     deviation = observed - mean[:, None]
     deviation *= ok
     return n_obs, mean, np.einsum("ij,ij->i", deviation, deviation)
+
+
+@functools.cache
+def _change_thresholds(n_frames: int) -> np.ndarray:
+    """``chi2.isf(1e-3, dof)`` for dof 0 (as 1) to ``n_frames``: the change test's
+    residual of a constant, in noise variances, per degree of freedom (the same for
+    every parameter of a stack)."""
+    threshold = chi2_isf(1e-3, np.arange(n_frames + 1).clip(1))
+    threshold.flags.writeable = False
+    return threshold
 
 
 def noise_sigma(temporal: np.ndarray | None, spatial: np.ndarray | None) -> float:
@@ -647,8 +658,7 @@ def fit_parameter(
     report.noise_sigma = sigma
     report.noise_floor = float(np.sqrt(noise_var))  # sigma, floored for noise-free data
     dof = np.maximum(n_obs - 1, 1)
-    # chi2.isf(1e-3, dof) per dof, not per pixel (scipy.stats alone takes ~1 s to import)
-    threshold = chdtri(np.arange(n_frames + 1).clip(1), 1e-3)
+    threshold = _change_thresholds(n_frames)
     changing = (n_obs >= 2) & (cost_const / noise_var > threshold[dof])
     report.pixels_changing = int(changing.sum())
     report.n_observations = int(n_obs.sum())

@@ -40,3 +40,18 @@ def test_missing_observations_are_renormalized_not_treated_as_zero():
 
 def test_default_bandwidth_is_the_median_spacing_of_distinct_times():
     assert default_bandwidth(np.array([0.0, 0.1, 0.1, 0.2, 1.0])) == pytest.approx(0.1)
+
+
+def test_kernel_weights_use_the_normal_cdf_to_the_last_digits():
+    """The cells' normal CDF (math.erfc, not scipy.special) agrees with scipy's ndtr to
+    a few units in the last place (1e-13 relative down to 1e-300), and the infinite end
+    cells are exact."""
+    from scipy.special import ndtr
+
+    from pipeline.fit.smoothing import _normal_cdf
+
+    z = np.concatenate(([-np.inf, np.inf], np.linspace(-37.0, 9.0, 4001)))
+    np.testing.assert_allclose(_normal_cdf(z).astype(float), ndtr(z), rtol=1e-13, atol=0)
+    times = np.linspace(0.0, 1.0, 30)
+    w = gasser_mueller_weights(times, np.linspace(-0.2, 1.2, 57), 1 / 29)
+    np.testing.assert_allclose(w.sum(axis=1), 1.0, rtol=0, atol=1e-14)
