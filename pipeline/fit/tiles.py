@@ -54,6 +54,18 @@ def fits_in_memory(header: TsvHeader, share: float = MEMORY_SHARE) -> bool:
     return stack <= share * memory
 
 
+def _pixel_major(frames: np.ndarray, step: int = 2048) -> np.ndarray:
+    """``(F, rows, W)`` (any strides) as a C-contiguous ``(rows * W, F)`` copy: each frame
+    gathered into rows first, then transposed ``step`` pixels at a time (one strided
+    copy of the whole took 2.2x longer: every pixel's frames a frame's size apart)."""
+    f = frames.shape[0]
+    rows = np.ascontiguousarray(frames).reshape(f, -1)
+    out = np.empty((rows.shape[1], f), rows.dtype)
+    for start in range(0, rows.shape[1], step):
+        out[start:start + step] = rows[:, start:start + step].T
+    return out
+
+
 class MemoryTiles:
     """Tiles of a :class:`~pipeline.core.tsv.TsvBrdf` held in memory."""
 
@@ -64,10 +76,8 @@ class MemoryTiles:
 
     def block(self, k: int, y0: int, y1: int) -> tuple[np.ndarray, np.ndarray]:
         """Parameter ``k`` of rows ``y0:y1``: ``(P, F)`` float32 values, bool validity."""
-        f = self.n_frames
-        values = self._values[:, y0:y1, :, k].reshape(f, -1).T
-        valid = self._valid[:, y0:y1, :, k].reshape(f, -1).T
-        return np.ascontiguousarray(values), np.ascontiguousarray(valid)
+        return (_pixel_major(self._values[:, y0:y1, :, k]),
+                _pixel_major(self._valid[:, y0:y1, :, k]))
 
     def pixels(self, k: int, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Parameter ``k`` of the pixels ``index`` (flat, row-major): ``(n, F)`` arrays."""

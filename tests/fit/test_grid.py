@@ -52,9 +52,11 @@ def test_regions_are_scipys_connected_components():
 
 
 def test_median5_and_neighbour_mean_are_scipys_filters():
-    f = np.random.default_rng(9).normal(size=(31, 47))
-    expected = ndimage.median_filter(ndimage.median_filter(f, size=(1, 5), mode="nearest"),
-                                     size=(5, 1), mode="nearest")
-    np.testing.assert_array_equal(median5(f), expected)
+    rng = np.random.default_rng(9)
+    f = rng.normal(size=(31, 47))
+    for g in (f, rng.integers(0, 3, (40, 33)).astype(float), f[:4, :3]):  # ties; tiny maps
+        expected = ndimage.median_filter(ndimage.median_filter(g, size=(1, 5), mode="nearest"),
+                                         size=(5, 1), mode="nearest")
+        np.testing.assert_array_equal(median5(g), expected)
     cross = np.array([[0.0, 0.25, 0.0], [0.25, 0.0, 0.25], [0.0, 0.25, 0.0]])
     np.testing.assert_array_equal(neighbour_mean(f), ndimage.convolve(f, cross, mode="nearest"))

@@ -47,6 +47,17 @@ def test_staged_bands_are_the_stack_in_memory(stack):
     assert not memory.block(0, 10, 11)[1][2, 4]
 
 
+def test_pixel_major_copies_are_the_transpose_whatever_the_step():
+    from pipeline.fit.tiles import _pixel_major
+
+    frames = np.random.default_rng(4).normal(size=(6, 9, 11, 5)).astype(np.float32)
+    expected = frames[:, 2:8, :, 3].reshape(6, -1).T
+    for step in (1, 7, 66, 2048):
+        out = _pixel_major(frames[:, 2:8, :, 3], step)
+        assert out.flags.c_contiguous
+        np.testing.assert_array_equal(out, expected)
+
+
 def test_a_frame_without_a_parameter_is_named(stack, tmp_path):
     _, tiles = stack
     frame = tmp_path / "frame_0000.exr"
