@@ -13,11 +13,12 @@ before issue 20's work), with the same interpreter and packages, alternating,
 ``--repeats`` times each: medians and the ratio. Warm runs reuse numba's cache;
 one cold run per checkout and size starts from an empty cache
 (``NUMBA_CACHE_DIR``), and one first fit after ``staf compile-kernels`` (what
-``make setup`` leaves on a fresh machine) shows what a new install pays. The fitted maps of both are
-compared (largest difference per factor map), and so is each fit's error against the
-synthetic truth: the RMS over texels and frames of the model's evaluation minus the
-truth's, per parameter (the two codes' fits are the same model when these agree
-within their noise, whether or not the maps are the same bit for bit).
+``make setup`` leaves on a fresh machine) shows what a new install pays. The fitted maps
+of both are compared (largest difference per factor map, and the RMS difference of their
+evaluations over texels and frames), and so is each fit's error against the synthetic
+truth: the RMS over texels and frames of the model's evaluation minus the truth's, per
+parameter (the two codes' fits are the same model when these agree within their noise,
+whether or not the maps are the same bit for bit).
 """
 
 from __future__ import annotations
@@ -51,6 +52,14 @@ def _fit(code: Path, tsv: Path, out: Path, cache: Path) -> float:
     if done.returncode != 0:
         raise SystemExit(f"fit from {code} failed:\n{done.stderr[-2000:]}")
     return seconds
+
+
+def _rms(difference: np.ndarray) -> dict[str, float]:
+    """Per parameter, the RMS over texels and frames of ``(F, H, W, 5)`` differences."""
+    from pipeline.core.params import PARAMETER_NAMES
+
+    flat = difference.reshape(-1, difference.shape[-1]).astype(np.float64)
+    return dict(zip(PARAMETER_NAMES, np.sqrt(np.mean(flat**2, axis=0)).tolist(), strict=True))
 
 
 def main(argv=None) -> int:
@@ -107,18 +116,23 @@ def main(argv=None) -> int:
                                               .max()) for f in "ADRO"}
             times = TsvBrdf.read_header(tsv).time.times
             clean = StafModel.read(truth).evaluate_frames(times)
+            evaluated = {}
             for name, model in (("today", today), ("baseline", base)):
-                error = model.evaluate_frames(times) - clean
-                row[f"{name}_error_rms"] = dict(zip(PARAMETER_NAMES, np.sqrt(np.mean(
-                    error.reshape(-1, error.shape[-1]).astype(np.float64) ** 2, axis=0))
-                    .tolist(), strict=True))
+                evaluated[name] = model.evaluate_frames(times).astype(np.float64)
+                row[f"{name}_error_rms"] = _rms(evaluated[name] - clean)
+            # Where the fits differ (another minimum along a valley of Eq. 6), what a renderer
+            # evaluates from them differs by this much.
+            row["evaluation_difference_rms"] = _rms(evaluated["today"] - evaluated["baseline"])
             rows.append(row)
             print(f"{size}x{size}x{args.frames}: today {row['today_warm_s']:.2f} s warm "
                   f"({row['today_cold_s']:.2f} s cold, {row['today_after_setup_s']:.2f} s "
                   f"first fit after setup), baseline {args.baseline} "
                   f"{row['baseline_warm_s']:.2f} s ({row['baseline_cold_s']:.2f} s): "
                   f"{row['speedup_warm']:.2f}x warm, {row['speedup_cold']:.2f}x cold; "
-                  f"largest map difference {max(row['max_difference'].values()):.2e}; "
+                  f"largest map difference {max(row['max_difference'].values()):.2e}, "
+                  "evaluations' RMS difference " + ", ".join(
+                      f"{p} {v:.1e}" for p, v in row["evaluation_difference_rms"].items())
+                  + "; "
                   "error against the truth (RMS) today / baseline: " + ", ".join(
                       f"{p} {row['today_error_rms'][p]:.2e} / {row['baseline_error_rms'][p]:.2e}"
                       for p in PARAMETER_NAMES), flush=True)
