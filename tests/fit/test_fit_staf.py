@@ -105,3 +105,26 @@ def test_single_parameter_fit_leaves_the_others_flat(sample):
 def test_invalid_options_are_refused(option, value):
     with pytest.raises(InputError, match=option):
         FitOptions(**{option: value})
+
+
+def test_step_like_pixels_are_those_that_jump_within_one_frame_interval():
+    """The subset iteration's test: the largest change between consecutive observations
+    (in time order, across missing frames) above half the range and three times an even
+    spread's; never with three frames, nor without two observations."""
+    from pipeline.fit.staf_fit import _step_like
+
+    times = np.linspace(0.0, 1.0, 12)[::-1].copy()  # any order: the test sorts by time
+    t = times[:, None].T
+    step = (t > 0.4).astype(float)
+    ramp = t.copy()
+    sigmoid = 1 / (1 + np.exp(-(t - 0.5) / 0.1))
+    gap = step.copy()  # the step across two missing frames still counts once
+    values = np.vstack([step, ramp, sigmoid, gap, np.zeros_like(t), step])
+    weights = np.ones_like(values)
+    weights[3, [5, 6]] = 0.0
+    values[3, [5, 6]] = np.nan  # not read where the weight is 0
+    weights[5, 1:] = 0.0  # one observation
+    np.testing.assert_array_equal(_step_like(values, weights, times),
+                                  [True, False, False, True, False, False])
+    three = np.array([[0.0, 0.1, 1.0]])
+    assert not _step_like(three, np.ones_like(three), np.array([0.0, 0.5, 1.0])).any()
