@@ -326,12 +326,7 @@ class MirrorBall:
         (origins, directions, ok) : ``(N, 3)``, ``(N, 3)`` unit, ``(N,)`` bool
         (False where the ray misses the ball).
         """
-        uv = np.asarray(uv, np.float64)
-        cam = np.stack([(uv[:, 0] - camera.principal[0]) / camera.focal_px,
-                        (uv[:, 1] - camera.principal[1]) / camera.focal_px,
-                        np.ones(len(uv))], axis=-1)
-        d = cam @ camera.rotation
-        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        d = camera.rays(np.asarray(uv, np.float64).reshape(-1, 2))
         oc = camera.center - np.asarray(self.center)
         b = d @ oc
         disc = b**2 - (oc @ oc - self.radius_m**2)

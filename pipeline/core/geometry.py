@@ -21,6 +21,11 @@ import numpy as np
 from .errors import InputError
 from .folders import read_header, write_text_atomic
 
+DISTORTION_COEFFICIENTS = ("k1", "k2", "p1", "p2", "k3")
+"""Names of :attr:`PinholeCamera.distortion`'s coefficients, in OpenCV's order."""
+
+NO_DISTORTION = (0.0, 0.0, 0.0, 0.0, 0.0)
+
 
 @dataclass(frozen=True)
 class PinholeCamera:
@@ -39,6 +44,13 @@ class PinholeCamera:
         z forward (OpenCV convention).
     center
         ``(3,)`` camera centre in the dome frame.
+    distortion
+        ``(k1, k2, p1, p2, k3)``: the lens's radial (``k``) and tangential (``p``)
+        distortion in OpenCV's model (Brown-Conrady), on normalized image
+        coordinates ``(x, y) = (X / Z, Y / Z)``: with ``r^2 = x^2 + y^2``,
+        ``x_d = x (1 + k1 r^2 + k2 r^4 + k3 r^6) + 2 p1 x y + p2 (r^2 + 2 x^2)``
+        and ``y_d = y (1 + k1 r^2 + k2 r^4 + k3 r^6) + p1 (r^2 + 2 y^2) + 2 p2 x y``;
+        a pixel is then ``focal_px * (x_d, y_d) + principal``. All zero: a pinhole.
     """
 
     width: int
@@ -47,6 +59,7 @@ class PinholeCamera:
     principal: tuple[float, float]
     rotation: np.ndarray
     center: np.ndarray
+    distortion: tuple[float, float, float, float, float] = NO_DISTORTION
 
     @classmethod
     def look_at(cls, center, target=(0.0, 0.0, 0.0), *, width: int = 64, height: int = 48,
@@ -66,41 +79,121 @@ class PinholeCamera:
         return cls(width, height, float(focal), (width / 2, height / 2), rotation, center)
 
     def to_dict(self) -> dict:
-        """JSON-ready form (see :meth:`from_dict`)."""
+        """JSON-ready form (see :meth:`from_dict`); ``distortion`` maps each of
+        :data:`DISTORTION_COEFFICIENTS` to its value."""
         return {"width": self.width, "height": self.height, "focal_px": self.focal_px,
                 "principal": [float(v) for v in self.principal],
                 "rotation": np.asarray(self.rotation).tolist(),
-                "center": np.asarray(self.center).tolist()}
+                "center": np.asarray(self.center).tolist(),
+                "distortion": dict(zip(DISTORTION_COEFFICIENTS,
+                                       (float(k) for k in self.distortion), strict=True))}
 
     @classmethod
     def from_dict(cls, d: dict, what: str = "camera") -> PinholeCamera:
-        """Inverse of :meth:`to_dict`; :class:`InputError` naming ``what`` when malformed."""
+        """Inverse of :meth:`to_dict` (a camera without ``distortion`` is a pinhole);
+        :class:`InputError` naming ``what`` when malformed."""
         try:
+            given = d.get("distortion", {})
+            unknown = set(given) - set(DISTORTION_COEFFICIENTS)
+            if unknown:
+                raise ValueError(f"unknown distortion coefficients {sorted(unknown)}")
             cam = cls(int(d["width"]), int(d["height"]), float(d["focal_px"]),
                       tuple(float(v) for v in d["principal"]),
-                      np.asarray(d["rotation"], np.float64), np.asarray(d["center"], np.float64))
-        except (KeyError, TypeError, ValueError) as exc:
+                      np.asarray(d["rotation"], np.float64), np.asarray(d["center"], np.float64),
+                      tuple(float(given.get(k, 0.0)) for k in DISTORTION_COEFFICIENTS))
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise InputError(f"{what}: malformed ({exc!r})") from None
         if cam.rotation.shape != (3, 3) or cam.center.shape != (3,) or len(cam.principal) != 2 \
                 or not (np.isfinite(cam.rotation).all() and np.isfinite(cam.center).all()) \
+                or not np.isfinite(cam.distortion).all() \
                 or not cam.focal_px > 0 or cam.width < 1 or cam.height < 1:
             raise InputError(f"{what}: malformed pinhole camera")
         return cam
 
+    @property
+    def distorted(self) -> bool:
+        """Whether the lens has any distortion (else :meth:`project` is a pinhole's)."""
+        return any(k != 0 for k in self.distortion)
+
     def project(self, points: np.ndarray) -> np.ndarray:
-        """``(N, 3)`` dome points -> ``(N, 2)`` pixel coordinates (u right, v down)."""
+        """``(N, 3)`` dome points -> ``(N, 2)`` pixel coordinates (u right, v down),
+        through the lens's distortion."""
         cam = (np.asarray(points, np.float64) - self.center) @ self.rotation.T
         with np.errstate(divide="ignore", invalid="ignore"):
-            uv = cam[:, :2] / cam[:, 2:3]
-        return uv * self.focal_px + np.asarray(self.principal)
+            xy = cam[:, :2] / cam[:, 2:3]
+        if self.distorted:
+            xy = distort(xy, self.distortion)
+        return xy * self.focal_px + np.asarray(self.principal)
+
+    def rays(self, uv: np.ndarray) -> np.ndarray:
+        """``(..., 2)`` pixel coordinates -> ``(..., 3)`` unit ray directions (dome
+        frame) of the scene points they image: the inverse of :meth:`project`."""
+        uv = np.asarray(uv, np.float64)
+        xy = (uv - np.asarray(self.principal)) / self.focal_px
+        if self.distorted:
+            xy = undistort(xy, self.distortion)
+        rays = np.concatenate([xy, np.ones_like(xy[..., :1])], axis=-1) @ self.rotation
+        return rays / np.linalg.norm(rays, axis=-1, keepdims=True)
 
     def pixel_rays(self) -> np.ndarray:
         """``(H, W, 3)`` unit ray directions (dome frame) through the pixel centres."""
         v, u = np.mgrid[0:self.height, 0:self.width] + 0.5
-        cam = np.stack([(u - self.principal[0]) / self.focal_px,
-                        (v - self.principal[1]) / self.focal_px, np.ones_like(u)], axis=-1)
-        rays = cam @ self.rotation
-        return rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+        return self.rays(np.stack([u, v], axis=-1))
+
+
+def distort(xy: np.ndarray, distortion) -> np.ndarray:
+    """OpenCV's lens distortion of ``(..., 2)`` normalized image coordinates (see
+    :attr:`PinholeCamera.distortion`); ``(..., 2)`` distorted ones."""
+    return _distort(np.asarray(xy, np.float64), distortion)[0]
+
+
+def undistort(xy_d: np.ndarray, distortion, *, iterations: int = 20) -> np.ndarray:
+    """Inverse of :func:`distort`: ``(..., 2)`` distorted normalized coordinates ->
+    undistorted ones, by Newton's method from ``xy_d`` (exact to ~1e-15 within a few
+    steps wherever the lens's mapping is invertible, i.e. over any real image).
+
+    NaN where it does not converge to 1e-12 (a point past the radius where the
+    polynomial folds back: no ray images there).
+    """
+    xy_d = np.asarray(xy_d, np.float64)
+    xy = xy_d.copy()
+    for _ in range(iterations):
+        f, jac = _distort(xy, distortion, jacobian=True)
+        r = f - xy_d
+        # Solve the 2x2 system jac @ step = r per point (Cramer's rule).
+        a, b, c, d = jac[..., 0, 0], jac[..., 0, 1], jac[..., 1, 0], jac[..., 1, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            det = a * d - b * c
+            step = np.stack([(d * r[..., 0] - b * r[..., 1]) / det,
+                             (a * r[..., 1] - c * r[..., 0]) / det], axis=-1)
+        xy = xy - step
+        if not np.nanmax(np.abs(step), initial=0.0) > 1e-15:  # NaN input stays NaN
+            break
+    f = _distort(xy, distortion)[0]
+    with np.errstate(invalid="ignore"):
+        bad = ~(np.abs(f - xy_d).max(axis=-1) <= 1e-12)
+    xy[bad] = np.nan
+    return xy
+
+
+def _distort(xy: np.ndarray, distortion, jacobian: bool = False):
+    """:func:`distort` and, with ``jacobian``, its ``(..., 2, 2)`` derivative."""
+    k1, k2, p1, p2, k3 = (float(k) for k in distortion)
+    x, y = xy[..., 0], xy[..., 1]
+    x2, y2, xy1 = x * x, y * y, x * y
+    r2 = x2 + y2
+    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    out = np.stack([x * radial + 2 * p1 * xy1 + p2 * (r2 + 2 * x2),
+                    y * radial + p1 * (r2 + 2 * y2) + 2 * p2 * xy1], axis=-1)
+    if not jacobian:
+        return out, None
+    d_radial = k1 + r2 * (2 * k2 + 3 * k3 * r2)  # d radial / d r2
+    jac = np.empty((*xy.shape[:-1], 2, 2))
+    jac[..., 0, 0] = radial + 2 * x2 * d_radial + 2 * p1 * y + 6 * p2 * x
+    jac[..., 0, 1] = 2 * xy1 * d_radial + 2 * p1 * x + 2 * p2 * y
+    jac[..., 1, 0] = 2 * xy1 * d_radial + 2 * p1 * x + 2 * p2 * y
+    jac[..., 1, 1] = radial + 2 * y2 * d_radial + 6 * p1 * y + 2 * p2 * x
+    return out, jac
 
 
 
