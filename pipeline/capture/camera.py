@@ -22,7 +22,9 @@ import numpy as np
 from ..core.brdf import rho_normalized
 from ..core.errors import DeviceError
 from ..core.geometry import PinholeCamera
-from .hdr import SensorResponse, merge_exposures
+from .hdr import ADC_CODES, ResponseCurve, SensorResponse, merge_exposures
+
+_CODES = np.arange(ADC_CODES, dtype=np.float64)
 
 POISSON_LIMIT = 30.0
 """Electrons above which the simulated shot noise is drawn from its Gaussian limit."""
@@ -180,6 +182,14 @@ class SimulatedCamera(Camera):
         sensor's).
     seed
         Seed of the noise; frames are reproducible per (seed, trigger id).
+    response
+        The camera's response (default linear): its analog signal (electrons, read
+        noise and black level, in the linear sensor's digital numbers) goes through
+        it before the ADC rounds and clips.
+    vignetting
+        ``(a1, a2, a3)``: the lens passes ``1 + a1 r^2 + a2 r^4 + a3 r^6`` of the
+        radiance at a pixel ``r`` from the principal point (in focal lengths, on the
+        distorted image; default none).
 
     Frames are RGB: ``(H, W, 3)``, each channel with its own shot and read
     noise (an ideal demosaiced colour sensor).
@@ -188,7 +198,8 @@ class SimulatedCamera(Camera):
     def __init__(self, name: str, index: int, pinhole: PinholeCamera, scene: Scene,
                  led_positions: np.ndarray, *, sensor: SensorResponse | None = None,
                  led_intensity: float = 1.0, read_noise: float | None = None, seed: int = 0,
-                 radiance_gain: float = 2.0e5):
+                 radiance_gain: float = 2.0e5, response: ResponseCurve | None = None,
+                 vignetting: tuple[float, float, float] = (0.0, 0.0, 0.0)):
         self.name = name
         self.index = index
         self.pinhole = pinhole
@@ -198,6 +209,12 @@ class SimulatedCamera(Camera):
         self.led_intensity = led_intensity
         self.read_noise = self.sensor.read_noise if read_noise is None else read_noise
         self.seed = seed
+        self.response = response or ResponseCurve.identity()
+        # The ADC's lookup (empty: linear, no lookup per pixel).
+        self._adc = np.empty(0) if self.response.is_identity else self.response.linear
+        self.vignetting = tuple(float(a) for a in vignetting)
+        self._vignette = None if not any(self.vignetting) else _relative_illumination(
+            pinhole, self.vignetting)
         self.exposure_s = 0.002
         self._ready = threading.Event()
         self._frame: np.ndarray | None = None
@@ -208,7 +225,8 @@ class SimulatedCamera(Camera):
     def open(self) -> None:
         # Loads the sensor kernel (0.3 s, once per process) now rather than at the first
         # trigger, where a real camera answers in microseconds and the controller waits.
-        _digitize(np.zeros(1), 1.0, 0.0, 0.0, np.random.default_rng(0), np.empty(1, np.uint16))
+        _digitize(np.zeros(1), 1.0, 0.0, 0.0, np.random.default_rng(0), np.empty(1, np.uint16),
+                  self._adc)
         self._open = True
 
     def close(self) -> None:
@@ -220,7 +238,8 @@ class SimulatedCamera(Camera):
         self.exposure_s = float(seconds)
 
     def radiance(self, lights) -> np.ndarray:
-        """``(H, W, 3)`` noise-free radiance (white-standard units / pi) under ``lights``.
+        """``(H, W, 3)`` noise-free radiance (white-standard units / pi) under ``lights``
+        that reaches the sensor (through the lens's vignetting).
 
         The latest image is kept: the exposures of one light/camera pair
         see the same radiance, so only the first renders it.
@@ -228,7 +247,10 @@ class SimulatedCamera(Camera):
         key = (id(self.scene), frozenset(lights))
         if self._radiance is None or self._radiance[0] is not self.scene or \
                 self._radiance[1] != key:
-            self._radiance = (self.scene, key, self.scene.radiance(self, lights))
+            image = self.scene.radiance(self, lights)
+            if self._vignette is not None:
+                image = image * self._vignette[..., None]
+            self._radiance = (self.scene, key, image)
         return self._radiance[2]
 
     def expose(self, trigger_id: int, lights, exposure_s: float | None = None, *,
@@ -247,7 +269,7 @@ class SimulatedCamera(Camera):
         radiance = np.ascontiguousarray(self.radiance(lights))
         frame = np.empty(radiance.shape, np.uint16)
         _digitize(radiance.reshape(-1), self.sensor.gain * t, float(self.read_noise),
-                  float(self.sensor.black_level), rng, frame.reshape(-1))
+                  float(self.sensor.black_level), rng, frame.reshape(-1), self._adc)
         self._frame = frame
         self._trigger_id = trigger_id
         self._ready.set()
@@ -273,17 +295,32 @@ def compile_kernels() -> float:
     the seconds it took."""
     start = time.perf_counter()
     frame = np.empty(4, np.uint16)
-    _digitize(np.zeros(4), 1.0, 2.0, 64.0, np.random.default_rng(0), frame)
+    for adc in (np.empty(0), ResponseCurve.knee(0.5).linear):
+        _digitize(np.zeros(4), 1.0, 2.0, 64.0, np.random.default_rng(0), frame, adc)
     for images in ([frame, frame], [frame.astype(np.float64)] * 2,
                    [frame.astype(np.float32)] * 2):
         merge_exposures(images, (0.002, 0.082))
     return time.perf_counter() - start
 
 
+def _relative_illumination(pinhole: PinholeCamera, vignetting) -> np.ndarray:
+    """``(H, W)`` share of the radiance the lens passes at each pixel centre."""
+    v, u = np.mgrid[0:pinhole.height, 0:pinhole.width] + 0.5
+    r2 = ((u - pinhole.principal[0])**2 + (v - pinhole.principal[1])**2) / pinhole.focal_px**2
+    a1, a2, a3 = vignetting
+    share = 1 + r2 * (a1 + r2 * (a2 + r2 * a3))
+    if not (share > 0).all():
+        raise ValueError(f"vignetting {vignetting} leaves no light at the corners of a "
+                         f"{pinhole.width}x{pinhole.height} image")
+    return share
+
+
 @numba.njit(nogil=True, cache=True)  # compiled at set-up (staf compile-kernels)
-def _digitize(radiance, scale, read_noise, black_level, rng, out):
+def _digitize(radiance, scale, read_noise, black_level, rng, out, adc):
     """One 12-bit frame: ``radiance`` ``(N,)`` times ``scale`` (gain x exposure) electrons,
-    with shot and read noise, offset by the black level, clipped to the ADC's range.
+    with shot and read noise, offset by the black level, through the camera's response
+    (``adc``: :attr:`ResponseCurve.linear`, empty for a linear one), rounded and clipped
+    to the ADC's range.
 
     Shot noise is Poisson; above :data:`POISSON_LIMIT` electrons (and at 0) its Gaussian
     limit - same mean and variance, far cheaper - joins the read noise in one draw. One
@@ -296,5 +333,8 @@ def _digitize(radiance, scale, read_noise, black_level, rng, out):
             counts = rng.poisson(signal) + read_noise * z
         else:
             counts = signal + np.sqrt(signal + read2) * z
-        counts += black_level + 0.5  # round half up in the cast
+        counts += black_level
+        if adc.size:
+            counts = np.interp(counts, adc, _CODES)  # clamps at both ends: 0 and 4095
+        counts += 0.5  # round half up in the cast
         out[i] = np.uint16(min(max(counts, 0.0), 4095.0))

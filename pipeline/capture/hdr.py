@@ -57,6 +57,83 @@ class SensorResponse:
             raise ValueError("sensor black level must lie below the saturation level")
 
 
+ADC_CODES = 4096
+"""Codes of the dome cameras' 12-bit ADC."""
+
+
+@dataclass(frozen=True, eq=False)
+class ResponseCurve:
+    """A camera's response: the linear signal each raw code stands for.
+
+    A linear sensor's raw value is ``black + g L t`` (plus noise); a real
+    camera's is ``f(black + g L t)`` for a monotonic ``f``: its analog chain's
+    knee, a gamma its firmware applies. This holds ``f``'s inverse at every
+    code, in the linear sensor's digital numbers (so the identity is a linear
+    sensor), which the HDR merge looks each raw value up in.
+
+    Attributes
+    ----------
+    linear
+        ``(4096,)`` float64, strictly increasing: ``linear[code]``.
+    """
+
+    linear: np.ndarray
+
+    def __post_init__(self) -> None:
+        linear = np.asarray(self.linear, np.float64)
+        if linear.shape != (ADC_CODES,) or not np.isfinite(linear).all() or \
+                not (np.diff(linear) > 0).all():
+            raise ValueError(f"a response curve must be {ADC_CODES} finite, strictly "
+                             "increasing linear values, one per raw code")
+        object.__setattr__(self, "linear", linear)
+
+    @classmethod
+    def identity(cls) -> ResponseCurve:
+        """A linear sensor's."""
+        return cls(np.arange(ADC_CODES, dtype=np.float64))
+
+    @classmethod
+    def knee(cls, strength: float, black_level: float = 64.0) -> ResponseCurve:
+        """A compressive response, ``f(x) = b + S (1 - exp(-a (x - b) / S)) / (1 - exp(-a))``
+        above the black level ``b`` (``S`` the codes above it, ``a`` the ``strength``;
+        ``f`` keeps ``b`` and full scale); below ``b``, ``f`` goes on with its slope there.
+        Its slope is ``a / (1 - exp(-a))`` at black and ``e^-a`` times that at full scale
+        (``a = 0.6``: 1.33 and 0.73). ``strength`` 0 is the identity."""
+        if not np.isfinite(strength) or strength < 0:
+            raise ValueError(f"a knee's strength must be finite and non-negative, got "
+                             f"{strength}")
+        if strength == 0:
+            return cls.identity()
+        span = ADC_CODES - 1 - black_level
+        y = (np.arange(ADC_CODES) - black_level) / span  # f's output, relative
+        scale = 1 - np.exp(-strength)
+        with np.errstate(invalid="ignore"):
+            x = -np.log1p(-y * scale) / strength
+        slope0 = strength / scale
+        x = np.where(y >= 0, x, y / slope0)
+        return cls(black_level + span * x)
+
+    @property
+    def is_identity(self) -> bool:
+        return bool((self.linear == np.arange(ADC_CODES)).all())
+
+    def to_linear(self, raw: np.ndarray) -> np.ndarray:
+        """Raw codes (integers 0..4095, or NaN) -> float64 linear digital numbers."""
+        raw = np.asarray(raw, np.float64)
+        out = np.interp(raw, np.arange(ADC_CODES), self.linear)
+        return np.where(np.isfinite(raw), out, np.nan)
+
+    def to_raw(self, linear: np.ndarray) -> np.ndarray:
+        """``f``: linear digital numbers -> continuous raw codes (before the ADC rounds
+        and clips them; beyond the table ``f`` is extended with its end slopes)."""
+        linear = np.asarray(linear, np.float64)
+        codes = np.interp(linear, self.linear, np.arange(ADC_CODES, dtype=np.float64))
+        lo, hi = self.linear[:2], self.linear[-2:]
+        codes = np.where(linear < lo[0], (linear - lo[0]) / (lo[1] - lo[0]), codes)
+        return np.where(linear > hi[1], ADC_CODES - 1 + (linear - hi[1]) / (hi[1] - hi[0]),
+                        codes)
+
+
 @dataclass
 class HdrImage:
     """Merged radiance and its masks, arrays of one shape.

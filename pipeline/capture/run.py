@@ -48,7 +48,7 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
                 texels: int = 64, leds: list[int] | None = None, min_elevation_deg: float = 0.0,
                 white_shots: int = 4, calibration: bool = True,
                 faults: FaultPlan | None = None, sample=None, progress: bool = False,
-                client=None, check_only: bool = False) -> dict | None:
+                client=None, check_only: bool = False, optics=None) -> dict | None:
     """Run (or resume) a capture session into ``out``; the final manifest.
 
     Parameters
@@ -73,6 +73,9 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
         is always captured: the BRDF fit needs it).
     faults
         Faults of the simulated controller.
+    optics
+        The simulated cameras' lenses and response
+        (:class:`~pipeline.capture.sim_dome.Optics`; default its ``ideal()``).
     sample
         A :class:`~pipeline.core.staf.StafModel` to simulate instead of the
         synthetic ``sim`` family (its texel grid covers the sample).
@@ -143,12 +146,15 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
                           duration_s=max(frames - 1, 1) * interval_s, dome=dome,
                           width=resolution[0], height=resolution[1], fov_deg=fov_deg,
                           seed=seed, mirror_ball=plan.mirror_ball,
-                          time_scale=1.0 if realtime else 1000.0)
+                          time_scale=1.0 if realtime else 1000.0, optics=optics)
     info = {"simulation": {"family": sim, "seed": seed, "resolution": list(resolution),
                            "fov_deg": fov_deg, "texels": texels, "realtime": realtime,
                            "sample_size_m": world.sample_size_m,
                            "sample": "synthetic" if sample is None else "given",
-                           "faults": None if faults is None else _faults_dict(faults)}}
+                           "faults": None if faults is None else _faults_dict(faults),
+                           # Only when modelled: a session from before lenses were resumes.
+                           **({} if world.optics.is_ideal else
+                              {"optics": world.optics_truth()["design"]})}}
     session = None
     try:
         with world.controller(faults) as sim_ctl, \
@@ -241,13 +247,15 @@ def _write_truth(out: Path, world, truth, plan: CapturePlan) -> None:
     """The simulator's truth, for checking calibration and fits (not used by them)."""
     # A run killed while writing these left its temporary files (the model's staging
     # folder is cleared by its writer); they are this session's to remove.
-    for name in ("calibration", "wand"):
+    for name in ("calibration", "wand", "optics"):
         for tmp in (out / "truth").glob(f".{name}.tmp*"):
             tmp.unlink(missing_ok=True)
     world.truth.write(out / "truth" / "calibration.json")
     stage = {"commanded": [list(p) for p in plan.wand],
              "actual": [world.wand_position(p).tolist() for p in plan.wand]}
     write_text_atomic(out / "truth" / "wand.json", json.dumps(stage) + "\n")
+    write_text_atomic(out / "truth" / "optics.json",
+                      json.dumps(world.optics_truth(), indent=1) + "\n")
     model_dir = out / "truth" / "model"
     if not model_dir.exists():
         truth.write(model_dir)

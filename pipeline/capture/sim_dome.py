@@ -21,7 +21,7 @@ import os
 import time
 from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 from scipy.ndimage import map_coordinates
@@ -32,7 +32,7 @@ from .calibration import MirrorBall, rotation_exp
 from .camera import FlatSample, Scene, SimulatedCamera, render_spots
 from .clock import SessionClock
 from .dome import DomeGeometry, default_dome
-from .hdr import SensorResponse
+from .hdr import ResponseCurve, SensorResponse
 from .session import MirrorBallSpec, Operator
 from .sim_controller import FaultPlan, SimulatedDomeController, TriggerEvent
 
@@ -61,6 +61,54 @@ class BuildTolerances:
     principal_px: float = 2.0
     led_position_m: float = 0.003
     stage_repeatability_m: float = 2e-5
+
+
+@dataclass(frozen=True)
+class Optics:
+    """The simulated cameras' lenses and response, beyond a pinhole and a linear sensor.
+
+    Every camera's lens and sensor differ a little from the design's (draws of
+    standard deviation ``*_spread``, seeded by the dome's seed); what each one
+    got is the simulator's truth (:meth:`SimulatedDome.optics_truth`).
+
+    Attributes
+    ----------
+    distortion, distortion_spread
+        OpenCV's ``(k1, k2, p1, p2, k3)`` of the design lens
+        (:attr:`~pipeline.core.geometry.PinholeCamera.distortion`), and their spread
+        from lens to lens. The default: moderate barrel distortion, as a 16 mm lens
+        on a 2/3" machine-vision sensor has (0.9% at the corners of a 20-degree view).
+    vignetting, vignetting_spread
+        ``(a1, a2, a3)`` of the relative illumination ``1 + a1 r^2 + a2 r^4 + a3 r^6``
+        (``r`` in focal lengths; the default: 12% darker at a 20-degree view's corners).
+    response_knee, response_knee_spread
+        Strength of the cameras' compressive response
+        (:meth:`~pipeline.capture.hdr.ResponseCurve.knee`; 0 is a linear sensor).
+    """
+
+    distortion: tuple[float, float, float, float, float] = (-0.18, 0.12, 0.0, 0.0, 0.0)
+    distortion_spread: tuple[float, float, float, float, float] = (0.02, 0.03, 4e-4, 4e-4,
+                                                                   0.0)
+    vignetting: tuple[float, float, float] = (-2.5, 1.5, 0.0)
+    vignetting_spread: tuple[float, float, float] = (0.2, 0.2, 0.0)
+    response_knee: float = 0.6
+    response_knee_spread: float = 0.05
+
+    @classmethod
+    def ideal(cls) -> Optics:
+        """Pinhole cameras with linear sensors (the dome before lenses were modelled)."""
+        return cls((0.0,) * 5, (0.0,) * 5, (0.0,) * 3, (0.0,) * 3, 0.0, 0.0)
+
+    @property
+    def is_ideal(self) -> bool:
+        return self == Optics.ideal()
+
+    def draw(self, rng: np.random.Generator) -> tuple[tuple, tuple, float]:
+        """One camera's ``(distortion, vignetting, knee)``."""
+        distortion = tuple(float(v) for v in rng.normal(self.distortion, self.distortion_spread))
+        vignetting = tuple(float(v) for v in rng.normal(self.vignetting, self.vignetting_spread))
+        knee = max(0.0, float(rng.normal(self.response_knee, self.response_knee_spread)))
+        return distortion, vignetting, knee
 
 
 class _Dark(Scene):
@@ -143,6 +191,8 @@ class SimulatedDome(Operator):
     time_scale
         How much faster than real time the controller's exposures run
         (1 for real time).
+    optics
+        The cameras' lenses and response (default :meth:`Optics.ideal`).
     """
 
     def __init__(self, sample: StafModel, clock: SessionClock, *, start: float,
@@ -150,7 +200,8 @@ class SimulatedDome(Operator):
                  height: int = 96, fov_deg: float = 20.0, sample_size_m: float = 0.1,
                  tolerances: BuildTolerances | None = None, seed: int = 0,
                  gain: float = 3.0e4, psf_sigma_px: float = 1.0,
-                 mirror_ball: MirrorBallSpec | None = None, time_scale: float = 1000.0):
+                 mirror_ball: MirrorBallSpec | None = None, time_scale: float = 1000.0,
+                 optics: Optics | None = None):
         self.design = dome or default_dome()
         self.sample_model = sample
         self.clock = clock
@@ -164,21 +215,33 @@ class SimulatedDome(Operator):
         self.mirror_ball = MirrorBall(spec.center, spec.radius_m)
         self.nominal_cameras = self.design.nominal_cameras(width, height, fov_deg)
 
+        self.optics = optics or Optics.ideal()
         rng = np.random.default_rng([self.seed, 1])
-        built = []
+        # The lenses and sensors draw from their own stream: a dome's build is the
+        # same whatever its optics.
+        optics_rng = np.random.default_rng([self.seed, 3])
+        built, drawn = [], []
         for cam in self.nominal_cameras:
             spin = rotation_exp(rng.normal(0.0, np.radians(tol.camera_rotation_deg), 3))
+            distortion, vignetting, knee = self.optics.draw(optics_rng)
             built.append(PinholeCamera(
                 cam.width, cam.height, cam.focal_px * (1 + rng.normal(0.0, tol.focal_fraction)),
                 tuple(np.asarray(cam.principal) + rng.normal(0.0, tol.principal_px, 2)),
-                spin @ cam.rotation, cam.center + rng.normal(0.0, tol.camera_center_m, 3)))
+                spin @ cam.rotation, cam.center + rng.normal(0.0, tol.camera_center_m, 3),
+                distortion))
+            drawn.append((vignetting, knee))
         leds = self.design.leds + rng.normal(0.0, tol.led_position_m, self.design.leds.shape)
         self.truth = GeometricCalibration(built, leds, np.ones(len(leds), bool),
                                           {"source": "simulated dome as built"})
         self.sensor = SensorResponse(gain=gain)
         self.cameras = [SimulatedCamera(f"cam{c:02d}", c, pin, _Dark(), leds,
-                                        sensor=self.sensor, seed=self.seed)
-                        for c, pin in enumerate(built)]
+                                        sensor=self.sensor, seed=self.seed,
+                                        response=ResponseCurve.knee(knee,
+                                                                    self.sensor.black_level),
+                                        vignetting=vignetting)
+                        for c, (pin, (vignetting, knee)) in enumerate(zip(built, drawn,
+                                                                          strict=True))]
+        self._knees = [knee for _, knee in drawn]
         # Spot brightness: a peak of about 3/4 of full scale in the long exposure.
         peak = 0.75 * (self.sensor.saturation - self.sensor.black_level) / (gain * 0.082)
         self._spot_intensity = 2 * np.pi * psf_sigma_px**2 * peak
@@ -191,6 +254,19 @@ class SimulatedDome(Operator):
         self._shots: Counter = Counter()
         self._pool = ThreadPoolExecutor(max_workers=min(len(self.cameras), os.cpu_count() or 1),
                                         thread_name_prefix="sim-camera")
+
+    def optics_truth(self) -> dict:
+        """JSON-ready: each camera's lens and response as simulated (the distortion is
+        also in :attr:`truth`'s cameras), for checking a calibration against."""
+        return {"format": "staf-sim-optics", "version": 1,
+                "design": {k: (list(v) if isinstance(v, tuple) else v)
+                           for k, v in asdict(self.optics).items()},
+                "cameras": [{"name": cam.name,
+                             "distortion": cam.pinhole.to_dict()["distortion"],
+                             "vignetting": list(cam.vignetting),
+                             "response": {"model": "knee", "strength": knee,
+                                          "black_level": cam.sensor.black_level}}
+                            for cam, knee in zip(self.cameras, self._knees, strict=True)]}
 
     # ----------------------------------------------------------------- operator
     def mount(self, fixture: str) -> None:

@@ -132,9 +132,75 @@ def test_sensor_noise_either_side_of_the_poisson_limit():
     rng = np.random.default_rng(11)
     for electrons in (0.0, 0.5, 3.0, POISSON_LIMIT - 1, POISSON_LIMIT + 1, 1000.0):
         out = np.empty(n, np.uint16)
-        _digitize(np.full(n, electrons / 7.0), 7.0, read_noise, 64.0, rng, out)
+        _digitize(np.full(n, electrons / 7.0), 7.0, read_noise, 64.0, rng, out, np.empty(0))
         counts = out.astype(np.float64) - 64.0
         var = electrons + read_noise**2 + 1 / 12
         # 5 standard errors of the mean and of the variance (Gaussian: var * sqrt(2 / n)).
         assert abs(counts.mean() - electrons) < 5 * np.sqrt(var / n), electrons
         assert abs(counts.var() - var) < 5 * var * np.sqrt(2 / n), electrons
+
+
+# ------------------------------------------------------------------ lens and response
+def test_a_knee_response_keeps_black_and_full_scale_and_compresses_between():
+    from pipeline.capture.hdr import ResponseCurve
+
+    a = 0.6
+    curve = ResponseCurve.knee(a, 64.0)
+    lin = curve.linear
+    assert lin[64] == pytest.approx(64.0, abs=1e-12) and lin[4095] == pytest.approx(4095.0)
+    # f's slope (codes per linear number) is a / (1 - e^-a) at black, e^-a that at the top.
+    slope0 = a / (1 - np.exp(-a))
+    assert 1 / (lin[65] - lin[64]) == pytest.approx(slope0, rel=1e-3)
+    assert 1 / (lin[4095] - lin[4094]) == pytest.approx(slope0 * np.exp(-a), rel=1e-3)
+    assert (np.diff(lin) > 0).all() and (lin[65:4095] < np.arange(65, 4095)).all()
+    # Below black f goes on with its slope there.
+    np.testing.assert_allclose(np.diff(lin[:65]), 1 / slope0, rtol=1e-12)
+    codes = np.arange(4096.0)
+    np.testing.assert_allclose(curve.to_raw(curve.to_linear(codes)), codes, atol=1e-9)
+    np.testing.assert_allclose(curve.to_raw(curve.to_linear(codes[100:-1] + 0.37)),
+                               codes[100:-1] + 0.37, atol=1e-9)
+    assert np.isnan(curve.to_linear(np.array([np.nan]))).all()
+    assert ResponseCurve.knee(0.0).is_identity and not curve.is_identity
+    for bad in (np.arange(4095.0), np.r_[np.arange(4095.0), 4094.0], np.full(4096, np.nan)):
+        with pytest.raises(ValueError, match="response curve"):
+            ResponseCurve(bad)
+    with pytest.raises(ValueError, match="strength"):
+        ResponseCurve.knee(-0.1)
+
+
+def test_the_sensor_digitizes_through_its_response():
+    """The mean raw code of a noisy signal is f averaged over the signal's noise."""
+    from pipeline.capture.camera import _digitize
+    from pipeline.capture.hdr import ResponseCurve
+
+    curve = ResponseCurve.knee(0.6, 64.0)
+    n, read_noise = 400_000, 2.0
+    rng = np.random.default_rng(5)
+    for electrons in (10.0, 200.0, 1500.0, 3800.0):
+        out = np.empty(n, np.uint16)
+        _digitize(np.full(n, electrons / 7.0), 7.0, read_noise, 64.0, rng, out, curve.linear)
+        var = electrons + read_noise**2
+        x = 64.0 + electrons + np.sqrt(var) * np.linspace(-8, 8, 4001)
+        density = np.exp(-0.5 * np.linspace(-8, 8, 4001) ** 2)
+        expected = np.sum(np.clip(curve.to_raw(x), 0, 4095) * density) / density.sum()
+        spread = np.sqrt(var) * (curve.to_raw(64.0 + electrons + 1) - curve.to_raw(64.0 +
+                                                                                electrons))
+        assert abs(out.mean() - expected) < 5 * np.sqrt(spread**2 + 1 / 12) / np.sqrt(n) + 1e-3
+    linear = np.empty(n, np.uint16)
+    _digitize(np.full(n, 200 / 7.0), 7.0, read_noise, 64.0, rng, linear, np.empty(0))
+    assert out.mean() - linear.mean() > 100  # the knee is not the identity
+
+
+def test_vignetting_darkens_the_image_away_from_the_principal_point():
+    pin = PinholeCamera.look_at((0.0, 0.0, 0.8), width=40, height=30, fov_deg=20.0)
+    plain = SimulatedCamera("c", 0, pin, FlatSample(0.3, white), LEDS)
+    vignetting = (-2.5, 1.5, 0.3)
+    dim = SimulatedCamera("c", 0, pin, FlatSample(0.3, white), LEDS, vignetting=vignetting)
+    v, u = np.mgrid[0:30, 0:40] + 0.5
+    r2 = ((u - pin.principal[0]) ** 2 + (v - pin.principal[1]) ** 2) / pin.focal_px**2
+    share = 1 - 2.5 * r2 + 1.5 * r2**2 + 0.3 * r2**3
+    np.testing.assert_allclose(dim.radiance({0}), plain.radiance({0}) * share[..., None],
+                               rtol=1e-12)
+    assert share.min() < 0.95
+    with pytest.raises(ValueError, match="no light at the corners"):
+        SimulatedCamera("c", 0, pin, FlatSample(0.3, white), LEDS, vignetting=(-50.0, 0, 0))

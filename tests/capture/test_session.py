@@ -196,6 +196,9 @@ def test_run_capture_writes_truth_and_the_cli_settings(tmp_path):
     assert manifest["info"]["simulation"]["family"] == "rusting"
     assert (out / "truth" / "calibration.json").is_file()
     assert (out / "truth" / "model").is_dir()
+    optics = json.loads((out / "truth" / "optics.json").read_text())
+    assert optics["format"] == "staf-sim-optics" and len(optics["cameras"]) == 16
+    assert "optics" not in manifest["info"]["simulation"]  # ideal: as before lenses
     # Resuming a finished session captures nothing and keeps every byte.
     before = frame_bytes(out)
     again = run_capture(out, frames=2, interval_s=60.0, sim="rusting", resume=True, **SMALL)
@@ -264,3 +267,18 @@ def test_capture_command_line_on_workers(tmp_path):
     here = capture(tmp_path / "here")
     assert len(here) == 3 * 16
     assert capture(tmp_path / "workers", "--workers", "2") == here
+
+
+def test_a_session_with_lenses_records_them_and_resumes_only_with_them(tmp_path):
+    from pipeline.capture.sim_dome import Optics
+
+    out = tmp_path / "capture"
+    manifest = run_capture(out, frames=1, interval_s=60.0, sim="rusting", optics=Optics(),
+                           **SMALL)
+    assert manifest["info"]["simulation"]["optics"]["response_knee"] == Optics().response_knee
+    truth = json.loads((out / "truth" / "optics.json").read_text())
+    assert all(c["response"]["strength"] > 0 for c in truth["cameras"])
+    with pytest.raises(InputError, match="same settings"):
+        run_capture(out, frames=1, interval_s=60.0, sim="rusting", resume=True, **SMALL)
+    run_capture(out, frames=1, interval_s=60.0, sim="rusting", resume=True, optics=Optics(),
+                **SMALL)
