@@ -231,9 +231,10 @@ def cmd_synth(args) -> int:
 
 def cmd_compile_kernels(args) -> int:
     from .capture.camera import compile_kernels as compile_capture_kernels
+    from .capture.sim_dome import compile_kernels as compile_simulator_kernels
     from .fit.staf_fit import compile_kernels
 
-    seconds = compile_kernels() + compile_capture_kernels()
+    seconds = compile_kernels() + compile_capture_kernels() + compile_simulator_kernels()
     if args.json:
         _print_json({"seconds": round(seconds, 2)})
     else:

@@ -22,9 +22,7 @@ import numpy as np
 from ..core.brdf import rho_normalized
 from ..core.errors import DeviceError
 from ..core.geometry import PinholeCamera
-from .hdr import ADC_CODES, ResponseCurve, SensorResponse, merge_exposures
-
-_CODES = np.arange(ADC_CODES, dtype=np.float64)
+from .hdr import ResponseCurve, SensorResponse, merge_exposures
 
 POISSON_LIMIT = 30.0
 """Electrons above which the simulated shot noise is drawn from its Gaussian limit."""
@@ -211,7 +209,7 @@ class SimulatedCamera(Camera):
         self.seed = seed
         self.response = response or ResponseCurve.identity()
         # The ADC's lookup (empty: linear, no lookup per pixel).
-        self._adc = np.empty(0) if self.response.is_identity else self.response.linear
+        self._adc = np.empty(0) if self.response.is_identity else adc_table(self.response)
         self.vignetting = tuple(float(a) for a in vignetting)
         self._vignette = None if not any(self.vignetting) else _relative_illumination(
             pinhole, self.vignetting)
@@ -295,7 +293,7 @@ def compile_kernels() -> float:
     the seconds it took."""
     start = time.perf_counter()
     frame = np.empty(4, np.uint16)
-    for adc in (np.empty(0), ResponseCurve.knee(0.5).linear):
+    for adc in (np.empty(0), adc_table(ResponseCurve.knee(0.5))):
         _digitize(np.zeros(4), 1.0, 2.0, 64.0, np.random.default_rng(0), frame, adc)
     for images in ([frame, frame], [frame.astype(np.float64)] * 2,
                    [frame.astype(np.float32)] * 2):
@@ -315,11 +313,22 @@ def _relative_illumination(pinhole: PinholeCamera, vignetting) -> np.ndarray:
     return share
 
 
+def adc_table(response: ResponseCurve) -> np.ndarray:
+    """The response as ``_digitize`` reads it: ``[x0, f(x0), f(x0 + 1), ...]``, its raw
+    code (continuous) at every whole linear digital number ``x0 + k`` over the codes'
+    range. One lookup per pixel instead of a search of the 4096 codes (2x the whole
+    capture's time); a whole number is at most 1.4 codes, and over it the response's
+    curvature moves a linear interpolation by less than 1e-4 of a code."""
+    start = np.floor(response.linear[0])
+    linear = np.arange(start, np.ceil(response.linear[-1]) + 1.0)
+    return np.concatenate([[start], response.to_raw(linear)])
+
+
 @numba.njit(nogil=True, cache=True)  # compiled at set-up (staf compile-kernels)
 def _digitize(radiance, scale, read_noise, black_level, rng, out, adc):
     """One 12-bit frame: ``radiance`` ``(N,)`` times ``scale`` (gain x exposure) electrons,
     with shot and read noise, offset by the black level, through the camera's response
-    (``adc``: :attr:`ResponseCurve.linear`, empty for a linear one), rounded and clipped
+    (``adc``: :func:`adc_table`, empty for a linear one), rounded and clipped
     to the ADC's range.
 
     Shot noise is Poisson; above :data:`POISSON_LIMIT` electrons (and at 0) its Gaussian
@@ -335,6 +344,8 @@ def _digitize(radiance, scale, read_noise, black_level, rng, out, adc):
             counts = signal + np.sqrt(signal + read2) * z
         counts += black_level
         if adc.size:
-            counts = np.interp(counts, adc, _CODES)  # clamps at both ends: 0 and 4095
+            x = min(max(counts - adc[0], 0.0), adc.size - 2.0)
+            k = min(int(x), adc.size - 3)
+            counts = adc[k + 1] + (x - k) * (adc[k + 2] - adc[k + 1])
         counts += 0.5  # round half up in the cast
         out[i] = np.uint16(min(max(counts, 0.0), 4095.0))

@@ -21,8 +21,11 @@ import os
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
+
 from ..core.errors import InputError
 from ..core.folders import write_text_atomic
+from .board import BoardPose, BoardSpec, board_poses
 from .clock import SimulatedClock, WallClock
 from .controller import SerialController
 from .dome import DomeGeometry, default_dome
@@ -113,11 +116,14 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
     if not chosen:
         raise InputError(f"--min-elevation: no LED of the dome is {min_elevation_deg:g} "
                          "degrees or more above the sample")
+    board = BoardSpec() if calibration else None
     plan = CapturePlan(
         frames=frames, interval_s=interval_s, leds=chosen,
         cameras=tuple(range(len(dome.cameras))), white_shots=white_shots,
         wand=tuple(tuple(map(float, p)) for p in wand_positions()) if calibration else (),
-        **({} if calibration else {"mirror_ball": None}))
+        **({"board": board, "board_poses": _board_poses(dome, board),
+            "board_led": max(chosen, key=lambda i: dome.leds[i][2])}
+           if calibration else {"mirror_ball": None}))
     if sim is None:
         if faults is not None:
             raise InputError("capture: --sim-fault-rate, --sim-failed-lamp and "
@@ -247,18 +253,30 @@ def _write_truth(out: Path, world, truth, plan: CapturePlan) -> None:
     """The simulator's truth, for checking calibration and fits (not used by them)."""
     # A run killed while writing these left its temporary files (the model's staging
     # folder is cleared by its writer); they are this session's to remove.
-    for name in ("calibration", "wand", "optics"):
+    for name in ("calibration", "wand", "optics", "board"):
         for tmp in (out / "truth").glob(f".{name}.tmp*"):
             tmp.unlink(missing_ok=True)
     world.truth.write(out / "truth" / "calibration.json")
     stage = {"commanded": [list(p) for p in plan.wand],
              "actual": [world.wand_position(p).tolist() for p in plan.wand]}
     write_text_atomic(out / "truth" / "wand.json", json.dumps(stage) + "\n")
+    poses = [BoardPose.from_list(p) for p in plan.board_poses]
+    write_text_atomic(out / "truth" / "board.json", json.dumps(
+        {"asked": [p.to_list() for p in poses],
+         "actual": [world.board_pose(p).to_list() for p in poses]}) + "\n")
     write_text_atomic(out / "truth" / "optics.json",
                       json.dumps(world.optics_truth(), indent=1) + "\n")
     model_dir = out / "truth" / "model"
     if not model_dir.exists():
         truth.write(model_dir)
+
+
+def _board_poses(dome: DomeGeometry, board: BoardSpec) -> tuple[tuple[float, ...], ...]:
+    """The board's poses for this dome: tilted towards each camera lower than 45 degrees."""
+    cams = np.asarray(dome.cameras, np.float64)
+    low = cams[np.degrees(np.arctan2(cams[:, 2], np.hypot(cams[:, 0], cams[:, 1]))) < 45]
+    azimuths = np.degrees(np.arctan2(low[:, 1], low[:, 0]))
+    return tuple(tuple(p.to_list()) for p in board_poses(board, azimuths))
 
 
 def _hardware(out, plan, dome, port, camera_adapter, resume, progress, client) -> dict:

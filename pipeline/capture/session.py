@@ -4,7 +4,8 @@ A session drives a :class:`~pipeline.capture.controller.Controller` and a set
 of :class:`~pipeline.capture.camera.Camera` objects through a plan:
 
 1. calibration captures, once: the wand LED at every stage position
-   (``calibration/wand``), the mirror ball under every LED
+   (``calibration/wand``), a ChArUco board at every pose of the plan, lit by
+   one LED (``calibration/board``), the mirror ball under every LED
    (``calibration/mirror_ball``) and the white standard under every
    light/camera pair, averaged over several shots (``calibration/white``);
 2. one unit per time frame (``frames/0000`` ...), at its scheduled time: every
@@ -63,6 +64,7 @@ from ..core.errors import DeviceError, InputError
 from ..core.exr import write_exr
 from ..core.folders import read_header, staging_dir, write_text_atomic
 from ..core.geometry import PinholeCamera
+from .board import BoardPose, BoardSpec
 from .camera import Camera
 from .clock import SessionClock
 from .controller import Controller, ControllerError
@@ -83,6 +85,11 @@ class Operator(ABC):
     def move_wand(self, position_m: Sequence[float]) -> None:
         """Move the calibration wand's LED to ``position_m`` (dome frame, metres)."""
 
+    @abstractmethod
+    def move_board(self, board: BoardSpec, pose: BoardPose) -> None:
+        """Put the ChArUco board (``mount("board")``) in ``pose``, as near as one can: the
+        calibration solves for where it really is."""
+
 
 class PromptOperator(Operator):
     """An operator asked on the terminal (for hardware sessions)."""
@@ -99,6 +106,15 @@ class PromptOperator(Operator):
     def move_wand(self, position_m: Sequence[float]) -> None:
         x, y, z = (1000 * float(v) for v in position_m)
         self._ask(f"move the wand to ({x:.1f}, {y:.1f}, {z:.1f}) mm and press Enter ")
+
+    def move_board(self, board: BoardSpec, pose: BoardPose) -> None:
+        w, h = board.size_m
+        x, y, z = (1000 * v for v in pose.points(np.array([[w / 2, h / 2, 0.0]]))[0])
+        face = -pose.rotation[:, 2]
+        tilt = np.degrees(np.arccos(np.clip(face[2], -1, 1)))
+        azimuth = np.degrees(np.arctan2(face[1], face[0])) % 360
+        self._ask(f"put the board's centre at ({x:.0f}, {y:.0f}, {z:.0f}) mm, its face "
+                  f"tilted {tilt:.0f} degrees towards azimuth {azimuth:.0f}, and press Enter ")
 
 
 def wand_positions(half_width_m: float = 0.05, height_m: float = 0.1, steps: int = 6):
@@ -132,6 +148,10 @@ class CapturePlan:
         Shots of the white standard averaged per light/camera pair.
     wand
         ``(P, 3)`` stage positions of the wand; empty for no geometric calibration.
+    board, board_poses, board_led
+        The ChArUco board, the poses the operator is asked to put it in (each
+        :meth:`BoardPose.to_list`; empty for no board capture) and the LED that
+        lights it.
     mirror_ball
         The ball used to locate the LEDs, or ``None`` to skip that capture.
     """
@@ -144,6 +164,9 @@ class CapturePlan:
     white_shots: int = 4
     wand: tuple[tuple[float, float, float], ...] = ()
     mirror_ball: MirrorBallSpec | None = MirrorBallSpec()
+    board: BoardSpec | None = None
+    board_poses: tuple[tuple[float, ...], ...] = ()
+    board_led: int | None = None
 
     def __post_init__(self) -> None:
         if self.frames < 1:
@@ -157,6 +180,11 @@ class CapturePlan:
             raise InputError("capture plan: exposures must be positive microseconds")
         if self.white_shots < 1:
             raise InputError("capture plan: white_shots must be at least 1")
+        if self.board_poses and (self.board is None or self.board_led is None):
+            raise InputError("capture plan: board poses need a board and the LED that "
+                             "lights it")
+        for k, pose in enumerate(self.board_poses):
+            BoardPose.from_list(pose, f"capture plan: board pose {k}")
 
     @property
     def units(self) -> list[str]:
@@ -164,6 +192,8 @@ class CapturePlan:
         names = []
         if self.wand:
             names.append("calibration/wand")
+        if self.board_poses:
+            names.append("calibration/board")
         if self.mirror_ball is not None:
             names.append("calibration/mirror_ball")
         names.append("calibration/white")
@@ -172,16 +202,21 @@ class CapturePlan:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["wand"] = [list(p) for p in self.wand]
+        d["board"] = None if self.board is None else self.board.to_dict()
+        d["board_poses"] = [list(p) for p in self.board_poses]
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> CapturePlan:
-        ball = d.get("mirror_ball")
+        ball, board = d.get("mirror_ball"), d.get("board")
         return cls(int(d["frames"]), float(d["interval_s"]), tuple(d["leds"]),
                    tuple(d["cameras"]), tuple(d["exposures_us"]), int(d["white_shots"]),
                    tuple(tuple(map(float, p)) for p in d["wand"]),
                    None if ball is None else MirrorBallSpec(tuple(ball["center"]),
-                                                            float(ball["radius_m"])))
+                                                            float(ball["radius_m"])),
+                   None if board is None else BoardSpec.from_dict(board),
+                   tuple(tuple(map(float, p)) for p in d.get("board_poses", ())),
+                   d.get("board_led"))
 
 
 @dataclass
@@ -357,6 +392,8 @@ class CaptureSession:
         plan, cams, exps = self.plan, len(self._active), len(self.plan.exposures_us)
         if unit == "calibration/wand":
             return len(plan.wand) * cams * exps
+        if unit == "calibration/board":
+            return len(plan.board_poses) * cams * exps
         if unit == "calibration/white":
             return len(plan.leds) * cams * exps * plan.white_shots
         return len(plan.leds) * cams * exps
@@ -388,6 +425,24 @@ class CaptureSession:
             for p, position in enumerate(self.plan.wand):
                 self.operator.move_wand(position)
                 lights.append(self._process([self._shoot(log)], f"pos{p:03d}", mono=True))
+            images = self._collect(lights)
+        elif unit == "calibration/board":
+            self.operator.mount("board")
+            lights = []
+            try:
+                self.controller.light_on(self.plan.board_led)
+            except ControllerError as exc:
+                if exc.error != ErrorCode.LAMP_FAILED:
+                    raise
+                # Unlit, the board has no corners to find: calibration goes on without it.
+                log.skipped_leds.append(self.plan.board_led)
+                log.faults.append(f"lamp failed: LED {self.plan.board_led} (the board's)")
+            else:
+                for p, pose in enumerate(self.plan.board_poses):
+                    self.operator.move_board(self.plan.board, BoardPose.from_list(pose))
+                    lights.append(self._process([self._shoot(log)], f"pose{p:03d}",
+                                                mono=True))
+                self.controller.light_off(self.plan.board_led)
             images = self._collect(lights)
         else:
             fixture = {"calibration/mirror_ball": "mirror_ball",

@@ -22,12 +22,15 @@ import time
 from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
+from functools import lru_cache
 
+import numba
 import numpy as np
 from scipy.ndimage import map_coordinates
 
-from ..core.geometry import GeometricCalibration, PinholeCamera
+from ..core.geometry import GeometricCalibration, PinholeCamera, undistort
 from ..core.staf import StafModel
+from .board import BoardPose, BoardSpec
 from .calibration import MirrorBall, rotation_exp
 from .camera import FlatSample, Scene, SimulatedCamera, render_spots
 from .clock import SessionClock
@@ -36,7 +39,7 @@ from .hdr import ResponseCurve, SensorResponse
 from .session import MirrorBallSpec, Operator
 from .sim_controller import FaultPlan, SimulatedDomeController, TriggerEvent
 
-_FIXTURES = {"wand": 1, "mirror_ball": 2, "white_standard": 3, "sample": 4}
+_FIXTURES = {"wand": 1, "mirror_ball": 2, "white_standard": 3, "sample": 4, "board": 5}
 
 
 @dataclass(frozen=True)
@@ -53,6 +56,8 @@ class BuildTolerances:
         LED placement.
     stage_repeatability_m
         Of the wand's positioning stage.
+    board_placement_m, board_placement_deg
+        How far from the asked pose the operator puts the calibration board.
     """
 
     camera_center_m: float = 0.003
@@ -61,6 +66,8 @@ class BuildTolerances:
     principal_px: float = 2.0
     led_position_m: float = 0.003
     stage_repeatability_m: float = 2e-5
+    board_placement_m: float = 0.002
+    board_placement_deg: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -156,6 +163,135 @@ class MirrorBallScene(Scene):
             out = render_spots(pin, uv, self.intensity, self.psf_sigma_px) if facing.any() \
                 else out
         return np.repeat(out[..., None], 3, -1)
+
+
+class BoardScene(Scene):
+    """A printed ChArUco board at a pose, lit by the dome's lit LEDs (Lambertian: black
+    squares reflect 4%, white 90%), on a dark holder.
+
+    Each pixel averages ``supersample**2`` points over its area (the image's
+    anti-aliasing, which the corner finder's accuracy depends on); the lighting is
+    taken at the pixel's centre. A camera's undistorted pixel corners are found once
+    (:func:`_pixel_corners`); a point within a pixel is the bilinear mix of its
+    corners', and the board is a plane, so a point of it is a homography of those.
+    """
+
+    BLACK, WHITE = 0.04, 0.90
+
+    def __init__(self, board: BoardSpec, pose: BoardPose, *, supersample: int = 3,
+                 pixels_per_square: int = 240):
+        self.board, self.pose = board, pose
+        self.supersample = int(supersample)
+        self._pps = int(pixels_per_square)
+        self._albedo = _board_albedo(board, self._pps)
+
+    def radiance(self, camera, lights):
+        pin = camera.pinhole
+        out = np.zeros((pin.height, pin.width, 3))
+        face = -self.pose.rotation[:, 2]  # the printed side's normal
+        if (pin.center - self.pose.translation) @ face <= 0:
+            return out  # the camera sees the board's back
+        # Board (x, y, 1) -> camera (X, Y, Z): its inverse takes a normalized image
+        # point to the board point it sees, up to scale (positive in front).
+        to_camera = pin.rotation @ np.column_stack([
+            self.pose.rotation[:, 0], self.pose.rotation[:, 1],
+            self.pose.translation - pin.center])
+        albedo = np.empty((pin.height, pin.width))
+        centre = np.empty((pin.height, pin.width, 2))
+        _render_board(_pixel_corners(pin), np.linalg.inv(to_camera), self._albedo,
+                      float(self._pps / self.board.square_m), self.supersample, albedo,
+                      centre)
+        hit = self.pose.points(np.concatenate([centre, np.zeros_like(centre[..., :1])], -1)
+                               .reshape(-1, 3)).reshape(*centre.shape[:2], 3)
+        irradiance = np.zeros(albedo.shape)
+        for led in sorted(lights):
+            to_led = camera.leds[led] - hit
+            d2 = np.sum(to_led**2, axis=-1)
+            irradiance += camera.led_intensity * np.clip(to_led @ face / np.sqrt(d2), 0.0,
+                                                         None) / d2
+        out[:] = (albedo * irradiance / np.pi)[..., None]
+        return out
+
+
+_CORNERS: dict[int, tuple[PinholeCamera, np.ndarray]] = {}
+
+
+def _pixel_corners(pin: PinholeCamera) -> np.ndarray:
+    """``(H + 1, W + 1, 2)`` undistorted normalized image coordinates of the pixels'
+    corners (kept per camera: the board's poses all use them)."""
+    cached = _CORNERS.get(id(pin))
+    if cached is not None and cached[0] is pin:
+        return cached[1]
+    v, u = np.mgrid[0:pin.height + 1, 0:pin.width + 1].astype(np.float64)
+    xy = (np.stack([u, v], -1) - np.asarray(pin.principal)) / pin.focal_px
+    if pin.distorted:
+        xy = undistort(xy, pin.distortion)
+    if len(_CORNERS) >= 64:
+        _CORNERS.clear()
+    _CORNERS[id(pin)] = (pin, xy)
+    return xy
+
+
+@numba.njit(parallel=True, cache=True)  # compiled at set-up (staf compile-kernels)
+def _render_board(corners, to_board, albedo, texels_per_m, supersample, out, centre):
+    """:class:`BoardScene`'s reflectance per pixel (``out``, ``(H, W)``) and the board
+    coordinates its centre sees (``centre``, ``(H, W, 2)``, metres); ``albedo`` is the
+    board's pattern at ``texels_per_m``, 0 off the board and behind the camera."""
+    h, w = out.shape
+    rows, cols = albedo.shape
+    step = 1.0 / supersample
+    for r in numba.prange(h):
+        for c in range(w):
+            x00, y00 = corners[r, c, 0], corners[r, c, 1]
+            x01, y01 = corners[r, c + 1, 0], corners[r, c + 1, 1]
+            x10, y10 = corners[r + 1, c, 0], corners[r + 1, c, 1]
+            x11, y11 = corners[r + 1, c + 1, 0], corners[r + 1, c + 1, 1]
+            total = 0.0
+            for i in range(supersample + 1):
+                # The last pass is the pixel's centre, for the lighting.
+                fv = 0.5 if i == supersample else (i + 0.5) * step
+                for j in range(supersample if i < supersample else 1):
+                    fu = 0.5 if i == supersample else (j + 0.5) * step
+                    x = (x00 * (1 - fu) + x01 * fu) * (1 - fv) + (x10 * (1 - fu) + x11 * fu) * fv
+                    y = (y00 * (1 - fu) + y01 * fu) * (1 - fv) + (y10 * (1 - fu) + y11 * fu) * fv
+                    bx = to_board[0, 0] * x + to_board[0, 1] * y + to_board[0, 2]
+                    by = to_board[1, 0] * x + to_board[1, 1] * y + to_board[1, 2]
+                    bw = to_board[2, 0] * x + to_board[2, 1] * y + to_board[2, 2]
+                    if i == supersample:
+                        centre[r, c, 0] = bx / bw
+                        centre[r, c, 1] = by / bw
+                        continue
+                    if not bw > 0:
+                        continue
+                    # Pattern texel coordinates (texel centres at integer + 0.5).
+                    tx = bx / bw * texels_per_m - 0.5
+                    ty = by / bw * texels_per_m - 0.5
+                    if tx < -0.5 or ty < -0.5 or tx > cols - 0.5 or ty > rows - 0.5:
+                        continue
+                    tx = min(max(tx, 0.0), cols - 1.0)
+                    ty = min(max(ty, 0.0), rows - 1.0)
+                    i0 = min(int(ty), rows - 2)
+                    j0 = min(int(tx), cols - 2)
+                    fy, fx = ty - i0, tx - j0
+                    total += ((albedo[i0, j0] * (1 - fx) + albedo[i0, j0 + 1] * fx) * (1 - fy)
+                              + (albedo[i0 + 1, j0] * (1 - fx) + albedo[i0 + 1, j0 + 1] * fx)
+                              * fy)
+            out[r, c] = total / (supersample * supersample)
+
+
+def compile_kernels() -> float:
+    """Compile the simulator's numba kernels (the board's rendering) into numba's cache,
+    for ``staf compile-kernels``; the seconds it took."""
+    start = time.perf_counter()
+    _render_board(np.zeros((2, 2, 2)), np.eye(3), np.ones((2, 2)), 1.0, 1, np.empty((1, 1)),
+                  np.empty((1, 1, 2)))
+    return time.perf_counter() - start
+
+
+@lru_cache(maxsize=4)
+def _board_albedo(board: BoardSpec, pixels_per_square: int) -> np.ndarray:
+    return BoardScene.BLACK + (BoardScene.WHITE - BoardScene.BLACK) * board.image(
+        pixels_per_square).astype(np.float64)
 
 
 def _white(x, y):
@@ -278,13 +414,28 @@ class SimulatedDome(Operator):
         elif fixture == "mirror_ball":
             self._scene = MirrorBallScene(self.mirror_ball, self._spot_intensity, self._psf)
             self._state = ()
-        elif fixture == "wand":
+        elif fixture in ("wand", "board"):
             self._scene, self._state = _Dark(), ()
 
     def move_wand(self, position_m) -> None:
         actual = self.wand_position(position_m)
         self._scene = WandSpot(actual, self._spot_intensity, self._psf)
         self._state = tuple(_micrometres(position_m))
+
+    def move_board(self, board: BoardSpec, pose: BoardPose) -> None:
+        actual = self.board_pose(pose)
+        self._scene = BoardScene(board, actual)
+        self._state = tuple(_micrometres(pose.translation))
+
+    def board_pose(self, asked: BoardPose) -> BoardPose:
+        """Where the operator really puts the board when asked for ``asked`` (repeatable:
+        drawn from the asked pose)."""
+        key = [*_micrometres(asked.translation), *_micrometres(asked.rotation.ravel())]
+        rng = np.random.default_rng([self.seed, 5, *key])
+        tol = self.tolerances
+        turn = rotation_exp(rng.normal(0.0, np.radians(tol.board_placement_deg), 3))
+        return BoardPose(turn @ asked.rotation,
+                         asked.translation + rng.normal(0.0, tol.board_placement_m, 3))
 
     def wand_position(self, commanded) -> np.ndarray:
         """Where the stage really puts the wand when sent to ``commanded`` (repeatable)."""

@@ -5,6 +5,7 @@ Layout (``docs/formats.md``)::
     capture.json                 manifest: plan, dome, cameras, controller, units
     calibration.json             written by ``staf calibrate`` (geometry)
     calibration/wand/            camNN.exr: channel posPPP, wand spot radiance
+    calibration/board/           camNN.exr: channel poseKKK, ChArUco board radiance
     calibration/mirror_ball/     camNN.exr: channel ledLLL, highlight radiance
     calibration/white/           camNN.exr: ledLLL.R/.G/.B, white standard radiance
     frames/FFFF/                 camNN.exr: ledLLL.R/.G/.B, sample radiance

@@ -147,6 +147,11 @@ def distort(xy: np.ndarray, distortion) -> np.ndarray:
     return _distort(np.asarray(xy, np.float64), distortion)[0]
 
 
+def distortion_jacobian(xy: np.ndarray, distortion) -> np.ndarray:
+    """``(..., 2, 2)`` derivative of :func:`distort` with respect to its ``(x, y)``."""
+    return _distort(np.asarray(xy, np.float64), distortion, jacobian=True)[1]
+
+
 def undistort(xy_d: np.ndarray, distortion, *, iterations: int = 20) -> np.ndarray:
     """Inverse of :func:`distort`: ``(..., 2)`` distorted normalized coordinates ->
     undistorted ones, by Newton's method from ``xy_d`` (exact to ~1e-15 within a few

@@ -102,10 +102,59 @@ def test_bundle_adjustment_recovers_cameras_from_exact_observations():
         np.testing.assert_allclose(cam.rotation, true.rotation, atol=1e-6)
 
 
-def test_bundle_adjustment_needs_six_observations_per_camera():
+def test_bundle_adjustment_recovers_lenses_and_board_poses_from_exact_observations():
+    """Cameras with distorted lenses, the wand and a ChArUco board at 11 poses: the joint
+    solve finds every lens, camera and pose from the nominal dome and rough poses."""
+    from pipeline.capture.board import BoardSpec, board_poses
+    from pipeline.capture.calibration import BoardViews
+    from pipeline.capture.sim_dome import Optics
+
+    rng = np.random.default_rng(5)
+    nominal = default_dome().nominal_cameras(128, 96)
+    optics = Optics()
+    truth = [PinholeCamera(c.width, c.height, c.focal_px, c.principal, c.rotation, c.center,
+                           optics.draw(rng)[0]) for c in _perturbed(nominal, rng)]
+    stage = wand_positions(steps=5)
+    spec = BoardSpec()
+    poses = board_poses(spec, [18.0, 90.0, 162.0, 234.0, 306.0])[:11]
+
+    def inside(uv):
+        return (uv > 2).all(-1) & (uv[..., 0] < 126) & (uv[..., 1] < 94)
+
+    wand = np.stack([cam.project(stage) for cam in truth])
+    wand[~inside(wand)] = np.nan
+    corners = np.stack([np.stack([cam.project(p.points(spec.corners)) for p in poses])
+                        for cam in truth])
+    facing = np.array([[(cam.center - p.translation) @ -p.rotation[:, 2] > 0 for p in poses]
+                       for cam in truth])
+    corners[~inside(corners) | ~facing[..., None]] = np.nan
+    # Where the operator was asked to put the board: 3 mm and 2 degrees off.
+    rough = [type(p)(rotation_exp(rng.normal(0, np.radians(2), 3)) @ p.rotation,
+                     p.translation + rng.normal(0, 0.003, 3)) for p in poses]
+    result = bundle_adjust(nominal, wand, stage, board=BoardViews(spec.corners, corners, rough),
+                           pixel_sigma=0.01, stage_sigma_m=1e-6)
+    assert result.outliers == 0 and result.rms_px < 1e-4
+    for cam, true in zip(result.cameras, truth, strict=True):
+        assert np.linalg.norm(cam.center - true.center) < 1e-6
+        np.testing.assert_allclose(cam.distortion, true.distortion, atol=1e-4)
+        g = np.stack(np.meshgrid(np.arange(0, 129, 16.0), np.arange(0, 97, 16.0)), -1)
+        points = true.center + true.rays(g.reshape(-1, 2))
+        np.testing.assert_allclose(cam.project(points), g.reshape(-1, 2), atol=1e-5)
+    for pose, true in zip(result.board_poses, poses, strict=True):
+        np.testing.assert_allclose(pose.translation, true.translation, atol=1e-7)
+        np.testing.assert_allclose(pose.rotation, true.rotation, atol=1e-7)
+    # A pinhole solve of the same views cannot fit them.
+    pinhole = bundle_adjust(nominal, wand, stage, board=BoardViews(spec.corners, corners,
+                                                                   rough),
+                            distortion=False, pixel_sigma=0.01, stage_sigma_m=1e-6)
+    assert pinhole.rms_px > 0.01 and all(c.distortion == (0.0,) * 5 for c in pinhole.cameras)
+
+
+def test_bundle_adjustment_needs_eight_observations_per_camera():
     nominal = default_dome().nominal_cameras(64, 48)[:2]
     obs = np.full((2, 5, 2), np.nan)
-    with pytest.raises(InputError, match="camera 0 saw 0 wand positions"):
+    with pytest.raises(InputError, match="camera 0 keeps 0 wand positions and 0 board "
+                                         "corners; at least 8"):
         bundle_adjust(nominal, obs, np.zeros((5, 3)))
 
 
@@ -134,24 +183,53 @@ def test_mirror_ball_highlights_obey_the_reflection_law_and_rays_find_the_led():
 
 @pytest.fixture(scope="module")
 def calibrated(tmp_path_factory):
-    """A calibration capture of the simulated dome at the default 128x96, then calibrate."""
+    """A calibration capture of the simulated dome at the default 128x96 with real lenses
+    and sensors, calibrated with and without modelling the lenses."""
+    from pipeline.capture.sim_dome import Optics
+
     out = tmp_path_factory.mktemp("calibration") / "capture"
-    run_capture(out, frames=1, interval_s=60.0, sim="drying", white_shots=1, texels=8, seed=4)
-    return calibrate_capture(out), GeometricCalibration.read(out / "truth" / "calibration.json")
+    run_capture(out, frames=1, interval_s=60.0, sim="drying", white_shots=1, texels=8, seed=4,
+                optics=Optics())
+    pinhole = calibrate_capture(out, distortion=False)
+    return calibrate_capture(out), GeometricCalibration.read(out / "truth" / "calibration.json"), \
+        pinhole
+
+
+def distortion_field_px(camera: PinholeCamera, step: float = 2.0) -> np.ndarray:
+    """``(N, 2)`` how far the lens moves each point of the frame (a grid over it, its edges
+    included), in pixels: the pixel minus where a pinhole would image its ray."""
+    from pipeline.core.geometry import undistort
+
+    g = np.stack(np.meshgrid(np.arange(0, camera.width + step / 2, step),
+                             np.arange(0, camera.height + step / 2, step)), -1).reshape(-1, 2)
+    xy = undistort((g - np.asarray(camera.principal)) / camera.focal_px, camera.distortion)
+    return g - (xy * camera.focal_px + np.asarray(camera.principal))
 
 
 def test_calibration_against_simulator_truth(calibrated):
-    """Must show: RMS reprojection < 0.5 px, centres within 1 mm, light directions 0.2 deg."""
-    cal, truth = calibrated
+    """Must show (128x96, distorted lenses): reprojection RMS < 0.3 px, the lenses'
+    distortion within 0.1 px over the frame, centres within 1 mm, light directions within
+    0.2 degrees; and ignoring the lenses misses all but the first."""
+    cal, truth, pinhole = calibrated
     report = cal.report["cameras"]
-    assert report["rms_reprojection_px"] < 0.5
+    assert report["rms_reprojection_px"] < 0.3
+    assert report["board_rms_px"] < 0.3 and report["wand_rms_px"] < 0.05
     assert min(report["observations"]) >= 50
+    assert cal.report["board"]["poses_seen"] == cal.report["board"]["poses"]
     centre_error = [np.linalg.norm(a.center - b.center)
                     for a, b in zip(cal.cameras, truth.cameras, strict=True)]
     assert max(centre_error) < 1e-3
     for a, b in zip(cal.cameras, truth.cameras, strict=True):
         assert a.focal_px == pytest.approx(b.focal_px, rel=0.005)
         assert np.abs(np.subtract(a.principal, b.principal)).max() < 1.0
+        moved = distortion_field_px(b)
+        assert np.linalg.norm(moved, axis=-1).max() > 0.5  # the lens is there to find
+        assert np.linalg.norm(distortion_field_px(a) - moved, axis=-1).max() < 0.1
+    worse = [np.linalg.norm(a.center - b.center)
+             for a, b in zip(pinhole.cameras, truth.cameras, strict=True)]
+    assert max(worse) > 1e-3 and np.mean(worse) > 2 * np.mean(centre_error)
+    leds = np.flatnonzero(pinhole.led_located)
+    assert angle_deg(pinhole.leds[leds], truth.leds[leds]).max() > 0.4
     leds = np.flatnonzero(cal.led_located)
     assert leds.size == 80
     assert angle_deg(cal.leds[leds], truth.leds[leds]).max() < 0.2
@@ -161,12 +239,12 @@ def test_calibration_against_simulator_truth(calibrated):
 
 
 def test_calibration_file_round_trips_and_rejects_damage(calibrated, tmp_path):
-    cal, _ = calibrated
+    cal, _, _ = calibrated
     path = cal.write(tmp_path / "calibration.json")
     back = GeometricCalibration.read(path)
     for a, b in zip(cal.cameras, back.cameras, strict=True):
         np.testing.assert_array_equal(a.rotation, b.rotation)
-        assert a.focal_px == b.focal_px
+        assert a.focal_px == b.focal_px and a.distortion == b.distortion
     np.testing.assert_array_equal(back.leds, cal.leds)
     text = path.read_text().replace('"focal_px"', '"focal"', 1)
     (tmp_path / "bad.json").write_text(text)

@@ -170,7 +170,7 @@ def test_a_knee_response_keeps_black_and_full_scale_and_compresses_between():
 
 def test_the_sensor_digitizes_through_its_response():
     """The mean raw code of a noisy signal is f averaged over the signal's noise."""
-    from pipeline.capture.camera import _digitize
+    from pipeline.capture.camera import _digitize, adc_table
     from pipeline.capture.hdr import ResponseCurve
 
     curve = ResponseCurve.knee(0.6, 64.0)
@@ -178,7 +178,7 @@ def test_the_sensor_digitizes_through_its_response():
     rng = np.random.default_rng(5)
     for electrons in (10.0, 200.0, 1500.0, 3800.0):
         out = np.empty(n, np.uint16)
-        _digitize(np.full(n, electrons / 7.0), 7.0, read_noise, 64.0, rng, out, curve.linear)
+        _digitize(np.full(n, electrons / 7.0), 7.0, read_noise, 64.0, rng, out, adc_table(curve))
         var = electrons + read_noise**2
         x = 64.0 + electrons + np.sqrt(var) * np.linspace(-8, 8, 4001)
         density = np.exp(-0.5 * np.linspace(-8, 8, 4001) ** 2)

@@ -214,7 +214,7 @@ def test_twelve_frame_session_completes_at_a_realistic_fault_rate(clean, tmp_pat
 
 
 def test_the_full_plan_survives_five_percent_damaged_frames(tmp_path):
-    """Thousands of exchanges (wand, mirror ball, 80 LEDs, 4 white shots): with 3 tries
+    """Thousands of exchanges (wand, board, mirror ball, 80 LEDs, 4 white shots): with 3 tries
     a command failed about once in 10^3 at this rate, so such a session almost never
     completed; with 8, once in 10^8."""
     out = tmp_path / "capture"
@@ -223,7 +223,7 @@ def test_the_full_plan_survives_five_percent_damaged_frames(tmp_path):
                 "--json")
     assert done.returncode == 0, done.stderr
     summary = json.loads(done.stdout)
-    assert summary["units"] == 4 and summary["exchanges"] > 2000
+    assert summary["units"] == 5 and summary["exchanges"] > 2000
     n, p = summary["exchanges"], 1 - 0.95**2
     lo = n * p / (1 - p) - 6 * math.sqrt(n * p) / (1 - p)
     assert summary["retries"] >= lo  # the line was as damaged as asked
