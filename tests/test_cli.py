@@ -193,7 +193,7 @@ def test_capture_and_calibrate_through_the_command_line(tmp_path):
     assert done.returncode == 0, done.stderr
     summary = json.loads(done.stdout)
     assert summary["faults"] == ["lamp failed: LED 84"]
-    assert summary["units"] == 6  # wand, board, mirror ball, white standard, two frames
+    assert summary["units"] == 7  # response, wand, board, mirror ball, white, two frames
     # A second run refuses the used folder; --resume with the same line is a no-op.
     again = run(*args)
     assert again.returncode == 1 and "--resume" in again.stderr

@@ -39,12 +39,16 @@ class SensorResponse:
         maximum, or the start of the sensor's non-linear knee).
     read_noise
         Standard deviation of a dark pixel, digital numbers.
+    linearization
+        The camera's response, when it is not linear (:func:`fit_response`): raw
+        values are looked up in it before they are merged.
     """
 
     gain: float = 1.0
     black_level: float = 64.0
     saturation: float = 4000.0
     read_noise: float = 2.0
+    linearization: ResponseCurve | None = None
 
     def dark_noise(self, exposure_s: float) -> float:
         """Standard deviation of a dark pixel's radiance at ``exposure_s`` (radiance units)."""
@@ -113,6 +117,29 @@ class ResponseCurve:
         x = np.where(y >= 0, x, y / slope0)
         return cls(black_level + span * x)
 
+    @classmethod
+    def polynomial(cls, coefficients, black_level: float, saturation: float) -> ResponseCurve:
+        """The inverse response ``black + span * sum_k c_k x^k`` (``k = 1..D``,
+        ``x = (code - black) / span``, ``span = saturation - black``) that
+        :func:`fit_response` finds, over every code: below black it goes on with its
+        slope there; past the saturation level, where no bracket measures it, with
+        its slope at saturation (the merge never reads those codes as values).
+
+        Raises
+        ------
+        ValueError
+            When that is not increasing over the codes (no response can be).
+        """
+        c = np.asarray(coefficients, np.float64)
+        span = float(saturation) - float(black_level)
+        x = (np.arange(ADC_CODES) - black_level) / span
+        powers = np.arange(1, c.size + 1)
+        inside = np.clip(x, 0.0, 1.0)
+        value = (inside[:, None] ** powers) @ c
+        slope0, slope1 = c[0], float(powers @ c)  # d(value)/dx at 0 and 1
+        value = np.where(x < 0, x * slope0, np.where(x > 1, value + (x - 1) * slope1, value))
+        return cls(black_level + span * value)
+
     @property
     def is_identity(self) -> bool:
         return bool((self.linear == np.arange(ADC_CODES)).all())
@@ -166,7 +193,8 @@ def merge_exposures(images, exposures_s=DEFAULT_EXPOSURES_S,
     exposures_s
         K exposure times in seconds, all positive.
     sensor
-        The sensor's linear response (default :class:`SensorResponse`).
+        The sensor's response (default :class:`SensorResponse`): its raw values
+        are linearized through ``sensor.linearization`` first, when it has one.
 
     Returns
     -------
@@ -193,20 +221,26 @@ def merge_exposures(images, exposures_s=DEFAULT_EXPOSURES_S,
     radiance = np.empty(stack.shape[1], np.float32)
     valid = np.empty(stack.shape[1], bool)
     saturated = np.empty(stack.shape[1], bool)
+    linear = np.empty(0) if sensor.linearization is None else sensor.linearization.linear
     _merge(stack, exposures, float(sensor.black_level), float(sensor.gain),
-           float(sensor.saturation), radiance, valid, saturated)
+           float(sensor.saturation), linear, radiance, valid, saturated)
     return HdrImage(radiance.reshape(shape), valid.reshape(shape), saturated.reshape(shape))
 
 
 @numba.njit(nogil=True, cache=True)  # compiled at set-up (staf compile-kernels)
-def _merge(stack, exposures, black, gain, saturation, radiance, valid, saturated):
-    """:func:`merge_exposures` per pixel: ``stack`` ``(K, N)`` raw values, outputs ``(N,)``.
+def _merge(stack, exposures, black, gain, saturation, linear, radiance, valid, saturated):
+    """:func:`merge_exposures` per pixel: ``stack`` ``(K, N)`` raw values, outputs ``(N,)``;
+    ``linear``: :attr:`ResponseCurve.linear` to look raw values up in (linearly between
+    codes), or empty for a linear sensor.
 
     Float64 throughout, each sum in exposure order, so a pixel's radiance is what the
     same arithmetic on whole arrays gives; one pass instead of a dozen ``(K, N)``
     temporaries (a 1300x1030 RGB pair took 0.35 s so)."""
     shortest = np.argmin(exposures)
-    lower_bound = (saturation - black) / (gain * exposures[shortest])
+    top = saturation
+    if linear.size:
+        top = _lookup(linear, saturation)
+    lower_bound = (top - black) / (gain * exposures[shortest])
     for i in range(stack.shape[1]):
         total = 0.0
         merged = 0.0
@@ -219,6 +253,8 @@ def _merge(stack, exposures, black, gain, saturation, radiance, valid, saturated
             any_finite = True
             if value < saturation:
                 any_unsaturated = True
+                if linear.size:
+                    value = _lookup(linear, value)
                 t = exposures[k]
                 total += t
                 merged += t * ((value - black) / (gain * t))
@@ -231,3 +267,97 @@ def _merge(stack, exposures, black, gain, saturation, radiance, valid, saturated
             radiance[i] = np.float32(np.nan)
         valid[i] = total > 0 or all_saturated
         saturated[i] = all_saturated
+
+
+@numba.njit(nogil=True, cache=True)
+def _lookup(linear, value):
+    """``linear`` at a raw value (between codes: linearly; clamped to the codes)."""
+    x = min(max(value, 0.0), linear.size - 1.0)
+    k = min(int(x), linear.size - 2)
+    return linear[k] + (x - k) * (linear[k + 1] - linear[k])
+
+
+def fit_response(frames, exposures_s, sensor: SensorResponse, *, degree: int = 4,
+                 what: str = "camera") -> tuple[ResponseCurve, dict]:
+    """A camera's response from raw frames of a still scene at a bracket of exposures.
+
+    Mitsunaga and Nayar's model: the inverse response is a polynomial, ``linear(z) =
+    black + span * sum_k c_k x^k`` (``k = 1..degree``, ``x = (z - black) / span``,
+    ``span = saturation - black``: no light reads black), scaled so that it keeps
+    the saturation level (a bracket measures the response up to a factor, which the
+    white standard divides out). A pixel of exposure ``E_i`` read ``z_ij`` at ``t_j``
+    gives ``linear(z_ij) - black = E_i t_j``; with each ``E_i`` projected out, the
+    coefficients are the total least-squares solution (the smallest generalized
+    eigenvector of the residual over the signal, so no coefficient's scale decides
+    it), each value weighed by its shot and read noise, in three rounds.
+
+    OpenCV's ``CalibrateDebevec`` and ``CalibrateRobertson`` take 8-bit images only:
+    on 12-bit brackets of the dome's white standard they were 15% and 90% off the
+    simulator's truth (``benchmarks/bench_calibration.py``), where this is 0.1-0.7%
+    for knees of strength 0 to 1.2. Degree 4 is what the data determine: 6 and 8
+    were 0.4% and 2.6% off on the same frames.
+
+    Parameters
+    ----------
+    frames
+        ``(K, ...)`` raw codes of the same pixels (any shape, colour channels as
+        pixels) at the K exposures.
+    exposures_s
+        ``(K,)`` exposure times (seconds).
+    sensor
+        Its black level, saturation level and read noise.
+    what
+        Names the camera in errors.
+
+    Returns
+    -------
+    (ResponseCurve, report) : the curve and ``{"degree", "coefficients", "pixels",
+    "rms_noise"}`` (the fit's residual RMS in noise standard deviations).
+
+    Raises
+    ------
+    InputError
+        Naming ``what``, when the bracket cannot determine the response: too few
+        exposures, too few pixels seen unsaturated above the dark noise at two of
+        them or more, or no increasing response fits.
+    """
+    import scipy.linalg
+
+    from ..core.errors import InputError
+
+    t = np.asarray(exposures_s, np.float64)
+    z = np.asarray(frames, np.float64).reshape(t.size, -1)
+    if t.size < degree + 1 or not (t > 0).all():
+        raise InputError(f"{what}: a response needs {degree + 1} positive exposures or more, "
+                         f"got {t.size}")
+    black, top = float(sensor.black_level), float(sensor.saturation)
+    span = top - black
+    usable = np.isfinite(z) & (z < top) & (z > black + 3 * sensor.read_noise)
+    keep = usable.sum(axis=0) >= 2
+    if keep.sum() < 100:
+        raise InputError(f"{what}: the response bracket has {int(keep.sum())} pixels seen "
+                         "at two exposures or more; at least 100 are needed")
+    z, usable = z[:, keep].T, usable[:, keep].T  # (N, K)
+    x = np.where(usable, (z - black) / span, 0.0)
+    powers = x[..., None] ** np.arange(1, degree + 1)  # (N, K, D)
+    signal = x * span  # a linear sensor's, the first round's weights
+    for _ in range(3):
+        w = np.where(usable, 1.0 / (np.maximum(signal, 0.0) + sensor.read_noise**2), 0.0)
+        wt = w * t
+        weighted = powers * w[..., None]
+        G = np.einsum("nkc,nkd->cd", weighted, powers)
+        v = np.einsum("nk,nkc->nc", wt, powers)
+        M = G - np.einsum("nc,nd->cd", v / (wt * t).sum(axis=1)[:, None], v)
+        _, vectors = scipy.linalg.eigh(M, G)
+        c = vectors[:, 0] / vectors[:, 0].sum()  # keeps the saturation level
+        signal = span * (powers @ c)
+    exposure = (wt * signal).sum(axis=1) / (wt * t).sum(axis=1)
+    residual = np.where(usable, (signal - exposure[:, None] * t) * np.sqrt(w), 0.0)
+    try:
+        curve = ResponseCurve.polynomial(c, black, top)
+    except ValueError:
+        raise InputError(f"{what}: no increasing response fits the bracket (is the scene "
+                         "still, and lit the same at every exposure?)") from None
+    return curve, {"degree": degree, "coefficients": [float(v) for v in c],
+                   "pixels": int(keep.sum()),
+                   "rms_noise": float(np.sqrt((residual**2).sum() / usable.sum()))}

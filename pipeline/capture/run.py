@@ -72,8 +72,9 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
     leds, min_elevation_deg
         LEDs to use (default: every LED at least ``min_elevation_deg`` above the sample).
     calibration
-        Capture the wand and mirror-ball calibration units (the white standard
-        is always captured: the BRDF fit needs it).
+        Capture the wand, board and mirror-ball calibration units (the response
+        bracket and the white standard are always captured: the BRDF fit needs
+        them).
     faults
         Faults of the simulated controller.
     optics
@@ -121,8 +122,11 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
         frames=frames, interval_s=interval_s, leds=chosen,
         cameras=tuple(range(len(dome.cameras))), white_shots=white_shots,
         wand=tuple(tuple(map(float, p)) for p in wand_positions()) if calibration else (),
-        **({"board": board, "board_poses": _board_poses(dome, board),
-            "board_led": max(chosen, key=lambda i: dome.leds[i][2])}
+        # The response is measured in every session, as the white standard is: no fit
+        # of the frames is right without it.
+        response_exposures_us=RESPONSE_BRACKET_US,
+        calibration_led=max(chosen, key=lambda i: dome.leds[i][2]),
+        **({"board": board, "board_poses": _board_poses(dome, board)}
            if calibration else {"mirror_ball": None}))
     if sim is None:
         if faults is not None:
@@ -269,6 +273,12 @@ def _write_truth(out: Path, world, truth, plan: CapturePlan) -> None:
     model_dir = out / "truth" / "model"
     if not model_dir.exists():
         truth.write(model_dir)
+
+
+#: The response bracket: 0.1 ms to 0.32 s, three exposures an octave (the white
+#: standard's radiance spans less than an octave in a view, so each code of the ADC
+#: is reached at some exposure).
+RESPONSE_BRACKET_US = tuple(round(320_000 * 2.0 ** (-k / 3)) for k in range(36, -1, -1))
 
 
 def _board_poses(dome: DomeGeometry, board: BoardSpec) -> tuple[tuple[float, ...], ...]:

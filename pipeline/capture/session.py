@@ -43,7 +43,7 @@ import shutil
 from abc import ABC, abstractmethod
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -69,7 +69,13 @@ from .camera import Camera
 from .clock import SessionClock
 from .controller import Controller, ControllerError
 from .dome import DomeGeometry
-from .hdr import DEFAULT_EXPOSURES_S, merge_exposures
+from .hdr import (
+    DEFAULT_EXPOSURES_S,
+    ResponseCurve,
+    SensorResponse,
+    fit_response,
+    merge_exposures,
+)
 from .protocol import ErrorCode
 
 
@@ -148,10 +154,14 @@ class CapturePlan:
         Shots of the white standard averaged per light/camera pair.
     wand
         ``(P, 3)`` stage positions of the wand; empty for no geometric calibration.
-    board, board_poses, board_led
-        The ChArUco board, the poses the operator is asked to put it in (each
-        :meth:`BoardPose.to_list`; empty for no board capture) and the LED that
-        lights it.
+    board, board_poses
+        The ChArUco board and the poses the operator is asked to put it in (each
+        :meth:`BoardPose.to_list`; empty for no board capture).
+    response_exposures_us
+        The bracket of exposures the cameras' response is measured from, on the
+        white standard (empty: the cameras are taken as linear).
+    calibration_led
+        The LED that lights the board and the response bracket.
     mirror_ball
         The ball used to locate the LEDs, or ``None`` to skip that capture.
     """
@@ -166,7 +176,8 @@ class CapturePlan:
     mirror_ball: MirrorBallSpec | None = MirrorBallSpec()
     board: BoardSpec | None = None
     board_poses: tuple[tuple[float, ...], ...] = ()
-    board_led: int | None = None
+    response_exposures_us: tuple[int, ...] = ()
+    calibration_led: int | None = None
 
     def __post_init__(self) -> None:
         if self.frames < 1:
@@ -180,9 +191,14 @@ class CapturePlan:
             raise InputError("capture plan: exposures must be positive microseconds")
         if self.white_shots < 1:
             raise InputError("capture plan: white_shots must be at least 1")
-        if self.board_poses and (self.board is None or self.board_led is None):
-            raise InputError("capture plan: board poses need a board and the LED that "
-                             "lights it")
+        if self.board_poses and self.board is None:
+            raise InputError("capture plan: board poses need a board")
+        if (self.board_poses or self.response_exposures_us) and self.calibration_led is None:
+            raise InputError("capture plan: a board or a response bracket needs the LED "
+                             "that lights it (calibration_led)")
+        if self.response_exposures_us and min(self.response_exposures_us) < 1:
+            raise InputError("capture plan: the response bracket's exposures must be "
+                             "positive microseconds")
         for k, pose in enumerate(self.board_poses):
             BoardPose.from_list(pose, f"capture plan: board pose {k}")
 
@@ -190,6 +206,8 @@ class CapturePlan:
     def units(self) -> list[str]:
         """Unit names in capture order."""
         names = []
+        if self.response_exposures_us:
+            names.append("calibration/response")
         if self.wand:
             names.append("calibration/wand")
         if self.board_poses:
@@ -216,7 +234,8 @@ class CapturePlan:
                                                             float(ball["radius_m"])),
                    None if board is None else BoardSpec.from_dict(board),
                    tuple(tuple(map(float, p)) for p in d.get("board_poses", ())),
-                   d.get("board_led"))
+                   tuple(int(v) for v in d.get("response_exposures_us", ())),
+                   d.get("calibration_led"))
 
 
 @dataclass
@@ -232,6 +251,7 @@ class _UnitLog:
     skipped_leds: list[int] = field(default_factory=list)
     faults: list[str] = field(default_factory=list)
     controller: dict = field(default_factory=dict)
+    response: dict = field(default_factory=dict)
 
 
 class CaptureSession:
@@ -278,6 +298,9 @@ class CaptureSession:
         self.client = client
         self._active = list(plan.cameras)
         self._exposure: dict[int, int] = {}
+        # Each camera's measured response (calibration/response), applied to every
+        # merge after it.
+        self._linearization: dict[int, ResponseCurve] = {}
         self._bar = None
         self.started = False
         """Whether :meth:`run` got past its checks and wrote to the folder."""
@@ -334,6 +357,11 @@ class CaptureSession:
             start = self.clock.now()
         self.started = True
         finished = {d["unit"] for d in done}
+        for d in done:
+            for cam, fitted in d.get("response", {}).items():
+                sensor = self.cameras[int(cam)].sensor
+                self._linearization[int(cam)] = ResponseCurve.polynomial(
+                    fitted["coefficients"], sensor.black_level, sensor.saturation)
         for d in done:  # cameras dropped earlier stay dropped
             self._active = [c for c in self._active if c in d["cameras"]]
         write_text_atomic(manifest_path, json.dumps(self._manifest(start, done), indent=1))
@@ -394,6 +422,8 @@ class CaptureSession:
             return len(plan.wand) * cams * exps
         if unit == "calibration/board":
             return len(plan.board_poses) * cams * exps
+        if unit == "calibration/response":
+            return len(plan.response_exposures_us) * cams
         if unit == "calibration/white":
             return len(plan.leds) * cams * exps * plan.white_shots
         return len(plan.leds) * cams * exps
@@ -426,23 +456,26 @@ class CaptureSession:
                 self.operator.move_wand(position)
                 lights.append(self._process([self._shoot(log)], f"pos{p:03d}", mono=True))
             images = self._collect(lights)
+        elif unit == "calibration/response":
+            images = self._response_unit(log)
         elif unit == "calibration/board":
             self.operator.mount("board")
             lights = []
             try:
-                self.controller.light_on(self.plan.board_led)
+                self.controller.light_on(self.plan.calibration_led)
             except ControllerError as exc:
                 if exc.error != ErrorCode.LAMP_FAILED:
                     raise
                 # Unlit, the board has no corners to find: calibration goes on without it.
-                log.skipped_leds.append(self.plan.board_led)
-                log.faults.append(f"lamp failed: LED {self.plan.board_led} (the board's)")
+                log.skipped_leds.append(self.plan.calibration_led)
+                log.faults.append(f"lamp failed: LED {self.plan.calibration_led} (the "
+                                  "board's)")
             else:
                 for p, pose in enumerate(self.plan.board_poses):
                     self.operator.move_board(self.plan.board, BoardPose.from_list(pose))
                     lights.append(self._process([self._shoot(log)], f"pose{p:03d}",
                                                 mono=True))
-                self.controller.light_off(self.plan.board_led)
+                self.controller.light_off(self.plan.calibration_led)
             images = self._collect(lights)
         else:
             fixture = {"calibration/mirror_ball": "mirror_ball",
@@ -458,6 +491,59 @@ class CaptureSession:
             log.controller = _summarize(exchanges)
         self._write_unit(unit, images, asdict(log))
         return asdict(log)
+
+    def _sensor(self, cam: int) -> SensorResponse:
+        """Camera ``cam``'s sensor, with its measured response once there is one."""
+        sensor = self.cameras[cam].sensor
+        curve = self._linearization.get(cam)
+        return sensor if curve is None else replace(sensor, linearization=curve)
+
+    def _response_unit(self, log: _UnitLog) -> dict:
+        """The white standard at every exposure of the bracket, lit by the calibration
+        LED: each camera's raw frames (every s-th pixel, s so that at most 2^16 are
+        kept: plenty for the fit, and a paper-scale camera's bracket stays 20 MB) and
+        its response fitted from them (:func:`~pipeline.capture.hdr.fit_response`)."""
+        self.operator.mount("white_standard")
+        led = self.plan.calibration_led
+        try:
+            self.controller.light_on(led)
+        except ControllerError as exc:
+            if exc.error != ErrorCode.LAMP_FAILED:
+                raise
+            # Unlit, the bracket measures nothing: the cameras stay linear.
+            log.skipped_leds.append(led)
+            log.faults.append(f"lamp failed: LED {led} (the response bracket's)")
+            return {}
+        raw: dict[int, list[np.ndarray]] = {c: [] for c in self._active}
+        exposures = self.plan.response_exposures_us
+        for us in exposures:
+            self._trigger(us, raw, log)
+        self.controller.light_off(led)
+        images = {}
+        for cam, frames in raw.items():
+            if cam not in self._active or len(frames) != len(exposures):
+                continue
+            h, w = frames[0].shape[:2]
+            step = max(1, int(np.ceil(np.sqrt(h * w / 2**16))))
+            stack = np.stack(frames)[:, ::step, ::step]
+            name = self.cameras[cam].name
+            try:
+                curve, report = fit_response(stack, [us * 1e-6 for us in exposures],
+                                             self.cameras[cam].sensor,
+                                             what=f"camera {cam} ({name})")
+            except InputError as exc:
+                # Too small a view, a bracket that moved: the camera's frames are still
+                # worth having, merged as a linear sensor's; the unit says so.
+                log.faults.append(f"response not measured, taken as linear: {exc}")
+            else:
+                self._linearization[cam] = curve
+                log.response[str(cam)] = {**report, "pixel_step": step}
+            planes = stack if stack.ndim == 4 else stack[..., None]
+            images[cam] = {f"t{us:08d}.{ch}" if planes.shape[-1] == 3 else f"t{us:08d}":
+                           planes[k, ..., i].astype(np.float32)
+                           for k, us in enumerate(exposures)
+                           for i, ch in enumerate(CHANNELS[:planes.shape[-1]])}
+        return images
 
     def _faults(self):
         try:
@@ -486,7 +572,7 @@ class CaptureSession:
     def _process(self, shots: list[dict], name: str, *, mono: bool):
         """:func:`process_light` here, or as a task on the cluster while the dome
         goes on to the next light."""
-        sensors = {cam: self.cameras[cam].sensor for shot in shots for cam in shot}
+        sensors = {cam: self._sensor(cam) for shot in shots for cam in shot}
         if self.client is None:
             return process_light(shots, sensors, name, mono)
         return self.client.submit(process_light, shots, sensors, name, mono, pure=False,

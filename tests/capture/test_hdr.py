@@ -65,3 +65,89 @@ def test_bad_arguments_are_refused():
         merge_exposures([], (), SENSOR)
     with pytest.raises(ValueError, match="different shapes"):
         merge_exposures([np.zeros(2), np.zeros(3)], T, SENSOR)
+
+
+# --------------------------------------------------------------------- response
+def bracket(strength, rng, pixels=4000, exposures=None):
+    """Raw codes of ``pixels`` still pixels (a spread of radiance, like a lit white
+    standard's view) through a knee response at a bracket of exposures."""
+    from pipeline.capture.camera import _digitize, adc_table
+    from pipeline.capture.hdr import ResponseCurve
+
+    curve = ResponseCurve.knee(strength, 64.0)
+    t = np.asarray(exposures if exposures is not None else
+                   0.32 * 2.0 ** (-np.arange(37)[::-1] / 3))
+    radiance = rng.uniform(0.7, 1.3, pixels)
+    adc = np.empty(0) if curve.is_identity else adc_table(curve)
+    frames = []
+    for k, tk in enumerate(t):
+        out = np.empty(pixels, np.uint16)
+        _digitize(radiance, 3.8e4 * tk, 2.0, 64.0, np.random.default_rng([7, k]), out, adc)
+        frames.append(out)
+    return np.stack(frames), t, curve
+
+
+def response_error(fitted, truth, black=64.0, saturation=4000.0):
+    """Largest relative error over the used range, the unmeasurable scale divided out."""
+    codes = np.arange(4096)
+    used = (codes >= black + 0.02 * (saturation - black)) & (codes <= saturation)
+    ratio = (fitted.linear[used] - black) / (truth.linear[used] - black)
+    return np.abs(ratio / ratio[-1] - 1).max()
+
+
+@pytest.mark.parametrize("strength", [0.0, 0.6, 1.2])
+def test_the_response_is_recovered_from_a_bracket_within_1_percent(strength):
+    from pipeline.capture.hdr import fit_response
+
+    frames, t, truth = bracket(strength, np.random.default_rng(1))
+    curve, report = fit_response(frames, t, SENSOR)
+    assert response_error(curve, truth) < 0.01
+    assert report["degree"] == 4 and report["pixels"] == 4000
+    # The residual is the noise the weights assume (quantization adds a little).
+    assert 0.8 < report["rms_noise"] < 1.2
+    assert curve.linear[4000] == pytest.approx(4000.0)  # it keeps the saturation level
+
+
+def test_a_polynomial_response_of_one_term_is_the_identity_and_must_increase():
+    from pipeline.capture.hdr import ResponseCurve
+
+    np.testing.assert_allclose(ResponseCurve.polynomial([1.0, 0, 0, 0], 64.0, 4000.0).linear,
+                               np.arange(4096.0), atol=1e-9)
+    with pytest.raises(ValueError, match="increasing"):
+        ResponseCurve.polynomial([3.5, -7.0, 4.5, 0.0], 64.0, 4000.0)  # dips mid-range
+
+
+def test_a_response_the_bracket_cannot_determine_is_refused():
+    from pipeline.capture.hdr import fit_response
+    from pipeline.core.errors import InputError
+
+    frames, t, _ = bracket(0.6, np.random.default_rng(2))
+    with pytest.raises(InputError, match="cam7: a response needs 5 positive exposures"):
+        fit_response(frames[:4], t[:4], SENSOR, what="cam7")
+    with pytest.raises(InputError, match="cam7: the response bracket has 0 pixels"):
+        fit_response(np.full_like(frames, 4095), t, SENSOR, what="cam7")
+    shuffled = np.random.default_rng(3).permutation(frames, axis=0)  # not one scene
+    with pytest.raises(InputError, match="cam7: no increasing response"):
+        fit_response(shuffled, t, SENSOR, what="cam7")
+
+
+def test_the_merge_linearizes_through_the_measured_response():
+    """A knee camera's exposures merge to the linear camera's radiance through its curve,
+    and to a compressed one without it."""
+    from dataclasses import replace
+
+    from pipeline.capture.hdr import fit_response
+
+    rng = np.random.default_rng(4)
+    frames, _, truth = bracket(0.6, rng, exposures=T)
+    linear, _, _ = bracket(0.0, np.random.default_rng(4), exposures=T)
+    fitted, _ = fit_response(*bracket(0.6, np.random.default_rng(5))[:2], SENSOR)
+    sensor = SensorResponse(gain=3.8e4, black_level=64.0, saturation=4000.0)
+    plain = merge_exposures(list(linear), T, sensor).radiance
+    for curve in (truth, fitted):
+        merged = merge_exposures(list(frames), T, replace(sensor, linearization=curve)).radiance
+        # Up to the scale a bracket cannot measure, and the noise of 4000 pixels.
+        scale = np.median(merged / plain)
+        assert abs(np.mean(merged / (scale * plain)) - 1) < 2e-3
+    unlinearized = merge_exposures(list(frames), T, sensor).radiance
+    assert np.median(unlinearized / plain) > 1.05

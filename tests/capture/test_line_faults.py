@@ -192,11 +192,12 @@ def test_twelve_frame_session_completes_at_a_realistic_fault_rate(clean, tmp_pat
     done = capture(out, 12, "--sim-fault-rate", rate)
     assert done.returncode == 0, done.stderr
     summary = json.loads(done.stdout)
-    assert summary["units"] == 13 and summary["images"] == ref_summary["images"]
+    assert summary["units"] == 14 and summary["images"] == ref_summary["images"]
     assert images(out) == images(ref)  # the damage changed no byte of any image
     assert ref_summary["retries"] == 0
     entries = [json.loads((out / u / "unit.json").read_text())
-               for u in ["calibration/white", *(f"frames/{k:04d}" for k in range(12))]]
+               for u in ["calibration/response", "calibration/white",
+                         *(f"frames/{k:04d}" for k in range(12))]]
     for entry in entries:
         ctl = entry["controller"]
         assert ctl["retries"] == sum(ctl["retries_by_kind"].values())
@@ -214,16 +215,16 @@ def test_twelve_frame_session_completes_at_a_realistic_fault_rate(clean, tmp_pat
 
 
 def test_the_full_plan_survives_five_percent_damaged_frames(tmp_path):
-    """Thousands of exchanges (wand, board, mirror ball, 80 LEDs, 4 white shots): with 3 tries
-    a command failed about once in 10^3 at this rate, so such a session almost never
-    completed; with 8, once in 10^8."""
+    """Thousands of exchanges (response bracket, wand, board, mirror ball, 80 LEDs, 4 white
+    shots): with 3 tries a command failed about once in 10^3 at this rate, so such a
+    session almost never completed; with 8, once in 10^8."""
     out = tmp_path / "capture"
     done = staf("capture", "--sim", "rusting", "--frames", "1", "--interval", "60", "--out",
                 out, "--resolution", "8x6", "--texels", "8", "--sim-fault-rate", "0.05",
                 "--json")
     assert done.returncode == 0, done.stderr
     summary = json.loads(done.stdout)
-    assert summary["units"] == 5 and summary["exchanges"] > 2000
+    assert summary["units"] == 6 and summary["exchanges"] > 2000
     n, p = summary["exchanges"], 1 - 0.95**2
     lo = n * p / (1 - p) - 6 * math.sqrt(n * p) / (1 - p)
     assert summary["retries"] >= lo  # the line was as damaged as asked
@@ -349,4 +350,4 @@ def test_resume_starts_a_session_killed_before_its_manifest(tmp_path):
     done = capture(out, 1, "--resume")
     assert done.returncode == 0, done.stderr
     assert not [p for p in out.rglob(".*")]
-    assert json.loads(done.stdout)["units"] == 2
+    assert json.loads(done.stdout)["units"] == 3

@@ -265,7 +265,7 @@ def test_capture_command_line_on_workers(tmp_path):
         return frame_bytes(out)
 
     here = capture(tmp_path / "here")
-    assert len(here) == 3 * 16
+    assert len(here) == 4 * 16  # the response bracket, the white standard, two frames
     assert capture(tmp_path / "workers", "--workers", "2") == here
 
 
@@ -282,3 +282,34 @@ def test_a_session_with_lenses_records_them_and_resumes_only_with_them(tmp_path)
         run_capture(out, frames=1, interval_s=60.0, sim="rusting", resume=True, **SMALL)
     run_capture(out, frames=1, interval_s=60.0, sim="rusting", resume=True, optics=Optics(),
                 **SMALL)
+
+
+def test_the_response_is_measured_first_and_every_later_merge_uses_it(tmp_path):
+    """A session of cameras with knee responses: each camera's curve from the bracket is
+    within 1% of its truth over the used range, and a frame captured again after a
+    resume (the curve read back from the unit) has the same bytes."""
+    import shutil
+
+    from pipeline.capture.hdr import ResponseCurve
+    from pipeline.capture.sim_dome import Optics
+
+    out = tmp_path / "capture"
+    settings = {**SMALL, "calibration": True, "optics": Optics()}
+    manifest = run_capture(out, frames=1, interval_s=60.0, sim="rusting", **settings)
+    assert manifest["units"][0]["unit"] == "calibration/response"
+    entry = json.loads((out / "calibration/response/unit.json").read_text())
+    truth = json.loads((out / "truth/optics.json").read_text())["cameras"]
+    codes = np.arange(4096)
+    used = (codes >= 64 + 0.02 * 3936) & (codes <= 4000)
+    for cam in range(16):
+        fitted = ResponseCurve.polynomial(entry["response"][str(cam)]["coefficients"], 64.0,
+                                          4000.0).linear
+        true = ResponseCurve.knee(truth[cam]["response"]["strength"], 64.0).linear
+        ratio = (fitted[used] - 64) / (true[used] - 64)
+        assert np.abs(ratio / ratio[-1] - 1).max() < 0.01, cam
+    raw = read_exr(out / "calibration/response/cam03.exr")
+    assert len(raw) == 3 * len(manifest["plan"]["response_exposures_us"])
+    frame = (out / "frames/0000/cam03.exr").read_bytes()
+    shutil.rmtree(out / "frames/0000")
+    run_capture(out, frames=1, interval_s=60.0, sim="rusting", resume=True, **settings)
+    assert (out / "frames/0000/cam03.exr").read_bytes() == frame
