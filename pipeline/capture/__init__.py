@@ -11,12 +11,13 @@ Modules
 ``sim_controller``
     ``SimulatedDomeController``: a simulated controller on a pseudo-terminal,
     with fault injection, for tests and ``--sim`` sessions.
-``dome``, ``camera``, ``hdr``, ``photometric``
+``dome``, ``camera``, ``hdr``
     Dome geometry; the ``Camera`` interface and the simulated camera; the
-    HDR merge of exposures; white-standard normalization.
-``calibration``
-    Spot detection, bundle adjustment, mirror-ball LED location, and
-    ``calibrate_capture`` (``staf calibrate``).
+    cameras' response and the HDR merge of exposures. (The white standard's
+    normalization is the BRDF fit's, in texel space: ``pipeline.fit.brdf_fit``.)
+``board``, ``calibration``
+    The ChArUco board; spot and corner detection, bundle adjustment,
+    mirror-ball LED location, and ``calibrate_capture`` (``staf calibrate``).
 ``session``, ``clock``, ``run``
     The time-lapse ``CaptureSession``, its clocks, and ``run_capture``
     (``staf capture``).

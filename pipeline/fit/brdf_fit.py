@@ -1,8 +1,16 @@
 """TSV-BRDF fitting from a capture folder (paper section 4.2): ``staf fit brdf``.
 
 Per frame, every light/camera image of the sample is resampled onto the
-texel grid with the calibrated cameras and divided by the white standard's
-image of the same pair (``rho_n``, DESIGN.md section 2). Per texel then:
+texel grid with the calibrated cameras (through their lenses) and divided by
+the white standard's image of the same pair, resampled the same way
+(``rho_n``, DESIGN.md section 2; this is the pipeline's one photometric
+normalization). The standard is a white Lambertian target whose radiance is
+``E / pi`` for the irradiance ``E`` of that light at that texel, so the ratio is
+the BRDF in white-standard units: the LEDs' intensities and falloff, the
+lenses' vignetting and the cameras' gains cancel, and a white Lambertian
+sample reads 1. The standard's images are averaged over several shots, and its
+pixels too dark against the light's brightest (grazing, off the standard) are
+left out before resampling. Per texel then:
 
 1. **Specular** (all lights and views): for each sigma on a geometric grid,
    the linear least-squares problem ``rho_c = Kd_c + Ks g(sigma)`` with
