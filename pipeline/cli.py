@@ -284,7 +284,8 @@ def cmd_capture(args) -> int:
         camera_adapter=args.camera_adapter, dome_file=args.dome, resume=args.resume,
         realtime=args.realtime, seed=args.seed, resolution=resolution, fov_deg=args.fov,
         texels=args.texels, leds=leds, min_elevation_deg=args.min_elevation,
-        white_shots=args.white_shots, calibration=not args.no_calibration, faults=faults)
+        white_shots=args.white_shots, calibration=not args.no_calibration, faults=faults,
+        **({"optics": _ideal_optics()} if args.sim_ideal_optics else {}))
     check_capture(args.out, **settings)  # before the cluster: a refusal leaves nothing
     from .core.cluster import dask_client
 
@@ -319,10 +320,16 @@ def cmd_capture(args) -> int:
     return 0
 
 
+def _ideal_optics():
+    from .capture.sim_dome import Optics
+
+    return Optics.ideal()
+
+
 def cmd_calibrate(args) -> int:
     from .capture.calibration import calibrate_capture
 
-    calibration = calibrate_capture(args.capture_dir)
+    calibration = calibrate_capture(args.capture_dir, distortion=not args.pinhole)
     report = calibration.report
     if args.json:
         _print_json(report)
@@ -718,7 +725,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--white-shots", type=int, default=4,
                    help="shots of the white standard averaged per pair (default 4)")
     p.add_argument("--no-calibration", action="store_true",
-                   help="skip the wand and mirror-ball captures")
+                   help="skip the wand, board and mirror-ball captures")
+    p.add_argument("--sim-ideal-optics", action="store_true",
+                   help="simulated pinhole cameras with linear sensors (default: each with "
+                        "its own distorted lens, vignetting and response curve)")
     p.add_argument("--seed", type=int, default=0, help="simulation seed")
     p.add_argument("--resolution", default="128x96", help="simulated camera WIDTHxHEIGHT")
     p.add_argument("--fov", type=float, default=16.0, help="simulated cameras' field of view")
@@ -735,6 +745,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("calibrate", help="geometric calibration of a capture folder")
     p.add_argument("--json", action="store_true", help="print the calibration report as JSON")
+    p.add_argument("--pinhole", action="store_true",
+                   help="ignore the lenses' distortion (pinhole cameras), to compare")
     p.add_argument("capture_dir", type=Path)
     p.set_defaults(func=cmd_calibrate)
 

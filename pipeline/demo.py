@@ -66,7 +66,7 @@ def run_demo(out: Path, *, frames: int = 12, texels: int = 32,
                  for a, b in zip(calibration.cameras, truth_geometry.cameras, strict=True))
     located = np.flatnonzero(calibration.led_located)
     led_err = _angle_deg(calibration.leds[located], truth_geometry.leds[located]).max()
-    stages.append(("calibrate (wand + mirror ball)", seconds,
+    stages.append(("calibrate (board, wand, mirror ball)", seconds,
                    f"RMS {calibration.report['cameras']['rms_reprojection_px']:.3f} px, "
                    f"centres {1e3 * centre:.2f} mm, LEDs {led_err:.2f} deg"))
 
@@ -76,7 +76,7 @@ def run_demo(out: Path, *, frames: int = 12, texels: int = 32,
     seconds = clock() - t0
     truth = StafModel.read(out / "capture" / "truth" / "model")
     clean = truth.evaluate_frames(tsv.time.times)
-    brdf_err = _median_rel(tsv.values, clean, tsv.valid)
+    brdf_err = median_rel_error(tsv.values, clean, tsv.valid)
     stages.append(("fit brdf (TSV-BRDF per frame)", seconds,
                    "median |rel err| " + " ".join(f"{p} {e:.1%}" for p, e in
                                                   zip(("Kd", "Ks", "sigma"), brdf_err,
@@ -86,7 +86,7 @@ def run_demo(out: Path, *, frames: int = 12, texels: int = 32,
     tsv = TsvBrdf.read(out / "tsv")
     model, report = fit_staf(tsv, FitOptions(seed=seed), progress=progress)
     seconds = clock() - t0
-    staf_err = _median_rel(model.evaluate_frames(tsv.time.times), clean, tsv.valid)
+    staf_err = median_rel_error(model.evaluate_frames(tsv.time.times), clean, tsv.valid)
     stages.append(("STAF fit (all 5 parameters)", seconds,
                    "median |rel err| vs truth " + " ".join(
                        f"{p} {e:.1%}" for p, e in zip(("Kd", "Ks", "sigma"), staf_err,
@@ -97,7 +97,7 @@ def run_demo(out: Path, *, frames: int = 12, texels: int = 32,
     model.write(out / "model", extra_files={"fit_report.json": report_text})
     back = StafModel.read(out / "model")
     t_mid = float(tsv.time.times[len(tsv.time.times) // 2])
-    mid_err = _median_rel(back.evaluate(t_mid)[None], truth.evaluate(t_mid)[None],
+    mid_err = median_rel_error(back.evaluate(t_mid)[None], truth.evaluate(t_mid)[None],
                           np.ones((1, *back.A.shape), bool))
     stages.append((f"write + read model, eval t={t_mid:.2f}", clock() - t0,
                    f"median |rel err| Kd {mid_err[0]:.1%}"))
@@ -174,7 +174,7 @@ def _angle_deg(a, b):
     return np.degrees(np.arccos(np.clip(np.sum(a * b, -1), -1.0, 1.0)))
 
 
-def _median_rel(values, truth, valid):
+def median_rel_error(values, truth, valid):
     """Median relative error of Kd (3 channels pooled), Ks and sigma where valid."""
     out = []
     for ks in ((0, 1, 2), (3,), (4,)):

@@ -1,20 +1,29 @@
 """Geometric calibration of the dome (paper section 4.1).
 
-Two captures calibrate the geometry:
+Three captures calibrate the geometry:
 
+* **Lenses and intrinsics**: a ChArUco board (:mod:`~pipeline.capture.board`) is
+  put in some 25 poses and imaged by every camera. Its corners
+  (:func:`~pipeline.capture.board.detect_corners`) calibrate each camera's
+  focal length, principal point and lens distortion on its own (OpenCV's
+  ``calibrateCamera``), which starts the joint solve below.
 * **Cameras**: a small LED on a positioning stage is moved through the
   working volume and imaged by every camera at every stop. Its sub-pixel
-  spot in each image (:func:`detect_spot`) feeds a bundle adjustment
-  (:func:`bundle_adjust`) that solves every camera's pose (rotation and
-  centre) and intrinsics (focal length, principal point) and every wand
-  position together. The stage's commanded positions enter as priors with
-  the stage's repeatability as their standard deviation: they fix the dome
-  frame (origin, orientation, scale) that image measurements alone cannot.
+  spot in each image (:func:`detect_spot`: a background-subtracted centroid,
+  0.013 px RMS on a 1-pixel PSF where OpenCV's blob centroid is 0.09 px and its
+  moments 0.017 px, ``benchmarks/bench_calibration.py``) and the board's
+  corners feed a bundle adjustment (:func:`bundle_adjust`) that solves every
+  camera's pose (rotation and centre), intrinsics and lens, every wand
+  position and every board pose together. The stage's commanded positions
+  enter as priors with the stage's repeatability as their standard deviation:
+  they fix the dome frame (origin, orientation, scale) that image measurements
+  alone cannot; the board's known squares tie each pose's views together.
 * **Lights**: a mirror ball of known centre and radius on the sample holder
   is imaged under each LED in turn. Each calibrated camera sees the LED's
-  highlight; the pixel ray, reflected off the ball there, passes through the
-  LED. :func:`locate_leds` intersects those rays (least squares, with a weak
-  prior at the nominal position along the poorly constrained depth).
+  highlight; the pixel ray (through the lens), reflected off the ball there,
+  passes through the LED. :func:`locate_leds` intersects those rays (least
+  squares, with a weak prior at the nominal position along the poorly
+  constrained depth).
 
 The result is a :class:`~pipeline.core.geometry.GeometricCalibration`.
 """

@@ -79,7 +79,8 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
         Faults of the simulated controller.
     optics
         The simulated cameras' lenses and response
-        (:class:`~pipeline.capture.sim_dome.Optics`; default its ``ideal()``).
+        (:class:`~pipeline.capture.sim_dome.Optics`; default its plausible ones,
+        ``Optics.ideal()`` for pinholes with linear sensors).
     sample
         A :class:`~pipeline.core.staf.StafModel` to simulate instead of the
         synthetic ``sim`` family (its texel grid covers the sample).
@@ -162,9 +163,7 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
                            "sample_size_m": world.sample_size_m,
                            "sample": "synthetic" if sample is None else "given",
                            "faults": None if faults is None else _faults_dict(faults),
-                           # Only when modelled: a session from before lenses were resumes.
-                           **({} if world.optics.is_ideal else
-                              {"optics": world.optics_truth()["design"]})}}
+                           "optics": world.optics_truth()["design"]}}
     session = None
     try:
         with world.controller(faults) as sim_ctl, \

@@ -328,7 +328,8 @@ class SimulatedDome(Operator):
         How much faster than real time the controller's exposures run
         (1 for real time).
     optics
-        The cameras' lenses and response (default :meth:`Optics.ideal`).
+        The cameras' lenses and response (default :class:`Optics`' plausible ones;
+        :meth:`Optics.ideal` for pinholes with linear sensors).
     """
 
     def __init__(self, sample: StafModel, clock: SessionClock, *, start: float,
@@ -351,7 +352,7 @@ class SimulatedDome(Operator):
         self.mirror_ball = MirrorBall(spec.center, spec.radius_m)
         self.nominal_cameras = self.design.nominal_cameras(width, height, fov_deg)
 
-        self.optics = optics or Optics.ideal()
+        self.optics = Optics() if optics is None else optics
         rng = np.random.default_rng([self.seed, 1])
         # The lenses and sensors draw from their own stream: a dome's build is the
         # same whatever its optics.

@@ -198,7 +198,7 @@ def test_run_capture_writes_truth_and_the_cli_settings(tmp_path):
     assert (out / "truth" / "model").is_dir()
     optics = json.loads((out / "truth" / "optics.json").read_text())
     assert optics["format"] == "staf-sim-optics" and len(optics["cameras"]) == 16
-    assert "optics" not in manifest["info"]["simulation"]  # ideal: as before lenses
+    assert manifest["info"]["simulation"]["optics"]["response_knee"] > 0  # real by default
     # Resuming a finished session captures nothing and keeps every byte.
     before = frame_bytes(out)
     again = run_capture(out, frames=2, interval_s=60.0, sim="rusting", resume=True, **SMALL)
@@ -279,9 +279,9 @@ def test_a_session_with_lenses_records_them_and_resumes_only_with_them(tmp_path)
     truth = json.loads((out / "truth" / "optics.json").read_text())
     assert all(c["response"]["strength"] > 0 for c in truth["cameras"])
     with pytest.raises(InputError, match="same settings"):
-        run_capture(out, frames=1, interval_s=60.0, sim="rusting", resume=True, **SMALL)
-    run_capture(out, frames=1, interval_s=60.0, sim="rusting", resume=True, optics=Optics(),
-                **SMALL)
+        run_capture(out, frames=1, interval_s=60.0, sim="rusting", resume=True,
+                    optics=Optics.ideal(), **SMALL)
+    run_capture(out, frames=1, interval_s=60.0, sim="rusting", resume=True, **SMALL)
 
 
 def test_the_response_is_measured_first_and_every_later_merge_uses_it(tmp_path):

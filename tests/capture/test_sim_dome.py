@@ -18,8 +18,10 @@ def dome(optics=None, seed=4, width=128, height=96):
                          seed=seed, optics=optics)
 
 
-def test_ideal_optics_are_pinholes_with_linear_sensors_and_the_default():
+def test_ideal_optics_are_pinholes_with_linear_sensors():
     with dome() as world:
+        assert world.optics == Optics()  # real lenses and sensors unless asked otherwise
+    with dome(Optics.ideal()) as world:
         assert world.optics.is_ideal
         for cam in world.cameras:
             assert not cam.pinhole.distorted and cam.response.is_identity
@@ -31,7 +33,7 @@ def test_ideal_optics_are_pinholes_with_linear_sensors_and_the_default():
 def test_realistic_optics_differ_per_camera_around_the_design_and_are_the_truth():
     design = Optics()
     assert not design.is_ideal
-    with dome() as ideal, dome(design) as real:
+    with dome(Optics.ideal()) as ideal, dome(design) as real:
         # The same dome is built whatever its lenses.
         for a, b in zip(ideal.truth.cameras, real.truth.cameras, strict=True):
             assert a.focal_px == b.focal_px and a.principal == b.principal
