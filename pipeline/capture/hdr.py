@@ -1,12 +1,17 @@
-"""Merging the two exposures of a light/camera pair into linear radiance (section 4.1).
+"""The cameras' response, and merging the two exposures of a light/camera pair into
+linear radiance (section 4.1).
 
-The dome takes every light/camera image twice (default 2 ms and 82 ms). Each
-12-bit raw value ``I = clip(round(g L t + b + noise), 0, 4095)`` is linear in
-radiance ``L`` times exposure ``t`` up to saturation. Per pixel the merge
+The dome takes every light/camera image twice (default 2 ms and 82 ms). A
+12-bit raw value is ``I = clip(round(f(g L t + b + noise)), 0, 4095)`` for
+radiance ``L``, exposure ``t``, gain ``g``, black level ``b`` and the camera's
+response ``f`` (the identity for a linear sensor; a real camera's is measured
+from a bracket of exposures, :func:`fit_response`, and held as a
+:class:`ResponseCurve`). Per pixel the merge
 
 - drops every exposure at or above the saturation level (its value says only
   "at least this bright") and every exposure without a valid value;
-- estimates ``L_k = (I_k - b) / (g t_k)`` from each remaining exposure and
+- linearizes the rest through the camera's measured response, ``f^-1(I)``;
+- estimates ``L_k = (f^-1(I_k) - b) / (g t_k)`` from each remaining exposure and
   averages them with weights ``t_k``: for shot-noise-limited data the
   variance of ``L_k`` falls as ``1 / t_k``, so this is the minimum-variance
   combination, and it leans on the long exposure wherever it is usable;
@@ -26,7 +31,7 @@ DEFAULT_EXPOSURES_S = (0.002, 0.082)
 
 @dataclass(frozen=True)
 class SensorResponse:
-    """Linear response of a 12-bit sensor.
+    """A 12-bit sensor as its camera's SDK describes it, and its measured response.
 
     Attributes
     ----------
@@ -292,10 +297,11 @@ def fit_response(frames, exposures_s, sensor: SensorResponse, *, degree: int = 4
     it), each value weighed by its shot and read noise, in three rounds.
 
     OpenCV's ``CalibrateDebevec`` and ``CalibrateRobertson`` take 8-bit images only:
-    on 12-bit brackets of the dome's white standard they were 15% and 90% off the
-    simulator's truth (``benchmarks/bench_calibration.py``), where this is 0.1-0.7%
-    for knees of strength 0 to 1.2. Degree 4 is what the data determine: 6 and 8
-    were 0.4% and 2.6% off on the same frames.
+    on the 12-bit brackets of the dome's white standard (square-root encoded to 8
+    bits) they were 7.6% and 20% off the simulator's truth, where this was 0.35%
+    (16 cameras at 128x96, ``benchmarks/bench_calibration.py``); on single brackets
+    it is 0.1-0.7% for knees of strength 0 to 1.2. Degree 4 is what the data
+    determine: 6 and 8 were 0.4% and 2.6% off on the same frames.
 
     Parameters
     ----------

@@ -461,16 +461,8 @@ class CaptureSession:
         elif unit == "calibration/board":
             self.operator.mount("board")
             lights = []
-            try:
-                self.controller.light_on(self.plan.calibration_led)
-            except ControllerError as exc:
-                if exc.error != ErrorCode.LAMP_FAILED:
-                    raise
-                # Unlit, the board has no corners to find: calibration goes on without it.
-                log.skipped_leds.append(self.plan.calibration_led)
-                log.faults.append(f"lamp failed: LED {self.plan.calibration_led} (the "
-                                  "board's)")
-            else:
+            # Unlit, the board has no corners to find: calibration goes on without it.
+            if self._light_on(self.plan.calibration_led, log, " (the board's)"):
                 for p, pose in enumerate(self.plan.board_poses):
                     self.operator.move_board(self.plan.board, BoardPose.from_list(pose))
                     lights.append(self._process([self._shoot(log)], f"pose{p:03d}",
@@ -505,15 +497,8 @@ class CaptureSession:
         its response fitted from them (:func:`~pipeline.capture.hdr.fit_response`)."""
         self.operator.mount("white_standard")
         led = self.plan.calibration_led
-        try:
-            self.controller.light_on(led)
-        except ControllerError as exc:
-            if exc.error != ErrorCode.LAMP_FAILED:
-                raise
-            # Unlit, the bracket measures nothing: the cameras stay linear.
-            log.skipped_leds.append(led)
-            log.faults.append(f"lamp failed: LED {led} (the response bracket's)")
-            return {}
+        if not self._light_on(led, log, " (the response bracket's)"):
+            return {}  # unlit, the bracket measures nothing: the cameras stay linear
         raw: dict[int, list[np.ndarray]] = {c: [] for c in self._active}
         exposures = self.plan.response_exposures_us
         for us in exposures:
@@ -545,6 +530,18 @@ class CaptureSession:
                            for i, ch in enumerate(CHANNELS[:planes.shape[-1]])}
         return images
 
+    def _light_on(self, led: int, log: _UnitLog, what: str = "") -> bool:
+        """Light ``led``; False, and the unit records it, when its lamp has failed."""
+        try:
+            self.controller.light_on(led)
+        except ControllerError as exc:
+            if exc.error != ErrorCode.LAMP_FAILED:
+                raise
+            log.skipped_leds.append(led)
+            log.faults.append(f"lamp failed: LED {led}{what}")
+            return False
+        return True
+
     def _faults(self):
         try:
             return self.controller.faults()
@@ -554,13 +551,7 @@ class CaptureSession:
     def _lit_images(self, log: _UnitLog, shots: int, *, mono: bool) -> dict:
         lights = []
         for led in self.plan.leds:
-            try:
-                self.controller.light_on(led)
-            except ControllerError as exc:
-                if exc.error != ErrorCode.LAMP_FAILED:
-                    raise
-                log.skipped_leds.append(led)
-                log.faults.append(f"lamp failed: LED {led}")
+            if not self._light_on(led, log):
                 if self._bar is not None:
                     self._bar.update(len(self._active) * len(self.plan.exposures_us) * shots)
                 continue

@@ -313,3 +313,21 @@ def test_the_response_is_measured_first_and_every_later_merge_uses_it(tmp_path):
     shutil.rmtree(out / "frames/0000")
     run_capture(out, frames=1, interval_s=60.0, sim="rusting", resume=True, **settings)
     assert (out / "frames/0000/cam03.exr").read_bytes() == frame
+
+
+def test_a_failed_calibration_lamp_leaves_the_cameras_linear_and_says_so(tmp_path):
+    """The LED that lights the response bracket and the board fails: the session goes on,
+    each unit records it, and no response is fitted (the merges are a linear sensor's)."""
+    out = tmp_path / "first"
+    led = run_capture(out, frames=1, interval_s=60.0, sim="rusting",
+                      **{**SMALL, "calibration": True})["plan"]["calibration_led"]
+    out = tmp_path / "capture"
+    manifest = run_capture(out, frames=1, interval_s=60.0, sim="rusting",
+                           faults=FaultPlan(failed_lamps=frozenset({led})),
+                           **{**SMALL, "calibration": True})
+    units = {u["unit"]: u for u in manifest["units"]}
+    assert f"lamp failed: LED {led} (the response bracket's)" in \
+        units["calibration/response"]["faults"]
+    assert units["calibration/response"]["response"] == {}
+    assert f"lamp failed: LED {led} (the board's)" in units["calibration/board"]["faults"]
+    assert f"lamp failed: LED {led}" in units["frames/0000"]["faults"]
