@@ -39,7 +39,7 @@ from scipy.optimize import least_squares
 
 from ..core.capture_folder import CALIBRATION, MANIFEST, CaptureFolder, led_channel
 from ..core.errors import InputError
-from ..core.geometry import GeometricCalibration, PinholeCamera
+from ..core.geometry import GeometricCalibration, PinholeCamera, distort, distortion_jacobian
 
 
 # ------------------------------------------------------------------------------ spots
@@ -255,13 +255,8 @@ class _Problem:
         z = Xc[:, 2]
         xy = Xc[:, :2] / z[:, None]
         p = cams[cam_idx]
-        lens = np.column_stack([p[:, _LENS], self.k3[cam_idx]])
-        k1, k2, p1, p2, k3 = lens.T
-        x, y = xy[:, 0], xy[:, 1]
-        r2 = x * x + y * y
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = np.column_stack([x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
-                              y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y])
+        lens = np.column_stack([p[:, _LENS], self.k3[cam_idx]]).T  # a lens per observation
+        xd = distort(xy, lens)
         f = p[:, 6]
         uv = f[:, None] * xd + p[:, 7:9]
         if not jacobian:
@@ -270,18 +265,16 @@ class _Problem:
         d_xy = np.zeros((cam_idx.size, 2, 3))
         d_xy[:, 0, 0] = d_xy[:, 1, 1] = 1 / z
         d_xy[:, :, 2] = -xy / z[:, None]
-        J_lens = np.empty((cam_idx.size, 2, 2))
-        d_radial = k1 + r2 * (2 * k2 + 3 * k3 * r2)
-        J_lens[:, 0, 0] = radial + 2 * x * x * d_radial + 2 * p1 * y + 6 * p2 * x
-        J_lens[:, 0, 1] = J_lens[:, 1, 0] = 2 * x * y * d_radial + 2 * p1 * x + 2 * p2 * y
-        J_lens[:, 1, 1] = radial + 2 * y * y * d_radial + 6 * p1 * y + 2 * p2 * x
-        dP = f[:, None, None] * J_lens @ d_xy
+        dP = f[:, None, None] * distortion_jacobian(xy, lens) @ d_xy
         d_point = dP @ Rc
         block = np.empty((cam_idx.size, 2, CAMERA_PARAMETERS))
         block[:, :, 0:3] = -dP @ _skew(Xc) @ _left_jacobian(p[:, :3])
         block[:, :, 3:6] = -d_point
         block[:, :, 6] = xd
         block[:, :, 7:9] = np.eye(2)
+        # d(u, v) / d(k1, k2, p1, p2): f times the lens polynomial's terms.
+        x, y = xy[:, 0], xy[:, 1]
+        r2 = x * x + y * y
         block[:, 0, 9] = f * x * r2
         block[:, 1, 9] = f * y * r2
         block[:, 0, 10] = f * x * r2 * r2

@@ -247,20 +247,12 @@ def _render_board(corners, to_board, albedo, texels_per_m, supersample, out, cen
             x10, y10 = corners[r + 1, c, 0], corners[r + 1, c, 1]
             x11, y11 = corners[r + 1, c + 1, 0], corners[r + 1, c + 1, 1]
             total = 0.0
-            for i in range(supersample + 1):
-                # The last pass is the pixel's centre, for the lighting.
-                fv = 0.5 if i == supersample else (i + 0.5) * step
-                for j in range(supersample if i < supersample else 1):
-                    fu = 0.5 if i == supersample else (j + 0.5) * step
-                    x = (x00 * (1 - fu) + x01 * fu) * (1 - fv) + (x10 * (1 - fu) + x11 * fu) * fv
-                    y = (y00 * (1 - fu) + y01 * fu) * (1 - fv) + (y10 * (1 - fu) + y11 * fu) * fv
-                    bx = to_board[0, 0] * x + to_board[0, 1] * y + to_board[0, 2]
-                    by = to_board[1, 0] * x + to_board[1, 1] * y + to_board[1, 2]
-                    bw = to_board[2, 0] * x + to_board[2, 1] * y + to_board[2, 2]
-                    if i == supersample:
-                        centre[r, c, 0] = bx / bw
-                        centre[r, c, 1] = by / bw
-                        continue
+            for i in range(supersample):
+                fv = (i + 0.5) * step
+                for j in range(supersample):
+                    fu = (j + 0.5) * step
+                    bx, by, bw = _board_point(x00, y00, x01, y01, x10, y10, x11, y11, fu, fv,
+                                              to_board)
                     if not bw > 0:
                         continue
                     # Pattern texel coordinates (texel centres at integer + 0.5).
@@ -277,6 +269,22 @@ def _render_board(corners, to_board, albedo, texels_per_m, supersample, out, cen
                               + (albedo[i0 + 1, j0] * (1 - fx) + albedo[i0 + 1, j0 + 1] * fx)
                               * fy)
             out[r, c] = total / (supersample * supersample)
+            # The pixel's centre, for the lighting.
+            bx, by, bw = _board_point(x00, y00, x01, y01, x10, y10, x11, y11, 0.5, 0.5,
+                                      to_board)
+            centre[r, c, 0] = bx / bw
+            centre[r, c, 1] = by / bw
+
+
+@numba.njit(inline="always")
+def _board_point(x00, y00, x01, y01, x10, y10, x11, y11, fu, fv, to_board):
+    """The board point (homogeneous ``(bx, by, bw)``) seen at ``(fu, fv)`` within a pixel
+    whose corners' undistorted coordinates are given (mixed bilinearly)."""
+    x = (x00 * (1 - fu) + x01 * fu) * (1 - fv) + (x10 * (1 - fu) + x11 * fu) * fv
+    y = (y00 * (1 - fu) + y01 * fu) * (1 - fv) + (y10 * (1 - fu) + y11 * fu) * fv
+    return (to_board[0, 0] * x + to_board[0, 1] * y + to_board[0, 2],
+            to_board[1, 0] * x + to_board[1, 1] * y + to_board[1, 2],
+            to_board[2, 0] * x + to_board[2, 1] * y + to_board[2, 2])
 
 
 def compile_kernels() -> float:

@@ -143,12 +143,14 @@ class PinholeCamera:
 
 def distort(xy: np.ndarray, distortion) -> np.ndarray:
     """OpenCV's lens distortion of ``(..., 2)`` normalized image coordinates (see
-    :attr:`PinholeCamera.distortion`); ``(..., 2)`` distorted ones."""
+    :attr:`PinholeCamera.distortion`; each coefficient a number, or an array of ``xy``'s
+    leading shape for a lens per point); ``(..., 2)`` distorted ones."""
     return _distort(np.asarray(xy, np.float64), distortion)[0]
 
 
 def distortion_jacobian(xy: np.ndarray, distortion) -> np.ndarray:
-    """``(..., 2, 2)`` derivative of :func:`distort` with respect to its ``(x, y)``."""
+    """``(..., 2, 2)`` derivative of :func:`distort` with respect to its ``(x, y)``
+    (coefficients as :func:`distort` takes them, or one lens per point)."""
     return _distort(np.asarray(xy, np.float64), distortion, jacobian=True)[1]
 
 
@@ -182,8 +184,10 @@ def undistort(xy_d: np.ndarray, distortion, *, iterations: int = 20) -> np.ndarr
 
 
 def _distort(xy: np.ndarray, distortion, jacobian: bool = False):
-    """:func:`distort` and, with ``jacobian``, its ``(..., 2, 2)`` derivative."""
-    k1, k2, p1, p2, k3 = (float(k) for k in distortion)
+    """:func:`distort` and, with ``jacobian``, its ``(..., 2, 2)`` derivative.
+    Each coefficient may be an array of ``xy``'s leading shape (a lens per point, as
+    the bundle adjustment's observations of many cameras have)."""
+    k1, k2, p1, p2, k3 = (np.asarray(k, np.float64) for k in distortion)
     x, y = xy[..., 0], xy[..., 1]
     x2, y2, xy1 = x * x, y * y, x * y
     r2 = x2 + y2

@@ -111,20 +111,25 @@ def test_warm_starts_alone_converge_from_near_the_answer():
     assert np.all(np.isfinite(quick.var_logR)) and np.all(np.isfinite(quick.var_O))
 
 
+def noisy_rust_pixels(seed: int, n: int):
+    """``(phi, t, values, weights)``: ``n`` pixels of the rust curve over 30 frames with
+    spread factors, 1% noise and 5% of the frames missing (full and partial rows both)."""
+    phi = rust_phi()
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 1, 30)
+    p = pixels(phi, t, rng.uniform(0.5, 2.0, n), rng.uniform(-0.5, 0.5, n),
+               np.exp(rng.uniform(-1, 1, n)), rng.uniform(-0.3, 0.3, n))
+    p += rng.normal(0, 0.01, p.shape).astype(np.float32)
+    return phi, t, p, (rng.random(p.shape) > 0.05).astype(np.float32)
+
+
 def test_the_result_does_not_depend_on_how_the_pixels_are_split_over_threads(monkeypatch):
     """The compiled kernels' threads claim chunks of pixels: whatever the chunks, each
     pixel's solution is the same, bit for bit (strict IEEE, one pixel's sums in one
     thread in frame order)."""
     from pipeline.fit import kernels
 
-    phi = rust_phi()
-    rng = np.random.default_rng(7)
-    n = 3000
-    t = np.linspace(0, 1, 30)
-    p = pixels(phi, t, rng.uniform(0.5, 2.0, n), rng.uniform(-0.5, 0.5, n),
-               np.exp(rng.uniform(-1, 1, n)), rng.uniform(-0.3, 0.3, n))
-    p += rng.normal(0, 0.01, p.shape).astype(np.float32)
-    w = (rng.random(p.shape) > 0.05).astype(np.float32)  # both paths: full and partial rows
+    phi, t, p, w = noisy_rust_pixels(7, 3000)
     whole = solve_eq6(t, p, w, phi)
     monkeypatch.setattr(kernels, "CHUNK_PIXELS", 29)
     split = solve_eq6(t, p, w, phi)
@@ -156,14 +161,7 @@ def test_the_generic_build_of_the_kernels_gives_the_avx2_builds_results(monkeypa
     subprocess.run(["gcc", "-O3", "-shared", "-fPIC", "-ffp-contract=off", "-fno-fast-math",
                     "-Wno-psabi", "-o", str(library), str(generic), str(sources / "_grid.c"),
                     "-lm"], check=True)
-    phi = rust_phi()
-    rng = np.random.default_rng(11)
-    n = 2000
-    t = np.linspace(0, 1, 30)
-    p = pixels(phi, t, rng.uniform(0.5, 2.0, n), rng.uniform(-0.5, 0.5, n),
-               np.exp(rng.uniform(-1, 1, n)), rng.uniform(-0.3, 0.3, n))
-    p += rng.normal(0, 0.01, p.shape).astype(np.float32)
-    w = (rng.random(p.shape) > 0.05).astype(np.float32)
+    phi, t, p, w = noisy_rust_pixels(11, 2000)
     dispatched = solve_eq6(t, p, w, phi)
     lib = ctypes.CDLL(str(library))
     for name, (restype, argtypes) in kernels._SIGNATURES.items():
