@@ -34,12 +34,13 @@ import os
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
 import scipy.sparse as sp
-from scipy.optimize import least_squares
 
 from ..core.capture_folder import CALIBRATION, MANIFEST, CaptureFolder, led_channel
 from ..core.errors import InputError
 from ..core.geometry import GeometricCalibration, PinholeCamera, distort, distortion_jacobian
+from .dome import STAGE_REPEATABILITY_M
 
 
 # ------------------------------------------------------------------------------ spots
@@ -326,10 +327,86 @@ class _Problem:
         return sp.csr_matrix((values, (self.rows, self.cols)), shape=self.shape)
 
 
+def levenberg_marquardt(residuals, jacobian, x0: np.ndarray, *, loss: str = "linear",
+                        f_scale: float = 3.0, max_iterations: int = 200,
+                        ftol: float = 1e-12) -> np.ndarray:
+    """Minimize a sum of squared (or robustly weighed) residuals by Levenberg-Marquardt.
+
+    Each step solves the damped normal equations ``(JᵀWJ + λ diag(JᵀWJ)) δ = -JᵀWr``
+    densely: a dome's bundle adjustment has about a thousand unknowns (16 cameras, 216
+    wand points, 25 board poses), whose normal matrix a Cholesky factorization solves
+    in milliseconds, exactly. (scipy's ``least_squares`` with its iterative ``lsmr``
+    inner solver stopped at its evaluation limit, short of the minimum, on these
+    problems: the stage's tight prior and the board's free poses make them stiff.)
+
+    Parameters
+    ----------
+    residuals, jacobian
+        ``x -> (M,)`` residuals (already over their standard deviations) and
+        ``x -> (M, N)`` their Jacobian (a scipy sparse matrix or an array).
+    x0
+        ``(N,)`` start.
+    loss
+        ``"linear"`` (least squares) or ``"soft_l1"``: ``ρ(s) = 2 c² (√(1 + s/c²) - 1)``
+        of each squared residual ``s``, with ``c = f_scale``, minimized by reweighting
+        (each residual weighed by ``ρ'``, which the cost's gradient is).
+    max_iterations, ftol
+        At most this many accepted steps; stop when a step lowers the cost by less
+        than ``ftol`` of it.
+
+    Returns
+    -------
+    ``(N,)`` the minimizer.
+    """
+    if loss not in ("linear", "soft_l1"):
+        raise ValueError(f"levenberg_marquardt: unknown loss {loss!r}")
+
+    def cost(r):
+        if loss == "linear":
+            return 0.5 * float(r @ r)
+        return float(np.sum(f_scale**2 * (np.sqrt(1 + (r / f_scale) ** 2) - 1)))
+
+    x = np.asarray(x0, np.float64).copy()
+    r = residuals(x)
+    current = cost(r)
+    damping = 1e-3
+    for _ in range(max_iterations):
+        J = jacobian(x)
+        if loss == "linear":
+            WJ = J
+        else:
+            weight = 1 / np.sqrt(1 + (r / f_scale) ** 2)
+            WJ = sp.diags(weight) @ J if sp.issparse(J) else weight[:, None] * J
+        A = J.T @ WJ
+        A = A.toarray() if sp.issparse(A) else np.asarray(A)
+        g = np.asarray(WJ.T @ r).ravel()
+        scale = np.maximum(np.diag(A), 1e-12 * max(np.diag(A).max(), 1e-300))
+        while True:
+            if damping > 1e16:
+                return x  # no step lowers the cost: x is the minimum to machine precision
+            try:
+                step = -scipy.linalg.cho_solve(
+                    scipy.linalg.cho_factor(A + damping * np.diag(scale)), g)
+            except np.linalg.LinAlgError:
+                damping *= 10
+                continue
+            r_new = residuals(x + step)
+            trial = cost(r_new)
+            if np.isfinite(trial) and trial <= current:
+                break
+            damping *= 10
+        x, r = x + step, r_new
+        decrease, current = current - trial, trial
+        damping = max(damping / 10, 1e-12)
+        if decrease <= ftol * current:
+            break
+    return x
+
+
 def bundle_adjust(initial: list[PinholeCamera], observations: np.ndarray,
                   stage_positions: np.ndarray, *, board: BoardViews | None = None,
                   distortion: bool = True, pixel_sigma: float = 0.1,
-                  stage_sigma_m: float = 2e-4) -> BundleResult:
+                  stage_sigma_m: float = STAGE_REPEATABILITY_M) -> BundleResult:
     """Jointly refine camera poses, intrinsics, lenses, wand positions and board poses.
 
     Parameters
@@ -355,7 +432,8 @@ def bundle_adjust(initial: list[PinholeCamera], observations: np.ndarray,
         the final one weighs each kind (wand spots, board corners) by its own robust
         spread.
     stage_sigma_m
-        Repeatability of the stage (metres): the prior on each wand position.
+        Repeatability of the stage (metres, one standard deviation): the prior on
+        each wand position.
 
     Returns
     -------
@@ -394,32 +472,33 @@ def bundle_adjust(initial: list[PinholeCamera], observations: np.ndarray,
     def solve(x0, keep_w, keep_b, sigma_w, sigma_b, loss):
         problem = _Problem(initial, wand, stage, board, keep_w, keep_b, free, sigma_w,
                            sigma_b, stage_sigma_m)
-        result = least_squares(problem.residuals, x0, jac=problem.jacobian, method="trf",
-                               tr_solver="lsmr", x_scale="jac", loss=loss, f_scale=3.0,
-                               xtol=1e-12, ftol=1e-12, gtol=1e-10, max_nfev=100,
-                               args=(cams0,), kwargs={})
-        return problem, result.x
+        x = levenberg_marquardt(lambda x: problem.residuals(x, cams0),
+                                lambda x: problem.jacobian(x, cams0), x0, loss=loss)
+        return problem, x
 
     # A robust (soft L1) solve first, so that a gross mis-detection cannot drag its
     # camera away; then plain solves without what lies over 5 robust deviations of
     # its kind off, each kind weighed by its spread (the wand's spots are found to a
     # few thousandths of a pixel, a small board's corners to a tenth), re-admitting
-    # observations the plain solution fits (at most three rounds).
+    # observations the plain solution fits (at most six rounds).
     x = np.concatenate([cams0[:, free].ravel(), stage.ravel(), poses0.ravel()])
     everything = _Problem(initial, wand, stage, board, seen_w, seen_b, free, pixel_sigma,
                           pixel_sigma, stage_sigma_m)
     problem, x = solve(x, seen_w, seen_b, pixel_sigma, pixel_sigma, "soft_l1")
     keep = None
     sigma = {"wand": pixel_sigma, "board": pixel_sigma}
-    for _ in range(3):
+    for _ in range(6):
         err_w, err_b = _errors(problem, x, cams0, everything)
         new_keep, new_sigma = [], {}
         for kind, seen, err in (("wand", seen_w, err_w), ("board", seen_b, err_b)):
             spread = np.median(err[seen]) / 1.1774 if seen.any() else pixel_sigma
             new_sigma[kind] = max(float(spread), _MIN_SIGMA_PX)
             new_keep.append(seen & (err <= 5 * new_sigma[kind]))
+        # Done when the solution's own spreads are those it was weighed with (to 5%)
+        # and it keeps what it kept: the weights then agree with the residuals.
         if keep is not None and all((a == b).all() for a, b in zip(new_keep, keep,
-                                                                   strict=True)):
+                                                                   strict=True)) \
+                and all(abs(new_sigma[k] / sigma[k] - 1) < 0.05 for k in sigma):
             break
         keep, sigma = new_keep, new_sigma
         _enough(*keep, " after outlier rejection")
@@ -728,6 +807,11 @@ def calibrate_capture(path: str | os.PathLike, *, snr: float = 20.0,
         nominal_leds = np.asarray(dome["leds"], np.float64).reshape(-1, 3)
     except (KeyError, TypeError, ValueError):
         raise InputError(f"{folder.path / MANIFEST}: no dome LED positions") from None
+    repeatability = plan.get("stage_repeatability_m", STAGE_REPEATABILITY_M)
+    if isinstance(repeatability, bool) or not (isinstance(repeatability, int | float)
+                                               and 0 < repeatability < np.inf):
+        raise InputError(f"{folder.path / MANIFEST}: plan.stage_repeatability_m must be a "
+                         f"positive number of metres, got {repeatability!r}")
     report: dict = {}
     cameras = nominal
     board = None
@@ -740,7 +824,8 @@ def calibrate_capture(path: str | os.PathLike, *, snr: float = 20.0,
         names = [f"pos{p:03d}" for p in range(len(stage))]
         obs = np.stack([_detect_all(folder.images("calibration/wand", c), names, snr=snr)
                         for c in cams])
-        result = bundle_adjust(cameras, obs, stage, board=board, distortion=distortion)
+        result = bundle_adjust(cameras, obs, stage, board=board, distortion=distortion,
+                               stage_sigma_m=float(repeatability))
         cameras = result.cameras
         report["cameras"] = {
             "rms_reprojection_px": result.rms_px,

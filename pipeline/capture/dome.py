@@ -31,6 +31,10 @@ from ..core.geometry import PinholeCamera
 
 LEDS_PER_STRUT = 5
 
+#: The calibration wand's positioning stage: one standard deviation of where it puts
+#: the wand about where it was sent (metres), as a stage's data sheet states it.
+STAGE_REPEATABILITY_M = 2e-5
+
 
 def icosahedron(radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Vertices and edges of an icosahedron with one vertex at +z.

@@ -68,7 +68,7 @@ from .board import BoardPose, BoardSpec
 from .camera import Camera
 from .clock import SessionClock
 from .controller import Controller, ControllerError
-from .dome import DomeGeometry
+from .dome import STAGE_REPEATABILITY_M, DomeGeometry
 from .hdr import (
     DEFAULT_EXPOSURES_S,
     ResponseCurve,
@@ -162,6 +162,10 @@ class CapturePlan:
         white standard (empty: the cameras are taken as linear).
     calibration_led
         The LED that lights the board and the response bracket.
+    stage_repeatability_m
+        Standard deviation of where the wand's stage puts it about where it was sent
+        (metres; the stage's data sheet): the calibration's prior on every wand
+        position, which fixes the dome frame.
     mirror_ball
         The ball used to locate the LEDs, or ``None`` to skip that capture.
     """
@@ -178,6 +182,7 @@ class CapturePlan:
     board_poses: tuple[tuple[float, ...], ...] = ()
     response_exposures_us: tuple[int, ...] = ()
     calibration_led: int | None = None
+    stage_repeatability_m: float = STAGE_REPEATABILITY_M
 
     def __post_init__(self) -> None:
         if self.frames < 1:
@@ -201,6 +206,9 @@ class CapturePlan:
                              "positive microseconds")
         for k, pose in enumerate(self.board_poses):
             BoardPose.from_list(pose, f"capture plan: board pose {k}")
+        if not 0 < self.stage_repeatability_m < float("inf"):
+            raise InputError(f"capture plan: the stage's repeatability must be a positive "
+                             f"number of metres, got {self.stage_repeatability_m}")
 
     @property
     def units(self) -> list[str]:
@@ -235,7 +243,8 @@ class CapturePlan:
                    None if board is None else BoardSpec.from_dict(board),
                    tuple(tuple(map(float, p)) for p in d.get("board_poses", ())),
                    tuple(int(v) for v in d.get("response_exposures_us", ())),
-                   d.get("calibration_led"))
+                   d.get("calibration_led"),
+                   float(d.get("stage_repeatability_m", STAGE_REPEATABILITY_M)))
 
 
 @dataclass

@@ -34,7 +34,7 @@ from .board import BoardPose, BoardSpec
 from .calibration import MirrorBall, rotation_exp
 from .camera import FlatSample, Scene, SimulatedCamera, render_spots
 from .clock import SessionClock
-from .dome import DomeGeometry, default_dome
+from .dome import STAGE_REPEATABILITY_M, DomeGeometry, default_dome
 from .hdr import ResponseCurve, SensorResponse
 from .session import MirrorBallSpec, Operator
 from .sim_controller import FaultPlan, SimulatedDomeController, TriggerEvent
@@ -65,7 +65,7 @@ class BuildTolerances:
     focal_fraction: float = 0.02
     principal_px: float = 2.0
     led_position_m: float = 0.003
-    stage_repeatability_m: float = 2e-5
+    stage_repeatability_m: float = STAGE_REPEATABILITY_M
     board_placement_m: float = 0.002
     board_placement_deg: float = 1.0
 

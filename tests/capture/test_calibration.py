@@ -7,6 +7,7 @@ from pipeline.capture.calibration import (
     bundle_adjust,
     calibrate_capture,
     detect_spot,
+    levenberg_marquardt,
     locate_leds,
     rotation_exp,
 )
@@ -150,6 +151,51 @@ def test_bundle_adjustment_recovers_lenses_and_board_poses_from_exact_observatio
     assert pinhole.rms_px > 0.01 and all(c.distortion == (0.0,) * 5 for c in pinhole.cameras)
 
 
+def test_levenberg_marquardt_reaches_the_minimum_of_stiff_problems():
+    """Rosenbrock's valley, and a linear problem whose columns' scales span 8 decades (as
+    a bundle adjustment's do: a 20 µm stage prior beside pixel residuals): the first to
+    its exact minimizer, the second to within the stopping rule (a step lowering the
+    cost by less than 1e-12 of it) of its minimum cost."""
+    x = levenberg_marquardt(lambda v: np.array([10 * (v[1] - v[0] ** 2), 1 - v[0]]),
+                            lambda v: np.array([[-20 * v[0], 10.0], [-1.0, 0.0]]),
+                            np.array([-1.2, 1.0]))
+    np.testing.assert_allclose(x, [1.0, 1.0], atol=1e-9)
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(300, 40)) * np.logspace(-4, 4, 40)
+    b = rng.normal(size=300)
+    exact = np.linalg.lstsq(A, b, rcond=None)[0]
+    x = levenberg_marquardt(lambda v: A @ v - b, lambda v: A, np.zeros(40))
+    minimum = 0.5 * np.sum((A @ exact - b) ** 2)
+    # The cost exceeds the minimum by exactly half the squared distance of the fits.
+    assert 0.5 * np.sum((A @ (x - exact)) ** 2) < 1e-12 * minimum
+    with pytest.raises(ValueError, match="unknown loss 'huber'"):
+        levenberg_marquardt(lambda v: v, lambda v: np.eye(1), np.zeros(1), loss="huber")
+
+
+def test_levenberg_marquardt_soft_l1_is_scipys_robust_cost():
+    """A line through points with gross outliers: the soft L1 minimizer is scipy's (the same
+    cost, both solved to convergence), and far nearer the line than least squares."""
+    from scipy.optimize import least_squares
+
+    rng = np.random.default_rng(1)
+    t = np.linspace(0, 1, 60)
+    y = 2.0 + 3.0 * t + rng.normal(0, 0.1, t.size)
+    y[::10] += 8.0
+
+    def residuals(v):
+        return (v[0] + v[1] * t - y) / 0.1
+
+    def jacobian(v):
+        return np.column_stack([np.ones_like(t), t]) / 0.1
+
+    robust = levenberg_marquardt(residuals, jacobian, np.zeros(2), loss="soft_l1")
+    reference = least_squares(residuals, np.zeros(2), jac=jacobian, loss="soft_l1",
+                              f_scale=3.0, xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+    np.testing.assert_allclose(robust, reference, atol=1e-7)
+    plain = levenberg_marquardt(residuals, jacobian, np.zeros(2))
+    assert np.abs(robust - [2, 3]).max() < 0.1 < np.abs(plain - [2, 3]).max()
+
+
 def test_bundle_adjustment_needs_eight_observations_per_camera():
     nominal = default_dome().nominal_cameras(64, 48)[:2]
     obs = np.full((2, 5, 2), np.nan)
@@ -192,7 +238,7 @@ def calibrated(tmp_path_factory):
                 optics=Optics())
     pinhole = calibrate_capture(out, distortion=False)
     return calibrate_capture(out), GeometricCalibration.read(out / "truth" / "calibration.json"), \
-        pinhole
+        pinhole, out
 
 
 def distortion_field_px(camera: PinholeCamera, step: float = 2.0) -> np.ndarray:
@@ -210,7 +256,7 @@ def test_calibration_against_simulator_truth(calibrated):
     """Must show (128x96, distorted lenses): reprojection RMS < 0.3 px, the lenses'
     distortion within 0.1 px over the frame, centres within 1 mm, light directions within
     0.2 degrees; and ignoring the lenses misses all but the first."""
-    cal, truth, pinhole = calibrated
+    cal, truth, pinhole, _ = calibrated
     report = cal.report["cameras"]
     assert report["rms_reprojection_px"] < 0.3
     assert report["board_rms_px"] < 0.3 and report["wand_rms_px"] < 0.05
@@ -239,7 +285,7 @@ def test_calibration_against_simulator_truth(calibrated):
 
 
 def test_calibration_file_round_trips_and_rejects_damage(calibrated, tmp_path):
-    cal, _, _ = calibrated
+    cal, _, _, _ = calibrated
     path = cal.write(tmp_path / "calibration.json")
     back = GeometricCalibration.read(path)
     for a, b in zip(cal.cameras, back.cameras, strict=True):
@@ -258,3 +304,23 @@ def test_calibrate_refuses_a_folder_that_is_not_a_capture(tmp_path):
     (tmp_path / "capture.json").write_text('{"format": "staf-tsvbrdf", "version": 1}')
     with pytest.raises(InputError, match="not a capture folder"):
         calibrate_capture(tmp_path)
+
+
+def test_calibrate_refuses_a_bad_stage_repeatability_and_writes_nothing(calibrated, tmp_path):
+    import json
+    import os
+
+    *_, capture = calibrated
+    copy = tmp_path / "capture"
+    copy.mkdir()
+    for entry in capture.iterdir():
+        if entry.name not in ("capture.json", "calibration.json"):
+            os.symlink(entry, copy / entry.name)
+    manifest = json.loads((capture / "capture.json").read_text())
+    for bad in (0, -2e-5, "20 um", True):
+        manifest["plan"]["stage_repeatability_m"] = bad
+        (copy / "capture.json").write_text(json.dumps(manifest))
+        with pytest.raises(InputError, match=r"capture\.json: plan\.stage_repeatability_m "
+                                             r"must be a positive number of metres"):
+            calibrate_capture(copy)
+        assert not (copy / "calibration.json").exists()

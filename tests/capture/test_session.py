@@ -331,3 +331,19 @@ def test_a_failed_calibration_lamp_leaves_the_cameras_linear_and_says_so(tmp_pat
     assert units["calibration/response"]["response"] == {}
     assert f"lamp failed: LED {led} (the board's)" in units["calibration/board"]["faults"]
     assert f"lamp failed: LED {led}" in units["frames/0000"]["faults"]
+
+
+def test_capture_plan_keeps_the_stages_repeatability_and_refuses_a_bad_one():
+    from pipeline.capture.dome import STAGE_REPEATABILITY_M
+
+    plan = CapturePlan(frames=1, interval_s=1.0, leds=(0,), cameras=(0,),
+                       stage_repeatability_m=5e-6)
+    assert CapturePlan.from_dict(json.loads(json.dumps(plan.to_dict()))) == plan
+    older = plan.to_dict()
+    del older["stage_repeatability_m"]  # a plan written before the field: the dome's stage
+    assert CapturePlan.from_dict(older).stage_repeatability_m == STAGE_REPEATABILITY_M
+    for bad in (0.0, -1e-5, float("nan"), float("inf")):
+        with pytest.raises(InputError, match="capture plan: the stage's repeatability must "
+                                             "be a positive number of metres"):
+            CapturePlan(frames=1, interval_s=1.0, leds=(0,), cameras=(0,),
+                        stage_repeatability_m=bad)
