@@ -425,6 +425,30 @@ def _render_model_folder(args, times) -> int:
     return 0
 
 
+def cmd_view(args) -> int:
+    from .render.web_view import export, make_server
+
+    if args.export:
+        out = export(args.asset, args.export, compare=args.compare)
+        if args.json:
+            _print_json({"out": str(out)})
+        else:
+            print(f"wrote the page into {out} (serve the folder with any web server)")
+        return 0
+    server = make_server(args.asset, args.port, args.host, compare=args.compare)
+    host, port = server.server_address[:2]
+    url = f"http://{host}:{port}/"
+    if args.json:
+        _print_json({"url": url})
+    else:
+        print(f"staf view: {args.asset} at {url} (Ctrl-C stops)", flush=True)
+    try:
+        server.serve_forever()
+    finally:
+        server.server_close()
+    return 0
+
+
 def cmd_scatter(args) -> int:
     from .render.scatter import parse_range, scatter
 
@@ -826,6 +850,22 @@ def build_parser() -> argparse.ArgumentParser:
                                              "the input)")
     q.add_argument("--overlap", type=int, help="patch overlap (default a sixth of the patch)")
     q.add_argument("--seed", type=int, default=0)
+
+    p = sub.add_parser(
+        "view", help="lookdev in the browser: serve a page that scrubs a published asset's time",
+        description="Serve a page on localhost that draws a published asset with the ESSL "
+                    "MaterialX generates from its own network (WebGL2): time slider and "
+                    "play, light, environment, exposure, per-parameter views, another "
+                    "version side by side, the shot primvars' time scale and offset.")
+    p.add_argument("asset", type=Path, help="a version's entry layer or folder")
+    p.add_argument("--port", type=int, default=8022, help="port (default 8022; 0: any free)")
+    p.add_argument("--host", default="127.0.0.1", help="address to serve on (default "
+                                                       "127.0.0.1: this machine only)")
+    p.add_argument("--compare", type=Path, help="another version, drawn side by side")
+    p.add_argument("--export", type=Path, metavar="DIR",
+                   help="write the page as static files into DIR (a new folder) instead")
+    p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("scatter", help="write a shot of many props from one asset, each "
                                        "weathering at its own rate and offset")

@@ -134,9 +134,13 @@ def test_the_installed_package_publishes_verifies_evaluates_and_renders(installe
                  ("render", entry, "--time", "0.4", "--res", "32x24", "--spp", "2", "--out",
                   "mitsuba"),
                  ("render", entry, "--time", "0.4", "--res", "32x24", "--renderer", "storm",
-                  "--out", "storm")):
+                  "--out", "storm"),
+                 ("view", entry, "--export", "page")):
         done = _staf(installed, *step)
         assert done.returncode == 0, (step, done.stderr)
     assert (work / "eval.exr").is_file()
+    # The lookdev page's own files come with the wheel.
+    for name in ("index.html", "viewer.js", "viewer.css", "data/asset.json"):
+        assert (work / "page" / name).is_file(), name
     for folder in ("mitsuba", "storm"):
         assert any((work / folder).glob("*.exr")), folder

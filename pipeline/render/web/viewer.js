@@ -1,0 +1,490 @@
+// STAF lookdev in the browser: the asset's own MaterialX network, as the ESSL that
+// MaterialX generated from it (pipeline/render/web_view.py), drawn with WebGL2.
+//
+// Each view renders linear radiance into a float framebuffer; a display pass scales it
+// by the exposure and encodes sRGB for the canvas. window.stafView is the page's
+// handle for scripts and tests: `ready` (a promise), `draw()`, `state`, `timing()`.
+"use strict";
+
+const $ = (id) => document.getElementById(id);
+
+class ViewError extends Error {}
+
+function showError(message) {
+  const box = $("error");
+  box.hidden = false;
+  box.textContent = message;
+  $("status").textContent = "error";
+  window.stafView.error = message;
+}
+
+async function fetchBytes(url) {
+  let response;
+  try {
+    response = await fetch(url);
+  } catch (exc) {
+    throw new ViewError(`${url}: could not be fetched (${exc.message})`);
+  }
+  if (!response.ok) {
+    let detail = response.statusText;
+    try {
+      detail = (await response.json()).error || detail;
+    } catch (_) { /* not JSON */ }
+    throw new ViewError(`${url}: ${response.status} ${detail}`);
+  }
+  return response.arrayBuffer();
+}
+
+async function fetchJSON(url) {
+  return JSON.parse(new TextDecoder().decode(await fetchBytes(url)));
+}
+
+// ------------------------------------------------------------------ small matrix maths
+// Column-major 4x4 (what uniformMatrix4fv takes untransposed).
+function perspective(fovYDeg, aspect, near, far) {
+  const f = 1 / Math.tan((fovYDeg * Math.PI) / 360);
+  return new Float32Array([f / aspect, 0, 0, 0, 0, f, 0, 0,
+    0, 0, (far + near) / (near - far), -1, 0, 0, (2 * far * near) / (near - far), 0]);
+}
+
+function sub(a, b) { return [a[0] - b[0], a[1] - b[1], a[2] - b[2]]; }
+function cross(a, b) {
+  return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+}
+function dot(a, b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+function normalize(a) { const n = Math.hypot(...a); return a.map((v) => v / n); }
+
+function lookAt(eye, target, up) {
+  const z = normalize(sub(eye, target));
+  const x = normalize(cross(up, z));
+  const y = cross(z, x);
+  return new Float32Array([x[0], y[0], z[0], 0, x[1], y[1], z[1], 0, x[2], y[2], z[2], 0,
+    -dot(x, eye), -dot(y, eye), -dot(z, eye), 1]);
+}
+
+function multiply(a, b) {
+  const out = new Float32Array(16);
+  for (let c = 0; c < 4; c++) {
+    for (let r = 0; r < 4; r++) {
+      let s = 0;
+      for (let k = 0; k < 4; k++) s += a[k * 4 + r] * b[c * 4 + k];
+      out[c * 4 + r] = s;
+    }
+  }
+  return out;
+}
+
+const IDENTITY = new Float32Array([1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]);
+
+// ---------------------------------------------------------------------------- WebGL
+const DISPLAY_VS = `#version 300 es
+void main() {
+  vec2 p = vec2(float((gl_VertexID << 1) & 2), float(gl_VertexID & 2));
+  gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0);
+}`;
+const DISPLAY_FS = `#version 300 es
+precision highp float;
+uniform sampler2D u_image;
+uniform float u_scale;
+out vec4 color;
+vec3 srgb(vec3 c) {
+  return mix(c * 12.92, 1.055 * pow(c, vec3(1.0 / 2.4)) - 0.055, greaterThan(c, vec3(0.0031308)));
+}
+void main() {
+  vec4 v = texelFetch(u_image, ivec2(gl_FragCoord.xy), 0);
+  color = vec4(srgb(clamp(v.rgb * u_scale, 0.0, 1.0)), 1.0);
+}`;
+
+function compile(gl, type, source, what) {
+  const shader = gl.createShader(type);
+  gl.shaderSource(shader, source);
+  gl.compileShader(shader);
+  if (!gl.getShaderParameter(shader, gl.COMPILE_STATUS)) {
+    const log = gl.getShaderInfoLog(shader);
+    throw new ViewError(`${what}: the shader does not compile: ${log.slice(0, 400)}`);
+  }
+  return shader;
+}
+
+function link(gl, vs, fs, what) {
+  const program = gl.createProgram();
+  gl.attachShader(program, compile(gl, gl.VERTEX_SHADER, vs, `${what} (vertex)`));
+  gl.attachShader(program, compile(gl, gl.FRAGMENT_SHADER, fs, `${what} (pixel)`));
+  gl.linkProgram(program);
+  if (!gl.getProgramParameter(program, gl.LINK_STATUS)) {
+    throw new ViewError(`${what}: the program does not link: ${gl.getProgramInfoLog(program)}`);
+  }
+  return program;
+}
+
+const FORMATS = {
+  half: { 1: ["R16F", "RED"], 2: ["RG16F", "RG"], 3: ["RGB16F", "RGB"], 4: ["RGBA16F", "RGBA"] },
+  float: { 1: ["R32F", "RED"], 2: ["RG32F", "RG"], 3: ["RGB32F", "RGB"], 4: ["RGBA32F", "RGBA"] },
+};
+
+function uploadTexture(gl, info, bytes, floatLinear) {
+  const texture = gl.createTexture();
+  gl.bindTexture(gl.TEXTURE_2D, texture);
+  gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
+  const [internal, format] = FORMATS[info.type][info.channels];
+  const type = info.type === "half" ? gl.HALF_FLOAT : gl.FLOAT;
+  info.levels.forEach(([w, h, offset, length], level) => {
+    const data = info.type === "half" ? new Uint16Array(bytes, offset, length / 2)
+      : new Float32Array(bytes, offset, length / 4);
+    gl.texImage2D(gl.TEXTURE_2D, level, gl[internal], w, h, 0, gl[format], type, data);
+  });
+  const filterable = info.type === "half" || floatLinear;
+  const mips = info.levels.length > 1;
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAX_LEVEL, info.levels.length - 1);
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, filterable
+    ? (mips ? gl.LINEAR_MIPMAP_LINEAR : gl.LINEAR) : (mips ? gl.NEAREST_MIPMAP_NEAREST : gl.NEAREST));
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, filterable ? gl.LINEAR : gl.NEAREST);
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
+  return texture;
+}
+
+function numbers(text) { return text.split(",").map(Number); }
+
+// One asset version drawn into one canvas.
+class Renderer {
+  constructor(canvas, manifest, base) {
+    this.canvas = canvas;
+    this.manifest = manifest;
+    this.base = base;
+    this.programs = {};
+    const gl = canvas.getContext("webgl2", { antialias: false, preserveDrawingBuffer: true });
+    if (!gl) {
+      throw new ViewError("WebGL2 is not available in this browser (the page needs it to run " +
+        "the asset's ESSL shaders); enable hardware acceleration or use a current browser.");
+    }
+    this.gl = gl;
+    if (!gl.getExtension("EXT_color_buffer_float")) {
+      throw new ViewError("this browser's WebGL2 cannot render to float images " +
+        "(EXT_color_buffer_float), which the page's linear radiance needs.");
+    }
+    this.floatLinear = !!gl.getExtension("OES_texture_float_linear");
+    this.display = link(gl, DISPLAY_VS, DISPLAY_FS, "display pass");
+  }
+
+  async load() {
+    const gl = this.gl;
+    const m = this.manifest;
+    const url = (u) => this.base + u;
+    this.textures = {};
+    const loads = Object.entries(m.textures).map(async ([key, info]) => {
+      this.textures[key] = uploadTexture(gl, info, await fetchBytes(url(info.url)),
+        this.floatLinear);
+    });
+    const env = Object.entries(m.environment).map(async ([key, info]) => {
+      this.textures[`environment:${key}`] = uploadTexture(gl, info,
+        await fetchBytes(url(info.url)), true);
+    });
+    this.meshes = {};
+    const meshes = Object.entries(m.geometry).map(async ([name, info]) => {
+      const bytes = await fetchBytes(url(info.url));
+      const n = info.vertices;
+      const mesh = { count: info.indices, buffers: {} };
+      const arrays = { i_position: [0, 3], i_normal: [n * 12, 3], i_texcoord_0: [n * 24, 2] };
+      for (const [name, [offset, size]] of Object.entries(arrays)) {
+        const buffer = gl.createBuffer();
+        gl.bindBuffer(gl.ARRAY_BUFFER, buffer);
+        gl.bufferData(gl.ARRAY_BUFFER, new Float32Array(bytes, offset, n * size), gl.STATIC_DRAW);
+        mesh.buffers[name] = [buffer, size];
+      }
+      mesh.indices = gl.createBuffer();
+      gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, mesh.indices);
+      gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, new Uint32Array(bytes, n * 32, info.indices),
+        gl.STATIC_DRAW);
+      this.meshes[name] = mesh;
+    });
+    await Promise.all([...loads, ...env, ...meshes]);
+  }
+
+  program(view) {
+    if (this.programs[view]) return this.programs[view];
+    const spec = this.manifest.views[view];
+    if (!spec) throw new ViewError(`this asset has no view ${view}`);
+    const gl = this.gl;
+    const program = link(gl, spec.vertex, spec.pixel, `view ${view}`);
+    const entry = { program, spec, uniforms: {}, attributes: {} };
+    for (const u of spec.uniforms) {
+      const loc = gl.getUniformLocation(program, u.name);
+      if (loc !== null) entry.uniforms[u.name] = [loc, u];
+    }
+    for (const name of ["i_position", "i_normal", "i_texcoord_0", "i_geomprop_staf_timeScale",
+      "i_geomprop_staf_timeOffset"]) {
+      entry.attributes[name] = gl.getAttribLocation(program, name);
+    }
+    this.programs[view] = entry;
+    return entry;
+  }
+
+  resize(width, height) {
+    const gl = this.gl;
+    if (this.width === width && this.height === height) return;
+    this.canvas.width = width;
+    this.canvas.height = height;
+    this.width = width;
+    this.height = height;
+    if (this.framebuffer) {
+      gl.deleteFramebuffer(this.framebuffer);
+      gl.deleteTexture(this.colour);
+      gl.deleteRenderbuffer(this.depth);
+    }
+    this.colour = gl.createTexture();
+    gl.bindTexture(gl.TEXTURE_2D, this.colour);
+    gl.texStorage2D(gl.TEXTURE_2D, 1, gl.RGBA32F, width, height);
+    this.depth = gl.createRenderbuffer();
+    gl.bindRenderbuffer(gl.RENDERBUFFER, this.depth);
+    gl.renderbufferStorage(gl.RENDERBUFFER, gl.DEPTH_COMPONENT24, width, height);
+    this.framebuffer = gl.createFramebuffer();
+    gl.bindFramebuffer(gl.FRAMEBUFFER, this.framebuffer);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, this.colour, 0);
+    gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.RENDERBUFFER, this.depth);
+    if (gl.checkFramebufferStatus(gl.FRAMEBUFFER) !== gl.FRAMEBUFFER_COMPLETE) {
+      throw new ViewError("the float framebuffer is incomplete in this browser's WebGL2");
+    }
+  }
+
+  draw(state) {
+    const gl = this.gl;
+    const mesh = this.meshes[state.geometry];
+    if (!mesh) throw new ViewError(`this asset has no ${state.geometry} geometry`);
+    const { program, spec, uniforms, attributes } = this.program(state.view);
+    this.resize(state.width, state.height);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, this.framebuffer);
+    gl.viewport(0, 0, this.width, this.height);
+    gl.clearColor(0, 0, 0, 0);
+    gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
+    gl.enable(gl.DEPTH_TEST);
+    gl.disable(gl.CULL_FACE);
+    gl.useProgram(program);
+    const cam = this.manifest.camera;
+    const view = lookAt(cam.eye, cam.target, [0, 1, 0]);
+    const projection = perspective(cam.fov_y_deg, this.width / this.height, cam.near, cam.far);
+    const matrices = {
+      u_worldMatrix: IDENTITY, u_worldInverseTransposeMatrix: IDENTITY,
+      u_viewProjectionMatrix: multiply(projection, view), u_viewMatrix: view,
+      u_projectionMatrix: projection,
+    };
+    let unit = 0;
+    const bindTexture = (loc, texture) => {
+      gl.activeTexture(gl.TEXTURE0 + unit);
+      gl.bindTexture(gl.TEXTURE_2D, texture);
+      gl.uniform1i(loc, unit);
+      unit += 1;
+    };
+    for (const [name, [loc, u]] of Object.entries(uniforms)) {
+      if (matrices[name]) {
+        gl.uniformMatrix4fv(loc, false, matrices[name]);
+      } else if (name === "u_envRadiance" || name === "u_envIrradiance") {
+        bindTexture(loc, this.textures[`environment:${name === "u_envRadiance"
+          ? "radiance" : "irradiance"}`]);
+      } else if (name === spec.time) {
+        gl.uniform1f(loc, state.time);
+      } else if (name === "u_viewPosition") {
+        gl.uniform3fv(loc, cam.eye);
+      } else if (name === "u_numActiveLightSources") {
+        gl.uniform1i(loc, 1);
+      } else if (name === "u_envLightIntensity") {
+        gl.uniform1f(loc, state.environment ? 1 : 0);
+      } else if (name === "u_envRadianceSamples") {
+        // Off: no samples at all (MaterialX's FIS loop then adds nothing), not 16 of a
+        // black environment: they are most of a pixel's cost.
+        gl.uniform1i(loc, state.environment ? Number(u.value) : 0);
+      } else if (name === "u_envRadianceMips") {
+        gl.uniform1i(loc, this.manifest.environment.radiance.levels.length);
+      } else if (u.type === "filename") {
+        bindTexture(loc, this.textures[u.value]);
+      } else if (u.value === null) {
+        continue;
+      } else if (u.type === "float") {
+        gl.uniform1f(loc, Number(u.value));
+      } else if (u.type === "integer" || u.type === "boolean") {
+        gl.uniform1i(loc, u.type === "boolean" ? (u.value === "true" ? 1 : 0) : Number(u.value));
+      } else if (u.type === "vector2") {
+        gl.uniform2fv(loc, numbers(u.value));
+      } else if (u.type === "vector3" || u.type === "color3") {
+        gl.uniform3fv(loc, numbers(u.value));
+      } else if (u.type === "vector4" || u.type === "color4") {
+        gl.uniform4fv(loc, numbers(u.value));
+      } else if (u.type === "matrix44") {
+        gl.uniformMatrix4fv(loc, false, numbers(u.value));
+      }
+    }
+    const light = (field) => gl.getUniformLocation(program, `u_lightData[0].${field}`);
+    if (light("type") !== null) {
+      gl.uniform1i(light("type"), spec.light_type);
+      gl.uniform3fv(light("direction"), state.lightDirection);
+      gl.uniform3fv(light("color"), [1, 1, 1]);
+      gl.uniform1f(light("intensity"), state.intensity);
+    }
+    for (const [name, [buffer, size]] of Object.entries(mesh.buffers)) {
+      const loc = attributes[name];
+      if (loc < 0) continue;
+      gl.bindBuffer(gl.ARRAY_BUFFER, buffer);
+      gl.enableVertexAttribArray(loc);
+      gl.vertexAttribPointer(loc, size, gl.FLOAT, false, 0, 0);
+    }
+    // The shot's per-instance time primvars: constant attributes over the draw.
+    for (const [name, value] of [["i_geomprop_staf_timeScale", state.timeScale],
+      ["i_geomprop_staf_timeOffset", state.timeOffset]]) {
+      const loc = attributes[name];
+      if (loc < 0) continue;
+      gl.disableVertexAttribArray(loc);
+      gl.vertexAttrib1f(loc, value);
+    }
+    gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, mesh.indices);
+    gl.drawElements(gl.TRIANGLES, mesh.count, gl.UNSIGNED_INT, 0);
+    for (const loc of Object.values(attributes)) if (loc >= 0) gl.disableVertexAttribArray(loc);
+    // Display: exposure, sRGB.
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    gl.viewport(0, 0, this.width, this.height);
+    gl.disable(gl.DEPTH_TEST);
+    gl.useProgram(this.display);
+    gl.activeTexture(gl.TEXTURE0);
+    gl.bindTexture(gl.TEXTURE_2D, this.colour);
+    gl.uniform1i(gl.getUniformLocation(this.display, "u_image"), 0);
+    gl.uniform1f(gl.getUniformLocation(this.display, "u_scale"), 2 ** state.exposure);
+    gl.drawArrays(gl.TRIANGLES, 0, 3);
+  }
+
+  // Linear RGBA of the last draw, rows bottom first (for scripts).
+  readLinear() {
+    const gl = this.gl;
+    const out = new Float32Array(this.width * this.height * 4);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, this.framebuffer);
+    gl.readPixels(0, 0, this.width, this.height, gl.RGBA, gl.FLOAT, out);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    return out;
+  }
+
+  finish() {
+    const pixel = new Uint8Array(4);
+    this.gl.readPixels(0, 0, 1, 1, this.gl.RGBA, this.gl.UNSIGNED_BYTE, pixel);
+  }
+}
+
+// -------------------------------------------------------------------------- the page
+function directionFromAngles(azimuthDeg, elevationDeg) {
+  // Where the light travels: down from elevation, from azimuth about +y (0: from +z).
+  const a = (azimuthDeg * Math.PI) / 180;
+  const e = (elevationDeg * Math.PI) / 180;
+  return [-Math.cos(e) * Math.sin(a), -Math.sin(e), -Math.cos(e) * Math.cos(a)];
+}
+
+function anglesFromDirection(d) {
+  const e = Math.asin(Math.max(-1, Math.min(1, -d[1])));
+  const a = Math.atan2(-d[0], -d[2]);
+  return [(a * 180) / Math.PI, (e * 180) / Math.PI];
+}
+
+async function main() {
+  const params = new URLSearchParams(location.search);
+  const started = performance.now();
+  const manifest = await fetchJSON("data/asset.json");
+  const state = {
+    time: 0, timeScale: 1, timeOffset: 0, view: params.get("view") || "shaded",
+    geometry: params.get("geometry") || "sphere", exposure: 0, environment: false,
+    width: Number(params.get("width") || 512), height: Number(params.get("height") || 512),
+    lightDirection: manifest.light.direction, intensity: manifest.light.intensity,
+  };
+  window.stafView.state = state;
+  $("title").textContent = `${manifest.asset} ${manifest.asset_version}`;
+  document.title = `${manifest.asset} ${manifest.asset_version} - STAF lookdev`;
+  $("caption").textContent = `${manifest.asset} ${manifest.asset_version}`;
+  const renderers = [new Renderer($("canvas"), manifest, "")];
+  if (manifest.compare) {
+    $("compare-figure").hidden = false;
+    $("compare-caption").textContent = `${manifest.compare.asset} ` +
+      `${manifest.compare.asset_version}`;
+    renderers.push(new Renderer($("compare-canvas"), manifest.compare, ""));
+  }
+  await Promise.all(renderers.map((r) => r.load()));
+  for (const r of renderers) r.program(state.view);
+  const loaded = performance.now() - started;
+
+  for (const name of Object.keys(manifest.views)) {
+    $("view").add(new Option(name.replace(".", " "), name, false, name === state.view));
+  }
+  for (const name of Object.keys(manifest.geometry)) {
+    $("geometry").add(new Option(name, name, false, name === state.geometry));
+  }
+  const [azimuth, elevation] = anglesFromDirection(state.lightDirection);
+  $("azimuth").value = azimuth;
+  $("elevation").value = elevation;
+  $("intensity").value = state.intensity;
+
+  const draw = () => {
+    try {
+      for (const r of renderers) r.draw(state);
+    } catch (exc) {
+      showError(exc.message);
+      throw exc;
+    }
+    $("time-value").textContent = state.time.toFixed(3);
+    $("exposure-value").textContent = state.exposure.toFixed(1);
+    $("azimuth-value").textContent = Number($("azimuth").value).toFixed(1);
+    $("elevation-value").textContent = Number($("elevation").value).toFixed(1);
+    $("intensity-value").textContent = state.intensity.toFixed(2);
+    window.stafView.frames += 1;
+  };
+  const on = (id, event, update) => $(id).addEventListener(event, () => { update(); draw(); });
+  on("time", "input", () => { state.time = Number($("time").value); });
+  on("time-scale", "input", () => { state.timeScale = Number($("time-scale").value); });
+  on("time-offset", "input", () => { state.timeOffset = Number($("time-offset").value); });
+  on("view", "change", () => { state.view = $("view").value; });
+  on("geometry", "change", () => { state.geometry = $("geometry").value; });
+  on("exposure", "input", () => { state.exposure = Number($("exposure").value); });
+  on("environment", "change", () => { state.environment = $("environment").checked; });
+  on("intensity", "input", () => { state.intensity = Number($("intensity").value); });
+  const aim = () => {
+    state.lightDirection = directionFromAngles(Number($("azimuth").value),
+      Number($("elevation").value));
+  };
+  on("azimuth", "input", aim);
+  on("elevation", "input", aim);
+  let playing = null;
+  $("play").addEventListener("click", () => {
+    if (playing) {
+      cancelAnimationFrame(playing);
+      playing = null;
+      $("play").textContent = "play";
+      return;
+    }
+    $("play").textContent = "pause";
+    let last = performance.now();
+    const step = (now) => {
+      const max = Number($("time").max);
+      state.time = (state.time + ((now - last) / 1000) * 0.25) % max;  // 4 s per unit
+      last = now;
+      $("time").value = state.time;
+      draw();
+      playing = requestAnimationFrame(step);
+    };
+    playing = requestAnimationFrame(step);
+  });
+
+  Object.assign(window.stafView, {
+    manifest, renderers, draw, loadMs: loaded,
+    // Milliseconds a frame over `frames` draws, each finished before the next.
+    timing(frames = 30) {
+      draw();
+      for (const r of renderers) r.finish();
+      const t0 = performance.now();
+      for (let k = 0; k < frames; k++) {
+        draw();
+        for (const r of renderers) r.finish();
+      }
+      return (performance.now() - t0) / frames;
+    },
+  });
+  draw();
+  $("status").textContent = `loaded in ${(loaded / 1000).toFixed(2)} s`;
+}
+
+window.stafView = { frames: 0, error: null };
+window.stafView.ready = main().catch((exc) => {
+  showError(exc instanceof ViewError ? exc.message : `the page failed: ${exc.message}`);
+});
