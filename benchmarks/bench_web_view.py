@@ -42,7 +42,7 @@ def _asset(work: Path, texels: int) -> Path:
 
 
 def _page(browser, url):
-    page = browser.new_page(viewport={"width": 1400, "height": 1200})
+    page = browser.new_page(viewport={"width": 1180, "height": 520})
     start = time.perf_counter()
     page.goto(url)
     page.evaluate("window.stafView.ready")
@@ -87,8 +87,10 @@ def main(argv=None) -> int:
         loads = []
         for _ in range(3):
             page, seconds = _page(browser, url + "?width=512&height=512")
+            steps = page.evaluate("window.stafView.loadSteps")
             loads.append({"navigation_s": round(seconds, 3),
-                          "page_load_ms": round(page.evaluate("window.stafView.loadMs"), 1)})
+                          "page_load_ms": round(page.evaluate("window.stafView.loadMs"), 1),
+                          **{k: round(v, 1) for k, v in steps.items()}})
             page.close()
         result["load"] = loads
         frames = {}

@@ -386,8 +386,13 @@ def preview_mesh(stage):
             n = -n
         centre = (p.max(0) + p.min(0)) / 2
         scale = 1.0 / max(np.linalg.norm(p - centre, axis=-1).max(), 1e-12)
-        return _mesh_bytes((p - centre) * scale, n[face], st,
-                           _triangles(counts, np.arange(len(indices))))
+        blob, info = _mesh_bytes((p - centre) * scale, n[face], st,
+                                 _triangles(counts, np.arange(len(indices))))
+        # A card lying on the ground (a flat sample, +y up) is seen from above, not
+        # edge on from the lookdev camera.
+        if abs(n[:, 1].mean()) > 0.7:
+            info["orbit"] = [0.0, 60.0 if n[:, 1].mean() > 0 else -60.0]
+        return blob, info
     return None
 
 

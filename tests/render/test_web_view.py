@@ -233,6 +233,18 @@ def test_views_versions_and_controls(browser, server):
     kd, half = first[covered, :3], second[covered, :3]
     assert np.abs(half - 0.5 * kd).max() <= 4 * 2.0**-11 * kd.max()
     assert np.abs(half - kd).max() > 0.05  # not the first version drawn twice
+    # The asset's preview card lies flat (+y up): the camera looks at it from above.
+    page.select_option("#geometry", "preview")
+    card = read().reshape(-1, 4)
+    assert (card[:, 3] > 0).sum() > 0.2 * len(card)
+    box = page.locator("#canvas").bounding_box()
+    page.mouse.move(box["x"] + 20, box["y"] + 30)
+    page.mouse.down()
+    page.mouse.move(box["x"] + 40, box["y"] + 10)
+    page.mouse.up()
+    assert page.evaluate("window.stafView.state.orbit") == [-8, 52]  # 0.4 degrees a pixel
+    page.select_option("#geometry", "sphere")
+    assert page.evaluate("window.stafView.state.orbit") == [0, 0]
     page.select_option("#view", "shaded")
     before = read()
     page.fill("#azimuth", "90")

@@ -261,7 +261,8 @@ class Renderer {
     gl.disable(gl.CULL_FACE);
     gl.useProgram(program);
     const cam = this.manifest.camera;
-    const view = lookAt(cam.eye, cam.target, [0, 1, 0]);
+    const eye = orbit(cam.eye, cam.target, state.orbit);
+    const view = lookAt(eye, cam.target, [0, 1, 0]);
     const projection = perspective(cam.fov_y_deg, this.width / this.height, cam.near, cam.far);
     const matrices = {
       u_worldMatrix: IDENTITY, u_worldInverseTransposeMatrix: IDENTITY,
@@ -284,7 +285,7 @@ class Renderer {
       } else if (name === spec.time) {
         gl.uniform1f(loc, state.time);
       } else if (name === "u_viewPosition") {
-        gl.uniform3fv(loc, cam.eye);
+        gl.uniform3fv(loc, eye);
       } else if (name === "u_numActiveLightSources") {
         gl.uniform1i(loc, 1);
       } else if (name === "u_envLightIntensity") {
@@ -366,6 +367,18 @@ class Renderer {
   }
 }
 
+// The camera turned about the target: azimuth about +y, then up by the elevation
+// (degrees); [0, 0] is the lookdev camera itself.
+function orbit(eye, target, [azimuthDeg, elevationDeg]) {
+  if (azimuthDeg === 0 && elevationDeg === 0) return eye;
+  const d = sub(eye, target);
+  const r = Math.hypot(...d);
+  const a = Math.atan2(d[0], d[2]) + (azimuthDeg * Math.PI) / 180;
+  const e = Math.max(-1.55, Math.min(1.55, Math.asin(d[1] / r) + (elevationDeg * Math.PI) / 180));
+  return [target[0] + r * Math.cos(e) * Math.sin(a), target[1] + r * Math.sin(e),
+    target[2] + r * Math.cos(e) * Math.cos(a)];
+}
+
 // -------------------------------------------------------------------------- the page
 function directionFromAngles(azimuthDeg, elevationDeg) {
   // Where the light travels: down from elevation, from azimuth about +y (0: from +z).
@@ -389,7 +402,9 @@ async function main() {
     geometry: params.get("geometry") || "sphere", exposure: 0, environment: false,
     width: Number(params.get("width") || 512), height: Number(params.get("height") || 512),
     lightDirection: manifest.light.direction, intensity: manifest.light.intensity,
+    orbit: [0, 0],
   };
+  state.orbit = (manifest.geometry[state.geometry] || {}).orbit || [0, 0];
   window.stafView.state = state;
   $("title").textContent = `${manifest.asset} ${manifest.asset_version}`;
   document.title = `${manifest.asset} ${manifest.asset_version} - STAF lookdev`;
@@ -401,8 +416,11 @@ async function main() {
       `${manifest.compare.asset_version}`;
     renderers.push(new Renderer($("compare-canvas"), manifest.compare, ""));
   }
+  const fetched = performance.now() - started;
   await Promise.all(renderers.map((r) => r.load()));
+  const uploaded = performance.now() - started;
   for (const r of renderers) r.program(state.view);
+  for (const r of renderers) r.finish();  // the program is compiled and linked by now
   const loaded = performance.now() - started;
 
   for (const name of Object.keys(manifest.views)) {
@@ -435,7 +453,23 @@ async function main() {
   on("time-scale", "input", () => { state.timeScale = Number($("time-scale").value); });
   on("time-offset", "input", () => { state.timeOffset = Number($("time-offset").value); });
   on("view", "change", () => { state.view = $("view").value; });
-  on("geometry", "change", () => { state.geometry = $("geometry").value; });
+  on("geometry", "change", () => {
+    state.geometry = $("geometry").value;
+    state.orbit = manifest.geometry[state.geometry].orbit || [0, 0];
+  });
+  // Drag on a canvas to turn the camera about the object.
+  for (const canvas of [$("canvas"), $("compare-canvas")]) {
+    let last = null;
+    canvas.addEventListener("pointerdown", (e) => { last = [e.clientX, e.clientY]; });
+    window.addEventListener("pointerup", () => { last = null; });
+    canvas.addEventListener("pointermove", (e) => {
+      if (!last) return;
+      state.orbit = [state.orbit[0] - (e.clientX - last[0]) * 0.4,
+        state.orbit[1] + (e.clientY - last[1]) * 0.4];
+      last = [e.clientX, e.clientY];
+      draw();
+    });
+  }
   on("exposure", "input", () => { state.exposure = Number($("exposure").value); });
   on("environment", "change", () => { state.environment = $("environment").checked; });
   on("intensity", "input", () => { state.intensity = Number($("intensity").value); });
@@ -468,6 +502,9 @@ async function main() {
 
   Object.assign(window.stafView, {
     manifest, renderers, draw, loadMs: loaded,
+    // Where the load went: asset.json, then the binary files (fetch and upload), then
+    // the first view's shaders (compile and link).
+    loadSteps: { manifestMs: fetched, filesMs: uploaded - fetched, shaderMs: loaded - uploaded },
     // Milliseconds a frame over `frames` draws, each finished before the next.
     timing(frames = 30) {
       draw();
