@@ -429,6 +429,9 @@ def page_data(asset: str | os.PathLike, *, prefix: str = "") -> PageData:
     from .lookdev import KEY_DIRECTION, KEY_IRRADIANCE
 
     layer = entry_layer(asset)
+    if layer.suffix == ".usdz":
+        raise InputError(f"{layer}: staf view reads a version folder (its textures as "
+                         "files), not a package: view the version it was made from")
     stage = open_stage(layer)
     material = _staf_material(stage)
     doc, surface, time = network_document(material)
@@ -612,6 +615,8 @@ def make_server(asset: str | os.PathLike, port: int = 0, host: str = "127.0.0.1"
     """A threading HTTP server of the page for ``asset`` (not yet serving), beside
     ``compare`` (another version, drawn side by side) when given; port 0: any free one.
     A clear InputError when the port is taken."""
+    if not 0 <= int(port) <= 65535:
+        raise InputError(f"--port must be 0 to 65535, got {port}")
     data = _with_compare(asset, compare)
     handler = type("Handler", (_Handler,), {"data": data})
     try:

@@ -293,8 +293,9 @@ def test_exported_page_is_the_served_page(published, browser, tmp_path):
 
 
 def test_errors_a_user_can_hit(published, browser, tmp_path):
-    """A missing texture, an asset without the API and a port in use are one-line errors
-    on the command line; WebGL2 missing is said in the page."""
+    """A missing texture, an asset without the API, a package and a port in use are
+    one-line errors on the command line; a file missing from an exported page and WebGL2
+    missing are said in the page."""
     from pipeline.render.web_view import make_server
 
     broken = tmp_path / "broken"
@@ -317,6 +318,29 @@ def test_errors_a_user_can_hit(published, browser, tmp_path):
                               timeout=120)
         assert done.returncode != 0
         assert done.stderr.strip().count("\n") == 0 and f"port {port}" in done.stderr
+    with pytest.raises(InputError, match=r"\.usdz: staf view reads a version folder"):
+        make_server(tmp_path / "rust_v001.usdz")
+    # A file the exported page names is gone: the page says which.
+    from pipeline.render.web_view import export
+
+    out = export(published[0], tmp_path / "page")
+    (out / "data" / "textures" / "Ks_O.exr.bin").unlink()
+    import functools
+    import http.server
+    import threading
+
+    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(out))
+    static = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=static.serve_forever, daemon=True).start()
+    try:
+        page = browser.new_page()
+        page.goto(f"http://127.0.0.1:{static.server_address[1]}/")
+        page.evaluate("window.stafView.ready")
+        assert "data/textures/Ks_O.exr.bin: 404" in page.inner_text("#error")
+        page.close()
+    finally:
+        static.shutdown()
+        static.server_close()
     # WebGL2 unavailable: a browser without 3D APIs.
     from pipeline.render.web_view import CHROMIUM_ARGS, serve_in_thread
 
