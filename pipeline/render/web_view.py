@@ -489,6 +489,8 @@ def page_data(asset: str | os.PathLike, *, prefix: str = "") -> PageData:
         files[f"data/environment/{name}.bin"] = bytes(blob)
         environment[name] = {"url": f"{prefix}data/environment/{name}.bin", "channels": 4,
                              "type": "half", "levels": levels}
+    display, display_files = _ocio_display(prefix)
+    files.update(display_files)
     direction = np.asarray(KEY_DIRECTION, np.float64)
     manifest = {
         "format": "staf-view", "version": 1,
@@ -503,8 +505,44 @@ def page_data(asset: str | os.PathLike, *, prefix: str = "") -> PageData:
         "light": {"direction": (direction / np.linalg.norm(direction)).tolist(),
                   "intensity": KEY_IRRADIANCE},
         "environment": environment,
+        "display": display,
     }
     return PageData(manifest, files)
+
+
+def _ocio_display(prefix: str = "") -> tuple[dict, dict]:
+    """The OpenColorIO display/view the page shows through: the config's default (``$OCIO``,
+    else OCIO's built-in CG config; :func:`pipeline.core.color.display_view`), the one
+    ``staf render``'s PNGs go through, as OCIO's GLSL ES 3.00 shader function
+    ``OCIODisplay`` (from ``lin_rec709``) and the lookup tables it samples.
+
+    Returns ``(entry, files)``: ``{"name", "shader", "textures": [{sampler, width,
+    height, channels, linear, url}]}`` and the tables' float32 values by file name."""
+    import PyOpenColorIO as ocio
+
+    from ..core.color import RENDER_SPACE, display_view, ocio_config
+
+    config = ocio_config()
+    display, view = display_view(config)
+    transform = ocio.DisplayViewTransform(src=RENDER_SPACE, display=display, view=view)
+    desc = ocio.GpuShaderDesc.CreateShaderDesc(language=ocio.GPU_LANGUAGE_GLSL_ES_3_0,
+                                               functionName="OCIODisplay",
+                                               resourcePrefix="ocio_")
+    config.getProcessor(transform).getDefaultGPUProcessor().extractGpuShaderInfo(desc)
+    if list(desc.get3DTextures()) or list(desc.getUniforms()):
+        raise InputError(f"OCIO view {display} / {view}: its GPU shader needs 3D tables or "
+                         "dynamic uniforms, which the page does not bind yet")
+    textures, files = [], {}
+    for k, texture in enumerate(desc.getTextures()):
+        channels = 1 if texture.channel == ocio.GpuShaderDesc.TEXTURE_RED_CHANNEL else 3
+        name = f"data/display/table{k}.bin"
+        files[name] = np.ascontiguousarray(texture.getValues(), np.float32).tobytes()
+        textures.append({"sampler": texture.samplerName, "width": texture.width,
+                         "height": texture.height, "channels": channels,
+                         "linear": texture.interpolation != ocio.INTERP_NEAREST,
+                         "url": f"{prefix}{name}"})
+    return {"name": f"{display} / {view}", "shader": desc.getShaderText(),
+            "textures": textures}, files
 
 
 def _environment() -> dict:

@@ -153,11 +153,14 @@ def references(published, tmp_path_factory):
 def test_the_page_matches_storm_and_mitsuba_as_its_slider_moves(browser, server, references,
                                                                  tmp_path):
     """Must show: the slider at t = 0, 0.5, 1 and 1.25; the canvas's screenshot within 3%
-    of Storm's and Mitsuba's renders of the same view, on average over the lit sphere."""
+    of Storm's and Mitsuba's renders of the same view, on average over the lit sphere:
+    as linear radiance (the page's plain sRGB display, decoded), and through the OCIO
+    display/view against the renderers' own PNGs (``staf render``'s, the same view)."""
+    from pipeline.core.color import read_image
     from pipeline.render.crosscheck import _interior, _read_rgba, compare
 
     out, _report = references
-    page, errors = _open(browser, server, width=RES, height=RES)
+    page, errors = _open(browser, server, width=RES, height=RES, display="srgb")
     reference = {name: [_read_rgba(out / name / f"frame_{i:04d}.exr")
                         for i in range(len(TIMES))] for name in ("mitsuba", "storm")}
     peak = max(float(m[..., :3].max()) for m in reference["mitsuba"])
@@ -178,6 +181,25 @@ def test_the_page_matches_storm_and_mitsuba_as_its_slider_moves(browser, server,
         print(t, row)
         for name in ("mitsuba", "storm"):
             assert row[name]["mean"] < 0.03, (t, name, row[name])
+    # Through OCIO: the page's default display, at the renders' exposure.
+    page.select_option("#display", "ocio")
+    page.fill("#exposure", "0")
+    for i, t in enumerate(TIMES):
+        page.fill("#time", str(t))
+        path = tmp_path / f"page_ocio_{i}.png"
+        page.locator("#canvas").screenshot(path=str(path))
+        shot = read_image(path, linearize=False)[..., :3]
+        m = reference["mitsuba"][i]
+        lum = m[..., :3].mean(-1)
+        interior = _interior(m[..., 3])
+        lit = interior & (lum > 0.02 * lum[interior].max())
+        row = {f"{name}_ocio": compare(shot, read_image(out / name / f"frame_{i:04d}.png",
+                                                        linearize=False)[..., :3], lit)
+               for name in ("mitsuba", "storm")}
+        rows[i].update(row)
+        print(t, row)
+        for name, r in row.items():
+            assert r["mean"] < 0.03, (t, name, r)
     assert not errors and page.evaluate("window.stafView.error") is None
     page.close()
     (tmp_path / "rows.json").write_text(json.dumps(rows))

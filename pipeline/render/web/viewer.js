@@ -2,8 +2,12 @@
 // MaterialX generated from it (pipeline/render/web_view.py), drawn with WebGL2.
 //
 // Each view renders linear radiance into a float framebuffer; a display pass scales it
-// by the exposure and encodes sRGB for the canvas. window.stafView is the page's
-// handle for scripts and tests: `ready` (a promise), `draw()`, `state`, `timing()`.
+// by the exposure and shows it through the OCIO display/view the server sends (or the
+// plain sRGB encoding). window.stafView is the page's
+// handle for scripts and tests: `ready` (a promise), `draw()`, `state`, `timing()`,
+// `loadMs` (to the first frame finished) and `loadSteps`: asset.json fetched and parsed,
+// the GL contexts and display passes, the binary files fetched and uploaded, the first
+// view's program compiled and linked, its first frame drawn.
 "use strict";
 
 const $ = (id) => document.getElementById(id);
@@ -95,6 +99,21 @@ void main() {
   color = vec4(srgb(clamp(v.rgb * u_scale, 0.0, 1.0)), 1.0);
 }`;
 
+// The same pass through the OpenColorIO display/view the server sends (OCIO's own GLSL
+// ES function OCIODisplay, from lin_rec709): what `staf render`'s PNGs show.
+function ocioDisplayShader(text) {
+  return `#version 300 es
+precision highp float;
+${text}
+uniform sampler2D u_image;
+uniform float u_scale;
+out vec4 color;
+void main() {
+  vec4 v = texelFetch(u_image, ivec2(gl_FragCoord.xy), 0);
+  color = vec4(clamp(OCIODisplay(vec4(v.rgb * u_scale, 1.0)).rgb, 0.0, 1.0), 1.0);
+}`;
+}
+
 function compile(gl, type, source, what) {
   const shader = gl.createShader(type);
   gl.shaderSource(shader, source);
@@ -164,7 +183,11 @@ class Renderer {
         "(EXT_color_buffer_float), which the page's linear radiance needs.");
     }
     this.floatLinear = !!gl.getExtension("OES_texture_float_linear");
-    this.display = link(gl, DISPLAY_VS, DISPLAY_FS, "display pass");
+    this.displays = { srgb: link(gl, DISPLAY_VS, DISPLAY_FS, "display pass (sRGB)") };
+    if (manifest.display) {
+      this.displays.ocio = link(gl, DISPLAY_VS, ocioDisplayShader(manifest.display.shader),
+        `display pass (OCIO ${manifest.display.name})`);
+    }
   }
 
   async load() {
@@ -198,7 +221,23 @@ class Renderer {
         gl.STATIC_DRAW);
       this.meshes[name] = mesh;
     });
-    await Promise.all([...loads, ...env, ...meshes]);
+    this.tables = [];
+    const tables = (m.display ? m.display.textures : []).map(async (t, k) => {
+      const values = new Float32Array(await fetchBytes(url(t.url)));
+      const texture = gl.createTexture();
+      gl.bindTexture(gl.TEXTURE_2D, texture);
+      gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
+      const [internal, format] = FORMATS.float[t.channels];
+      gl.texImage2D(gl.TEXTURE_2D, 0, gl[internal], t.width, t.height, 0, gl[format], gl.FLOAT,
+        values);
+      const filter = t.linear && this.floatLinear ? gl.LINEAR : gl.NEAREST;
+      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, filter);
+      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, filter);
+      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
+      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
+      this.tables[k] = [t.sampler, texture];
+    });
+    await Promise.all([...loads, ...env, ...meshes, ...tables]);
   }
 
   program(view) {
@@ -339,15 +378,23 @@ class Renderer {
     gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, mesh.indices);
     gl.drawElements(gl.TRIANGLES, mesh.count, gl.UNSIGNED_INT, 0);
     for (const loc of Object.values(attributes)) if (loc >= 0) gl.disableVertexAttribArray(loc);
-    // Display: exposure, sRGB.
+    // Display: the exposure, then OCIO's display/view or the plain sRGB encoding.
     gl.bindFramebuffer(gl.FRAMEBUFFER, null);
     gl.viewport(0, 0, this.width, this.height);
     gl.disable(gl.DEPTH_TEST);
-    gl.useProgram(this.display);
+    const display = this.displays[state.display] || this.displays.srgb;
+    gl.useProgram(display);
     gl.activeTexture(gl.TEXTURE0);
     gl.bindTexture(gl.TEXTURE_2D, this.colour);
-    gl.uniform1i(gl.getUniformLocation(this.display, "u_image"), 0);
-    gl.uniform1f(gl.getUniformLocation(this.display, "u_scale"), 2 ** state.exposure);
+    gl.uniform1i(gl.getUniformLocation(display, "u_image"), 0);
+    gl.uniform1f(gl.getUniformLocation(display, "u_scale"), 2 ** state.exposure);
+    if (display === this.displays.ocio) {
+      this.tables.forEach(([sampler, texture], k) => {
+        gl.activeTexture(gl.TEXTURE1 + k);
+        gl.bindTexture(gl.TEXTURE_2D, texture);
+        gl.uniform1i(gl.getUniformLocation(display, sampler), 1 + k);
+      });
+    }
     gl.drawArrays(gl.TRIANGLES, 0, 3);
   }
 
@@ -397,12 +444,13 @@ async function main() {
   const params = new URLSearchParams(location.search);
   const started = performance.now();
   const manifest = await fetchJSON("data/asset.json");
+  const fetched = performance.now() - started;
   const state = {
     time: 0, timeScale: 1, timeOffset: 0, view: params.get("view") || "shaded",
     geometry: params.get("geometry") || "sphere", exposure: 0, environment: false,
     width: Number(params.get("width") || 512), height: Number(params.get("height") || 512),
     lightDirection: manifest.light.direction, intensity: manifest.light.intensity,
-    orbit: [0, 0],
+    orbit: [0, 0], display: params.get("display") || (manifest.display ? "ocio" : "srgb"),
   };
   state.orbit = (manifest.geometry[state.geometry] || {}).orbit || [0, 0];
   window.stafView.state = state;
@@ -416,16 +464,21 @@ async function main() {
       `${manifest.compare.asset_version}`;
     renderers.push(new Renderer($("compare-canvas"), manifest.compare, ""));
   }
-  const fetched = performance.now() - started;
+  const prepared = performance.now() - started;
   await Promise.all(renderers.map((r) => r.load()));
   const uploaded = performance.now() - started;
   for (const r of renderers) r.program(state.view);
-  for (const r of renderers) r.finish();  // the program is compiled and linked by now
-  const loaded = performance.now() - started;
+  const compiled = performance.now() - started;
 
   for (const name of Object.keys(manifest.views)) {
     $("view").add(new Option(name.replace(".", " "), name, false, name === state.view));
   }
+  if (manifest.display) {
+    $("display").add(new Option(`OCIO: ${manifest.display.name}`, "ocio", false,
+      state.display === "ocio"));
+  }
+  $("display").add(new Option("sRGB encoding, no view transform", "srgb", false,
+    state.display === "srgb"));
   for (const name of Object.keys(manifest.geometry)) {
     $("geometry").add(new Option(name, name, false, name === state.geometry));
   }
@@ -471,6 +524,7 @@ async function main() {
     });
   }
   on("exposure", "input", () => { state.exposure = Number($("exposure").value); });
+  on("display", "change", () => { state.display = $("display").value; });
   on("environment", "change", () => { state.environment = $("environment").checked; });
   on("intensity", "input", () => { state.intensity = Number($("intensity").value); });
   const aim = () => {
@@ -501,10 +555,7 @@ async function main() {
   });
 
   Object.assign(window.stafView, {
-    manifest, renderers, draw, loadMs: loaded,
-    // Where the load went: asset.json, then the binary files (fetch and upload), then
-    // the first view's shaders (compile and link).
-    loadSteps: { manifestMs: fetched, filesMs: uploaded - fetched, shaderMs: loaded - uploaded },
+    manifest, renderers, draw,
     // Milliseconds a frame over `frames` draws, each finished before the next.
     timing(frames = 30) {
       draw();
@@ -518,6 +569,13 @@ async function main() {
     },
   });
   draw();
+  for (const r of renderers) r.finish();
+  const loaded = performance.now() - started;
+  window.stafView.loadMs = loaded;
+  window.stafView.loadSteps = {
+    manifestMs: fetched, contextMs: prepared - fetched, filesMs: uploaded - prepared,
+    shaderMs: compiled - uploaded, firstFrameMs: loaded - compiled,
+  };
   $("status").textContent = `loaded in ${(loaded / 1000).toFixed(2)} s`;
 }
 
