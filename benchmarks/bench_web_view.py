@@ -42,7 +42,7 @@ def _asset(work: Path, texels: int) -> Path:
 
 
 def _page(browser, url):
-    page = browser.new_page(viewport={"width": 1180, "height": 520})
+    page = browser.new_page(viewport={"width": 1240, "height": 520})
     start = time.perf_counter()
     page.goto(url)
     page.evaluate("window.stafView.ready")
