@@ -32,13 +32,24 @@ from pipeline.publish.asset import publish  # noqa: E402
 from pipeline.render import web_view  # noqa: E402
 
 
-def _asset(work: Path, texels: int) -> Path:
-    layer = work / "assets" / "rust" / "v001" / "rust.usda"
-    if not layer.is_file():
+def _asset(work: Path, texels: int) -> tuple[Path, Path]:
+    """v001 of a rusting sample, and v002 of it rusting 1.5 times as fast."""
+    from pipeline.core.staf import StafModel
+
+    layers = [work / "assets" / "rust" / f"v00{k}" / "rust.usda" for k in (1, 2)]
+    if not all(layer.is_file() for layer in layers):
+        import shutil
+
+        for stale in ("assets", "model", "faster"):
+            shutil.rmtree(work / stale, ignore_errors=True)
         model = make_truth("rusting", (texels, texels), seed=3)
         model.write(work / "model")
-        layer = publish(work / "model", "rust", work / "assets")
-    return layer
+        publish(work / "model", "rust", work / "assets")
+        faster = StafModel.read(work / "model")
+        faster.R = faster.R * 1.5
+        faster.write(work / "faster")
+        publish(work / "faster", "rust", work / "assets")
+    return layers[0], layers[1]
 
 
 def _page(browser, url):
@@ -64,7 +75,7 @@ def main(argv=None) -> int:
     args.work.mkdir(parents=True, exist_ok=True)
     from playwright.sync_api import sync_playwright
 
-    layer = _asset(args.work, args.texels)
+    layer, faster = _asset(args.work, args.texels)
     result = {"texels": args.texels, "asset": str(layer)}
     t0 = time.perf_counter()
     data = web_view.page_data(layer)
@@ -106,7 +117,7 @@ def main(argv=None) -> int:
         result["frames"] = frames
         print(json.dumps(result, indent=1), flush=True)
         if args.sheet:
-            _contact_sheet(browser, url, server, layer, args)
+            _contact_sheet(browser, url, layer, faster, args)
         browser.close()
     server.shutdown()
     if not args.no_storm:
@@ -127,14 +138,15 @@ def main(argv=None) -> int:
     return 0
 
 
-def _contact_sheet(browser, url, server, layer, args) -> None:
-    """Screenshots of the whole page in eight states, as one image."""
+def _contact_sheet(browser, url, layer, faster, args) -> None:
+    """Screenshots of the whole page in eight states, as one image (the last: v002, which
+    rusts 1.5 times as fast, beside v001)."""
     import numpy as np
 
     from pipeline.core.color import read_image
     from pipeline.render.shot import _contact_sheet as sheet
 
-    other = web_view.make_server(layer, compare=layer)
+    other = web_view.make_server(faster, compare=layer)
     web_view.serve_in_thread(other)
     states = [("t = 0", url, {"time": "0"}), ("t = 0.5", url, {"time": "0.5"}),
               ("t = 1", url, {"time": "1"}), ("t = 1.25", url, {"time": "1.25"}),
@@ -142,7 +154,7 @@ def _contact_sheet(browser, url, server, layer, args) -> None:
               ("Kd effective time", url, {"time": "0.5", "view": "Kd.effective_time"}),
               ("preview mesh, environment", url, {"time": "0.8", "geometry": "preview",
                                                   "environment": True}),
-              ("side by side", f"http://127.0.0.1:{other.server_address[1]}/",
+              ("v002 (1.5x the rates) beside v001", f"http://127.0.0.1:{other.server_address[1]}/",
                {"time": "0.7", "azimuth": "60"})]
     images, labels = [], []
     for label, base, state in states:

@@ -285,6 +285,8 @@ def cmd_capture(args) -> int:
         realtime=args.realtime, seed=args.seed, resolution=resolution, fov_deg=args.fov,
         texels=args.texels, leds=leds, min_elevation_deg=args.min_elevation,
         white_shots=args.white_shots, calibration=not args.no_calibration, faults=faults,
+        **({"stage_repeatability_m": args.stage_repeatability}
+           if args.stage_repeatability is not None else {}),
         **({"optics": _ideal_optics()} if args.sim_ideal_optics else {}))
     check_capture(args.out, **settings)  # before the cluster: a refusal leaves nothing
     from .core.cluster import dask_client
@@ -748,6 +750,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lowest LED elevation used, degrees (default 0)")
     p.add_argument("--white-shots", type=int, default=4,
                    help="shots of the white standard averaged per pair (default 4)")
+    p.add_argument("--stage-repeatability", type=float, metavar="METRES",
+                   help="the wand stage's repeatability, one standard deviation (its data "
+                        "sheet's; default the dome's stage, 2e-5 m): the calibration's "
+                        "prior on each wand position")
     p.add_argument("--no-calibration", action="store_true",
                    help="skip the wand, board and mirror-ball captures")
     p.add_argument("--sim-ideal-optics", action="store_true",

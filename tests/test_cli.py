@@ -188,9 +188,12 @@ def test_capture_and_calibrate_through_the_command_line(tmp_path):
     out = tmp_path / "capture"
     args = ["capture", "--sim", "charring", "--frames", "2", "--interval", "30", "--out", out,
             "--resolution", "40x30", "--leds", "80,84", "--white-shots", "1",
-            "--texels", "8", "--sim-failed-lamp", "84", "--json"]
+            "--texels", "8", "--sim-failed-lamp", "84", "--stage-repeatability", "3e-5",
+            "--json"]
     done = run(*args)
     assert done.returncode == 0, done.stderr
+    manifest = json.loads((out / "capture.json").read_text())
+    assert manifest["plan"]["stage_repeatability_m"] == 3e-5  # the calibration's prior
     summary = json.loads(done.stdout)
     assert summary["faults"] == ["lamp failed: LED 84"]
     assert summary["units"] == 7  # response, wand, board, mirror ball, white, two frames

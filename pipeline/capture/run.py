@@ -28,7 +28,7 @@ from ..core.folders import write_text_atomic
 from .board import BoardPose, BoardSpec, board_poses
 from .clock import SimulatedClock, WallClock
 from .controller import SerialController
-from .dome import DomeGeometry, default_dome
+from .dome import STAGE_REPEATABILITY_M, DomeGeometry, default_dome
 from .session import CapturePlan, CaptureSession, PromptOperator, wand_positions
 from .sim_controller import FaultPlan
 
@@ -51,7 +51,8 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
                 texels: int = 64, leds: list[int] | None = None, min_elevation_deg: float = 0.0,
                 white_shots: int = 4, calibration: bool = True,
                 faults: FaultPlan | None = None, sample=None, progress: bool = False,
-                client=None, check_only: bool = False, optics=None) -> dict | None:
+                client=None, check_only: bool = False, optics=None,
+                stage_repeatability_m: float = STAGE_REPEATABILITY_M) -> dict | None:
     """Run (or resume) a capture session into ``out``; the final manifest.
 
     Parameters
@@ -77,6 +78,10 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
         them).
     faults
         Faults of the simulated controller.
+    stage_repeatability_m
+        The wand stage's repeatability (metres, one standard deviation; its data
+        sheet's), recorded in the plan for the calibration's prior on each wand
+        position.
     optics
         The simulated cameras' lenses and response
         (:class:`~pipeline.capture.sim_dome.Optics`; default its plausible ones,
@@ -127,6 +132,7 @@ def run_capture(out: str | os.PathLike, *, frames: int, interval_s: float,
         # of the frames is right without it.
         response_exposures_us=RESPONSE_BRACKET_US,
         calibration_led=max(chosen, key=lambda i: dome.leds[i][2]),
+        stage_repeatability_m=stage_repeatability_m,
         **({"board": board, "board_poses": _board_poses(dome, board)}
            if calibration else {"mirror_ball": None}))
     if sim is None:
