@@ -40,7 +40,7 @@ import scipy.sparse as sp
 from ..core.capture_folder import CALIBRATION, MANIFEST, CaptureFolder, led_channel
 from ..core.errors import InputError
 from ..core.geometry import GeometricCalibration, PinholeCamera, distort, distortion_jacobian
-from .dome import STAGE_REPEATABILITY_M
+from .dome import STAGE_REPEATABILITY_M, stage_repeatability
 
 
 # ------------------------------------------------------------------------------ spots
@@ -807,11 +807,9 @@ def calibrate_capture(path: str | os.PathLike, *, snr: float = 20.0,
         nominal_leds = np.asarray(dome["leds"], np.float64).reshape(-1, 3)
     except (KeyError, TypeError, ValueError):
         raise InputError(f"{folder.path / MANIFEST}: no dome LED positions") from None
-    repeatability = plan.get("stage_repeatability_m", STAGE_REPEATABILITY_M)
-    if isinstance(repeatability, bool) or not (isinstance(repeatability, int | float)
-                                               and 0 < repeatability < np.inf):
-        raise InputError(f"{folder.path / MANIFEST}: plan.stage_repeatability_m must be a "
-                         f"positive number of metres, got {repeatability!r}")
+    repeatability = stage_repeatability(plan.get("stage_repeatability_m",
+                                                 STAGE_REPEATABILITY_M),
+                                        f"{folder.path / MANIFEST}: plan.stage_repeatability_m")
     report: dict = {}
     cameras = nominal
     board = None
@@ -825,7 +823,7 @@ def calibrate_capture(path: str | os.PathLike, *, snr: float = 20.0,
         obs = np.stack([_detect_all(folder.images("calibration/wand", c), names, snr=snr)
                         for c in cams])
         result = bundle_adjust(cameras, obs, stage, board=board, distortion=distortion,
-                               stage_sigma_m=float(repeatability))
+                               stage_sigma_m=repeatability)
         cameras = result.cameras
         report["cameras"] = {
             "rms_reprojection_px": result.rms_px,

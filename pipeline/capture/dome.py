@@ -36,6 +36,15 @@ LEDS_PER_STRUT = 5
 STAGE_REPEATABILITY_M = 2e-5
 
 
+def stage_repeatability(value, where: str) -> float:
+    """``value`` as a wand stage's repeatability (metres); an InputError naming ``where``
+    unless it is a positive, finite number."""
+    if isinstance(value, bool) or not isinstance(value, int | float) \
+            or not 0 < value < float("inf"):
+        raise InputError(f"{where} must be a positive number of metres, got {value!r}")
+    return float(value)
+
+
 def icosahedron(radius: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Vertices and edges of an icosahedron with one vertex at +z.
 

@@ -68,7 +68,7 @@ from .board import BoardPose, BoardSpec
 from .camera import Camera
 from .clock import SessionClock
 from .controller import Controller, ControllerError
-from .dome import STAGE_REPEATABILITY_M, DomeGeometry
+from .dome import STAGE_REPEATABILITY_M, DomeGeometry, stage_repeatability
 from .hdr import (
     DEFAULT_EXPOSURES_S,
     ResponseCurve,
@@ -206,9 +206,7 @@ class CapturePlan:
                              "positive microseconds")
         for k, pose in enumerate(self.board_poses):
             BoardPose.from_list(pose, f"capture plan: board pose {k}")
-        if not 0 < self.stage_repeatability_m < float("inf"):
-            raise InputError(f"capture plan: the stage's repeatability must be a positive "
-                             f"number of metres, got {self.stage_repeatability_m}")
+        stage_repeatability(self.stage_repeatability_m, "capture plan: the stage's repeatability")
 
     @property
     def units(self) -> list[str]:
@@ -244,7 +242,7 @@ class CapturePlan:
                    tuple(tuple(map(float, p)) for p in d.get("board_poses", ())),
                    tuple(int(v) for v in d.get("response_exposures_us", ())),
                    d.get("calibration_led"),
-                   float(d.get("stage_repeatability_m", STAGE_REPEATABILITY_M)))
+                   d.get("stage_repeatability_m", STAGE_REPEATABILITY_M))
 
 
 @dataclass

@@ -29,6 +29,11 @@ KEY_DIRECTION = np.array([0.45, -0.65, -0.6])  # where the key light travels
 KEY_IRRADIANCE = 2.5
 SUN_ANGLE_DEG = 0.53
 SKY_RADIANCE = 0.35
+#: The ``sphere`` layout's camera: eye, target, focal length (mm; the aperture is
+#: :data:`APERTURE_MM` square), and every layout's clipping range.
+SPHERE_EYE, SPHERE_TARGET, SPHERE_FOCAL_MM = (0.0, 0.0, 3.0), (0.0, 0.0, 0.0), 60.0
+APERTURE_MM = 24.0
+CLIPPING = (0.05, 10000.0)
 
 
 def uv_sphere(radius: float = 0.5, segments: int = 64, rings: int = 32):
@@ -163,7 +168,8 @@ def look_at(eye, target, up=(0.0, 1.0, 0.0)):
     return m
 
 
-def define_camera(stage, path, eye, target, *, focal: float, aperture=(24.0, 24.0),
+def define_camera(stage, path, eye, target, *, focal: float,
+                  aperture=(APERTURE_MM, APERTURE_MM),
                   clipping=None):
     """A ``UsdGeom.Camera`` at ``path`` looking from ``eye`` at ``target`` (+y up);
     ``focal`` and ``aperture`` (horizontal, vertical) in mm, ``clipping`` (near, far)
@@ -289,7 +295,7 @@ def lookdev_stage(asset_layer: str | os.PathLike, out_path: str | os.PathLike, t
 
     if layout == "sphere":
         define_mesh(stage, "/Lookdev/Sphere", uv_sphere(0.5), material)
-        eye, target, focal = (0.0, 0.0, 3.0), (0.0, 0.0, 0.0), 60.0
+        eye, target, focal = SPHERE_EYE, SPHERE_TARGET, SPHERE_FOCAL_MM
     else:
         sphere = define_mesh(stage, "/Lookdev/Sphere", uv_sphere(0.5), material)
         sphere.AddTranslateOp().Set(Gf.Vec3d(-0.62, 0.5, 0.0))
@@ -319,7 +325,7 @@ def lookdev_stage(asset_layer: str | os.PathLike, out_path: str | os.PathLike, t
         dome.CreateTextureFileAttr(Sdf.AssetPath(f"./{sky.name}"))
         dome.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
         dome.CreateIntensityAttr(1.0)
-    define_camera(stage, "/Lookdev/Camera", eye, target, focal=focal, clipping=(0.05, 10000.0))
+    define_camera(stage, "/Lookdev/Camera", eye, target, focal=focal, clipping=CLIPPING)
     key = UsdLux.DistantLight.Define(stage, "/Lookdev/Key")
     # The sun's apparent size, normalized: the intensity is the illuminance it gives a
     # surface facing it, in every renderer that follows UsdLux.

@@ -44,10 +44,6 @@ from ..core.params import PARAMETER_GROUPS
 #: The page's own files, served beside the asset's data.
 STATIC = Path(__file__).with_name("web")
 FACTORS = ("A", "D", "R", "O")
-#: The lookdev sphere's view, as :func:`~pipeline.render.lookdev.lookdev_stage` lays it out.
-SPHERE_EYE, SPHERE_TARGET, SPHERE_FOCAL_MM, SPHERE_APERTURE_MM = (0.0, 0.0, 3.0), \
-    (0.0, 0.0, 0.0), 60.0, 24.0
-SPHERE_NEAR, SPHERE_FAR = 0.05, 10000.0
 #: Headless Chromium on a machine without a GPU or a network: WebGL2 on SwiftShader (the
 #: software GL Chromium carries), nothing fetched in the background.
 CHROMIUM_ARGS = ("--no-sandbox", "--headless=new", "--use-angle=swiftshader",
@@ -57,18 +53,6 @@ CHROMIUM_ARGS = ("--no-sandbox", "--headless=new", "--use-angle=swiftshader",
 
 
 # ------------------------------------------------------------------ the asset's network
-def _staf_material(stage):
-    from pxr import UsdShade
-
-    from ..core.shading.schema import API_NAME
-
-    for prim in stage.Traverse():
-        if prim.HasAPI(API_NAME):
-            return UsdShade.Material(prim)
-    raise InputError(f"{stage.GetRootLayer().realPath}: no material with {API_NAME} "
-                     "(not a published STAF asset)")
-
-
 def _mx_value(mx, typ: str, value):
     if typ == "filename":
         return value.resolvedPath or value.path
@@ -228,7 +212,6 @@ class Program:
     pixel: str
     uniforms: list = field(default_factory=list)  # {name, type, value, path}
     time_uniform: str | None = None
-    light_type: int = 1
 
 
 def _essl_context(light_doc, lights):
@@ -249,7 +232,7 @@ def _essl_context(light_doc, lights):
     options.hwAmbientOcclusion = False
     handler = mr.LightHandler.create()
     handler.registerLights(light_doc, lights, context)
-    return generator, context
+    return generator, context, handler.getLightIdMap()
 
 
 def _separate_varyings(vertex: str, pixel: str) -> tuple[str, str]:
@@ -295,8 +278,6 @@ def generate_program(material, generator, context, time_path: str) -> Program:
                 program.uniforms.append(entry)
                 if port.getPath() == time_path:
                     program.time_uniform = port.getVariable()
-    found = re.search(r"light\.type == (\d+)", pixel)
-    program.light_type = int(found.group(1)) if found else 1
     return program
 
 
@@ -405,8 +386,15 @@ class PageData:
     files: dict  # relative path -> bytes
 
 
-def _version_folder(layer: Path) -> Path:
-    return layer.parent
+def _packed(url: str, channels: int, kind: str, levels) -> tuple[bytes, dict]:
+    """One texture's file (its levels' ``(width, height, bytes)`` one after another) and
+    its manifest entry: ``{url, channels, type, levels: [[w, h, offset, bytes]]}``."""
+    entry = {"url": url, "channels": channels, "type": kind, "levels": []}
+    offset = 0
+    for width, height, raw in levels:
+        entry["levels"].append([width, height, offset, len(raw)])
+        offset += len(raw)
+    return b"".join(raw for _, _, raw in levels), entry
 
 
 def _texture_key(path: str, version: Path) -> str:
@@ -422,26 +410,33 @@ def page_data(asset: str | os.PathLike, *, prefix: str = "") -> PageData:
     """Everything the page needs for one published asset version (an entry layer or a
     version folder): every view's ESSL, the textures they read, the geometry."""
     import MaterialX as mx
+    from pxr import UsdShade
 
     from ..core.shading.materialx import standard_libraries
-    from ..core.shading.usd_material import entry_layer
-    from ..core.usd_stage import open_stage
-    from .lookdev import KEY_DIRECTION, KEY_IRRADIANCE
+    from ..core.shading.usd_material import open_asset
+    from .lookdev import (
+        APERTURE_MM,
+        CLIPPING,
+        KEY_DIRECTION,
+        KEY_IRRADIANCE,
+        SPHERE_EYE,
+        SPHERE_FOCAL_MM,
+        SPHERE_TARGET,
+    )
 
-    layer = entry_layer(asset)
-    if layer.suffix == ".usdz":
-        raise InputError(f"{layer}: staf view reads a version folder (its textures as "
+    if Path(asset).suffix == ".usdz":
+        raise InputError(f"{asset}: staf view reads a version folder (its textures as "
                          "files), not a package: view the version it was made from")
-    stage = open_stage(layer)
-    material = _staf_material(stage)
+    layer, stage, prim = open_asset(asset)
+    material = UsdShade.Material(prim)
     doc, surface, time = network_document(material)
     views = view_materials(doc, surface)
     light_doc = mx.createDocument()
     light_doc.importLibrary(standard_libraries())
     light = light_doc.addNode("directional_light", "key", "lightshader")
-    generator, context = _essl_context(light_doc, [light])
+    generator, context, light_ids = _essl_context(light_doc, [light])
     time_path = f"{time.getName()}/value"
-    version = _version_folder(layer)
+    version = layer.parent
     files: dict[str, bytes] = {}
     textures: dict[str, dict] = {}
     programs = {}
@@ -457,19 +452,11 @@ def page_data(asset: str | os.PathLike, *, prefix: str = "") -> PageData:
                 if not path.is_file():
                     raise InputError(f"{path}: missing texture (read by {uniform['path']})")
                 data = texture_levels(path)
-                offset, levels = 0, []
-                blob = bytearray()
-                for w, h, raw in data["levels"]:
-                    levels.append([w, h, offset, len(raw)])
-                    blob += raw
-                    offset += len(raw)
-                url = f"{prefix}data/{key}.bin"
-                files[f"data/{key}.bin"] = bytes(blob)
-                textures[key] = {"url": url, "channels": data["channels"],
-                                 "type": data["type"], "levels": levels}
+                files[f"data/{key}.bin"], textures[key] = _packed(
+                    f"{prefix}data/{key}.bin", data["channels"], data["type"],
+                    data["levels"])
         programs[name] = {"vertex": program.vertex, "pixel": program.pixel,
-                          "uniforms": program.uniforms, "time": program.time_uniform,
-                          "light_type": program.light_type}
+                          "uniforms": program.uniforms, "time": program.time_uniform}
     geometry = {}
     for name, mesh in (("sphere", sphere_mesh()), ("plane", plane_mesh()),
                        ("preview", preview_mesh(stage))):
@@ -480,15 +467,11 @@ def page_data(asset: str | os.PathLike, *, prefix: str = "") -> PageData:
         geometry[name] = {"url": f"{prefix}data/geometry/{name}.bin", **info}
     environment = {}
     for name, image in _environment().items():
-        blob, levels, offset = bytearray(), [], 0
-        for level in image:
-            raw = np.ascontiguousarray(level, np.float16).tobytes()
-            levels.append([level.shape[1], level.shape[0], offset, len(raw)])
-            blob += raw
-            offset += len(raw)
-        files[f"data/environment/{name}.bin"] = bytes(blob)
-        environment[name] = {"url": f"{prefix}data/environment/{name}.bin", "channels": 4,
-                             "type": "half", "levels": levels}
+        rel = f"data/environment/{name}.bin"
+        files[rel], environment[name] = _packed(
+            prefix + rel, 4, "half", [(level.shape[1], level.shape[0],
+                                       np.ascontiguousarray(level, np.float16).tobytes())
+                                      for level in image])
     display, display_files = _ocio_display(prefix)
     files.update(display_files)
     direction = np.asarray(KEY_DIRECTION, np.float64)
@@ -499,11 +482,11 @@ def page_data(asset: str | os.PathLike, *, prefix: str = "") -> PageData:
         "material": str(material.GetPath()),
         "views": programs, "textures": textures, "geometry": geometry,
         "camera": {"eye": list(SPHERE_EYE), "target": list(SPHERE_TARGET),
-                   "fov_y_deg": float(np.degrees(2 * np.arctan(SPHERE_APERTURE_MM / 2
+                   "fov_y_deg": float(np.degrees(2 * np.arctan(APERTURE_MM / 2
                                                                / SPHERE_FOCAL_MM))),
-                   "near": SPHERE_NEAR, "far": SPHERE_FAR},
+                   "near": CLIPPING[0], "far": CLIPPING[1]},
         "light": {"direction": (direction / np.linalg.norm(direction)).tolist(),
-                  "intensity": KEY_IRRADIANCE},
+                  "intensity": KEY_IRRADIANCE, "type": light_ids["ND_directional_light"]},
         "environment": environment,
         "display": display,
     }
@@ -516,8 +499,9 @@ def _ocio_display(prefix: str = "") -> tuple[dict, dict]:
     ``staf render``'s PNGs go through, as OCIO's GLSL ES 3.00 shader function
     ``OCIODisplay`` (from ``lin_rec709``) and the lookup tables it samples.
 
-    Returns ``(entry, files)``: ``{"name", "shader", "textures": [{sampler, width,
-    height, channels, linear, url}]}`` and the tables' float32 values by file name."""
+    Returns ``(entry, files)``: ``{"name", "shader", "textures": [texture entries with
+    their sampler and whether OCIO interpolates them linearly]}`` and the tables'
+    float32 values by file name."""
     import PyOpenColorIO as ocio
 
     from ..core.color import RENDER_SPACE, display_view, ocio_config
@@ -536,11 +520,11 @@ def _ocio_display(prefix: str = "") -> tuple[dict, dict]:
     for k, texture in enumerate(desc.getTextures()):
         channels = 1 if texture.channel == ocio.GpuShaderDesc.TEXTURE_RED_CHANNEL else 3
         name = f"data/display/table{k}.bin"
-        files[name] = np.ascontiguousarray(texture.getValues(), np.float32).tobytes()
-        textures.append({"sampler": texture.samplerName, "width": texture.width,
-                         "height": texture.height, "channels": channels,
-                         "linear": texture.interpolation != ocio.INTERP_NEAREST,
-                         "url": f"{prefix}{name}"})
+        raw = np.ascontiguousarray(texture.getValues(), np.float32).tobytes()
+        files[name], entry = _packed(prefix + name, channels, "float",
+                                     [(texture.width, texture.height, raw)])
+        textures.append({**entry, "sampler": texture.samplerName,
+                         "linear": texture.interpolation != ocio.INTERP_NEAREST})
     return {"name": f"{display} / {view}", "shader": desc.getShaderText(),
             "textures": textures}, files
 

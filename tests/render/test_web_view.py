@@ -92,15 +92,14 @@ def test_every_view_is_the_assets_network_and_compiles_as_essl(published):
     """The page's shaders are MaterialX's ESSL of the asset's own USD network: the same
     nodes and values as the publisher's document; each compiles as GLSL ES 3.00
     (glslangValidator); the time is one uniform; no varying keeps its attribute's name."""
-    from pxr import Usd
+    from pxr import UsdShade
 
-    from pipeline.core.shading.schema import register
-    from pipeline.render.web_view import _staf_material, network_document, page_data
+    from pipeline.core.shading.usd_material import open_asset
+    from pipeline.render.web_view import network_document, page_data
 
-    register()
     layer = published[0]
-    stage = Usd.Stage.Open(str(layer))  # kept: the material's prims live in it
-    _doc, surface, _time = network_document(_staf_material(stage))
+    _layer, stage, prim = open_asset(layer)  # the stage kept: the material's prims live in it
+    _doc, surface, _time = network_document(UsdShade.Material(prim))
     assert surface.getCategory() == "staf_surface"
     kd = surface.getInput("Kd").getConnectedNode()
     assert kd.getCategory() == "staf_image"

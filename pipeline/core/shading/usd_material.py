@@ -249,17 +249,34 @@ def read_asset(path: str | os.PathLike) -> StafModel:
         When it is not a STAF asset or a texture is missing.
     """
 
-    register()
-    path = entry_layer(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such asset layer")
+    layer, _stage, prim = open_asset(path)
+    return read_material(prim, source=f"asset {layer}")
+
+
+def open_asset(path: str | os.PathLike):
+    """A published asset's entry layer, its open stage and its material prim (the first
+    with the TimeVaryingMaterial API). ``path`` as :func:`read_asset` takes it.
+
+    Returns
+    -------
+    ``(layer, stage, prim)``: keep the stage while the prim is used.
+
+    Raises
+    ------
+    InputError
+        When the layer is missing or does not open, or it has no such material.
+    """
     from ..usd_stage import open_stage
 
-    stage = open_stage(path)
-    prims = [p for p in stage.Traverse() if p.HasAPI(API_NAME)]
-    if not prims:
-        raise InputError(f"{path}: no material with {API_NAME}")
-    return read_material(prims[0], source=f"asset {path}")
+    register()
+    layer = entry_layer(path)
+    if not layer.is_file():
+        raise InputError(f"{layer}: no such asset layer")
+    stage = open_stage(layer)
+    prim = next((p for p in stage.Traverse() if p.HasAPI(API_NAME)), None)
+    if prim is None:
+        raise InputError(f"{layer}: no material with {API_NAME}")
+    return layer, stage, prim
 
 
 def read_material(prim, *, source: str | None = None) -> StafModel:

@@ -141,7 +141,9 @@ const FORMATS = {
   float: { 1: ["R32F", "RED"], 2: ["RG32F", "RG"], 3: ["RGB32F", "RGB"], 4: ["RGBA32F", "RGBA"] },
 };
 
-function uploadTexture(gl, info, bytes, floatLinear) {
+// A texture entry of asset.json (every level as stored), filtered linearly when `linear`
+// (else nearest: float textures without OES_texture_float_linear, OCIO's nearest tables).
+function uploadTexture(gl, info, bytes, linear) {
   const texture = gl.createTexture();
   gl.bindTexture(gl.TEXTURE_2D, texture);
   gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
@@ -152,12 +154,11 @@ function uploadTexture(gl, info, bytes, floatLinear) {
       : new Float32Array(bytes, offset, length / 4);
     gl.texImage2D(gl.TEXTURE_2D, level, gl[internal], w, h, 0, gl[format], type, data);
   });
-  const filterable = info.type === "half" || floatLinear;
   const mips = info.levels.length > 1;
   gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAX_LEVEL, info.levels.length - 1);
-  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, filterable
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, linear
     ? (mips ? gl.LINEAR_MIPMAP_LINEAR : gl.LINEAR) : (mips ? gl.NEAREST_MIPMAP_NEAREST : gl.NEAREST));
-  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, filterable ? gl.LINEAR : gl.NEAREST);
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, linear ? gl.LINEAR : gl.NEAREST);
   gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
   gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
   return texture;
@@ -197,7 +198,7 @@ class Renderer {
     this.textures = {};
     const loads = Object.entries(m.textures).map(async ([key, info]) => {
       this.textures[key] = uploadTexture(gl, info, await fetchBytes(url(info.url)),
-        this.floatLinear);
+        info.type === "half" || this.floatLinear);
     });
     const env = Object.entries(m.environment).map(async ([key, info]) => {
       this.textures[`environment:${key}`] = uploadTexture(gl, info,
@@ -223,19 +224,8 @@ class Renderer {
     });
     this.tables = [];
     const tables = (m.display ? m.display.textures : []).map(async (t, k) => {
-      const values = new Float32Array(await fetchBytes(url(t.url)));
-      const texture = gl.createTexture();
-      gl.bindTexture(gl.TEXTURE_2D, texture);
-      gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
-      const [internal, format] = FORMATS.float[t.channels];
-      gl.texImage2D(gl.TEXTURE_2D, 0, gl[internal], t.width, t.height, 0, gl[format], gl.FLOAT,
-        values);
-      const filter = t.linear && this.floatLinear ? gl.LINEAR : gl.NEAREST;
-      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, filter);
-      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, filter);
-      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
-      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
-      this.tables[k] = [t.sampler, texture];
+      this.tables[k] = [t.sampler, uploadTexture(gl, t, await fetchBytes(url(t.url)),
+        t.linear && this.floatLinear)];
     });
     await Promise.all([...loads, ...env, ...meshes, ...tables]);
   }
@@ -255,6 +245,8 @@ class Renderer {
       "i_geomprop_staf_timeOffset"]) {
       entry.attributes[name] = gl.getAttribLocation(program, name);
     }
+    entry.light = Object.fromEntries(["type", "direction", "color", "intensity"].map(
+      (field) => [field, gl.getUniformLocation(program, `u_lightData[0].${field}`)]));
     this.programs[view] = entry;
     return entry;
   }
@@ -290,7 +282,7 @@ class Renderer {
     const gl = this.gl;
     const mesh = this.meshes[state.geometry];
     if (!mesh) throw new ViewError(`this asset has no ${state.geometry} geometry`);
-    const { program, spec, uniforms, attributes } = this.program(state.view);
+    const { program, spec, uniforms, attributes, light } = this.program(state.view);
     this.resize(state.width, state.height);
     gl.bindFramebuffer(gl.FRAMEBUFFER, this.framebuffer);
     gl.viewport(0, 0, this.width, this.height);
@@ -353,12 +345,11 @@ class Renderer {
         gl.uniformMatrix4fv(loc, false, numbers(u.value));
       }
     }
-    const light = (field) => gl.getUniformLocation(program, `u_lightData[0].${field}`);
-    if (light("type") !== null) {
-      gl.uniform1i(light("type"), spec.light_type);
-      gl.uniform3fv(light("direction"), state.lightDirection);
-      gl.uniform3fv(light("color"), [1, 1, 1]);
-      gl.uniform1f(light("intensity"), state.intensity);
+    if (light.type !== null) {
+      gl.uniform1i(light.type, this.manifest.light.type);
+      gl.uniform3fv(light.direction, state.lightDirection);
+      gl.uniform3fv(light.color, [1, 1, 1]);
+      gl.uniform1f(light.intensity, state.intensity);
     }
     for (const [name, [buffer, size]] of Object.entries(mesh.buffers)) {
       const loc = attributes[name];
