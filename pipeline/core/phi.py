@@ -100,6 +100,62 @@ class PhiCurve:
         inside = (t > self.domain[0]) & (t < self.domain[1])
         return np.where(inside, slope[k], 0.0)
 
+    def breakpoints(self, tolerance: float, max_knots: int) -> tuple[np.ndarray, np.ndarray,
+                                                                      float]:
+        """A piecewise-linear curve with the fewest breakpoints (at most ``max_knots``) that
+        stays within ``tolerance`` of this one everywhere.
+
+        For ``K`` breakpoints, they are placed on samples where the curve bends,
+        equidistributing ``sqrt |phi''|`` (the density of the best piecewise-linear
+        approximation of a smooth function; a step gathers them round it), and their
+        values are the least squares fit to the samples; the smallest ``K`` that meets
+        ``tolerance`` is found by bisection. Both curves are linear between samples, so
+        the error found at the samples is exact.
+
+        Returns
+        -------
+        ``(s, values, error)``: the breakpoints as fractions of J in [0, 1] (ascending,
+        0 and 1 among them), the curve's values there and the largest difference from
+        this curve (the best reached with ``max_knots`` when ``tolerance`` is not).
+        """
+        if max_knots < 2:
+            raise ValueError(f"max_knots must be at least 2, got {max_knots}")
+        samples = self.samples
+        x = np.linspace(0.0, 1.0, samples.size)
+        bend = np.zeros(samples.size)
+        if samples.size > 2:
+            second = np.abs(np.diff(samples, 2))
+            bend[1:-1] = np.sqrt(second / max(second.max(), 1e-300))
+        # A floor keeps breakpoints on flat stretches too, so that no segment is vast.
+        density = bend + 0.02 * max(bend.mean(), 1e-12) + 1e-12
+        cumulative = np.concatenate([[0.0], np.cumsum((density[1:] + density[:-1]) / 2)])
+        cumulative /= cumulative[-1]
+
+        def fit(k):
+            # On samples: between two the curve is linear, so no breakpoint is needed
+            # there (and each hat function below then meets a sample).
+            at = np.unique(np.round(np.interp(np.linspace(0, 1, k), cumulative, x)
+                                    * (samples.size - 1)).astype(int))
+            knots = x[at]
+            # Hat functions at the knots, evaluated at the samples: least squares values.
+            hats = np.stack([np.interp(x, knots, np.eye(knots.size)[i])
+                             for i in range(knots.size)], -1)
+            values = np.linalg.lstsq(hats, samples, rcond=None)[0]
+            return knots, values, float(np.abs(hats @ values - samples).max())
+
+        low, high = 2, min(max_knots, samples.size)
+        best = fit(high)
+        if best[2] > tolerance:
+            return best
+        while low < high:
+            mid = (low + high) // 2
+            candidate = fit(mid)
+            if candidate[2] <= tolerance:
+                best, high = candidate, mid
+            else:
+                low = mid + 1
+        return best
+
     def reparametrized(
         self, value_scale: float, value_shift: float, arg_scale: float, arg_shift: float
     ) -> PhiCurve:

@@ -70,3 +70,42 @@ def test_the_float32_interpolant_is_the_curve_to_float32_rounding():
     scale = np.abs(phi.samples).max()
     np.testing.assert_allclose(out, phi(s), rtol=0, atol=8 * np.finfo(np.float32).eps * scale)
     assert out[0] == np.float32(phi.samples[0]) and out[1000] == np.float32(phi.samples[-1])
+
+
+def _breakpoint_error(phi, s, values):
+    """The largest difference between the breakpoint curve and phi, measured densely and at
+    every sample (independently of the argument breakpoints() relies on)."""
+    grid = np.linspace(0, 1, phi.n_samples)
+    x = np.union1d(np.linspace(0.0, 1.0, 20001), grid)
+    return float(np.abs(np.interp(x, s, values) - np.interp(x, grid, phi.samples)).max())
+
+
+@pytest.mark.parametrize("curve", [
+    cubic,                                              # smooth, non-monotonic
+    lambda s: 1 / (1 + np.exp(-(s - 0.4) / 0.01)),      # stiff: a step within 1% of J
+    lambda s: np.where(s < 0.6, 0.0, 1.0),              # a true step between two samples
+    lambda s: np.exp(-s / 0.05),                        # fast decay at the start
+])
+def test_breakpoints_stay_within_the_tolerance_with_few_knots(curve):
+    phi = PhiCurve.from_function(curve, (-0.3, 1.2), 1024)
+    tolerance = 1e-3 * np.ptp(phi.samples)
+    s, values, error = phi.breakpoints(tolerance, 64)
+    assert s[0] == 0.0 and s[-1] == 1.0 and np.all(np.diff(s) > 0)
+    assert error <= tolerance
+    # The error it reports is the error there is (both curves are linear between the
+    # union of their points), to float rounding.
+    assert _breakpoint_error(phi, s, values) == pytest.approx(error, rel=1e-6, abs=1e-12)
+    assert len(s) <= 48  # far fewer than the 1024 samples
+
+
+def test_breakpoints_of_a_flat_curve_and_a_cap_that_cannot_be_met():
+    flat = PhiCurve((0.0, 1.0), np.full(50, 0.3))
+    s, values, error = flat.breakpoints(1e-12, 64)
+    assert s.tolist() == [0.0, 1.0] and values.tolist() == pytest.approx([0.3, 0.3])
+    assert error == pytest.approx(0.0, abs=1e-15)
+    noisy = PhiCurve((0.0, 1.0), np.random.default_rng(0).random(500))
+    s, values, error = noisy.breakpoints(1e-6, 8)
+    assert len(s) == 8 and error > 1e-6  # the best 8 reach, reported, not claimed
+    assert _breakpoint_error(noisy, s, values) == pytest.approx(error, rel=1e-6)
+    with pytest.raises(ValueError, match="at least 2"):
+        noisy.breakpoints(1e-3, 1)
