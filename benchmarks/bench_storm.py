@@ -102,8 +102,9 @@ def _tile_pixels(shot: Path, resolution, frame: int, shape):
     """Per pixel of frame ``frame``: the tile (row, col) it sees, and whether it is at least
     one texel inside the tile (no bilinear blend with a neighbour) and wholly on the board
     (no silhouette pixel), from Mitsuba's uv and normal AOVs."""
+    from pipeline.core.usd_stage import open_stage
     from pipeline.render.mitsuba_scene import MitsubaScene
-    from pipeline.render.usd_scene import open_stage, read_scene
+    from pipeline.render.usd_scene import read_scene
 
     description = read_scene(open_stage(shot), float(frame))
     aov = MitsubaScene(description, resolution, 16, integrator={
@@ -144,8 +145,9 @@ def lobe_sweep(root: Path, sigmas, ks_values, incidences, resolution=(192, 128))
                         resolution=resolution)
         frames[name] = [read_exr_channels(root / name / f["file"], tuple("RGB"))
                         .astype(np.float64) for f in report["frames"]]
+    from pipeline.core.usd_stage import open_stage
     from pipeline.render.crosscheck import predicted
-    from pipeline.render.usd_scene import open_stage, read_scene
+    from pipeline.render.usd_scene import read_scene
 
     rows = []
     stage = open_stage(root / "sweep_mitsuba.usda")

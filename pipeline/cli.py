@@ -381,20 +381,26 @@ def cmd_render(args) -> int:
         else:
             print(f"against {report['reference']}, per-pixel relative difference on the lit "
                   "sphere")
-            print(f"{'time':<6} {'renderer':<22} {'mean ratio':>10} {'mean':>8} {'p95':>8}")
-            names = {"glsl": "MaterialX GLSL", "storm": "Storm", "exact": "exact BRDF per pixel",
-                     "ggx_fallback": "GGX fallback per pixel"}
+            print(f"{'time':<6} {'renderer':<34} {'mean ratio':>10} {'mean':>8} {'p95':>8} "
+                  f"{'>25% off':>9}")
+            names = {"glsl": "MaterialX GLSL, library", "storm": "Storm, library",
+                     "storm_portable": "Storm portable, no project files",
+                     "glsl_portable": "MaterialX GLSL, stdlib only",
+                     "cycles": "Cycles, Blender's import", "cycles_osl": "Cycles OSL, portable",
+                     "exact": "exact BRDF per pixel",
+                     "portable_lobe": "portable lobe per pixel"}
             for row in report["times"]:
                 for key, label in names.items():
                     if key in row:
                         r = row[key]
-                        print(f"{row['time']:<6g} {label:<22} {r['mean_ratio']:>10.4f} "
-                              f"{r['mean']:>8.2%} {r['p95']:>8.2%}")
+                        print(f"{row['time']:<6g} {label:<34} {r['mean_ratio']:>10.4f} "
+                              f"{r['mean']:>8.2%} {r['p95']:>8.2%} {r['over_25']:>9.2%}")
             print(f"wrote {args.out / 'crosscheck.json'}")
         return 0
     report = render(args.path, args.out, times, renderer=args.renderer, spp=args.spp,
                     resolution=resolution, camera=args.camera, display=args.display,
-                    view=args.view, progress=progress_bar("render", "frame"))
+                    view=args.view, progress=progress_bar("render", "frame"),
+                    portable=args.portable)
     for warning in report["warnings"]:
         print(f"staf: warning: {warning}", file=sys.stderr)
     if args.json:
@@ -793,17 +799,25 @@ def build_parser() -> argparse.ArgumentParser:
     when.add_argument("--frames", metavar="A:B:STEP",
                       help="time codes A to B (included) in steps of STEP")
     p.add_argument("--out", type=Path, required=True, help="folder for the frames")
-    p.add_argument("--spp", type=int, default=64, help="Mitsuba samples per pixel (default 64)")
+    p.add_argument("--spp", type=int, default=64,
+                   help="Mitsuba and Cycles samples per pixel (default 64)")
     p.add_argument("--res", metavar="WxH", type=_size,
                    help="image size (default: render settings, else 512 wide)")
-    p.add_argument("--renderer", choices=("mitsuba", "glsl", "storm"),
-                   help="default mitsuba (a model folder: glsl)")
+    p.add_argument("--renderer", choices=("mitsuba", "glsl", "storm", "cycles", "cycles-osl"),
+                   help="default mitsuba (a model folder: glsl); cycles: Blender's USD "
+                        "import (the UsdPreviewSurface fallback), cycles-osl: the portable "
+                        "network through Cycles' OSL")
+    p.add_argument("--portable", action="store_true",
+                   help="storm, glsl: render as a renderer without this project's files "
+                        "(the standard-library network; Storm with none of the project's "
+                        "files on its paths)")
     p.add_argument("--camera", help="camera prim path (default: render settings, else first)")
     p.add_argument("--display", help="OCIO display for the PNGs (default: the config's)")
     p.add_argument("--view", help="OCIO view for the PNGs (default: the display's)")
     p.add_argument("--compare", action="store_true",
-                   help="an asset: Mitsuba against GLSL on the lookdev sphere, with the "
-                        "difference the GGX mapping explains")
+                   help="an asset: Mitsuba against Storm (library and portable networks) "
+                        "and MaterialX GLSL on the lookdev sphere, with what the portable "
+                        "lobe explains per pixel")
     p.add_argument("--size", type=int, default=256,
                    help="model folder: lit image size (default 256)")
     p.add_argument("--incidence", type=float, default=30.0,

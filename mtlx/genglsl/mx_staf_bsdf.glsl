@@ -2,6 +2,24 @@
 #include "libraries/pbrlib/genglsl/lib/mx_microfacet_specular.glsl"
 #include "mx_staf_ggx.glsl"
 
+// The direction towards the viewer. MaterialX's surface node gives V = normalize(eye - P),
+// which Storm computes from the camera's position also for an orthographic camera, where
+// every pixel looks along the camera's axis (5 units from a 2-unit board, the lobe moved
+// by up to 12%). Storm's shaders know the projection (HD_SHADER_API is Storm's): an
+// orthographic camera's view vector is its +z axis in world space. Other hosts (MaterialX's
+// GLSL renderer, the browser's ESSL) keep V.
+vec3 mx_staf_view(vec3 V)
+{
+#if defined(HD_SHADER_API)
+    mat4 projection = mat4(GetProjectionMatrix());
+    if (abs(projection[3][3] - 1.0) < 1e-5)
+    {
+        return normalize(vec3(mat4(GetWorldToViewInverseMatrix())[2]));
+    }
+#endif
+    return V;
+}
+
 // The paper's BRDF (Eq. 1), white-standard units, as pipeline/core/brdf.py defines it:
 //   f = (Kd + Ks exp(-(theta_h / sigma)^2) / (4 cos_i cos_o)) / pi
 // Direct light is exact. Indirect light (dome lights) has no closed form for the Gaussian
@@ -16,7 +34,7 @@ void mx_staf_bsdf(ClosureData closureData, float weight, vec3 Kd, float Ks, floa
     {
         return;
     }
-    vec3 V = closureData.V;
+    vec3 V = mx_staf_view(closureData.V);
     N = mx_forward_facing_normal(N, V);
     float NdotV = clamp(dot(N, V), 1e-6, 1.0);
     float s = max(sigma, 1e-4);

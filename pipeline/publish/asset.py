@@ -39,6 +39,7 @@ from ..core.folders import (
 from ..core.params import PARAMETER_GROUPS as GROUPS
 from ..core.shading.usd_material import COLOR_SPACES, define_material
 from ..core.staf import StafModel
+from . import preview
 from .encoding import ERROR_BUDGET, EXACT, TIMES, Encoding, choose_encodings
 from .validate import validation_problems
 
@@ -163,15 +164,26 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+#: The root prim beside an asset's own that holds its preview card: ``/NAME_preview``.
+PREVIEW_SUFFIX = "_preview"
+
+
 def _entry_layer(path: Path, name: str, version: int, model: StafModel,
-                 textures: dict[str, dict[str, str]]) -> None:
+                 textures: dict[str, dict[str, str]]) -> dict:
     """The version's layers: a small ASCII entry layer ``NAME.usda`` (the model prim, kind,
-    assetInfo, the preview card's material binding) that references the material layer
-    ``NAME_mtl.usdc`` and loads the geometry ``NAME_geo.usdc`` as a payload of
-    ``/NAME/geo``; the bulk data (curve samples, meshes) in crate, as asset structure
-    guidelines ask. The payload is on ``geo``, not on the model prim: a shot that
-    unloads payloads keeps the material its own geometry binds."""
-    from pxr import Kind, Sdf, Usd, UsdGeom, UsdShade
+    assetInfo) that references the material layer ``NAME_mtl.usdc``, and the preview
+    card from the geometry layer ``NAME_geo.usdc`` (crate for the bulk data, as asset
+    structure guidelines ask); what the material's portable network approximates.
+
+    The card is a root prim of its own, ``/NAME_preview``, beside the default prim
+    ``/NAME``, bound to the material there (:func:`_preview_prim`). A reference brings
+    a layer's default prim only, so a shot that references the asset to bind its
+    material to its own geometry never gets the card, in frame or in its shadows,
+    whatever purposes it renders; a DCC or viewer that opens the layer itself (Blender's
+    importer with its default options, usdview, QuickLook) shows it. A purpose cannot
+    tell the two apart: Blender's importer skips ``proxy`` by default and renders
+    ``render``, as shots do."""
+    from pxr import Kind, Sdf, Usd, UsdGeom
 
     def new_layer(file, root, kind=UsdGeom.Xform):
         stage = Usd.Stage.CreateNew(str(path.with_name(file)))
@@ -183,10 +195,10 @@ def _entry_layer(path: Path, name: str, version: int, model: StafModel,
     # Typed containers: a Scope of materials (not transformable), an Xform of geometry.
     material_layer = new_layer(f"{name}_mtl.usdc", f"/{name}")
     UsdGeom.Scope.Define(material_layer, f"/{name}/mtl")
-    define_material(material_layer, f"/{name}/mtl/STAF", model, textures)
+    _, network = define_material(material_layer, f"/{name}/mtl/STAF", model, textures)
     material_layer.GetRootLayer().Save()
-    geometry_layer = new_layer(f"{name}_geo.usdc", "/geo")
-    _preview_geometry(geometry_layer, "/geo/preview", model)
+    geometry_layer = new_layer(f"{name}_geo.usdc", "/preview")
+    _preview_geometry(geometry_layer, "/preview/card", model)
     geometry_layer.GetRootLayer().Save()
 
     stage = new_layer(path.name, f"/{name}")
@@ -197,30 +209,33 @@ def _entry_layer(path: Path, name: str, version: int, model: StafModel,
     model_api.SetAssetVersion(f"v{version:03d}")
     model_api.SetAssetIdentifier(Sdf.AssetPath(f"./{name}.usda"))
     root.GetReferences().AddReference(f"./{name}_mtl.usdc")
-    geo = UsdGeom.Xform.Define(stage, f"/{name}/geo").GetPrim()
-    geo.GetPayloads().AddPayload(f"./{name}_geo.usdc")
-    preview = stage.GetPrimAtPath(f"/{name}/geo/preview")
-    UsdShade.MaterialBindingAPI.Apply(preview).Bind(
-        UsdShade.Material(stage.GetPrimAtPath(f"/{name}/mtl/STAF")))
+    _preview_prim(stage, name, f"./{name}_geo.usdc")
     stage.GetRootLayer().Save()
+    return network
+
+
+def _preview_prim(stage, name: str, geometry: str) -> None:
+    """``/NAME_preview``: the preview card (the geometry layer's default prim, as a
+    payload), bound to ``/NAME/mtl/STAF``; the binding is authored in ``stage``'s own
+    layer, where the material's path is ``stage``'s (a binding through a reference
+    could not reach outside the referenced prim)."""
+    from pxr import UsdGeom, UsdShade
+
+    card = UsdGeom.Xform.Define(stage, f"/{name}{PREVIEW_SUFFIX}").GetPrim()
+    card.GetPayloads().AddPayload(geometry)
+    mesh = stage.OverridePrim(card.GetPath().AppendChild("card"))
+    UsdShade.MaterialBindingAPI.Apply(mesh).Bind(
+        UsdShade.Material(stage.GetPrimAtPath(f"/{name}/mtl/STAF")))
 
 
 def _preview_geometry(stage, path: str, model: StafModel) -> None:
-    """A flat square the size of the sample at ``path``, for lookdev (the entry layer
-    binds it to the material).
-
-    Its purpose is ``proxy``: viewers show it, final renders (render and default
-    purposes) leave it out, so a shot that references the asset to bind its
-    material to its own geometry does not get the card in frame or in its
-    shadows (a Mitsuba shot lit from the side showed the card's shadow as a black
-    streak across the prop it was bound to).
-    """
+    """A flat square the size of the sample at ``path``, facing +y, ``st`` (0, 0) at the
+    maps' bottom-left corner (the entry layer binds it to the material)."""
     from pxr import Gf, Sdf, UsdGeom, Vt
 
     size = float((model.metadata or {}).get("sample_size_m", 0.1))
     h = size / 2
     mesh = UsdGeom.Mesh.Define(stage, path)
-    mesh.CreatePurposeAttr(UsdGeom.Tokens.proxy)
     mesh.CreatePointsAttr([Gf.Vec3f(-h, 0, h), Gf.Vec3f(h, 0, h), Gf.Vec3f(h, 0, -h),
                            Gf.Vec3f(-h, 0, -h)])
     mesh.CreateFaceVertexCountsAttr([4])
@@ -236,7 +251,8 @@ def _preview_geometry(stage, path: str, model: StafModel) -> None:
 
 
 def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
-            for_scene: str | os.PathLike | None = None, resolution: int | None = None) -> Path:
+            for_scene: str | os.PathLike | None = None, resolution: int | None = None,
+            preview_keyframes=preview.KEYFRAMES, preview_size: int = preview.SIZE) -> Path:
     """Publish a model folder as the next version of ``ROOT/NAME``; the entry layer.
 
     The steps of a studio publish, each testable alone: :func:`collect` (the model,
@@ -254,6 +270,9 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
     ``ROOT/NAME/NAME.usda`` stays the full asset for every other shot; the report
     says what was left out.
 
+    ``preview_keyframes`` and ``preview_size``: the global times and the largest side
+    (texels) of the UsdPreviewSurface fallback's maps (:mod:`pipeline.publish.preview`).
+
     Raises
     ------
     InputError
@@ -264,7 +283,9 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
     check_name(name)
     model = StafModel.read(model_dir)  # validates the model before anything is written
     return _run_steps(collect(model, Path(model_dir), Path(root) / name, name,
-                              for_scene=for_scene, resolution=resolution))
+                              for_scene=for_scene, resolution=resolution,
+                              preview_keyframes=preview_keyframes,
+                              preview_size=preview_size))
 
 
 def _run_steps(collected: Collected) -> Path:
@@ -340,6 +361,8 @@ class Collected:
     trim_report: dict | None
     started: float
     in_texture_gauge: bool = False
+    preview_keyframes: tuple = preview.KEYFRAMES
+    preview_size: int = preview.SIZE
 
 
 @dataclass
@@ -366,9 +389,16 @@ class Integrated:
 
 
 def collect(model: StafModel, source: Path, asset_dir: Path, name: str, *, for_scene=None,
-            resolution=None, in_texture_gauge: bool = False) -> Collected:
+            resolution=None, in_texture_gauge: bool = False,
+            preview_keyframes=preview.KEYFRAMES, preview_size: int = preview.SIZE
+            ) -> Collected:
     """The first step: trim ``model`` for the shot if asked (:func:`trim_stream`) and check
-    the destination; nothing is written."""
+    the destination and the preview's options; nothing is written."""
+    preview_keyframes = tuple(float(t) for t in preview_keyframes)
+    if not np.isfinite(preview_keyframes).all():
+        raise InputError(f"--preview-keyframes: times must be finite, got {preview_keyframes}")
+    if int(preview_size) < 1:
+        raise InputError(f"--preview-size must be at least 1 texel, got {preview_size}")
     t0 = time.time()
     check_color_spaces()
     trim_report = None
@@ -393,7 +423,8 @@ def collect(model: StafModel, source: Path, asset_dir: Path, name: str, *, for_s
     _check_destination(asset_dir.parent, asset_dir)
     if stream != asset_dir:
         _check_destination(stream.parent, stream)
-    return Collected(model, Path(source), name, stream, trim_report, t0, in_texture_gauge)
+    return Collected(model, Path(source), name, stream, trim_report, t0, in_texture_gauge,
+                     preview_keyframes, int(preview_size))
 
 
 @contextlib.contextmanager
@@ -485,6 +516,8 @@ def extract(collected: Collected, staging: Path) -> Extracted:
         _write_texture(tex_dir / "curve_labels.exr", [model.labels.astype(np.float32)])
         for group in textures:
             textures[group]["labels"] = "./textures/curve_labels.exr"
+    textures["preview"] = preview.bake(model, tex_dir, keyframes=collected.preview_keyframes,
+                                       size=collected.preview_size, relative_to=staging)
     encoding_report = {
         "gauge": "texture_gauge: phi over [0, 1], largest rate below a power of two",
         "error_budget": ERROR_BUDGET, "times": [float(TIMES[0]), float(TIMES[-1]), TIMES.size],
@@ -560,8 +593,8 @@ def _seal(version_dir: Path, *, writable: bool = False) -> None:
 def _stamp(extracted: Extracted) -> None:
     """The parts that carry the version number: layers, report, manifest."""
     c, staging, version = extracted.collected, extracted.staging, extracted.version
-    _entry_layer(staging / f"{c.name}.usda", c.name, version, extracted.model,
-                 extracted.textures)
+    network = _entry_layer(staging / f"{c.name}.usda", c.name, version, extracted.model,
+                           extracted.textures)
     (staging / "report.json").unlink(missing_ok=True)
     (staging / MANIFEST).unlink(missing_ok=True)
     payload = sorted(p for p in staging.rglob("*") if p.is_file())
@@ -573,12 +606,23 @@ def _stamp(extracted: Extracted) -> None:
                             for f in extracted.encoding_report["shared"]),
         "seconds": round(time.time() - c.started, 3), "trim": c.trim_report,
         "mip_levels": extracted.mip_report, "encoding": extracted.encoding_report,
+        "portable_network": network, "preview": _preview_report(extracted, payload),
         "ok": True}, indent=1) + "\n")
     files = sorted(p for p in staging.rglob("*") if p.is_file() and p.name != MANIFEST)
     manifest = {"format": "staf-asset-manifest", "version": 1, "asset": c.name,
                 "asset_version": f"v{version:03d}",
                 "files": {str(p.relative_to(staging)): _sha256(p) for p in files}}
     (staging / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
+
+
+def _preview_report(extracted: Extracted, payload: list[Path]) -> dict:
+    """What the UsdPreviewSurface fallback holds and costs: its keyframes, size, clipped
+    texels and bytes, and that as a share of the version's."""
+    spec = extracted.textures["preview"]
+    total = sum(p.stat().st_size for p in payload)
+    return {"time": spec["time"], "keyframes": [t for t, _ in spec["keyframes"]],
+            "size": spec["size"], "clipped": spec["clipped"], "bytes": spec["bytes"],
+            "share_of_version": round(spec["bytes"] / total, 4) if total else 0.0}
 
 
 def validate(extracted: Extracted) -> Extracted:
@@ -653,8 +697,11 @@ def _raw_bytes(model: StafModel) -> int:
 
 
 def _update_latest(asset_dir: Path, name: str) -> None:
-    """``ROOT/NAME/NAME.usda`` referencing the highest published version (atomic)."""
+    """``ROOT/NAME/NAME.usda`` referencing the highest published version (atomic), with
+    the version's preview card beside it (a reference brings the default prim only; the
+    card's binding is authored here, where ``/NAME/mtl/STAF`` is this layer's path)."""
     latest = max(versions(asset_dir))
+    card = f"{name}{PREVIEW_SUFFIX}"
     text = f"""#usda 1.0
 (
     defaultPrim = "{name}"
@@ -667,6 +714,18 @@ def Xform "{name}" (
     prepend references = @./v{latest:03d}/{name}.usda@
 )
 {{
+}}
+
+def Xform "{card}" (
+    prepend payload = @./v{latest:03d}/{name}_geo.usdc@
+)
+{{
+    over "card" (
+        prepend apiSchemas = ["MaterialBindingAPI"]
+    )
+    {{
+        rel material:binding = </{name}/mtl/STAF>
+    }}
 }}
 """
     write_text_atomic(asset_dir / f"{name}.usda", text)

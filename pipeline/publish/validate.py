@@ -3,10 +3,11 @@
 Every ``pxr.UsdValidation`` validator usd-core registers runs on the staged
 entry layer, composed. One is answered differently: usd-core's Sdr knows no
 MaterialX nodedefs, so ``MissingShaderIdInRegistry`` would flag every
-MaterialX shader; instead each shader id must be a nodedef of the MaterialX
+MaterialX shader; instead each shader id must be known to Sdr (the
+UsdPreviewSurface fallback's shaders) or be a nodedef of the MaterialX
 standard libraries or of the project's library (``mtlx/``), checked against
 the loaded documents themselves. Every variant of every variant set (the
-material's ``stafNetwork``: ``library`` and ``stdlib``) is checked, one at a
+material's ``stafNetwork``: ``portable`` and ``library``) is checked, one at a
 time, as a shot that selects it would compose it.
 """
 
@@ -45,7 +46,7 @@ def validation_problems(entry: str | os.PathLike) -> list[str]:
 
 
 def _stage_problems(stage) -> list[str]:
-    from pxr import UsdShade, UsdValidation
+    from pxr import Sdr, UsdShade, UsdValidation
 
     validators = UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
     problems = [f"{e.GetName() or e.GetValidator().GetMetadata().name}: {e.GetMessage()}"
@@ -54,8 +55,10 @@ def _stage_problems(stage) -> list[str]:
     library = shader_library()
     ids = sorted({UsdShade.Shader(p).GetIdAttr().Get() or "" for p in stage.Traverse()
                   if p.IsA(UsdShade.Shader)})
-    problems += [f"shader id {i!r}: no MaterialX nodedef (standard libraries, mtlx/)"
-                 for i in ids if library.getNodeDef(i) is None]
+    registry = Sdr.Registry()
+    problems += [f"shader id {i!r}: no MaterialX nodedef (standard libraries, mtlx/) and "
+                 "unknown to Sdr" for i in ids
+                 if library.getNodeDef(i) is None and not registry.GetShaderNodeByIdentifier(i)]
     return problems
 
 

@@ -1,19 +1,24 @@
-"""One look in every renderer: Storm and MaterialX GLSL against Mitsuba on the lookdev sphere.
+"""One look in every renderer: Storm, MaterialX GLSL and Cycles against Mitsuba on a sphere.
 
 :func:`crosscheck` renders an asset's ``sphere`` lookdev layout (the sphere,
-the camera and the key light: what all three renderers draw alike) with
-Mitsuba (the reference: the exact BSDF, path traced), MaterialX's
-GlslRenderer and Hydra Storm at the given times, and reports per time and
-renderer the per-pixel relative difference to Mitsuba over the sphere's lit
-interior: the mean ratio, the mean of ``|x / mitsuba - 1|`` and its 95th
-percentile.
+the camera and the key light: what every renderer draws alike) with Mitsuba
+(the reference: the exact BSDF, path traced) and the others at the given times,
+and reports per time and renderer the per-pixel relative difference to Mitsuba
+over the sphere's lit interior: the mean ratio, the mean of ``|x / mitsuba -
+1|``, its 95th percentile and the share of pixels more than 25% off.
+
+The renderers (:data:`RENDERERS`): Storm and MaterialX GLSL with the library
+network (the exact lobe), Storm with none of the project's files on its paths
+and GLSL with the standard library only (the portable network, what another
+studio's renderer draws), and Cycles through Blender's importer (the
+UsdPreviewSurface fallback) and through its OSL (the portable network).
 
 From Mitsuba's position/normal/uv AOVs it also evaluates, per pixel, the
 exact BRDF at the pixel's mean surface point (what a renderer shading pixel
 centres should give: Mitsuba against it is Monte Carlo noise and pixel
-footprint) and the GGX mapping of the stdlib-only fallback network
-(:func:`pipeline.core.shading.ggx.mapped_rho`: how far a renderer without the
-library's GLSL would be).
+footprint) and the portable network's lobe
+(:func:`pipeline.core.shading.ggx.portable_rho`: what the standard library's
+closures can do, without any renderer's texture sampling).
 """
 
 from __future__ import annotations
@@ -28,7 +33,15 @@ from ..core.errors import InputError
 from ..core.folders import write_text_atomic
 
 LIT_FRACTION = 0.02  # pixels darker than this share of the brightest are left out
-RENDERERS = ("mitsuba", "glsl", "storm")
+#: Each renderer of the comparison: ``staf render``'s renderer and its ``portable`` flag.
+RENDERERS = {"mitsuba": ("mitsuba", False), "glsl": ("glsl", False),
+             "storm": ("storm", False), "storm_portable": ("storm", True),
+             "glsl_portable": ("glsl", True), "cycles": ("cycles", False),
+             "cycles_osl": ("cycles-osl", False)}
+#: What ``staf render --compare`` renders.
+DEFAULT_RENDERERS = ("mitsuba", "glsl", "storm", "storm_portable")
+#: A pixel this far off counts as off.
+FAR_OFF = 0.25
 
 
 def _read_rgba(path: Path) -> np.ndarray:
@@ -58,7 +71,7 @@ def predicted(description, resolution, t):
     model evaluated there, as the renderers do.
     """
     from ..core.brdf import rho_normalized
-    from ..core.shading.ggx import mapped_rho
+    from ..core.shading.ggx import portable_rho
     from .mitsuba_scene import MitsubaScene
 
     aov = MitsubaScene(description, resolution, 64, integrator={
@@ -87,7 +100,7 @@ def predicted(description, resolution, t):
         cos_i = np.clip(np.sum(wi * n, -1), 0, None)[..., None]
         args = (params[..., :3], params[..., 3], params[..., 4], wi, wo, n)
         exact += rho_normalized(*args) / np.pi * cos_i * light.color
-        mapped += mapped_rho(*args) / np.pi * cos_i * light.color
+        mapped += portable_rho(*args) / np.pi * cos_i * light.color
     return exact, mapped
 
 
@@ -103,25 +116,30 @@ def _interior(coverage: np.ndarray) -> np.ndarray:
 
 def compare(image: np.ndarray, reference: np.ndarray, mask: np.ndarray) -> dict:
     """Per-pixel relative difference of ``image`` to ``reference`` (RGB) where ``mask``:
-    ``{"mean_ratio", "mean", "p95"}`` over the channels of the masked pixels."""
+    ``{"mean_ratio", "mean", "p95", "over_25"}`` over the channels of the masked pixels
+    (``over_25``: the share of pixels with a channel more than :data:`FAR_OFF` off)."""
     m = mask[..., None] & (reference > 0)
     m = np.broadcast_to(m, reference.shape)
     ratio = image[m] / reference[m]
     rel = np.abs(ratio - 1.0)
+    far = (np.abs(image / np.where(reference > 0, reference, 1.0) - 1.0) > FAR_OFF) & m
+    pixels = max(int(mask.sum()), 1)
     return {"mean_ratio": float(ratio.mean()), "mean": float(rel.mean()),
-            "p95": float(np.percentile(rel, 95))}
+            "p95": float(np.percentile(rel, 95)),
+            "over_25": float(far.any(-1).sum() / pixels)}
 
 
 def crosscheck(asset_layer: str | os.PathLike, out_dir: str | os.PathLike, times, *,
-               resolution=(256, 256), spp: int = 64, renderers=RENDERERS) -> dict:
-    """Render with each renderer, compare with Mitsuba; writes ``crosscheck.json``.
+               resolution=(256, 256), spp: int = 64, renderers=DEFAULT_RENDERERS) -> dict:
+    """Render with each renderer (keys of :data:`RENDERERS`), compare with Mitsuba; writes
+    ``crosscheck.json``.
 
     Returns
     -------
     The report: per time the pixels compared and, per renderer (and for the
-    per-pixel exact and GGX-fallback predictions), ``mean_ratio``, ``mean`` and
-    ``p95`` of the relative difference to Mitsuba; the renderers' names and
-    seconds per frame.
+    per-pixel exact and portable-lobe predictions), ``mean_ratio``, ``mean``,
+    ``p95`` and ``over_25`` of the relative difference to Mitsuba; the renderers'
+    names, networks and seconds per frame.
     """
     from ..core.usd_stage import open_stage
     from .shot import render
@@ -129,10 +147,15 @@ def crosscheck(asset_layer: str | os.PathLike, out_dir: str | os.PathLike, times
 
     if "mitsuba" not in renderers:
         raise InputError("crosscheck: Mitsuba is the reference; it must be among the renderers")
+    unknown = [r for r in renderers if r not in RENDERERS]
+    if unknown:
+        raise InputError(f"crosscheck: unknown renderer {unknown[0]!r}; expected some of "
+                         f"{', '.join(RENDERERS)}")
     out_dir = Path(out_dir)
     times = [float(t) for t in times]
-    reports = {name: render(asset_layer, out_dir / name, times, renderer=name, spp=spp,
-                            resolution=resolution, layout="sphere") for name in renderers}
+    reports = {name: render(asset_layer, out_dir / name, times, renderer=RENDERERS[name][0],
+                            portable=RENDERERS[name][1], spp=spp, resolution=resolution,
+                            layout="sphere") for name in renderers}
     stage = open_stage(out_dir / "mitsuba" / "lookdev.usda")
     description = read_scene(stage, times[0])
     rows = []
@@ -148,14 +171,14 @@ def crosscheck(asset_layer: str | os.PathLike, out_dir: str | os.PathLike, times
         reference = m[..., :3]
         row = {"time": t, "pixels": int(lit.sum()),
                "exact": compare(exact, reference, lit),
-               "ggx_fallback": compare(mapped, reference, lit)}
+               "portable_lobe": compare(mapped, reference, lit)}
         for name in renderers:
             if name != "mitsuba":
                 row[name] = compare(images[name][..., :3], reference, lit)
         rows.append(row)
     report = {"asset": str(asset_layer), "resolution": list(resolution), "spp": spp,
               "reference": reports["mitsuba"]["renderer"],
-              "renderers": {name: {"renderer": r["renderer"],
+              "renderers": {name: {"renderer": r["renderer"], "network": r["network"],
                                    "seconds_per_frame": float(np.median(
                                        [f["seconds"] for f in r["frames"]]))}
                             for name, r in reports.items()},

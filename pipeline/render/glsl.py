@@ -355,13 +355,14 @@ class SceneGlslRender:
     """A :class:`~pipeline.render.usd_scene.SceneDescription` drawn by MaterialX's GlslRenderer.
 
     What the GLSL path can draw: the meshes bound to the scene's STAF material
-    (through its MaterialX network, the GGX-mapped lobe) under the distant
-    lights, seen by the scene's camera; no shadows, no other materials, no area
-    or dome lights (each left out with a warning). One sample at each pixel
-    centre. Use inside :func:`virtual_display`.
+    (through the library's MaterialX network, the exact lobe; ``portable``: the
+    standard-library-only network, as a renderer without the library renders it)
+    under the distant lights, seen by the scene's camera; no shadows, no other
+    materials, no area or dome lights (each left out with a warning). One sample at
+    each pixel centre. Use inside :func:`virtual_display`.
     """
 
-    def __init__(self, description, resolution, *, texture_dir):
+    def __init__(self, description, resolution, *, texture_dir, portable: bool = False):
         import MaterialX as mx
         import MaterialX.PyMaterialXRender as mr
 
@@ -435,6 +436,7 @@ class SceneGlslRender:
         options.hwShadowMap = False
         options.hwAmbientOcclusion = False
         self._set_camera(mr, mx, description.camera)
+        self.portable = portable
         self.textures = bake_textures(self.material.model, texture_dir)
         self.coverage = self._coverage()
 
@@ -481,11 +483,17 @@ class SceneGlslRender:
         return self.base.draw(material, self.width, self.height)[::-1].astype(np.float32)
 
     def render(self, code: float) -> np.ndarray:
-        """``(height, width, 4)`` linear RGBA at USD time ``code`` (alpha: coverage)."""
+        """``(height, width, 4)`` linear RGBA at USD time ``code`` (alpha: coverage); the
+        library's network, or with ``portable`` the standard-library-only one."""
         from ..core.shading.materialx import material_document
+        from ..core.shading.portable import portable_document
 
-        _doc, material = material_document(self.textures,
-                                           time=self.material.staf_time(code))
+        time = self.material.staf_time(code)
+        if self.portable:
+            _doc, material, _ = portable_document(self.material.model, self.textures,
+                                                  time=time)
+        else:
+            _doc, material = material_document(self.textures, time=time)
         rgb = self._draw(material) * self.coverage[..., None]
         return np.concatenate([rgb, self.coverage[..., None]], -1)
 

@@ -34,7 +34,10 @@ from ..core.folders import staging_dir, swap_in, write_text_atomic
 from ..core.shading.usd_material import entry_layer
 from ..core.usd_stage import DEFAULT_IMAGE_WIDTH
 
-RENDERERS = ("mitsuba", "glsl", "storm")
+RENDERERS = ("mitsuba", "glsl", "storm", "cycles", "cycles-osl")
+#: The renderers ``portable=True`` applies to (the others have no library to leave out:
+#: Mitsuba reads the schema, Cycles has none of the project's files in any case).
+PORTABLE_RENDERERS = ("glsl", "storm")
 
 
 def parse_frames(text: str) -> list[float]:
@@ -112,7 +115,8 @@ def _write_png(path: Path, image: np.ndarray, meta: dict) -> None:
 def render(path: str | os.PathLike, out_dir: str | os.PathLike, codes, *,
            renderer: str = "mitsuba", spp: int = 64, resolution=None,
            camera: str | None = None, display: str | None = None, view: str | None = None,
-           layout: str = "full", fps: float = 12.0, progress=None) -> dict:
+           layout: str = "full", fps: float = 12.0, progress=None,
+           portable: bool = False) -> dict:
     """Render frames of a shot or an asset; returns the report written as ``render.json``.
 
     Parameters
@@ -122,10 +126,16 @@ def render(path: str | os.PathLike, out_dir: str | os.PathLike, codes, *,
         or version folder), rendered in the lookdev scene.
     codes : sequence of float
         USD time codes (for an asset: global times).
-    renderer : {"mitsuba", "glsl", "storm"}
+    renderer : {"mitsuba", "glsl", "storm", "cycles", "cycles-osl"}
         Mitsuba 3 (the exact BSDF, path traced), MaterialX's GlslRenderer (the
-        library's GLSL, distant lights only), or Hydra Storm rendering the USD stage
-        itself (:mod:`pipeline.render.storm`).
+        library's GLSL, distant lights only), Hydra Storm rendering the USD stage
+        itself (:mod:`pipeline.render.storm`), or Cycles after Blender's own USD import
+        (the UsdPreviewSurface fallback; ``cycles-osl``: the portable network through
+        Cycles' OSL, :mod:`pipeline.render.cycles`).
+    portable : bool
+        Render as a renderer without this project's files would (Storm, GLSL): the
+        standard-library-only network, Storm with none of the project's files on its
+        paths. Default: the exact library network.
     resolution : (int, int) or None
         Default: the stage's render settings, else 512 wide at the camera's aspect.
     progress : callable(done, total) or None
@@ -140,6 +150,11 @@ def render(path: str | os.PathLike, out_dir: str | os.PathLike, codes, *,
 
     if renderer not in RENDERERS:
         raise InputError(f"--renderer must be one of {RENDERERS}, got {renderer!r}")
+    if portable and renderer not in PORTABLE_RENDERERS:
+        raise InputError(f"--portable applies to {' and '.join(PORTABLE_RENDERERS)}; "
+                         f"{renderer} renders "
+                         + ("the exact model through the schema" if renderer == "mitsuba"
+                            else "without the project's files anyway"))
     codes = [float(c) for c in codes]
     if not codes:
         raise InputError("no frames to render")
@@ -154,7 +169,7 @@ def render(path: str | os.PathLike, out_dir: str | os.PathLike, codes, *,
     display, view = display_view(config, display, view)
     with staging_dir(out_dir.parent, f".{out_dir.name}.staging-") as staging:
         report = _render_into(staging, path, codes, renderer, spp, resolution, camera,
-                              layout, config, display, view, fps, progress)
+                              layout, config, display, view, fps, progress, portable)
         # What the folder holds besides an earlier render's output comes along, as hard
         # links (the originals stay where they are until the swap).
         for name in sorted(_present(out_dir) - _previous_outputs(out_dir) - {"render.json"}
@@ -188,7 +203,7 @@ def _link_or_copy(src, dst) -> None:
 
 
 def _render_into(staging: Path, path: Path, codes, renderer, spp, resolution, camera, layout,
-                 config, display, view, fps, progress) -> dict:
+                 config, display, view, fps, progress, portable) -> dict:
     """Render every frame, the contact sheet, animation and ``render.json`` into
     ``staging``; the report."""
     from ..core.color import display_image
@@ -212,7 +227,7 @@ def _render_into(staging: Path, path: Path, codes, renderer, spp, resolution, ca
             DEFAULT_IMAGE_WIDTH, max(1, round(DEFAULT_IMAGE_WIDTH / description.camera.aspect)))
     width, height = resolution
     frames, pngs, labels = [], [], []
-    with _Renderer(renderer, description, resolution, spp, stage_path) as \
+    with _Renderer(renderer, description, resolution, spp, stage_path, portable) as \
             (draw, rebuild, info):
         for i, code in enumerate(codes):
             start = time.perf_counter()
@@ -247,10 +262,13 @@ def _render_into(staging: Path, path: Path, codes, renderer, spp, resolution, ca
         _contact_sheet(pngs, labels, staging / "contact_sheet.png")
         _animation(pngs, staging / "animation.gif", fps)
     report = {**source, "renderer": info["renderer"], "camera": description.camera.path,
-              "resolution": [width, height], "spp": spp if renderer == "mitsuba" else 1,
+              "network": info["network"], "resolution": [width, height],
+              "spp": spp if renderer in ("mitsuba", "cycles", "cycles-osl") else 1,
               "ocio": {"display": display, "view": view, "source": "lin_rec709"},
               "frames": frames, "animated_scene": description.animated,
               "warnings": sorted(set(warnings))}
+    if info.get("imported"):
+        report["imported"] = info["imported"]  # what Blender's importer made of the stage
     write_text_atomic(staging / "render.json", json.dumps(report, indent=1) + "\n")
     return report
 
@@ -268,37 +286,27 @@ def _previous_outputs(out_dir: Path) -> set[str]:
 
 
 class _Renderer:
-    """The chosen renderer as ``(draw(code) -> rgba, rebuild(description), info)``."""
+    """The chosen renderer as ``(draw(code) -> rgba, rebuild(description), info)``;
+    ``info``: the renderer's name, the network it draws and its warnings."""
 
-    def __init__(self, name, description, resolution, spp, stage_path):
+    def __init__(self, name, description, resolution, spp, stage_path, portable=False):
         self.name, self.description, self.resolution, self.spp = \
             name, description, resolution, spp
         self.stage_path = stage_path
+        self.portable = portable
         self._stack = []
 
     def __enter__(self):
         if self.name == "storm":
-            from .storm import StormRenderer
-
-            storm = StormRenderer()
-            self._stack.append(storm.close)
-            camera = self.description.camera.path
-            for light in self.description.lights:
-                if light.kind == "dome" and np.ptp(light.color) > 1e-6 * max(light.color):
-                    storm.warnings.append(
-                        f"{light.path}: Storm lights MaterialX materials with the dome's "
-                        "brightest colour channel only (its tint is lost; Mitsuba keeps it)")
-            info = {"renderer": storm.name, "warnings": storm.warnings}
-
-            def draw(code):
-                return storm.render(self.stage_path, camera, self.resolution, code)
-
-            return draw, (lambda description: None), info  # Storm reads the stage itself
+            return self._storm()
+        if self.name in ("cycles", "cycles-osl"):
+            return self._cycles()
         if self.name == "mitsuba":
             from .mitsuba_scene import MitsubaScene
 
             state = {"scene": MitsubaScene(self.description, self.resolution, self.spp)}
             info = {"renderer": f"mitsuba {state['scene'].mi.variant()}",
+                    "network": "exact (the schema's maps and curves)",
                     "warnings": state["scene"].warnings}
 
             def rebuild(description):
@@ -313,17 +321,69 @@ class _Renderer:
             self._stack.append(lambda: display.__exit__(None, None, None))
             tmp = tempfile.mkdtemp(prefix="staf-glsl-textures-")
             self._stack.append(lambda: shutil.rmtree(tmp, ignore_errors=True))
-            glsl = SceneGlslRender(self.description, self.resolution, texture_dir=tmp)
+            glsl = SceneGlslRender(self.description, self.resolution, texture_dir=tmp,
+                                   portable=self.portable)
             self._stack.append(glsl.close)
         except BaseException:
             self.__exit__(None, None, None)
             raise
-        info = {"renderer": "materialx glsl", "warnings": glsl.warnings}
+        info = {"renderer": "materialx glsl" + (" (standard library only)"
+                                                if self.portable else ""),
+                "network": "portable" if self.portable else "library",
+                "warnings": glsl.warnings}
         draw = glsl.render
 
         def rebuild(description):
             raise InputError("the GLSL renderer draws static scenes only (transforms or "
                              "points vary in time); use --renderer mitsuba")
+
+        return draw, rebuild, info
+
+    def _storm(self):
+        from .storm import StormRenderer
+
+        storm = StormRenderer(project_files=not self.portable)
+        self._stack.append(storm.close)
+        camera = self.description.camera
+        for light in self.description.lights:
+            if light.kind == "dome" and np.ptp(light.color) > 1e-6 * max(light.color):
+                storm.warnings.append(
+                    f"{light.path}: Storm lights MaterialX materials with the dome's "
+                    "brightest colour channel only (its tint is lost; Mitsuba keeps it)")
+        if self.portable and camera.projection == "orthographic":
+            storm.warnings.append(
+                f"{camera.path}: orthographic; Storm shades the portable network with the "
+                "view vector from the camera's position, not along its axis (the library "
+                "network corrects it): its specular lobe is off unless the camera is far")
+        info = {"renderer": storm.name + (" without the project's files"
+                                          if self.portable else ""),
+                "network": "portable (the asset's default)" if self.portable else "library",
+                "warnings": storm.warnings}
+
+        def draw(code):
+            return storm.render(self.stage_path, camera.path, self.resolution, code)
+
+        return draw, (lambda description: None), info  # Storm reads the stage itself
+
+    def _cycles(self):
+        from .cycles import CyclesRenderer
+
+        cycles = CyclesRenderer(self.name)
+        self._stack.append(cycles.close)
+        state = {"description": self.description}
+        info = {"renderer": cycles.name,
+                "network": "portable, through OSL" if self.name == "cycles-osl" else
+                "UsdPreviewSurface fallback (Blender's importer)",
+                "warnings": cycles.warnings, "imported": cycles.imported}
+
+        def draw(code):
+            description = state["description"]
+            rgba = cycles.render(self.stage_path, description, self.resolution, code, self.spp)
+            info["imported"] = cycles.imported
+            return rgba
+
+        def rebuild(description):
+            state["description"] = description
 
         return draw, rebuild, info
 

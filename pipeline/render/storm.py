@@ -66,21 +66,31 @@ def storm_pxr_path() -> Path:
     return found[-1].parent.parent
 
 
-def worker_environment(display: str, *, mtlx_library: bool = True) -> dict[str, str]:
-    """The child's environment: bpy's pxr first on PYTHONPATH, the project's schema and
-    (unless ``mtlx_library`` is False) MaterialX library on USD's search paths, the
-    display, no sampling overrides."""
+def worker_environment(display: str, *, project_files: bool = True) -> dict[str, str]:
+    """The child's environment: bpy's pxr first on PYTHONPATH, the display, no sampling
+    overrides, and the project's schema plugin and MaterialX library on USD's search
+    paths, or (``project_files=False``) none of the project's files on any path: what
+    another studio's Storm has."""
     from ..core.shading.schema import environment
 
+    ours = environment()
     env = {k: v for k, v in os.environ.items() if k not in SAMPLING_OVERRIDES}
     paths = [str(storm_pxr_path())] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep)
                                         if p]
     env["PYTHONPATH"] = os.pathsep.join(paths)
-    found = environment()
-    if not mtlx_library:
-        found.pop("PXR_MTLX_PLUGIN_SEARCH_PATHS")
-        env.pop("PXR_MTLX_PLUGIN_SEARCH_PATHS", None)
-    env.update(found)
+    if project_files:
+        env.update(ours)
+    else:
+        from ..core.shading.library import LIBRARY_DIR
+        from ..core.shading.schema import SCHEMA_DIR
+
+        mine = {str(SCHEMA_DIR), str(LIBRARY_DIR)}
+        for name in ours:
+            kept = [p for p in env.get(name, "").split(os.pathsep) if p and p not in mine]
+            if kept:
+                env[name] = os.pathsep.join(kept)
+            else:
+                env.pop(name, None)
     env["DISPLAY"] = display
     return env
 
@@ -88,8 +98,12 @@ def worker_environment(display: str, *, mtlx_library: bool = True) -> dict[str, 
 class StormRenderer:
     """A Storm child process rendering frames of USD stages (use as a context manager).
 
-    ``mtlx_library=False`` keeps the project's MaterialX library off Storm's search
-    path (a studio Storm without it: only stdlib networks compile).
+    With the project's files on its paths (the project's own renders) every material's
+    ``stafNetwork`` is set to ``library`` in the stage's session layer: the exact lobe.
+    ``project_files=False`` keeps every file of this project off Storm's paths (no
+    schema plugin, no MaterialX library: what another studio's Storm has, where only
+    standard-library networks compile) and renders what the stage selects: the
+    asset's default, ``portable``, unless the shot chose otherwise.
 
     Raises
     ------
@@ -97,9 +111,10 @@ class StormRenderer:
         When bpy, Xvfb or a GL 4.5 context is missing, in one line.
     """
 
-    def __init__(self, *, mtlx_library: bool = True):
+    def __init__(self, *, project_files: bool = True):
         from .display import start_xvfb
 
+        self.network = "library" if project_files else None
         self._tmp = Path(tempfile.mkdtemp(prefix="staf-storm-"))
         self._log = open(self._tmp / "worker.log", "w+b")  # closed in close()
         self.warnings: list[str] = []
@@ -107,7 +122,7 @@ class StormRenderer:
             self._proc = subprocess.Popen(
                 [sys.executable, str(WORKER)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                 stderr=self._log, text=True,
-                env=worker_environment(start_xvfb(), mtlx_library=mtlx_library))
+                env=worker_environment(start_xvfb(), project_files=project_files))
             hello = self._read(START_TIMEOUT_S, "start")
         except BaseException:
             self.close()
@@ -142,7 +157,8 @@ class StormRenderer:
         out = self._tmp / "frame.exr"
         out.unlink(missing_ok=True)
         request = {"stage": str(Path(stage_path).resolve()), "camera": camera,
-                   "width": width, "height": height, "code": float(code), "out": str(out)}
+                   "width": width, "height": height, "code": float(code), "out": str(out),
+                   "network": self.network}
         self._proc.stdin.write(json.dumps(request) + "\n")
         self._proc.stdin.flush()
         reply = self._read(FRAME_TIMEOUT_S, f"frame at time code {code:g}")

@@ -9,7 +9,7 @@ It opens a hidden GL 4.5 core window (glfw, under Xvfb with Mesa llvmpipe
 here), then reads one JSON request per line on stdin::
 
     {"stage": PATH, "camera": PRIM_PATH, "width": W, "height": H,
-     "code": TIME_CODE, "out": EXR_PATH}
+     "code": TIME_CODE, "out": EXR_PATH, "network": VARIANT or null}
 
 and answers one JSON line per request on stdout: ``{"ok": true, "seconds":
 S, "diagnostics": [...]}`` (what Storm printed while rendering, one entry per
@@ -18,7 +18,8 @@ line) or ``{"ok": false, "error": "..."}``. Frames are recorded by
 colour correction off (linear RGBA, half-float EXR), purposes default and
 render, dome lights visible to the camera. The camera's vertical aperture is
 set, in a session layer, to give the requested aspect (the horizontal field
-of view is kept, as Mitsuba's ``fov_axis="x"`` does).
+of view is kept, as Mitsuba's ``fov_axis="x"`` does); so is, when the request
+names one, every material's ``stafNetwork`` variant.
 """
 
 from __future__ import annotations
@@ -132,24 +133,40 @@ class _Session:
     """
 
     def __init__(self):
-        self.path = None
+        self.key = None
         self.stage = None
         self.recorder = None
 
-    def open(self, path: str):
+    def open(self, path: str, network: str | None):
         from pxr import Usd
 
-        if path != self.path:
+        if (path, network) != self.key:
             stage = Usd.Stage.Open(path, Usd.Stage.LoadAll)
             if stage is None:
                 raise RuntimeError(f"{path}: cannot open as USD")
+            if network:
+                _select_network(stage, network)
             unknown = _unknown_shaders(stage)
             if unknown:
                 raise RuntimeError(f"Storm knows no MaterialX nodedef {unknown[0]} (is its "
                                    "library on PXR_MTLX_PLUGIN_SEARCH_PATHS?)")
             self.recorder = None  # the old engine goes before the new one starts
-            self.path, self.stage, self.recorder = path, stage, _recorder()
+            self.key, self.stage, self.recorder = (path, network), stage, _recorder()
         return self.stage, self.recorder
+
+
+def _select_network(stage, network: str) -> None:
+    """Every material's ``stafNetwork`` variant set to ``network``, in the session layer
+    (the stage's files unchanged)."""
+    from pxr import Usd
+
+    materials = [p for p in stage.Traverse() if p.GetVariantSets().HasVariantSet("stafNetwork")]
+    with Usd.EditContext(stage, stage.GetSessionLayer()):
+        for prim in materials:  # collected first: each selection recomposes the stage
+            variants = prim.GetVariantSets()
+            if network not in variants.GetVariantSet("stafNetwork").GetVariantNames():
+                raise RuntimeError(f"{prim.GetPath()}: no stafNetwork variant {network!r}")
+            variants.SetSelection("stafNetwork", network)
 
 
 def _camera(stage, path: str, width: int, height: int, code):
@@ -175,7 +192,7 @@ def _posted_errors(exc) -> list[str]:
 def _render(session, request) -> dict:
     from pxr import Tf, Usd
 
-    stage, recorder = session.open(request["stage"])
+    stage, recorder = session.open(request["stage"], request.get("network"))
     code = Usd.TimeCode(float(request["code"]))
     width, height = int(request["width"]), int(request["height"])
     camera = _camera(stage, request["camera"], width, height, code)

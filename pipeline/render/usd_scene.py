@@ -108,6 +108,7 @@ class Camera:
     aspect: float  # aperture width / height
     near: float
     far: float
+    fstop: float = 0.0  # 0: a pinhole (no depth of field)
 
 
 @dataclasses.dataclass
@@ -376,7 +377,7 @@ def _read_camera(stage, path, code, where) -> tuple[Camera, bool]:
                   "orthographic" if ortho else "perspective",
                   float(np.degrees(2 * np.arctan(h_ap / (2 * focal)))),
                   h_ap / 10.0,  # USD apertures are in tenths of a scene unit
-                  h_ap / v_ap, float(near), float(far)), animated
+                  h_ap / v_ap, float(near), float(far), float(gf.fStop)), animated
 
 
 def read_scene(stage, code: float = 0.0, *, camera: str | None = None) -> SceneDescription:

@@ -65,15 +65,19 @@ def _mx_value(mx, typ: str, value):
         return float(value)
     if typ == "boolean":
         return bool(value)
+    if typ == "matrix44":
+        return mx.Matrix44(*(float(value[i][j]) for i in range(4) for j in range(4)))
     return str(value)
 
 
 def network_document(material):
     """The MaterialX document of a USD material's MaterialX network (``outputs:mtlx:surface``).
 
-    Each UsdShade shader becomes the node of its ``info:id`` nodedef, with its values
-    and connections; the material's ``inputs:staf:time`` becomes a ``constant`` node
-    ``staf_time``, whose value is the generated shader's time uniform.
+    Each UsdShade shader upstream of the surface becomes the node of its ``info:id``
+    nodedef, with its values and connections (the output each reads); the material's
+    ``inputs:staf:time`` becomes a ``constant`` node ``staf_time``, whose value is the
+    generated shader's time uniform. The network the material composes is read: select
+    its ``stafNetwork`` variant first for another.
 
     Returns
     -------
@@ -95,8 +99,15 @@ def network_document(material):
     time = doc.addNode("constant", "staf_time", "float")
     time_input = material.GetInput("staf:time")
     time.setInputValue("value", float(time_input.Get() or 0.0) if time_input else 0.0, "float")
-    shaders = [UsdShade.Shader(p) for p in material.GetPrim().GetChildren()
-               if p.IsA(UsdShade.Shader)]
+    shaders, todo = {}, [sources[0].source.GetPrim()]
+    while todo:  # the shaders upstream of the surface (not the UsdPreviewSurface fallback)
+        prim = todo.pop()
+        if prim.GetPath() in shaders or not prim.IsA(UsdShade.Shader):
+            continue
+        shaders[prim.GetPath()] = UsdShade.Shader(prim)
+        todo.extend(c.source.GetPrim() for i in shaders[prim.GetPath()].GetInputs()
+                    for c in i.GetConnectedSources()[0])
+    shaders = [shaders[path] for path in sorted(shaders)]
     nodes = {}
     for shader in shaders:
         name = shader.GetPrim().GetName()
@@ -122,7 +133,10 @@ def network_document(material):
                 if upstream is None:
                     raise InputError(f"{shader.GetPath()}.inputs:{name}: connected outside "
                                      "the material")
-                node.addInput(name, typ).setConnectedNode(upstream)
+                connection = node.addInput(name, typ)
+                connection.setConnectedNode(upstream)
+                if upstream.getType() == "multioutput":
+                    connection.setOutputString(connected[0].sourceName)
                 continue
             value = usd_input.Get()
             if typ == "filename" and not value.resolvedPath:
@@ -413,7 +427,7 @@ def page_data(asset: str | os.PathLike, *, prefix: str = "") -> PageData:
     from pxr import UsdShade
 
     from ..core.shading.materialx import standard_libraries
-    from ..core.shading.usd_material import open_asset
+    from ..core.shading.usd_material import open_asset, select_network
     from .lookdev import (
         APERTURE_MM,
         CLIPPING,
@@ -428,6 +442,7 @@ def page_data(asset: str | os.PathLike, *, prefix: str = "") -> PageData:
         raise InputError(f"{asset}: staf view reads a version folder (its textures as "
                          "files), not a package: view the version it was made from")
     layer, stage, prim = open_asset(asset)
+    select_network(stage, "library")  # the exact lobe: the page is the project's own
     material = UsdShade.Material(prim)
     doc, surface, time = network_document(material)
     views = view_materials(doc, surface)

@@ -21,7 +21,7 @@ for path in sys.argv[1:]:
     stage = Usd.Stage.Open(path)
     materials = [p for p in stage.Traverse() if p.GetVariantSets().HasVariantSet('stafNetwork')]
     assert materials, path + ': no material with the stafNetwork variant set'
-    for variant in ('library', 'stdlib'):
+    for variant in ('portable', 'library'):
         for prim in materials:
             prim.GetVariantSets().SetSelection('stafNetwork', variant)
         errors = UsdValidation.ValidationContext(validators).Validate(stage)
@@ -39,7 +39,7 @@ def blender_problems():
     """``blender_problems(*paths)`` -> ``{"PATH:check": [problem, ...]}`` for the checks
     that found something (``{}`` when clean), under Blender's OpenUSD (the bpy wheel's
     pxr, whose UsdMtlx lets Sdr know the project's nodedefs through ``staf env``'s
-    search path); checks: ``library``, ``stdlib`` (every validator with that network
+    search path); checks: ``portable``, ``library`` (every validator with that network
     selected) and ``usdchecker``."""
     from pipeline.core.shading.schema import environment
     from pipeline.render.storm import storm_pxr_path

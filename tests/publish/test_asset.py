@@ -44,36 +44,55 @@ def test_publish_writes_a_valid_versioned_asset(model_dir, tmp_path):
     assert Usd.ModelAPI(root).GetKind() == "component"
     assert Usd.ModelAPI(root).GetAssetVersion() == "v001"
     assert UsdGeom.GetStageUpAxis(stage) == "Y" and UsdGeom.GetStageMetersPerUnit(stage) == 1
-    # A small ASCII entry layer; the material (curve samples) and the geometry (a
-    # payload) in crate layers beside it.
+    # A small ASCII entry layer; the material (curve samples) and the preview card's
+    # geometry (a payload) in crate layers beside it.
     entry = Sdf.Layer.FindOrOpen(str(first))
     assert entry.GetFileFormat().formatId == "usda" and first.stat().st_size < 2000
     spec = entry.GetPrimAtPath("/char_board")
     assert [r.assetPath for r in spec.referenceList.prependedItems] == ["./char_board_mtl.usdc"]
-    geo = entry.GetPrimAtPath("/char_board/geo")
-    assert [p.assetPath for p in geo.payloadList.prependedItems] == ["./char_board_geo.usdc"]
-    for part, prim in (("mtl", "char_board"), ("geo", "geo")):
+    card = entry.GetPrimAtPath("/char_board_preview")
+    assert [p.assetPath for p in card.payloadList.prependedItems] == ["./char_board_geo.usdc"]
+    for part, prim in (("mtl", "char_board"), ("geo", "preview")):
         layer = Sdf.Layer.FindOrOpen(str(first.with_name(f"char_board_{part}.usdc")))
         assert layer.GetFileFormat().formatId == "usdc" and layer.defaultPrim == prim
     # Payloads unloaded (a heavy shot): the geometry goes, the material stays.
     light = Usd.Stage.Open(str(first), Usd.Stage.LoadNone)
     assert light.GetPrimAtPath("/char_board/mtl/STAF").IsValid()
-    assert not light.GetPrimAtPath("/char_board/geo/preview").IsDefined()
+    assert not light.GetPrimAtPath("/char_board_preview/card").IsDefined()
     assert "phiSamples" not in first.read_text()
-    bound, _ = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath(
-        "/char_board/geo/preview")).ComputeBoundMaterial()
+    # The card: a root prim of its own beside the asset's, bound to its material, drawn
+    # by whatever opens the layer (purpose default: Blender's importer skips proxy).
+    card = stage.GetPrimAtPath("/char_board_preview/card")
+    bound, _ = UsdShade.MaterialBindingAPI(card).ComputeBoundMaterial()
     assert bound.GetPath() == "/char_board/mtl/STAF"
+    assert UsdGeom.Imageable(card).ComputePurpose() == UsdGeom.Tokens.default_
+    # A shot that references the asset gets its default prim only: no card, whatever
+    # purposes it renders.
+    shot = Usd.Stage.CreateInMemory()
+    shot.DefinePrim("/World/Asset").GetReferences().AddReference(str(first))
+    assert shot.GetPrimAtPath("/World/Asset/mtl/STAF").IsValid()
+    assert not [p for p in shot.Traverse() if p.IsA(UsdGeom.Gprim)]
     # Typed containers (asset structure guidelines): no typeless prim anywhere.
     assert stage.GetPrimAtPath("/char_board/mtl").GetTypeName() == "Scope"
-    assert stage.GetPrimAtPath("/char_board/geo").GetTypeName() == "Xform"
+    assert stage.GetPrimAtPath("/char_board_preview").GetTypeName() == "Xform"
     assert all(p.GetTypeName() for p in stage.Traverse())
-    # The preview card is for viewers: renders and shots that reference the asset skip it.
-    preview = UsdGeom.Imageable(stage.GetPrimAtPath("/char_board/geo/preview"))
-    assert preview.ComputePurpose() == UsdGeom.Tokens.proxy
     material_prim = stage.GetPrimAtPath("/char_board/mtl/STAF")
     networks = material_prim.GetVariantSet("stafNetwork")
-    assert networks.GetVariantNames() == ["library", "stdlib"]
-    assert networks.GetVariantSelection() == "library"
+    assert sorted(networks.GetVariantNames()) == ["library", "portable"]
+    assert networks.GetVariantSelection() == "portable"
+    assert material_prim.GetAttribute("config:mtlx:version").Get() == "1.39"
+    # The UsdPreviewSurface fallback on the universal context: baked maps, their file
+    # paths time-sampled at the keyframes, the preview time's maps as the default.
+    preview = UsdShade.Material(material_prim).GetSurfaceOutput().GetConnectedSources()[0][0]
+    assert UsdShade.Shader(preview.source.GetPrim()).GetIdAttr().Get() == "UsdPreviewSurface"
+    diffuse = UsdShade.Shader(stage.GetPrimAtPath("/char_board/mtl/STAF/PreviewDiffuse"))
+    file = diffuse.GetInput("file").GetAttr()
+    assert file.Get().path == "./textures/preview_diffuse_t0.50.png"
+    assert file.GetTimeSamples() == [0.0, 0.25, 0.5, 0.75, 1.0]
+    assert file.Get(0.0).path == "./textures/preview_diffuse_t0.00.png"
+    assert all(file.Get(t).resolvedPath for t in file.GetTimeSamples())
+    assert diffuse.GetInput("sourceColorSpace").Get() == "sRGB"
+    networks.SetVariantSelection("library")  # the library network's shape, below
     material = stage.GetPrimAtPath("/char_board/mtl/STAF")
     assert "StafTimeVaryingMaterialAPI" in material.GetAppliedSchemas()
     kd_a = material.GetAttribute("staf:Kd:A")
@@ -103,9 +122,12 @@ def test_publish_writes_a_valid_versioned_asset(model_dir, tmp_path):
         shader = UsdShade.Shader(stage.GetPrimAtPath(f"/char_board/mtl/STAF/{name}"))
         assert shader.GetIdAttr().Get() == "ND_geompropvalue_float"
         assert shader.GetInput("geomprop").Get() == primvar
-    # The latest pointer references v002 and composes to the same prims.
+    # The latest pointer references v002 and composes to the same prims, the card too.
     latest = Usd.Stage.Open(str(tmp_path / "char_board" / "char_board.usda"))
     assert latest.GetPrimAtPath("/char_board/mtl/STAF").IsValid()
+    bound, _ = UsdShade.MaterialBindingAPI(latest.GetPrimAtPath(
+        "/char_board_preview/card")).ComputeBoundMaterial()
+    assert bound.GetPath() == "/char_board/mtl/STAF"
     refs = latest.GetRootLayer().GetPrimAtPath("/char_board").referenceList.prependedItems
     assert refs[0].assetPath == "./v002/char_board.usda"
     assert latest.GetRootLayer().GetPrimAtPath("/char_board").typeName == "Xform"
@@ -357,10 +379,16 @@ def test_a_model_with_several_curve_sets_publishes_and_reads_back(tmp_path):
             attr = prim.GetAttribute(f"staf:curveSet:set1:{group}:{name}")
             assert attr.HasAuthoredValue() and not attr.IsCustom(), attr.GetName()
     assert not [a.GetName() for a in prim.GetAttributes() if a.IsCustom()]
-    ids = {s.GetPrim().GetAttribute("info:id").Get() for s in stage.Traverse()
-           if s.GetTypeName() == "Shader"}
-    # The per-texel choice: each set's value masked by its label, summed.
-    assert {"ND_staf_label_float", "ND_multiply_color3FA", "ND_add_float"} <= ids
+    def shader_ids():
+        return {s.GetPrim().GetAttribute("info:id").Get() for s in stage.Traverse()
+                if s.GetTypeName() == "Shader"}
+
+    # The per-texel choice: each set's value masked by its label (rounded, in the portable
+    # network: a renderer may filter the label map), summed.
+    assert {"ND_round_float", "ND_ifequal_float", "ND_multiply_color3FA",
+            "ND_add_float"} <= shader_ids()
+    prim.GetVariantSet("stafNetwork").SetVariantSelection("library")
+    assert {"ND_staf_label_float", "ND_multiply_color3FA", "ND_add_float"} <= shader_ids()
     report = json.loads((layer.parent / "report.json").read_text())["mip_levels"]
     assert report == {"method": "box", "reason": "2 curve sets"}
     with pytest.raises(InputError, match="2 curve sets"):
@@ -427,15 +455,15 @@ def test_validation_checks_every_variant_not_only_the_selected_one(tmp_path,
                              [("good", "ND_image_float"), ("bad", "ND_no_such_node")])
     assert validation_problems(layer) == [
         "/Asset/M{net=bad} shader id 'ND_no_such_node': no MaterialX nodedef "
-        "(standard libraries, mtlx/)"]
+        "(standard libraries, mtlx/) and unknown to Sdr"]
 
 
 def test_the_blender_check_finds_an_unknown_shader_in_the_variant_that_holds_it(
         tmp_path, component_stage, blender_problems):
     layer = _shader_variants(tmp_path / "broken.usda", component_stage, "stafNetwork",
                              [("library", "ND_staf_image_float"),
-                              ("stdlib", "ND_no_such_node")])
+                              ("portable", "ND_no_such_node")])
     problems = blender_problems(layer)
-    assert set(problems) == {f"{layer}:stdlib", f"{layer}:usdchecker"}
-    assert "ND_no_such_node" in " ".join(problems[f"{layer}:stdlib"])
+    assert set(problems) == {f"{layer}:portable", f"{layer}:usdchecker"}
+    assert "ND_no_such_node" in " ".join(problems[f"{layer}:portable"])
     assert "/Asset/M/tex" in " ".join(problems[f"{layer}:usdchecker"])

@@ -162,10 +162,12 @@ def test_a_new_version_links_the_textures_it_shares_and_none_can_change(model_di
         assert os.path.samefile(v1 / "textures" / name, v2 / "textures" / name)
     shared = json.loads((v3 / "report.json").read_text())["encoding"]["shared"]
     # Kd's maps all change (the texture gauge moves A into D too), its curve does not;
-    # Ks and sigma are untouched.
+    # Ks and sigma are untouched. The preview's maps all change: its diffuse colour is Kd,
+    # its roughness and specular depend on Ks / Kd.
     assert not {"Kd_A.exr", "Kd_D.exr"} & shared.keys()
-    assert {n for n in textures if not n.startswith("Kd_")} | {"Kd_phi.exr"} <= \
-        shared.keys()
+    assert not {n for n in textures if n.startswith("preview_")} & shared.keys()
+    assert {n for n in textures if not n.startswith(("Kd_", "preview_"))} | \
+        {"Kd_phi.exr"} <= shared.keys()
     assert all(shared[n].startswith(("v001/", "v002/")) for n in shared)
     report = json.loads((v2 / "report.json").read_text())
     assert report["bytes_shared"] == sum((v2 / "textures" / n).stat().st_size

@@ -105,13 +105,18 @@ def test_every_texture_of_the_package_resolves_inside_it(packaged):
             for attr in prim.GetAttributes():
                 if attr.GetTypeName() != Sdf.ValueTypeNames.Asset:
                     continue
-                value = attr.Get()
-                if value is None or not value.path:
-                    continue
-                assert value.resolvedPath.startswith(inside), (attr.GetPath(), value)
-                seen.add(value.resolvedPath[len(inside):-1])
+                # The preview's file paths are time-sampled: every sample's file too.
+                for time in [Usd.TimeCode.Default(), *attr.GetTimeSamples()]:
+                    value = attr.Get(time)
+                    if value is None or not value.path:
+                        continue
+                    assert value.resolvedPath.startswith(inside), (attr.GetPath(), value)
+                    seen.add(value.resolvedPath[len(inside):-1])
+    keyframes = ("0.00", "0.25", "0.50", "0.75", "1.00")
     assert {f"textures/{g}_{f}.exr" for g in ("Kd", "Ks", "sigma")
-            for f in ("A", "D", "R", "O", "phi")} == seen
+            for f in ("A", "D", "R", "O", "phi")} | {
+        f"textures/preview_{m}_t{t}.png" for m in ("diffuse", "roughness", "specular")
+        for t in keyframes} == seen
     assert encapsulation_problems(usdz) == []
 
 

@@ -38,7 +38,6 @@ def _flat_shot(tmp_path, asset_layer, wi):
     ref = stage.DefinePrim("/World/asset")
     ref.GetReferences().AddReference(str(asset_layer))
     material = UsdShade.Material(stage.GetPrimAtPath("/World/asset/mtl/STAF"))
-    UsdGeom.Imageable(stage.GetPrimAtPath("/World/asset/geo")).MakeInvisible()
     t = material.CreateInput("staf:time", Sdf.ValueTypeNames.Float)
     t.Set(-10.0, -100.0)
     t.Set(10.0, 100.0)  # linear in between (USD holds the ends): code c -> time c / 10
@@ -225,7 +224,8 @@ def test_animated_transforms_rebuild_the_scene_per_frame(tmp_path):
 def test_storm_glsl_and_mitsuba_agree_on_the_lookdev_sphere(tmp_path, sigma):
     """Must show: Storm and the GLSL renderer within 2% of Mitsuba on average (p95 within
     5%) on a uniform asset; the exact BRDF at each pixel's mean point is as close, so what
-    is left is pixel footprint and Monte Carlo noise."""
+    is left is pixel footprint and Monte Carlo noise. Storm with none of the project's files
+    renders the portable network as its lobe predicts per pixel."""
     assert shutil.which("Xvfb"), "Xvfb is not installed (make's set-up installs it as root)"
     from pipeline.publish.asset import publish
     from pipeline.render.crosscheck import crosscheck
@@ -236,11 +236,16 @@ def test_storm_glsl_and_mitsuba_agree_on_the_lookdev_sphere(tmp_path, sigma):
     layer = publish(tmp_path / "model", "uniform", tmp_path / "assets")
     report = crosscheck(layer, tmp_path / "cc", [0.5], resolution=(96, 96))
     [row] = report["times"]
-    print(sigma, {k: row[k] for k in ("glsl", "storm", "exact", "ggx_fallback")})
+    print(sigma, {k: row[k] for k in ("glsl", "storm", "storm_portable", "exact",
+                                      "portable_lobe")})
     assert row["pixels"] > 3000
     for name in ("glsl", "storm", "exact"):
         assert abs(row[name]["mean_ratio"] - 1) < 0.02, (name, row[name])
         assert row[name]["mean"] < 0.02 and row[name]["p95"] < 0.05, (name, row[name])
+    portable, lobe = row["storm_portable"], row["portable_lobe"]
+    assert abs(portable["mean_ratio"] - lobe["mean_ratio"]) < 0.01, (portable, lobe)
+    assert abs(portable["mean"] - lobe["mean"]) < 0.01, (portable, lobe)
+    assert report["renderers"]["storm_portable"]["network"].startswith("portable")
     assert report["renderers"]["storm"]["renderer"].startswith("storm (OpenUSD 26.")
     assert (tmp_path / "cc" / "crosscheck.json").is_file()
 

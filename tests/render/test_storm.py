@@ -61,13 +61,10 @@ def test_storm_runs_bpys_own_pxr_with_ordinary_sampling(monkeypatch, storm):
 
 def _unit_plane_shot(tmp_path, layer, *, light: str,
                      time_samples="{ 0: 0, 10: 1, 12.5: 1.25 }",
-                     binding="</World/Rust/mtl/STAF>", name="shot.usda"):
+                     binding="</World/Rust/mtl/STAF>", name="shot.usda", distance=5.0):
     """A shot as a user writes it by hand: the asset referenced for its material, bound to
-    a board; an orthographic camera and one distant light (UsdLux attributes verbatim).
-
-    The camera stands 80 units off: Storm's MaterialX shading takes the view vector from
-    the camera's position even for an orthographic camera (at 5 units from this 2-unit
-    board that moved the lobe by up to 12%); Mitsuba's is the projection's direction."""
+    a board; an orthographic camera ``distance`` units in front of it and one distant
+    light (UsdLux attributes verbatim)."""
     text = f"""#usda 1.0
 (
     defaultPrim = "World"
@@ -122,7 +119,7 @@ def Xform "World"
         float horizontalAperture = 20
         float verticalAperture = 13.3333
         float2 clippingRange = (0.1, 1000)
-        double3 xformOp:translate = (0, 0, 80)
+        double3 xformOp:translate = (0, 0, {distance})
         uniform token[] xformOpOrder = ["xformOp:translate"]
     }}
 }}
@@ -185,7 +182,8 @@ def _unlit_shots(tmp_path, layer, time_samples):
     stage = Usd.Stage.Open(str(shot))
     material = stage.GetPrimAtPath("/World/Rust/mtl/STAF")
     variant = stage.GetPrimAtPath("/World/Rust/mtl/STAF").GetVariantSet("stafNetwork")
-    assert variant.GetVariantSelection() == "library"
+    assert variant.GetVariantSelection() == "portable"  # the asset's default
+    variant.SetVariantSelection("library")  # as a studio with the library opts in
     shots = {}
     for group, channels in (("Kd", 3), ("Ks", 1), ("sigma", 1)):
         unlit = UsdShade.Shader.Define(stage, material.GetPath().AppendChild(f"Unlit{group}"))
@@ -253,32 +251,41 @@ def test_storm_minifies_with_the_published_fitted_mip_levels(asset, storm, tmp_p
     assert max(box_apart) > 3  # regenerated levels would fail this test
 
 
-def test_the_stdlib_network_variant_compiles_in_a_storm_without_the_library(asset, tmp_path):
-    """Both library files Storm compiles: the default variant needs mtlx/ on
-    PXR_MTLX_PLUGIN_SEARCH_PATHS; the stdlib variant (the flattened network) renders in a
-    Storm that has never heard of the library, within the GGX mapping's error."""
+def test_a_storm_with_none_of_the_projects_files_renders_the_asset_as_referenced(asset,
+                                                                                 tmp_path):
+    """The shot as written (the asset's default network, portable): a Storm with no schema
+    plugin and no mtlx/ on any path renders it, and the material changes with time; the
+    library network (a studio opting in) does not compile there and ends the render in
+    one line; with the project's files Storm draws the exact lobe. The portable network
+    stays within its lobe's error of the exact one."""
     from pxr import Usd
 
-    from pipeline.render.storm import StormRenderer
+    from pipeline.render.storm import StormRenderer, worker_environment
 
+    env = worker_environment(":0", project_files=False)
+    assert "PXR_MTLX_PLUGIN_SEARCH_PATHS" not in env and "mtlx" not in str(env)
+    assert "usd_schemas" not in env.get("PXR_PLUGINPATH_NAME", "")
     layer, _ = asset
     shot = _unit_plane_shot(tmp_path, layer, light="        float inputs:intensity = 1\n"
-                                                    "        bool inputs:normalize = true")
+                                                    "        bool inputs:normalize = true",
+                            distance=80.0)
     stage = Usd.Stage.Open(str(shot))
     stage.GetPrimAtPath("/World/Rust/mtl/STAF").GetVariantSet("stafNetwork") \
-        .SetVariantSelection("stdlib")
-    stdlib_shot = tmp_path / "stdlib.usda"
-    stage.GetRootLayer().Export(str(stdlib_shot))
-    with StormRenderer(mtlx_library=False) as bare:
-        flat = bare.render(stdlib_shot, "/World/Camera", (96, 64), 5.0)
+        .SetVariantSelection("library")
+    library_shot = tmp_path / "library.usda"
+    stage.GetRootLayer().Export(str(library_shot))
+    with StormRenderer(project_files=False) as bare:
+        portable = [bare.render(shot, "/World/Camera", (96, 64), code) for code in (0.0, 5.0)]
         with pytest.raises(StafError, match="Storm could not render"):
-            bare.render(shot, "/World/Camera", (96, 64), 5.0)  # the library's nodes
+            bare.render(library_shot, "/World/Camera", (96, 64), 5.0)  # the library's nodes
     with StormRenderer() as full:
         library = full.render(shot, "/World/Camera", (96, 64), 5.0)
     lit = library[..., :3] > 0.02
     assert lit.mean() > 0.9
-    rel = np.abs(flat[..., :3][lit] / library[..., :3][lit] - 1)
-    assert 0 < rel.mean() < 0.1  # the GGX lobe and the driver's filtering, nothing more
+    assert np.abs(portable[1][..., :3] / np.maximum(portable[0][..., :3], 1e-6) - 1)[
+        lit].mean() > 0.05  # the time reaches the portable network
+    rel = np.abs(portable[1][..., :3][lit] / library[..., :3][lit] - 1)
+    assert 0 < rel.mean() < 0.05  # the lobe and the driver's filtering, nothing more
 
 
 def test_a_material_storm_cannot_compile_ends_the_render_in_one_line(asset, tmp_path):

@@ -94,11 +94,16 @@ def test_every_view_is_the_assets_network_and_compiles_as_essl(published):
     (glslangValidator); the time is one uniform; no varying keeps its attribute's name."""
     from pxr import UsdShade
 
-    from pipeline.core.shading.usd_material import open_asset
+    from pipeline.core.shading.usd_material import open_asset, select_network
     from pipeline.render.web_view import network_document, page_data
 
     layer = published[0]
     _layer, stage, prim = open_asset(layer)  # the stage kept: the material's prims live in it
+    # The page is the project's own lookdev: the library network, the exact lobe (the
+    # asset's default, the portable network, is what other renderers get).
+    _doc, surface, _time = network_document(UsdShade.Material(prim))
+    assert surface.getCategory() == "surface"
+    select_network(stage, "library")
     _doc, surface, _time = network_document(UsdShade.Material(prim))
     assert surface.getCategory() == "staf_surface"
     kd = surface.getInput("Kd").getConnectedNode()

@@ -27,8 +27,10 @@ from .schema import API_NAME, CURVE_SET_API, register
 COLOR_SPACES = {"colour": RENDER_SPACE, "data": "raw"}
 FACTORS = ("A", "D", "R", "O")
 
-_USD_TYPES = {"float": "Float", "color3": "Color3f", "vector3": "Float3", "vector2": "Float2",
-              "integer": "Int", "filename": "Asset", "string": "String", "boolean": "Bool"}
+_USD_TYPES = {"float": "Float", "color3": "Color3f", "vector4": "Float4", "vector3": "Float3",
+              "vector2": "Float2",
+              "integer": "Int", "filename": "Asset", "string": "String", "boolean": "Bool",
+              "matrix44": "Matrix4d"}
 
 
 def texture_color_space(group: str, factor: str) -> str:
@@ -44,11 +46,14 @@ def define_material(stage, path: str, model: StafModel, textures: dict):
     textures
         Per parameter group (``Kd``, ``Ks``, ``sigma``): ``{"A", "D", "R", "O",
         "phiTexture": anchored asset path}``, with ``"sets"`` (the extra curve
-        sets' curve textures) and ``"labels"`` for several curve sets.
+        sets' curve textures) and ``"labels"`` for several curve sets; and
+        optionally ``"preview"`` (:func:`pipeline.publish.preview.bake`'s spec): a
+        UsdPreviewSurface fallback on the universal render context.
 
     Returns
     -------
-    The ``UsdShade.Material``.
+    ``(material, network)``: the ``UsdShade.Material``, and what its portable network
+    approximates (:func:`_mtlx_network`).
     """
     from pxr import Sdf, UsdShade, Vt
 
@@ -64,7 +69,9 @@ def define_material(stage, path: str, model: StafModel, textures: dict):
     _write_curves(prim, "staf:", model.phi)
     if model.n_curves > 1:
         _curve_sets(prim, model, textures)
-    _mtlx_network(stage, material, model, textures)
+    network = _mtlx_network(stage, material, model, textures)
+    if "preview" in textures:
+        _preview_surface(stage, material, textures["preview"])
     meta = model.metadata or {}
     prim.GetAttribute("staf:sample:process").Set(str(meta.get("process", "")))
     prim.GetAttribute("staf:sample:source").Set(str(meta.get("source", "")))
@@ -72,7 +79,54 @@ def define_material(stage, path: str, model: StafModel, textures: dict):
     prim.GetAttribute("staf:capture:durationSeconds").Set(float(model.time.duration_s))
     prim.GetAttribute("staf:capture:frameTimes").Set(Vt.DoubleArray.FromNumpy(
         np.asarray(model.time.times, np.float64)))
-    return material
+    return material, network
+
+
+#: The preview network's shaders, under the material (outside the stafNetwork variants).
+PREVIEW_SHADERS = {"surface": "PreviewSurface", "st": "PreviewTexCoord",
+                   "diffuse": "PreviewDiffuse", "roughness": "PreviewRoughness",
+                   "specular": "PreviewSpecular"}
+
+
+def _preview_surface(stage, material, preview: dict) -> None:
+    """A UsdPreviewSurface on the universal render context (``outputs:surface``): diffuse
+    colour, roughness and specular (specular workflow) read from UsdUVTextures whose
+    file is time-sampled at the preview's keyframes (time code = global time), its
+    default the maps at the preview time. Renderers with a MaterialX context (Storm)
+    take the MaterialX network; consumers that read UsdPreviewSurface only take this."""
+    from pxr import Sdf, UsdShade
+
+    base = material.GetPath()
+
+    def shader(key, shader_id):
+        node = UsdShade.Shader.Define(stage, base.AppendChild(PREVIEW_SHADERS[key]))
+        node.CreateIdAttr(shader_id)
+        return node
+
+    surface = shader("surface", "UsdPreviewSurface")
+    surface.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
+    st = shader("st", "UsdPrimvarReader_float2")
+    st.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
+    st_out = st.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+    default = next(files for t, files in preview["keyframes"] if t == preview["time"])
+    for name, target, output, typ in (
+            ("diffuse", "diffuseColor", "rgb", Sdf.ValueTypeNames.Color3f),
+            ("roughness", "roughness", "r", Sdf.ValueTypeNames.Float),
+            ("specular", "specularColor", "rgb", Sdf.ValueTypeNames.Color3f)):
+        texture = shader(name, "UsdUVTexture")
+        file = texture.CreateInput("file", Sdf.ValueTypeNames.Asset)
+        file.Set(Sdf.AssetPath(default[name]))
+        for t, files in preview["keyframes"]:
+            file.Set(Sdf.AssetPath(files[name]), float(t))
+        texture.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set(
+            "sRGB" if name == "diffuse" else "raw")
+        for wrap in ("wrapS", "wrapT"):
+            texture.CreateInput(wrap, Sdf.ValueTypeNames.Token).Set("clamp")
+        texture.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(st_out)
+        surface.CreateInput(target, typ).ConnectToSource(
+            texture.CreateOutput(output, typ))
+    material.CreateSurfaceOutput().ConnectToSource(
+        surface.CreateOutput("surface", Sdf.ValueTypeNames.Token))
 
 
 def _write_curves(prim, prefix: str, curves) -> None:
@@ -116,25 +170,56 @@ def _curve_sets(prim, model: StafModel, textures) -> None:
 
 
 # Written as every node's global time before the network goes to USD, then found again
-# (also in the flattened network, where it lands on the inlined nodes' inputs) and
-# replaced by a connection to the material's inputs:staf:time.
+# and replaced by a connection to the material's inputs:staf:time.
 _TIME_SENTINEL = -98765.0  # MaterialX writes floats with 6 digits: this one survives
-NETWORK_VARIANTS = ("library", "stdlib")
+#: The variants of a material's ``stafNetwork``: ``portable`` (the default) first.
+NETWORK_VARIANTS = ("portable", "library")
+#: The MaterialX version of the networks (``config:mtlx:version``, as UsdMtlx writes it:
+#: without it a consumer's hdMtlx reads them as 1.38 and upgrades them).
+MTLX_VERSION = "1.39"
 
 
-def _mtlx_network(stage, material, model: StafModel, textures: dict) -> None:
+def select_network(stage, variant: str) -> None:
+    """Every STAF material's ``stafNetwork`` variant set to ``variant`` in ``stage``'s
+    session layer (its files unchanged): ``"library"`` for the exact lobe, where this
+    project's MaterialX library is on the renderer's search path.
+
+    Raises
+    ------
+    InputError
+        When a material has no such variant.
+    """
+    from pxr import Usd
+
+    materials = [p for p in stage.Traverse() if p.GetVariantSets().HasVariantSet("stafNetwork")]
+    with Usd.EditContext(stage, stage.GetSessionLayer()):
+        for prim in materials:  # collected first: each selection recomposes the stage
+            variants = prim.GetVariantSet("stafNetwork")
+            if variant not in variants.GetVariantNames():
+                raise InputError(f"{prim.GetPath()}: no stafNetwork variant {variant!r} "
+                                 f"(it has {', '.join(variants.GetVariantNames())})")
+            variants.SetVariantSelection(variant)
+
+
+def _mtlx_network(stage, material, model: StafModel, textures: dict) -> dict:
     """The material's MaterialX network as UsdShade shaders (``outputs:mtlx:surface``).
 
-    A variant set ``stafNetwork`` holds it twice: ``library`` (the default: the
-    STAF nodes, for renderers with ``mtlx/`` on ``PXR_MTLX_PLUGIN_SEARCH_PATHS``)
-    and ``stdlib`` (the same network flattened to standard-library nodes, for
-    renderers without the library; the lobe mapped onto GGX). Every time input
-    connects to the material's ``inputs:staf:time`` (the schema's interface
-    input), authored with its default.
+    A variant set ``stafNetwork`` holds it twice: ``portable`` (the default: standard
+    library nodes only, :mod:`pipeline.core.shading.portable`, what any renderer renders
+    without this project's files) and ``library`` (the STAF nodes, for renderers with
+    ``mtlx/`` on ``PXR_MTLX_PLUGIN_SEARCH_PATHS``: the exact lobe). Every time input
+    connects to the material's ``inputs:staf:time`` (the schema's interface input),
+    authored with its default.
+
+    Returns
+    -------
+    What the portable network approximates: per curve its breakpoints and their error,
+    and its node count.
     """
     from pxr import Sdf
 
-    from .materialx import flatten, material_document
+    from .materialx import material_document
+    from .portable import portable_document
 
     spec = {g: {**t, "samples": len(model.phi[GROUPS[g][0]].samples),
                 "j_min": [float(model.phi[k].domain[0]) for k in GROUPS[g]],
@@ -145,20 +230,29 @@ def _mtlx_network(stage, material, model: StafModel, textures: dict) -> None:
                           "j_max": [float(curves[k].domain[1]) for k in GROUPS[g]]}
                          for file, curves in zip(t.get("sets", []), model.extra_phi,
                                                  strict=True)]}
-            for g, t in textures.items()}
-    doc, mx_material = material_document(spec, name="STAF", time=_TIME_SENTINEL)
+            for g, t in textures.items() if g in GROUPS}
+    library, library_material = material_document(spec, name="STAF", time=_TIME_SENTINEL)
+    portable, portable_material, curves = portable_document(model, textures,
+                                                            time=_TIME_SENTINEL)
     # Authored with its default, not left to the schema's fallback: a consumer without the
     # schema plugin still sees the material's interface input (and no dangling connection).
     time_input = material.CreateInput("staf:time", Sdf.ValueTypeNames.Float)
     time_input.Set(0.0)
+    material.GetPrim().CreateAttribute("config:mtlx:version", Sdf.ValueTypeNames.String,
+                                       custom=False).Set(MTLX_VERSION)
     variants = material.GetPrim().GetVariantSets().AddVariantSet("stafNetwork")
-    for name, document in zip(NETWORK_VARIANTS, (doc, flatten(doc)), strict=True):
+    documents = {"portable": (portable, portable_material),
+                 "library": (library, library_material)}
+    for name in NETWORK_VARIANTS:
+        document, mx_material = documents[name]
         variants.AddVariant(name)
         variants.SetVariantSelection(name)
         with variants.GetVariantEditContext():
             _author_network(stage, material, document,
                             document.getNode(mx_material.getName()), time_input)
     variants.SetVariantSelection(NETWORK_VARIANTS[0])
+    return {"curves": curves,
+            "nodes": sum(1 for n in portable.getNodes() if n.getCategory() != "surfacematerial")}
 
 
 def _usd_value(inp):
@@ -172,6 +266,10 @@ def _usd_value(inp):
         return Gf.Vec3f(*value.asTuple())
     if typ == "vector2":
         return Gf.Vec2f(*value.asTuple())
+    if typ == "vector4":
+        return Gf.Vec4f(*value.asTuple())
+    if typ == "matrix44":
+        return Gf.Matrix4d(*(value[i, j] for i in range(4) for j in range(4)))
     return value
 
 
@@ -357,4 +455,4 @@ def _read_curve_sets(prim, where: str, shape) -> dict:
 
 
 __all__ = ["COLOR_SPACES", "NETWORK_VARIANTS", "curve_set_prefix", "define_material",
-           "read_asset", "read_material", "texture_color_space"]
+           "read_asset", "read_material", "select_network", "texture_color_space"]

@@ -1,6 +1,5 @@
 """The MaterialX library: validation, documentation, flattening, code generation."""
 
-import json
 import shutil
 import subprocess
 
@@ -8,9 +7,8 @@ import numpy as np
 import pytest
 
 from pipeline.core.exr import read_exr
-from pipeline.core.shading import ggx
 from pipeline.core.shading import materialx as mtx
-from pipeline.core.shading.library import DEFS_FILE, GENERATED, GGX_GLSL_FILE, NG_FILE
+from pipeline.core.shading.library import DEFS_FILE, GENERATED, NG_FILE
 from pipeline.core.synthetic import make_truth
 
 NODEDEFS = ("ND_staf_float", "ND_staf_color3", "ND_staf_image_float", "ND_staf_image_color3",
@@ -60,31 +58,6 @@ def test_generated_library_files_are_what_the_generator_writes():
     for path, text in GENERATED.items():
         assert path.read_text() == text(), \
             f"{path} is stale: run python -m pipeline.core.shading.library"
-
-
-def test_ggx_constants_are_a_fresh_fit_and_the_report_is_current():
-    fit = ggx.fit_mapping()
-    np.testing.assert_allclose(ggx.ALPHA_COEFFS, fit["alpha_coeffs"], atol=1e-5)
-    np.testing.assert_allclose(ggx.SCALE_COEFFS, fit["scale_coeffs"], atol=1e-5)
-    report = json.loads((DEFS_FILE.parent / "staf_ggx_mapping.json").read_text())
-    fresh = ggx.mapping_report()
-    assert report["errors"] == fresh["errors"]
-    assert report["alpha_coeffs"] == list(ggx.ALPHA_COEFFS)
-    # The nodegraph carries the same constants.
-    text = NG_FILE.read_text()
-    for v in (*ggx.ALPHA_COEFFS, *ggx.SCALE_COEFFS):
-        assert f'value="{v:.6g}"' in text
-    glsl = GGX_GLSL_FILE.read_text()  # the dome-light roughness of the GLSL lobe
-    assert all(f"{v:.6g}" in glsl for v in ggx.ALPHA_COEFFS)
-
-
-def test_mapped_lobe_peak_and_width_follow_sigma():
-    for sigma in (0.03, 0.1, 0.3):
-        alpha, scale = ggx.mapped(sigma)
-        peak = scale * ggx.ggx_ndf(0.0, alpha)
-        assert peak == pytest.approx(ggx.gaussian_lobe(0.0, sigma), rel=0.2)
-        half = scale * ggx.ggx_ndf(sigma, alpha) / peak  # exact: exp(-1)
-        assert half == pytest.approx(np.exp(-1), abs=0.12)
 
 
 def test_baked_textures_keep_orientation_and_phi_samples(textures):

@@ -1,0 +1,223 @@
+"""Cycles, Blender's path tracer, as a second production renderer (``--renderer cycles``).
+
+Two paths, both through Blender's own USD importer (the ``bpy`` wheel) with its
+default options, in a child process (:mod:`pipeline.render.cycles_worker`) that has
+none of this project's files on any path:
+
+- ``cycles``: what an artist who imports the shot gets. Blender's importer converts
+  UsdPreviewSurface only, so a STAF material renders as its UsdPreviewSurface
+  fallback (a Principled BSDF on the maps baked at the preview's keyframes,
+  :mod:`pipeline.publish.preview`): its look at the keyframe time codes, not the
+  model between them.
+- ``cycles-osl``: Cycles' OSL backend running MaterialX's GenOsl output of the
+  material's portable network (standard-library nodes only), generated here from the
+  network as the stage authors it, at each frame's STAF time. MaterialX's OSL needs
+  three changes Cycles asks for (:func:`osl_source`): its ``#include`` files pasted
+  in (Cycles' compiler searches its own folder only), without ``#pragma once`` (which
+  crashes it), and the texture coordinate taken from the ``st`` UV map (Cycles' OSL
+  ``u, v`` are the triangle's, not the mesh's UVs).
+
+What Blender's importer gets wrong about UsdLux and UsdGeom is set right after the
+import and reported as warnings (:mod:`pipeline.render.cycles_worker`).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import select
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..core.errors import StafError
+
+WORKER = Path(__file__).with_name("cycles_worker.py")
+START_TIMEOUT_S = 120.0
+FRAME_TIMEOUT_S = 900.0
+MODES = ("cycles", "cycles-osl")
+
+
+def worker_environment() -> dict[str, str]:
+    """The child's environment: this one without the project's schema plugin and
+    MaterialX library on USD's paths (Blender's importer sees what any studio's has)."""
+    import os
+
+    from ..core.shading.library import LIBRARY_DIR
+    from ..core.shading.schema import SCHEMA_DIR, environment
+
+    env = dict(os.environ)
+    mine = {str(SCHEMA_DIR), str(LIBRARY_DIR)}
+    for name in environment():
+        kept = [p for p in env.get(name, "").split(os.pathsep) if p and p not in mine]
+        if kept:
+            env[name] = os.pathsep.join(kept)
+        else:
+            env.pop(name, None)
+    return env
+
+
+def osl_source(material_prim, time: float) -> str:
+    """MaterialX GenOsl source of a STAF material's portable network at global ``time``,
+    changed as Cycles' OSL compiler needs (see the module docstring).
+
+    Raises
+    ------
+    StafError
+        When the material has no portable network or MaterialX cannot generate it.
+    """
+    import MaterialX as mx
+    from pxr import UsdShade
+
+    from ..core.shading.materialx import generate
+    from ..core.shading.usd_material import select_network
+    from .web_view import network_document
+
+    stage = material_prim.GetStage()
+    select_network(stage, "portable")
+    doc, surface, time_node = network_document(UsdShade.Material(material_prim))
+    time_node.setInputValue("value", float(time), "float")
+    material = doc.addMaterialNode(f"{material_prim.GetName()}_osl", surface)
+    source = generate(material, "genosl")["pixel"]
+    include = Path(mx.__file__).parent / "libraries" / "stdlib" / "genosl" / "include"
+    seen: set[Path] = set()
+
+    def inline(text: str) -> str:
+        def paste(match):
+            path = include / match.group(1)
+            if not path.is_file():
+                return match.group(0)
+            if path in seen:
+                return ""
+            seen.add(path)
+            return inline(path.read_text())
+        text = re.sub(r'^\s*#include\s+"([^"]+)"', paste, text, flags=re.M)
+        return re.sub(r"^\s*#pragma once\s*$", "", text, flags=re.M)
+
+    source = inline(source)
+    if "vector2(u,v)" not in source:
+        raise StafError(f"{material_prim.GetPath()}: MaterialX's OSL reads no texture "
+                        "coordinate where Cycles' UV map could go")
+    source = source.replace("vector2(u,v)", "vector2(mx_uv[0], mx_uv[1])")
+    # The shader's first parameter: the UV map, fed by a UV Map node in the worker.
+    return re.sub(r"(\n\(\n)", r"\1    point mx_uv = point(0),\n", source, count=1)
+
+
+class CyclesRenderer:
+    """A Cycles child process rendering frames of USD stages (use as a context manager).
+
+    ``mode``: ``"cycles"`` (the importer's materials: the UsdPreviewSurface fallback) or
+    ``"cycles-osl"`` (each STAF material's portable network through OSL).
+
+    Raises
+    ------
+    StafError
+        When bpy is missing or Cycles has no OSL (``cycles-osl``), in one line.
+    """
+
+    def __init__(self, mode: str = "cycles"):
+        if mode not in MODES:
+            raise StafError(f"Cycles mode must be one of {MODES}, got {mode!r}")
+        self.mode = mode
+        self._tmp = Path(tempfile.mkdtemp(prefix="staf-cycles-"))
+        self._log = open(self._tmp / "worker.log", "w+b")  # closed in close()
+        self.warnings: list[str] = []
+        self.imported: dict = {}
+        try:
+            self._proc = subprocess.Popen(
+                [sys.executable, str(WORKER)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                stderr=self._log, text=True, env=worker_environment())
+            hello = self._read(START_TIMEOUT_S, "start")
+        except BaseException:
+            self.close()
+            raise
+        if not hello.get("ok"):
+            self.close()
+            raise StafError(f"Cycles could not start: {hello.get('error')}")
+        if mode == "cycles-osl" and not hello.get("osl"):
+            self.close()
+            raise StafError("this Blender's Cycles is built without OSL")
+        self.name = f"{mode} (Blender {hello['blender']})"
+
+    def _read(self, timeout: float, what: str) -> dict:
+        while True:
+            ready, _, _ = select.select([self._proc.stdout], [], [], timeout)
+            line = self._proc.stdout.readline() if ready else ""
+            if not line:
+                if not ready:
+                    self._proc.kill()
+                self._proc.wait(timeout=30)
+                self._log.seek(0)
+                tail = [ln for ln in self._log.read().decode("utf-8", "replace").splitlines()
+                        if ln.strip()]
+                reason = tail[-1].strip() if tail else (f"no answer in {timeout:g} s"
+                                                        if not ready else "it exited")
+                raise StafError(f"Cycles {what} failed: {reason}")
+            if line.startswith("{"):  # Blender prints its own lines before the answer
+                return json.loads(line)
+
+    def render(self, stage_path, description, resolution, code: float,
+               spp: int) -> np.ndarray:
+        """``(height, width, 4)`` float32 linear RGBA of ``stage_path`` at time ``code``;
+        ``description``: the stage read at ``code`` (:func:`~pipeline.render.usd_scene.
+        read_scene`), for the camera and the lights' UsdLux values."""
+        from ..core.exr import read_exr_channels
+
+        width, height = map(int, resolution)
+        out = self._tmp / "frame.exr"
+        out.unlink(missing_ok=True)
+        camera = description.camera
+        name = camera.path.rsplit("/", 1)[-1]
+        request = {
+            "stage": str(Path(stage_path).resolve()), "camera": name,
+            "width": width, "height": height, "frame": float(code), "samples": int(spp),
+            "out": str(out),
+            "cameras": {name: {"projection": camera.projection, "width": camera.width,
+                               "fstop": camera.fstop}},
+            "lights": {light.path.rsplit("/", 1)[-1]: {
+                "irradiance": [float(c) for c in light.color],
+                "angle_deg": float(light.size[0]) if light.size else 0.0}
+                for light in description.lights if light.kind == "distant"},
+            "osl": None}
+        if self.mode == "cycles-osl":
+            request["osl"] = {
+                m.path.rsplit("/", 1)[-1]: osl_source(description.stage.GetPrimAtPath(m.path),
+                                                      m.staf_time(code))
+                for m in description.staf_materials()}
+        self._proc.stdin.write(json.dumps(request) + "\n")
+        self._proc.stdin.flush()
+        reply = self._read(FRAME_TIMEOUT_S, f"frame at time code {code:g}")
+        if not reply.get("ok"):
+            detail = "; ".join(reply.get("log", []))
+            raise StafError(f"Cycles could not render {stage_path}: {reply.get('error')}"
+                            + (f" ({detail[-300:]})" if detail else ""))
+        self.warnings.extend(reply.get("warnings", []))
+        self.imported = reply.get("imported", {})
+        rgba = read_exr_channels(out, tuple("RGBA")).astype(np.float32)
+        if rgba.shape[:2] != (height, width):
+            raise StafError(f"Cycles wrote a {rgba.shape[1]}x{rgba.shape[0]} frame, "
+                            f"{width}x{height} was asked")
+        return rgba
+
+    def close(self) -> None:
+        proc = getattr(self, "_proc", None)
+        if proc is not None and proc.poll() is None:
+            try:
+                proc.stdin.close()
+                proc.wait(timeout=60)
+            except (OSError, subprocess.TimeoutExpired):
+                proc.kill()
+                proc.wait(timeout=30)
+        self._log.close()
+        shutil.rmtree(self._tmp, ignore_errors=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
