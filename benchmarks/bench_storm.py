@@ -1,33 +1,42 @@
-"""Benchmark: one look in Storm, MaterialX GLSL and Mitsuba, error against run time (issue 15).
+"""Benchmark: the look in every renderer, exact and portable, against Mitsuba (issues 15, 35).
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_storm.py [--out DIR] [--quick]
+    .venv/bin/python benchmarks/bench_storm.py [--out DIR] [--smoke]
 
-Mitsuba (the exact BSDF, path traced, 64 spp) is the reference throughout.
+Mitsuba (the exact BSDF through the schema, path traced, 64 spp) is the reference
+throughout. The paths:
 
-1. **Lobe sweep.** A board tiled with uniform materials, sigma in
-   {0.02 ... 0.6} x Ks in {0, 1, 10, 30} (Kd 0.3), under a normalized sun at
-   incidence 0-75 degrees and seen in perspective from the mirror direction
-   (light and camera animated together: one frame per incidence). Per
-   (sigma, incidence, Ks): Storm's mean ratio to Mitsuba and the mean and 95th
-   percentile of the per-pixel relative difference over the tile's interior,
-   for the library network (the exact lobe in GLSL) and for the stdlib
-   variant (the flattened network: GGX-mapped lobe, image nodes); and, from
-   Mitsuba's AOVs, the exact BRDF at each pixel's centre against each
-   renderer (shading against pixel footprint) and the GGX mapping alone
-   against it (what the stdlib lobe costs without Storm's texture sampling).
-2. **Textured fitted assets.** A rusting and a drying sample fitted by
-   ``staf fit staf`` and published, on the lookdev sphere
-   (:func:`pipeline.render.crosscheck.crosscheck`) at t = 0, 0.5, 1 and 1.25:
-   Storm and MaterialX GLSL against Mitsuba.
-3. **Run time.** Seconds per frame of each choice on the full lookdev scene
-   at 512x512: Storm with the library network, Storm with the stdlib
-   variant, MaterialX GLSL, Mitsuba at 64 spp; and a contact sheet Storm |
-   Mitsuba | GLSL of the lookdev scene at the four times.
+- ``storm``: Storm with the project's files, the library network (the exact lobe);
+- ``storm_portable``: Storm with none of the project's files on any path, the asset's
+  default network (standard-library nodes only);
+- ``glsl_portable``: MaterialX's GlslRenderer with the standard library only;
+- ``cycles``: Blender's USD importer (default options), Cycles: the UsdPreviewSurface
+  fallback;
+- ``cycles_osl``: Cycles' OSL running MaterialX's GenOsl of the portable network.
 
-Writes ``bench_storm.json``, ``table.txt`` and ``contact_sheet.png`` to ``--out``
-(default ``build/bench-storm``).
+Each is scored by the mean ratio to Mitsuba and the mean and 95th percentile of the
+per-pixel relative difference, and the share of pixels more than 25% off, on:
+
+1. **The lobe sweep.** A board tiled with uniform materials, sigma in {0.02 ... 0.6}
+   x Ks in {0, 1, 10, 30} (Kd 0.3), under a normalized sun at incidence 0-75 degrees,
+   seen in perspective from the mirror direction (one frame per incidence): 144
+   configurations over each tile's interior. Beside the renders, from Mitsuba's AOVs,
+   per pixel: the portable lobe (``ggx.portable_rho``) and **the floor**, the best
+   single GGX lobe chosen for each tile's (sigma, Ks / Kd) alone (``ggx.floor_rho``).
+   The goal for Storm portable: a mean within ``1.25 x floor + Storm library``'s own
+   (what Storm adds to an exact lobe: pixel centres against Mitsuba's footprints).
+2. **Textured fitted assets** (rusting and drying, fitted by ``staf fit staf``) at t =
+   0, 0.5, 1, 1.25, on the lookdev sphere and on a shot written by hand (the asset
+   referenced, its material bound to a board, a perspective camera, a sun).
+3. **Run time** of Storm library and portable on the lookdev scene, first frame and
+   the median of the others, and a contact sheet Mitsuba | Storm library | Storm
+   portable | Cycles of the lookdev scene at the four times.
+4. **Bytes**: the UsdPreviewSurface fallback's and the portable network's, against the
+   asset's.
+
+Writes ``bench_storm.json``, ``table.txt`` and ``contact_sheet.png`` to ``--out`` (default
+``build/bench-storm``). ``--smoke``: one configuration of each part, small, fast.
 """
 
 from __future__ import annotations
@@ -44,8 +53,15 @@ import numpy as np
 SIGMAS = (0.02, 0.05, 0.1, 0.2, 0.4, 0.6)
 KS = (0.0, 1.0, 10.0, 30.0)
 INCIDENCES = (0, 15, 30, 45, 60, 75)
+TIMES = (0.0, 0.5, 1.0, 1.25)
 TILE = 8  # texels per tile side
 KD = 0.3
+#: The paths scored, each ``staf render``'s renderer and its portable flag.
+PATHS = {"storm": ("storm", False), "storm_portable": ("storm", True),
+         "glsl_portable": ("glsl", True), "cycles": ("cycles", False),
+         "cycles_osl": ("cycles-osl", False)}
+FAR_OFF = 0.25
+PREVIEW_TIME = 0.5  # pipeline.publish.preview.PREVIEW_TIME: what Blender's import shows
 
 
 def _tiled_asset(root: Path, sigmas, ks_values) -> Path:
@@ -63,8 +79,9 @@ def _tiled_asset(root: Path, sigmas, ks_values) -> Path:
     return publish(root / "tiles_model", "tiles", root / "assets")
 
 
-def _sweep_shot(path: Path, layer: Path, aspect: float, incidences, *, variant: str) -> Path:
-    """The board under a sun at each incidence (frame i), seen from the mirror direction."""
+def _sweep_shot(path: Path, layer: Path, aspect: float, incidences) -> Path:
+    """The board under a sun at each incidence (frame i), seen from the mirror direction;
+    the asset's network as referenced (its default)."""
     from pxr import Gf, Usd, UsdGeom, UsdLux, UsdShade
 
     from pipeline.render.lookdev import board, define_mesh, look_at
@@ -75,9 +92,8 @@ def _sweep_shot(path: Path, layer: Path, aspect: float, incidences, *, variant: 
     stage.SetEndTimeCode(len(incidences) - 1)
     asset = stage.DefinePrim("/World/Tiles")
     asset.GetReferences().AddReference(str(layer))
-    material = stage.GetPrimAtPath("/World/Tiles/mtl/STAF")
-    material.GetVariantSet("stafNetwork").SetVariantSelection(variant)
-    define_mesh(stage, "/World/Board", board(1.0 / aspect), UsdShade.Material(material))
+    material = UsdShade.Material(stage.GetPrimAtPath("/World/Tiles/mtl/STAF"))
+    define_mesh(stage, "/World/Board", board(1.0 / aspect), material)
     sun = UsdLux.DistantLight.Define(stage, "/World/Sun")
     sun.CreateIntensityAttr(1.0)
     sun.CreateNormalizeAttr(True)
@@ -98,79 +114,139 @@ def _sweep_shot(path: Path, layer: Path, aspect: float, incidences, *, variant: 
     return path
 
 
-def _tile_pixels(shot: Path, resolution, frame: int, shape):
-    """Per pixel of frame ``frame``: the tile (row, col) it sees, and whether it is at least
-    one texel inside the tile (no bilinear blend with a neighbour) and wholly on the board
-    (no silhouette pixel), from Mitsuba's uv and normal AOVs."""
-    from pipeline.core.usd_stage import open_stage
+def _aovs(description, resolution, code):
+    """Mitsuba's per-pixel position, normal and st (box-filtered over each pixel)."""
     from pipeline.render.mitsuba_scene import MitsubaScene
-    from pipeline.render.usd_scene import read_scene
 
-    description = read_scene(open_stage(shot), float(frame))
-    aov = MitsubaScene(description, resolution, 16, integrator={
-        "type": "aov", "aovs": "st:uv,n:sh_normal"}).render(float(frame))
-    uv, covered = aov[..., :2], np.linalg.norm(aov[..., 2:5], axis=-1) > 0.999
-    rows, cols = shape
-    x = uv[..., 0] * cols
-    y = (1.0 - uv[..., 1]) * rows  # texel rows top first
-    tile_c, tile_r = np.floor(x / TILE).astype(int), np.floor(y / TILE).astype(int)
-    fx, fy = x - tile_c * TILE, y - tile_r * TILE
-    inside = (fx > 1.5) & (fx < TILE - 1.5) & (fy > 1.5) & (fy < TILE - 1.5)
-    inside &= (uv > 0).all(-1) & (uv < 1).all(-1) & covered
-    return tile_r, tile_c, inside
+    out = MitsubaScene(description, resolution, 64, integrator={
+        "type": "aov", "aovs": "p:position,n:sh_normal,st:uv"}).render(code)
+    return out[..., 0:3], out[..., 3:6], out[..., 6:8]
+
+
+def _lobe_images(description, resolution, code, lobes):
+    """Per pixel, from Mitsuba's AOVs: the radiance of the exact BRDF, the portable lobe's
+    and the floor's (a flat board of uniform tiles: the maps read at each pixel's st)."""
+    from pipeline.core.brdf import rho_normalized
+    from pipeline.core.shading.ggx import floor_rho, portable_rho
+    from pipeline.render.crosscheck import _bilinear
+
+    p, n, st = _aovs(description, resolution, code)
+    n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+    eye = description.camera.to_world[:3, 3]
+    wo = eye - p
+    wo /= np.maximum(np.linalg.norm(wo, axis=-1, keepdims=True), 1e-12)
+    material = description.staf_materials()[0]
+    values = material.model.evaluate(material.staf_time(code)).astype(np.float64)
+    params = _bilinear(values, st)
+    # The floor is a lobe per (sigma, Ks / Kd): each pixel's own tile's (its closest
+    # texel), not the blends bilinear filtering makes at tile edges (none is scored).
+    rows, cols = values.shape[:2]
+    texel = values[np.clip(((1 - st[..., 1]) * rows).astype(int), 0, rows - 1),
+                   np.clip((st[..., 0] * cols).astype(int), 0, cols - 1)]
+    out = {"exact": np.zeros(p.shape), "portable_lobe": np.zeros(p.shape),
+           "floor": np.zeros(p.shape)}
+    for light in description.lights:
+        wi = -(light.to_world[:3, :3] @ np.array([0.0, 0.0, -1.0]))
+        wi = np.broadcast_to(wi / np.linalg.norm(wi), p.shape)
+        cos_i = np.clip(np.sum(wi * n, -1), 0, None)[..., None]
+        args = (params[..., :3], params[..., 3], params[..., 4], wi, wo, n)
+        out["exact"] += rho_normalized(*args) / np.pi * cos_i * light.color
+        out["portable_lobe"] += portable_rho(*args) / np.pi * cos_i * light.color
+        out["floor"] += floor_rho(texel[..., :3], texel[..., 3], texel[..., 4], wi, wo, n,
+                                  lobes=lobes) / np.pi * cos_i * light.color
+    return out, st, np.linalg.norm(n, axis=-1) > 0.5
 
 
 def _stats(image, reference, mask):
-    ratio = image[mask] / reference[mask]
+    m = np.broadcast_to(mask[..., None] & (reference > 0), reference.shape)
+    ratio = image[m] / reference[m]
     rel = np.abs(ratio - 1)
+    far = (np.abs(image / np.where(reference > 0, reference, 1) - 1) > FAR_OFF) & m
     return {"mean_ratio": float(ratio.mean()), "mean": float(rel.mean()),
-            "p95": float(np.percentile(rel, 95)), "pixels": int(mask.sum())}
+            "p95": float(np.percentile(rel, 95)),
+            "over_25": float(far.any(-1).sum() / max(int(mask.sum()), 1)),
+            "pixels": int(mask.sum())}
 
 
-def lobe_sweep(root: Path, sigmas, ks_values, incidences, resolution=(192, 128)) -> list[dict]:
+def _static_at(shot: Path, code: float) -> Path:
+    """A copy of ``shot`` with every time-sampled transform held at ``code`` (MaterialX's
+    GLSL renderer draws static scenes only)."""
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(shot))
+    for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.Xformable):
+            for op in UsdGeom.Xformable(prim).GetOrderedXformOps():
+                if op.GetNumTimeSamples():
+                    value = op.Get(code)
+                    op.GetAttr().Clear()
+                    op.Set(value)
+    path = shot.with_name(f"{shot.stem}_at{code:g}.usda")
+    stage.GetRootLayer().Export(str(path))
+    return path
+
+
+def _render_all(shot: Path, out: Path, codes, resolution, spp, paths) -> dict:
+    """Each path's frames (and Mitsuba's), ``{name: [(H, W, 3), ...]}``, and the reports.
+    A moving shot is drawn frame by frame, held still, where the renderer needs it (GLSL)."""
     from pipeline.core.exr import read_exr_channels
+    from pipeline.core.usd_stage import open_stage
     from pipeline.render.shot import render
+    from pipeline.render.usd_scene import read_scene
+
+    moving = read_scene(open_stage(shot), codes[0]).animated
+    frames, reports = {}, {}
+    for name, (renderer, portable) in [("mitsuba", ("mitsuba", False)),
+                                       *((p, PATHS[p]) for p in paths)]:
+        runs = [(shot, codes, out / name)] if not (moving and renderer == "glsl") else [
+            (_static_at(shot, code), [code], out / f"{name}_{i}")
+            for i, code in enumerate(codes)]
+        frames[name] = []
+        for source, run_codes, folder in runs:
+            report = render(source, folder, run_codes, renderer=renderer, portable=portable,
+                            spp=spp, resolution=resolution)
+            frames[name] += [read_exr_channels(folder / f["file"], tuple("RGB"))
+                             .astype(np.float64) for f in report["frames"]]
+        reports[name] = report
+    return frames, reports
+
+
+def lobe_sweep(root: Path, sigmas, ks_values, incidences, paths,
+               resolution=(192, 128)) -> list[dict]:
+    from pipeline.core.usd_stage import open_stage
+    from pipeline.render.usd_scene import read_scene
 
     layer = _tiled_asset(root, sigmas, ks_values)
     shape = (len(ks_values) * TILE, len(sigmas) * TILE)
-    aspect = shape[1] / shape[0]
+    shot = _sweep_shot(root / "sweep.usda", layer, shape[1] / shape[0], incidences)
     codes = [float(i) for i in range(len(incidences))]
-    frames = {}
-    for name, renderer, variant in (("mitsuba", "mitsuba", "library"),
-                                    ("storm", "storm", "library"),
-                                    ("storm_stdlib", "storm", "stdlib")):
-        shot = _sweep_shot(root / f"sweep_{name}.usda", layer, aspect, incidences,
-                           variant=variant)
-        report = render(shot, root / name, codes, renderer=renderer, spp=64,
-                        resolution=resolution)
-        frames[name] = [read_exr_channels(root / name / f["file"], tuple("RGB"))
-                        .astype(np.float64) for f in report["frames"]]
-    from pipeline.core.usd_stage import open_stage
-    from pipeline.render.crosscheck import predicted
-    from pipeline.render.usd_scene import read_scene
-
-    rows = []
-    stage = open_stage(root / "sweep_mitsuba.usda")
+    frames, _ = _render_all(shot, root / "sweep", codes, resolution, 64, paths)
+    stage, lobes, rows = open_stage(shot), {}, []
     for i, incidence in enumerate(incidences):
-        tile_r, tile_c, inside = _tile_pixels(root / "sweep_mitsuba.usda", resolution, i,
-                                              shape)
+        predicted, st, covered = _lobe_images(read_scene(stage, float(i)), resolution,
+                                              float(i), lobes)
+        x, y = st[..., 0] * shape[1], (1.0 - st[..., 1]) * shape[0]
+        tile_c, tile_r = np.floor(x / TILE).astype(int), np.floor(y / TILE).astype(int)
+        fx, fy = x - tile_c * TILE, y - tile_r * TILE
+        # At least two texels inside the tile: no renderer's filter reaches a neighbour.
+        inside = (fx > 2) & (fx < TILE - 2) & (fy > 2) & (fy < TILE - 2) & covered
         reference = frames["mitsuba"][i]
-        # The exact BRDF at each pixel's centre (the board is flat: the pixel's mean
-        # surface point), to tell shading from pixel footprint.
-        exact, mapped = predicted(read_scene(stage, float(i)), resolution, float(i))
         for r, ks in enumerate(ks_values):
             for c, sigma in enumerate(sigmas):
-                mask = (inside & (tile_r == r) & (tile_c == c))[..., None] & (reference > 0)
-                mask = np.broadcast_to(mask, reference.shape)
-                if mask.sum() < 30:
+                mask = inside & (tile_r == r) & (tile_c == c)
+                if mask.sum() < 20:
                     continue
-                rows.append({"sigma": sigma, "incidence_deg": incidence, "Ks": ks,
-                             "storm": _stats(frames["storm"][i], reference, mask),
-                             "storm_stdlib": _stats(frames["storm_stdlib"][i], reference,
-                                                    mask),
-                             "storm_vs_exact": _stats(frames["storm"][i], exact, mask),
-                             "mitsuba_vs_exact": _stats(reference, exact, mask),
-                             "ggx_mapping_vs_exact": _stats(mapped, exact, mask)})
+                row = {"sigma": sigma, "incidence_deg": incidence, "Ks": ks}
+                for name in paths:
+                    row[name] = _stats(frames[name][i], reference, mask)
+                for name, image in predicted.items():
+                    row[name] = _stats(image, reference, mask)
+                row["portable_lobe_vs_floor"] = row["portable_lobe"]["mean"] / max(
+                    row["floor"]["mean"], 1e-12)
+                if "storm_portable" in row and "storm" in row:
+                    allowed = 1.25 * row["floor"]["mean"] + row["storm"]["mean"]
+                    row["storm_portable_within_goal"] = row["storm_portable"]["mean"] <= allowed
+                rows.append(row)
     return rows
 
 
@@ -185,58 +261,140 @@ def _fitted_asset(root: Path, process: str, size: int, frames: int) -> Path:
     return publish(root / f"{process}_model", process, root / "assets")
 
 
-def textured(root: Path, processes, times, resolution=(192, 192)) -> dict:
-    from pipeline.render.crosscheck import crosscheck
+def _hand_written_shot(path: Path, layer: Path, times) -> Path:
+    """The asset referenced, its material bound to a board the camera fills, a perspective
+    camera, a sun at 0.53 degrees normalized; t = the time codes given."""
+    samples = ", ".join(f"{i}: {t}" for i, t in enumerate(times))
+    path.write_text(f"""#usda 1.0
+(
+    defaultPrim = "World"
+    startTimeCode = 0
+    endTimeCode = {len(times) - 1}
+    metersPerUnit = 1
+    upAxis = "Y"
+)
+
+def Xform "World"
+{{
+    def "Asset" (
+        prepend references = @{layer}@
+    )
+    {{
+        over "mtl"
+        {{
+            over "STAF"
+            {{
+                float inputs:staf:time.timeSamples = {{ {samples} }}
+            }}
+        }}
+    }}
+
+    def Mesh "Board" (
+        prepend apiSchemas = ["MaterialBindingAPI"]
+    )
+    {{
+        int[] faceVertexCounts = [4]
+        int[] faceVertexIndices = [0, 1, 2, 3]
+        point3f[] points = [(-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0)]
+        normal3f[] normals = [(0, 0, 1), (0, 0, 1), (0, 0, 1), (0, 0, 1)] (
+            interpolation = "vertex"
+        )
+        texCoord2f[] primvars:st = [(0, 0), (1, 0), (1, 1), (0, 1)] (
+            interpolation = "vertex"
+        )
+        uniform token subdivisionScheme = "none"
+        rel material:binding = </World/Asset/mtl/STAF>
+    }}
+
+    def DistantLight "Sun"
+    {{
+        float inputs:angle = 0.53
+        float inputs:intensity = 2.5
+        bool inputs:normalize = true
+        float3 xformOp:rotateXYZ = (-30, 20, 0)
+        uniform token[] xformOpOrder = ["xformOp:rotateXYZ"]
+    }}
+
+    def Camera "Camera"
+    {{
+        float focalLength = 50
+        float horizontalAperture = 24
+        float verticalAperture = 24
+        double3 xformOp:translate = (0, 0, 3.9)
+        uniform token[] xformOpOrder = ["xformOp:translate"]
+    }}
+}}
+""")
+    return path
+
+
+def textured(root: Path, processes, times, paths, size, resolution) -> dict:
+    """Per sample, per place (the lookdev sphere, the hand-written shot), per time: each
+    path's scores against Mitsuba, and the portable lobe's and the exact BRDF's per pixel."""
+    from pipeline.core.usd_stage import open_stage
+    from pipeline.render.crosscheck import (
+        _interior,
+        _read_rgba,
+        compare,
+        crosscheck,
+        predicted,
+    )
+    from pipeline.render.usd_scene import read_scene
 
     out = {}
     for process in processes:
-        layer = _fitted_asset(root, process, 48, 12)
-        report = crosscheck(layer, root / f"cc_{process}", times, resolution=resolution, spp=64)
-        out[process] = report
+        layer = _fitted_asset(root, process, size, 12)
+        report = crosscheck(layer, root / f"cc_{process}", times, resolution=resolution,
+                            spp=64, renderers=("mitsuba", *paths))
+        rows = {"sphere": report["times"]}
+        shot = _hand_written_shot(root / f"shot_{process}.usda", layer, times)
+        frames, _ = _render_all(shot, root / f"shot_{process}", list(range(len(times))),
+                                resolution, 64, paths)
+        stage, shot_rows = open_stage(shot), []
+        for i, t in enumerate(times):
+            reference = frames["mitsuba"][i]
+            coverage = _read_rgba(root / f"shot_{process}" / "mitsuba" /
+                                  f"frame_{i:04d}.exr")[..., 3]
+            mask = _interior(coverage)
+            exact, lobe = predicted(read_scene(stage, float(i)), resolution, float(i))
+            row = {"time": t, "pixels": int(mask.sum()),
+                   "exact": compare(exact, reference, mask),
+                   "portable_lobe": compare(lobe, reference, mask)}
+            for name in paths:
+                row[name] = compare(frames[name][i], reference, mask)
+            shot_rows.append(row)
+        rows["shot"] = shot_rows
+        out[process] = {"layer": str(layer), "rows": rows,
+                        "seconds_per_frame": report["renderers"]}
     return out
 
 
-def run_times(root: Path, times, resolution=(512, 512)) -> tuple[dict, list]:
-    """Seconds per frame of each choice on the lookdev scene (the drying asset), and the
-    frames of each (PNG, display-referred) for the contact sheet."""
+def run_times(root: Path, layer: Path, times, resolution) -> tuple[dict, dict]:
+    """Seconds per frame on the full lookdev scene, and each choice's PNG frames."""
     from pipeline.render.shot import render
 
-    layer = next((root / "assets" / "drying").glob("v*/drying.usda"))
     seconds, pngs = {}, {}
-    choices = [("storm", "storm", "full", None), ("storm_stdlib", "storm", "full", "stdlib"),
-               ("glsl", "glsl", "full", None), ("mitsuba", "mitsuba", "full", None)]
-    for name, renderer, layout, variant in choices:
-        source = layer
-        if variant:
-            source = _variant_copy(root, layer, variant)
-        report = render(source, root / f"time_{name}", times, renderer=renderer, spp=64,
-                        resolution=resolution, layout=layout)
+    for name, renderer, portable in (("mitsuba", "mitsuba", False),
+                                     ("storm", "storm", False),
+                                     ("storm_portable", "storm", True),
+                                     ("cycles", "cycles", False)):
+        report = render(layer, root / f"time_{name}", times, renderer=renderer,
+                        portable=portable, spp=64, resolution=resolution)
         per_frame = [f["seconds"] for f in report["frames"]]
         seconds[name] = {"first_frame": per_frame[0],
-                         "median_after_first": float(np.median(per_frame[1:])),
-                         "renderer": report["renderer"]}
+                         "median_after_first": float(np.median(per_frame[1:] or per_frame)),
+                         "renderer": report["renderer"], "network": report["network"]}
         pngs[name] = [root / f"time_{name}" / f["png"] for f in report["frames"]]
     return seconds, pngs
-
-
-def _variant_copy(root: Path, layer: Path, variant: str) -> Path:
-    """A copy of the asset's entry layer (beside its textures) that selects ``variant``."""
-    from pxr import Usd
-
-    stage = Usd.Stage.Open(str(layer))
-    for prim in stage.Traverse():
-        if prim.GetVariantSets().HasVariantSet("stafNetwork"):
-            prim.GetVariantSet("stafNetwork").SetVariantSelection(variant)
-    copy = layer.with_name(f"{layer.stem}_{variant}.usda")
-    stage.GetRootLayer().Export(str(copy))
-    return copy
 
 
 def contact_sheet(pngs: dict, times, path: Path) -> None:
     from PIL import Image, ImageDraw
 
-    columns = [("storm", "Storm"), ("mitsuba", "Mitsuba (64 spp)"), ("glsl", "MaterialX GLSL")]
-    first = Image.open(pngs["storm"][0])
+    columns = [("mitsuba", "Mitsuba (exact, 64 spp)"), ("storm", "Storm, library"),
+               ("storm_portable", "Storm, portable, no project files"),
+               ("cycles", "Cycles, Blender's import")]
+    first = Image.open(pngs["mitsuba"][0])
     w, h = first.size
     label = 16
     sheet = Image.new("RGB", (w * len(columns), (h + label) * len(times)), (24, 24, 24))
@@ -249,77 +407,124 @@ def contact_sheet(pngs: dict, times, path: Path) -> None:
     sheet.save(path)
 
 
-def _summary(rows, key):
-    means = np.array([r[key]["mean"] for r in rows])
-    p95s = np.array([r[key]["p95"] for r in rows])
-    ratios = np.array([r[key]["mean_ratio"] for r in rows])
-    return {"configurations": len(rows), "mean_of_means": float(means.mean()),
-            "worst_mean": float(means.max()), "worst_p95": float(p95s.max()),
-            "worst_mean_ratio_offset": float(np.abs(ratios - 1).max()),
-            "over_goal": [(r["sigma"], r["incidence_deg"], r["Ks"]) for r in rows
-                          if r[key]["mean"] > 0.02 or r[key]["p95"] > 0.05]}
+def asset_bytes(layer: Path) -> dict:
+    """The version's bytes; its UsdPreviewSurface fallback's (the baked maps); its portable
+    network's (the variant's specs alone, as crate)."""
+    import tempfile
+
+    from pxr import Sdf
+
+    version = layer.parent
+    report = json.loads((version / "report.json").read_text())
+    name = report["asset"]
+    mtl = Sdf.Layer.FindOrOpen(str(version / f"{name}_mtl.usdc"))
+    sizes = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for variant in ("portable", "library"):
+            alone = Sdf.Layer.CreateAnonymous(".usdc")
+            source = f"/{name}/mtl/STAF{{stafNetwork={variant}}}"
+            Sdf.CreatePrimInLayer(alone, "/STAF")
+            Sdf.CopySpec(mtl, source, alone, "/STAF")
+            path = Path(tmp) / f"{variant}.usdc"
+            alone.Export(str(path))
+            sizes[variant] = path.stat().st_size
+    total = report["bytes"]
+    return {"asset": total, "preview": report["preview"]["bytes"],
+            "preview_share": report["preview"]["bytes"] / total,
+            "portable_network": sizes["portable"], "portable_share": sizes["portable"] / total,
+            "library_network": sizes["library"],
+            "portable_nodes": report["portable_network"]["nodes"],
+            "curves": report["portable_network"]["curves"]}
+
+
+def _summary(rows, key) -> dict:
+    stats = [r[key] for r in rows if key in r]
+    return {"configurations": len(stats),
+            "mean_ratio": float(np.mean([s["mean_ratio"] for s in stats])),
+            "mean": float(np.mean([s["mean"] for s in stats])),
+            "p95": float(np.max([s["p95"] for s in stats])),
+            "over_25": float(np.mean([s["over_25"] for s in stats])),
+            "worst_mean": float(np.max([s["mean"] for s in stats]))}
+
+
+def _line(label, s) -> str:
+    return (f"{label:<36} {s['mean_ratio']:>10.4f} {s['mean']:>8.2%} {s['p95']:>8.2%} "
+            f"{s['over_25']:>9.2%}")
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("build/bench-storm"))
-    parser.add_argument("--quick", action="store_true",
-                        help="3 sigmas x 2 Ks x 3 incidences, one textured sample, 256x256")
+    parser.add_argument("--smoke", action="store_true",
+                        help="one configuration of each part at small sizes (minutes)")
     args = parser.parse_args(argv)
-    sigmas, ks_values, incidences = SIGMAS, KS, INCIDENCES
-    processes, size = ("rusting", "drying"), (512, 512)
-    if args.quick:
-        sigmas, ks_values, incidences = (0.05, 0.2, 0.6), (1.0, 30.0), (0, 45, 75)
-        processes, size = ("drying",), (256, 256)
-    times = [0.0, 0.5, 1.0, 1.25]
+    sigmas, ks_values, incidences, times = SIGMAS, KS, INCIDENCES, TIMES
+    processes, size, sphere, lookdev = ("rusting", "drying"), 48, (192, 192), (512, 512)
+    paths = tuple(PATHS)
+    if args.smoke:
+        sigmas, ks_values, incidences, times = (0.2,), (1.0,), (30,), (0.0, 1.0)
+        processes, size, sphere, lookdev = ("drying",), 16, (64, 64), (96, 96)
     root = args.out
     shutil.rmtree(root, ignore_errors=True)
     root.mkdir(parents=True)
     start = time.perf_counter()
-    sweep = lobe_sweep(root, sigmas, ks_values, incidences)
-    fitted = textured(root, processes, times)
-    seconds, pngs = run_times(root, times, resolution=size)
+    sweep = lobe_sweep(root, sigmas, ks_values, incidences, paths)
+    fitted = textured(root, processes, times, paths, size, sphere)
+    layer = Path(fitted[processes[-1]]["layer"])
+    seconds, pngs = run_times(root, layer, times, lookdev)
     contact_sheet(pngs, times, root / "contact_sheet.png")
-    result = {"lobe_sweep": sweep, "summary": {k: _summary(sweep, k) for k in (
-                  "storm", "storm_stdlib", "storm_vs_exact", "mitsuba_vs_exact",
-                  "ggx_mapping_vs_exact")},
-              "textured": {p: r["times"] for p, r in fitted.items()},
-              "seconds_per_frame": seconds, "resolution": list(size),
-              "benchmark_seconds": round(time.perf_counter() - start, 1)}
+    imported = json.loads((root / "time_cycles" / "render.json").read_text()).get("imported")
+    goal = [r for r in sweep if "storm_portable_within_goal" in r]
+    result = {
+        "lobe_sweep": sweep,
+        "summary": {k: _summary(sweep, k) for k in (*paths, "portable_lobe", "floor", "exact")},
+        "sweep_goal": {"configurations": len(goal),
+                       "within": sum(r["storm_portable_within_goal"] for r in goal),
+                       "outside": [(r["sigma"], r["incidence_deg"], r["Ks"]) for r in goal
+                                   if not r["storm_portable_within_goal"]]},
+        "textured": fitted, "seconds_per_frame": seconds, "lookdev_resolution": list(lookdev),
+        "bytes": {p: asset_bytes(Path(fitted[p]["layer"])) for p in processes},
+        "blender_import": imported,
+        "benchmark_seconds": round(time.perf_counter() - start, 1)}
     (root / "bench_storm.json").write_text(json.dumps(result, indent=1) + "\n")
-    lines = ["Uniform tiles (Kd 0.3): mean ratio, mean and p95 of the per-pixel |rel diff|",
-             f"{'':>18}{'Storm / Mitsuba':<26}{'Storm stdlib / Mitsuba':<26}"
-             f"{'Storm / exact':<17}{'Mitsuba / exact':<17}{'GGX map / exact':<16}",
-             f"{'sigma':>6} {'inc':>4} {'Ks':>5}   {'library (exact lobe)':<26}"
-             f"{'variant (GGX lobe)':<26}{'(pixel centre)':<17}{'(footprint)':<17}"
-             f"{'(lobe alone)':<16}"]
-    for r in sweep:
-        a, b, c, d, e = (r[k] for k in ("storm", "storm_stdlib", "storm_vs_exact",
-                                        "mitsuba_vs_exact", "ggx_mapping_vs_exact"))
-        lines.append(f"{r['sigma']:>6g} {r['incidence_deg']:>4} {r['Ks']:>5g}   "
-                     f"{a['mean_ratio']:.4f} {a['mean']:6.2%} {a['p95']:6.2%}     "
-                     f"{b['mean_ratio']:.4f} {b['mean']:6.2%} {b['p95']:6.2%}     "
-                     f"{c['mean']:6.2%} {c['p95']:6.2%}   {d['mean']:6.2%} {d['p95']:6.2%}   "
-                     f"{e['mean']:6.2%} {e['p95']:6.2%}")
-    for key, s in result["summary"].items():
-        lines.append(f"{key}: {s['configurations']} configurations, mean of means "
-                     f"{s['mean_of_means']:.2%}, worst mean {s['worst_mean']:.2%}, worst p95 "
-                     f"{s['worst_p95']:.2%}; over the goal (2% / 5%): {s['over_goal'] or 'none'}")
-    lines.append("")
-    lines.append("textured fitted assets on the lookdev sphere, against Mitsuba")
-    lines.append(f"{'sample':<8} {'t':>5}  {'Storm mean/p95':<18}{'GLSL mean/p95':<18}"
-                 f"{'exact per pixel':<16}")
-    for process, rows in result["textured"].items():
-        for row in rows:
-            lines.append(f"{process:<8} {row['time']:>5g}  {row['storm']['mean']:6.2%} "
-                         f"{row['storm']['p95']:6.2%}    {row['glsl']['mean']:6.2%} "
-                         f"{row['glsl']['p95']:6.2%}    {row['exact']['mean']:6.2%}")
-    lines.append("")
-    lines.append(f"seconds per frame, lookdev scene at {size[0]}x{size[1]} (first frame, then "
-                 "median of the others)")
+    lines = ["Against Mitsuba (the exact model): mean ratio, mean and p95 of the per-pixel",
+             "relative difference, share of pixels more than 25% off",
+             "", f"lobe sweep ({len(sweep)} configurations; p95: the worst configuration's)",
+             f"{'':<36} {'ratio':>10} {'mean':>8} {'p95':>8} {'>25% off':>9}"]
+    names = {"storm": "Storm, library", "storm_portable": "Storm portable, no project files",
+             "glsl_portable": "MaterialX GLSL, stdlib only", "cycles": "Cycles, Blender import",
+             "cycles_osl": "Cycles OSL, portable", "portable_lobe": "portable lobe per pixel",
+             "floor": "floor (best single GGX) per pixel", "exact": "exact BRDF per pixel"}
+    for key, label in names.items():
+        lines.append(_line(label, result["summary"][key]))
+    g = result["sweep_goal"]
+    lines.append(f"Storm portable within 1.25 x floor + Storm library's own: {g['within']} of "
+                 f"{g['configurations']}; outside: {g['outside'] or 'none'}")
+    for process, data in fitted.items():
+        for place, rows in data["rows"].items():
+            where = "the lookdev sphere" if place == "sphere" else "a hand-written shot"
+            lines += ["", f"{process} on {where} (Cycles' import shows the preview time, "
+                      f"t = {PREVIEW_TIME:g}, at every frame)"]
+            for row in rows:
+                for key, label in names.items():
+                    if key in row:
+                        lines.append(_line(f"t {row['time']:<5g} {label}", row[key]))
+    lines += ["", f"seconds per frame, lookdev scene {lookdev[0]}x{lookdev[1]} (first, then "
+              "median of the others)"]
     for name, s in seconds.items():
-        lines.append(f"{name:<13} {s['first_frame']:7.2f} {s['median_after_first']:7.2f}   "
-                     f"{s['renderer']}")
+        lines.append(f"{name:<16} {s['first_frame']:7.2f} {s['median_after_first']:7.2f}   "
+                     f"{s['renderer']} ({s['network']})")
+    lines += ["", "bytes"]
+    for process, b in result["bytes"].items():
+        lines.append(f"{process}: asset {b['asset']}, UsdPreviewSurface fallback {b['preview']} "
+                     f"({b['preview_share']:.1%}), portable network {b['portable_network']} "
+                     f"({b['portable_share']:.1%}, {b['portable_nodes']} nodes), library "
+                     f"network {b['library_network']}")
+    if imported:
+        lines += ["", "Blender's import (default options), per material: node types"]
+        lines += [f"{m}: {', '.join(v['nodes'])}; Principled inputs linked: "
+                  f"{', '.join(v['principled_linked'])}"
+                  for m, v in imported["materials"].items()]
     table = "\n".join(lines)
     (root / "table.txt").write_text(table + "\n")
     print(table)

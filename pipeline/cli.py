@@ -507,7 +507,8 @@ def cmd_publish(args) -> int:
     from .publish.asset import publish
 
     entry = publish(args.model_dir, args.name, args.root, for_scene=args.for_scene,
-                    resolution=args.resolution)
+                    resolution=args.resolution, preview_keyframes=args.preview_keyframes,
+                    preview_size=args.preview_size)
     packaged = None
     if args.usdz:
         from .publish.package import package
@@ -641,6 +642,17 @@ def _size(text: str) -> tuple[int, int]:
         return parse_size(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _times(text: str) -> tuple[float, ...]:
+    """An argparse type: comma-separated finite global times (``0,0.5,1``)."""
+    try:
+        times = tuple(float(t) for t in text.split(",") if t.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected times like 0,0.5,1") from None
+    if not times or not all(math.isfinite(t) for t in times):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected finite times like 0,0.5,1")
+    return times
 
 
 class _Parser(argparse.ArgumentParser):
@@ -922,6 +934,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "with a scene: what its cameras need, in texels per pixel)")
     p.add_argument("--usdz", action="store_true",
                    help="then package the new version as one .usdz (as staf package does)")
+    p.add_argument("--preview-keyframes", metavar="T,T,...", type=_times,
+                   default="0,0.25,0.5,0.75,1",
+                   help="global times of the UsdPreviewSurface fallback's baked maps (default "
+                        "0,0.25,0.5,0.75,1; the preview time 0.5 is always among them)")
+    p.add_argument("--preview-size", type=int, default=256,
+                   help="largest side of the fallback's maps, in texels (default 256)")
     p.set_defaults(func=cmd_publish)
 
     p = sub.add_parser("trim", help="trim a published version for a shot into "

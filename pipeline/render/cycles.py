@@ -15,7 +15,8 @@ none of this project's files on any path:
   three changes Cycles asks for (:func:`osl_source`): its ``#include`` files pasted
   in (Cycles' compiler searches its own folder only), without ``#pragma once`` (which
   crashes it), and the texture coordinate taken from the ``st`` UV map (Cycles' OSL
-  ``u, v`` are the triangle's, not the mesh's UVs).
+  ``u, v`` are the triangle's, not the mesh's UVs), clamped to the maps' outer texel
+  centres (its ``texture()`` ignores the wrap mode).
 
 What Blender's importer gets wrong about UsdLux and UsdGeom is set right after the
 import and reported as warnings (:mod:`pipeline.render.cycles_worker`).
@@ -61,9 +62,15 @@ def worker_environment() -> dict[str, str]:
     return env
 
 
-def osl_source(material_prim, time: float) -> str:
+def osl_source(material_prim, time: float, shape) -> str:
     """MaterialX GenOsl source of a STAF material's portable network at global ``time``,
-    changed as Cycles' OSL compiler needs (see the module docstring).
+    changed as Cycles' OSL compiler needs (see the module docstring); ``shape``: the
+    factor maps' ``(rows, cols)``.
+
+    Cycles' OSL ``texture()`` ignores the wrap mode it is given (OpenImageIO's default,
+    black, applies), so the maps would fade to black within half a texel of the edges:
+    the texture coordinate is clamped to the outer texels' centres instead, which is the
+    ``clamp`` address mode the network asks for.
 
     Raises
     ------
@@ -102,7 +109,10 @@ def osl_source(material_prim, time: float) -> str:
     if "vector2(u,v)" not in source:
         raise StafError(f"{material_prim.GetPath()}: MaterialX's OSL reads no texture "
                         "coordinate where Cycles' UV map could go")
-    source = source.replace("vector2(u,v)", "vector2(mx_uv[0], mx_uv[1])")
+    rows, cols = (int(n) for n in shape)
+    u = f"clamp(mx_uv[0], {0.5 / cols:.9g}, {1 - 0.5 / cols:.9g})"
+    v = f"clamp(mx_uv[1], {0.5 / rows:.9g}, {1 - 0.5 / rows:.9g})"
+    source = source.replace("vector2(u,v)", f"vector2({u}, {v})")
     # The shader's first parameter: the UV map, fed by a UV Map node in the worker.
     return re.sub(r"(\n\(\n)", r"\1    point mx_uv = point(0),\n", source, count=1)
 
@@ -186,7 +196,7 @@ class CyclesRenderer:
         if self.mode == "cycles-osl":
             request["osl"] = {
                 m.path.rsplit("/", 1)[-1]: osl_source(description.stage.GetPrimAtPath(m.path),
-                                                      m.staf_time(code))
+                                                      m.staf_time(code), m.model.shape)
                 for m in description.staf_materials()}
         self._proc.stdin.write(json.dumps(request) + "\n")
         self._proc.stdin.flush()

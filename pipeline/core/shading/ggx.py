@@ -210,33 +210,68 @@ def portable_rho(kd, ks, sigma, wi, wo, normal=(0.0, 0.0, 1.0)) -> np.ndarray:
     shapes): ``Kd`` plus the portable lobe, ``pi L_s / cos_i``, for attributing a
     renderer's difference to the lobe. ``k`` is ``Ks / mean(Kd)``, as in the network.
     """
+    def lobe(kd_mean, ks, sigma, local):
+        params = np.moveaxis(lobe_parameters(sigma, ks / np.maximum(kd_mean, 1e-6)), -1, 0)
+        return _shaped_lobe(params, sigma, *local)
+
+    return _rho(kd, ks, sigma, wi, wo, normal, lobe)
+
+
+def floor_rho(kd, ks, sigma, wi, wo, normal=(0.0, 0.0, 1.0), lobes=None) -> np.ndarray:
+    """The BRDF of the floor's single GGX lobe (:func:`floor_lobe`, RMS), like
+    :func:`portable_rho`: what the best single lobe chosen for each texel's ``(sigma, k)``
+    alone would render. ``lobes``: a dict that caches :func:`floor_lobe` per point."""
+    lobes = {} if lobes is None else lobes
+
+    def lobe(kd_mean, ks, sigma, local):
+        points = np.stack(np.broadcast_arrays(sigma, ks / np.maximum(kd_mean, 1e-6)), -1)
+        out = np.zeros(points.shape[:-1])
+        for point in np.unique(points.reshape(-1, 2), axis=0):
+            key = (round(float(point[0]), 9), round(float(point[1]), 9))
+            if key not in lobes:
+                lobes[key] = floor_lobe(*key) if key[1] > 0 else {"weight": 0.0,
+                                                                  "alpha": 1.0}
+            at = (points == point).all(-1)
+            w, alpha = lobes[key]["weight"], lobes[key]["alpha"]
+            spec = mx_specular(local[0][at], local[1][at], alpha, 1.0, 1.0, 1.0)
+            a, b = _dir_albedo(np.clip(local[1][at][:, 2], _EPS, 1.0), np.clip(alpha, _EPS, 1))
+            out[at] = w * spec / (1 + (1 - (a + b)) / (a + b))
+        return out
+
+    return _rho(kd, ks, sigma, wi, wo, normal, lobe)
+
+
+def _rho(kd, ks, sigma, wi, wo, normal, lobe) -> np.ndarray:
+    """``Kd + pi Ks L / cos_i`` where light and view are above the surface, with ``L =
+    lobe(mean Kd, Ks, sigma, (wi, wo) in the normal's frame)`` per unit Ks."""
     from ..brdf import MIN_COSINE
 
     wi, wo, n = np.broadcast_arrays(*(np.asarray(v, np.float64) for v in (wi, wo, normal)))
     kd = np.asarray(kd, np.float64)
     colour = kd.ndim > 0 and kd.shape[-1] == 3
-    kd_mean = kd.mean(-1) if colour else kd
-    ks = np.maximum(np.asarray(ks, np.float64), 0.0)
-    sigma = np.maximum(np.asarray(sigma, np.float64), 1e-4)
-    # Into the normal's frame (the lobe is isotropic: any tangent will do).
-    z = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    kd_mean = np.broadcast_to(kd.mean(-1) if colour else kd, wi.shape[:-1])
+    ks = np.broadcast_to(np.maximum(np.asarray(ks, np.float64), 0.0), wi.shape[:-1])
+    sigma = np.broadcast_to(np.maximum(np.asarray(sigma, np.float64), 1e-4), wi.shape[:-1])
+    # Into the normal's frame (the lobes are isotropic: any tangent will do). A zero
+    # normal (a pixel no surface covers) gives NaN, zeroed with the rest below.
+    with np.errstate(invalid="ignore", divide="ignore"):
+        z = n / np.linalg.norm(n, axis=-1, keepdims=True)
     helper = np.where(np.abs(z[..., :1]) < 0.9, np.array([1.0, 0.0, 0.0]),
                       np.array([0.0, 1.0, 0.0]))
     x = np.cross(helper, z)
-    x /= np.linalg.norm(x, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        x /= np.linalg.norm(x, axis=-1, keepdims=True)
     y = np.cross(z, x)
     local = [np.stack([np.sum(v * x, -1), np.sum(v * y, -1), np.sum(v * z, -1)], -1)
              for v in (wi, wo)]
     cos_i, cos_o = local[0][..., 2], local[1][..., 2]
     visible = (cos_i > 0) & (cos_o > 0)
-    k = ks / np.maximum(kd_mean, 1e-6)
-    params = np.moveaxis(lobe_parameters(sigma, k), -1, 0)
-    with np.errstate(invalid="ignore", over="ignore"):
-        lobe = ks * _shaped_lobe(params, sigma, *local) * np.pi / np.maximum(cos_i, MIN_COSINE)
-    lobe = np.where(visible, np.nan_to_num(lobe), 0.0)
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        spec = ks * lobe(kd_mean, ks, sigma, local) * np.pi / np.maximum(cos_i, MIN_COSINE)
+    spec = np.where(visible, np.nan_to_num(spec), 0.0)
     if colour:
-        lobe, visible = lobe[..., None], visible[..., None]
-    return np.where(visible, kd + lobe, 0.0)
+        spec, visible = spec[..., None], visible[..., None]
+    return np.where(visible, kd + spec, 0.0)
 
 
 def preview_parameters(kd, ks, sigma) -> tuple[np.ndarray, np.ndarray]:
