@@ -131,6 +131,8 @@ def _lobe_images(description, resolution, code, lobes):
     from pipeline.render.crosscheck import _bilinear
 
     p, n, st = _aovs(description, resolution, code)
+    # Box-filtered AOVs: a silhouette pixel's normal is shorter than 1, its st a blend.
+    covered = np.linalg.norm(n, axis=-1) > 0.999
     n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
     eye = description.camera.to_world[:3, 3]
     wo = eye - p
@@ -154,7 +156,7 @@ def _lobe_images(description, resolution, code, lobes):
         out["portable_lobe"] += portable_rho(*args) / np.pi * cos_i * light.color
         out["floor"] += floor_rho(texel[..., :3], texel[..., 3], texel[..., 4], wi, wo, n,
                                   lobes=lobes) / np.pi * cos_i * light.color
-    return out, st, np.linalg.norm(n, axis=-1) > 0.5
+    return out, st, covered
 
 
 def _stats(image, reference, mask):

@@ -24,18 +24,13 @@ import and reported as warnings (:mod:`pipeline.render.cycles_worker`).
 
 from __future__ import annotations
 
-import json
 import re
-import select
-import shutil
-import subprocess
-import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ..core.errors import StafError
+from .child import ChildProcess
 
 WORKER = Path(__file__).with_name("cycles_worker.py")
 START_TIMEOUT_S = 120.0
@@ -117,7 +112,7 @@ def osl_source(material_prim, time: float, shape) -> str:
     return re.sub(r"(\n\(\n)", r"\1    point mx_uv = point(0),\n", source, count=1)
 
 
-class CyclesRenderer:
+class CyclesRenderer(ChildProcess):
     """A Cycles child process rendering frames of USD stages (use as a context manager).
 
     ``mode``: ``"cycles"`` (the importer's materials: the UsdPreviewSurface fallback) or
@@ -133,42 +128,12 @@ class CyclesRenderer:
         if mode not in MODES:
             raise StafError(f"Cycles mode must be one of {MODES}, got {mode!r}")
         self.mode = mode
-        self._tmp = Path(tempfile.mkdtemp(prefix="staf-cycles-"))
-        self._log = open(self._tmp / "worker.log", "w+b")  # closed in close()
-        self.warnings: list[str] = []
         self.imported: dict = {}
-        try:
-            self._proc = subprocess.Popen(
-                [sys.executable, str(WORKER)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                stderr=self._log, text=True, env=worker_environment())
-            hello = self._read(START_TIMEOUT_S, "start")
-        except BaseException:
-            self.close()
-            raise
-        if not hello.get("ok"):
-            self.close()
-            raise StafError(f"Cycles could not start: {hello.get('error')}")
-        if mode == "cycles-osl" and not hello.get("osl"):
+        super().__init__(WORKER, worker_environment(), "Cycles", start_timeout=START_TIMEOUT_S)
+        if mode == "cycles-osl" and not self.hello.get("osl"):
             self.close()
             raise StafError("this Blender's Cycles is built without OSL")
-        self.name = f"{mode} (Blender {hello['blender']})"
-
-    def _read(self, timeout: float, what: str) -> dict:
-        while True:
-            ready, _, _ = select.select([self._proc.stdout], [], [], timeout)
-            line = self._proc.stdout.readline() if ready else ""
-            if not line:
-                if not ready:
-                    self._proc.kill()
-                self._proc.wait(timeout=30)
-                self._log.seek(0)
-                tail = [ln for ln in self._log.read().decode("utf-8", "replace").splitlines()
-                        if ln.strip()]
-                reason = tail[-1].strip() if tail else (f"no answer in {timeout:g} s"
-                                                        if not ready else "it exited")
-                raise StafError(f"Cycles {what} failed: {reason}")
-            if line.startswith("{"):  # Blender prints its own lines before the answer
-                return json.loads(line)
+        self.name = f"{mode} (Blender {self.hello['blender']})"
 
     def render(self, stage_path, description, resolution, code: float,
                spp: int) -> np.ndarray:
@@ -178,7 +143,7 @@ class CyclesRenderer:
         from ..core.exr import read_exr_channels
 
         width, height = map(int, resolution)
-        out = self._tmp / "frame.exr"
+        out = self.scratch / "frame.exr"
         out.unlink(missing_ok=True)
         camera = description.camera
         name = camera.path.rsplit("/", 1)[-1]
@@ -198,9 +163,7 @@ class CyclesRenderer:
                 m.path.rsplit("/", 1)[-1]: osl_source(description.stage.GetPrimAtPath(m.path),
                                                       m.staf_time(code), m.model.shape)
                 for m in description.staf_materials()}
-        self._proc.stdin.write(json.dumps(request) + "\n")
-        self._proc.stdin.flush()
-        reply = self._read(FRAME_TIMEOUT_S, f"frame at time code {code:g}")
+        reply = self.ask(request, FRAME_TIMEOUT_S, f"frame at time code {code:g}")
         if not reply.get("ok"):
             detail = "; ".join(reply.get("log", []))
             raise StafError(f"Cycles could not render {stage_path}: {reply.get('error')}"
@@ -212,22 +175,3 @@ class CyclesRenderer:
             raise StafError(f"Cycles wrote a {rgba.shape[1]}x{rgba.shape[0]} frame, "
                             f"{width}x{height} was asked")
         return rgba
-
-    def close(self) -> None:
-        proc = getattr(self, "_proc", None)
-        if proc is not None and proc.poll() is None:
-            try:
-                proc.stdin.close()
-                proc.wait(timeout=60)
-            except (OSError, subprocess.TimeoutExpired):
-                proc.kill()
-                proc.wait(timeout=30)
-        self._log.close()
-        shutil.rmtree(self._tmp, ignore_errors=True)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-        return False

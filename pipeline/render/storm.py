@@ -19,18 +19,13 @@ an error, with Storm's reason.
 from __future__ import annotations
 
 import importlib.util
-import json
 import os
-import select
-import shutil
-import subprocess
-import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ..core.errors import StafError
+from .child import ChildProcess
 
 WORKER = Path(__file__).with_name("storm_worker.py")
 START_TIMEOUT_S = 120.0
@@ -95,7 +90,7 @@ def worker_environment(display: str, *, project_files: bool = True) -> dict[str,
     return env
 
 
-class StormRenderer:
+class StormRenderer(ChildProcess):
     """A Storm child process rendering frames of USD stages (use as a context manager).
 
     With the project's files on its paths (the project's own renders) every material's
@@ -115,53 +110,23 @@ class StormRenderer:
         from .display import start_xvfb
 
         self.network = "library" if project_files else None
-        self._tmp = Path(tempfile.mkdtemp(prefix="staf-storm-"))
-        self._log = open(self._tmp / "worker.log", "w+b")  # closed in close()
-        self.warnings: list[str] = []
-        try:
-            self._proc = subprocess.Popen(
-                [sys.executable, str(WORKER)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                stderr=self._log, text=True,
-                env=worker_environment(start_xvfb(), project_files=project_files))
-            hello = self._read(START_TIMEOUT_S, "start")
-        except BaseException:
-            self.close()
-            raise
-        if not hello.get("ok"):
-            self.close()
-            raise StafError(f"Storm could not start: {hello.get('error')}")
-        self.version = hello["usd"]
-        self.gl = hello["gl"]
+        super().__init__(WORKER, worker_environment(start_xvfb(), project_files=project_files),
+                         "Storm", start_timeout=START_TIMEOUT_S)
+        self.version = self.hello["usd"]
+        self.gl = self.hello["gl"]
         self.name = f"storm (OpenUSD {self.version}, {self.gl})"
-
-    def _read(self, timeout: float, what: str) -> dict:
-        ready, _, _ = select.select([self._proc.stdout], [], [], timeout)
-        line = self._proc.stdout.readline() if ready else ""
-        if not line:
-            if not ready:
-                self._proc.kill()
-            self._proc.wait(timeout=30)
-            self._log.seek(0)
-            tail = [ln for ln in self._log.read().decode("utf-8", "replace").splitlines()
-                    if ln.strip()]
-            reason = tail[-1].strip() if tail else (f"no answer in {timeout:g} s" if not ready
-                                                    else "it exited")
-            raise StafError(f"Storm {what} failed: {reason}")
-        return json.loads(line)
 
     def render(self, stage_path, camera: str, resolution, code: float) -> np.ndarray:
         """``(height, width, 4)`` float32 linear RGBA of ``stage_path`` at time ``code``."""
         from ..core.exr import read_exr_channels
 
         width, height = map(int, resolution)
-        out = self._tmp / "frame.exr"
+        out = self.scratch / "frame.exr"
         out.unlink(missing_ok=True)
         request = {"stage": str(Path(stage_path).resolve()), "camera": camera,
                    "width": width, "height": height, "code": float(code), "out": str(out),
                    "network": self.network}
-        self._proc.stdin.write(json.dumps(request) + "\n")
-        self._proc.stdin.flush()
-        reply = self._read(FRAME_TIMEOUT_S, f"frame at time code {code:g}")
+        reply = self.ask(request, FRAME_TIMEOUT_S, f"frame at time code {code:g}")
         diagnostics = reply.get("diagnostics", [])
         failures = [d for d in diagnostics if any(f in d for f in MATERIAL_FAILURES)]
         if not reply.get("ok"):
@@ -178,22 +143,3 @@ class StormRenderer:
             raise StafError(f"Storm wrote a {rgba.shape[1]}x{rgba.shape[0]} frame, "
                             f"{width}x{height} was asked")
         return rgba
-
-    def close(self) -> None:
-        proc = getattr(self, "_proc", None)
-        if proc is not None and proc.poll() is None:
-            try:
-                proc.stdin.close()
-                proc.wait(timeout=30)
-            except (OSError, subprocess.TimeoutExpired):
-                proc.kill()
-                proc.wait(timeout=30)
-        self._log.close()
-        shutil.rmtree(self._tmp, ignore_errors=True)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-        return False
