@@ -159,6 +159,13 @@ class CyclesRenderer(ChildProcess):
                 for light in description.lights if light.kind == "distant"},
             "osl": None}
         if self.mode == "cycles-osl":
+            names = [m.path.rsplit("/", 1)[-1] for m in description.staf_materials()]
+            if len(set(names)) < len(names):
+                # Blender names imported materials by their prim's name (STAF.001 ...):
+                # which is which cannot be told from here.
+                raise StafError(f"cycles-osl: the shot's STAF materials share names "
+                                f"({', '.join(sorted(names))}); Blender's import cannot "
+                                "tell them apart")
             request["osl"] = {
                 m.path.rsplit("/", 1)[-1]: osl_source(description.stage.GetPrimAtPath(m.path),
                                                       m.staf_time(code), m.model.shape)
