@@ -216,3 +216,36 @@ def test_cycles_osl_runs_the_portable_network(rust, tmp_path):
         assert image[inner].mean() == pytest.approx(lobe[inner].mean(), rel=0.12), code
         means.append(image[inner].mean())
     assert abs(means[1] / means[0] - 1) > 0.1
+
+
+def test_cycles_osl_refuses_materials_blender_cannot_tell_apart(rust, tmp_path):
+    """Two references of the asset: two STAF materials Blender would name STAF and
+    STAF.001; which OSL goes to which cannot be told, so the render stops in one line."""
+    from pipeline.core.errors import StafError
+
+    shot = _shot(tmp_path / "twice.usda", rust)
+    text = shot.read_text().replace('''    def Mesh "Board" (''', f'''    def "Again" (
+        prepend references = @{rust}@
+    )
+    {{
+    }}
+
+    def Mesh "Other" (
+        prepend apiSchemas = ["MaterialBindingAPI"]
+    )
+    {{
+        int[] faceVertexCounts = [4]
+        int[] faceVertexIndices = [0, 1, 2, 3]
+        point3f[] points = [(-1, -1, -1), (1, -1, -1), (1, 1, -1), (-1, 1, -1)]
+        texCoord2f[] primvars:st = [(0, 0), (1, 0), (1, 1), (0, 1)] (
+            interpolation = "vertex"
+        )
+        rel material:binding = </World/Again/mtl/STAF>
+    }}
+
+    def Mesh "Board" (''')
+    shot.write_text(text)
+    with pytest.raises(StafError, match="share names"):
+        render(shot, tmp_path / "out", [0.0], renderer="cycles-osl", spp=4,
+               resolution=(24, 16))
+    assert not (tmp_path / "out").exists()
