@@ -60,7 +60,6 @@ KD = 0.3
 PATHS = {"storm": ("storm", False), "storm_portable": ("storm", True),
          "glsl_portable": ("glsl", True), "cycles": ("cycles", False),
          "cycles_osl": ("cycles-osl", False)}
-FAR_OFF = 0.25
 PREVIEW_TIME = 0.5  # pipeline.publish.preview.PREVIEW_TIME: what Blender's import shows
 
 
@@ -114,60 +113,11 @@ def _sweep_shot(path: Path, layer: Path, aspect: float, incidences) -> Path:
     return path
 
 
-def _aovs(description, resolution, code):
-    """Mitsuba's per-pixel position, normal and st (box-filtered over each pixel)."""
-    from pipeline.render.mitsuba_scene import MitsubaScene
+def _stats(image, reference, mask) -> dict:
+    """:func:`pipeline.render.crosscheck.compare`, with the pixels compared."""
+    from pipeline.render.crosscheck import compare
 
-    out = MitsubaScene(description, resolution, 64, integrator={
-        "type": "aov", "aovs": "p:position,n:sh_normal,st:uv"}).render(code)
-    return out[..., 0:3], out[..., 3:6], out[..., 6:8]
-
-
-def _lobe_images(description, resolution, code, lobes):
-    """Per pixel, from Mitsuba's AOVs: the radiance of the exact BRDF, the portable lobe's
-    and the floor's (a flat board of uniform tiles: the maps read at each pixel's st)."""
-    from pipeline.core.brdf import rho_normalized
-    from pipeline.core.shading.ggx import floor_rho, portable_rho
-    from pipeline.render.crosscheck import _bilinear
-
-    p, n, st = _aovs(description, resolution, code)
-    # Box-filtered AOVs: a silhouette pixel's normal is shorter than 1, its st a blend.
-    covered = np.linalg.norm(n, axis=-1) > 0.999
-    n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
-    eye = description.camera.to_world[:3, 3]
-    wo = eye - p
-    wo /= np.maximum(np.linalg.norm(wo, axis=-1, keepdims=True), 1e-12)
-    material = description.staf_materials()[0]
-    values = material.model.evaluate(material.staf_time(code)).astype(np.float64)
-    params = _bilinear(values, st)
-    # The floor is a lobe per (sigma, Ks / Kd): each pixel's own tile's (its closest
-    # texel), not the blends bilinear filtering makes at tile edges (none is scored).
-    rows, cols = values.shape[:2]
-    texel = values[np.clip(((1 - st[..., 1]) * rows).astype(int), 0, rows - 1),
-                   np.clip((st[..., 0] * cols).astype(int), 0, cols - 1)]
-    out = {"exact": np.zeros(p.shape), "portable_lobe": np.zeros(p.shape),
-           "floor": np.zeros(p.shape)}
-    for light in description.lights:
-        wi = -(light.to_world[:3, :3] @ np.array([0.0, 0.0, -1.0]))
-        wi = np.broadcast_to(wi / np.linalg.norm(wi), p.shape)
-        cos_i = np.clip(np.sum(wi * n, -1), 0, None)[..., None]
-        args = (params[..., :3], params[..., 3], params[..., 4], wi, wo, n)
-        out["exact"] += rho_normalized(*args) / np.pi * cos_i * light.color
-        out["portable_lobe"] += portable_rho(*args) / np.pi * cos_i * light.color
-        out["floor"] += floor_rho(texel[..., :3], texel[..., 3], texel[..., 4], wi, wo, n,
-                                  lobes=lobes) / np.pi * cos_i * light.color
-    return out, st, covered
-
-
-def _stats(image, reference, mask):
-    m = np.broadcast_to(mask[..., None] & (reference > 0), reference.shape)
-    ratio = image[m] / reference[m]
-    rel = np.abs(ratio - 1)
-    far = (np.abs(image / np.where(reference > 0, reference, 1) - 1) > FAR_OFF) & m
-    return {"mean_ratio": float(ratio.mean()), "mean": float(rel.mean()),
-            "p95": float(np.percentile(rel, 95)),
-            "over_25": float(far.any(-1).sum() / max(int(mask.sum()), 1)),
-            "pixels": int(mask.sum())}
+    return {**compare(image, reference, mask), "pixels": int(mask.sum())}
 
 
 def _static_at(shot: Path, code: float) -> Path:
@@ -216,6 +166,7 @@ def _render_all(shot: Path, out: Path, codes, resolution, spp, paths) -> dict:
 def lobe_sweep(root: Path, sigmas, ks_values, incidences, paths,
                resolution=(192, 128)) -> list[dict]:
     from pipeline.core.usd_stage import open_stage
+    from pipeline.render.crosscheck import per_pixel
     from pipeline.render.usd_scene import read_scene
 
     layer = _tiled_asset(root, sigmas, ks_values)
@@ -225,8 +176,9 @@ def lobe_sweep(root: Path, sigmas, ks_values, incidences, paths,
     frames, _ = _render_all(shot, root / "sweep", codes, resolution, 64, paths)
     stage, lobes, rows = open_stage(shot), {}, []
     for i, incidence in enumerate(incidences):
-        predicted, st, covered = _lobe_images(read_scene(stage, float(i)), resolution,
-                                              float(i), lobes)
+        images = per_pixel(read_scene(stage, float(i)), resolution, float(i),
+                           floor_lobes=lobes)
+        st, covered = images.pop("st"), images.pop("covered")
         x, y = st[..., 0] * shape[1], (1.0 - st[..., 1]) * shape[0]
         tile_c, tile_r = np.floor(x / TILE).astype(int), np.floor(y / TILE).astype(int)
         fx, fy = x - tile_c * TILE, y - tile_r * TILE
@@ -241,7 +193,7 @@ def lobe_sweep(root: Path, sigmas, ks_values, incidences, paths,
                 row = {"sigma": sigma, "incidence_deg": incidence, "Ks": ks}
                 for name in paths:
                     row[name] = _stats(frames[name][i], reference, mask)
-                for name, image in predicted.items():
+                for name, image in images.items():
                     row[name] = _stats(image, reference, mask)
                 row["portable_lobe_vs_floor"] = row["portable_lobe"]["mean"] / max(
                     row["floor"]["mean"], 1e-12)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.errors import InputError, StafError
+from ..core.errors import StafError
 from ..core.params import PARAMETER_GROUPS
 from ..core.staf import StafModel
 
@@ -90,11 +90,7 @@ def bake(model: StafModel, folder: Path, *, keyframes=KEYFRAMES, size: int = SIZ
     """
     from ..core.color import RENDER_SPACE, ocio_config
 
-    times = sorted({float(t) for t in keyframes} | {PREVIEW_TIME})
-    if not times or not np.isfinite(times).all():
-        raise InputError(f"preview keyframes must be finite times, got {keyframes}")
-    if size < 1:
-        raise InputError(f"preview size must be at least 1 texel, got {size}")
+    times = sorted({float(t) for t in keyframes} | {PREVIEW_TIME})  # checked by collect()
     folder.mkdir(parents=True, exist_ok=True)
     encode = ocio_config().getProcessor(RENDER_SPACE, "srgb_tx").getDefaultCPUProcessor()
     keys, total, clipped, shape = [], 0, dict.fromkeys(MAPS, 0), None

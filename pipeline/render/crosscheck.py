@@ -65,13 +65,26 @@ def _bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
 
 
 def predicted(description, resolution, t):
-    """Per pixel: exact and GGX-mapped radiance from Mitsuba's AOVs, ``(H, W, 3)`` each.
+    """Per pixel: exact and portable-lobe radiance from Mitsuba's AOVs, ``(H, W, 3)`` each
+    (:func:`per_pixel`'s ``exact`` and ``portable_lobe``)."""
+    images = per_pixel(description, resolution, t)
+    return images["exact"], images["portable_lobe"]
+
+
+def per_pixel(description, resolution, t, *, floor_lobes: dict | None = None) -> dict:
+    """What a renderer shading each pixel's centre should give, from Mitsuba's AOVs, under
+    the distant lights: ``{"exact", "portable_lobe"}`` radiance ``(H, W, 3)`` (the paper's
+    BRDF, :func:`pipeline.core.shading.ggx.portable_rho`), with ``floor_lobes`` (a cache
+    for :func:`pipeline.core.shading.ggx.floor_rho`) also ``"floor"``; ``"st"`` ``(H, W,
+    2)`` and ``"covered"`` (pixels wholly on a surface: a box-filtered silhouette pixel's
+    normal is shorter than 1, its ``st`` a blend).
 
     The factor maps are interpolated bilinearly at each pixel's mean ``st`` and the
-    model evaluated there, as the renderers do.
+    model evaluated there, as the renderers do. The floor is a lobe per (sigma, Ks / Kd):
+    at each pixel's closest texel, not at the blends between texels.
     """
     from ..core.brdf import rho_normalized
-    from ..core.shading.ggx import portable_rho
+    from ..core.shading.ggx import floor_rho, portable_rho
     from .mitsuba_scene import MitsubaScene
 
     aov = MitsubaScene(description, resolution, 64, integrator={
@@ -79,6 +92,7 @@ def predicted(description, resolution, t):
     # Box-filtered AOVs average each pixel; GL renderers shade the pixel centre.
     out = aov.render(t)
     p, n, st = out[..., 0:3], out[..., 3:6], out[..., 6:8]
+    covered = np.linalg.norm(n, axis=-1) > 0.999
     n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
     eye = description.camera.to_world[:3, 3]
     wo = eye - p
@@ -90,18 +104,26 @@ def predicted(description, resolution, t):
     tp = factors["R"] * time - factors["O"]
     params = np.stack([factors["A"][..., k] * model.phi_values(k, tp[..., k])
                        + factors["D"][..., k] for k in range(tp.shape[-1])], -1)
-    exact = np.zeros(p.shape)
-    mapped = np.zeros(p.shape)
+    images = {"exact": np.zeros(p.shape), "portable_lobe": np.zeros(p.shape)}
+    if floor_lobes is not None:
+        images["floor"] = np.zeros(p.shape)
+        rows, cols = model.shape
+        texel = model.evaluate(time).astype(np.float64)[
+            np.clip(((1 - st[..., 1]) * rows).astype(int), 0, rows - 1),
+            np.clip((st[..., 0] * cols).astype(int), 0, cols - 1)]
     for light in description.lights:
         if light.kind != "distant":
             continue
         wi = -(light.to_world[:3, :3] @ np.array([0.0, 0.0, -1.0]))
         wi = np.broadcast_to(wi / np.linalg.norm(wi), p.shape)
-        cos_i = np.clip(np.sum(wi * n, -1), 0, None)[..., None]
+        irradiance = np.clip(np.sum(wi * n, -1), 0, None)[..., None] * light.color / np.pi
         args = (params[..., :3], params[..., 3], params[..., 4], wi, wo, n)
-        exact += rho_normalized(*args) / np.pi * cos_i * light.color
-        mapped += portable_rho(*args) / np.pi * cos_i * light.color
-    return exact, mapped
+        images["exact"] += rho_normalized(*args) * irradiance
+        images["portable_lobe"] += portable_rho(*args) * irradiance
+        if floor_lobes is not None:
+            images["floor"] += floor_rho(texel[..., :3], texel[..., 3], texel[..., 4], wi,
+                                         wo, n, lobes=floor_lobes) * irradiance
+    return {**images, "st": st, "covered": covered}
 
 
 def _interior(coverage: np.ndarray) -> np.ndarray:

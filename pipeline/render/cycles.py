@@ -43,18 +43,9 @@ def worker_environment() -> dict[str, str]:
     MaterialX library on USD's paths (Blender's importer sees what any studio's has)."""
     import os
 
-    from ..core.shading.library import LIBRARY_DIR
-    from ..core.shading.schema import SCHEMA_DIR, environment
+    from ..core.shading.schema import environment_without
 
-    env = dict(os.environ)
-    mine = {str(SCHEMA_DIR), str(LIBRARY_DIR)}
-    for name in environment():
-        kept = [p for p in env.get(name, "").split(os.pathsep) if p and p not in mine]
-        if kept:
-            env[name] = os.pathsep.join(kept)
-        else:
-            env.pop(name, None)
-    return env
+    return environment_without(os.environ)
 
 
 def osl_source(material_prim, time: float, shape) -> str:

@@ -66,26 +66,13 @@ def worker_environment(display: str, *, project_files: bool = True) -> dict[str,
     overrides, and the project's schema plugin and MaterialX library on USD's search
     paths, or (``project_files=False``) none of the project's files on any path: what
     another studio's Storm has."""
-    from ..core.shading.schema import environment
+    from ..core.shading.schema import environment, environment_without
 
-    ours = environment()
     env = {k: v for k, v in os.environ.items() if k not in SAMPLING_OVERRIDES}
     paths = [str(storm_pxr_path())] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep)
                                         if p]
     env["PYTHONPATH"] = os.pathsep.join(paths)
-    if project_files:
-        env.update(ours)
-    else:
-        from ..core.shading.library import LIBRARY_DIR
-        from ..core.shading.schema import SCHEMA_DIR
-
-        mine = {str(SCHEMA_DIR), str(LIBRARY_DIR)}
-        for name in ours:
-            kept = [p for p in env.get(name, "").split(os.pathsep) if p and p not in mine]
-            if kept:
-                env[name] = os.pathsep.join(kept)
-            else:
-                env.pop(name, None)
+    env = {**env, **environment()} if project_files else environment_without(env)
     env["DISPLAY"] = display
     return env
 

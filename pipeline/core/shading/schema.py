@@ -109,6 +109,23 @@ def environment() -> dict[str, str]:
             "PXR_MTLX_PLUGIN_SEARCH_PATHS": joined("PXR_MTLX_PLUGIN_SEARCH_PATHS", LIBRARY_DIR)}
 
 
+def environment_without(env: dict[str, str]) -> dict[str, str]:
+    """``env`` with the project's schema plugin and MaterialX library taken off the paths
+    :func:`environment` puts them on (emptied variables removed): what another studio's
+    renderer sees."""
+    from .library import LIBRARY_DIR
+
+    env = dict(env)
+    mine = {str(SCHEMA_DIR), str(LIBRARY_DIR)}
+    for name in environment():
+        kept = [p for p in env.get(name, "").split(os.pathsep) if p and p not in mine]
+        if kept:
+            env[name] = os.pathsep.join(kept)
+        else:
+            env.pop(name, None)
+    return env
+
+
 if __name__ == "__main__":
     for path in generate(SCHEMA_DIR):
         print(f"wrote {path}")
