@@ -263,7 +263,18 @@ class LitRender:
         half = 0.05 * np.tan(np.radians(fov_deg) / 2)  # frustum at the near plane
         cam.setProjectionMatrix(mr.Camera.createPerspectiveMatrix(-half, half, -half, half,
                                                                   0.05, 20.0))
+        #: ``(3,)`` unit vector towards the light (the BRDF's ``wi``).
+        self.wi = -np.asarray(light_direction, np.float64) / np.linalg.norm(light_direction)
         self._position = None
+
+    @classmethod
+    def mirror_view(cls, size: int, incidence_deg: float) -> LitRender:
+        """The quad seen from the mirror direction of a light at ``incidence_deg`` in the
+        xz-plane, 1.5 from its centre: the pixels span the specular lobe."""
+        ti = np.radians(incidence_deg)
+        wi = np.array([np.sin(ti), 0.0, np.cos(ti)])
+        eye = np.array([0.5, 0.5, 0.0]) + 1.5 * np.array([-wi[0], 0.0, wi[2]])
+        return cls(size, eye, -wi)
 
     def _draw(self, material) -> np.ndarray:
         return self.base.draw(material, self.size, self.size)
@@ -291,6 +302,12 @@ class LitRender:
             raw = self._draw(material)
             self._position = np.where((raw > 5).all(-1, keepdims=True), raw - 10.0, np.nan)
         return self._position
+
+    def view_directions(self) -> np.ndarray:
+        """``(size, size, 3)`` unit vector from each pixel's surface point towards the eye
+        (the BRDF's ``wo``; NaN: background)."""
+        wo = self.eye - self.positions()
+        return wo / np.linalg.norm(wo, axis=-1, keepdims=True)
 
     def render(self, material) -> np.ndarray:
         """``(size, size, 3)`` radiance of ``material`` lit by the light."""
@@ -323,10 +340,7 @@ def render_model(model, out_dir, times, *, lit_size: int = 256,
     with tempfile.TemporaryDirectory(prefix="staf-textures-") as tmp, virtual_display():
         textures = bake_textures(model, tmp)
         unlit = GlslRender(rows, cols)
-        ti = np.radians(incidence_deg)
-        wi = np.array([np.sin(ti), 0.0, np.cos(ti)])
-        eye = np.array([0.5, 0.5, 0.0]) + 1.5 * np.array([-np.sin(ti), 0.0, np.cos(ti)])
-        lit = LitRender(lit_size, eye, -wi)
+        lit = LitRender.mirror_view(lit_size, incidence_deg)
         try:
             for t in times:
                 planes = []

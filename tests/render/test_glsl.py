@@ -152,14 +152,9 @@ def lit_results(renderer):
     lib = mtx.staf_library()
     out = {}
     for incidence in (0, 30, 60):
-        ti = np.radians(incidence)
-        wi = np.array([np.sin(ti), 0.0, np.cos(ti)])
-        eye = np.array([0.5, 0.5, 0.0]) + 1.5 * np.array([-np.sin(ti), 0.0, np.cos(ti)])
-        lit = LitRender(48, eye, -wi)
-        points = lit.positions()
-        on = np.isfinite(points).all(-1)
-        wo = eye - points
-        wo /= np.linalg.norm(wo, axis=-1, keepdims=True)
+        lit = LitRender.mirror_view(48, incidence)
+        wi, wo = lit.wi, lit.view_directions()
+        on = np.isfinite(wo).all(-1)
         for sigma in (0.05, 0.1, 0.2):
             doc = mx.createDocument()
             doc.importLibrary(lib)
@@ -173,9 +168,9 @@ def lit_results(renderer):
             ggx = lit.render(flat.getNode(material.getName()))[..., 0]
             # Radiance of a unit directional light: f = rho_n / pi, times cos(theta_i).
             exact = rho_normalized(np.full(3, 0.5), 1.0, sigma, np.broadcast_to(wi, wo.shape),
-                                   wo)[..., 0] / np.pi * np.cos(ti)
+                                   wo)[..., 0] / np.pi * wi[2]
             lobe = portable_rho(np.full(3, 0.5), 1.0, sigma, np.broadcast_to(wi, wo.shape),
-                                wo)[..., 0] / np.pi * np.cos(ti)
+                                wo)[..., 0] / np.pi * wi[2]
             out[incidence, sigma] = (float(np.mean(np.abs(image[on] / exact[on] - 1))),
                                      float(np.mean(np.abs(ggx[on] / lobe[on] - 1))),
                                      float(np.mean(np.abs(lobe[on] / exact[on] - 1))))

@@ -138,14 +138,9 @@ def test_the_lit_network_is_the_lobe_the_fit_describes(renderer):
 
     library = mtx.standard_libraries()
     for incidence in (0, 45, 70):
-        ti = np.radians(incidence)
-        wi = np.array([np.sin(ti), 0.0, np.cos(ti)])
-        eye = np.array([0.5, 0.5, 0.0]) + 1.5 * np.array([-np.sin(ti), 0.0, np.cos(ti)])
-        lit = LitRender(48, eye, -wi)
-        points = lit.positions()
-        on = np.isfinite(points).all(-1)
-        wo = eye - points
-        wo /= np.linalg.norm(wo, axis=-1, keepdims=True)
+        lit = LitRender.mirror_view(48, incidence)
+        wi, wo = lit.wi, lit.view_directions()
+        on = np.isfinite(wo).all(-1)
         for kd, ks, sigma in ((0.3, 1.0, 0.05), (0.3, 10.0, 0.2), (0.5, 0.2, 0.5),
                               (0.0, 3.0, 0.1)):
             doc = mx.createDocument()
@@ -157,7 +152,7 @@ def test_the_lit_network_is_the_lobe_the_fit_describes(renderer):
             image = lit.render(doc.addMaterialNode("P", shader))[..., 0]
             rho = ggx.portable_rho(np.full(3, kd), ks, sigma, np.broadcast_to(wi, wo.shape),
                                    wo)[..., 0]
-            expected = rho / np.pi * np.cos(ti)
+            expected = rho / np.pi * wi[2]
             rel = np.abs(image[on] / expected[on] - 1)
             assert rel.mean() < 5e-4 and rel.max() < 2e-3, (incidence, kd, ks, sigma,
                                                              rel.mean(), rel.max())
