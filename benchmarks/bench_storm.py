@@ -30,7 +30,9 @@ per-pixel relative difference, and the share of pixels more than 25% off, on:
    0, 0.5, 1, 1.25, on the lookdev sphere and on a shot written by hand (the asset
    referenced, its material bound to a board, a perspective camera, a sun).
 3. **Run time** of Storm library and portable on the lookdev scene, first frame and
-   the median of the others, and a contact sheet Mitsuba | Storm library | Storm
+   the median of the others, with its ratio to Storm library's; beside them, as a
+   diagnostic, the portable network with its maps read unfiltered (what llvmpipe's
+   software anisotropic filtering costs); and a contact sheet Mitsuba | Storm library | Storm
    portable | Cycles of the lookdev scene at the four times.
 4. **Bytes**: the UsdPreviewSurface fallback's and the portable network's, against the
    asset's.
@@ -323,22 +325,62 @@ def textured(root: Path, processes, times, paths, size, resolution) -> dict:
     return out
 
 
+def _nearest_filtered_copy(layer: Path, root: Path) -> Path:
+    """A copy of ``layer``'s version whose portable network reads its maps unfiltered.
+
+    A diagnostic, not a way to render: Storm's GL backend (``hgiGL/sampler.cpp``) asks
+    for 16x anisotropic filtering on every sampler whose filter is not nearest, and
+    llvmpipe filters in software. The copy's frame time tells that cost from the
+    network's own (the library network reads its texels with ``texelFetch``)."""
+    from pxr import Sdf
+
+    version = root / "nearest_filtered" / layer.parent.name
+    shutil.copytree(layer.parent, version)
+    for path in version.rglob("*"):  # published files are sealed read-only
+        path.chmod(0o755 if path.is_dir() else 0o644)
+    edited = 0
+    for path in version.glob("*.usd*"):
+        sdf = Sdf.Layer.FindOrOpen(str(path))
+
+        def nearest(spec_path, sdf=sdf):
+            nonlocal edited
+            spec = sdf.GetPrimAtPath(spec_path) if spec_path.IsPrimPath() else None
+            shader_id = spec.attributes.get("info:id") if spec else None
+            image = shader_id is not None and str(shader_id.default).startswith("ND_image")
+            if image and "inputs:filtertype" in spec.attributes:
+                spec.attributes["inputs:filtertype"].default = "closest"
+                edited += 1
+
+        sdf.Traverse(Sdf.Path.absoluteRootPath, nearest)
+        sdf.Save()
+    if not edited:
+        raise RuntimeError(f"{layer}: no image node of the portable network was found")
+    return version / layer.name
+
+
 def run_times(root: Path, layer: Path, times, resolution) -> tuple[dict, dict]:
-    """Seconds per frame on the full lookdev scene, and each choice's PNG frames."""
+    """Seconds per frame on the full lookdev scene, and each choice's PNG frames.
+
+    ``storm_portable_nearest`` is the diagnostic of :func:`_nearest_filtered_copy`."""
     from pipeline.render.shot import render
 
     seconds, pngs = {}, {}
-    for name, renderer, portable in (("mitsuba", "mitsuba", False),
-                                     ("storm", "storm", False),
-                                     ("storm_portable", "storm", True),
-                                     ("cycles", "cycles", False)):
-        report = render(layer, root / f"time_{name}", times, renderer=renderer,
+    nearest = _nearest_filtered_copy(layer, root)
+    for name, renderer, portable, source in (
+            ("mitsuba", "mitsuba", False, layer), ("storm", "storm", False, layer),
+            ("storm_portable", "storm", True, layer),
+            ("storm_portable_nearest", "storm", True, nearest),
+            ("cycles", "cycles", False, layer)):
+        report = render(source, root / f"time_{name}", times, renderer=renderer,
                         portable=portable, spp=64, resolution=resolution)
         per_frame = [f["seconds"] for f in report["frames"]]
         seconds[name] = {"first_frame": per_frame[0],
                          "median_after_first": float(np.median(per_frame[1:] or per_frame)),
                          "renderer": report["renderer"], "network": report["network"]}
         pngs[name] = [root / f"time_{name}" / f["png"] for f in report["frames"]]
+    library = seconds["storm"]["median_after_first"]
+    for s in seconds.values():
+        s["to_storm_library"] = s["median_after_first"] / library
     return seconds, pngs
 
 
@@ -464,10 +506,13 @@ def main(argv=None) -> int:
                     if key in row:
                         lines.append(_line(f"t {row['time']:<5g} {label}", row[key]))
     lines += ["", f"seconds per frame, lookdev scene {lookdev[0]}x{lookdev[1]} (first, then "
-              "median of the others)"]
+              "median of the others, and its ratio to Storm library's)"]
     for name, s in seconds.items():
-        lines.append(f"{name:<16} {s['first_frame']:7.2f} {s['median_after_first']:7.2f}   "
-                     f"{s['renderer']} ({s['network']})")
+        lines.append(f"{name:<22} {s['first_frame']:7.2f} {s['median_after_first']:7.2f} "
+                     f"{s['to_storm_library']:6.2f}x   {s['renderer']} ({s['network']})")
+    lines.append("storm_portable_nearest: the portable network with its maps read unfiltered, "
+                 "a diagnostic (Storm asks for 16x anisotropic filtering, llvmpipe does it "
+                 "in software)")
     lines += ["", "bytes"]
     for process, b in result["bytes"].items():
         lines.append(f"{process}: asset {b['asset']}, UsdPreviewSurface fallback {b['preview']} "

@@ -29,7 +29,11 @@ def test_the_renderer_benchmark_runs_in_its_smoke_mode(tmp_path):
     assert result["sweep_goal"] == {"configurations": 1, "within": 1, "outside": []}
     sample = result["textured"]["drying"]["rows"]
     assert len(sample["sphere"]) == len(sample["shot"]) == 2
-    assert {"mitsuba", "storm", "storm_portable", "cycles"} <= set(result["seconds_per_frame"])
+    seconds = result["seconds_per_frame"]
+    assert {"mitsuba", "storm", "storm_portable", "storm_portable_nearest", "cycles"} \
+        <= set(seconds)
+    assert seconds["storm"]["to_storm_library"] == 1.0
+    assert all(s["to_storm_library"] > 0 for s in seconds.values())
     assert (tmp_path / "contact_sheet.png").stat().st_size > 1000
     size = result["bytes"]["drying"]
     assert 0 < size["preview"] <= size["asset"] / 4  # the fallback: at most a quarter
