@@ -19,6 +19,10 @@ Process families (values in white-standard-normalized units):
     phi), green/blue darken, specular fades and widens.
 ``charring``
     Wood chars: Kd falls steeply to near black, a weak glossy char appears.
+
+Beside the families, :func:`stiff_truth` builds one point of the fit's stability sweep:
+a change as fast or as slow as asked, placed before, at, between or after the frames,
+on a chosen share of the pixels.
 """
 
 from __future__ import annotations
@@ -343,3 +347,97 @@ def step_and_bump_truth(shape: tuple[int, int] = (32, 32), seed: int = 0) -> Sta
     bump = PhiCurve.from_function(lambda s: np.exp(-((s - 0.5) / 0.18) ** 2), (-0.2, 1.3), 128)
     return StafModel(A, D, R, O, (step,) * 5, TimeInfo.uniform(2),
                      labels=core.astype(np.uint8), extra_phi=((bump,) * 5,))
+
+
+#: Where :func:`stiff_truth` places the changes: onsets before the first frame, on frame
+#: times, half-way between frames, after the last frame.
+ONSET_POSITIONS = ("before", "at", "between", "after")
+#: The sweep's values (:func:`stiff_truth`): Kd darkens (RGB), Ks decays, sigma widens.
+_STIFF_BASE = (0.45, 0.35, 0.25, 0.3, 0.08)
+_STIFF_AMPLITUDE = (-0.25, -0.2, -0.15, 2.0, 0.12)
+
+
+def stiff_truth(
+    shape: tuple[int, int] = (24, 24),
+    n_frames: int = 15,
+    *,
+    timescale: float = 0.3,
+    position: str = "between",
+    share: float = 1.0,
+    spread: float = 0.25,
+    seed: int = 0,
+    phi_samples: int = 8192,
+) -> StafModel:
+    """One point of the stability sweep: a change of ``timescale`` frame intervals.
+
+    Ks decays exponentially from its onset (e-fold time ``timescale`` frame intervals);
+    Kd darkens and sigma widens along logistic steps of that width. The onsets lie
+    within ``spread`` (normalized time) of each other across the pixels, quantized by
+    ``position``: ``before`` the first frame, ``at`` frame times, ``between`` frames
+    (half-way), ``after`` the last frame; a step is half-way at its onset. Each
+    parameter changes on its own random region of ``share`` of the pixels (smooth
+    blobs; the rest stays constant).
+
+    Parameters
+    ----------
+    shape
+        ``(H, W)`` pixels.
+    n_frames
+        Frames at evenly spaced times over [0, 1] the timescale is counted in (the
+        frame interval is ``1 / (n_frames - 1)``); render at those times.
+    timescale
+        > 0, frame intervals.
+    share
+        In [0, 1], the fraction of pixels each parameter's change touches.
+    phi_samples
+        Samples of each curve: enough to resolve ``timescale`` (checked).
+
+    Returns
+    -------
+    StafModel
+        Not normalized (Eq. 7): A is 0 where a parameter does not change. Its curves
+        cover global times -0.5 .. 1.5.
+    """
+    if n_frames < 2:
+        raise InputError(f"stiff sample: need at least 2 frames, got {n_frames}")
+    if not timescale > 0:
+        raise InputError(f"stiff sample: timescale must be > 0 frame intervals, got {timescale}")
+    if not 0.0 <= share <= 1.0:
+        raise InputError(f"stiff sample: share must be in [0, 1], got {share}")
+    if position not in ONSET_POSITIONS:
+        raise InputError(f"stiff sample: unknown position {position!r}; expected one of "
+                         f"{', '.join(ONSET_POSITIONS)}")
+    rng = np.random.default_rng(seed)
+    h, w = shape
+    interval = 1.0 / (n_frames - 1)
+    texture = smooth_field(shape, max(h, w) / 8, rng)
+    R = np.exp(0.1 * smooth_field(shape, max(h, w) / 4, rng))
+    u = (np.clip(smooth_field(shape, max(h, w) / 5, rng), -2.0, 2.0) + 2.0) / 4.0  # [0, 1]
+    onset = {"before": -interval / 2 - spread * (1.0 - u),
+             "at": interval * np.round((1 / 3 + spread * u) / interval),
+             "between": interval * (np.floor((1 / 3 + spread * u) / interval) + 0.5),
+             "after": 1.0 + interval / 2 + spread * u}[position]
+    A = np.empty((h, w, N_PARAMETERS))
+    for k in range(N_PARAMETERS):
+        region = smooth_field(shape, max(h, w) / 6, rng)
+        touched = region <= np.quantile(region, share) if share < 1 else np.ones(shape, bool)
+        if share == 0:
+            touched[:] = False
+        A[..., k] = np.where(touched, _STIFF_AMPLITUDE[k] * (1.0 + 0.2 * texture), 0.0)
+    D = np.asarray(_STIFF_BASE) * (1.0 + 0.1 * texture[..., None])
+    R = np.repeat(R[..., None], N_PARAMETERS, axis=-1)
+    O = R * onset[..., None]  # the change starts at s = R t - O = 0
+    domain = (float((-0.5 * R - O).min()), float((1.5 * R - O).max()))
+    width = timescale * interval * float(R.min())  # the narrowest feature, in s
+    if (domain[1] - domain[0]) / (phi_samples - 1) > width / 4:
+        raise InputError(f"stiff sample: {phi_samples} curve samples do not resolve a "
+                         f"timescale of {timescale} frame intervals at {n_frames} frames")
+    scale = timescale * interval
+    decay = lambda s: np.exp(-np.maximum(s, 0.0) / scale)  # noqa: E731
+    step = lambda s: 1.0 / (1.0 + np.exp(-s / scale))  # noqa: E731
+    curves = (step, step, step, decay, step)
+    phi = tuple(PhiCurve.from_function(c, domain, phi_samples) for c in curves)
+    return StafModel(A, D, R, O, phi, TimeInfo.uniform(2),
+                     metadata={"source": "synthetic", "process": "stiff", "seed": seed,
+                               "timescale_frames": timescale, "position": position,
+                               "share": share})

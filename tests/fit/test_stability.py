@@ -1,22 +1,37 @@
-"""Numerical stability of the STAF fit on stiff and extreme cases.
+"""Numerical stability of the STAF fit on stiff and extreme cases, and the sweep.
 
 Each case asserts finite outputs, a correct mask and an error bound. Bounds
 are in units of the noise sigma of the parameter: a correct model leaves a
-residual of about sigma * sqrt((F - 4) / F) against the data.
+residual of about sigma * sqrt((F - 4) / F) against the data. The sweep
+(:mod:`pipeline.fit.stability`) scores against the noise-free truth instead.
 """
+
 
 import numpy as np
 import pytest
 from scipy.special import expit
 
-from pipeline.core.errors import FitError
+from pipeline.core.errors import FitError, InputError
 from pipeline.core.params import PARAMETER_NAMES
 from pipeline.core.phi import PhiCurve
 from pipeline.core.staf import StafModel
-from pipeline.core.synthetic import make_truth, render_tsv, smooth_field, synthesize
+from pipeline.core.synthetic import (
+    ONSET_POSITIONS,
+    make_truth,
+    render_tsv,
+    smooth_field,
+    stiff_truth,
+    synthesize,
+)
 from pipeline.core.times import TimeInfo
 from pipeline.core.tsv import TsvBrdf
 from pipeline.fit import fit_staf
+from pipeline.fit.stability import (
+    AXES,
+    CENTRE,
+    best_phi_model,
+    sweep_points,
+)
 
 SHAPE = (32, 32)
 
@@ -264,3 +279,65 @@ def test_impossible_fits_raise_clear_errors():
     valid[1:] = False
     with pytest.raises(FitError, match="only one time"):
         fit_staf(TsvBrdf(s.tsv.values, valid, s.tsv.time))
+
+
+# --------------------------------------------------------------------------- the sweep
+# pipeline.fit.stability: stiffness and sparsity as axes.
+SWEEP = sweep_points(seeds=(0, 1))
+
+
+def test_sweep_points_cover_every_axis_once():
+    configs = {(p.timescale, p.position, p.share, p.frames, p.noise) for p in SWEEP}
+    assert len(SWEEP) == 2 * len(configs)
+    for axis, values in AXES.items():
+        assert {getattr(p, axis) for p in SWEEP} == set(values), axis
+    grid = {(p.timescale, p.frames) for p in SWEEP if p.position == CENTRE["position"]}
+    assert len(grid) == len(AXES["timescale"]) * len(AXES["frames"])
+
+
+@pytest.mark.parametrize("position", ONSET_POSITIONS)
+def test_stiff_truth_places_its_onsets(position):
+    frames = 11
+    truth = stiff_truth((16, 16), frames, timescale=0.3, position=position, share=0.5)
+    onset = truth.O[..., 0] / truth.R[..., 0]
+    interval = 1.0 / (frames - 1)
+    phase = onset / interval - np.floor(onset / interval)
+    if position == "before":
+        assert (onset < 0).all()
+    elif position == "after":
+        assert (onset > 1).all()
+    elif position == "at":
+        np.testing.assert_allclose(np.minimum(phase, 1 - phase), 0, atol=1e-5)
+    else:
+        np.testing.assert_allclose(phase, 0.5, atol=1e-5)
+    for k in range(5):  # each parameter on its own half of the pixels
+        assert (truth.A[..., k] != 0).mean() == pytest.approx(0.5, abs=0.01)
+    assert not np.array_equal(truth.A[..., 0] != 0, truth.A[..., 3] != 0)
+
+
+def test_stiff_truth_refuses_what_it_cannot_resolve():
+    with pytest.raises(InputError, match="timescale must be > 0"):
+        stiff_truth(timescale=0)
+    with pytest.raises(InputError, match="share must be in"):
+        stiff_truth(share=1.5)
+    with pytest.raises(InputError, match="unknown position 'during'"):
+        stiff_truth(position="during")
+    with pytest.raises(InputError, match=r"do not resolve a timescale of 0\.01"):
+        stiff_truth(n_frames=30, timescale=0.01, phi_samples=1024)
+
+
+def test_the_best_phi_is_exact_at_the_frames_and_holds_what_they_saw():
+    frames = 15
+    times = np.linspace(0, 1, frames)
+    truth = stiff_truth((16, 16), frames, timescale=3.0, position="between")
+    best = best_phi_model(truth, times, 4096)
+    for t in times:
+        np.testing.assert_allclose(best.evaluate(t, clamp=False), truth.evaluate(t, clamp=False),
+                                   atol=1e-5)
+    # Beyond the last frame the frames show nothing new: the pixel whose effective time
+    # reaches furthest holds its value; the truth goes on changing.
+    last, later = best.evaluate(1.0, clamp=False), best.evaluate(1.5, clamp=False)
+    reach = truth.R[..., 3] * 1.0 - truth.O[..., 3]
+    furthest = np.unravel_index(np.argmax(reach), reach.shape)
+    assert later[furthest][3] == pytest.approx(last[furthest][3], abs=1e-6)
+    assert abs(truth.evaluate(1.5, clamp=False)[furthest][3] - last[furthest][3]) > 0.02
