@@ -735,8 +735,12 @@ def fit_parameter(
         if (aligned & gradual).sum() >= 2:
             aligned = aligned & gradual
         if reliable.sum() < 2:
-            raise FitError(f"parameter {name}: the subset iteration lost every changing pixel "
-                           f"(iteration {it + 1}); the data may be too noisy to fit")
+            # The change test passed pixels no curve explains better than their mean (a
+            # change well below the noise, or chance): nothing here can be told from
+            # noise, so the parameter is left flat, as one that does not change.
+            if progress:
+                progress(n_pix)
+            return _flat_result(report, mean, n_obs, cost_const, sigma, shape)
         (A, D, R, O), _ = normalize_factors(res.A, res.D, res.R, res.O, aligned)
         report.trace.append((clock() - t0,
                              float(np.sqrt(res.cost.sum() / max(res.n_obs.sum(), 1)))))
@@ -802,7 +806,7 @@ def fit_parameter(
     significant = state["significant"]
     _fill_from_nearest(maps, valid_px, shape)
     (A, D, R, O), gauge = normalize_factors(*maps, valid_px)
-    phi = phi.reparametrized(*gauge)
+    phi = _reached(phi.reparametrized(*gauge), R[valid_px], O[valid_px])
     j0, j1 = phi.domain
     tol = 0.01 * (j1 - j0)
     report.domain = phi.domain
@@ -993,6 +997,21 @@ def _amplitude_bound(data_range: float, phi: PhiCurve, options: FitOptions) -> f
     if not phi_range > 0 or not data_range > 0:
         return np.inf
     return options.amplitude_bound * data_range / phi_range
+
+
+def _reached(phi: PhiCurve, R: np.ndarray, O: np.ndarray) -> PhiCurve:
+    """``phi`` over the part of its J that the pixels' final effective times ``[-O, R - O]``
+    reach (Eq. 3 again, now that every pixel is solved).
+
+    J was chosen from the subset before the full-resolution solve moved its pixels; an
+    end no pixel reaches holds only what the spline made of no data (its end slope,
+    carried on), and every extrapolation past the pixels' range would be clamped to it.
+    """
+    j0, j1 = phi.domain
+    low, high = max(j0, float(np.min(-O))), min(j1, float(np.max(R - O)))
+    if (low, high) == (j0, j1) or not high - low > 1e-6 * (j1 - j0):
+        return phi
+    return phi.resampled((low, high))
 
 
 def _domain(R: np.ndarray, O: np.ndarray, trim: float = 0.005) -> tuple[float, float]:

@@ -41,7 +41,10 @@ def test_a_family_pair_also_separates():
     one, _ = fit_staf(sample.tsv)
     two, _report = fit_staf_curves(sample.tsv, 2)
     assert two.n_curves == 2
-    assert _error(two, sample) < 0.5 * _error(one, sample)
+    # 0.60 of the single set's error: since phi's end slopes are pulled flat (issue 36)
+    # the single set fits this pair 21% better than it did (0.84 against 1.07 of the
+    # noise), the two sets as well as before (0.51 against 0.50).
+    assert _error(two, sample) < 0.65 * _error(one, sample)
 
 
 def test_multi_curve_models_round_trip_and_evaluate_per_label(tmp_path):
@@ -93,11 +96,6 @@ def test_fit_staf_command_line_with_curves(tmp_path):
     assert bad.returncode == 1 and "--curves" in bad.stderr
 
 
-# Fails on this workplace's current machines (AMD EPYC, AVX-512) at the commit that last
-# passed CI as well, and nowhere in this test's own code: the auto choice stops at two
-# sets. Issue 36 sweeps the fit's stability instead of single seeded cases.
-@pytest.mark.xfail(reason="fails at HEAD on AVX-512 machines too (2 sets chosen); issue 36",
-                   strict=False)
 def test_auto_finds_three_processes_past_a_two_set_fit_that_pays_little():
     """A third process (a fall) on a strip: two sets help little, three explain it."""
     from pipeline.core.phi import PhiCurve

@@ -6,6 +6,7 @@ residual of about sigma * sqrt((F - 4) / F) against the data. The sweep
 (:mod:`pipeline.fit.stability`) scores against the noise-free truth instead.
 """
 
+import itertools
 
 import numpy as np
 import pytest
@@ -29,7 +30,9 @@ from pipeline.fit import fit_staf
 from pipeline.fit.stability import (
     AXES,
     CENTRE,
+    SweepPoint,
     best_phi_model,
+    score_point,
     sweep_points,
 )
 
@@ -214,11 +217,7 @@ def test_nan_inf_and_negative_inputs_are_excluded_and_counted():
     assert_at_noise_level(model, s, mask=alive)
 
 
-# Three frames: Ks 2.65x its noise on this workplace's current machines (AMD EPYC,
-# AVX-512), at the commit that last passed CI as well. Issue 36 sweeps frames (6-30)
-# and noise instead of single seeded cases.
-@pytest.mark.parametrize("frames", [2, pytest.param(3, marks=pytest.mark.xfail(
-    reason="Ks 2.65x the noise at HEAD on AVX-512 machines too; issue 36", strict=False))])
+@pytest.mark.parametrize("frames", [2, 3])
 def test_very_few_frames(frames):
     s = synthesize("drying", SHAPE, frames, noise=0.01, seed=8)
     model, _ = fit_staf(s.tsv)
@@ -282,8 +281,39 @@ def test_impossible_fits_raise_clear_errors():
 
 
 # --------------------------------------------------------------------------- the sweep
-# pipeline.fit.stability: stiffness and sparsity as axes.
+# pipeline.fit.stability: stiffness and sparsity as axes. The fast part: the centre's
+# timescale x frames grid and the position, share and noise axes at two seeds, 16 x 16.
 SWEEP = sweep_points(seeds=(0, 1))
+
+
+def _known_hole(point, name) -> float:
+    """How far over its budget a point may be, where the sweep found a hole this issue
+    left open (the benchmark's docs):
+
+    - without noise, the budget is the floor alone (1e-3 of the peak), and the smooth
+      phi's 128 segments round a change of 0.3 frame intervals off by up to 3.1x it
+      (7.4x for Ks); a finer layout fixes these and rings on a true discontinuity;
+    - Ks decays from its onset at once (its slope jumps from 0): the spline rounds the
+      kink off, by up to 1.36x at 15-30 frames and 1% noise.
+    """
+    if point.noise == 0:
+        return 8.0 if name == "Ks" else 4.0
+    return 1.4 if name == "Ks" and point.timescale <= 0.3 else 1.0
+
+
+@pytest.mark.parametrize("point", SWEEP, ids=lambda p: (
+    f"{p.timescale:g}-{p.position}-{p.share:g}-{p.frames}f-{p.noise:g}-s{p.seed}"))
+def test_sweep_point_fits_within_its_budget_at_the_frames(point):
+    row = score_point(point, (16, 16))
+    assert "error" not in row, row.get("error")
+    for name, p in row["parameters"].items():
+        assert p["finite"], name
+        ratio = p["frames"] / p["frames_budget"]
+        assert ratio <= _known_hole(point, name), (name, ratio)
+        # A pixel the change does not touch has nothing to identify.
+        assert not p["identifiable_untouched"], name
+        if point.share == 0:
+            assert p["identifiable_touched"] is None
 
 
 def test_sweep_points_cover_every_axis_once():
@@ -341,3 +371,44 @@ def test_the_best_phi_is_exact_at_the_frames_and_holds_what_they_saw():
     furthest = np.unravel_index(np.argmax(reach), reach.shape)
     assert later[furthest][3] == pytest.approx(last[furthest][3], abs=1e-6)
     assert abs(truth.evaluate(1.5, clamp=False)[furthest][3] - last[furthest][3]) > 0.02
+
+
+@pytest.mark.parametrize("frames", [6, 8, 10])
+def test_an_all_step_like_parameter_with_few_frames_fits(frames):
+    """Every pixel steps within a frame interval: the smooth phi rang across the gap the
+    observations leave at the step (to 10x the step), the amplitude bound followed the
+    ringing, and whole parameters fitted 3-14x their budget (5 of these 24 fits)."""
+    for timescale, seed in itertools.product((0.02, 0.1), range(4)):
+        row = score_point(SweepPoint(timescale, "between", 1.0, frames, 0.01, seed), (24, 24))
+        for name, p in row["parameters"].items():
+            assert p["frames"] <= p["frames_budget"], (timescale, seed, name)
+
+
+def test_a_change_far_below_the_noise_is_left_flat_not_refused():
+    """A change over 100 frame intervals seen in 6: the change test passes a few pixels
+    by chance, no curve explains them better than their mean; the fit said 'the subset
+    iteration lost every changing pixel' and stopped."""
+    truth = stiff_truth((16, 16), 6, timescale=100.0)
+    sample = render_tsv(truth, np.linspace(0, 1, 6), noise=0.01)
+    model, report = fit_staf(sample.tsv)
+    assert_finite(model)
+    assert all(p.flat for p in report.parameters)
+    assert not model.identifiable.any()
+    # The mean of each pixel: within the noise of the truth (the change is a fraction of
+    # the noise over the whole sequence, so the residual to the data keeps it).
+    error = model.evaluate_frames(sample.tsv.time.times) - sample.clean
+    rms = np.sqrt(np.mean(error.reshape(-1, 5) ** 2, axis=0))
+    assert (rms <= 1.1 * sample.noise_sigma).all(), rms / sample.noise_sigma
+
+
+def test_phi_ends_where_the_pixels_effective_times_end():
+    """J is the union of the pixels' [-O, R - O] after the full-resolution solve, not the
+    subset's: an end no pixel reaches held the spline's guess, and every extrapolation
+    past the pixels clamped to it."""
+    s = synthesize("rusting", SHAPE, 15, noise=0.01, seed=3)
+    model, _ = fit_staf(s.tsv)
+    for k, phi in enumerate(model.phi):
+        valid = model.valid[..., k]
+        low = float(np.min(-model.O[..., k][valid]))
+        high = float(np.max(model.R[..., k][valid] - model.O[..., k][valid]))
+        assert low - 1e-4 <= phi.domain[0] and phi.domain[1] <= high + 1e-4, k
