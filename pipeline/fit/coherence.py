@@ -20,9 +20,12 @@ them do not. This step makes (log R, O) coherent where the data allows it:
    costs far more than the prior, so it stays; along a flat direction the
    prior decides;
 3. a coherent solution that fits no worse is taken; the others in order of
-   what they cost, while the parameter's RMS residual stays within
-   ``coherence_rms_budget`` of what it was (so the reconstruction error
-   stays: where few frames leave every pixel an exact fit, few are taken);
+   what they cost, while the parameter's RMS residual stays within its budget
+   of what it was (``staf_fit.coherence_budget``: ``coherence_rms_budget``, or
+   what the noise alone costs a pixel whose rate and offset are given, where
+   that is more: ``sqrt((F - 2) / (F - 4))`` with F frames, so the
+   reconstruction error stays at the noise's; where four factors leave every
+   pixel an exact fit, few are taken);
 4. pixels that do not change significantly (A ~ 0: R and O unidentifiable)
    take the reference's R and O, with A and D fitted for them, instead of the
    neutral R = 1, O = 0 that would not interpolate with their neighbours;

@@ -74,8 +74,12 @@ class FitOptions:
         The scales: of log R, and of O as a fraction of the length of J.
     coherence_rms_budget
         How much the coherence step may raise a parameter's RMS residual
-        (relative): coherent solutions that fit no worse are always taken,
-        the others in order of their cost while the total stays within it.
+        (relative), at least: coherent solutions that fit no worse are always
+        taken, the others in order of their cost while the total stays within
+        it, or within what the noise alone costs a pixel whose rate and offset
+        its neighbours give where that is more (``sqrt((F - 2) / (F - 4)) - 1``
+        with F frames: 0.09 at 15, 0.15 at 10, 0.41 at 6;
+        :func:`pipeline.fit.staf_fit.coherence_budget`).
     """
 
     subset_size: int = 400

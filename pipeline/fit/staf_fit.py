@@ -71,7 +71,7 @@ class ParameterReport:
     name: str
     rms: float = 0.0
     #: The RMS of the full-resolution solve before the coherence step took its moves (the
-    #: step keeps ``rms`` within ``1 + coherence_rms_budget`` of it); ``rms`` without it.
+    #: step keeps ``rms`` within ``1 + coherence_budget(...)`` of it); ``rms`` without it.
     rms_before_coherence: float = 0.0
     noise_sigma: float = 0.0
     noise_source: str = "residuals"
@@ -791,16 +791,20 @@ def fit_parameter(
     del parts
     report.rms_before_coherence = float(np.sqrt(state["cost"][valid_px].sum()
                                                 / max(int(n_obs[valid_px].sum()), 1)))
+    cohered = np.zeros(n_pix, bool)
     if options.coherence:
         t0 = clock()
         state, cohered = _cohere(state, cost_const, k, times, source, scale, phi, settings,
-                                 noise_var, span, valid_px, shape, bands, options, run, name)
+                                 noise_var, span, valid_px, shape, bands, options, run, name,
+                                 coherence_budget(options, n_obs[valid_px]))
         report.pixels_cohered = int(cohered.sum())
         report.timings_s["coherence"] = clock() - t0
         t0 = clock()
     cost = state["cost"]
-    _residual_statistics(report, cost[valid_px], n_obs[valid_px],
-                         np.where(state["significant"][valid_px], 4, 2), sigma)
+    # A pixel the coherence step moved takes its rate and offset from its neighbours:
+    # two factors fitted to its own data, as the step's budget counts it.
+    free = np.where(state["significant"] & ~cohered, 4, 2)
+    _residual_statistics(report, cost[valid_px], n_obs[valid_px], free[valid_px], sigma)
     maps = [state[key] for key in ("A", "D", "R", "O")]
     confidence, identifiable = state["confidence"], state["identifiable"]
     significant = state["significant"]
@@ -819,19 +823,36 @@ def fit_parameter(
     return _Factors(A, D, R, O, phi, confidence, valid_px, identifiable), report
 
 
+def coherence_budget(options: FitOptions, n_obs: np.ndarray) -> float:
+    """How much the coherence step may raise a parameter's RMS residual (relative).
+
+    A pixel that takes its rate and offset from its neighbours keeps two of its four
+    factors free: at the noise level its RMS residual over ``F`` observations rises
+    from ``sigma sqrt((F - 4) / F)`` to ``sigma sqrt((F - 2) / F)``, a factor
+    ``sqrt((F - 2) / (F - 4))`` (1.04 at 30 frames, 1.09 at 15, 1.15 at 10, 1.41 at 6).
+    The budget is that, with ``F`` the median observations per pixel, or
+    ``options.coherence_rms_budget`` where that is more (or where four factors fit
+    every pixel exactly, ``F <= 4``).
+    """
+    frames = float(np.median(n_obs)) if n_obs.size else 0.0
+    if frames <= 4:
+        return options.coherence_rms_budget
+    return max(options.coherence_rms_budget, float(np.sqrt((frames - 2) / (frames - 4))) - 1)
+
+
 def _cohere(state, cost_const, k, times, source, scale, phi, settings, noise_var, span,
-            valid_px, shape, bands, options, run, name) -> tuple[dict, np.ndarray]:
+            valid_px, shape, bands, options, run, name,
+            rms_budget: float) -> tuple[dict, np.ndarray]:
     """The spatial-coherence passes (:mod:`pipeline.fit.coherence`) over the bands, and
     the mask of pixels whose solution they replaced.
 
     The candidates that do not raise a pixel's residual are taken; the others in
     order of what they cost, while the parameter's total residual stays within
-    ``(1 + coherence_rms_budget)^2`` of what it was before (the RMS within
-    ``coherence_rms_budget``).
+    ``(1 + rms_budget)^2`` of what it was before (the RMS within ``rms_budget``,
+    :func:`coherence_budget`).
     """
     w = shape[1]
-    budget = ((1.0 + options.coherence_rms_budget) ** 2 - 1.0) * float(
-        state["cost"][valid_px].sum())
+    budget = ((1.0 + rms_budget) ** 2 - 1.0) * float(state["cost"][valid_px].sum())
     prior = (options.coherence_weight * noise_var / options.coherence_rate_scale**2,
              options.coherence_weight * noise_var / (options.coherence_offset_scale * span)**2)
     cohered = np.zeros(valid_px.shape, bool)

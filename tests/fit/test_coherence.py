@@ -6,6 +6,7 @@ import pytest
 from pipeline.core.synthetic import synthesize
 from pipeline.fit import FitOptions, fit_staf
 from pipeline.fit.coherence import reference_fields
+from pipeline.fit.staf_fit import coherence_budget
 from pipeline.render.texel_check import interpolated_radiance, outside_texel_range, texel_radiance
 
 TIMES = (0.0, 0.5, 1.0, 1.25)
@@ -67,6 +68,37 @@ def test_the_coherence_budget_keeps_the_residual_where_few_frames_fit_every_pixe
                 seed, p.name, p.rms / max(p.rms_before_coherence, 1e-30))
             moved += p.rms > p.rms_before_coherence
     assert moved  # the budget was spent somewhere: the bound is what held it
+
+
+def test_the_budget_is_what_the_noise_costs_a_pixel_whose_rate_and_offset_are_given():
+    options = FitOptions()
+    for frames, expected in ((30, 0.045), (15, np.sqrt(13 / 11) - 1), (10, np.sqrt(8 / 6) - 1),
+                             (6, np.sqrt(2) - 1), (4, 0.045), (3, 0.045)):
+        n_obs = np.full(100, frames)
+        n_obs[:10] = 2  # a few pixels with missing frames do not move the median
+        assert coherence_budget(options, n_obs) == pytest.approx(expected)
+    assert coherence_budget(FitOptions(coherence_rms_budget=0.5), np.full(9, 10)) == 0.5
+
+
+def test_ten_frames_of_rust_give_maps_that_interpolate():
+    """Ten frames: the step's budget at 30 frames (4.5%) left 10-16% of the pixels of the
+    rusting sample outside their texels' range; the noise's own budget at 10 frames
+    (15%) brings them within 1%, and the maps no further from the truth than pixel by
+    pixel (issue 36; at 6 frames, and on decay's first frame, the maps still blotch)."""
+    sample = synthesize("rusting", (48, 48), 10, noise=0.01, seed=0)
+    alone, _ = fit_staf(sample.tsv, FitOptions(coherence=0))
+    coherent, report = fit_staf(sample.tsv)
+    assert max(outside(alone)) > 0.1
+    assert max(outside(coherent)) <= 0.01
+
+    def error(model):  # against the truth, per parameter
+        diff = model.evaluate_frames(sample.tsv.time.times) - sample.clean
+        return np.sqrt(np.mean(diff.reshape(-1, 5) ** 2, axis=0))
+
+    budget = coherence_budget(FitOptions(), np.full(4, 10))
+    assert (error(coherent) <= (1 + budget) * error(alone)).all()
+    for p in report.parameters:  # the residual to the data: within the budget
+        assert p.rms <= (1 + budget) * p.rms_before_coherence + 1e-12, p.name
 
 
 def test_reference_fields_take_the_median_of_changing_neighbours_then_the_mean():
