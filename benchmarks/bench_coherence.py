@@ -11,7 +11,8 @@ process, on the same data, one after the other.
 Samples:
 
 - the four synthetic families x seeds 0, 1, 2 at 64x64 and 400x400, 30 frames,
-  1% noise (``--quick``: 64x64 only);
+  1% noise (``--quick``: 64x64 only; ``--frames 6,10,15,30``: at each frame count;
+  ``--synthetic-only``: these alone);
 - the demo's captured sample: the simulated dome capture of a drying sample
   (32x32 texels, 12 frames; ``--capture`` a capture folder already calibrated,
   else one is made), through ``staf fit brdf`` (whose sensor-model noise the
@@ -229,18 +230,26 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="64x64 synthetic samples only")
     parser.add_argument("--capture", type=Path, help="a calibrated capture folder")
     parser.add_argument("--repeats", type=int, default=3, help="timing runs per fit")
+    parser.add_argument("--no-timing", action="store_true", help="leave out the fit timing")
     parser.add_argument("--timing-only", action="store_true", help="only the fit timing")
+    parser.add_argument("--frames", default="30",
+                        help="frame counts of the synthetic samples, comma-separated "
+                             "(e.g. 6,10,15,30)")
+    parser.add_argument("--synthetic-only", action="store_true",
+                        help="leave out the demo capture and the Columbia-format sample")
     args = parser.parse_args()
+    frame_counts = [int(f) for f in args.frames.split(",")]
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     _warm_up()
     import os
 
-    print(f"load average before timing: {os.getloadavg()[0]:.2f}")
-    timing_rows, timing_text = timing((64,) if args.quick else (64, 400), args.repeats)
-    print(timing_text, flush=True)
-    (out / "timing.txt").write_text(timing_text + "\n")
-    (out / "timing.json").write_text(json.dumps(timing_rows, indent=1) + "\n")
+    if not args.no_timing:
+        print(f"load average before timing: {os.getloadavg()[0]:.2f}")
+        timing_rows, timing_text = timing((64,) if args.quick else (64, 400), args.repeats)
+        print(timing_text, flush=True)
+        (out / "timing.txt").write_text(timing_text + "\n")
+        (out / "timing.json").write_text(json.dumps(timing_rows, indent=1) + "\n")
     if args.timing_only:
         return 0
 
@@ -257,15 +266,19 @@ def main() -> int:
         print(_table(rows[-1:]).splitlines()[-1], flush=True)
 
     print(_table([]), flush=True)
-    record(demo_capture_tsv(out, args.capture), "demo capture")
-    charring = synthesize("charring", (100, 100), 30, noise=0.01, seed=7)
-    cave = read_cave_sample(write_columbia(charring.tsv, work / "tvBTF90"))
-    record(cave.tsv, "Columbia-format char")
+    if not args.synthetic_only:
+        record(demo_capture_tsv(out, args.capture), "demo capture")
+        charring = synthesize("charring", (100, 100), 30, noise=0.01, seed=7)
+        cave = read_cave_sample(write_columbia(charring.tsv, work / "tvBTF90"))
+        record(cave.tsv, "Columbia-format char")
     for size in (64,) if args.quick else (64, 400):
-        for family in FAMILIES:
-            for seed in (0, 1, 2):
-                record(synthesize(family, (size, size), 30, noise=0.01, seed=seed).tsv,
-                       f"{family} s{seed} {size}")
+        for frames in frame_counts:
+            for family in FAMILIES:
+                for seed in (0, 1, 2):
+                    label = f"{family} s{seed} {size}" + (
+                        f" F{frames}" if len(frame_counts) > 1 else "")
+                    record(synthesize(family, (size, size), frames, noise=0.01,
+                                      seed=seed).tsv, label)
     shutil.rmtree(work, ignore_errors=True)
     table = _table(rows)
     worst = max(max(r["after"]["outside"]) for r in rows)
