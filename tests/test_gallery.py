@@ -21,7 +21,9 @@ def test_gallery_renders_every_application(tmp_path):
     for name in names:
         assert (tmp_path / "gallery" / name / "animation.gif").is_file()
     errors = summary["applications"]["two_processes_2_curves"]["rms_error_over_noise"]
-    assert errors["2 curves"] < 0.5 * errors["1 curve"]
+    # The pair of tests/fit/test_multi.py: since phi's end slopes are pulled flat (issue
+    # 36) the single set fits it 0.86 of the noise (was 1.07), the two sets 0.49.
+    assert errors["2 curves"] < 0.65 * errors["1 curve"]
     with Image.open(tmp_path / "gallery" / "gallery.png") as sheet:
         assert sheet.size[1] > 9 * 20
     assert json.loads((tmp_path / "gallery" / "gallery.json").read_text())["spp"] == 2
