@@ -33,7 +33,14 @@ import numpy as np
 
 from pipeline.core.params import PARAMETER_NAMES
 from pipeline.core.synthetic import ONSET_POSITIONS
-from pipeline.fit.stability import AXES, CENTRE, over_budget, score_point, sweep_points
+from pipeline.fit.stability import (
+    AXES,
+    CENTRE,
+    budget_ratio,
+    over_budget,
+    score_point,
+    sweep_points,
+)
 
 
 def _key(row) -> tuple:
@@ -48,7 +55,7 @@ def _worst_by_point(rows, place: str | None = None) -> dict:
     for row in rows:
         entry = out.setdefault(_key(row), {n: 0.0 for n in PARAMETER_NAMES})
         for name, p in row["parameters"].items():
-            ratio = max(p[where] / p[f"{where}_budget"] for where in places)
+            ratio = max(budget_ratio(p, where) for where in places)
             entry[name] = max(entry[name], ratio if p["finite"] else np.inf)
     return out
 
@@ -59,9 +66,9 @@ def write_table(path: Path, rows, seconds: float) -> None:
     lines = ["# Stability sweep", "",
              f"{len(rows)} fits ({len(worst)} configurations x seeds) in {seconds:.0f} s; "
              f"fit time median {np.median(fit_times):.2f} s, max {max(fit_times):.2f} s.", "",
-             "Worst error / budget over the seeds (budget: 1.1 x noise + 1e-3 of the peak; "
-             "extrapolated, plus the error of holding the frames' values). Over 1 is over "
-             "budget.", "",
+             "Worst error / budget over the seeds (budget: 1.1 x noise + 1e-3 of the peak "
+             "+ what the best phi the frames allow misses; pipeline/fit/stability.py). Over "
+             "1 is over budget.", "",
              "| position | timescale (frames) | frames | share | noise | "
              + " | ".join(PARAMETER_NAMES) + " |",
              "|---" * (5 + len(PARAMETER_NAMES)) + "|"]

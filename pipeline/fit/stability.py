@@ -117,12 +117,6 @@ def best_phi_model(truth, times, n_samples: int = FitOptions.phi_samples):
     return StafModel(truth.A, truth.D, truth.R, truth.O, tuple(phi), truth.time)
 
 
-def best_phi_error(truth, best, at: float) -> np.ndarray:
-    """``(H, W, 5)``: ``truth`` minus its :func:`best_phi_model` ``best`` at global time
-    ``at``, the error the best phi these frames allow makes there."""
-    return truth.evaluate(at, clamp=False) - best.evaluate(at, clamp=False)
-
-
 def _rms(x: np.ndarray, where: np.ndarray) -> float:
     return float(np.sqrt(np.mean(x[where] ** 2))) if where.any() else 0.0
 
@@ -155,11 +149,13 @@ def score_point(point: SweepPoint, shape=(24, 24), options: FitOptions | None = 
     best = best_phi_model(truth, times, max(phi.n_samples for phi in model.phi))
     fitted = model.evaluate_frames(times, clamp=False)
     frames_error = (fitted - sample.clean).reshape(-1, len(peak))
-    frames_best = np.stack([best_phi_error(truth, best, t) for t in times]).reshape(-1, len(peak))
-    extra = np.stack([model.evaluate(t, clamp=False) - truth.evaluate(t, clamp=False)
-                      for t in EXTRAPOLATED])
-    hold = np.stack([best_phi_error(truth, best, t) for t in EXTRAPOLATED])
-    far = np.stack([model.evaluate(t, clamp=False) for t in (-10.0, 10.0)])
+    # what the best phi these frames allow misses of the truth, at the frames and beyond
+    frames_best = (truth.evaluate_frames(times, clamp=False)
+                   - best.evaluate_frames(times, clamp=False)).reshape(-1, len(peak))
+    truth_beyond = truth.evaluate_frames(EXTRAPOLATED, clamp=False)
+    extra = model.evaluate_frames(EXTRAPOLATED, clamp=False) - truth_beyond
+    hold = truth_beyond - best.evaluate_frames(EXTRAPOLATED, clamp=False)
+    far = model.evaluate_frames((-10.0, 10.0), clamp=False)
     touched = truth.A != 0
     parameters = {}
     for k, name in enumerate(PARAMETER_NAMES):
@@ -183,11 +179,10 @@ def score_point(point: SweepPoint, shape=(24, 24), options: FitOptions | None = 
     return {**asdict(point), "seconds": seconds, "parameters": parameters}
 
 
-def worst_ratio(row: dict) -> float:
-    """The largest error-to-budget ratio of a scored point, over parameters and places."""
-    return max(max(p["frames"] / p["frames_budget"],
-                   p["extrapolated"] / p["extrapolated_budget"])
-               for p in row["parameters"].values())
+def budget_ratio(p: dict, place: str) -> float:
+    """A scored parameter's (:func:`score_point`) error over its budget at ``place``,
+    ``"frames"`` or ``"extrapolated"``: over 1 is over budget."""
+    return p[place] / p[f"{place}_budget"]
 
 
 def over_budget(rows) -> list[str]:
@@ -200,9 +195,8 @@ def over_budget(rows) -> list[str]:
         for name, p in row["parameters"].items():
             if not p["within"]:
                 lines.append(f"{_label(row)}: {name} "
-                             f"{p['frames'] / p['frames_budget']:.2f}x at the frames, "
-                             f"{p['extrapolated'] / p['extrapolated_budget']:.2f}x "
-                             "extrapolated")
+                             f"{budget_ratio(p, 'frames'):.2f}x at the frames, "
+                             f"{budget_ratio(p, 'extrapolated'):.2f}x extrapolated")
     return lines
 
 

@@ -32,6 +32,7 @@ from pipeline.fit.stability import (
     CENTRE,
     SweepPoint,
     best_phi_model,
+    budget_ratio,
     score_point,
     sweep_points,
 )
@@ -308,7 +309,7 @@ def test_sweep_point_fits_within_its_budget_at_the_frames(point):
     assert "error" not in row, row.get("error")
     for name, p in row["parameters"].items():
         assert p["finite"], name
-        ratio = p["frames"] / p["frames_budget"]
+        ratio = budget_ratio(p, "frames")
         assert ratio <= _known_hole(point, name), (name, ratio)
         # A pixel the change does not touch has nothing to identify.
         assert not p["identifiable_untouched"], name
