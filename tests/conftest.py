@@ -1,6 +1,9 @@
 """Shared fixtures: synthetic samples are deterministic, so they are cached per session."""
 
 import functools
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -40,3 +43,19 @@ def component_stage():
         return stage, UsdShade.Material.Define(stage, "/Asset/M")
 
     return make
+
+
+@pytest.fixture
+def benchmark_smoke(tmp_path):
+    """``benchmark_smoke(script, timeout)`` -> the finished process: ``benchmarks/SCRIPT
+    --smoke --out TMP`` run as a user runs it, a new process; exit 0 asserted (with the
+    tail of its stderr). Its outputs are in ``tmp_path``."""
+
+    def run(script: str, timeout: float):
+        bench = Path(__file__).resolve().parents[1] / "benchmarks" / script
+        done = subprocess.run([sys.executable, str(bench), "--smoke", "--out", str(tmp_path)],
+                              capture_output=True, text=True, timeout=timeout)
+        assert done.returncode == 0, done.stderr[-3000:]
+        return done
+
+    return run

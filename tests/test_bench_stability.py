@@ -6,19 +6,12 @@ is written.
 """
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 from pipeline.fit.stability import sweep_points
 
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_stability.py"
 
-
-def test_the_stability_benchmark_runs_in_its_smoke_mode(tmp_path):
-    done = subprocess.run([sys.executable, str(BENCH), "--smoke", "--out", str(tmp_path)],
-                          capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stderr[-3000:]
+def test_the_stability_benchmark_runs_in_its_smoke_mode(benchmark_smoke, tmp_path):
+    done = benchmark_smoke("bench_stability.py", timeout=600)
     result = json.loads((tmp_path / "stability.json").read_text())
     points = sweep_points(seeds=(0,))
     assert len(result["rows"]) == len(points)

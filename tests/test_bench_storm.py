@@ -7,17 +7,10 @@ library only, Cycles through Blender's importer and through OSL).
 """
 
 import json
-import subprocess
-import sys
-from pathlib import Path
-
-BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_storm.py"
 
 
-def test_the_renderer_benchmark_runs_in_its_smoke_mode(tmp_path):
-    done = subprocess.run([sys.executable, str(BENCH), "--smoke", "--out", str(tmp_path)],
-                          capture_output=True, text=True, timeout=1200)
-    assert done.returncode == 0, done.stderr[-3000:]
+def test_the_renderer_benchmark_runs_in_its_smoke_mode(benchmark_smoke, tmp_path):
+    benchmark_smoke("bench_storm.py", timeout=1200)
     result = json.loads((tmp_path / "bench_storm.json").read_text())
     [row] = result["lobe_sweep"]
     paths = ("storm", "storm_portable", "glsl_portable", "cycles", "cycles_osl")
