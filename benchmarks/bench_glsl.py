@@ -42,7 +42,8 @@ def _frames(asset: Path, out: Path, renderer: str, times, size: int) -> tuple[fl
     from pipeline.core.exr import read_exr_channels
     from pipeline.render.shot import render
 
-    report = render(asset, out, list(times), renderer=renderer, spp=64, resolution=(size, size))
+    report = render(asset, out, list(times), renderer=renderer, spp=64, resolution=(size, size),
+                    overwrite=True)
     seconds = [f["seconds"] for f in report["frames"]]
     images = [read_exr_channels(out / f["file"], tuple("RGB")) for f in report["frames"]]
     return float(np.median(seconds[1:])), images

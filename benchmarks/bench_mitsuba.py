@@ -146,7 +146,7 @@ def lookdev_timelapse(size: int, frames: int, out: Path) -> dict:
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
         report = render(layer, work / "frames", list(np.linspace(0.0, 1.0, frames)), spp=64,
-                        resolution=(size, size), progress=count)
+                        resolution=(size, size), progress=count, overwrite=True)
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
     seconds = [f["seconds"] for f in report["frames"]]

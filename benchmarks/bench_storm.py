@@ -158,7 +158,7 @@ def _render_all(shot: Path, out: Path, codes, resolution, spp, paths) -> dict:
         frames[name] = []
         for source, run_codes, folder in runs:
             report = render(source, folder, run_codes, renderer=renderer, portable=portable,
-                            spp=spp, resolution=resolution)
+                            spp=spp, resolution=resolution, overwrite=True)
             frames[name] += [read_exr_channels(folder / f["file"], tuple("RGB"))
                              .astype(np.float64) for f in report["frames"]]
         reports[name] = report
@@ -301,7 +301,7 @@ def textured(root: Path, processes, times, paths, size, resolution) -> dict:
     for process in processes:
         layer = _fitted_asset(root, process, size, 12)
         report = crosscheck(layer, root / f"cc_{process}", times, resolution=resolution,
-                            spp=64, renderers=("mitsuba", *paths))
+                            spp=64, renderers=("mitsuba", *paths), overwrite=True)
         rows = {"sphere": report["times"]}
         shot = _hand_written_shot(root / f"shot_{process}.usda", layer, times)
         frames, _ = _render_all(shot, root / f"shot_{process}", list(range(len(times))),
@@ -334,6 +334,8 @@ def _nearest_filtered_copy(layer: Path, root: Path) -> Path:
     network's own (the library network reads its texels with ``texelFetch``)."""
     from pxr import Sdf
 
+    from pipeline.core.manifest import MANIFEST, sha256
+
     version = root / "nearest_filtered" / layer.parent.name
     shutil.copytree(layer.parent, version)
     for path in version.rglob("*"):  # published files are sealed read-only
@@ -355,6 +357,11 @@ def _nearest_filtered_copy(layer: Path, root: Path) -> Path:
         sdf.Save()
     if not edited:
         raise RuntimeError(f"{layer}: no image node of the portable network was found")
+    # A version of its own: its manifest says what its edited layers now hold (every
+    # reader checks a version against its manifest before it uses it).
+    manifest = json.loads((version / MANIFEST).read_text())
+    manifest["files"] = {rel: sha256(version / rel) for rel in manifest["files"]}
+    (version / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
     return version / layer.name
 
 
@@ -372,7 +379,7 @@ def run_times(root: Path, layer: Path, times, resolution) -> tuple[dict, dict]:
             ("storm_portable_nearest", "storm", True, nearest),
             ("cycles", "cycles", False, layer)):
         report = render(source, root / f"time_{name}", times, renderer=renderer,
-                        portable=portable, spp=64, resolution=resolution)
+                        portable=portable, spp=64, resolution=resolution, overwrite=True)
         per_frame = [f["seconds"] for f in report["frames"]]
         seconds[name] = {"first_frame": per_frame[0],
                          "median_after_first": float(np.median(per_frame[1:] or per_frame)),

@@ -125,7 +125,7 @@ def main(argv=None) -> int:
 
         t0 = time.perf_counter()
         report = render(layer, args.work / "storm", [0.5, 0.5, 0.5], renderer="storm",
-                        resolution=(1024, 1024), layout="sphere", spp=1)
+                        resolution=(1024, 1024), layout="sphere", spp=1, overwrite=True)
         per_frame = [f["seconds"] for f in report["frames"]]
         result["storm_1024"] = {"seconds_per_frame": per_frame,
                                 "total_s": round(time.perf_counter() - t0, 2),

@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 from .core import interrupts
+from .core import sizes as S
 from .core.errors import InputError, StafError
 
 
@@ -352,30 +353,32 @@ def cmd_calibrate(args) -> int:
     return 0
 
 
-def _render_times(args) -> list[float]:
+def _render_times(args) -> list[float] | None:
+    """The time codes asked for; None: the shot's own range (an asset's lookdev times)."""
     from .render.shot import parse_frames
 
     if args.frames is not None:
         return parse_frames(args.frames)
     if args.time is not None:
         return [args.time]
-    return [0.0, 0.5, 1.0]
+    return None
 
 
 def cmd_render(args) -> int:
     from .core.progress import progress_bar
-    from .render.shot import render
+    from .render.shot import ASSET_TIMES, render
 
     times = _render_times(args)
     resolution = args.res
     if (args.path / "model.json").is_file():
-        return _render_model_folder(args, times)
+        return _render_model_folder(args, times or list(ASSET_TIMES))
     args.renderer = args.renderer or "mitsuba"
     if args.compare:
         from .render.crosscheck import crosscheck
 
-        report = crosscheck(args.path, args.out, times, resolution=resolution or (256, 256),
-                            spp=args.spp)
+        report = crosscheck(args.path, args.out, times or list(ASSET_TIMES),
+                            resolution=resolution or (256, 256),
+                            spp=args.spp, overwrite=args.overwrite)
         if args.json:
             _print_json(report)
         else:
@@ -400,7 +403,7 @@ def cmd_render(args) -> int:
     report = render(args.path, args.out, times, renderer=args.renderer, spp=args.spp,
                     resolution=resolution, camera=args.camera, display=args.display,
                     view=args.view, progress=progress_bar("render", "frame"),
-                    portable=args.portable)
+                    portable=args.portable, overwrite=args.overwrite)
     for warning in report["warnings"]:
         print(f"staf: warning: {warning}", file=sys.stderr)
     if args.json:
@@ -531,21 +534,37 @@ def cmd_trim(args) -> int:
     from .publish.asset import trim
 
     entry = trim(args.asset, args.scene, resolution=args.resolution)
+    report = json.loads((entry.parent / "report.json").read_text())["trim"]
     if args.json:
-        _print_json({"entry": str(entry), "version": entry.parent.name})
-    else:
-        print(entry)
+        _print_json({"entry": str(entry), "version": entry.parent.name,
+                     "bytes_left_out": report["bytes_left_out"]})
+        return 0
+    print(entry)
+    left_out = report["bytes_left_out"]
+    print(f"left out {left_out / 2**20:.2f} MiB of the maps and curves (texels "
+          f"{'x'.join(map(str, report['shape']))})" if left_out > 0 else
+          "left out nothing: the shot reaches every curve sample at full resolution")
     return 0
 
 
 def cmd_verify(args) -> int:
-    from .publish.asset import verify
+    from .publish.asset import verify_stream
+    from .publish.package import verify_package
 
-    result = verify(args.asset)
+    if args.asset.suffix == ".usdz":
+        if args.repair:
+            raise InputError(f"{args.asset}: --repair mends a stream's latest pointer; a "
+                             "package is never changed")
+        result = verify_package(args.asset)
+    else:
+        result = verify_stream(args.asset, repair=args.repair)
     if args.json:
         _print_json(result)
-    else:
-        print(f"{args.asset}: {result['version']} intact ({result['files']} files)")
+        return 0
+    print(f"{args.asset}: {result['version']} intact ({result['files']} files)")
+    if result.get("repaired"):
+        was, now = result["repaired"]
+        print(f"{args.asset}: latest pointed to {was}; now to {now}")
     return 0
 
 
@@ -604,24 +623,27 @@ def _add_fit_knobs(p) -> None:
     from .fit import FitOptions
 
     d = FitOptions()
-    p.add_argument("--subset", type=int, default=d.subset_size,
+    p.add_argument("--subset", type=_int_in(1, S.MAX_SIDE**2), default=d.subset_size,
                    help=f"pixels in the random subset of the iteration (default {d.subset_size})")
-    p.add_argument("--iterations", type=int, default=d.iterations,
+    p.add_argument("--iterations", type=_int_in(0, S.MAX_ITERATIONS), default=d.iterations,
                    help=f"two-step iterations on the subset (default {d.iterations})")
-    p.add_argument("--solver-iterations", type=int, default=d.solver_iterations,
+    p.add_argument("--solver-iterations", type=_int_in(1, S.MAX_ITERATIONS),
+                   default=d.solver_iterations,
                    help="Levenberg-Marquardt iterations per pixel "
                         f"(default {d.solver_iterations})")
-    p.add_argument("--grid", type=int, default=d.grid,
+    p.add_argument("--grid", type=_int_in(0, 1024), default=d.grid,
                    help=f"candidate-interval grid points per side (default {d.grid})")
-    p.add_argument("--seed", type=int, default=d.seed, help="subset seed (default 0)")
-    p.add_argument("--coherence", type=int, default=d.coherence, metavar="N",
+    p.add_argument("--seed", type=_int_in(0, S.MAX_SEED), default=d.seed,
+                   help="subset seed (default 0)")
+    p.add_argument("--coherence", type=_int_in(0, 100), default=d.coherence, metavar="N",
                    help="passes making neighbouring texels' rates and offsets coherent, so "
                         f"the factor maps interpolate; 0: every pixel alone (default "
                         f"{d.coherence})")
     p.add_argument("--parameters", metavar="LIST",
                    help="comma-separated parameters to fit (default all: "
                         "Kd.R,Kd.G,Kd.B,Ks,sigma); the others get a flat model")
-    p.add_argument("--tile-pixels", type=int, default=d.tile_pixels, metavar="N",
+    p.add_argument("--tile-pixels", type=_int_in(1, S.MAX_SIDE**2), default=d.tile_pixels,
+                   metavar="N",
                    help="pixels per band of rows, the unit of work and memory (a task on a "
                         f"cluster); does not change the result (default {d.tile_pixels})")
 
@@ -630,7 +652,7 @@ def _add_cluster_options(p, what: str = "run") -> None:
     group = p.add_mutually_exclusive_group()
     group.add_argument("--scheduler", metavar="ADDRESS",
                        help=f"{what} on this Dask cluster (e.g. tcp://host:8786)")
-    group.add_argument("--workers", type=int, metavar="N",
+    group.add_argument("--workers", type=_int_in(1, S.MAX_WORKERS), metavar="N",
                        help=f"{what} on a local Dask cluster of N worker processes")
 
 
@@ -655,17 +677,72 @@ def _times(text: str) -> tuple[float, ...]:
     return times
 
 
+def _int_in(low: int, high: int):
+    """An argparse type: an integer in ``low..high`` (the bound named when refused)."""
+
+    def integer(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{value} is outside {low}..{high}")
+        return value
+
+    return integer
+
+
+def _real_in(low: float, high: float, *, open_low: bool = False):
+    """An argparse type: a finite number in ``low..high`` (above ``low`` when
+    ``open_low``), the bound named when refused."""
+
+    def number(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+        if not (low < value if open_low else low <= value) or value > high:
+            side = "above" if open_low else "from"
+            raise argparse.ArgumentTypeError(f"{value:g} is outside the range ({side} {low:g} "
+                                             f"to {high:g})")
+        return value
+
+    return number
+
+
+#: A negative number is a value, not an option: ``--time -1e3``, ``--offset -.5``, ``-inf``
+#: (argparse's own test knows ``-1`` and ``-.5`` only, and took ``-1e3`` for an option).
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$",
+                              re.IGNORECASE)
+
+
 class _Parser(argparse.ArgumentParser):
-    """Usage errors as one line, like every other error (``--help`` shows the usage)."""
+    """Usage errors as one line, like every other error (``--help`` shows the usage);
+    no abbreviated options (``--frame`` is not ``--frames``); negative numbers as
+    values."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs["allow_abbrev"] = False
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NEGATIVE_NUMBER
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from importlib.metadata import PackageNotFoundError, version
+
     parser = _Parser(prog="staf", description=__doc__.splitlines()[0])
     parser.add_argument("--debug", action="store_true",
                         help="on an error, show the traceback as well as the one-line reason")
+    try:
+        release = version("staf-pipeline")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        release = "unknown (not installed)"
+    parser.add_argument("--version", action="version", version=f"staf {release}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     def common(p):
@@ -689,7 +766,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = common(fit.add_parser("brdf", help="fit the TSV-BRDF of a calibrated capture folder"))
     p.add_argument("capture_dir", type=Path)
     p.add_argument("--out", type=Path, required=True, help="TSV-BRDF folder to write")
-    p.add_argument("--texels", type=int, help="texel grid size (default: the capture's)")
+    p.add_argument("--texels", type=_int_in(1, S.MAX_SIDE),
+                   help="texel grid size (default: the capture's)")
     p.add_argument("--sample-size", type=float, help="sample side in metres (default 0.1)")
     p.add_argument("--mirror-exclusion", type=float, default=30.0,
                    help="frontal lights this close to the mirror direction are not used for "
@@ -701,12 +779,12 @@ def build_parser() -> argparse.ArgumentParser:
                                            "at a global time"))
     p.add_argument("model_dir", type=Path, help="model folder, or a published asset's layer "
                                                  "or version folder")
-    p.add_argument("--time", type=float, required=True,
+    p.add_argument("--time", type=_real_in(-S.MAX_TIME, S.MAX_TIME), required=True,
                    help="normalized global time (0 = start, 1 = end; outside extrapolates)")
-    p.add_argument("--time-scale", type=float, default=1.0,
+    p.add_argument("--time-scale", type=_real_in(-S.MAX_TIME, S.MAX_TIME), default=1.0,
                    help="as a prim's primvars:staf_timeScale (default 1): evaluates at "
                         "time-scale x time + time-offset")
-    p.add_argument("--time-offset", type=float, default=0.0,
+    p.add_argument("--time-offset", type=_real_in(-S.MAX_TIME, S.MAX_TIME), default=0.0,
                    help="as a prim's primvars:staf_timeOffset (default 0)")
     p.add_argument("--out", type=Path, required=True, help="EXR file to write")
     p.set_defaults(func=cmd_eval)
@@ -723,11 +801,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = common(sub.add_parser("synth", help="write a synthetic TSV-BRDF sample"))
     p.add_argument("--process", choices=PROCESSES, default="drying")
-    p.add_argument("--size", type=int, default=64)
-    p.add_argument("--frames", type=int, default=30)
-    p.add_argument("--noise", type=float, default=0.01,
+    p.add_argument("--size", type=_int_in(1, S.MAX_SIDE), default=64)
+    p.add_argument("--frames", type=_int_in(1, S.MAX_FRAMES), default=30)
+    p.add_argument("--noise", type=_real_in(0.0, 1.0), default=0.01,
                    help="noise as a fraction of each parameter's peak (default 0.01)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_int_in(0, S.MAX_SEED), default=0)
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--truth-out", type=Path, help="also write the ground-truth model")
     p.set_defaults(func=cmd_synth)
@@ -742,8 +820,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="benchmarks").add_subparsers(dest="what", required=True)
     p = common(bench.add_parser("fit", help="sweep the fit's speed/accuracy knobs"))
     p.add_argument("--out", type=Path, default=Path("build/bench-fit"))
-    p.add_argument("--size", type=int, default=200)
-    p.add_argument("--frames", type=int, default=30)
+    p.add_argument("--size", type=_int_in(1, S.MAX_SIDE), default=200)
+    p.add_argument("--frames", type=_int_in(1, S.MAX_FRAMES), default=30)
     p.add_argument("--process", choices=PROCESSES, default="drying")
     p.add_argument("--quick", action="store_true", help="small sweep (seconds)")
     p.set_defaults(func=cmd_bench_fit)
@@ -754,8 +832,9 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--sim", choices=PROCESSES, help="simulated dome with this sample family")
     src.add_argument("--port", help="serial device of the dome controller (hardware)")
     p.add_argument("--camera-adapter", help="hardware cameras: MODULE:FUNCTION returning them")
-    p.add_argument("--frames", type=int, required=True, help="time frames to capture")
-    p.add_argument("--interval", type=float, required=True,
+    p.add_argument("--frames", type=_int_in(1, S.MAX_FRAMES), required=True,
+                   help="time frames to capture")
+    p.add_argument("--interval", type=_real_in(0.0, S.MAX_TIME), required=True,
                    help="seconds between the starts of consecutive frames")
     p.add_argument("--out", type=Path, required=True, help="capture folder")
     p.add_argument("--resume", action="store_true",
@@ -766,7 +845,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--leds", help="comma-separated LED indices (default: upper hemisphere)")
     p.add_argument("--min-elevation", type=float, default=0.0,
                    help="lowest LED elevation used, degrees (default 0)")
-    p.add_argument("--white-shots", type=int, default=4,
+    p.add_argument("--white-shots", type=_int_in(1, 256), default=4,
                    help="shots of the white standard averaged per pair (default 4)")
     p.add_argument("--stage-repeatability", type=float, metavar="METRES",
                    help="the wand stage's repeatability, one standard deviation (its data "
@@ -777,16 +856,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sim-ideal-optics", action="store_true",
                    help="simulated pinhole cameras with linear sensors (default: each with "
                         "its own distorted lens, vignetting and response curve)")
-    p.add_argument("--seed", type=int, default=0, help="simulation seed")
+    p.add_argument("--seed", type=_int_in(0, S.MAX_SEED), default=0, help="simulation seed")
     p.add_argument("--resolution", default="128x96", help="simulated camera WIDTHxHEIGHT")
-    p.add_argument("--fov", type=float, default=16.0, help="simulated cameras' field of view")
-    p.add_argument("--texels", type=int, default=64, help="simulated sample texture size")
+    p.add_argument("--fov", type=_real_in(0.0, 179.0, open_low=True), default=16.0,
+                   help="simulated cameras' field of view")
+    p.add_argument("--texels", type=_int_in(1, S.MAX_SIDE), default=64,
+                   help="simulated sample texture size")
     p.add_argument("--sim-fault-rate", type=float, default=0.0,
                    help="fraction of frames damaged on the simulated line (a byte lost or "
                         "a bit flipped), each direction, 0 to 1 (default 0)")
-    p.add_argument("--sim-failed-lamp", type=int, action="append", default=[],
+    p.add_argument("--sim-failed-lamp", type=_int_in(0, 1 << 20), action="append", default=[],
                    help="an LED of the simulated dome that fails (repeatable)")
-    p.add_argument("--sim-failed-camera", type=int, action="append", default=[],
+    p.add_argument("--sim-failed-camera", type=_int_in(0, 1 << 20), action="append", default=[],
                    help="a camera of the simulated dome that fails (repeatable)")
     _add_cluster_options(p, "merge each light's exposures")
     p.set_defaults(func=cmd_capture)
@@ -807,11 +888,14 @@ def build_parser() -> argparse.ArgumentParser:
                     "MaterialX validation images (--renderer glsl)."))
     p.add_argument("path", type=Path, help="USD shot, published asset or model folder")
     when = p.add_mutually_exclusive_group()
-    when.add_argument("--time", type=float, help="one time code (an asset: global time)")
+    when.add_argument("--time", type=_real_in(-S.MAX_TIME, S.MAX_TIME),
+                      help="one time code (an asset: global time)")
     when.add_argument("--frames", metavar="A:B:STEP",
-                      help="time codes A to B (included) in steps of STEP")
+                      help="time codes A to B (included) in steps of STEP (default: a "
+                           "shot's own frame range, one frame per time code; an asset: "
+                           "0, 0.5, 1)")
     p.add_argument("--out", type=Path, required=True, help="folder for the frames")
-    p.add_argument("--spp", type=int, default=64,
+    p.add_argument("--spp", type=_int_in(1, S.MAX_SPP), default=64,
                    help="Mitsuba and Cycles samples per pixel (default 64)")
     p.add_argument("--res", metavar="WxH", type=_size,
                    help="image size (default: render settings, else 512 wide)")
@@ -830,9 +914,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="an asset: Mitsuba against Storm (library and portable networks) "
                         "and MaterialX GLSL on the lookdev sphere, with what the portable "
                         "lobe explains per pixel")
-    p.add_argument("--size", type=int, default=256,
+    p.add_argument("--size", type=_int_in(1, S.MAX_SIDE), default=256,
                    help="model folder: lit image size (default 256)")
-    p.add_argument("--incidence", type=float, default=30.0,
+    p.add_argument("--incidence", type=_real_in(0.0, 90.0), default=30.0,
                    help="model folder: light incidence, degrees (default 30)")
     p.set_defaults(func=cmd_render)
 
@@ -878,10 +962,11 @@ def build_parser() -> argparse.ArgumentParser:
     q = edit_parser("synthesize", "a larger time-varying texture (image quilting of the "
                                   "first and last frames)")
     q.add_argument("--size", required=True, metavar="WxH", type=_size)
-    q.add_argument("--patch", type=int, help="patch size in texels (default a quarter of "
-                                             "the input)")
-    q.add_argument("--overlap", type=int, help="patch overlap (default a sixth of the patch)")
-    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--patch", type=_int_in(2, S.MAX_SIDE),
+                   help="patch size in texels (default a quarter of the input)")
+    q.add_argument("--overlap", type=_int_in(0, S.MAX_SIDE),
+                   help="patch overlap (default a sixth of the patch)")
+    q.add_argument("--seed", type=_int_in(0, S.MAX_SEED), default=0)
 
     p = sub.add_parser(
         "view", help="lookdev in the browser: serve a page that scrubs a published asset's time",
@@ -890,7 +975,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "play, light, environment, exposure, per-parameter views, another "
                     "version side by side, the shot primvars' time scale and offset.")
     p.add_argument("asset", type=Path, help="a version's entry layer or folder")
-    p.add_argument("--port", type=int, default=8022, help="port (default 8022; 0: any free)")
+    p.add_argument("--port", type=_int_in(0, 65535), default=8022,
+                   help="port (default 8022; 0: any free)")
     p.add_argument("--host", default="127.0.0.1", help="address to serve on (default "
                                                        "127.0.0.1: this machine only)")
     p.add_argument("--compare", type=Path, help="another version, drawn side by side")
@@ -905,14 +991,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("asset", type=Path,
                    help="a version's entry layer or folder, or the latest pointer NAME.usda")
     p.add_argument("--out", type=Path, required=True, help="the shot (.usda) to write")
-    p.add_argument("--count", type=int, required=True, help="number of props (instances)")
+    p.add_argument("--count", type=_int_in(1, S.MAX_INSTANCES), required=True,
+                   help="number of props (instances)")
     p.add_argument("--rate-range", default="1:1", metavar="A:B",
                    help="each prop's time scale, uniform in [A, B] (default 1:1)")
     p.add_argument("--offset-range", default="0:0", metavar="A:B",
                    help="each prop's time offset, uniform in [A, B] (default 0:0; a "
                         "negative A as --offset-range=-0.3:0.3)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--frames", type=int, default=24,
+    p.add_argument("--seed", type=_int_in(0, S.MAX_SEED), default=0)
+    p.add_argument("--frames", type=_int_in(1, S.MAX_FRAMES), default=24,
                    help="time codes 1..N; the global time runs from 0 to 1 over them")
     p.add_argument("--on", metavar="LAYER[:/PRIM]",
                    help="instance this prop (the layer's default prim or PRIM; its meshes "
@@ -929,7 +1016,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--for-scene", type=Path,
                    help="publish only what this shot (USD) drives the material through, into "
                         "ROOT/NAME/shots/SHOT (latest stays the full asset)")
-    p.add_argument("--resolution", type=int,
+    p.add_argument("--resolution", type=_int_in(1, S.MAX_SIDE),
                    help="largest texture size the shot needs (coarser maps fitted; default "
                         "with a scene: what its cameras need, in texels per pixel)")
     p.add_argument("--usdz", action="store_true",
@@ -938,7 +1025,7 @@ def build_parser() -> argparse.ArgumentParser:
                    default="0,0.25,0.5,0.75,1",
                    help="global times of the UsdPreviewSurface fallback's baked maps (default "
                         "0,0.25,0.5,0.75,1; the preview time 0.5 is always among them)")
-    p.add_argument("--preview-size", type=int, default=256,
+    p.add_argument("--preview-size", type=_int_in(1, S.MAX_SIDE), default=256,
                    help="largest side of the fallback's maps, in texels (default 256)")
     p.set_defaults(func=cmd_publish)
 
@@ -949,14 +1036,20 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a version's entry layer or folder, or the latest pointer NAME.usda")
     p.add_argument("--scene", type=Path, required=True,
                    help="the shot (USD) whose frames decide what is kept")
-    p.add_argument("--resolution", type=int,
+    p.add_argument("--resolution", type=_int_in(1, S.MAX_SIDE),
                    help="largest texture size the shot needs (coarser maps fitted; default "
                         "with a scene: what its cameras need, in texels per pixel)")
     p.set_defaults(func=cmd_trim)
 
     p = sub.add_parser("verify", help="re-check a published version against its manifest")
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
-    p.add_argument("asset", type=Path, help="a version folder or its entry layer")
+    p.add_argument("--repair", action="store_true",
+                   help="an asset or shot stream whose latest pointer lags its highest "
+                        "version (a publish killed between the two): point it there")
+    p.add_argument("asset", type=Path,
+                   help="a version folder or its entry layer; an asset or shot stream "
+                        "folder or its latest pointer (its latest version, and the pointer "
+                        "checked to be on the highest); a .usdz package")
     p.set_defaults(func=cmd_verify)
 
     p = sub.add_parser("package", help="write a published version as one .usdz file, beside "
@@ -976,12 +1069,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = common(sub.add_parser("demo", help="simulated capture -> calibration -> BRDF fit -> "
                                            "STAF fit -> report"))
     p.add_argument("--out", type=Path, default=Path("build/demo"))
-    p.add_argument("--frames", type=int, default=12)
-    p.add_argument("--texels", type=int, default=32, help="sample texture and texel grid size")
+    p.add_argument("--frames", type=_int_in(1, S.MAX_FRAMES), default=12)
+    p.add_argument("--texels", type=_int_in(1, S.MAX_SIDE), default=32,
+                   help="sample texture and texel grid size")
     p.add_argument("--resolution", default="96x72", type=_size,
                    help="simulated camera WIDTHxHEIGHT")
     p.add_argument("--process", choices=PROCESSES, default="drying")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_int_in(0, S.MAX_SEED), default=0)
     p.add_argument("--gallery", action="store_true",
                    help="then every editing application (normalize, extrapolate, control, "
                         "transfer, synthesize, two curve sets) published and rendered")
@@ -1040,7 +1134,9 @@ def _main(argv: list[str] | None) -> int:
     return status
 
 
-_WORKING_NAME = re.compile(r"^\.(?P<name>.+?)\.(?:staging-|old-|parts$|tmp\d+(?:-[0-9a-f]+)?)"
+#: A working name: ``.NAME.staging-*``, ``.NAME.old-*``, ``.NAME.parts``, or a temporary
+#: file ``.STEM.tmp-HOST-PID-XXXXXXXX.SUFFIX`` (:func:`pipeline.core.folders.atomic_output_file`).
+_WORKING_NAME = re.compile(r"^\.(?P<name>.+?)\.(?:staging-|old-|parts$|tmp-.+-\d+-[0-9a-f]{8})"
                            r"(?P<suffix>.*)$")
 
 

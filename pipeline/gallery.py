@@ -101,7 +101,8 @@ def run_gallery(model_dir: Path, out: Path, *, times=(0.0, 0.25, 0.5, 0.75, 1.0)
         folder = out / "models" / name
         edited.write(folder, overwrite=True)
         layer = publish(folder, name, out / "assets")
-        frames = render(layer, out / name, times, spp=spp, resolution=resolution)
+        frames = render(layer, out / name, times, spp=spp, resolution=resolution,
+                        overwrite=True)
         rows.append([out / name / f["png"] for f in frames["frames"]])
         summary["applications"][name] = {**notes, "asset": str(layer),
                                          "frames": str(out / name),

@@ -59,3 +59,11 @@ def benchmark_smoke(tmp_path):
         return done
 
     return run
+
+
+@pytest.fixture
+def dead_pid() -> str:
+    """The process id of a process of this host that has exited (what a SIGKILLed run
+    leaves in its staging folders' and temporary files' names)."""
+    return subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True).stdout.strip()

@@ -122,9 +122,50 @@ def test_impossible_fit_fails_cleanly(tmp_path):
 
 def test_bad_option_values_are_refused(fitted, tmp_path):
     proc = run("fit", "staf", fitted / "tsv", "--out", tmp_path / "m", "--subset", 0)
-    assert proc.returncode == 1 and "subset_size" in proc.stderr
+    assert proc.returncode == 2 and "argument --subset: 0 is outside 1.." in proc.stderr
     proc = run("eval", fitted / "model", "--time", "nan", "--out", tmp_path / "n.exr")
-    assert proc.returncode == 1 and "finite" in proc.stderr
+    assert proc.returncode == 2 and "expected a finite number" in proc.stderr
+    assert not (tmp_path / "m").exists() and not (tmp_path / "n.exr").exists()
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    # Every count and size is bounded, the bound named, before anything starts (a capture
+    # of 1e8 frames grew 150 MB/s before its first unit; SIGTERM took 49 s to act).
+    (["capture", "--sim", "drying", "--frames", "100000000", "--interval", "1"],
+     "argument --frames: 100000000 is outside 1..100000"),
+    (["synth", "--size", "1000000"], "argument --size: 1000000 is outside 1..16384"),
+    (["synth", "--frames", "0"], "argument --frames: 0 is outside 1..100000"),
+    (["synth", "--seed", "-1"], "argument --seed: -1 is outside 0..4294967295"),
+    (["synth", "--noise", "2"], "argument --noise: 2 is outside the range (from 0 to 1)"),
+    (["scatter", "asset.usda", "--count", "1e9"], "argument --count: expected an integer, "
+                                                    "got '1e9'"),
+    (["render", "shot.usda", "--spp", "0"], "argument --spp: 0 is outside 1..65536"),
+    (["eval", "m", "--time", "1e308"], "argument --time: 1e+308 is outside the range (from "
+                                       "-1e+09 to 1e+09)"),
+    (["capture", "--sim", "drying", "--frames", "3", "--interval", "-5"],
+     "argument --interval: -5 is outside the range (from 0 to 1e+09)"),
+    # No abbreviations: a mistyped --frame started a 131 s render as --frames.
+    (["render", "shot.usda", "--frame", "1:2:1"], "unrecognized arguments: --frame"),
+])
+def test_counts_sizes_and_times_are_bounded_and_options_never_abbreviated(tmp_path, args,
+                                                                           message):
+    proc = run(*args, "--out", tmp_path / "out")
+    assert proc.returncode == 2, proc.stderr
+    assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_negative_numbers_are_values_and_staf_has_a_version(fitted, tmp_path):
+    proc = run("eval", fitted / "model", "--time", "-1e-1", "--out", tmp_path / "early.exr")
+    assert proc.returncode == 0, proc.stderr  # was "expected one argument" without "="
+    proc = run("eval", fitted / "model", "--time", "1", "--time-offset", "-.25", "--out",
+               tmp_path / "shifted.exr")
+    assert proc.returncode == 0, proc.stderr
+    version = run("--version")
+    from importlib.metadata import version as installed
+
+    assert version.returncode == 0 and version.stdout.strip() == \
+        f"staf {installed('staf-pipeline')}"
 
 
 def test_demo_prints_the_stage_table_and_writes_a_picture_and_frames(tmp_path):
@@ -318,7 +359,7 @@ def test_publish_for_a_scene_through_the_command_line(fitted, tmp_path):
     assert again.returncode == 0, again.stderr
     assert Path(json.loads(again.stdout)["entry"]) == entry.parents[1] / "v002" / entry.name
     assert sorted(p.name for p in (tmp_path / "shotted").iterdir()) == [
-        "shots", "shotted.usda", "v001"]  # latest still the full v001
+        ".latest.lock", "shots", "shotted.usda", "v001"]  # latest still the full v001
     bad = run("publish", fitted / "model", "--name", "shotted", "--root", tmp_path,
               "--for-scene", tmp_path / "nope.usda")
     assert bad.returncode == 1 and "no such scene" in bad.stderr

@@ -64,6 +64,7 @@ from ..core.errors import DeviceError, InputError
 from ..core.exr import write_exr
 from ..core.folders import read_header, staging_dir, write_text_atomic
 from ..core.geometry import PinholeCamera
+from ..core.sizes import MAX_FRAMES
 from .board import BoardPose, BoardSpec
 from .camera import Camera
 from .clock import SessionClock
@@ -185,8 +186,8 @@ class CapturePlan:
     stage_repeatability_m: float = STAGE_REPEATABILITY_M
 
     def __post_init__(self) -> None:
-        if self.frames < 1:
-            raise InputError(f"capture plan: frames must be at least 1, got {self.frames}")
+        if not 1 <= self.frames <= MAX_FRAMES:
+            raise InputError(f"capture plan: frames must be 1..{MAX_FRAMES}, got {self.frames}")
         if not 0 <= self.interval_s < float("inf"):
             raise InputError(f"capture plan: interval must be a finite number of seconds "
                              f">= 0, got {self.interval_s}")

@@ -15,6 +15,13 @@ import numpy as np
 from .errors import InputError
 
 RENDER_SPACE = "lin_rec709"
+#: Luminance of linear Rec.709 RGB (ITU-R BT.709's Y weights).
+REC709_LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+
+
+def luminance(rgb: np.ndarray) -> np.ndarray:
+    """``(...)`` luminance of ``(..., 3)`` linear Rec.709 values (any scale)."""
+    return np.asarray(rgb, np.float64)[..., :3] @ REC709_LUMINANCE
 
 
 def ocio_config():

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import errno
 import json
 import os
 import shutil
@@ -43,17 +45,81 @@ def _owner_alive(name: str, prefix: str) -> bool:
 
 
 def clear_stale_staging(parent: Path, prefix: str) -> list[Path]:
-    """Remove the ``prefix*`` staging folders in ``parent`` left by runs of this host that
-    are no longer running (killed with SIGKILL, or their machine lost power)."""
+    """Remove the ``prefix*`` staging folders and temporary files in ``parent`` left by
+    runs of this host that are no longer running (killed with SIGKILL, or their machine
+    lost power)."""
     removed = []
     if not parent.is_dir():
         return removed
     for item in parent.iterdir():
-        if item.name.startswith(prefix) and item.is_dir() and not item.is_symlink() \
-                and not _owner_alive(item.name, prefix):
+        if not item.name.startswith(prefix) or item.is_symlink() \
+                or _owner_alive(item.name, prefix):
+            continue
+        if item.is_dir():
             shutil.rmtree(item, ignore_errors=True)
-            removed.append(item)
+        else:
+            item.unlink(missing_ok=True)
+        removed.append(item)
     return removed
+
+
+#: ``renameat2``'s flag that makes a rename fail with EEXIST instead of replacing.
+_RENAME_NOREPLACE = 1
+_AT_FDCWD = -100
+
+
+def _load_renameat2():
+    try:
+        fn = ctypes.CDLL(None, use_errno=True).renameat2
+    except (AttributeError, OSError):
+        return None
+    fn.argtypes = (ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p,
+                   ctypes.c_uint)
+    return fn
+
+
+#: glibc's ``renameat2`` (2.28+), or None: then :func:`rename_new` links or claims.
+_renameat2 = _load_renameat2()
+
+
+def rename_new(src: str | os.PathLike, dst: str | os.PathLike) -> None:
+    """Rename ``src`` (a file or folder) to ``dst`` only if nothing is at ``dst``.
+
+    The claim every output's commit makes: of two runs that commit to one path, one
+    wins and the other gets :class:`FileExistsError`, never a silent replacement.
+
+    - ``renameat2(RENAME_NOREPLACE)`` where the file system has it (Linux 3.15+ on
+      ext4, xfs, btrfs, tmpfs): one atomic step.
+    - Elsewhere (NFS, whose client answers EINVAL; an older C library): a file is
+      hard-linked to ``dst`` and its old name removed; a folder claims ``dst`` with
+      ``mkdir`` and is renamed over that empty folder. ``link`` and ``mkdir`` fail
+      atomically on a taken name on every POSIX file system, NFS included; a reader can
+      see the claimed folder empty for the instant before the rename.
+
+    Raises
+    ------
+    FileExistsError
+        Naming ``dst``, when something is there; ``src`` is left as it was.
+    """
+    src, dst = os.fsencode(src), os.fsencode(dst)
+    if _renameat2 is not None:
+        if _renameat2(_AT_FDCWD, src, _AT_FDCWD, dst, _RENAME_NOREPLACE) == 0:
+            return
+        err = ctypes.get_errno()
+        if err not in (errno.EINVAL, errno.ENOSYS, errno.ENOTSUP):
+            raise OSError(err, os.strerror(err), os.fsdecode(dst)) if err != errno.EEXIST \
+                else FileExistsError(err, os.strerror(err), os.fsdecode(dst))
+    if os.path.isdir(src) and not os.path.islink(src):
+        os.mkdir(dst)  # FileExistsError: taken
+        try:
+            os.rename(src, dst)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.rmdir(dst)
+            raise
+    else:
+        os.link(src, dst, follow_symlinks=False)  # FileExistsError: taken
+        os.unlink(src)
 
 
 @contextlib.contextmanager
@@ -95,19 +161,37 @@ def atomic_output_dir(path: str | os.PathLike, *, overwrite: bool = False) -> It
     path = check_output_dir(path, overwrite=overwrite)
     with staging_dir(path.parent, f".{path.name}.staging-") as staging:
         yield staging
-        swap_in(staging, path)
+        swap_in(staging, path, overwrite=overwrite)
 
 
-def swap_in(staging: Path, path: Path) -> None:
-    """Put the complete folder ``staging`` at ``path`` (a folder there is replaced whole:
-    renamed aside, the new one renamed in, the old one removed); the commit."""
+def _taken(path: Path) -> InputError:
+    return InputError(f"{path}: appeared while this run wrote it (another run's output?); "
+                      "it was left as it is (pass --overwrite to replace it)")
+
+
+def swap_in(staging: Path, path: Path, *, overwrite: bool) -> None:
+    """Put the complete folder ``staging`` at ``path``; the commit.
+
+    ``overwrite``: a folder there is replaced whole (renamed aside, the new one renamed
+    in, the old one removed). Otherwise ``path`` is claimed (:func:`rename_new`): an
+    empty folder there gives way, anything else, made since the run checked its output
+    (another run's), is kept and the run fails naming it.
+    """
     with interrupts.deferred():
-        if path.is_dir():
+        if overwrite and path.is_dir():
             with staging_dir(path.parent, f".{path.name}.old-") as old:
                 os.replace(path, old / "content")
                 os.replace(staging, path)
-        else:
+        elif overwrite:
             os.replace(staging, path)
+        else:
+            if path.is_dir() and not path.is_symlink():
+                with contextlib.suppress(OSError):  # only while empty: a user's new folder
+                    path.rmdir()
+            try:
+                rename_new(staging, path)
+            except FileExistsError:
+                raise _taken(path) from None
         interrupts.record_committed(path)
 
 
@@ -131,11 +215,19 @@ def atomic_output_file(path: str | os.PathLike, *, overwrite: bool = False) -> I
         raise InputError(f"{path}: exists (pass --overwrite)")
     if not path.parent.is_dir():
         raise InputError(f"{path.parent}: no such folder")
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}-{uuid.uuid4().hex[:8]}{path.suffix}")
+    prefix = f".{path.stem}.tmp-"
+    clear_stale_staging(path.parent, prefix)
+    tmp = path.with_name(f"{_staging_prefix(prefix)}{uuid.uuid4().hex[:8]}{path.suffix}")
     try:
         yield tmp
         with interrupts.deferred():
-            os.replace(tmp, path)
+            if overwrite:
+                os.replace(tmp, path)
+            else:
+                try:
+                    rename_new(tmp, path)
+                except FileExistsError:
+                    raise _taken(path) from None
             if not _internal(path):
                 interrupts.record_committed(path)
     finally:

@@ -20,6 +20,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from .errors import InputError
+from .manifest import check_published_layers
 
 
 @contextlib.contextmanager
@@ -43,7 +44,10 @@ def captured_stderr() -> Iterator[list[str]]:
 def usd_error_reasons(exc: BaseException) -> list[str]:
     """The reasons of a ``Tf.ErrorException`` ("Error in 'f' at line N in file F :
     'reason'" per error), each on one line (the whole text when it has no such parts)."""
-    text = " ".join(str(exc).split())
+    try:
+        text = " ".join(str(exc).split())
+    except UnicodeDecodeError:  # OpenUSD quotes a damaged layer's bytes into its message
+        return ["its text is not valid UTF-8 (a damaged or binary file)"]
     parts = [p for p in re.split(r"\s*Error in '[^']*' at line \d+ in file \S+ : ", text) if p]
     return [p.strip().strip("'").strip() for p in parts] or [text]
 
@@ -61,7 +65,9 @@ def open_stage(path: str | os.PathLike, *, load_all: bool = True):
     InputError
         Naming ``path`` when it is missing, cannot be parsed, or composes with
         errors (a reference, payload or sublayer that does not resolve: the
-        first one, with the prim that introduces it).
+        first one, with the prim that introduces it); naming the file when a
+        published version it reaches fails its manifest
+        (:func:`pipeline.core.manifest.check_published_layers`).
     """
     from pxr import Tf, Usd
 
@@ -71,6 +77,7 @@ def open_stage(path: str | os.PathLike, *, load_all: bool = True):
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such USD file")
+    check_published_layers(path)  # a damaged version is named, never parsed or drawn
     try:
         with captured_stderr() as printed:
             stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll if load_all

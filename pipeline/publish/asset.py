@@ -16,7 +16,7 @@ is ever overwritten. All paths in the layers are anchored relative paths.
 from __future__ import annotations
 
 import contextlib
-import hashlib
+import fcntl
 import json
 import os
 import re
@@ -36,6 +36,7 @@ from ..core.folders import (
     write_failure_reason,
     write_text_atomic,
 )
+from ..core.manifest import MANIFEST, VERSION_RE, check_version, sha256
 from ..core.params import PARAMETER_GROUPS as GROUPS
 from ..core.shading.usd_material import COLOR_SPACES, define_material
 from ..core.staf import StafModel
@@ -44,9 +45,9 @@ from .encoding import ERROR_BUDGET, EXACT, TIMES, Encoding, choose_encodings
 from .validate import validation_problems
 
 NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
-VERSION_RE = re.compile(r"^v(\d{3,})$")
 LATEST_RE = re.compile(r"references = @\./(v\d{3,})/[^@/]+\.usda@")
-MANIFEST = "manifest.json"
+#: The lock file beside the versions that every write of the latest pointer holds.
+LATEST_LOCK = ".latest.lock"
 
 
 def check_color_spaces(config=None) -> dict[str, str]:
@@ -154,14 +155,6 @@ def _write_texture_once(path: Path, planes, levels, encoding: Encoding,
                             f"({write_failure_reason(path) or out.geterror()})")
     finally:
         del out  # the file is complete only once the writer is gone
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 #: The root prim beside an asset's own that holds its preview card: ``/NAME_preview``.
@@ -407,8 +400,10 @@ def collect(model: StafModel, source: Path, asset_dir: Path, name: str, *, for_s
         from .trim import scene_resolution, scene_times, trim_model
 
         stream = trim_stream(asset_dir, for_scene, resolution)
-        times = scene_times(for_scene) if for_scene is not None else \
-            np.asarray(model.time.times, np.float64)
+        # Once the asset is published, its materials' times only (a shot that uses it
+        # not at all is refused); a first publish's shot cannot reference it yet.
+        times = scene_times(for_scene, asset_dir if versions(asset_dir) else None) \
+            if for_scene is not None else np.asarray(model.time.times, np.float64)
         estimate = None
         if resolution is None:  # what the shot's cameras need
             estimate = {"resolution": None, "reason": f"{model.n_curves} curve sets: full "
@@ -429,21 +424,25 @@ def collect(model: StafModel, source: Path, asset_dir: Path, name: str, *, for_s
 
 @contextlib.contextmanager
 def publishing(collected: Collected):
-    """The staging folder the other steps work in (removed unless integrated); on any
-    failure a report in the stream's ``publish-failures/`` (best effort), and the
-    folders this publish created, when it made no version, removed (the report kept)."""
+    """The staging folder the other steps work in (removed unless integrated); on a
+    failure a report in the stream's ``publish-failures/`` (best effort; none for an
+    interrupt, which changes nothing), and the folders this publish created, when it
+    made no version, removed (the report's kept)."""
     stream = collected.stream
     created = [d for d in (stream, *stream.parents) if not d.exists()]
     try:
         with staging_dir(stream, ".staging-") as staging:
             yield staging
     except BaseException as exc:
-        _failure_report(collected, exc)
-        if created and not versions(stream):
-            with contextlib.suppress(OSError):
-                (stream / "publish-failures").rmdir()  # only when empty
-                for folder in created:  # innermost first; stops at a kept one
-                    folder.rmdir()
+        with interrupts.held():  # the clean-up runs whole, even under a second Ctrl-C
+            if not isinstance(exc, KeyboardInterrupt):
+                _failure_report(collected, exc)
+            if created and not versions(stream):
+                with contextlib.suppress(OSError):
+                    (stream / "publish-failures").rmdir()  # only when empty
+                with contextlib.suppress(OSError):
+                    for folder in created:  # innermost first; stops at a kept one
+                        folder.rmdir()
         raise
 
 
@@ -562,9 +561,9 @@ def _link_unchanged(tex_dir: Path, asset_dir: Path) -> dict[str, str]:
     published = _published_files(asset_dir) if asset_dir.is_dir() else {}
     shared = {}
     for path in sorted(tex_dir.iterdir()):
-        earlier = published.get(digest := _sha256(path))
+        earlier = published.get(digest := sha256(path))
         if earlier is None or earlier.is_symlink() or not earlier.is_file() or \
-                earlier.stat().st_size != path.stat().st_size or _sha256(earlier) != digest:
+                earlier.stat().st_size != path.stat().st_size or sha256(earlier) != digest:
             continue
         link = path.with_name(f".{path.name}.link")
         try:
@@ -611,7 +610,7 @@ def _stamp(extracted: Extracted) -> None:
     files = sorted(p for p in staging.rglob("*") if p.is_file() and p.name != MANIFEST)
     manifest = {"format": "staf-asset-manifest", "version": 1, "asset": c.name,
                 "asset_version": f"v{version:03d}",
-                "files": {str(p.relative_to(staging)): _sha256(p) for p in files}}
+                "files": {str(p.relative_to(staging)): sha256(p) for p in files}}
     (staging / MANIFEST).write_text(json.dumps(manifest, indent=1) + "\n")
 
 
@@ -696,11 +695,62 @@ def _raw_bytes(model: StafModel) -> int:
     return int(maps + curves)
 
 
+@contextlib.contextmanager
+def _latest_lock(asset_dir: Path):
+    """Hold ``ROOT/NAME/.latest.lock`` exclusively (``flock``, waiting in turn).
+
+    The highest version is read and the pointer written under it, so two publishes
+    never leave the pointer on the lower of their versions. The kernel drops the lock
+    when its holder dies, even by SIGKILL, so no lock outlives its run; on NFS Linux
+    turns ``flock`` into a byte-range lock that the server arbitrates between hosts
+    (NLM, or NFSv4's own locks).
+    """
+    fd = os.open(asset_dir / LATEST_LOCK, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # and the lock with it
+
+
+def stream_name(stream: Path) -> str:
+    """The asset name of a version stream: ``ROOT/NAME`` or ``ROOT/NAME/shots/SHOT``."""
+    return stream.parent.parent.name if stream.parent.name == SHOTS else stream.name
+
+
+def latest_version(stream: Path) -> int | None:
+    """The version a stream's latest pointer ``NAME.usda`` references (None: none)."""
+    pointer = stream / f"{stream_name(stream)}.usda"
+    found = LATEST_RE.search(pointer.read_text(errors="replace")) if pointer.is_file() \
+        else None
+    return int(found[1][1:]) if found else None
+
+
+def repair_latest(stream: Path) -> tuple[int | None, int] | None:
+    """Point a stream's ``NAME.usda`` at its highest version where it lags (a publish
+    killed between its version's rename and the pointer's write); ``(was, now)`` when it
+    was rewritten, else None."""
+    if not versions(stream):
+        raise InputError(f"{stream}: no published versions")
+    with _latest_lock(stream):
+        was, now = latest_version(stream), max(versions(stream))
+        if was == now:
+            return None
+        _write_latest(stream, stream_name(stream), now)
+    return was, now
+
+
 def _update_latest(asset_dir: Path, name: str) -> None:
-    """``ROOT/NAME/NAME.usda`` referencing the highest published version (atomic), with
-    the version's preview card beside it (a reference brings the default prim only; the
-    card's binding is authored here, where ``/NAME/mtl/STAF`` is this layer's path)."""
-    latest = max(versions(asset_dir))
+    """``ROOT/NAME/NAME.usda`` referencing the highest published version (atomic, under
+    :func:`_latest_lock`)."""
+    with _latest_lock(asset_dir):
+        _write_latest(asset_dir, name, max(versions(asset_dir)))
+
+
+def _write_latest(asset_dir: Path, name: str, latest: int) -> None:
+    """The latest pointer to version ``latest``, with the version's preview card beside it
+    (a reference brings the default prim only; the card's binding is authored here,
+    where ``/NAME/mtl/STAF`` is this layer's path)."""
     card = f"{name}{PREVIEW_SUFFIX}"
     text = f"""#usda 1.0
 (
@@ -731,31 +781,51 @@ def Xform "{card}" (
     write_text_atomic(asset_dir / f"{name}.usda", text)
 
 
+def verify_stream(path: str | os.PathLike, *, repair: bool = False) -> dict:
+    """:func:`verify` what ``path`` names; for a stream (``ROOT/NAME``, a shot stream, or
+    its latest pointer ``NAME.usda``) its latest version, after checking that the pointer
+    is on the highest version (``repair``: moving it there, :func:`repair_latest`).
+
+    Returns
+    -------
+    :func:`verify`'s summary with ``repaired``: ``(was, now)`` version names when the
+    pointer was moved, else None.
+
+    Raises
+    ------
+    InputError
+        As :func:`verify`; a pointer that lags, without ``repair``.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such asset")
+    stream = path if path.is_dir() and not VERSION_RE.fullmatch(path.name) else \
+        path.parent if path.is_file() and not (path.parent / MANIFEST).is_file() else None
+    repaired = None
+    if stream is not None and versions(stream):
+        was, highest = latest_version(stream), max(versions(stream))
+        if was != highest:
+            pointer = stream / f"{stream_name(stream)}.usda"
+            if not repair:
+                raise InputError(f"{pointer}: points to "
+                                 f"{'nothing' if was is None else f'v{was:03d}'} while "
+                                 f"v{highest:03d} is the highest version (a publish stopped "
+                                 "between the two; staf verify --repair moves it)")
+            moved = repair_latest(stream)
+            repaired = moved and tuple(None if v is None else f"v{v:03d}" for v in moved)
+        path = stream / f"v{highest:03d}"
+    elif stream is not None:
+        raise InputError(f"{path}: holds no published version")
+    return {**verify(path), "repaired": repaired}
+
+
 def verify(version_dir: str | os.PathLike) -> dict:
-    """Re-check a published version against its manifest.
+    """Re-check a published version (a folder, its entry layer or a latest pointer)
+    against its manifest (:func:`pipeline.core.manifest.check_version`).
 
     Raises
     ------
     InputError
         Naming the first missing, extra or altered file.
     """
-    version_dir = _version_dir(Path(version_dir))
-    manifest_path = version_dir / MANIFEST
-    if not manifest_path.is_file():
-        raise InputError(f"{version_dir}: not a published version (no {MANIFEST})")
-    manifest = read_json_object(manifest_path)
-    if not isinstance(manifest.get("files"), dict) or not all(
-            isinstance(v, str) for v in manifest["files"].values()):
-        raise InputError(f"{manifest_path}: no \"files\" object of path -> sha256")
-    for rel, digest in manifest["files"].items():
-        path = version_dir / rel
-        if not path.is_file():
-            raise InputError(f"{path}: missing from the published version")
-        if _sha256(path) != digest:
-            raise InputError(f"{path}: checksum differs from the manifest (altered or corrupt)")
-    present = {str(p.relative_to(version_dir)) for p in version_dir.rglob("*") if p.is_file()}
-    extra = sorted(present - set(manifest["files"]) - {MANIFEST})
-    if extra:
-        raise InputError(f"{version_dir / extra[0]}: not in the manifest")
-    return {"version": manifest.get("asset_version", version_dir.name),
-            "files": len(manifest["files"])}
+    return check_version(_version_dir(Path(version_dir)))

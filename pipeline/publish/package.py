@@ -170,6 +170,60 @@ def package_problems(path: str | os.PathLike, version_dir: str | os.PathLike) ->
     return problems
 
 
+def verify_package(path: str | os.PathLike) -> dict:
+    """Re-check a ``.usdz`` package on its own (as delivered, with no version beside it)
+    and, where it still sits in its stream's ``packages/`` beside the version it was
+    made from, against that version's manifest.
+
+    On its own: every member's bytes against the CRC-32 the zip stores for it, every
+    dependency inside the package, every validator (:func:`package_problems` without
+    the manifest).
+
+    Raises
+    ------
+    InputError
+        Naming the package (and the member) at fault: not a zip, a damaged member, a
+        dependency outside it, a validator's finding.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such package")
+    try:
+        with zipfile.ZipFile(path) as z:
+            damaged = z.testzip()
+            members = len(z.infolist())
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise InputError(f"{path}: not a readable .usdz package ({exc})") from None
+    if damaged is not None:
+        raise InputError(f"{path}[{damaged}]: damaged (its bytes do not match the CRC-32 the "
+                         "package stores)")
+    version_dir = _packaged_version(path)
+    if version_dir is not None:
+        problems = package_problems(path, version_dir)
+    else:
+        problems = encapsulation_problems(path)
+        try:
+            problems += validation_problems(path)
+        except InputError as exc:
+            problems.append(str(exc))
+    if problems:
+        raise InputError(problems[0] + (f" (and {len(problems) - 1} more)"
+                                        if len(problems) > 1 else ""))
+    return {"version": version_dir.name if version_dir else path.stem, "files": members,
+            "against_manifest": version_dir is not None}
+
+
+def _packaged_version(path: Path) -> Path | None:
+    """The version ``STREAM/packages/NAME_vNNN.usdz`` was made from, if it is there."""
+    stem = path.stem
+    name, _, version = stem.rpartition("_")
+    folder = path.parent.parent / version
+    if path.parent.name == PACKAGES and name and VERSION_RE.fullmatch(version) and \
+            (folder / MANIFEST).is_file():
+        return folder
+    return None
+
+
 def encapsulation_problems(path: str | os.PathLike) -> list[str]:
     """Layers and assets the package at ``path`` depends on that do not resolve inside it
     (``UsdUtils.ComputeAllDependencies``: every layer, reference, payload and asset
@@ -189,4 +243,4 @@ def encapsulation_problems(path: str | os.PathLike) -> list[str]:
     return problems
 
 
-__all__ = ["PACKAGES", "encapsulation_problems", "package", "package_problems"]
+__all__ = ["PACKAGES", "encapsulation_problems", "package", "package_problems", "verify_package"]

@@ -28,8 +28,13 @@ from ..core.staf import StafModel
 TIME_INPUT = "inputs:staf:time"
 
 
-def scene_times(scene: str | os.PathLike) -> np.ndarray:
+def scene_times(scene: str | os.PathLike, asset_dir: str | os.PathLike | None = None
+                ) -> np.ndarray:
     """Global times a shot drives its STAF materials through, as its geometry sees them.
+
+    ``asset_dir``: only the materials of this asset (``ROOT/NAME``: a prim composed
+    from a layer of any of its versions or packages); a shot that uses none of them is
+    refused. Default: every STAF material of the shot.
 
     Reads every ``inputs:staf:time`` in the scene (composed or only authored
     as an ``over``) at each integer frame from the stage's start to end
@@ -50,9 +55,15 @@ def scene_times(scene: str | os.PathLike) -> np.ndarray:
     if not scene.is_file():
         raise InputError(f"{scene}: no such scene")
     stage = open_stage(scene, load_all=False)
-    attrs = [p.GetAttribute(TIME_INPUT) for p in stage.Traverse()
-             if p.HasAttribute(TIME_INPUT)]
-    attrs = [a for a in attrs if a.HasAuthoredValue()]
+    prims = [p for p in stage.Traverse() if p.HasAttribute(TIME_INPUT)]
+    if asset_dir is not None:
+        asset_dir = Path(asset_dir).resolve()
+        prims = [p for p in prims if _composed_from(p, asset_dir)]
+        if not prims:
+            raise InputError(f"{scene}: does not use the asset {asset_dir.name} (no material "
+                             f"of {asset_dir} in the shot); trim it for a shot that "
+                             "references it")
+    attrs = [a for a in (p.GetAttribute(TIME_INPUT) for p in prims) if a.HasAuthoredValue()]
     if not attrs:
         raise InputError(f"{scene}: drives no {TIME_INPUT} (no STAF material is animated)")
     values = np.array([[a.Get(float(f)) for f in _frames(stage, attrs)] for a in attrs],
@@ -63,6 +74,20 @@ def scene_times(scene: str | os.PathLike) -> np.ndarray:
     if scales.size * values.size > 1_000_000:  # the range is what trimming keeps
         values = np.array([values.min(), values.max()])
     return (scales[:, None] * values + offsets[:, None]).ravel()  # the plain pair among them
+
+
+def _composed_from(prim, asset_dir: Path) -> bool:
+    """Whether a layer under ``asset_dir`` holds a spec of ``prim`` (a ``.usdz``
+    member's layer counts by its package's path)."""
+    from pxr import Ar
+
+    for spec in prim.GetPrimStack():
+        path = spec.layer.realPath
+        if Ar.IsPackageRelativePath(path):
+            path = Ar.SplitPackageRelativePathOuter(path)[0]
+        if path and Path(path).resolve().is_relative_to(asset_dir):
+            return True
+    return False
 
 
 def _time_primvar_pairs(stage) -> tuple[np.ndarray, np.ndarray]:

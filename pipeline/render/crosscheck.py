@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import InputError
-from ..core.folders import write_text_atomic
+from ..core.folders import atomic_output_dir, check_output_dir
 
 LIT_FRACTION = 0.02  # pixels darker than this share of the brightest are left out
 #: Each renderer of the comparison: ``staf render``'s renderer and its ``portable`` flag.
@@ -152,9 +152,12 @@ def compare(image: np.ndarray, reference: np.ndarray, mask: np.ndarray) -> dict:
 
 
 def crosscheck(asset_layer: str | os.PathLike, out_dir: str | os.PathLike, times, *,
-               resolution=(256, 256), spp: int = 64, renderers=DEFAULT_RENDERERS) -> dict:
+               resolution=(256, 256), spp: int = 64, renderers=DEFAULT_RENDERERS,
+               overwrite: bool = False) -> dict:
     """Render with each renderer (keys of :data:`RENDERERS`), compare with Mitsuba; writes
-    ``crosscheck.json``.
+    ``crosscheck.json`` and the renders (a folder each) into ``out_dir``, whole
+    (:func:`pipeline.core.folders.atomic_output_dir`: a non-empty one only with
+    ``overwrite``).
 
     Returns
     -------
@@ -163,18 +166,25 @@ def crosscheck(asset_layer: str | os.PathLike, out_dir: str | os.PathLike, times
     ``p95`` and ``over_25`` of the relative difference to Mitsuba; the renderers'
     names, networks and seconds per frame.
     """
-    from ..core.usd_stage import open_stage
-    from .shot import render
-    from .usd_scene import read_scene
-
     if "mitsuba" not in renderers:
         raise InputError("crosscheck: Mitsuba is the reference; it must be among the renderers")
     unknown = [r for r in renderers if r not in RENDERERS]
     if unknown:
         raise InputError(f"crosscheck: unknown renderer {unknown[0]!r}; expected some of "
                          f"{', '.join(RENDERERS)}")
-    out_dir = Path(out_dir)
     times = [float(t) for t in times]
+    with atomic_output_dir(check_output_dir(out_dir, overwrite=overwrite,
+                                            inputs=[asset_layer]),
+                           overwrite=overwrite) as staging:
+        report = _crosscheck_into(staging, asset_layer, times, resolution, spp, renderers)
+    return report
+
+
+def _crosscheck_into(out_dir: Path, asset_layer, times, resolution, spp, renderers) -> dict:
+    from ..core.usd_stage import open_stage
+    from .shot import render
+    from .usd_scene import read_scene
+
     reports = {name: render(asset_layer, out_dir / name, times, renderer=RENDERERS[name][0],
                             portable=RENDERERS[name][1], spp=spp, resolution=resolution,
                             layout="sphere") for name in renderers}
@@ -205,5 +215,5 @@ def crosscheck(asset_layer: str | os.PathLike, out_dir: str | os.PathLike, times
                                        [f["seconds"] for f in r["frames"]]))}
                             for name, r in reports.items()},
               "lit_fraction": LIT_FRACTION, "times": rows}
-    write_text_atomic(out_dir / "crosscheck.json", json.dumps(report, indent=1) + "\n")
+    (out_dir / "crosscheck.json").write_text(json.dumps(report, indent=1) + "\n")
     return report

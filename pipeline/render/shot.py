@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import InputError
-from ..core.folders import staging_dir, swap_in, write_text_atomic
+from ..core.folders import check_output_dir, staging_dir, swap_in, write_text_atomic
 from ..core.shading.usd_material import entry_layer
 from ..core.usd_stage import DEFAULT_IMAGE_WIDTH
 
@@ -56,6 +56,36 @@ def parse_frames(text: str) -> list[float]:
     if count > 100000:
         raise InputError(f"--frames {text!r}: {count} frames is too many")
     return [round(start + i * step, 10) for i in range(count)]
+
+
+#: Global times a published asset renders at in the lookdev scene when none are given.
+ASSET_TIMES = (0.0, 0.5, 1.0)
+
+
+def authored_codes(path: str | os.PathLike) -> tuple[list[float], list[str]]:
+    """The frames a render draws when it is given none, and warnings about them.
+
+    A shot: its own frame range, one frame per time code from its start to its end time
+    code (its ``timeCodesPerSecond`` decide what a frame is); a shot that authors no
+    range: its start time code alone, with a warning. A published asset:
+    :data:`ASSET_TIMES` (the lookdev scene's global times).
+    """
+    from ..core.sizes import MAX_FRAMES
+    from ..core.usd_stage import open_stage
+
+    stage = open_stage(entry_layer(Path(path)))
+    if _is_asset(stage):
+        return list(ASSET_TIMES), []
+    start, end = stage.GetStartTimeCode(), stage.GetEndTimeCode()
+    if not stage.HasAuthoredTimeCodeRange():
+        return [float(start)], [f"{path}: the stage authors no frame range (startTimeCode, "
+                                f"endTimeCode); rendered time code {start:g} only (pass "
+                                "--frames A:B to render others)"]
+    count = int(np.floor(end - start + 1e-9)) + 1
+    if count > MAX_FRAMES:
+        raise InputError(f"{path}: its frame range {start:g}..{end:g} is {count} frames, more "
+                         f"than {MAX_FRAMES}; pass --frames")
+    return [float(start + i) for i in range(count)], []
 
 
 def _is_asset(stage) -> bool:
@@ -116,7 +146,7 @@ def render(path: str | os.PathLike, out_dir: str | os.PathLike, codes, *,
            renderer: str = "mitsuba", spp: int = 64, resolution=None,
            camera: str | None = None, display: str | None = None, view: str | None = None,
            layout: str = "full", fps: float = 12.0, progress=None,
-           portable: bool = False) -> dict:
+           portable: bool = False, overwrite: bool = False) -> dict:
     """Render frames of a shot or an asset; returns the report written as ``render.json``.
 
     Parameters
@@ -124,8 +154,9 @@ def render(path: str | os.PathLike, out_dir: str | os.PathLike, codes, *,
     path : path
         A USD shot (a stage with a camera) or a published asset (entry layer
         or version folder), rendered in the lookdev scene.
-    codes : sequence of float
-        USD time codes (for an asset: global times).
+    codes : sequence of float or None
+        USD time codes (for an asset: global times); None: the shot's own frame range,
+        an asset's :data:`ASSET_TIMES` (:func:`authored_codes`).
     renderer : {"mitsuba", "glsl", "storm", "cycles", "cycles-osl"}
         Mitsuba 3 (the exact BSDF, path traced), MaterialX's GlslRenderer (the
         library's GLSL, distant lights only), Hydra Storm rendering the USD stage
@@ -139,12 +170,16 @@ def render(path: str | os.PathLike, out_dir: str | os.PathLike, codes, *,
     resolution : (int, int) or None
         Default: the stage's render settings, else 512 wide at the camera's aspect.
     progress : callable(done, total) or None
+    overwrite : bool
+        Replace an existing render in ``out_dir`` (the folder's other files are kept);
+        otherwise a non-empty ``out_dir`` is refused, before anything is rendered and
+        again at the commit (another run's output made meanwhile stays).
 
     Raises
     ------
     InputError
-        For an unreadable stage, a bad option or a failing frame; the output
-        is left as it was.
+        For an unreadable stage, a bad option, a failing frame or a taken
+        ``out_dir``; the output is left as it was.
     """
     from ..core.color import display_view, ocio_config
 
@@ -155,6 +190,9 @@ def render(path: str | os.PathLike, out_dir: str | os.PathLike, codes, *,
                          f"{renderer} renders "
                          + ("the exact model through the schema" if renderer == "mitsuba"
                             else "without the project's files anyway"))
+    notes = []
+    if codes is None:
+        codes, notes = authored_codes(path)
     codes = [float(c) for c in codes]
     if not codes:
         raise InputError("no frames to render")
@@ -162,23 +200,45 @@ def render(path: str | os.PathLike, out_dir: str | os.PathLike, codes, *,
         raise InputError(f"--time / --frames: time codes must be finite, got "
                          f"{next(c for c in codes if not np.isfinite(c))}")
     path = entry_layer(Path(path))
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise InputError(f"{out_dir}: exists and is not a folder")
+    out_dir = check_output_dir(out_dir, overwrite=overwrite, inputs=[path])
     config = ocio_config()
     display, view = display_view(config, display, view)
     with staging_dir(out_dir.parent, f".{out_dir.name}.staging-") as staging:
         report = _render_into(staging, path, codes, renderer, spp, resolution, camera,
-                              layout, config, display, view, fps, progress, portable)
-        # What the folder holds besides an earlier render's output comes along, as hard
-        # links (the originals stay where they are until the swap).
+                              layout, config, display, view, fps, progress, portable, notes)
+        # Overwriting: what the folder holds besides an earlier render's output comes
+        # along, as hard links (the originals stay where they are until the swap).
         for name in sorted(_present(out_dir) - _previous_outputs(out_dir) - {"render.json"}
-                           - _present(staging)):
+                           - _present(staging)) if overwrite else ():
             _link_tree(out_dir / name, staging / name)
         # The whole folder at once (an earlier render's frames go with it): a reader
         # never sees some frames of this render beside some of the last one.
-        swap_in(staging, out_dir)
+        swap_in(staging, out_dir, overwrite=overwrite)
     return report
+
+
+#: A frame whose 99th-percentile luminance is below this renders near black: ten stops
+#: under what a unit illuminance gives an 18% grey (0.057).
+NEAR_BLACK = 5.6e-5
+
+
+def _near_black(rgba: np.ndarray, description, code: float, index: int) -> list[str]:
+    """A warning when frame ``index`` is near black while what it shows reflects light
+    (a STAF material's mean diffuse albedo at its time of at least 1%, or any other
+    material): a light too dim for the scene, not a black surface."""
+    from ..core.color import luminance
+
+    top = float(np.percentile(luminance(rgba[..., :3]), 99))
+    if top >= NEAR_BLACK:
+        return []
+    staf = description.staf_materials()
+    albedo = max((float(luminance(m.model.evaluate(m.staf_time(code))[..., :3]).mean())
+                  for m in staf), default=0.0)
+    if staf and len(staf) == len(description.materials) and albedo < 0.01:
+        return []
+    return [f"frame {index} (time code {code:g}) is near black (99th-percentile luminance "
+            f"{top:.2g}) while its materials reflect light: check the lights' intensity, "
+            "exposure and normalize"]
 
 
 def _present(folder: Path) -> set[str]:
@@ -203,18 +263,21 @@ def _link_or_copy(src, dst) -> None:
 
 
 def _render_into(staging: Path, path: Path, codes, renderer, spp, resolution, camera, layout,
-                 config, display, view, fps, progress, portable) -> dict:
+                 config, display, view, fps, progress, portable, notes) -> dict:
     """Render every frame, the contact sheet, animation and ``render.json`` into
-    ``staging``; the report."""
+    ``staging``; the report (``notes``: warnings found before, among its own)."""
     from ..core.color import display_image
     from ..core.exr import write_exr
+    from ..core.manifest import check_used_versions
     from ..core.usd_stage import open_stage
     from .usd_scene import read_scene
 
     stage = open_stage(path)
+    check_used_versions(stage)  # a damaged texture is refused, not drawn black
     stage_path = path
     source = {"input": str(path)}
-    if _is_asset(stage):
+    shot = not _is_asset(stage)
+    if not shot:
         stage_path = staging / "lookdev.usda"
         from .lookdev import lookdev_stage
 
@@ -241,6 +304,7 @@ def _render_into(staging: Path, path: Path, codes, renderer, spp, resolution, ca
                 raise InputError(f"frame {i} (time code {code:g}): pixel (row {bad[0]}, "
                                  f"column {bad[1]}) is NaN or Inf")
             staf_times = {m.path: m.staf_time(code) for m in description.staf_materials()}
+            notes += _near_black(rgba, description, code, i)
             name = f"frame_{i:04d}"
             attrs = {"staf:timeCode": f"{code:g}", "staf:renderer": info["renderer"],
                      "staf:times": json.dumps(staf_times)}
@@ -257,7 +321,13 @@ def _render_into(staging: Path, path: Path, codes, renderer, spp, resolution, ca
                            "staf_time": staf_times, "seconds": round(seconds, 3)})
             if progress:
                 progress(i + 1, len(codes))
-        warnings = info["warnings"]
+        warnings = [*info["warnings"], *description.warnings, *notes]
+        if renderer == "storm" and shot and len(description.meshes) + \
+                len(description.spheres) > 1 and any(light.kind != "dome"
+                                                     for light in description.lights):
+            warnings.append("Storm (usdrecord's FrameRecorder) draws no shadows: what the "
+                            "lights would not reach is lit anyway (Mitsuba and Cycles cast "
+                            "them)")
     if len(pngs) > 1:
         _contact_sheet(pngs, labels, staging / "contact_sheet.png")
         _animation(pngs, staging / "animation.gif", fps)

@@ -176,7 +176,7 @@ def check_filtering(asset_layer: str | os.PathLike, out_dir: str | os.PathLike, 
                       incidence_deg=incidence_deg)
     k = int(pixels_per_texel)
     report = render(shot, out_dir / "frames", times, renderer="mitsuba", spp=spp,
-                    resolution=(k * cols, k * rows))
+                    resolution=(k * cols, k * rows), overwrite=True)
     rows_out = []
     for t, frame in zip(times, report["frames"], strict=True):
         image = read_exr_channels(out_dir / "frames" / frame["file"], tuple("RGB"))

@@ -21,6 +21,7 @@ import dataclasses
 
 import numpy as np
 
+from ..core.color import luminance
 from ..core.errors import InputError
 from ..core.mesh import (
     checked_interpolation,
@@ -246,6 +247,11 @@ def _light_color(light, code) -> np.ndarray:
     return intensity * 2.0**np.clip(exposure, -50.0, 50.0) * color
 
 
+#: A light's illuminance (at normal incidence; a dome's on a surface facing it) below which
+#: it renders near black: ten stops under the unit illuminance of the lookdev scene.
+TINY_ILLUMINANCE = 1e-3
+
+
 def cone_solid_angle(angle_deg: float) -> float:
     """Solid angle (sr) of a cone of apex angle ``angle_deg`` (UsdLux's distant ``angle``)."""
     return float(2.0 * np.pi * (1.0 - np.cos(np.radians(angle_deg) / 2.0)))
@@ -270,6 +276,15 @@ def _read_light(prim, code, world, warnings, packaged) -> Light | None:
         angle = float(UsdLux.DistantLight(prim).GetAngleAttr().Get(code) or 0.0)
         if not normalize:
             color = color * cone_solid_angle(angle)
+        if (illuminance := float(luminance(color))) < TINY_ILLUMINANCE:
+            setting = "on" if normalize else (f"off: the intensity is the radiance of a "
+                                              f"{angle:g} degree disk, "
+                                              f"{cone_solid_angle(angle):.2g} sr")
+            warnings.append(f"{where}: gives an illuminance of {illuminance:.2g} (intensity "
+                            f"{float(light.GetIntensityAttr().Get(code)):g}, exposure "
+                            f"{float(light.GetExposureAttr().Get(code)):g}, normalize "
+                            f"{setting}); what it lights renders near black (inputs:normalize "
+                            "= 1 makes the intensity the illuminance)")
         return Light(where, "distant", world, color, (angle,))
     if prim.IsA(UsdLux.SphereLight):
         s = UsdLux.SphereLight(prim)
@@ -303,6 +318,11 @@ def _read_light(prim, code, world, warnings, packaged) -> Light | None:
                 raise InputError(f"{where}: dome texture format {fmt!r} is not supported "
                                  "(latlong only)")
             texture = packaged.file(asset.resolvedPath)
+        if texture is None and (illuminance := np.pi * float(luminance(color))) < \
+                TINY_ILLUMINANCE:
+            warnings.append(f"{where}: gives an illuminance of {illuminance:.2g} (a uniform "
+                            f"dome of radiance {float(luminance(color)):.2g}); what it lights "
+                            "renders near black")
         return Light(where, "dome", world, color, (), texture)
     warnings.append(f"{where}: light type {prim.GetTypeName()} is not translated")
     return None

@@ -260,25 +260,34 @@ BAD = [
     (("--resolution", "0x0"), r"--resolution: '0x0': width and height must be at least 1"),
     (("--resolution=-4x3",), r"--resolution: .*-4x3"),
     (("--resolution", "16by12"), r"--resolution: .*expected WIDTHxHEIGHT"),
-    (("--texels", "0"), r"--texels"),
-    (("--fov", "180"), r"--fov"),
-    (("--seed", "-1"), r"--seed"),
     (("--min-elevation", "91"), r"--min-elevation"),
     (("--sim-failed-lamp", "150"), r"--sim-failed-lamp: LED 150"),
-    (("--sim-failed-camera", "-1"), r"--sim-failed-camera: camera -1"),
-    (("--frames", "0"), r"frames must be at least 1"),
-    (("--interval", "inf"), r"interval"),
+]
+#: Counts, sizes and numbers out of their bounds: usage errors of the parser (exit 2),
+#: the bound named.
+BOUNDED = [
+    (("--texels", "0"), r"argument --texels: 0 is outside 1\.\.16384"),
+    (("--fov", "180"), r"argument --fov: 180 is outside the range \(above 0 to 179\)"),
+    (("--seed", "-1"), r"argument --seed: -1 is outside 0\.\."),
+    (("--sim-failed-camera", "-1"), r"argument --sim-failed-camera: -1 is outside 0\.\."),
+    (("--frames", "0"), r"argument --frames: 0 is outside 1\.\.100000"),
+    (("--frames", "100000000"), r"argument --frames: 100000000 is outside 1\.\.100000"),
+    (("--interval", "inf"), r"argument --interval: expected a finite number, got 'inf'"),
 ]
 
 
-@pytest.mark.parametrize(("extra", "reason"), BAD, ids=[" ".join(e) for e, _ in BAD])
-def test_bad_capture_arguments_are_refused_before_anything_is_made(tmp_path, extra, reason):
+@pytest.mark.parametrize(("extra", "reason", "code"),
+                         [(*b, 1) for b in BAD] + [(*b, 2) for b in BOUNDED],
+                         ids=[" ".join(e) for e, _ in BAD + BOUNDED])
+def test_bad_capture_arguments_are_refused_before_anything_is_made(tmp_path, extra, reason,
+                                                                   code):
     (tmp_path / "notes.txt").write_text("mine")
     before = snapshot(tmp_path)
     done = capture("cap", 2, *extra, cwd=tmp_path)
     lines = [line for line in done.stderr.splitlines() if line.strip()]
-    assert done.returncode == 1, done.stderr
-    assert len(lines) == 1 and lines[0].startswith("staf: error: "), done.stderr
+    assert done.returncode == code, done.stderr
+    prefix = "staf: error: " if code == 1 else "staf capture: error: "
+    assert len(lines) == 1 and lines[0].startswith(prefix), done.stderr
     assert re.search(reason, lines[0]), lines[0]
     assert snapshot(tmp_path) == before  # no cap/, no cap/truth, no worker folders
 

@@ -12,6 +12,7 @@ import pytest
 from pipeline.core import interrupts
 from pipeline.core.folders import atomic_output_dir, clear_stale_staging, staging_dir
 from pipeline.core.synthetic import make_truth
+from pipeline.publish.asset import LATEST_LOCK
 
 STAF = str(Path(sys.executable).with_name("staf"))
 
@@ -92,9 +93,8 @@ def test_an_interrupt_while_an_extension_loads_waits_for_the_next_check(monkeypa
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
-def test_staging_of_a_dead_run_is_cleared_and_a_live_ones_kept(tmp_path):
-    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
-                          capture_output=True, text=True).stdout.strip()
+def test_staging_of_a_dead_run_is_cleared_and_a_live_ones_kept(tmp_path, dead_pid):
+    dead = dead_pid
     host = os.uname().nodename
     stale = tmp_path / f".out.staging-{host}-{dead}-abc123"
     live = tmp_path / f".out.staging-{host}-{os.getpid()}-def456"
@@ -145,10 +145,12 @@ def test_sigint_at_any_moment_of_a_publish_changes_nothing_or_finishes_it(model_
         code, err = _publish_interrupted(model_dir, root, delay)
         versions = sorted(p.name for p in (root / "leaf").glob("v*")) \
             if (root / "leaf").is_dir() else []
-        leftovers = [p for p in root.rglob(".*")] if root.exists() else []
+        leftovers = [p for p in root.rglob(".*") if p.name != LATEST_LOCK] \
+            if root.exists() else []  # the pointer's lock file stays, as a lock file does
         assert not leftovers, (delay, leftovers)
         if code == 130:
-            assert versions == [] and not (root / "leaf" / "leaf.usda").exists(), delay
+            # Nothing at all: the folders it made, publish-failures/ among them, went too.
+            assert not root.exists(), (delay, sorted(root.rglob("*")))
             assert err == ["staf: interrupted; nothing was changed"], (delay, err)
         else:
             assert code == 0, (delay, code, err)

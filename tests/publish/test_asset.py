@@ -11,6 +11,7 @@ from pipeline.core.errors import InputError
 from pipeline.core.synthetic import make_truth
 from pipeline.fit.downsample import mip_levels, mip_shapes
 from pipeline.publish.asset import (
+    LATEST_LOCK,
     check_name,
     collect,
     extract,
@@ -19,6 +20,7 @@ from pipeline.publish.asset import (
     publishing,
     validate,
     verify,
+    verify_stream,
     versions,
 )
 from pipeline.publish.validate import validation_problems
@@ -206,12 +208,17 @@ def test_a_crash_before_the_rename_leaves_no_partial_version(model_dir, tmp_path
     collected = _collected(model_dir, tmp_path, "safe")
     with pytest.raises(KeyboardInterrupt), publishing(collected) as staging:
         validate(extract(collected, staging))
-        raise KeyboardInterrupt  # the process dies between staging and rename
+        raise KeyboardInterrupt  # Ctrl-C between staging and rename: nothing changes
     assert versions(tmp_path / "safe") == [1]
+    assert sorted(p.name for p in (tmp_path / "safe").iterdir()) == [
+        ".latest.lock", "safe.usda", "v001"]
+    with pytest.raises(RuntimeError), publishing(collected) as staging:
+        validate(extract(collected, staging))
+        raise RuntimeError("the disk went away")  # a failure: reported
     assert not list((tmp_path / "safe").glob(".staging-*"))
     failures = list((tmp_path / "safe" / "publish-failures").glob("*.json"))
     assert len(failures) == 1
-    assert json.loads(failures[0].read_text())["error"].startswith("KeyboardInterrupt")
+    assert json.loads(failures[0].read_text())["error"] == "RuntimeError: the disk went away"
     assert (tmp_path / "safe" / "v001" / "manifest.json").read_bytes() == before
     assert verify(tmp_path / "safe" / "v001")["version"] == "v001"
 
@@ -467,3 +474,91 @@ def test_the_blender_check_finds_an_unknown_shader_in_the_variant_that_holds_it(
     assert set(problems) == {f"{layer}:portable", f"{layer}:usdchecker"}
     assert "ND_no_such_node" in " ".join(problems[f"{layer}:portable"])
     assert "/Asset/M/tex" in " ".join(problems[f"{layer}:usdchecker"])
+
+
+#: A publish in its own process with a fault at the latest pointer's write (the commit
+#: point after the version's rename): ``delay`` seconds before it (a slow disk, a
+#: descheduled process), announced by a file; or ``kill``: SIGKILL there.
+FAULTY_PUBLISH = """
+import os, signal, sys, time
+from pathlib import Path
+import pipeline.publish.asset as asset
+from pipeline.cli import main
+fault, arg, *argv = sys.argv[1:]
+write = asset.write_text_atomic
+def faulty(path, text, **kw):
+    if Path(path).name == "leaf.usda":
+        if fault == "kill":
+            os.kill(os.getpid(), signal.SIGKILL)
+        Path(arg).touch()
+        time.sleep(float(fault))
+    return write(path, text, **kw)
+asset.write_text_atomic = faulty
+sys.exit(main(argv))
+"""
+
+
+def _faulty_publish(model_dir, root, fault, note=""):
+    import subprocess
+    import sys
+
+    return subprocess.Popen([sys.executable, "-c", FAULTY_PUBLISH, fault, str(note), "publish",
+                             str(model_dir), "--name", "leaf", "--root", str(root)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_a_delayed_pointer_write_never_moves_latest_back(model_dir, tmp_path):
+    """Publish A claims v001 and stalls before its pointer write; publish B claims v002
+    meanwhile. The pointer ends on v002 (before the lock, A's late write put it back on
+    v001)."""
+    from pipeline.publish.asset import latest_version
+
+    stalled = tmp_path / "stalled"
+    a = _faulty_publish(model_dir, tmp_path / "root", "3", stalled)
+    for _ in range(6000):
+        if stalled.exists() or a.poll() is not None:
+            break
+        threading.Event().wait(0.01)
+    assert stalled.exists(), a.communicate()
+    b = publish(model_dir, "leaf", tmp_path / "root")
+    assert b.parent.name == "v002"
+    assert a.wait(timeout=120) == 0, a.communicate()
+    stream = tmp_path / "root" / "leaf"
+    assert versions(stream) == [1, 2] and latest_version(stream) == 2
+    assert verify_stream(stream)["version"] == "v002"
+
+
+def test_a_pointer_a_killed_publish_left_behind_is_refused_and_repaired(model_dir, tmp_path):
+    """SIGKILL between a version's rename and the pointer's write: the version is whole,
+    the pointer lags. ``verify`` names it; ``--repair`` (and any later publish) moves it."""
+    import subprocess
+    import sys
+
+    from pipeline.publish.asset import latest_version
+
+    root = tmp_path / "root"
+    stream = root / "leaf"
+    publish(model_dir, "leaf", root)
+    killed = _faulty_publish(model_dir, root, "kill")
+    assert killed.wait(timeout=120) == -9
+    assert versions(stream) == [1, 2] and latest_version(stream) == 1
+    assert verify(stream / "v002")["version"] == "v002"  # the version itself is whole
+    with pytest.raises(InputError, match=r"leaf\.usda: points to v001 while v002 is the "
+                                         r"highest version .*staf verify --repair"):
+        verify_stream(stream)
+    staf = [sys.executable, "-m", "pipeline", "verify"]
+    refused = subprocess.run([*staf, str(stream / "leaf.usda")], capture_output=True,
+                             text=True)
+    assert refused.returncode == 1 and len(refused.stderr.strip().splitlines()) == 1
+    mended = subprocess.run([*staf, str(stream), "--repair"], capture_output=True, text=True)
+    assert mended.returncode == 0, mended.stderr
+    assert "latest pointed to v001; now to v002" in mended.stdout
+    assert latest_version(stream) == 2 and verify_stream(stream)["repaired"] is None
+    assert verify_stream(stream, repair=True)["repaired"] is None  # nothing to mend
+    # A later publish mends it too.
+    killed = _faulty_publish(model_dir, root, "kill")
+    assert killed.wait(timeout=120) == -9 and latest_version(stream) == 2
+    assert publish(model_dir, "leaf", root).parent.name == "v004"
+    assert latest_version(stream) == 4
+    assert not [p for p in stream.rglob(".*") if p.name != LATEST_LOCK], \
+        "a kill at the pointer leaves nothing hidden but the lock file"

@@ -169,7 +169,7 @@ def test_latest_asset_folder_and_layer_name_the_same_version(model_dir, tmp_path
     assert package(second, tmp_path / "layer.usdz").read_bytes() == out.read_bytes()
     assert package(asset / "v001") == asset / "packages" / "stone_v001.usdz"
     assert sorted(p.name for p in asset.iterdir()) == [
-        "packages", "stone.usda", "v001", "v002"]
+        ".latest.lock", "packages", "stone.usda", "v001", "v002"]
 
 
 def test_an_existing_package_is_never_replaced(packaged):
@@ -364,3 +364,41 @@ def test_storm_renders_the_package_as_the_version_folder(packaged, tmp_path):
     assert frames["folder"][1] == [] and frames["usdz"][1] == []
     np.testing.assert_array_equal(frames["folder"][0], frames["usdz"][0])
     assert frames["usdz"][0][..., :3].mean() > 0.01
+
+
+def test_verify_takes_a_package_beside_its_version_and_one_delivered_alone(packaged,
+                                                                          tmp_path, capsys):
+    """A package where ``staf package`` put it is checked against its version's manifest;
+    a copy on its own (sent to another studio) against its zip's CRCs, its dependencies
+    and the validators. A flipped byte in either is refused in one line naming the file
+    and the member; before, the command refused every ``.usdz``, naming its folder."""
+    from pipeline.publish.package import verify_package
+
+    _, usdz = packaged
+    assert verify_package(usdz) == {"version": "v001", "files": len(zipfile.ZipFile(usdz)
+                                                                    .infolist()),
+                                    "against_manifest": True}
+    alone = tmp_path / "delivered" / usdz.name
+    alone.parent.mkdir()
+    alone.write_bytes(usdz.read_bytes())
+    assert verify_package(alone)["against_manifest"] is False
+    assert main(["verify", str(alone)]) == 0
+    assert "intact" in capsys.readouterr().out
+    data = bytearray(alone.read_bytes())
+    with zipfile.ZipFile(alone) as z:
+        info = z.getinfo("textures/Ks_A.exr")
+    name_len, extra_len = (int.from_bytes(data[info.header_offset + o:info.header_offset + o + 2],
+                                          "little") for o in (26, 28))  # its local header
+    data[info.header_offset + 30 + name_len + extra_len + info.compress_size // 2] ^= 0xFF
+    alone.write_bytes(bytes(data))
+    with pytest.raises(InputError, match=r"char_board_v001\.usdz\[textures/Ks_A\.exr\]: "
+                                         "damaged"):
+        verify_package(alone)
+    assert main(["verify", str(alone)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "[textures/Ks_A.exr]: damaged" in err[0]
+    alone.write_bytes(b"not a zip at all")
+    with pytest.raises(InputError, match=r"usdz: not a readable \.usdz package"):
+        verify_package(alone)
+    assert main(["verify", str(alone), "--repair"]) == 1
+    assert "a package is never changed" in capsys.readouterr().err

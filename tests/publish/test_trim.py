@@ -243,6 +243,40 @@ def test_staf_trim_trims_a_published_version_into_its_shot_stream(model_dir, tmp
     assert not (asset_dir / "shots" / "sh 020").exists()
 
 
+def test_trim_refuses_a_shot_that_does_not_use_the_asset_and_says_what_it_left_out(
+        model_dir, tmp_path):
+    """A shot animating another asset's material: refused in one line, nothing written
+    (before, a full-size trimmed version of the asset that shot never sees). The command
+    says what the trim left out, or "nothing" in words."""
+    import subprocess
+    import sys
+
+    plank = publish(model_dir, "plank", tmp_path / "assets")
+    other = publish(model_dir, "bark", tmp_path / "assets")
+    elsewhere = shot(tmp_path / "sh030.usda", other.parents[1] / "bark.usda", [0.2, 0.4])
+    with pytest.raises(InputError, match=r"sh030\.usda: does not use the asset plank"):
+        trim(plank, elsewhere)
+    with pytest.raises(InputError, match="does not use the asset plank"):  # --for-scene too
+        publish(model_dir, "plank", tmp_path / "assets", for_scene=elsewhere)
+    assert not (plank.parents[1] / "shots").exists()
+    staf = [sys.executable, "-m", "pipeline", "trim"]
+    refused = subprocess.run([*staf, str(plank), "--scene", str(elsewhere)],
+                             capture_output=True, text=True)
+    assert refused.returncode == 1 and len(refused.stderr.strip().splitlines()) == 1
+    part = shot(tmp_path / "sh040.usda", plank.parents[1] / "plank.usda", [0.5, 0.6])
+    done = subprocess.run([*staf, str(plank), "--scene", str(part)], capture_output=True,
+                          text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines()[1].startswith("left out ") and " MiB " in done.stdout
+    whole = shot(tmp_path / "sh050.usda", plank.parents[1] / "plank.usda",
+                 [-1.0, 0.0, 1.0, 2.0])  # beyond both ends: every sample is reached
+    done = subprocess.run([*staf, str(plank), "--scene", str(whole)], capture_output=True,
+                          text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines()[1] == ("left out nothing: the shot reaches every curve "
+                                           "sample at full resolution")
+
+
 def _camera_shot(path, asset_layer, *, distances, focal=50.0, aperture=36.0, image=None,
                  tilt=0.0, purpose=None):
     """A shot with a unit plane (st over [0, 1]^2) bound to the asset's material, seen

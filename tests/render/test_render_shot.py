@@ -169,7 +169,13 @@ def test_render_of_an_asset_writes_frames_png_contact_sheet_animation_and_report
     assert read_exr(out / "frame_0002.exr")["A"].max() == pytest.approx(1.0)
     assert not list(tmp_path.glob(".frames.staging-*"))
     (out / "notes.txt").write_text("mine")
-    render(layer, out, [0.25], spp=1, resolution=(48, 32))  # a shorter render replaces it
+    before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+    with pytest.raises(InputError, match=r"frames: output folder exists and is not empty "
+                                         r"\(pass --overwrite\)"):
+        render(layer, out, [0.25], spp=1, resolution=(48, 32))
+    assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before
+    # A shorter render replaces it; the folder's other files stay.
+    render(layer, out, [0.25], spp=1, resolution=(48, 32), overwrite=True)
     assert sorted(p.name for p in out.iterdir()) == [
         "frame_0000.exr", "frame_0000.png", "lookdev.usda", "lookdev_sky.exr", "notes.txt",
         "render.json"]
@@ -189,12 +195,12 @@ def test_a_failed_render_leaves_the_output_as_it_was(asset, tmp_path):
     mesh.CreateFaceVertexIndicesAttr([0, 1, 2])
     stage.GetRootLayer().Save()
     with pytest.raises(InputError, match="/bad: a face vertex index is outside"):
-        render(tmp_path / "bad.usda", out, [0.0], spp=1, resolution=(8, 8))
+        render(tmp_path / "bad.usda", out, [0.0], spp=1, resolution=(8, 8), overwrite=True)
     with pytest.raises(InputError, match="no such USD file"):
-        render(tmp_path / "nothing.usda", out, [0.0])
+        render(tmp_path / "nothing.usda", out, [0.0], overwrite=True)
     (tmp_path / "junk.usda").write_text("#usda 1.0\nthis is not usd {")
     with pytest.raises(InputError, match=r"junk\.usda: cannot open as USD"):
-        render(tmp_path / "junk.usda", out, [0.0])
+        render(tmp_path / "junk.usda", out, [0.0], overwrite=True)
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
     assert not [p for p in tmp_path.iterdir() if "staging" in p.name]
 
@@ -310,3 +316,54 @@ def test_the_scalar_fallback_renders_the_exact_brdf_too(tmp_path):
                           capture_output=True, text=True, timeout=600, env=env)
     assert done.returncode == 0, done.stdout[-2000:]
     assert "1 passed" in done.stdout
+
+
+def test_a_shot_renders_its_own_frame_range_and_says_when_its_light_leaves_it_black(
+        asset, tmp_path):
+    """Without time codes a shot renders its own range, one frame per time code (before:
+    t = 0, 0.5, 1, three identical frames of a shot authored over 1001-1004). A sun
+    written as a TD might (intensity 3, angle 0.53, normalize off: the intensity is the
+    sun disk's radiance) gives ~1e-4 of the light: the report and stderr say so and name
+    the near-black frames; lit as UsdLux means (normalize on), no warning."""
+    import subprocess
+    import sys
+
+    from pipeline.render.shot import render
+
+    layer, _ = asset
+    stage = _flat_shot(tmp_path, layer, [0.0, 0.0, 1.0])
+    stage.SetStartTimeCode(1001)
+    stage.SetEndTimeCode(1004)
+    sun = UsdLux.DistantLight(stage.GetPrimAtPath("/World/sun"))
+    sun.GetIntensityAttr().Set(3.0)
+    sun.GetNormalizeAttr().Set(False)
+    sun.CreateAngleAttr(0.53)
+    stage.GetRootLayer().Save()
+    shot = tmp_path / "flat.usda"
+    report = render(shot, tmp_path / "dim", None, spp=2, resolution=(16, 12))
+    assert [f["time_code"] for f in report["frames"]] == [1001.0, 1002.0, 1003.0, 1004.0]
+    dim = [w for w in report["warnings"] if "/World/sun: gives an illuminance of" in w]
+    assert len(dim) == 1 and "normalize off" in dim[0], report["warnings"]
+    black = [w for w in report["warnings"] if "is near black" in w]
+    assert len(black) == 4 and black[0].startswith("frame 0 (time code 1001)"), black
+    done = subprocess.run([sys.executable, "-m", "pipeline", "render", str(shot), "--out",
+                           str(tmp_path / "cli"), "--spp", "1", "--res", "16x12"],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and "rendered 4 frames" in done.stdout, done.stderr
+    assert "staf: warning: /World/sun: gives an illuminance of" in done.stderr
+
+    sun.GetIntensityAttr().Set(1.0)
+    sun.GetNormalizeAttr().Set(True)  # UsdLux: the illuminance is the intensity
+    stage.GetRootLayer().Save()
+    report = render(shot, tmp_path / "lit", None, spp=2, resolution=(16, 12))
+    assert not [w for w in report["warnings"] if "illuminance" in w or "near black" in w]
+    assert len(report["frames"]) == 4
+
+    stage.GetRootLayer().ClearStartTimeCode()
+    stage.GetRootLayer().ClearEndTimeCode()
+    stage.GetRootLayer().Save()
+    report = render(shot, tmp_path / "still", None, spp=2, resolution=(16, 12))
+    assert [f["time_code"] for f in report["frames"]] == [0.0]
+    assert any("authors no frame range" in w for w in report["warnings"])
+    report = render(layer, tmp_path / "asset", None, spp=2, resolution=(16, 12))
+    assert [f["time_code"] for f in report["frames"]] == [0.0, 0.5, 1.0]  # lookdev times

@@ -449,3 +449,30 @@ def test_storm_warns_that_it_drops_a_dome_lights_tint(tmp_path):
     report = render(tmp_path / "shot.usda", tmp_path / "out", [0.0], renderer="storm",
                     resolution=(48, 32))
     assert any("/World/Dome" in w and "brightest" in w for w in report["warnings"])
+
+
+def test_storm_says_it_draws_no_shadows_where_a_shot_would_cast_them(asset, tmp_path):
+    """A board and a card between it and the sun: Mitsuba casts the card's shadow; Storm
+    (FrameRecorder, whose settings have no shadows) would light the board anyway, and its
+    report says so. Before, ``"warnings": []``."""
+    from pxr import Usd, UsdGeom
+
+    from pipeline.render.shot import render
+
+    layer, _ = asset
+    shot = _unit_plane_shot(tmp_path, layer, light="        float inputs:intensity = 1\n"
+                                                   "        bool inputs:normalize = true")
+    stage = Usd.Stage.Open(str(shot))
+    card = UsdGeom.Mesh.Define(stage, "/World/Card")
+    card.CreatePointsAttr([(-0.4, -0.4, 0.5), (0.4, -0.4, 0.5), (0.4, 0.4, 0.5),
+                           (-0.4, 0.4, 0.5)])
+    card.CreateFaceVertexCountsAttr([4])
+    card.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    card.CreateDoubleSidedAttr(True)
+    stage.GetRootLayer().Save()
+    warned = {}
+    for renderer in ("storm", "mitsuba"):
+        report = render(shot, tmp_path / renderer, [5.0], renderer=renderer, spp=4,
+                        resolution=(48, 32))
+        warned[renderer] = [w for w in report["warnings"] if "draws no shadows" in w]
+    assert len(warned["storm"]) == 1 and warned["mitsuba"] == []

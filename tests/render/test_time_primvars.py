@@ -186,9 +186,11 @@ def test_staf_eval_takes_a_time_scale_and_offset(asset, tmp_path, capsys):
     assert main(["eval", str(layer), "--time", "0.7", "--out", str(tmp_path / "b.exr")]) == 0
     assert (tmp_path / "a.exr").read_bytes() == (tmp_path / "b.exr").read_bytes()
     capsys.readouterr()
-    assert main(["eval", str(layer), "--time", "1", "--time-scale", "inf",
-                 "--out", str(tmp_path / "c.exr")]) == 1
-    assert "not a finite time" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as usage:  # a bound of the parser: a usage error
+        main(["eval", str(layer), "--time", "1", "--time-scale", "inf",
+              "--out", str(tmp_path / "c.exr")])
+    assert usage.value.code == 2
+    assert "--time-scale: expected a finite number, got 'inf'" in capsys.readouterr().err
 
 
 def _instanced_board(shot, offsets, *, scale=0.45, spacing=1.0):

@@ -359,11 +359,16 @@ def open_asset(path: str | os.PathLike):
     -------
     ``(layer, stage, prim)``: keep the stage while the prim is used.
 
+    A published version's files (and a package's members) are checked before they are
+    read (:func:`pipeline.core.manifest.check_used_versions`).
+
     Raises
     ------
     InputError
-        When the layer is missing or does not open, or it has no such material.
+        When the layer is missing or does not open, a file of its version is damaged,
+        or it has no such material.
     """
+    from ..manifest import check_used_versions
     from ..usd_stage import open_stage
 
     register()
@@ -371,6 +376,7 @@ def open_asset(path: str | os.PathLike):
     if not layer.is_file():
         raise InputError(f"{layer}: no such asset layer")
     stage = open_stage(layer)
+    check_used_versions(stage)
     prim = next((p for p in stage.Traverse() if p.HasAPI(API_NAME)), None)
     if prim is None:
         raise InputError(f"{layer}: no material with {API_NAME}")
