@@ -446,9 +446,14 @@ def cmd_view(args) -> int:
         else:
             print(f"wrote the page into {out} (serve the folder with any web server)")
         return 0
+    from .render.web_view import LOOPBACK
+
     server = make_server(args.asset, args.port, args.host, compare=args.compare)
     host, port = server.server_address[:2]
     url = f"http://{host}:{port}/"
+    if host not in LOOPBACK:
+        print(f"staf: warning: serving on {host}, beyond this machine: anyone who can reach "
+              "it can read the asset's maps and curves", file=sys.stderr)
     if args.json:
         _print_json({"url": url})
     else:

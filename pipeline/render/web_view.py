@@ -27,10 +27,13 @@ files; :func:`serve` serves it on localhost (the standard library's HTTP server)
 from __future__ import annotations
 
 import http.server
+import ipaddress
 import json
 import os
 import re
 import shutil
+import socket
+import sys
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core.errors import InputError
-from ..core.folders import staging_dir
+from ..core.folders import rename_new, staging_dir
 from ..core.params import PARAMETER_GROUPS
 
 #: The page's own files, served beside the asset's data.
@@ -602,40 +605,126 @@ def export(asset: str | os.PathLike, out_dir: str | os.PathLike, *,
             target.parent.mkdir(parents=True, exist_ok=True)
             target.write_bytes(blob)
         (stage / "data" / "asset.json").write_text(json.dumps(data.manifest) + "\n")
-        os.replace(stage, out)
+        try:
+            rename_new(stage, out)  # another run's page made meanwhile stays
+        except FileExistsError:
+            raise InputError(f"{out}: already exists (the page is written to a new "
+                             "folder)") from None
     return out
+
+
+#: Seconds a connection may stay silent (a half-open one holds a thread until then).
+CONNECTION_TIMEOUT_S = 10.0
+#: Connections served at once; more are closed at once, unanswered.
+MAX_CONNECTIONS = 32
+LOOPBACK = ("127.0.0.1", "::1", "localhost")
+
+
+def host_allowed(header: str | None, bound: str) -> bool:
+    """Whether a request's ``Host`` header names this server as its user reaches it.
+
+    A page of another site that a DNS-rebinding attack points at this machine still
+    sends its own name: refused. Allowed: ``localhost`` and the loopback addresses; the
+    address the server is bound to; bound beyond loopback, any address literal and this
+    machine's own names (``socket.gethostname``, its FQDN).
+    """
+    if not header:
+        return False
+    name = header.strip().lower()
+    if name.startswith("["):
+        name = name[1:].split("]", 1)[0]
+    elif name.count(":") == 1:
+        name = name.rsplit(":", 1)[0]
+    if name in LOOPBACK or name == bound.lower():
+        return True
+    if bound in LOOPBACK:
+        return False
+    try:
+        ipaddress.ip_address(name)
+        return True
+    except ValueError:
+        return name in {socket.gethostname().lower(), socket.getfqdn().lower()}
 
 
 class _Handler(http.server.BaseHTTPRequestHandler):
     data: PageData
     quiet = True
+    timeout = CONNECTION_TIMEOUT_S
 
     def log_message(self, format, *args):
         if not self.quiet:
             super().log_message(format, *args)
 
-    def _send(self, status: int, body: bytes, kind: str) -> None:
+    def _send(self, status: int, body: bytes, kind: str, *, head: bool = False) -> None:
         self.send_response(status)
         self.send_header("Content-Type", kind)
         self.send_header("Content-Length", str(len(body)))
         self.send_header("Cache-Control", "no-store")
         self.end_headers()
-        self.wfile.write(body)
+        if not head:
+            self.wfile.write(body)
 
-    def do_GET(self):
-        path = self.path.split("?", 1)[0].lstrip("/") or "index.html"
+    def _answer(self, head: bool):
         kinds = {".html": "text/html; charset=utf-8", ".js": "text/javascript",
                  ".css": "text/css", ".json": "application/json"}
+        if not host_allowed(self.headers.get("Host"), self.server.server_address[0]):
+            body = json.dumps({"error": "this server answers requests for "
+                               f"{self.server.server_address[0]} only"}).encode()
+            return self._send(421, body, kinds[".json"], head=head)
+        path = self.path.split("?", 1)[0].lstrip("/") or "index.html"
         if path == "data/asset.json":
-            return self._send(200, json.dumps(self.data.manifest).encode(), kinds[".json"])
+            return self._send(200, json.dumps(self.data.manifest).encode(), kinds[".json"],
+                              head=head)
         if path in self.data.files:
-            return self._send(200, self.data.files[path], "application/octet-stream")
+            return self._send(200, self.data.files[path], "application/octet-stream",
+                              head=head)
         static = STATIC / path
         if "/" not in path and static.is_file():
             return self._send(200, static.read_bytes(),
-                              kinds.get(static.suffix, "application/octet-stream"))
+                              kinds.get(static.suffix, "application/octet-stream"), head=head)
         body = json.dumps({"error": f"{path}: not found"}).encode()
-        return self._send(404, body, kinds[".json"])
+        return self._send(404, body, kinds[".json"], head=head)
+
+    def do_GET(self):
+        return self._answer(head=False)
+
+    def do_HEAD(self):
+        return self._answer(head=True)
+
+
+class _Server(http.server.ThreadingHTTPServer):
+    """At most :data:`MAX_CONNECTIONS` threads; a client that goes away is one line on
+    stderr, not a traceback."""
+
+    daemon_threads = True
+
+    def __init__(self, *args, **kwargs):
+        self._slots = threading.BoundedSemaphore(MAX_CONNECTIONS)
+        super().__init__(*args, **kwargs)
+
+    def process_request(self, request, client_address):
+        if not self._slots.acquire(blocking=False):
+            self.shutdown_request(request)  # full: closed, not queued behind the others
+            return
+        try:
+            super().process_request(request, client_address)
+        except BaseException:
+            self._slots.release()
+            raise
+
+    def process_request_thread(self, request, client_address):
+        try:
+            super().process_request_thread(request, client_address)
+        finally:
+            self._slots.release()
+
+    def handle_error(self, request, client_address):
+        kind = sys.exc_info()[0]
+        if kind is not None and issubclass(kind, (ConnectionError, TimeoutError)):
+            print(f"staf view: {client_address[0]}: {kind.__name__} (the client went away)",
+                  file=sys.stderr)
+            return
+        super().handle_error(request, client_address)
 
 
 def _with_compare(asset, compare) -> PageData:
@@ -657,7 +746,7 @@ def make_server(asset: str | os.PathLike, port: int = 0, host: str = "127.0.0.1"
     data = _with_compare(asset, compare)
     handler = type("Handler", (_Handler,), {"data": data})
     try:
-        return http.server.ThreadingHTTPServer((host, int(port)), handler)
+        return _Server((host, int(port)), handler)
     except OSError as exc:
         raise InputError(f"port {port} on {host}: {exc.strerror.lower()} (choose another "
                          "with --port)") from None

@@ -383,3 +383,80 @@ def test_errors_a_user_can_hit(published, browser, tmp_path):
         no_gl.close()
         srv.shutdown()
         srv.server_close()
+
+
+def test_the_lookdev_server_answers_only_for_itself_and_bounds_its_connections(published,
+                                                                            capsys):
+    """A DNS-rebinding page (another site's name in ``Host``) gets 421, not the asset;
+    HEAD is answered; 100 half-open connections hold at most MAX_CONNECTIONS threads and
+    time out; a client that goes away is one line, not a traceback. Before: any Host was
+    served, 400 half-open connections kept 400 threads, HEAD got 501, and each
+    disconnect printed a BrokenPipe traceback."""
+    import http.client
+    import threading
+    import time
+
+    from pipeline.render import web_view
+    from pipeline.render.web_view import MAX_CONNECTIONS, host_allowed, make_server
+
+    for header, bound, allowed in (("127.0.0.1:8022", "127.0.0.1", True),
+                                   ("localhost:8022", "127.0.0.1", True),
+                                   ("[::1]:8022", "127.0.0.1", True),
+                                   ("attacker.example:8022", "127.0.0.1", False),
+                                   ("10.1.2.3:8022", "127.0.0.1", False),
+                                   ("10.1.2.3:8022", "0.0.0.0", True),
+                                   ("attacker.example", "0.0.0.0", False),
+                                   (None, "127.0.0.1", False)):
+        assert host_allowed(header, bound) is allowed, (header, bound)
+    srv = make_server(published[0])
+    srv.RequestHandlerClass.timeout = 1.0  # the same code path, sooner
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    port = srv.server_address[1]
+
+    def ask(method, host):
+        c = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+        c.request(method, "/data/asset.json", headers={"Host": host})
+        r = c.getresponse()
+        body = r.read()
+        c.close()
+        return r.status, r.getheader("Content-Length"), body
+
+    try:
+        status, length, body = ask("GET", f"127.0.0.1:{port}")
+        assert status == 200 and int(length) == len(body) > 0
+        assert ask("HEAD", f"localhost:{port}") == (200, length, b"")
+        status, _, body = ask("GET", f"attacker.example:{port}")
+        assert status == 421 and b"answers requests for 127.0.0.1 only" in body
+        before = threading.active_count()
+        silent = [socket.create_connection(("127.0.0.1", port)) for _ in range(100)]
+        time.sleep(0.3)
+        assert threading.active_count() - before <= MAX_CONNECTIONS
+        time.sleep(1.5)  # past the connection timeout: their threads are gone
+        assert threading.active_count() - before <= 2
+        for s in silent:
+            s.close()
+        assert ask("GET", f"127.0.0.1:{port}")[0] == 200
+        capsys.readouterr()
+        try:
+            raise BrokenPipeError(32, "Broken pipe")
+        except BrokenPipeError:
+            srv.handle_error(None, ("192.0.2.7", 50000))
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err == ["staf view: 192.0.2.7: BrokenPipeError (the client went away)"]
+    finally:
+        srv.shutdown()
+        srv.server_close()
+    assert web_view.CONNECTION_TIMEOUT_S == 10.0
+
+
+def test_staf_view_warns_when_it_serves_beyond_this_machine(published):
+    proc = subprocess.Popen([sys.executable, "-m", "pipeline", "view", str(published[0]),
+                             "--host", "0.0.0.0", "--port", "0"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert "staf view:" in line and ":0" not in line.split("at ")[-1]
+    finally:
+        proc.terminate()
+        _, err = proc.communicate(timeout=30)
+    assert "staf: warning: serving on 0.0.0.0, beyond this machine" in err
