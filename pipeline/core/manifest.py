@@ -174,10 +174,33 @@ def check_published_layers(path: str | os.PathLike, *, depth: int = 8) -> list[P
     return checked
 
 
+def encapsulation_problems(path: str | os.PathLike) -> list[str]:
+    """Layers and assets the package at ``path`` depends on that do not resolve inside it
+    (``UsdUtils.ComputeAllDependencies``: every layer, reference, payload and asset
+    attribute, variants included)."""
+    from pxr import Ar, Sdf, UsdUtils
+
+    from .usd_stage import captured_stderr
+
+    path = Path(path).absolute()
+    with captured_stderr():
+        layers, assets, unresolved = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(str(path)))
+    problems = [f"{path}: {p} does not resolve" for p in unresolved]
+    for dependency in [layer.identifier for layer in layers] + list(assets):
+        if dependency == str(path):
+            continue
+        if not (Ar.IsPackageRelativePath(dependency) and
+                Path(Ar.SplitPackageRelativePathOuter(dependency)[0]) == path):
+            problems.append(f"{path}: depends on {dependency}, outside the package")
+    return problems
+
+
 def check_used_versions(stage) -> list[Path]:
     """:func:`check_version` every published version a stage's layers come from (a shot's
-    referenced assets, an asset's own version), and :func:`check_package_members` every
-    ``.usdz`` they come out of; the versions and packages checked."""
+    referenced assets, an asset's own version); every ``.usdz`` they come out of,
+    :func:`check_package_members` and self-contained (:func:`encapsulation_problems`:
+    a texture path to a file of this host is refused, not read); the versions and
+    packages checked."""
     from pxr import Ar
 
     checked = []
@@ -187,6 +210,10 @@ def check_used_versions(stage) -> list[Path]:
             package = Path(Ar.SplitPackageRelativePathOuter(path)[0])
             if package not in checked:
                 check_package_members(package)
+                outside = encapsulation_problems(package)
+                if outside:  # a texture read from this host is not the package's
+                    raise InputError(outside[0] + (f" (and {len(outside) - 1} more)"
+                                                   if len(outside) > 1 else ""))
                 checked.append(package)
             continue
         folder = version_folder(path) if path else None

@@ -29,6 +29,7 @@ from pathlib import Path
 
 from ..core.errors import InputError, StafError, ValidationError
 from ..core.folders import atomic_output_file, read_json_object
+from ..core.manifest import encapsulation_problems
 from ..core.shading.usd_material import entry_layer
 from ..core.usd_stage import captured_stderr, usd_error_reason
 from .asset import MANIFEST, VERSION_RE, _version_dir, check_name, verify
@@ -222,25 +223,6 @@ def _packaged_version(path: Path) -> Path | None:
             (folder / MANIFEST).is_file():
         return folder
     return None
-
-
-def encapsulation_problems(path: str | os.PathLike) -> list[str]:
-    """Layers and assets the package at ``path`` depends on that do not resolve inside it
-    (``UsdUtils.ComputeAllDependencies``: every layer, reference, payload and asset
-    attribute, variants included)."""
-    from pxr import Ar, Sdf, UsdUtils
-
-    path = Path(path).absolute()
-    with captured_stderr():
-        layers, assets, unresolved = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(str(path)))
-    problems = [f"{path}: {p} does not resolve" for p in unresolved]
-    for dependency in [layer.identifier for layer in layers] + list(assets):
-        if dependency == str(path):
-            continue
-        if not (Ar.IsPackageRelativePath(dependency) and
-                Path(Ar.SplitPackageRelativePathOuter(dependency)[0]) == path):
-            problems.append(f"{path}: depends on {dependency}, outside the package")
-    return problems
 
 
 __all__ = ["PACKAGES", "encapsulation_problems", "package", "package_problems", "verify_package"]

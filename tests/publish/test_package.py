@@ -402,3 +402,48 @@ def test_verify_takes_a_package_beside_its_version_and_one_delivered_alone(packa
         verify_package(alone)
     assert main(["verify", str(alone), "--repair"]) == 1
     assert "a package is never changed" in capsys.readouterr().err
+
+
+def test_a_package_that_reads_a_texture_off_this_host_is_refused_by_its_readers(
+        packaged, tmp_path):
+    """A hand-made ``.usdz`` of the asset whose material names one texture by an absolute
+    path of this host: eval and render refuse it, naming the dependency (before: read
+    from the host with exit 0, a package that breaks on the next machine)."""
+    import shutil
+
+    from pxr import Sdf
+
+    from pipeline.render.shot import render
+
+    entry, _ = packaged
+    work = tmp_path / "v001"
+    shutil.copytree(entry.parent, work)
+    for p in work.rglob("*"):
+        p.chmod(0o755 if p.is_dir() else 0o644)
+    layer = Sdf.Layer.FindOrOpen(str(work / "char_board_mtl.usdc"))
+    host_file = str((entry.parent / "textures" / "Ks_A.exr").absolute())
+    changed = []
+
+    def to_host(path):
+        spec = layer.GetAttributeAtPath(path) if path.IsPropertyPath() else None
+        value = spec.default if spec is not None else None
+        if isinstance(value, Sdf.AssetPath) and value.path.endswith("Ks_A.exr"):
+            spec.default = Sdf.AssetPath(host_file)
+            changed.append(path)
+
+    layer.Traverse(Sdf.Path.absoluteRootPath, to_host)
+    assert changed
+    layer.Save()
+    usdz = tmp_path / "escape.usdz"
+    writer = Sdf.ZipFileWriter.CreateNew(str(usdz))
+    for rel in ("char_board.usda", "char_board_mtl.usdc", "char_board_geo.usdc",
+                *(f"textures/{p.name}" for p in sorted((work / "textures").iterdir())
+                  if p.name != "Ks_A.exr")):
+        writer.AddFile(str(work / rel), rel)
+    writer.Save()
+    with pytest.raises(InputError, match=rf"escape\.usdz: depends on {host_file}, outside "
+                                         "the package"):
+        read_asset(usdz)
+    with pytest.raises(InputError, match="outside the package"):
+        render(usdz, tmp_path / "frames", [0.5], spp=1, resolution=(8, 8))
+    assert not (tmp_path / "frames").exists()
