@@ -259,8 +259,19 @@ def test_verify_detects_a_corrupted_texture(model_dir, tmp_path, flip_byte):
     entry = publish(model_dir, "check", tmp_path)
     texture = entry.parent / "textures" / "Ks_A.exr"
     flip_byte(texture)
-    with pytest.raises(InputError, match=r"Ks_A\.exr: checksum differs"):
+    with pytest.raises(InputError, match=r"Ks_A\.exr: checksum differs from the manifest "
+                                         r"\(altered or corrupt\)$"):
         verify(entry)
+    flip_byte(texture)  # undone
+    # An unchanged texture is a hard link to the earlier version's file: its damage
+    # reaches both, and the message says where.
+    later = publish(model_dir, "check", tmp_path)
+    assert (later.parent / "textures" / "Ks_A.exr").samefile(texture)
+    flip_byte(texture)
+    for version, other in ((entry, "v002"), (later, "v001")):
+        with pytest.raises(InputError, match=r"Ks_A\.exr: checksum differs .*; the same file "
+                                             rf"\(a hard link\) in {other}$"):
+            verify(version)
     texture.unlink()
     with pytest.raises(InputError, match="missing"):
         verify(entry.parent)
