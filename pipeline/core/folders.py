@@ -7,6 +7,7 @@ import ctypes
 import errno
 import json
 import os
+import re
 import shutil
 import socket
 import tempfile
@@ -44,16 +45,37 @@ def _owner_alive(name: str, prefix: str) -> bool:
     return True
 
 
+#: Any output's working name: ``.NAME.staging-HOST-PID-X``, ``.NAME.old-...``,
+#: ``.STEM.tmp-HOST-PID-XXXXXXXX.SUFFIX``; a publish's ``.staging-HOST-PID-X``.
+_WORKING = re.compile(r"^\.(?:.+?\.)?(?:staging|old|tmp)-(?P<host>.+)-(?P<pid>\d+)-[^-]+$")
+
+
+def _stale(name: str, prefix: str) -> bool:
+    """Whether ``name`` is a working name (``prefix*``, or any output's) of a run of this
+    host that is no longer running."""
+    if name.startswith(prefix):
+        return not _owner_alive(name, prefix)
+    m = _WORKING.match(name)
+    if m is None or m["host"] != socket.gethostname():
+        return False
+    try:
+        os.kill(int(m["pid"]), 0)
+    except ProcessLookupError:
+        return True
+    except (PermissionError, OverflowError):
+        return False
+    return False
+
+
 def clear_stale_staging(parent: Path, prefix: str) -> list[Path]:
-    """Remove the ``prefix*`` staging folders and temporary files in ``parent`` left by
-    runs of this host that are no longer running (killed with SIGKILL, or their machine
-    lost power)."""
+    """Remove the staging folders and temporary files in ``parent`` (``prefix*``, and
+    every other output's there) left by runs of this host that are no longer running
+    (killed with SIGKILL, or their machine lost power)."""
     removed = []
     if not parent.is_dir():
         return removed
     for item in parent.iterdir():
-        if not item.name.startswith(prefix) or item.is_symlink() \
-                or _owner_alive(item.name, prefix):
+        if item.is_symlink() or not _stale(item.name, prefix):
             continue
         if item.is_dir():
             shutil.rmtree(item, ignore_errors=True)
@@ -125,7 +147,8 @@ def rename_new(src: str | os.PathLike, dst: str | os.PathLike) -> None:
 @contextlib.contextmanager
 def staging_dir(parent: str | os.PathLike, prefix: str) -> Iterator[Path]:
     """A new, empty folder in ``parent`` to build an output in, removed on leaving unless
-    it was renamed away; stale ones of the same ``prefix`` are cleared first.
+    it was renamed away; stale ones (this ``prefix``'s and every other output's there)
+    are cleared first.
 
     Created with the permissions of an ordinary ``mkdir`` (``0o777`` less the umask),
     so an output renamed from it is as readable as the rest of the studio's.

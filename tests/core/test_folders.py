@@ -122,19 +122,23 @@ def test_of_racers_committing_one_output_at_once_exactly_one_wins(tmp_path, clai
         assert not list(tmp_path.glob(f".out{round_}.staging-*"))
 
 
-def test_a_dead_runs_temporary_file_is_swept_by_the_next_write_there(tmp_path, dead_pid):
+def test_dead_runs_temporary_files_are_swept_by_the_next_write_there(tmp_path, dead_pid):
     dead = dead_pid
     host = os.uname().nodename
     stale = tmp_path / f".leaf_v001.tmp-{host}-{dead}-1a2b3c4d.usdz"
     live = tmp_path / f".leaf_v001.tmp-{host}-{os.getpid()}-5e6f7a8b.usdz"
     other = tmp_path / f".leaf_v002.tmp-{host}-{dead}-9c0d1e2f.usdz"  # another output's
-    for file in (stale, live, other):
+    staged = tmp_path / f".frames.staging-{host}-{dead}-k2j4x9a1"  # and a folder's
+    away = tmp_path / f".leaf_v003.tmp-farm-node-7-{dead}-3b4c5d6e.usdz"  # another host's
+    for file in (stale, live, other, away):
         file.write_bytes(b"half a package")
+    staged.mkdir()
     with atomic_output_file(tmp_path / "leaf_v001.usdz") as tmp:
         assert tmp.name.startswith(f".leaf_v001.tmp-{host}-{os.getpid()}-")
         tmp.write_bytes(b"whole")
+    # The next write in the folder sweeps every dead run's working file of this host.
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
-        [live.name, other.name, "leaf_v001.usdz"])
+        [live.name, away.name, "leaf_v001.usdz"])
 
 
 def test_two_synths_into_one_new_folder_at_once_leave_one_result_and_one_refusal(tmp_path):
