@@ -222,23 +222,37 @@ def render(path: str | os.PathLike, out_dir: str | os.PathLike, codes, *,
 NEAR_BLACK = 5.6e-5
 
 
-def _near_black(rgba: np.ndarray, description, code: float, index: int) -> list[str]:
-    """A warning when frame ``index`` is near black while what it shows reflects light
-    (a STAF material's mean diffuse albedo at its time of at least 1%, or any other
-    material): a light too dim for the scene, not a black surface."""
+def _near_black(rgba: np.ndarray, description, code: float) -> float | None:
+    """The frame's 99th-percentile luminance when it is near black while what it shows
+    reflects light (a STAF material's mean diffuse albedo at its time of at least 1%, or
+    any other material): a light too dim for the scene, not a black surface; else None."""
     from ..core.color import luminance
 
     top = float(np.percentile(luminance(rgba[..., :3]), 99))
     if top >= NEAR_BLACK:
-        return []
+        return None
     staf = description.staf_materials()
     albedo = max((float(luminance(m.model.evaluate(m.staf_time(code))[..., :3]).mean())
                   for m in staf), default=0.0)
     if staf and len(staf) == len(description.materials) and albedo < 0.01:
+        return None
+    return top
+
+
+def _dark_note(dark: list[tuple[int, float, float]], codes) -> list[str]:
+    """One warning for the near-black frames ``(index, time code, luminance)``."""
+    if not dark:
         return []
-    return [f"frame {index} (time code {code:g}) is near black (99th-percentile luminance "
-            f"{top:.2g}) while its materials reflect light: check the lights' intensity, "
-            "exposure and normalize"]
+    advice = ("while their materials reflect light: check the lights' intensity, exposure "
+              "and normalize")
+    top = max(d[2] for d in dark)
+    if len(dark) == 1:
+        (index, code, _), = dark
+        return [f"frame {index} (time code {code:g}) is near black (99th-percentile "
+                f"luminance {top:.2g}) {advice.replace('their', 'its')}"]
+    return [f"{len(dark)} of {len(codes)} frames are near black (time codes "
+            f"{dark[0][1]:g} to {dark[-1][1]:g}; 99th-percentile luminance at most "
+            f"{top:.2g}) {advice}"]
 
 
 def _present(folder: Path) -> set[str]:
@@ -289,7 +303,7 @@ def _render_into(staging: Path, path: Path, codes, renderer, spp, resolution, ca
         resolution = description.resolution or (
             DEFAULT_IMAGE_WIDTH, max(1, round(DEFAULT_IMAGE_WIDTH / description.camera.aspect)))
     width, height = resolution
-    frames, pngs, labels = [], [], []
+    frames, pngs, labels, dark = [], [], [], []
     with _Renderer(renderer, description, resolution, spp, stage_path, portable) as \
             (draw, rebuild, info):
         for i, code in enumerate(codes):
@@ -304,7 +318,8 @@ def _render_into(staging: Path, path: Path, codes, renderer, spp, resolution, ca
                 raise InputError(f"frame {i} (time code {code:g}): pixel (row {bad[0]}, "
                                  f"column {bad[1]}) is NaN or Inf")
             staf_times = {m.path: m.staf_time(code) for m in description.staf_materials()}
-            notes += _near_black(rgba, description, code, i)
+            if (top := _near_black(rgba, description, code)) is not None:
+                dark.append((i, code, top))
             name = f"frame_{i:04d}"
             attrs = {"staf:timeCode": f"{code:g}", "staf:renderer": info["renderer"],
                      "staf:times": json.dumps(staf_times)}
@@ -321,7 +336,7 @@ def _render_into(staging: Path, path: Path, codes, renderer, spp, resolution, ca
                            "staf_time": staf_times, "seconds": round(seconds, 3)})
             if progress:
                 progress(i + 1, len(codes))
-        warnings = [*info["warnings"], *description.warnings, *notes]
+        warnings = [*info["warnings"], *description.warnings, *notes, *_dark_note(dark, codes)]
         if renderer == "storm" and shot and len(description.meshes) + \
                 len(description.spheres) > 1 and any(light.kind != "dome"
                                                      for light in description.lights):

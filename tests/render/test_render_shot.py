@@ -344,8 +344,9 @@ def test_a_shot_renders_its_own_frame_range_and_says_when_its_light_leaves_it_bl
     assert [f["time_code"] for f in report["frames"]] == [1001.0, 1002.0, 1003.0, 1004.0]
     dim = [w for w in report["warnings"] if "/World/sun: gives an illuminance of" in w]
     assert len(dim) == 1 and "normalize off" in dim[0], report["warnings"]
-    black = [w for w in report["warnings"] if "is near black" in w]
-    assert len(black) == 4 and black[0].startswith("frame 0 (time code 1001)"), black
+    black = [w for w in report["warnings"] if "near black" in w and "frames" in w]
+    assert black == [w for w in black if w.startswith(  # one warning for the four frames
+        "4 of 4 frames are near black (time codes 1001 to 1004;")] and len(black) == 1, black
     done = subprocess.run([sys.executable, "-m", "pipeline", "render", str(shot), "--out",
                            str(tmp_path / "cli"), "--spp", "1", "--res", "16x12"],
                           capture_output=True, text=True, timeout=300)
