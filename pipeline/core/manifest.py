@@ -136,16 +136,22 @@ def check_package_members(path: str | os.PathLike) -> None:
                          "package stores)")
 
 
-def check_published_layers(path: str | os.PathLike, *, depth: int = 8) -> list[Path]:
+def check_published_layers(path: str | os.PathLike, *, depth: int = 8,
+                           opened: list | None = None) -> list[Path]:
     """Before a stage is opened: :func:`check_version` the version ``path`` lies in and
     every version its layers reach (references, payloads, sublayers, through layers
     that are not in a version, such as a shot or a latest pointer, to ``depth`` levels);
     the versions checked. A damaged layer is named by its manifest, not by the parse
-    error it would cause; a version's own layers are checked with it, not opened."""
+    error it would cause; a version's own layers are checked with it, not opened.
+
+    ``opened``: a list the layers read on the way are appended to; a caller that holds
+    it while it opens the stage has them parsed once, not twice (USD's layer registry
+    gives the stage the same layers)."""
     from pxr import Sdf, Tf
 
     checked: list[Path] = []
     seen: set[Path] = set()
+    opened = [] if opened is None else opened
 
     def visit(file: Path, level: int) -> None:
         file = file.absolute()
@@ -166,6 +172,7 @@ def check_published_layers(path: str | os.PathLike, *, depth: int = 8) -> list[P
             layer = None
         if layer is None:
             return  # a layer USD cannot read: the stage's own open says why
+        opened.append(layer)
         for dependency in layer.GetCompositionAssetDependencies():
             if dependency and not dependency.startswith("@"):
                 visit(Path(layer.ComputeAbsolutePath(dependency)), level + 1)

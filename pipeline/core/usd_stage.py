@@ -77,7 +77,8 @@ def open_stage(path: str | os.PathLike, *, load_all: bool = True):
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such USD file")
-    check_published_layers(path)  # a damaged version is named, never parsed or drawn
+    held: list = []  # the layers the check read, alive until the stage has them too
+    check_published_layers(path, opened=held)  # a damaged version is named, never parsed
     try:
         with captured_stderr() as printed:
             stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll if load_all
