@@ -152,32 +152,33 @@ def check_published_layers(path: str | os.PathLike, *, depth: int = 8,
     checked: list[Path] = []
     seen: set[Path] = set()
     opened = [] if opened is None else opened
-
-    def visit(file: Path, level: int) -> None:
-        file = file.absolute()
+    # A loop, not a recursive closure: a closure that calls itself is a reference cycle
+    # that would keep ``opened``'s layers alive, in USD's registry, until the garbage
+    # collector runs (and a publish restamping its staged layers then finds them taken).
+    todo = [(Path(path).absolute(), 0)]
+    while todo:
+        file, level = todo.pop()
         if file in seen or level > depth or not file.is_file():
-            return
+            continue
         seen.add(file)
         folder = version_folder(file)
         if folder is not None:
             if folder not in checked:
                 check_version(folder)
                 checked.append(folder)
-            return
+            continue
         if file.suffix.lower() not in (".usd", ".usda", ".usdc"):
-            return
+            continue
         try:
             layer = Sdf.Layer.FindOrOpen(str(file))
         except Tf.ErrorException:
             layer = None
         if layer is None:
-            return  # a layer USD cannot read: the stage's own open says why
+            continue  # a layer USD cannot read: the stage's own open says why
         opened.append(layer)
-        for dependency in layer.GetCompositionAssetDependencies():
-            if dependency and not dependency.startswith("@"):
-                visit(Path(layer.ComputeAbsolutePath(dependency)), level + 1)
-
-    visit(Path(path), 0)
+        todo += [(Path(layer.ComputeAbsolutePath(dependency)).absolute(), level + 1)
+                 for dependency in layer.GetCompositionAssetDependencies()
+                 if dependency and not dependency.startswith("@")]
     return checked
 
 
