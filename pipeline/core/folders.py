@@ -34,10 +34,16 @@ def _staging_prefix(prefix: str) -> str:
 def _owner_alive(name: str, prefix: str) -> bool:
     """Whether the process that made staging folder ``name`` may still be running."""
     host, _, rest = name[len(prefix):].rpartition("-")[0].rpartition("-")
+    return _running(host, rest)
+
+
+def _running(host: str, pid: str) -> bool:
+    """Whether process ``pid`` of ``host`` may still be running (another machine's, or one
+    this process may not signal, is taken as running: not ours to judge)."""
     if host != socket.gethostname():
-        return True  # another machine's: not ours to judge
+        return True
     try:
-        os.kill(int(rest), 0)
+        os.kill(int(pid), 0)
     except ProcessLookupError:
         return False
     except (PermissionError, ValueError, OverflowError):
@@ -56,15 +62,7 @@ def _stale(name: str, prefix: str) -> bool:
     if name.startswith(prefix):
         return not _owner_alive(name, prefix)
     m = _WORKING.match(name)
-    if m is None or m["host"] != socket.gethostname():
-        return False
-    try:
-        os.kill(int(m["pid"]), 0)
-    except ProcessLookupError:
-        return True
-    except (PermissionError, OverflowError):
-        return False
-    return False
+    return m is not None and not _running(m["host"], m["pid"])
 
 
 def clear_stale_staging(parent: Path, prefix: str) -> list[Path]:
