@@ -155,6 +155,7 @@ def instance_colours(layer: Path, shot: Path, summary: dict, frames_dir: dict, f
     from pipeline.core.params import PARAMETER_NAMES
     from pipeline.core.shading.usd_material import read_asset
     from pipeline.render.scatter import SUN_DIRECTION
+    from pipeline.render.shot import rendered_frames
 
     model = read_asset(layer)
     rows, cols = model.shape
@@ -167,8 +168,8 @@ def instance_colours(layer: Path, shot: Path, summary: dict, frames_dir: dict, f
                        rng.integers(1, cols - 1, len(chosen))], 1)
     half_height = rows / cols
     rates, offsets = np.array(summary["rates"]), np.array(summary["offsets"])
-    images = {r: [read_exr_channels(d / f"frame_{k:04d}.exr", tuple("RGB"))
-                  for k in range(frames)] for r, d in frames_dir.items()}
+    images = {r: [read_exr_channels(f, tuple("RGB")) for f in rendered_frames(d)][:frames]
+              for r, d in frames_dir.items()}
     errors = {r: [] for r in images}
     plain = {r: [] for r in images}
     samples = []
@@ -218,6 +219,7 @@ def ramp_board(layer: Path, work: Path, spp: int) -> dict:
 
     from pipeline.core.exr import read_exr_channels
     from pipeline.core.shading.usd_material import read_asset
+    from pipeline.render.shot import rendered_frames
     from pipeline.render.texel_check import board_shot, interpolated_radiance
 
     model = read_asset(layer)
@@ -238,8 +240,8 @@ def ramp_board(layer: Path, work: Path, spp: int) -> dict:
         staf("render", shot, "--out", frames, "--frames", "0:1:0.5", "--renderer", renderer,
              "--res", f"{k * cols}x{k * rows}", "--spp", spp, "--overwrite")
         rel = []
-        for i, t in enumerate(times):
-            image = read_exr_channels(frames / f"frame_{i:04d}.exr", tuple("RGB"))
+        for t, file in zip(times, rendered_frames(frames), strict=True):
+            image = read_exr_channels(file, tuple("RGB"))
             expected = np.stack([interpolated_radiance(model, t + ramp * uj, k)[:, j]
                                  for j, uj in enumerate(u)], 1)
             rel.append(np.abs(image - expected).max(-1) / expected.max(-1))
@@ -258,6 +260,7 @@ def trimmed_window(layer: Path, shot: Path, summary: dict, frames: int, resoluti
 
     from pipeline.core.exr import read_exr_channels
     from pipeline.core.shading.usd_material import read_asset
+    from pipeline.render.shot import rendered_frames
 
     stage = Usd.Stage.Open(str(shot))
     time = stage.GetPrimAtPath("/Shot/Asset/mtl/STAF").GetAttribute("inputs:staf:time")
@@ -293,7 +296,7 @@ def trimmed_window(layer: Path, shot: Path, summary: dict, frames: int, resoluti
                  "--renderer", renderer, "--res", f"{resolution[0]}x{resolution[1]}", "--spp",
                  spp, "--overwrite")
             images[name] = np.stack([read_exr_channels(f, tuple("RGB")) for f in
-                                     sorted(frames_dir.glob("frame_*.exr"))])
+                                     rendered_frames(frames_dir)])
         full, cut = images["window"], images["window_trimmed"]
         out[renderer] = {"frames": len(full),
                          "max_difference_of_peak": float(np.abs(cut - full).max() / full.max())}
@@ -304,8 +307,10 @@ def sheets(dirs: dict, frames: int, out: Path, width: int = 480) -> None:
     """Contact sheet (Mitsuba above Storm at five frames) and a side-by-side GIF."""
     from PIL import Image
 
+    from pipeline.render.shot import rendered_frames
+
     def frame(renderer, k):
-        image = Image.open(dirs[renderer] / f"frame_{k:04d}.png").convert("RGB")
+        image = Image.open(rendered_frames(dirs[renderer], "png")[k]).convert("RGB")
         return image.resize((width, round(width * image.height / image.width)),
                             Image.Resampling.LANCZOS)
 

@@ -295,6 +295,7 @@ def textured(root: Path, processes, times, paths, size, resolution) -> dict:
         crosscheck,
         predicted,
     )
+    from pipeline.render.shot import rendered_frames
     from pipeline.render.usd_scene import read_scene
 
     out = {}
@@ -309,8 +310,8 @@ def textured(root: Path, processes, times, paths, size, resolution) -> dict:
         stage, shot_rows = open_stage(shot), []
         for i, t in enumerate(times):
             reference = frames["mitsuba"][i]
-            coverage = _read_rgba(root / f"shot_{process}" / "mitsuba" /
-                                  f"frame_{i:04d}.exr")[..., 3]
+            files = rendered_frames(root / f"shot_{process}" / "mitsuba")
+            coverage = _read_rgba(files[i])[..., 3]
             mask = _interior(coverage)
             exact, lobe = predicted(read_scene(stage, float(i)), resolution, float(i))
             row = {"time": t, "pixels": int(mask.sum()),

@@ -108,8 +108,10 @@ def acknowledge() -> None:
 
 
 def record_committed(path: str | Path) -> None:
-    """Note that ``path`` (an output a user sees) was written completely."""
-    _committed.append(Path(path))
+    """Note that ``path`` (an output a user sees) was written completely (once: a
+    checkpoint rewritten every frame is one output)."""
+    if Path(path) not in _committed:
+        _committed.append(Path(path))
 
 
 def committed() -> list[Path]:

@@ -192,7 +192,8 @@ def _crosscheck_into(out_dir: Path, asset_layer, times, resolution, spp, rendere
     description = read_scene(stage, times[0])
     rows = []
     for i, t in enumerate(times):
-        images = {name: _read_rgba(out_dir / name / f"frame_{i:04d}.exr") for name in renderers}
+        images = {name: _read_rgba(out_dir / name / reports[name]["frames"][i]["file"])
+                  for name in renderers}
         m = images["mitsuba"]
         exact, mapped = predicted(description, resolution, t)
         lum = m[..., :3].mean(-1)

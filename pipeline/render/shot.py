@@ -6,9 +6,10 @@ entry layer or version folder) is rendered in the built-in lookdev scene
 (:mod:`pipeline.render.lookdev`, written into the output as ``lookdev.usda``).
 Per frame it writes ``frame_NNNN.exr`` (linear Rec.709 RGBA, the time code and
 the STAF time in the header) and ``frame_NNNN.png`` (display-referred through
-OpenColorIO); for more than one frame a labelled ``contact_sheet.png`` and an
-``animation.gif``; and ``render.json`` (renderer, variant, samples, the
-display/view, per-frame seconds, warnings).
+OpenColorIO), named by time code as usdrecord names them (:func:`frame_names`);
+for more than one frame a labelled ``contact_sheet.png`` and an ``animation.gif``;
+and ``render.json`` (renderer, variant, samples, the display/view, per-frame seconds,
+warnings).
 
 Frames are rendered into a staging folder beside the output, which replaces
 the output folder in one rename only when all succeeded: a failed or
@@ -56,6 +57,47 @@ def parse_frames(text: str) -> list[float]:
     if count > 100000:
         raise InputError(f"--frames {text!r}: {count} frames is too many")
     return [round(start + i * step, 10) for i in range(count)]
+
+
+def frame_names(codes) -> list[str]:
+    """The file stems of frames at the time codes ``codes``, after usdrecord's
+    ``frame_####`` / ``frame_####.###`` placeholders: the time code zero-padded to four
+    digits, with as many decimals as the codes need (one count for the whole sequence, at
+    most 6), so frame 7 of a shot is ``frame_0007`` and an asset's lookdev times
+    0, 0.5, 1 are ``frame_0000.0``, ``frame_0000.5``, ``frame_0001.0``.
+
+    Parameters
+    ----------
+    codes : sequence of float
+        Finite, distinct time codes.
+
+    Raises
+    ------
+    InputError
+        For a time code given twice (two frames would share a file).
+    """
+    codes = [float(c) for c in codes]
+    precision = next((p for p in range(7)
+                      if all(abs(round(c, p) - c) <= 1e-9 * max(1.0, abs(c)) for c in codes)),
+                     6)
+    width = 4 + (precision + 1 if precision else 0)
+    names = [f"frame_{c:0{width}.{precision}f}" for c in codes]
+    if len(set(names)) < len(names):
+        twice = next(c for c, n in zip(codes, names, strict=True) if names.count(n) > 1)
+        raise InputError(f"--time / --frames: time code {twice:g} is given twice")
+    return names
+
+
+def rendered_frames(out_dir: str | os.PathLike, kind: str = "exr") -> list[Path]:
+    """The frames a ``staf render`` wrote into ``out_dir``, in its order (its
+    ``render.json``'s): the linear EXRs (``kind="exr"``) or the display PNGs (``"png"``)."""
+    out_dir = Path(out_dir)
+    try:
+        frames = json.loads((out_dir / "render.json").read_text())["frames"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(f"{out_dir / 'render.json'}: not a staf render's report "
+                         f"({exc})") from None
+    return [out_dir / f["file" if kind == "exr" else "png"] for f in frames]
 
 
 #: Global times a published asset renders at in the lookdev scene when none are given.
@@ -199,6 +241,7 @@ def render(path: str | os.PathLike, out_dir: str | os.PathLike, codes, *,
     if not np.isfinite(codes).all():
         raise InputError(f"--time / --frames: time codes must be finite, got "
                          f"{next(c for c in codes if not np.isfinite(c))}")
+    frame_names(codes)  # a repeated time code is refused before anything is rendered
     path = entry_layer(Path(path))
     out_dir = check_output_dir(out_dir, overwrite=overwrite, inputs=[path])
     config = ocio_config()
@@ -303,10 +346,11 @@ def _render_into(staging: Path, path: Path, codes, renderer, spp, resolution, ca
         resolution = description.resolution or (
             DEFAULT_IMAGE_WIDTH, max(1, round(DEFAULT_IMAGE_WIDTH / description.camera.aspect)))
     width, height = resolution
+    names = frame_names(codes)
     frames, pngs, labels, dark = [], [], [], []
     with _Renderer(renderer, description, resolution, spp, stage_path, portable) as \
             (draw, rebuild, info):
-        for i, code in enumerate(codes):
+        for i, (code, name) in enumerate(zip(codes, names, strict=True)):
             start = time.perf_counter()
             if i and description.animated:
                 description = read_scene(stage, code, camera=camera)
@@ -320,7 +364,6 @@ def _render_into(staging: Path, path: Path, codes, renderer, spp, resolution, ca
             staf_times = {m.path: m.staf_time(code) for m in description.staf_materials()}
             if (top := _near_black(rgba, description, code)) is not None:
                 dark.append((i, code, top))
-            name = f"frame_{i:04d}"
             attrs = {"staf:timeCode": f"{code:g}", "staf:renderer": info["renderer"],
                      "staf:times": json.dumps(staf_times)}
             write_exr(staging / f"{name}.exr",

@@ -53,6 +53,7 @@ def test_an_interrupt_in_a_commit_waits_for_it_and_one_before_stops_it(tmp_path)
             _until_received()
             (tmp_path / "committed").write_text("both renames")
             interrupts.record_committed(tmp_path / "committed")
+            interrupts.record_committed(tmp_path / "committed")  # a checkpoint, rewritten
         assert interrupts.pending() == signal.SIGINT
         assert interrupts.committed() == [tmp_path / "committed"]
         with pytest.raises(KeyboardInterrupt):  # and the next commit does not start

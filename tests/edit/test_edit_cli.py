@@ -105,4 +105,4 @@ def test_an_edited_asset_publishes_and_renders(source, tmp_path):
     rendered = run("render", entry, "--time", "0.5", "--res", "16x12", "--spp", "2", "--out",
                    tmp_path / "frames")
     assert rendered.returncode == 0, rendered.stderr
-    assert (tmp_path / "frames" / "frame_0000.png").is_file()
+    assert (tmp_path / "frames" / "frame_0000.5.png").is_file()  # named by its time

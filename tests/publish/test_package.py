@@ -338,7 +338,7 @@ def _storm_frames(tmp_path, sources):
     out = {}
     for key, source in sources.items():
         report = render(source, tmp_path / key, [0.5], renderer="storm", resolution=(96, 64))
-        out[key] = (read_exr_channels(tmp_path / key / "frame_0000.exr", tuple("RGBA")),
+        out[key] = (read_exr_channels(tmp_path / key / "frame_0000.5.exr", tuple("RGBA")),
                     report["warnings"])
     return out
 

@@ -147,7 +147,7 @@ def test_render_of_an_asset_writes_frames_png_contact_sheet_animation_and_report
     from PIL import Image
 
     from pipeline.core.color import display_image
-    from pipeline.render.shot import render
+    from pipeline.render.shot import render, rendered_frames
 
     layer, _ = asset
     out = tmp_path / "frames"
@@ -155,18 +155,21 @@ def test_render_of_an_asset_writes_frames_png_contact_sheet_animation_and_report
     assert [f["staf_time"]["/Lookdev/Asset/mtl/STAF"] for f in report["frames"]] == \
         [0.0, 0.5, 1.0]
     names = sorted(p.name for p in out.iterdir())
+    # Named by time code, as usdrecord names them: one decimal, as the times need.
+    stems = ["frame_0000.0", "frame_0000.5", "frame_0001.0"]
     assert names == ["animation.gif", "contact_sheet.png", *[
-        f"frame_{i:04d}.{e}" for i in range(3) for e in ("exr", "png")],
+        f"{stem}.{e}" for stem in stems for e in ("exr", "png")],
         "lookdev.usda", "lookdev_sky.exr", "render.json"]
     assert json.loads((out / "render.json").read_text())["resolution"] == [48, 32]
-    frames = [read_exr_channels(out / f"frame_{i:04d}.exr", tuple("RGBA")) for i in range(3)]
+    assert rendered_frames(out) == [out / f"{stem}.exr" for stem in stems]
+    frames = [read_exr_channels(out / f"{stem}.exr", tuple("RGBA")) for stem in stems]
     assert frames[0].shape == (32, 48, 4) and all(np.isfinite(f).all() for f in frames)
     assert np.abs(frames[0] - frames[2]).mean() > 1e-3  # the material changed with time
-    png = np.asarray(Image.open(out / "frame_0001.png"))
+    png = np.asarray(Image.open(out / "frame_0000.5.png"))
     np.testing.assert_array_equal(png, display_image(frames[1][..., :3]))
     with Image.open(out / "animation.gif") as gif:
         assert gif.n_frames == 3
-    assert read_exr(out / "frame_0002.exr")["A"].max() == pytest.approx(1.0)
+    assert read_exr(out / "frame_0001.0.exr")["A"].max() == pytest.approx(1.0)
     assert not list(tmp_path.glob(".frames.staging-*"))
     (out / "notes.txt").write_text("mine")
     before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
@@ -177,8 +180,8 @@ def test_render_of_an_asset_writes_frames_png_contact_sheet_animation_and_report
     # A shorter render replaces it; the folder's other files stay.
     render(layer, out, [0.25], spp=1, resolution=(48, 32), overwrite=True)
     assert sorted(p.name for p in out.iterdir()) == [
-        "frame_0000.exr", "frame_0000.png", "lookdev.usda", "lookdev_sky.exr", "notes.txt",
-        "render.json"]
+        "frame_0000.25.exr", "frame_0000.25.png", "lookdev.usda", "lookdev_sky.exr",
+        "notes.txt", "render.json"]
 
 
 def test_a_failed_render_leaves_the_output_as_it_was(asset, tmp_path):
@@ -300,7 +303,7 @@ def test_without_llvm_mitsuba_falls_back_to_scalar_with_a_warning(asset, tmp_pat
     assert "staf: warning: Mitsuba's llvm_ad_rgb variant is unavailable" in done.stderr
     report = json.loads((tmp_path / "out" / "render.json").read_text())
     assert report["renderer"] == "mitsuba scalar_rgb"
-    assert np.isfinite(read_exr(tmp_path / "out" / "frame_0000.exr")["R"]).all()
+    assert np.isfinite(read_exr(tmp_path / "out" / "frame_0000.5.exr")["R"]).all()
 
 
 def test_the_scalar_fallback_renders_the_exact_brdf_too(tmp_path):
@@ -358,7 +361,9 @@ def test_a_shot_renders_its_own_frame_range_and_says_when_its_light_leaves_it_bl
     stage.GetRootLayer().Save()
     report = render(shot, tmp_path / "lit", None, spp=2, resolution=(16, 12))
     assert not [w for w in report["warnings"] if "illuminance" in w or "near black" in w]
-    assert len(report["frames"]) == 4
+    # Frames are named by their time code (before: frame_0000..frame_0003).
+    assert sorted(p.name for p in (tmp_path / "lit").glob("frame_*.exr")) == [
+        f"frame_{code}.exr" for code in range(1001, 1005)]
 
     stage.GetRootLayer().ClearStartTimeCode()
     stage.GetRootLayer().ClearEndTimeCode()
@@ -368,3 +373,23 @@ def test_a_shot_renders_its_own_frame_range_and_says_when_its_light_leaves_it_bl
     assert any("authors no frame range" in w for w in report["warnings"])
     report = render(layer, tmp_path / "asset", None, spp=2, resolution=(16, 12))
     assert [f["time_code"] for f in report["frames"]] == [0.0, 0.5, 1.0]  # lookdev times
+
+
+def test_frames_are_named_by_time_code_as_usdrecord_names_them(tmp_path):
+    """usdrecord's ``####`` and ``####.###`` placeholders: zero-padded to four digits, as
+    many decimals as the sequence needs; a time code given twice is refused before
+    anything renders (the two frames would share a file)."""
+    from pipeline.render.shot import frame_names, render
+
+    assert frame_names([1.0, 2.0, 24.0]) == ["frame_0001", "frame_0002", "frame_0024"]
+    assert frame_names([1001.0]) == ["frame_1001"]
+    assert frame_names([0.0, 0.5, 1.0]) == ["frame_0000.0", "frame_0000.5", "frame_0001.0"]
+    assert frame_names([0.0, 0.25]) == ["frame_0000.00", "frame_0000.25"]
+    assert frame_names([-2.0, -1.0, 0.0]) == ["frame_-002", "frame_-001", "frame_0000"]
+    assert frame_names([0.1 + 0.2]) == ["frame_0000.3"]  # binary noise is not a decimal
+    assert frame_names([1 / 3]) == ["frame_0000.333333"]  # at most six decimals
+    with pytest.raises(InputError, match="time code 1 is given twice"):
+        frame_names([1.0, 2.0, 1.0])
+    with pytest.raises(InputError, match="time code 0.5 is given twice"):
+        render(tmp_path / "nothing.usda", tmp_path / "out", [0.5, 0.5])
+    assert not (tmp_path / "out").exists()

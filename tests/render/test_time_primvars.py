@@ -65,12 +65,11 @@ def _ramp_times(t):
 
 
 def _render(shot, renderer, tmp_path, *, width=K * COLS):
-    from pipeline.render.shot import render
+    from pipeline.render.shot import render, rendered_frames
 
     out = tmp_path / renderer
     render(shot, out, list(TIMES), renderer=renderer, spp=16, resolution=(width, K * ROWS))
-    return [read_exr_channels(out / f"frame_{i:04d}.exr", tuple("RGB")) for i in
-            range(len(TIMES))]
+    return [read_exr_channels(f, tuple("RGB")) for f in rendered_frames(out)]
 
 
 def _relative(image, expected):
@@ -295,7 +294,7 @@ def test_staf_scatter_writes_a_shot_of_instances_each_at_its_own_time(asset, tmp
     report = render(shot, tmp_path / "frames", [3.0], renderer="mitsuba", spp=64,
                     resolution=(480, 270))
     assert report["warnings"] == []
-    image = read_exr_channels(tmp_path / "frames" / "frame_0000.exr", tuple("RGB"))
+    image = read_exr_channels(tmp_path / "frames" / "frame_0003.exr", tuple("RGB"))
     positions = np.array(UsdGeom.PointInstancer(stage.GetPrimAtPath("/Shot/Props"))
                          .GetPositionsAttr().Get(), np.float64)
     _assert_centres_show_their_time(shot, image, model, positions, rates * 0.5 + offsets)
@@ -351,7 +350,7 @@ def test_staf_scatter_on_a_given_prop_binds_the_asset_over_its_own_material(asse
     report = render(shot, tmp_path / "frames", [2.0], renderer="mitsuba", spp=64,
                     resolution=(480, 270))
     assert report["warnings"] == []
-    image = read_exr_channels(tmp_path / "frames" / "frame_0000.exr", tuple("RGB"))
+    image = read_exr_channels(tmp_path / "frames" / "frame_0002.exr", tuple("RGB"))
     _assert_centres_show_their_time(shot, image, model, centres, 0.5 + offsets)
     # Without st the maps have nowhere to go; a missing layer is named.
     UsdGeom.PrimvarsAPI(prop.GetPrimAtPath("/Plank/Board")).RemovePrimvar("st")
@@ -436,7 +435,7 @@ def test_a_trim_keeps_what_every_instance_reaches_and_renders_as_the_full_asset(
     for name in ("shot", "trimmed"):
         render(tmp_path / f"{name}.usda", tmp_path / f"r_{name}", [1.0, 5.0],
                renderer="mitsuba", spp=4, resolution=(96, 54))
-        frames[name] = [read_exr_channels(tmp_path / f"r_{name}" / f"frame_{i:04d}.exr",
-                                          tuple("RGB")) for i in range(2)]
+        frames[name] = [read_exr_channels(tmp_path / f"r_{name}" / f"frame_{code:04d}.exr",
+                                          tuple("RGB")) for code in (1, 5)]
     for full, cut in zip(frames["shot"], frames["trimmed"], strict=True):
         np.testing.assert_allclose(cut, full, rtol=0, atol=1e-4 * max(full.max(), 1e-6))

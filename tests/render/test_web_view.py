@@ -162,11 +162,12 @@ def test_the_page_matches_storm_and_mitsuba_as_its_slider_moves(browser, server,
     display/view against the renderers' own PNGs (``staf render``'s, the same view)."""
     from pipeline.core.color import read_image
     from pipeline.render.crosscheck import _interior, _read_rgba, compare
+    from pipeline.render.shot import rendered_frames
 
     out, _report = references
     page, errors = _open(browser, server, width=RES, height=RES, display="srgb")
-    reference = {name: [_read_rgba(out / name / f"frame_{i:04d}.exr")
-                        for i in range(len(TIMES))] for name in ("mitsuba", "storm")}
+    reference = {name: [_read_rgba(f) for f in rendered_frames(out / name)]
+                 for name in ("mitsuba", "storm")}
     peak = max(float(m[..., :3].max()) for m in reference["mitsuba"])
     exposure = np.floor(-np.log2(peak) * 10) / 10  # the brightest pixel just below white
     page.fill("#exposure", f"{exposure:.1f}")
@@ -197,7 +198,7 @@ def test_the_page_matches_storm_and_mitsuba_as_its_slider_moves(browser, server,
         lum = m[..., :3].mean(-1)
         interior = _interior(m[..., 3])
         lit = interior & (lum > 0.02 * lum[interior].max())
-        row = {f"{name}_ocio": compare(shot, read_image(out / name / f"frame_{i:04d}.png",
+        row = {f"{name}_ocio": compare(shot, read_image(rendered_frames(out / name, "png")[i],
                                                         linearize=False)[..., :3], lit)
                for name in ("mitsuba", "storm")}
         rows[i].update(row)
