@@ -390,6 +390,6 @@ def test_frames_are_named_by_time_code_as_usdrecord_names_them(tmp_path):
     assert frame_names([1 / 3]) == ["frame_0000.333333"]  # at most six decimals
     with pytest.raises(InputError, match="time code 1 is given twice"):
         frame_names([1.0, 2.0, 1.0])
-    with pytest.raises(InputError, match="time code 0.5 is given twice"):
+    with pytest.raises(InputError, match=r"time code 0\.5 is given twice"):
         render(tmp_path / "nothing.usda", tmp_path / "out", [0.5, 0.5])
     assert not (tmp_path / "out").exists()
