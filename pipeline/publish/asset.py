@@ -20,6 +20,7 @@ import fcntl
 import json
 import os
 import re
+import threading
 import time
 import uuid
 from dataclasses import dataclass
@@ -697,20 +698,29 @@ def _raw_bytes(model: StafModel) -> int:
 
 @contextlib.contextmanager
 def _latest_lock(asset_dir: Path):
-    """Hold ``ROOT/NAME/.latest.lock`` exclusively (``flock``, waiting in turn).
+    """Hold ``ROOT/NAME/.latest.lock`` exclusively, waiting in turn.
 
     The highest version is read and the pointer written under it, so two publishes
-    never leave the pointer on the lower of their versions. The kernel drops the lock
-    when its holder dies, even by SIGKILL, so no lock outlives its run; on NFS Linux
-    turns ``flock`` into a byte-range lock that the server arbitrates between hosts
-    (NLM, or NFSv4's own locks).
+    never leave the pointer on the lower of their versions. The lock is a POSIX record
+    lock (``fcntl(F_SETLKW)``), the kind an NFS server arbitrates between hosts (NLM,
+    or NFSv4's own locks; Linux turns ``flock`` into one there anyway), so the tests on
+    a local disk check the semantics a studio's file server gives. It is no lock
+    *file*: the kernel (or the server, when a host's lease ends) drops it when its
+    holder dies, even by SIGKILL, so none outlives its run and none is ever stale.
+    Record locks belong to a process, not to a file descriptor: threads of one process
+    take turns on :data:`_LATEST_THREADS` first.
     """
-    fd = os.open(asset_dir / LATEST_LOCK, os.O_RDWR | os.O_CREAT, 0o666)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
-        yield
-    finally:
-        os.close(fd)  # and the lock with it
+    with _LATEST_THREADS:
+        fd = os.open(asset_dir / LATEST_LOCK, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.lockf(fd, fcntl.LOCK_EX)
+            yield
+        finally:
+            os.close(fd)  # and the lock with it
+
+
+#: Threads of one process publishing at once (a record lock does not exclude them).
+_LATEST_THREADS = threading.Lock()
 
 
 def stream_name(stream: Path) -> str:

@@ -539,6 +539,51 @@ def test_a_delayed_pointer_write_never_moves_latest_back(model_dir, tmp_path):
     assert verify_stream(stream)["version"] == "v002"
 
 
+HOLDER = """
+import fcntl, os, sys, time
+fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT, 0o666)
+fcntl.lockf(fd, fcntl.LOCK_EX)  # a POSIX record lock: what NFS gives every lock
+open(sys.argv[2], "w").close()
+while not os.path.exists(sys.argv[3]):
+    time.sleep(0.01)
+"""
+
+
+def test_the_latest_lock_is_a_record_lock_another_process_holds_off(model_dir, tmp_path):
+    """Another process holds the pointer's lock as a publish on another host would
+    through NFS (a POSIX record lock on ``.latest.lock``): a publish claims its version
+    and waits, latest unmoved, until the holder lets go; then it moves latest."""
+    import subprocess
+    import sys
+    import time
+
+    from pipeline.publish.asset import latest_version
+
+    root = tmp_path / "root"
+    stream = root / "leaf"
+    publish(model_dir, "leaf", root)
+    held, release = tmp_path / "held", tmp_path / "release"
+    holder = subprocess.Popen([sys.executable, "-c", HOLDER, str(stream / LATEST_LOCK),
+                               str(held), str(release)])
+    while not held.exists():
+        assert holder.poll() is None
+        time.sleep(0.01)
+    waiting = subprocess.Popen([sys.executable, "-m", "pipeline", "publish", str(model_dir),
+                                "--name", "leaf", "--root", str(root)],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (stream / "v002").is_dir():
+        assert waiting.poll() is None, waiting.communicate()
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    time.sleep(1.0)  # the version is in; the pointer must wait for the lock
+    assert waiting.poll() is None and latest_version(stream) == 1
+    release.touch()
+    assert holder.wait(timeout=30) == 0
+    assert waiting.wait(timeout=120) == 0, waiting.communicate()
+    assert latest_version(stream) == 2 and verify_stream(stream)["version"] == "v002"
+
+
 def test_a_pointer_a_killed_publish_left_behind_is_refused_and_repaired(model_dir, tmp_path):
     """SIGKILL between a version's rename and the pointer's write: the version is whole,
     the pointer lags. ``verify`` names it; ``--repair`` (and any later publish) moves it."""
