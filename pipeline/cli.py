@@ -301,10 +301,11 @@ def cmd_capture(args) -> int:
         done, planned = units_done(args.out)
         if not planned:
             raise
+        stopped_by = interrupts.pending()
         interrupts.acknowledge()
         print(f"staf: interrupted after {done} of {planned} units in {args.out} (complete "
               "units kept; the same command with --resume continues)", file=sys.stderr)
-        return 0
+        return interrupts.EXIT_STATUS.get(stopped_by, 130)  # stopped, not done
     units = manifest["units"]
     summary = {"out": str(args.out), "units": len(units),
                "images": sum(u["images"] for u in units),
@@ -1093,6 +1094,8 @@ def main(argv: list[str] | None = None) -> int:
     if argv is None:  # the staf command: its outcome is decided, a late Ctrl-C changes nothing
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        if interrupts.received() is not None:  # stopped: its outputs settled and said
+            interrupts.exit_now(status)
     return status
 
 
@@ -1118,7 +1121,7 @@ def _main(argv: list[str] | None) -> int:
             interrupts.check()
         status = args.func(args)
     except KeyboardInterrupt:
-        return _interrupted(interrupts)
+        return _interrupted(interrupts, finished=False)
     except Exception as exc:
         if interrupts.pending() is not None and not args.debug:
             # A library turned the interrupt into an error of its own (pybind11: an
@@ -1134,8 +1137,8 @@ def _main(argv: list[str] | None) -> int:
             print(f"staf: internal error: {type(exc).__name__}: {_one_line(exc)} (a bug; "
                   "rerun with staf --debug for the traceback)", file=sys.stderr)
         return 1
-    if interrupts.pending() is not None:  # received where a library swallowed it
-        return _interrupted(interrupts)
+    if interrupts.pending() is not None:  # held by its last commit, or swallowed by a library
+        return _interrupted(interrupts, finished=True)
     return status
 
 
@@ -1199,16 +1202,20 @@ def _one_line(exc: BaseException, output: str | None = None) -> str:
     return " ".join(text.split())
 
 
-def _interrupted(interrupts) -> int:
-    """Exit of an interrupted run: 130 (143 for SIGTERM) when it changed nothing; 0 when it
-    had already committed outputs, which are complete and are named."""
+def _interrupted(interrupts, finished: bool = False) -> int:
+    """Exit of an interrupted run: 0 when it ran to its end anyway (the signal waited for
+    its last commit); else 130 (143 for SIGTERM), naming the outputs it had committed
+    (complete, kept: a capture's units for ``--resume``) or saying it changed nothing. A
+    farm that stops a job half-way must not see it succeed."""
     kept = interrupts.committed()
     sig = interrupts.pending()
     if kept:
         print(f"staf: interrupted after writing {', '.join(map(str, kept))} (complete; "
-              "kept)", file=sys.stderr)
+              f"kept){'' if finished else '; the rest was not done'}", file=sys.stderr)
+    else:
+        print("staf: interrupted; nothing was changed", file=sys.stderr)
+    if finished and kept:
         return 0
-    print("staf: interrupted; nothing was changed", file=sys.stderr)
     return interrupts.EXIT_STATUS.get(sig, 130)
 
 

@@ -250,6 +250,36 @@ def test_capture_and_calibrate_through_the_command_line(tmp_path):
     assert report["leds"]["located"] == 1  # LED 84 failed, so only LED 80 was seen
 
 
+def test_a_capture_stopped_half_way_exits_143_naming_what_it_kept(tmp_path):
+    """SIGTERM (a farm's stop) after the first units: the complete units are kept for
+    ``--resume`` and named, and the exit is 143, not 0 (before: exit 0, so the farm took
+    a third of a session for a finished one); the resume then finishes it."""
+    import signal
+    import time
+
+    out = tmp_path / "capture"
+    args = ["capture", "--sim", "drying", "--frames", "40", "--interval", "600", "--out", out,
+            "--resolution", "40x30", "--leds", "80,84", "--white-shots", "1", "--texels",
+            "8", "--no-calibration"]
+    proc = subprocess.Popen([sys.executable, "-m", "pipeline", *map(str, args)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (out / "frames" / "0001").is_dir() and proc.poll() is None:
+        assert time.monotonic() < deadline, "no frame was captured in 2 minutes"
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err  # 38 frames (about 4 s here) were still to come
+    assert err.strip().splitlines()[-1].endswith(
+        f"of 42 units in {out} (complete units kept; the same command with --resume "
+        "continues)"), err
+    kept = json.loads((out / "capture.json").read_text())["units"]
+    assert 0 < len(kept) < 42  # the response, white and 40 frames
+    done = run(*args, "--resume")
+    assert done.returncode == 0, done.stderr
+    assert len(json.loads((out / "capture.json").read_text())["units"]) == 42
+
+
 def test_capture_usage_errors(tmp_path):
     both = run("capture", "--sim", "drying", "--port", "/dev/null", "--frames", "1",
                "--interval", "1", "--out", tmp_path / "x")

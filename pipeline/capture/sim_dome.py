@@ -452,15 +452,16 @@ class SimulatedDome(Operator):
             0.0, self.tolerances.stage_repeatability_m, 3)
         return np.asarray(commanded, np.float64) + error
 
-    def close(self) -> None:
-        """Stop the camera threads."""
-        self._pool.shutdown(wait=True)
+    def close(self, wait: bool = True) -> None:
+        """Stop the camera threads (``wait=False``: without waiting for the exposures
+        they are simulating)."""
+        self._pool.shutdown(wait=wait, cancel_futures=not wait)
 
     def __enter__(self) -> SimulatedDome:
         return self
 
     def __exit__(self, *exc) -> None:
-        self.close()
+        self.close(wait=exc[0] is None)
 
     # -------------------------------------------------------------------- sample
     def sample_time(self) -> float:

@@ -15,19 +15,23 @@ is committed.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import importlib
+import os
 import signal
 import sys
 import threading
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 #: Exit status of a run stopped by each signal (128 + its number, as shells report it).
 EXIT_STATUS = {signal.SIGINT: 130, signal.SIGTERM: 143}
 
-_state = {"pending": None, "deferring": 0}
+_state = {"pending": None, "received": None, "deferring": 0}
 _committed: list[Path] = []
+_cleanups: list = []
 
 
 def install() -> None:
@@ -38,7 +42,7 @@ def install() -> None:
     for sig in EXIT_STATUS:
         if signal.getsignal(sig) is not signal.SIG_IGN:  # a background job's stays ignored
             signal.signal(sig, _handler)
-    _state.update(pending=None, deferring=0)
+    _state.update(pending=None, received=None, deferring=0)
     _committed.clear()
     # An interrupt raised inside a C callback (numba loading its cache through ctypes) is
     # "ignored" with a traceback on stderr; it is recorded here, and check() raises it.
@@ -47,7 +51,7 @@ def install() -> None:
 
 
 def _handler(signum, frame) -> None:
-    _state["pending"] = signal.Signals(signum)
+    _state["pending"] = _state["received"] = signal.Signals(signum)
     if not _state["deferring"]:
         raise KeyboardInterrupt
 
@@ -55,6 +59,12 @@ def _handler(signum, frame) -> None:
 def pending() -> signal.Signals | None:
     """The signal received and not yet acted on, if any."""
     return _state["pending"]
+
+
+def received() -> signal.Signals | None:
+    """The signal this run received, if any, acted on or not (:func:`acknowledge` leaves
+    it): the run was stopped."""
+    return _state["received"]
 
 
 def check() -> None:
@@ -86,19 +96,104 @@ def held() -> Iterator[None]:
         _state["deferring"] -= 1
 
 
+@contextlib.contextmanager
+def thread_pool(max_workers: int, **kwargs) -> Iterator[ThreadPoolExecutor]:
+    """A ``ThreadPoolExecutor`` whose block an interrupt (or any error) leaves at once.
+
+    ``with ThreadPoolExecutor()`` waits, on its way out, for every task it was given: a
+    STAF fit stopped by SIGTERM went on fitting its parameters for seconds. Left by an
+    exception, this one cancels the tasks not started and does not wait for the running
+    ones (the ``staf`` command then exits without joining them: :func:`pipeline.cli.main`);
+    left normally, it waits, as the plain one does. For pools that compute; a pool that
+    writes into a staging folder should finish its writes before the folder goes.
+    """
+    pool = ThreadPoolExecutor(max_workers, **kwargs)
+    try:
+        yield pool
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+
+
+def interruptible(fn, *args, **kwargs):
+    """``fn(*args, **kwargs)`` in a thread of its own, waited for here, so that an
+    interrupt acts at once while it runs: for one long call into a library that
+    releases the GIL (a Mitsuba render: one ``mi.render`` of 128 spp took 5 s, and a
+    signal handler runs only between Python's bytecodes). Interrupted, it raises
+    ``KeyboardInterrupt`` and leaves the call to finish alone (a daemon thread)."""
+    from concurrent.futures import Future, wait
+
+    result: Future = Future()
+
+    def run():
+        # The signals go to the waiting thread, never into the call's own system calls.
+        signal.pthread_sigmask(signal.SIG_BLOCK, tuple(EXIT_STATUS))
+        try:
+            result.set_result(fn(*args, **kwargs))
+        except BaseException as exc:  # handed to the waiting thread
+            result.set_exception(exc)
+
+    threading.Thread(target=run, name="staf-interruptible", daemon=True).start()
+    # Waited for in short steps: a signal the kernel delivered to the other thread (or to
+    # a library's) wakes no blocked wait here, but its handler runs at the next step.
+    while not wait([result], timeout=_POLL_S).done:
+        pass
+    return result.result()
+
+
+#: Seconds between the checks for a signal while :func:`interruptible` waits.
+_POLL_S = 0.05
+
+
+def at_exit(fn) -> None:
+    """Run ``fn`` when the process ends: at the interpreter's exit (:mod:`atexit`), or at
+    :func:`exit_now`, which skips atexit (a virtual display to stop, say)."""
+    _cleanups.append(fn)
+    atexit.register(fn)
+
+
+def exit_now(status: int) -> None:
+    """End the process at once with ``status``: the :func:`at_exit` cleanups run and
+    the standard streams are flushed, but no thread is joined. For a run an interrupt
+    stopped, its outputs settled: threads still computing what it will not use (a fit's
+    parameters, a pool's queue, a render left by :func:`interruptible`) would hold the
+    exit until they finish, and a farm's SIGKILL comes a grace period after SIGTERM."""
+    for fn in reversed(_cleanups):
+        with contextlib.suppress(Exception):
+            fn()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(status)
+
+
 def native(name: str):
     """The extension module ``name``, imported with interrupts held.
 
     A ``KeyboardInterrupt`` raised while a nanobind extension registers its types
     (OpenImageIO, Mitsuba, Dr.Jit) aborts the process ("Critical nanobind error"),
     and an abort runs no cleanup: a publish stopped that way left its staging folder
-    behind. Held, the interrupt waits for the next :func:`check`.
+    behind. Held, the interrupt is raised once the import is done (outside a commit:
+    waiting for the next :func:`check` let a Mitsuba render stopped during its import
+    run its whole frame first, 3-4 s).
     """
     module = sys.modules.get(name)
     if module is None:
-        with held():
+        with uncut():
             module = importlib.import_module(name)
     return module
+
+
+@contextlib.contextmanager
+def uncut() -> Iterator[None]:
+    """Hold interrupts over a section a ``KeyboardInterrupt`` must not cut (a nanobind
+    extension registering its types), then raise one received meanwhile, unless inside
+    a commit (:func:`deferred`)."""
+    with held():
+        yield
+    if not _state["deferring"]:
+        check()
 
 
 def acknowledge() -> None:

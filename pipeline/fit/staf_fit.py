@@ -32,13 +32,13 @@ import functools
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from types import SimpleNamespace
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from ..core import interrupts
 from ..core.errors import FitError, InputError
 from ..core.params import N_PARAMETERS, PARAMETER_NAMES, STRICTLY_POSITIVE
 from ..core.phi import PhiCurve
@@ -1105,8 +1105,8 @@ def fit_staf(
     if progress is not None:
         progress = _serialized(progress)
     with threadpool_limits(limits=1, user_api="blas"), bands as (source, run), \
-            ThreadPoolExecutor(PARAMETER_THREADS if run is run_in_process else 1,
-                               thread_name_prefix="staf-parameter") as parameters:
+            interrupts.thread_pool(PARAMETER_THREADS if run is run_in_process else 1,
+                                   thread_name_prefix="staf-parameter") as parameters:
         # Parameters are independent (each its own generator, bands and cache): fitted
         # side by side in memory, in order on a cluster (its workers are the parallelism).
         return _assemble(tsv, options, parameters.map(

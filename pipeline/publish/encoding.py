@@ -120,7 +120,9 @@ class _Reference:
         return self
 
     def __exit__(self, *exc):
-        self._pool.shutdown()
+        # Left by an interrupt: the chunks not started are dropped, the running ones not
+        # waited for (they only evaluate; :func:`pipeline.core.interrupts.thread_pool`).
+        self._pool.shutdown(wait=exc[0] is None, cancel_futures=exc[0] is not None)
 
     def _map(self, fn):
         n = self.labels.size

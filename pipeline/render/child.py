@@ -42,7 +42,7 @@ class ChildProcess:
                 stderr=self._log, text=True, env=env)
             self.hello = self._read(start_timeout, "start")
         except BaseException:
-            self.close()
+            self.close(wait=False)
             raise
         if not self.hello.get("ok"):
             self.close()
@@ -76,10 +76,15 @@ class ChildProcess:
             if line.startswith("{"):  # a library may print its own lines before an answer
                 return json.loads(line)
 
-    def close(self) -> None:
+    def close(self, *, wait: bool = True) -> None:
+        """End the child: asked to (its stdin closed), it finishes the frame it is on;
+        ``wait=False`` (left by an error or an interrupt) kills it, which takes no time
+        (a Storm frame can take seconds, and a stopped run must not wait for one)."""
         proc = getattr(self, "_proc", None)
         if proc is not None and proc.poll() is None:
             try:
+                if not wait:
+                    raise OSError("not waited for")
                 proc.stdin.close()
                 proc.wait(timeout=60)
             except (OSError, subprocess.TimeoutExpired):
@@ -92,7 +97,7 @@ class ChildProcess:
         return self
 
     def __exit__(self, *exc):
-        self.close()
+        self.close(wait=exc[0] is None)
         return False
 
 

@@ -8,13 +8,13 @@ anisotropy), as a user's would.
 
 from __future__ import annotations
 
-import atexit
 import contextlib
 import os
 import shutil
 import subprocess
 import time
 
+from ..core import interrupts
 from ..core.errors import StafError
 
 _XVFB: dict = {}  # the process's Xvfb: {"proc": Popen, "display": ":N"}
@@ -48,7 +48,7 @@ def start_xvfb() -> str:
     else:
         raise StafError("could not start Xvfb on any display :90-:189")
     _XVFB.update(proc=proc, display=f":{number}")
-    atexit.register(_stop_xvfb)
+    interrupts.at_exit(_stop_xvfb)
     return _XVFB["display"]
 
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.interrupts import held, native
+from ..core.interrupts import native, uncut
 from ..core.params import N_PARAMETERS, PARAMETER_MINIMUM
 from ..core.shading.materialx import TIME_PRIMVARS
 from ..core.staf import StafModel
@@ -48,7 +48,7 @@ VARIANT_WARNINGS: list[str] = []  # why the variant is not the LLVM one, once pe
 def _mi():
     mi = native("mitsuba")  # its nanobind types registered whole, not cut by Ctrl-C
     if not mi.variant():
-        with held():  # loading a variant registers more of them
+        with uncut():  # loading a variant registers more of them
             try:
                 mi.set_variant("llvm_ad_rgb")
             except (ImportError, AttributeError) as exc:  # no LLVM: slow but exact

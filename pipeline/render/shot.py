@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core import interrupts
 from ..core.errors import InputError
 from ..core.folders import check_output_dir, staging_dir, swap_in, write_text_atomic
 from ..core.shading.usd_material import entry_layer
@@ -423,6 +424,7 @@ class _Renderer:
         self.stage_path = stage_path
         self.portable = portable
         self._stack = []
+        self._failed = False
 
     def __enter__(self):
         if self.name == "storm":
@@ -440,7 +442,10 @@ class _Renderer:
             def rebuild(description):
                 state["scene"] = MitsubaScene(description, self.resolution, self.spp)
 
-            return (lambda code: state["scene"].render(code)), rebuild, info
+            # One mi.render is one long call (5 s for 128 spp at 320 x 240): in a thread,
+            # so that an interrupt does not wait for it (Dr.Jit releases the GIL).
+            return (lambda code: interrupts.interruptible(state["scene"].render, code),
+                    rebuild, info)
         from .glsl import SceneGlslRender, virtual_display
 
         try:
@@ -471,7 +476,7 @@ class _Renderer:
         from .storm import StormRenderer
 
         storm = StormRenderer(project_files=not self.portable)
-        self._stack.append(storm.close)
+        self._stack.append(lambda: storm.close(wait=not self._failed))
         camera = self.description.camera
         for light in self.description.lights:
             if light.kind == "dome" and np.ptp(light.color) > 1e-6 * max(light.color):
@@ -497,7 +502,7 @@ class _Renderer:
         from .cycles import CyclesRenderer
 
         cycles = CyclesRenderer(self.name)
-        self._stack.append(cycles.close)
+        self._stack.append(lambda: cycles.close(wait=not self._failed))
         state = {"description": self.description}
         info = {"renderer": cycles.name,
                 "network": "portable, through OSL" if self.name == "cycles-osl" else
@@ -516,6 +521,7 @@ class _Renderer:
         return draw, rebuild, info
 
     def __exit__(self, *exc):
+        self._failed = exc[0] is not None  # a child renderer is then killed, not waited for
         for undo in reversed(self._stack):
             undo()
         return False

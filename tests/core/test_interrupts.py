@@ -64,10 +64,13 @@ def test_an_interrupt_in_a_commit_waits_for_it_and_one_before_stops_it(tmp_path)
         signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
-def test_an_interrupt_while_an_extension_loads_waits_for_the_next_check(monkeypatch):
+def test_an_interrupt_while_an_extension_loads_is_raised_once_it_has_loaded(monkeypatch):
     """nanobind aborts the process when Ctrl-C lands while an extension registers its
     types (seen: a publish stopped inside ``import OpenImageIO`` exited -6 and left its
-    staging folder): :func:`interrupts.native` imports with interrupts held."""
+    staging folder): :func:`interrupts.native` imports with interrupts held, and raises
+    the interrupt once the import is done (before: at the next commit, so a Mitsuba
+    render stopped while Mitsuba loaded drew its whole frame first, 3-4 s); inside a
+    commit it waits for the commit's end."""
     import importlib
 
     loaded = []
@@ -83,12 +86,18 @@ def test_an_interrupt_while_an_extension_loads_waits_for_the_next_check(monkeypa
     _handled_sigint()
     interrupts.install()
     try:
-        module = interrupts.native("an_extension")  # not cut short
-        assert loaded == ["an_extension"] and module is not None
+        with pytest.raises(KeyboardInterrupt):
+            interrupts.native("an_extension")
+        assert loaded == ["an_extension"]  # not cut short: the import ran whole
+        assert interrupts.pending() == signal.SIGINT
+        assert interrupts.native("os") is os  # loaded already: no import, nothing held
+        interrupts.install()
+        monkeypatch.delitem(sys.modules, "an_extension", raising=False)
+        with interrupts.held():  # a commit's: the interrupt waits for its end
+            assert interrupts.native("an_extension") is not None
         assert interrupts.pending() == signal.SIGINT
         with pytest.raises(KeyboardInterrupt):
             interrupts.check()
-        assert interrupts.native("os") is os  # loaded already: no import, nothing held
     finally:
         interrupts.install()
         signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -183,3 +192,32 @@ def test_an_error_a_library_makes_of_an_interrupt_exits_as_interrupted(monkeypat
     finally:
         interrupts.acknowledge()  # nothing pending for the tests after this one
     assert capsys.readouterr().err.strip() == "staf: interrupted; nothing was changed"
+
+
+def test_a_compute_pool_left_by_an_interrupt_does_not_wait_for_its_work():
+    """``with ThreadPoolExecutor()`` waits on its way out for all it was given (a STAF
+    fit stopped by SIGTERM went on fitting for seconds); :func:`interrupts.thread_pool`
+    left by an interrupt cancels what had not started and leaves the running task."""
+    import threading
+
+    release = threading.Event()
+    started = threading.Event()
+
+    def work():
+        started.set()
+        release.wait(60)
+        return "done"
+
+    with pytest.raises(KeyboardInterrupt):
+        with interrupts.thread_pool(1) as pool:
+            running = pool.submit(work)
+            queued = [pool.submit(work) for _ in range(3)]
+            started.wait(10)
+            raise KeyboardInterrupt
+    assert not running.done()  # left running, not waited for
+    assert all(f.cancelled() for f in queued)
+    release.set()
+    assert running.result(timeout=10) == "done"
+    with interrupts.thread_pool(2) as pool:  # left normally: it waits, as the plain one
+        finished = [pool.submit(lambda: 1) for _ in range(4)]
+    assert all(f.done() for f in finished)
