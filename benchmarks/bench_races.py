@@ -15,7 +15,10 @@ Every round starts, at once, ``RACERS`` processes of each kind into the same pla
 Each process runs the real ``staf`` entry point with a delay of 0 to ``--delay`` ms
 (drawn per call) before each commit primitive (``os.rename``, ``os.replace``,
 ``os.link``, ``os.mkdir`` and ``renameat2``), and a share of them is sent SIGKILL
-at a random moment. After the round, a clean run of each kind into the same places
+at a random moment. Then the commit-point rounds: in round k, the first racer of each
+kind kills itself (SIGKILL) right after its k-th commit primitive (k = 0: before the
+first), for every k until no racer reaches its k-th, so that a run has been killed at
+each of its commit points. After each round, a clean run of each kind into the same places
 (sweeping what the killed ones left), and the checks:
 
 - **lost**: an exit-0 run whose output is not there, or not whole (a publish's
@@ -27,8 +30,9 @@ at a random moment. After the round, a clean run of each kind into the same plac
   file of a dead run left after the clean run; a version failing ``verify``.
 
 Writes ``races.json`` and ``races.md`` (counts per kind: runs, exit 0, refused,
-killed, versions, lost, wrong) to ``--out`` (default ``build/bench-races``); exit 1
-when anything was lost or wrong. ``--smoke``: 2 rounds (the suite runs it).
+killed, versions, lost, wrong; the commit points reached per kind) to ``--out``
+(default ``build/bench-races``); exit 1 when anything was lost or wrong. ``--smoke``:
+2 random rounds and the commit-point rounds k = 0, 1, 2 (the suite runs it).
 """
 
 from __future__ import annotations
@@ -48,16 +52,24 @@ RACERS = 3
 KINDS = ("publish", "synth", "render", "trim")
 
 #: The wrapper every racer runs in: the real command, with a random delay before each
-#: commit primitive (what a slow disk or a descheduled process does there).
+#: commit primitive (what a slow disk or a descheduled process does there), and SIGKILL
+#: right after its KILL_AFTER-th (0: before the first; -1: never).
 DELAYED = """
-import os, random, sys, time
+import os, random, signal, sys, time
 from pipeline.core import folders
-seed, delay_ms, *argv = sys.argv[1:]
-rng = random.Random(int(seed))
+seed, delay_ms, kill_after, *argv = sys.argv[1:]
+rng, kill_after, calls = random.Random(int(seed)), int(kill_after), [0]
 def delayed(fn):
     def call(*args, **kwargs):
         time.sleep(rng.uniform(0, float(delay_ms)) / 1000)
-        return fn(*args, **kwargs)
+        if kill_after == 0:
+            os.kill(os.getpid(), signal.SIGKILL)
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            calls[0] += 1
+            if calls[0] == kill_after:
+                os.kill(os.getpid(), signal.SIGKILL)
     return call
 for name in ("rename", "replace", "link", "mkdir"):
     setattr(os, name, delayed(getattr(os, name)))
@@ -68,7 +80,9 @@ sys.exit(main(argv))
 """
 
 
-def _shot(path: Path, pointer: Path) -> Path:
+def write_shot(path: Path, pointer: Path) -> Path:
+    """A shot written by hand, as a TD would: the asset by its latest pointer, its
+    ``inputs:staf:time`` animated over frames 1-2, a camera and a sun."""
     path.write_text(f"""#usda 1.0
 (
     defaultPrim = "World"
@@ -118,10 +132,10 @@ def _argv(kind: str, work: Path, round_: int, i: int) -> list[str]:
                      "--resolution", "4", "--json"]}[kind]
 
 
-def _start(kind, work, round_, i, delay_ms, rng):
+def _start(kind, work, round_, i, delay_ms, rng, kill_after=-1):
     argv = _argv(kind, work, round_, i)
     proc = subprocess.Popen([sys.executable, "-c", DELAYED, str(rng.randrange(1 << 30)),
-                             str(delay_ms), *argv], stdout=subprocess.PIPE,
+                             str(delay_ms), str(kill_after), *argv], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     return {"kind": kind, "index": i, "proc": proc, "argv": argv}
 
@@ -143,14 +157,16 @@ def _dead_leftovers(folder: Path, alive: set[int]) -> list[str]:
 
 
 def run_round(work: Path, round_: int, rng: random.Random, delay_ms: float,
-              kill_share: float) -> dict:
+              kill_share: float, kill_after: int = -1) -> dict:
+    """One round; ``kill_after`` >= 0: the first racer of each kind kills itself at that
+    commit point (:data:`DELAYED`) and none is killed at random."""
     from pipeline.core.errors import InputError
     from pipeline.core.tsv import TsvBrdf
     from pipeline.publish.asset import latest_version, verify, versions
 
-    racers = [_start(kind, work, round_, i, delay_ms, rng)
+    racers = [_start(kind, work, round_, i, delay_ms, rng, kill_after if i == 0 else -1)
               for i in range(RACERS) for kind in KINDS]
-    doomed = [r for r in racers if rng.random() < kill_share]
+    doomed = [r for r in racers if kill_after < 0 and rng.random() < kill_share]
     deadline = {id(r): time.monotonic() + rng.uniform(0.3, 6.0) for r in doomed}
     while any(r["proc"].poll() is None for r in racers):
         now = time.monotonic()
@@ -232,8 +248,9 @@ def run_round(work: Path, round_: int, rng: random.Random, delay_ms: float,
             verify(stream / f"v{v:03d}")
         except InputError as exc:
             problems["wrong"].append(f"v{v:03d}: {exc}")
-    return {"round": round_, "counts": counts, "versions": len(versions(stream)),
-            **problems}
+    reached = {r["kind"]: r["code"] == -9 for r in racers if r["index"] == 0}
+    return {"round": round_, "kill_after": kill_after, "counts": counts,
+            "versions": len(versions(stream)), "reached": reached, **problems}
 
 
 def _setup(work: Path) -> None:
@@ -246,8 +263,8 @@ def _setup(work: Path) -> None:
     first = _staf("publish", work / "model", "--name", "rock", "--root", work / "assets")
     assert first.returncode == 0, first.stderr
     pointer = work / "assets" / "rock" / "rock.usda"
-    _shot(work / "shot.usda", pointer)
-    _shot(work / "sh010.usda", pointer)
+    write_shot(work / "shot.usda", pointer)
+    write_shot(work / "sh010.usda", pointer)
 
 
 def main(argv=None) -> int:
@@ -259,8 +276,11 @@ def main(argv=None) -> int:
                         help="most milliseconds before each commit primitive (default 50)")
     parser.add_argument("--kill-share", type=float, default=0.3,
                         help="share of racers sent SIGKILL (default 0.3)")
+    parser.add_argument("--max-commit-points", type=int, default=60,
+                        help="most commit-point rounds (default 60)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--smoke", action="store_true", help="2 rounds (seconds)")
+    parser.add_argument("--smoke", action="store_true",
+                        help="2 rounds and 3 commit-point rounds (a minute or two)")
     args = parser.parse_args(argv)
     rounds = 2 if args.smoke else args.rounds
     rng = random.Random(args.seed)
@@ -269,23 +289,37 @@ def main(argv=None) -> int:
     _setup(work)
     t0 = time.perf_counter()
     results = [run_round(work, r, rng, args.delay, args.kill_share) for r in range(rounds)]
+    # Killed at each commit point in turn, until no first racer reaches the k-th.
+    points = {kind: 0 for kind in KINDS}
+    for k in range(3 if args.smoke else args.max_commit_points):
+        result = run_round(work, len(results), rng, args.delay, 0.0, kill_after=k)
+        results.append(result)
+        for kind, reached in result["reached"].items():
+            points[kind] += reached
+        if not any(result["reached"].values()):
+            break
     seconds = time.perf_counter() - t0
     totals = {kind: {key: sum(r["counts"][kind][key] for r in results)
                      for key in ("runs", "exit0", "refused", "killed", "other")}
               for kind in KINDS}
     lost = [p for r in results for p in r["lost"]]
     wrong = [p for r in results for p in r["wrong"]]
-    summary = {"rounds": rounds, "racers_per_round": RACERS * len(KINDS),
+    summary = {"rounds": rounds, "commit_point_rounds": len(results) - rounds,
+               "racers_per_round": RACERS * len(KINDS),
                "delay_ms": args.delay, "kill_share": args.kill_share, "seconds": seconds,
-               "totals": totals, "versions": results[-1]["versions"], "lost": lost,
+               "totals": totals, "commit_points_killed": points,
+               "versions": results[-1]["versions"], "lost": lost,
                "wrong": wrong, "rounds_detail": results}
     (args.out / "races.json").write_text(json.dumps(summary, indent=1) + "\n")
     lines = [f"# Race harness: {rounds} rounds x {RACERS * len(KINDS)} racers, delay 0-"
-             f"{args.delay:g} ms at each commit primitive, {args.kill_share:.0%} killed",
+             f"{args.delay:g} ms at each commit primitive, {args.kill_share:.0%} killed; then "
+             f"{len(results) - rounds} commit-point rounds",
              "", "| kind | runs | exit 0 | refused | killed | other |", "|---|---|---|---|---|---|"]
     for kind, t in totals.items():
         lines.append(f"| {kind} | {t['runs']} | {t['exit0']} | {t['refused']} | "
                      f"{t['killed']} | {t['other']} |")
+    lines += ["", "Commit points a run was killed at (after its k-th commit primitive, k "
+                  "from 0): " + ", ".join(f"{kind} {n}" for kind, n in points.items()) + "."]
     lines += ["", f"Versions of the asset at the end: {results[-1]['versions']}. "
                   f"Lost: {len(lost)}. Wrong: {len(wrong)}. {seconds:.0f} s."]
     lines += [f"- lost: {p}" for p in lost] + [f"- wrong: {p}" for p in wrong]
