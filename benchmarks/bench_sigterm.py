@@ -176,7 +176,7 @@ def run_once(argv, work: Path, stop_after: float | None) -> dict:
         # Exit 143 says "nothing was changed", or names the outputs it committed and
         # kept (a capture's units): anything else there is a half-done output.
         target = Path(argv[argv.index("--out") + 1]) if "--out" in argv else None
-        named = "interrupted after" in out["last_line"] and "kept" in out["last_line"]
+        named = out["last_line"].startswith("staf: interrupted after")
         if proc.returncode == 143 and not named and target is not None and target.exists():
             out["problem"] = f"exit 143, nothing kept named, and {target.name} exists"
         if proc.returncode == 143 and not named and _versions(work) != versions:

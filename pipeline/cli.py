@@ -1101,24 +1101,23 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None) -> int:
     interrupts.install()
-    try:
+    # Start-up (parsing, whose types import stage modules, and OpenUSD's modules, whose
+    # loader swallows a Ctrl-C) changes nothing: in the staf process an interrupt there
+    # ends it at once; in a caller's it is held and raised after.
+    with interrupts.starting() if argv is None else interrupts.held():
         args = build_parser().parse_args(argv)
-    except KeyboardInterrupt:
-        return _interrupted(interrupts)
-    try:
         if args.command in USD_COMMANDS:
-            # OpenUSD's module loader prints and swallows a Ctrl-C, and loads a module's
-            # dependencies (pxr.Sdr under UsdShade) on first import: all of them here.
-            with interrupts.held():
-                import pxr.Sdr
-                import pxr.Usd
-                import pxr.UsdGeom
-                import pxr.UsdLux
-                import pxr.UsdRender
-                import pxr.UsdShade
-                import pxr.UsdUtils
-                import pxr.UsdValidation  # noqa: F401
-            interrupts.check()
+            # A module's dependencies (pxr.Sdr under UsdShade) load on its first import.
+            import pxr.Sdr
+            import pxr.Usd
+            import pxr.UsdGeom
+            import pxr.UsdLux
+            import pxr.UsdRender
+            import pxr.UsdShade
+            import pxr.UsdUtils
+            import pxr.UsdValidation  # noqa: F401
+    try:
+        interrupts.check()
         status = args.func(args)
     except KeyboardInterrupt:
         return _interrupted(interrupts, finished=False)

@@ -29,7 +29,7 @@ from pathlib import Path
 #: Exit status of a run stopped by each signal (128 + its number, as shells report it).
 EXIT_STATUS = {signal.SIGINT: 130, signal.SIGTERM: 143}
 
-_state = {"pending": None, "received": None, "deferring": 0}
+_state = {"pending": None, "received": None, "deferring": 0, "starting": False}
 _committed: list[Path] = []
 _cleanups: list = []
 
@@ -42,7 +42,7 @@ def install() -> None:
     for sig in EXIT_STATUS:
         if signal.getsignal(sig) is not signal.SIG_IGN:  # a background job's stays ignored
             signal.signal(sig, _handler)
-    _state.update(pending=None, received=None, deferring=0)
+    _state.update(pending=None, received=None, deferring=0, starting=False)
     _committed.clear()
     # An interrupt raised inside a C callback (numba loading its cache through ctypes) is
     # "ignored" with a traceback on stderr; it is recorded here, and check() raises it.
@@ -52,6 +52,9 @@ def install() -> None:
 
 def _handler(signum, frame) -> None:
     _state["pending"] = _state["received"] = signal.Signals(signum)
+    if _state["starting"]:  # nothing changed yet, and nothing to unwind
+        os.write(2, b"staf: interrupted; nothing was changed\n")  # not re-entering print
+        exit_now(EXIT_STATUS[signal.Signals(signum)])
     if not _state["deferring"]:
         raise KeyboardInterrupt
 
@@ -83,6 +86,20 @@ def deferred() -> Iterator[None]:
         check()
     with held():
         yield
+
+
+@contextlib.contextmanager
+def starting() -> Iterator[None]:
+    """A command's start-up, before it has changed anything: an interrupt ends the
+    process at once, saying so (exit 130 / 143). For loading OpenUSD's modules, whose
+    loader swallows a ``KeyboardInterrupt`` (held instead, a SIGTERM waited up to a
+    second for them on a loaded machine). Only for the ``staf`` process itself: the
+    exit skips everything the caller would have run after."""
+    _state["starting"] = True
+    try:
+        yield
+    finally:
+        _state["starting"] = False
 
 
 @contextlib.contextmanager
