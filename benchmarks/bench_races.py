@@ -276,8 +276,10 @@ def main(argv=None) -> int:
                         help="most milliseconds before each commit primitive (default 50)")
     parser.add_argument("--kill-share", type=float, default=0.3,
                         help="share of racers sent SIGKILL (default 0.3)")
-    parser.add_argument("--max-commit-points", type=int, default=60,
-                        help="most commit-point rounds (default 60)")
+    parser.add_argument("--max-commit-points", type=int, default=100,
+                        help="last commit point + 1 (default 100; a publish makes 67)")
+    parser.add_argument("--commit-points-from", type=int, default=0,
+                        help="first commit point (default 0)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--smoke", action="store_true",
                         help="2 rounds and 3 commit-point rounds (a minute or two)")
@@ -291,7 +293,7 @@ def main(argv=None) -> int:
     results = [run_round(work, r, rng, args.delay, args.kill_share) for r in range(rounds)]
     # Killed at each commit point in turn, until no first racer reaches the k-th.
     points = {kind: 0 for kind in KINDS}
-    for k in range(3 if args.smoke else args.max_commit_points):
+    for k in range(args.commit_points_from, 3 if args.smoke else args.max_commit_points):
         result = run_round(work, len(results), rng, args.delay, 0.0, kill_after=k)
         results.append(result)
         for kind, reached in result["reached"].items():
