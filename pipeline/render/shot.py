@@ -269,9 +269,12 @@ NEAR_BLACK = 5.6e-5
 def _near_black(rgba: np.ndarray, description, code: float) -> float | None:
     """The frame's 99th-percentile luminance when it is near black while what it shows
     reflects light (a STAF material's mean diffuse albedo at its time of at least 1%, or
-    any other material): a light too dim for the scene, not a black surface; else None."""
+    any other material): a light too dim for the scene, not a black surface; else None.
+    A scene with nothing to draw is not one (its reader says so)."""
     from ..core.color import luminance
 
+    if not description.meshes and not description.spheres:
+        return None
     top = float(np.percentile(luminance(rgba[..., :3]), 99))
     if top >= NEAR_BLACK:
         return None

@@ -375,6 +375,23 @@ def test_a_shot_renders_its_own_frame_range_and_says_when_its_light_leaves_it_bl
     assert [f["time_code"] for f in report["frames"]] == [0.0, 0.5, 1.0]  # lookdev times
 
 
+def test_a_shot_with_nothing_to_draw_is_not_called_too_dark(asset, tmp_path):
+    """A shot referencing the asset's material but no geometry renders black: it says
+    there is nothing visible, not that its lights are too dim (before: both)."""
+    from pipeline.render.shot import render
+
+    layer, _ = asset
+    stage = Usd.Stage.CreateNew(str(tmp_path / "empty.usda"))
+    stage.DefinePrim("/World/Rock").GetReferences().AddReference(str(layer))
+    UsdGeom.Camera.Define(stage, "/World/cam").AddTranslateOp().Set(Gf.Vec3d(0, 0, 3))
+    UsdLux.DistantLight.Define(stage, "/World/sun").CreateNormalizeAttr(True)
+    stage.GetRootLayer().Save()
+    report = render(tmp_path / "empty.usda", tmp_path / "out", [0.0], spp=1,
+                    resolution=(8, 6))
+    assert any(w.endswith("nothing visible to render") for w in report["warnings"])
+    assert not [w for w in report["warnings"] if "near black" in w], report["warnings"]
+
+
 def test_frames_are_named_by_time_code_as_usdrecord_names_them(tmp_path):
     """usdrecord's ``####`` and ``####.###`` placeholders: zero-padded to four digits, as
     many decimals as the sequence needs; a time code given twice is refused before
