@@ -145,7 +145,7 @@ def _staf(*argv) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=600)
 
 
-def _dead_leftovers(folder: Path, alive: set[int]) -> list[str]:
+def dead_leftovers(folder: Path, alive: set[int]) -> list[str]:
     """Staging folders and temporary files of processes that are gone."""
     out = []
     for item in folder.rglob(".*"):
@@ -240,7 +240,7 @@ def run_round(work: Path, round_: int, rng: random.Random, delay_ms: float,
     for done in clean:
         if done.returncode:
             problems["wrong"].append(f"clean run failed: {done.stderr[-300:]}")
-    leftovers = _dead_leftovers(work, alive=set())
+    leftovers = dead_leftovers(work, alive=set())
     if leftovers:
         problems["wrong"].append(f"left by dead runs: {leftovers[:3]}")
     for v in versions(stream):

@@ -40,7 +40,7 @@ import sys
 import time
 from pathlib import Path
 
-from bench_races import write_shot  # the same hand-written shot of the asset
+from bench_races import dead_leftovers, write_shot  # the same shot, the same check
 
 #: Seconds a stopped process may take to exit before it is SIGKILLed and counted hung.
 GRACE_S = 60.0
@@ -99,11 +99,6 @@ def _group_alive(pgid: int) -> bool:
     except ProcessLookupError:
         return False
     return True
-
-
-def _leftovers(work: Path) -> list[str]:
-    return sorted(str(p.relative_to(work)) for p in work.rglob(".*")
-                  if any(m in p.name for m in (".staging-", ".tmp-", ".old-")))
 
 
 def _versions(work: Path) -> int:
@@ -166,7 +161,8 @@ def run_once(argv, work: Path, stop_after: float | None) -> dict:
         stderr.seek(0)
         text = stderr.read()
     out = {"argv": [str(a) for a in argv], "seconds": round(end - start, 3),
-           "exit": proc.returncode, "orphans": orphans, "leftovers": _leftovers(work)}
+           "exit": proc.returncode, "orphans": orphans,
+           "leftovers": sorted(dead_leftovers(work, alive=set()))}
     if signalled is not None:
         before = [line for line in text[:printed].splitlines() if line.strip()]
         out.update(signalled_at=round(signalled - start, 3),

@@ -1212,7 +1212,7 @@ def _interrupted(interrupts, finished: bool = False) -> int:
         print(f"staf: interrupted after writing {', '.join(map(str, kept))} (complete; "
               f"kept){'' if finished else '; the rest was not done'}", file=sys.stderr)
     else:
-        print("staf: interrupted; nothing was changed", file=sys.stderr)
+        print(interrupts.NOTHING_CHANGED, file=sys.stderr)
     if finished and kept:
         return 0
     return interrupts.EXIT_STATUS.get(sig, 130)

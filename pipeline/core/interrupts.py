@@ -28,6 +28,8 @@ from pathlib import Path
 
 #: Exit status of a run stopped by each signal (128 + its number, as shells report it).
 EXIT_STATUS = {signal.SIGINT: 130, signal.SIGTERM: 143}
+#: What a run stopped before it changed anything says.
+NOTHING_CHANGED = "staf: interrupted; nothing was changed"
 
 _state = {"pending": None, "received": None, "deferring": 0, "starting": False}
 _committed: list[Path] = []
@@ -53,7 +55,7 @@ def install() -> None:
 def _handler(signum, frame) -> None:
     _state["pending"] = _state["received"] = signal.Signals(signum)
     if _state["starting"]:  # nothing changed yet, and nothing to unwind
-        os.write(2, b"staf: interrupted; nothing was changed\n")  # not re-entering print
+        os.write(2, f"{NOTHING_CHANGED}\n".encode())  # not re-entering print
         exit_now(EXIT_STATUS[signal.Signals(signum)])
     if not _state["deferring"]:
         raise KeyboardInterrupt

@@ -81,15 +81,15 @@ class ChildProcess:
         ``wait=False`` (left by an error or an interrupt) kills it, which takes no time
         (a Storm frame can take seconds, and a stopped run must not wait for one)."""
         proc = getattr(self, "_proc", None)
-        if proc is not None and proc.poll() is None:
+        if proc is not None and proc.poll() is None and wait:
             try:
-                if not wait:
-                    raise OSError("not waited for")
                 proc.stdin.close()
                 proc.wait(timeout=60)
             except (OSError, subprocess.TimeoutExpired):
-                proc.kill()
-                proc.wait(timeout=30)
+                pass  # killed below
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=30)
         self._log.close()
         shutil.rmtree(self._tmp, ignore_errors=True)
 

@@ -21,6 +21,7 @@ else in the folder is carried over (hard links, before the swap).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -242,14 +243,15 @@ def render(path: str | os.PathLike, out_dir: str | os.PathLike, codes, *,
     if not np.isfinite(codes).all():
         raise InputError(f"--time / --frames: time codes must be finite, got "
                          f"{next(c for c in codes if not np.isfinite(c))}")
-    frame_names(codes)  # a repeated time code is refused before anything is rendered
+    names = frame_names(codes)  # a repeated time code is refused before anything renders
     path = entry_layer(Path(path))
     out_dir = check_output_dir(out_dir, overwrite=overwrite, inputs=[path])
     config = ocio_config()
     display, view = display_view(config, display, view)
     with staging_dir(out_dir.parent, f".{out_dir.name}.staging-") as staging:
-        report = _render_into(staging, path, codes, renderer, spp, resolution, camera,
-                              layout, config, display, view, fps, progress, portable, notes)
+        report = _render_into(staging, path, codes, names, renderer, spp, resolution,
+                              camera, layout, config, display, view, fps, progress, portable,
+                              notes)
         # Overwriting: what the folder holds besides an earlier render's output comes
         # along, as hard links (the originals stay where they are until the swap).
         for name in sorted(_present(out_dir) - _previous_outputs(out_dir) - {"render.json"}
@@ -323,10 +325,11 @@ def _link_or_copy(src, dst) -> None:
         shutil.copy2(src, dst)
 
 
-def _render_into(staging: Path, path: Path, codes, renderer, spp, resolution, camera, layout,
-                 config, display, view, fps, progress, portable, notes) -> dict:
-    """Render every frame, the contact sheet, animation and ``render.json`` into
-    ``staging``; the report (``notes``: warnings found before, among its own)."""
+def _render_into(staging: Path, path: Path, codes, names, renderer, spp, resolution, camera,
+                 layout, config, display, view, fps, progress, portable, notes) -> dict:
+    """Render every frame (at time codes ``codes``, files named ``names``), the contact
+    sheet, animation and ``render.json`` into ``staging``; the report (``notes``:
+    warnings found before, among its own)."""
     from ..core.color import display_image
     from ..core.exr import write_exr
     from ..core.manifest import check_used_versions
@@ -350,7 +353,6 @@ def _render_into(staging: Path, path: Path, codes, renderer, spp, resolution, ca
         resolution = description.resolution or (
             DEFAULT_IMAGE_WIDTH, max(1, round(DEFAULT_IMAGE_WIDTH / description.camera.aspect)))
     width, height = resolution
-    names = frame_names(codes)
     frames, pngs, labels, dark = [], [], [], []
     with _Renderer(renderer, description, resolution, spp, stage_path, portable) as \
             (draw, rebuild, info):
@@ -426,8 +428,9 @@ class _Renderer:
             name, description, resolution, spp
         self.stage_path = stage_path
         self.portable = portable
-        self._stack = []
-        self._failed = False
+        # Left by an error or an interrupt, a child renderer is killed, not waited for:
+        # the stack hands its exit the exception.
+        self._stack = contextlib.ExitStack()
 
     def __enter__(self):
         if self.name == "storm":
@@ -452,16 +455,14 @@ class _Renderer:
         from .glsl import SceneGlslRender, virtual_display
 
         try:
-            display = virtual_display()
-            display.__enter__()
-            self._stack.append(lambda: display.__exit__(None, None, None))
+            self._stack.enter_context(virtual_display())
             tmp = tempfile.mkdtemp(prefix="staf-glsl-textures-")
-            self._stack.append(lambda: shutil.rmtree(tmp, ignore_errors=True))
+            self._stack.callback(shutil.rmtree, tmp, ignore_errors=True)
             glsl = SceneGlslRender(self.description, self.resolution, texture_dir=tmp,
                                    portable=self.portable)
-            self._stack.append(glsl.close)
+            self._stack.callback(glsl.close)
         except BaseException:
-            self.__exit__(None, None, None)
+            self._stack.close()
             raise
         info = {"renderer": "materialx glsl" + (" (standard library only)"
                                                 if self.portable else ""),
@@ -478,8 +479,7 @@ class _Renderer:
     def _storm(self):
         from .storm import StormRenderer
 
-        storm = StormRenderer(project_files=not self.portable)
-        self._stack.append(lambda: storm.close(wait=not self._failed))
+        storm = self._stack.enter_context(StormRenderer(project_files=not self.portable))
         camera = self.description.camera
         for light in self.description.lights:
             if light.kind == "dome" and np.ptp(light.color) > 1e-6 * max(light.color):
@@ -504,8 +504,7 @@ class _Renderer:
     def _cycles(self):
         from .cycles import CyclesRenderer
 
-        cycles = CyclesRenderer(self.name)
-        self._stack.append(lambda: cycles.close(wait=not self._failed))
+        cycles = self._stack.enter_context(CyclesRenderer(self.name))
         state = {"description": self.description}
         info = {"renderer": cycles.name,
                 "network": "portable, through OSL" if self.name == "cycles-osl" else
@@ -524,7 +523,5 @@ class _Renderer:
         return draw, rebuild, info
 
     def __exit__(self, *exc):
-        self._failed = exc[0] is not None  # a child renderer is then killed, not waited for
-        for undo in reversed(self._stack):
-            undo()
+        self._stack.__exit__(*exc)
         return False
