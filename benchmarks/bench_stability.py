@@ -18,6 +18,11 @@ Writes to ``--out`` (default ``build/bench-stability``):
 - ``stability.png``: the heat map, the worst ratio over the seeds at each timescale x
   frames, per parameter, onset position and place (at the frames, extrapolated).
 
+``--compare BEFORE.json``: also ``comparison.md``, this run against an earlier one's
+``stability.json`` (another checkout's fit, scored the same way): the counts over
+budget, and per onset position and place the worst ratio over parameters and seeds,
+timescale x frames, before -> after, then the share and noise axes.
+
 ``--smoke``: the centre's grid, one seed, 16 x 16 pixels (about a minute).
 """
 
@@ -83,6 +88,68 @@ def write_table(path: Path, rows, seconds: float) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
+def _counts(rows) -> dict:
+    """(point, parameter) pairs over budget at each place, and fits that failed."""
+    out = {"failed": sum("error" in r for r in rows), "frames": 0, "extrapolated": 0}
+    for row in rows:
+        if "error" in row:
+            continue
+        for p in row["parameters"].values():
+            for place in ("frames", "extrapolated"):
+                out[place] += budget_ratio(p, place) > 1 or not p["finite"]
+    return out
+
+
+def _cell(before: dict, after: dict, key) -> str:
+    def one(worst):
+        if key not in worst:
+            return "-"
+        r = max(worst[key].values())
+        return f"**{r:.2f}**" if r > 1 else f"{r:.2f}"
+    return f"{one(before)} -> {one(after)}"
+
+
+def write_comparison(path: Path, before_rows, after_rows) -> None:
+    """``comparison.md``: ``after_rows`` against ``before_rows`` (module docstring)."""
+    pairs = len(after_rows) * len(PARAMETER_NAMES)
+    b, a = _counts(before_rows), _counts(after_rows)
+    lines = ["# Stability sweep: before -> after", "",
+             "| | before | after |", "|---|---|---|",
+             f"| fits that stopped with an error | {b['failed']} of {len(before_rows)} | "
+             f"{a['failed']} of {len(after_rows)} |",
+             f"| (point, parameter) over budget at the frames, of {pairs} | {b['frames']} | "
+             f"{a['frames']} |",
+             f"| over budget extrapolated, of {pairs} | {b['extrapolated']} | "
+             f"{a['extrapolated']} |"]
+    timescales, frames = AXES["timescale"], AXES["frames"]
+    positions = sorted({r["position"] for r in after_rows})
+    for position in positions:
+        for place in ("frames", "extrapolated"):
+            before, after = (_worst_by_point(rows, place) for rows in (before_rows, after_rows))
+            lines += ["", f"{position}, {place}: worst error / budget over parameters and "
+                      "seeds, before -> after (timescale across, frames down)", "",
+                      "| frames | " + " | ".join(f"{t:g}" for t in timescales) + " |",
+                      "|---" * (1 + len(timescales)) + "|"]
+            for fr in frames:
+                cells = [_cell(before, after, (position, t, fr, CENTRE["share"],
+                                               CENTRE["noise"])) for t in timescales]
+                lines.append(f"| {fr} | " + " | ".join(cells) + " |")
+    lines += ["", f"share and noise (timescale {CENTRE['timescale']:g}, "
+              f"{CENTRE['position']}, {CENTRE['frames']} frames)", "",
+              "| axis | value | frames before -> after | extrapolated before -> after |",
+              "|---|---|---|---|"]
+    for axis in ("share", "noise"):
+        for value in AXES[axis]:
+            centre = {**CENTRE, axis: value}
+            key = tuple(centre[n] for n in ("position", "timescale", "frames", "share",
+                                            "noise"))
+            cells = [_cell(*(_worst_by_point(rows, place) for rows in (before_rows,
+                                                                        after_rows)), key)
+                     for place in ("frames", "extrapolated")]
+            lines.append(f"| {axis} | {value:g} | " + " | ".join(cells) + " |")
+    path.write_text("\n".join(lines) + "\n")
+
+
 def write_heat_map(path: Path, rows, positions) -> None:
     import matplotlib
 
@@ -126,7 +193,15 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=Path("build/bench-stability"))
     parser.add_argument("--smoke", action="store_true",
                         help="the centre's grid, one seed, 16 x 16 pixels")
+    parser.add_argument("--compare", type=Path, metavar="BEFORE.json",
+                        help="an earlier run's stability.json: also write comparison.md")
     args = parser.parse_args(argv)
+    before = None
+    if args.compare:
+        try:
+            before = json.loads(args.compare.read_text())["rows"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            parser.error(f"--compare {args.compare}: not a stability.json ({exc})")
     if args.smoke:
         points, shape, positions = sweep_points(seeds=(0,)), (16, 16), ("between",)
     else:
@@ -140,6 +215,8 @@ def main(argv=None) -> int:
         {"shape": list(shape), "seconds": seconds, "rows": rows}, indent=1) + "\n")
     write_table(args.out / "stability.md", rows, seconds)
     write_heat_map(args.out / "stability.png", rows, positions)
+    if before is not None:
+        write_comparison(args.out / "comparison.md", before, rows)
     over = over_budget(rows)
     print(f"{len(rows)} fits in {seconds:.0f} s; over budget: {len(over)}")
     for line in over:

@@ -47,14 +47,14 @@ def component_stage():
 
 @pytest.fixture
 def benchmark_smoke(tmp_path):
-    """``benchmark_smoke(script, timeout)`` -> the finished process: ``benchmarks/SCRIPT
-    --smoke --out TMP`` run as a user runs it, a new process; exit 0 asserted (with the
-    tail of its stderr). Its outputs are in ``tmp_path``."""
+    """``benchmark_smoke(script, timeout, *args)`` -> the finished process:
+    ``benchmarks/SCRIPT --smoke --out TMP ARGS`` run as a user runs it, a new process;
+    exit 0 asserted (with the tail of its stderr). Its outputs are in ``tmp_path``."""
 
-    def run(script: str, timeout: float):
+    def run(script: str, timeout: float, *args: str):
         bench = Path(__file__).resolve().parents[1] / "benchmarks" / script
-        done = subprocess.run([sys.executable, str(bench), "--smoke", "--out", str(tmp_path)],
-                              capture_output=True, text=True, timeout=timeout)
+        done = subprocess.run([sys.executable, str(bench), "--smoke", "--out", str(tmp_path),
+                               *args], capture_output=True, text=True, timeout=timeout)
         assert done.returncode == 0, done.stderr[-3000:]
         return done
 

@@ -22,9 +22,14 @@ curve only over the effective times the changing pixels reach at them (the union
 ``[R t_first - O, R t_last - O]``, Eq. 3's J of the data). A pixel whose effective time
 leaves that range could go on in any way. The best any phi can do is the truth's own
 factors with the truth's curve on that range, held beyond it
-(:func:`best_phi_model`); its error to the truth is ``hold`` (:func:`hold_error`), and
-the budget there is ``hold + 1.1 sigma + floor``. It is asked only of the pixels the fit
-marks ``identifiable``: where R and O are not determined, the report says so and an
+(:func:`best_phi_model`); its error to the truth is ``hold``. Nor does the noise stay
+the noise beyond the frames: the rate and offset it leaves uncertain move a value there
+along the curve's slope, by at least :func:`extrapolation_bound` times ``sigma`` (the
+Cramer-Rao bound, the truth known; at a quarter of the sequence past a steep change,
+2-3x). The budget there is ``hold + 1.1 sigma lever + floor``, ``lever`` the RMS over the
+scored pixels of that bound, at least 1 and each pixel's at most :data:`LEVER_LIMIT`
+(past it nothing in the data determines the value). It is asked only of the pixels the
+fit marks ``identifiable``: where R and O are not determined, the report says so and an
 extrapolation follows an arbitrary rate. The share of such pixels is reported.
 
 A step between two frames needs no case of its own: at the frame times every
@@ -64,10 +69,16 @@ EXTRAPOLATED = (-0.25, 1.25)
 BUDGET_FACTOR = 1.1
 #: ... plus this fraction of the parameter's peak.
 FLOOR = 1e-3
+#: Extrapolated, the noise the frames carry to a pixel's value there
+#: (:func:`extrapolation_bound`) counts up to this many times the noise: past it the
+#: data do not determine the value, and a fit that marks the pixel identifiable is
+#: held to it all the same.
+LEVER_LIMIT = 3.0
 
 
 _FAILED = {"frames": np.inf, "frames_budget": 1.0, "extrapolated": np.inf,
-           "extrapolated_budget": 1.0, "extrapolated_share": 0.0, "within": False, "finite": False,
+           "extrapolated_budget": 1.0, "extrapolated_share": 0.0, "extrapolated_noise": 1.0,
+           "within": False, "finite": False,
            "identifiable_touched": None, "identifiable_untouched": None}
 
 
@@ -117,6 +128,35 @@ def best_phi_model(truth, times, n_samples: int = FitOptions.phi_samples):
     return StafModel(truth.A, truth.D, truth.R, truth.O, tuple(phi), truth.time)
 
 
+def extrapolation_bound(truth: StafModel, times, at) -> np.ndarray:
+    """The Cramer-Rao bound of a pixel's value at ``at`` from noisy frames at ``times``,
+    in units of the noise: ``sqrt(g^T (J^T J)^+ g)``, with ``J`` the derivatives of
+    ``A phi(R t - O) + D`` by A, D, R, O at the frames and ``g`` at ``at`` (the truth's
+    factors and curves, known exactly). No unbiased estimate of the value there does
+    better, whatever its curve; at the frames it is below 1, beyond them it grows with
+    the lever arm of R and O.
+
+    ``times``: ``(F,)``; ``at``: ``(T,)`` global times. Returns ``(T, H, W, 5)``.
+    """
+    times, at = np.asarray(times, np.float64), np.asarray(at, np.float64)
+    out = np.empty((at.size, *truth.A.shape))
+    for k, curve in enumerate(truth.phi):
+        A, R, O = (m[..., k].reshape(-1, 1).astype(np.float64)
+                   for m in (truth.A, truth.R, truth.O))
+
+        def derivatives(t, A=A, R=R, O=O, curve=curve):  # (P, len(t), 4)
+            s = R * t[None, :] - O
+            slope = A * curve.derivative(s)
+            return np.stack([curve(s), np.ones_like(s), slope * t[None, :], -slope], -1)
+
+        J, g = derivatives(times), derivatives(at)
+        information = np.einsum("pfi,pfj->pij", J, J)
+        covariance = np.linalg.pinv(information, rcond=1e-9, hermitian=True)
+        variance = np.einsum("pti,pij,ptj->pt", g, covariance, g)
+        out[..., k] = np.sqrt(np.maximum(variance, 0.0)).T.reshape(at.size, *truth.shape)
+    return out
+
+
 def _rms(x: np.ndarray, where: np.ndarray) -> float:
     return float(np.sqrt(np.mean(x[where] ** 2))) if where.any() else 0.0
 
@@ -128,7 +168,8 @@ def score_point(point: SweepPoint, shape=(24, 24), options: FitOptions | None = 
     raised :class:`~pipeline.core.errors.FitError`: its message; every parameter then
     counts as over budget), and ``parameters``: per
     name, ``frames`` and ``extrapolated`` (RMS errors; extrapolated over the pixels the
-    fit marks identifiable, ``extrapolated_share`` of them), their budgets, ``within``
+    fit marks identifiable, ``extrapolated_share`` of them; ``extrapolated_noise``: the
+    lever of the budget there, in noise sigmas), their budgets, ``within``
     (both within), ``finite`` (every factor and evaluation finite), ``identifiable_touched``
     and ``identifiable_untouched`` (the share of the pixels the change touches, and does
     not touch, that the fit marks identifiable).
@@ -145,7 +186,8 @@ def score_point(point: SweepPoint, shape=(24, 24), options: FitOptions | None = 
                 "parameters": {name: dict(_FAILED) for name in PARAMETER_NAMES}}
     seconds = time.perf_counter() - start
     peak = np.abs(sample.clean).reshape(-1, len(PARAMETER_NAMES)).max(axis=0)
-    noise = BUDGET_FACTOR * sample.noise_sigma + FLOOR * peak
+    sigma = np.broadcast_to(np.asarray(sample.noise_sigma, np.float64), peak.shape)
+    noise = BUDGET_FACTOR * sigma + FLOOR * peak
     best = best_phi_model(truth, times, max(phi.n_samples for phi in model.phi))
     fitted = model.evaluate_frames(times, clamp=False)
     frames_error = (fitted - sample.clean).reshape(-1, len(peak))
@@ -155,6 +197,8 @@ def score_point(point: SweepPoint, shape=(24, 24), options: FitOptions | None = 
     truth_beyond = truth.evaluate_frames(EXTRAPOLATED, clamp=False)
     extra = model.evaluate_frames(EXTRAPOLATED, clamp=False) - truth_beyond
     hold = truth_beyond - best.evaluate_frames(EXTRAPOLATED, clamp=False)
+    # the noise carried beyond the frames: at least the noise itself
+    lever = np.clip(extrapolation_bound(truth, times, EXTRAPOLATED), 1.0, LEVER_LIMIT)
     far = model.evaluate_frames((-10.0, 10.0), clamp=False)
     touched = truth.A != 0
     parameters = {}
@@ -162,14 +206,15 @@ def score_point(point: SweepPoint, shape=(24, 24), options: FitOptions | None = 
         ident = model.identifiable[..., k]
         scored = np.broadcast_to(ident, extra.shape[:-1])
         extra_rms, extra_budget = _rms(extra[..., k], scored), _rms(hold[..., k], scored)
-        extra_budget += float(noise[k])
+        carried = max(_rms(lever[..., k], scored), 1.0)
+        extra_budget += float(BUDGET_FACTOR * sigma[k] * carried + FLOOR * peak[k])
         frames_rms = float(np.sqrt(np.mean(frames_error[:, k] ** 2)))
         frames_budget = float(np.sqrt(np.mean(frames_best[:, k] ** 2)) + noise[k])
         finite = bool(np.isfinite(fitted[..., k]).all() and np.isfinite(far[..., k]).all())
         parameters[name] = {
             "frames": frames_rms, "frames_budget": frames_budget,
             "extrapolated": extra_rms, "extrapolated_budget": extra_budget,
-            "extrapolated_share": float(ident.mean()),
+            "extrapolated_share": float(ident.mean()), "extrapolated_noise": carried,
             "within": bool(finite and frames_rms <= frames_budget and extra_rms <= extra_budget),
             "finite": finite,
             "identifiable_touched": float(ident[touched[..., k]].mean())

@@ -33,6 +33,7 @@ from pipeline.fit.stability import (
     SweepPoint,
     best_phi_model,
     budget_ratio,
+    extrapolation_bound,
     score_point,
     sweep_points,
 )
@@ -372,6 +373,21 @@ def test_the_best_phi_is_exact_at_the_frames_and_holds_what_they_saw():
     furthest = np.unravel_index(np.argmax(reach), reach.shape)
     assert later[furthest][3] == pytest.approx(last[furthest][3], abs=1e-6)
     assert abs(truth.evaluate(1.5, clamp=False)[furthest][3] - last[furthest][3]) > 0.02
+
+
+def test_the_extrapolation_bound_is_a_straight_lines_prediction_interval():
+    """With a linear phi the model is a straight line per pixel (A, D, R, O share two
+    directions): the bound is the textbook standard error of a line fitted to F
+    points, predicted at t: sqrt(1 / F + (t - mean)^2 / sum (t_i - mean)^2)."""
+    truth = case_model(lambda s: s, (-10.0, 10.0), 0.5, 0.2, 1.3, 0.4)
+    times = np.linspace(0.0, 1.0, 7)
+    at = np.array([-0.25, 0.5, 1.25, 3.0])
+    bound = extrapolation_bound(truth, times, at)
+    centred = times - times.mean()
+    expected = np.sqrt(1 / times.size + (at - times.mean()) ** 2 / np.sum(centred**2))
+    np.testing.assert_allclose(bound, np.broadcast_to(expected[:, None, None, None],
+                                                      bound.shape), rtol=1e-6)
+    assert bound[1].max() < 1.0 < bound[3].min()  # inside the frames below the noise
 
 
 @pytest.mark.parametrize("frames", [6, 8, 10])
