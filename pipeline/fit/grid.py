@@ -94,3 +94,11 @@ def neighbour_mean(f: np.ndarray) -> np.ndarray:
     # Summed up, left, right, down: the order of scipy.ndimage.convolve's taps, whose
     # results these were.
     return 0.25 * (((g[:-2, 1:-1] + g[1:-1, :-2]) + g[1:-1, 2:]) + g[2:, 1:-1])
+
+
+def box3_count(mask: np.ndarray) -> np.ndarray:
+    """Per pixel of an ``(H, W)`` bool map, how many of its 3x3 neighbourhood (itself
+    included, edges replicated) are True: ``(H, W)`` int, 0-9."""
+    g = np.pad(np.asarray(mask, np.int16), 1, mode="edge")
+    rows = g[:-2] + g[1:-1] + g[2:]
+    return rows[:, :-2] + rows[:, 1:-1] + rows[:, 2:]

@@ -53,7 +53,7 @@ from .coherence import (
     resolve,
 )
 from .eq6 import solve_eq6
-from .grid import nearest_valid
+from .grid import box3_count, nearest_valid
 from .options import FitOptions
 from .phi_estimate import fit_smooth_phi, phi_from_curves
 from .smoothing import default_bandwidth, smooth_curves
@@ -94,6 +94,9 @@ class ParameterReport:
     values_clamped: dict[str, int] = field(default_factory=dict)
     subset_pixels: int = 0
     trace: list[tuple[float, float]] = field(default_factory=list)
+    #: The subset iterate (an index of ``trace``) whose factors the smooth phi was fitted
+    #: to: the last, or the lowest-RMS one where its smooth phi explains the subset better.
+    iterate: int = 0
     timings_s: dict[str, float] = field(default_factory=dict)
 
 
@@ -714,6 +717,7 @@ def fit_parameter(
     # 100x rate while phi is still blurred would stretch J (Eq. 3) for all.
     # At least one iteration: phi needs the aligned factors of one Eq. 6 pass.
     max_iterations = max(options.iterations, options.max_iterations, 1)
+    best = None  # (index, A, D, R, O, aligned) of the lowest subset RMS
     for it in range(max_iterations):
         if it >= options.iterations:
             # Past the paper's count, go on only while the subset RMS still drops.
@@ -742,32 +746,33 @@ def fit_parameter(
                 progress(n_pix)
             return _flat_result(report, mean, n_obs, cost_const, sigma, shape)
         (A, D, R, O), _ = normalize_factors(res.A, res.D, res.R, res.O, aligned)
-        report.trace.append((clock() - t0,
-                             float(np.sqrt(res.cost.sum() / max(res.n_obs.sum(), 1)))))
+        rms = float(np.sqrt(res.cost.sum() / max(res.n_obs.sum(), 1)))
+        if best is None or rms < report.trace[best[0]][1]:
+            best = (it, A, D, R, O, aligned)
+        report.trace.append((clock() - t0, rms))
     report.timings_s["subset_iteration"] = clock() - t0
 
     # --- smooth phi over the whole J -------------------------------------
     t0 = clock()
-    domain = _domain(R[aligned], O[aligned])
-    s_eff = R[aligned, None] * times[None, :] - O[aligned, None]
-    a = A[aligned, None]
-    target = (sv[aligned] - D[aligned, None]) / a
-    # Observations of trimmed pixels outside J would pile up on its ends.
-    wt = sw[aligned] * a**2 * ((s_eff >= domain[0]) & (s_eff <= domain[1]))
-    phi, report.phi_smoothing = fit_smooth_phi(
-        s_eff.ravel(), target.ravel(), wt.ravel(), domain,
-        n_segments=options.phi_segments, n_samples=options.phi_samples)
-    # One robust pass: pixels the smooth curve does not explain (a misaligned
-    # step, an outlier) are left out and phi is fitted again without them.
-    with np.errstate(invalid="ignore"):  # invalid entries may hold NaN; their weight is 0
-        sq = np.where(wt > 0, wt * (target - phi(s_eff)) ** 2, 0.0)
-    resid = np.sqrt(sq.sum(1) / np.maximum(sw[aligned].sum(1), 1))
-    outlier = resid > max(2.5 * np.sqrt(noise_var), 3.0 * float(np.median(resid)))
-    if outlier.any() and (~outlier).sum() >= 2:
-        wt[outlier] = 0.0
-        phi, report.phi_smoothing = fit_smooth_phi(
-            s_eff.ravel(), target.ravel(), wt.ravel(), domain,
-            n_segments=options.phi_segments, n_samples=options.phi_samples)
+    phi, report.phi_smoothing, domain = _smooth_phi(times, sv, sw, A, D, R, O, aligned,
+                                                    noise_var, options)
+    report.iterate = len(report.trace) - 1
+    if best is not None and report.trace[best[0]][1] < (
+            1.0 - options.convergence) * report.trace[-1][1]:
+        # The two steps need not lower the residual at every turn (Eq. 5's phi is not
+        # the observations' least-squares one, and the aligned pixels change): with few
+        # frames the subset RMS wanders, and an earlier iterate may have been better
+        # (by more than the convergence test's margin). Each is judged by what the fit
+        # goes on with, its smooth phi.
+        candidates = [(phi, report.phi_smoothing, domain, A, D, R, O, aligned),
+                      (*_smooth_phi(times, sv, sw, *best[1:], noise_var, options), *best[1:])]
+        costs = [solve_eq6(times, sv, sw, c[0], max_iter=options.solver_iterations,
+                           grid=options.grid, starts=options.starts, good_fit=good_fit,
+                           init=(c[5], c[6]), extreme_starts=False).cost.sum()
+                 for c in candidates]
+        if costs[1] < costs[0]:
+            phi, report.phi_smoothing, domain, A, D, R, O, aligned = candidates[1]
+            report.iterate = best[0]
     report.timings_s["phi_fit"] = clock() - t0
     settings = full_resolution_settings(phi, options, value_range, noise_var)
 
@@ -806,7 +811,13 @@ def fit_parameter(
     free = np.where(state["significant"] & ~cohered, 4, 2)
     _residual_statistics(report, cost[valid_px], n_obs[valid_px], free[valid_px], sigma)
     maps = [state[key] for key in ("A", "D", "R", "O")]
-    confidence, identifiable = state["confidence"], state["identifiable"]
+    confidence = state["confidence"]
+    # R and O are a region's: a pixel is identifiable inside a 3x3 block whose pixels
+    # all pass their tests (a morphological opening). Where the data do not determine
+    # them, a few pixels pass by chance, scattered or in small clusters (neighbours see
+    # much the same data), and their extrapolations follow an arbitrary rate.
+    core = box3_count(state["identifiable"].reshape(shape)) == 9
+    identifiable = state["identifiable"] & (box3_count(core) > 0).reshape(-1)
     significant = state["significant"]
     _fill_from_nearest(maps, valid_px, shape)
     (A, D, R, O), gauge = normalize_factors(*maps, valid_px)
@@ -919,6 +930,33 @@ def _cohere(state, cost_const, k, times, source, scale, phi, settings, noise_var
             break
         take_coherent(select, ref_u, ref_o, f"cohere{it}")
     return state, cohered
+
+
+def _smooth_phi(times, sv, sw, A, D, R, O, aligned, noise_var, options):
+    """phi as a smooth curve over J (Eq. 3 of the aligned pixels) fitted to the aligned
+    subset pixels' discrete observations, with one robust pass; ``(phi, smoothing,
+    domain)``."""
+    domain = _domain(R[aligned], O[aligned])
+    s_eff = R[aligned, None] * times[None, :] - O[aligned, None]
+    a = A[aligned, None]
+    target = (sv[aligned] - D[aligned, None]) / a
+    # Observations of trimmed pixels outside J would pile up on its ends.
+    wt = sw[aligned] * a**2 * ((s_eff >= domain[0]) & (s_eff <= domain[1]))
+    phi, smoothing = fit_smooth_phi(s_eff.ravel(), target.ravel(), wt.ravel(), domain,
+                                    n_segments=options.phi_segments,
+                                    n_samples=options.phi_samples)
+    # One robust pass: pixels the smooth curve does not explain (a misaligned
+    # step, an outlier) are left out and phi is fitted again without them.
+    with np.errstate(invalid="ignore"):  # invalid entries may hold NaN; their weight is 0
+        sq = np.where(wt > 0, wt * (target - phi(s_eff)) ** 2, 0.0)
+    resid = np.sqrt(sq.sum(1) / np.maximum(sw[aligned].sum(1), 1))
+    outlier = resid > max(2.5 * np.sqrt(noise_var), 3.0 * float(np.median(resid)))
+    if outlier.any() and (~outlier).sum() >= 2:
+        wt[outlier] = 0.0
+        phi, smoothing = fit_smooth_phi(s_eff.ravel(), target.ravel(), wt.ravel(), domain,
+                                        n_segments=options.phi_segments,
+                                        n_samples=options.phi_samples)
+    return phi, smoothing, domain
 
 
 def _assess(res, cost_const, n_obs, noise_var, span, options):

@@ -48,6 +48,42 @@ def test_rate_and_offset_are_recovered_where_identifiable():
         assert err[name]["offset_error"] < 0.05
 
 
+def test_identifiable_pixels_come_in_regions():
+    """A slow change seen by few frames: R and O are not determined, and the pixels
+    whose tests pass by chance are scattered. Only those inside a 3x3 block of passing
+    pixels stay marked, so every marked pixel has a whole identifiable block around it."""
+    from pipeline.core.synthetic import render_tsv, stiff_truth
+    from pipeline.fit.grid import box3_count
+
+    truth = stiff_truth((32, 32), 10, timescale=30.0, position="between", seed=3)
+    sample = render_tsv(truth, np.linspace(0.0, 1.0, 10), noise=0.01, seed=3)
+    model, _ = fit_staf(sample.tsv)
+    for k in range(len(PARAMETER_NAMES)):
+        ident = model.identifiable[..., k]
+        core = box3_count(ident) == 9
+        assert not (ident & (box3_count(core) == 0)).any(), PARAMETER_NAMES[k]
+    # and where the change is fast and well sampled, most pixels are in such regions
+    s = synthesize("drying", (32, 32), 30, noise=0.01, seed=2)
+    assert fit_staf(s.tsv)[0].identifiable.mean() > 0.8
+
+
+def test_few_frames_fit_goes_on_from_the_subset_iterate_that_explains_them_best():
+    """Rusting seen by 6 frames: its curve rises, falls and rises again, and the subset
+    iteration's RMS wanders between 1.3 and 1.8 noise sigmas; the last iterate fitted
+    Kd 3.7 sigmas from the truth (seed 2). Its best iterate, judged by its smooth phi,
+    gets within 2 (4 factors on 6 frames leave sqrt(4 / 6) = 0.8 of the noise)."""
+    s = synthesize("rusting", (64, 64), 6, noise=0.01, seed=2)
+    model, report = fit_staf(s.tsv)
+    err = errors_of(s, model)
+    for k, name in enumerate(PARAMETER_NAMES):
+        assert err[name]["rms_clean"] <= 2.0 * s.noise_sigma[k], (name, err[name])
+    moved = [p for p in report.parameters if p.iterate < len(p.trace) - 1]
+    assert moved, "no parameter went on from an earlier iterate"
+    for p in moved:
+        rms = [r for _, r in p.trace]
+        assert rms[p.iterate] == min(rms)
+
+
 def test_fitted_model_is_in_the_paper_gauge():
     s = synthesize("rusting", (40, 40), 20, seed=3)
     model, _ = fit_staf(s.tsv)
@@ -77,7 +113,7 @@ def test_report_json_has_rms_timings_and_trace(sample):
     assert set(data["parameters"]) == set(PARAMETER_NAMES)
     assert data["rms"] > 0 and data["wall_s"] > 0
     for p in data["parameters"].values():
-        assert len(p["trace"]) == 4
+        assert len(p["trace"]) == 4 and 0 <= p["iterate"] < 4
         times = [t for t, _ in p["trace"]]
         assert times == sorted(times)
         assert {"prepare", "subset_iteration", "phi_fit", "full_resolution"} <= set(

@@ -7,7 +7,7 @@ from scipy import ndimage
 from scipy.sparse import coo_array
 from scipy.sparse.csgraph import connected_components
 
-from pipeline.fit.grid import median5, nearest_valid, neighbour_mean, regions
+from pipeline.fit.grid import box3_count, median5, nearest_valid, neighbour_mean, regions
 
 
 def _masks():
@@ -60,3 +60,9 @@ def test_median5_and_neighbour_mean_are_scipys_filters():
         np.testing.assert_array_equal(median5(g), expected)
     cross = np.array([[0.0, 0.25, 0.0], [0.25, 0.0, 0.25], [0.0, 0.25, 0.0]])
     np.testing.assert_array_equal(neighbour_mean(f), ndimage.convolve(f, cross, mode="nearest"))
+
+
+@pytest.mark.parametrize("mask", list(_masks()), ids=lambda m: f"{m.shape}-{m.mean():.3f}")
+def test_box3_count_is_a_3x3_sum_with_edges_replicated(mask):
+    expected = ndimage.uniform_filter(mask.astype(float), 3, mode="nearest") * 9
+    np.testing.assert_array_equal(box3_count(mask), np.rint(expected).astype(int))
