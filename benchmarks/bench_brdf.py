@@ -3,7 +3,7 @@
 Usage::
 
     .venv/bin/python benchmarks/bench_brdf.py [--capture DIR] [--texels 32]
-        [--baseline-texels 150] [--json FILE]
+        [--baseline-texels 150] [--json FILE] [--out DIR] [--smoke]
 
 One run, one simulated capture (made here unless ``--capture`` names a
 calibrated one: a drying sample, 16 cameras x 80 LEDs, 96x72, one frame), the
@@ -23,6 +23,13 @@ standard, with its variance):
 3. errors of both against the simulator's truth on the baseline's texels
    (median and 95th percentile of the relative error of Kd, Ks and sigma,
    where the project's mask says determined) and the ratio of times.
+
+Writes to ``--out`` (default ``build/bench-brdf``): ``bench_brdf.json`` (times, ratio,
+errors; what ``--json FILE`` also writes) and ``bench_brdf.txt`` (the printed table).
+
+``--smoke``: the same steps on 8x8 texels seen by 48x36 cameras (one white-standard
+shot, no calibration units: the cameras stay nominal), the baseline on 16 texels
+(seconds; ignores ``--texels`` and ``--baseline-texels``).
 """
 
 from __future__ import annotations
@@ -78,10 +85,21 @@ def rel_errors(values, truth, mask):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--capture", type=Path, help="a calibrated capture folder to use")
-    parser.add_argument("--texels", type=int, default=32)
-    parser.add_argument("--baseline-texels", type=int, default=150)
-    parser.add_argument("--json", type=Path)
+    parser.add_argument("--texels", type=int, default=32,
+                        help="texture side of the simulated sample and the fit (default 32)")
+    parser.add_argument("--baseline-texels", type=int, default=150,
+                        help="random texels the baseline fits (default 150)")
+    parser.add_argument("--json", type=Path, help="also write the JSON to this file")
+    parser.add_argument("--out", type=Path, default=Path("build/bench-brdf"),
+                        help="folder for bench_brdf.json and bench_brdf.txt "
+                             "(default build/bench-brdf)")
+    parser.add_argument("--smoke", action="store_true",
+                        help="8x8 texels, 48x36 cameras, baseline on 16 texels (seconds)")
     args = parser.parse_args(argv)
+    capture_options = {"resolution": (96, 72)}
+    if args.smoke:
+        args.texels, args.baseline_texels = 8, 16
+        capture_options = {"resolution": (48, 36), "white_shots": 1, "calibration": False}
     tmp = None
     capture = args.capture
     if capture is None:
@@ -89,7 +107,7 @@ def main(argv=None) -> int:
         capture = tmp / "capture"
         print("simulating a capture (one frame) and calibrating it ...", flush=True)
         run_capture(capture, frames=1, interval_s=60.0, sim="drying", texels=args.texels,
-                    resolution=(96, 72))
+                    **capture_options)
         calibrate_capture(capture)
     try:
         options = BrdfOptions(texels=args.texels)
@@ -118,20 +136,26 @@ def main(argv=None) -> int:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
     ratio = base_s / project_s
-    print(f"{T} texels x {rho.shape[1]} light/view pairs, one frame "
-          f"(observations prepared in {prep:.1f} s, shared by both)")
-    print(f"project : {project_s:8.2f} s for all texels")
-    print(f"baseline: {base_s:8.2f} s for all texels (scipy least_squares per texel, best of 3 "
-          f"starts; measured on {len(texels)})   ratio {ratio:.0f}x")
-    print(f"{'':10}{'project median / p95':>26}{'baseline median / p95':>26}")
+    lines = [f"{T} texels x {rho.shape[1]} light/view pairs, one frame "
+             f"(observations prepared in {prep:.1f} s, shared by both)",
+             f"project : {project_s:8.2f} s for all texels",
+             f"baseline: {base_s:8.2f} s for all texels (scipy least_squares per texel, best "
+             f"of 3 starts; measured on {len(texels)})   ratio {ratio:.0f}x",
+             f"{'':10}{'project median / p95':>26}{'baseline median / p95':>26}"]
     for name in ("Kd", "Ks", "sigma"):
         p, b = project_err[name], baseline_err[name]
-        print(f"{name:<10}{p['median']:>15.2%} / {p['p95']:<8.2%}{b['median']:>15.2%} / "
-              f"{b['p95']:.2%}")
+        lines.append(f"{name:<10}{p['median']:>15.2%} / {p['p95']:<8.2%}"
+                     f"{b['median']:>15.2%} / {b['p95']:.2%}")
+    print("\n".join(lines))
+    result = json.dumps({"texels": T, "pairs": rho.shape[1], "baseline_texels": len(texels),
+                         "project_s": project_s, "baseline_s": base_s, "ratio": ratio,
+                         "project": project_err, "baseline": baseline_err}, indent=1)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "bench_brdf.json").write_text(result + "\n")
+    (args.out / "bench_brdf.txt").write_text("\n".join(lines) + "\n")
+    print(f"wrote {args.out / 'bench_brdf.json'}, {args.out / 'bench_brdf.txt'}")
     if args.json:
-        args.json.write_text(json.dumps({"project_s": project_s, "baseline_s": base_s,
-                                         "ratio": ratio, "project": project_err,
-                                         "baseline": baseline_err}, indent=1))
+        args.json.write_text(result)
     return 0
 
 

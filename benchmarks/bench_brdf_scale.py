@@ -4,7 +4,7 @@ Usage::
 
     .venv/bin/python benchmarks/bench_brdf_scale.py [--texels 32,64,128] [--frames 2]
         [--repeats 2] [--baseline REV] [--today-only 400] [--knobs-texels 64] [--out DIR]
-        [--paper 400] [--paper-baseline REV] [--no-knobs]
+        [--paper 400] [--paper-baseline REV] [--no-knobs] [--smoke]
 
 For each ``--texels`` size, a simulated capture (drying sample, the paper's
 dome: 16 cameras x 80 LEDs above the sample x 2 exposures, 128x96 cameras,
@@ -31,14 +31,26 @@ the estimator's knobs against the truth: the sigma grid (``sigma_steps``) and ob
 subsampling (every k-th light of each camera), the estimator's time each (the
 fastest of three). ``--texels "" --today-only ""`` runs the knobs alone and
 keeps the sizes of the previous run's JSON.
+
+Writes to ``--out`` (default ``build/bench-brdf-scale``): ``bench_brdf_scale.json`` (every
+size's runs, the paper sizes, the knobs) and ``bench_brdf_scale.txt`` (what it prints),
+beside the captures it keeps.
+
+``--smoke``: the same steps on one 8x8-texel capture of one frame seen by 48x36 cameras
+(one white-standard shot, no calibration units: the cameras stay nominal), fitted once
+from this checkout and once from ``--baseline``, then the knobs on that capture, the
+fastest of one; no paper sizes (about half a minute; default ``--out``
+``build/bench-brdf-scale-smoke``, so a full run's JSON is not merged with it).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -57,6 +69,9 @@ BASELINE = "7872972"
 #: pixel masks of every camera).
 PAPER_RESOLUTION = (1300, 1030)
 PAPER_BASELINE = "9395fd2"
+#: ``--smoke``: the cameras' image size and the capture's options besides it.
+SMOKE_RESOLUTION = (48, 36)
+SMOKE_CAPTURE = {"white_shots": 1, "calibration": False}
 
 _CHILD = """
 import json, resource, sys, time
@@ -72,7 +87,10 @@ print(json.dumps({"wall_s": wall, "frame_s": frames, "setup_s": wall - sum(frame
 """
 
 
-def _capture(folder: Path, texels: int, frames: int, resolution=(128, 96)) -> Path:
+def _capture(folder: Path, texels: int, frames: int, resolution=(128, 96),
+             **options) -> Path:
+    """The calibrated simulated capture of ``texels``, made in ``folder`` unless there;
+    ``options``: more of :func:`run_capture`'s keywords (``--smoke``'s)."""
     from pipeline.capture.calibration import calibrate_capture
     from pipeline.capture.run import run_capture
 
@@ -81,7 +99,7 @@ def _capture(folder: Path, texels: int, frames: int, resolution=(128, 96)) -> Pa
     if not (capture / "calibration.json").is_file():
         start = time.perf_counter()
         run_capture(capture, frames=frames, interval_s=60.0, sim="drying", texels=texels,
-                    resolution=tuple(resolution), progress=True)
+                    resolution=tuple(resolution), progress=True, **options)
         calibrate_capture(capture)
         print(f"captured and calibrated {capture} in {time.perf_counter() - start:.0f} s",
               flush=True)
@@ -165,21 +183,61 @@ def knobs(capture: Path, truth: np.ndarray, repeats: int = 3) -> list[dict]:
     return rows
 
 
+class _Tee:
+    """Writes to each of ``streams``: what is printed, also into the table file."""
+
+    def __init__(self, *streams):
+        self.streams = streams
+
+    def write(self, text: str) -> int:
+        for stream in self.streams:
+            stream.write(text)
+        return len(text)
+
+    def flush(self) -> None:
+        for stream in self.streams:
+            stream.flush()
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--texels", default="32,64,128")
-    parser.add_argument("--frames", type=int, default=2)
-    parser.add_argument("--repeats", type=int, default=2)
-    parser.add_argument("--baseline", default=BASELINE)
-    parser.add_argument("--today-only", default="")
-    parser.add_argument("--knobs-texels", type=int, default=64)
-    parser.add_argument("--paper", default="")
-    parser.add_argument("--paper-baseline", default=PAPER_BASELINE)
-    parser.add_argument("--no-knobs", action="store_true")
-    parser.add_argument("--out", type=Path, default=Path("build/bench-brdf-scale"))
+    parser.add_argument("--texels", default="32,64,128",
+                        help="texture sides, fitted by both (default 32,64,128)")
+    parser.add_argument("--frames", type=int, default=2, help="frames per capture (default 2)")
+    parser.add_argument("--repeats", type=int, default=2,
+                        help="fits per size and checkout (default 2)")
+    parser.add_argument("--baseline", default=BASELINE,
+                        help=f"the baseline's git revision (default {BASELINE})")
+    parser.add_argument("--today-only", default="",
+                        help="texture sides fitted by this checkout alone, once")
+    parser.add_argument("--knobs-texels", type=int, default=64,
+                        help="texture side of the knobs' capture (default 64)")
+    parser.add_argument("--paper", default="",
+                        help="texture sides seen by the paper's 1300x1030 cameras")
+    parser.add_argument("--paper-baseline", default=PAPER_BASELINE,
+                        help=f"the paper sizes' baseline revision (default {PAPER_BASELINE})")
+    parser.add_argument("--no-knobs", action="store_true", help="skip the knobs")
+    parser.add_argument("--out", type=Path,
+                        help="folder for the captures, bench_brdf_scale.json and .txt "
+                             "(default build/bench-brdf-scale, -smoke with --smoke)")
+    parser.add_argument("--smoke", action="store_true",
+                        help="8x8 texels, 48x36 cameras, one fit each, no paper sizes")
     args = parser.parse_args(argv)
+    resolution, options, knob_repeats = (128, 96), {}, 3
+    if args.smoke:
+        args.texels, args.today_only, args.paper, args.knobs_texels = "8", "", "", 8
+        args.frames, args.repeats = 1, 1
+        resolution, options, knob_repeats = SMOKE_RESOLUTION, SMOKE_CAPTURE, 1
+    if args.out is None:
+        args.out = Path("build/bench-brdf-scale" + ("-smoke" if args.smoke else ""))
     args.out = args.out.resolve()
     args.out.mkdir(parents=True, exist_ok=True)
+    with open(args.out / "bench_brdf_scale.txt", "w") as table, \
+            contextlib.redirect_stdout(_Tee(sys.stdout, table)):
+        return _run(args, resolution, options, knob_repeats)
+
+
+def _run(args, resolution, options, knob_repeats) -> int:
     work = Path(tempfile.mkdtemp(prefix="bench-brdf-"))
     baseline = work / "baseline"
     subprocess.run(["git", "worktree", "add", "--detach", str(baseline), args.baseline],
@@ -188,7 +246,7 @@ def main(argv=None) -> int:
     try:
         alone = [int(s) for s in args.today_only.split(",") if s]
         for n in [int(s) for s in args.texels.split(",") if s] + alone:
-            capture = _capture(args.out, n, args.frames)
+            capture = _capture(args.out, n, args.frames, resolution, **options)
             truth = _truth(capture)
             codes = (("today", ROOT),) if n in alone else (("today", ROOT), ("baseline",
                                                                             baseline))
@@ -243,13 +301,14 @@ def main(argv=None) -> int:
         _write(args.out, result)
         if args.no_knobs:
             return 0
-        capture = _capture(args.out, args.knobs_texels, args.frames)
+        capture = _capture(args.out, args.knobs_texels, args.frames, resolution, **options)
         print(f"knobs at {args.knobs_texels}x{args.knobs_texels} texels (today's code):")
-        result["knobs"] = knobs(capture, _truth(capture))
+        result["knobs"] = knobs(capture, _truth(capture), knob_repeats)
         _write(args.out, result)
     finally:
         subprocess.run(["git", "worktree", "remove", "--force", str(baseline)], cwd=ROOT,
                        capture_output=True)
+        shutil.rmtree(work, ignore_errors=True)
     return 0
 
 

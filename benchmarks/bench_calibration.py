@@ -19,7 +19,16 @@ Issue 21's "Must show", at 128x96 and 640x480 per camera (``--resolutions``):
   as pinholes (its distortion ignored), to show what modelling it is worth.
 
 Each capture is simulated once and kept under ``--work`` (default
-``build/bench-calibration``); the output is ``bench_calibration.json`` there.
+``build/bench-calibration``); the output is ``bench_calibration.json`` there, and
+in ``--out`` (default ``build/bench-calibration``, the same folder).
+
+``--smoke``: 64x48 only, every fifth upper-hemisphere LED (16: fewer leave no pixel
+whose Ks and sigma the fit can call identifiable), 8x8 texels, one white shot, 30
+spots for the spot finder, OpenCV's two calibrations on the first 4 cameras only
+(they are a third of the time), the captures kept under ``OUT/work`` (not the full
+run's, whose cache they would pass for): the same captures (the simulated dome on a
+pseudo-terminal), calibrations, comparisons and BRDF fits, in seconds. (Smaller frames
+leave OpenCV's Debevec too few pixels for its 200 samples.)
 """
 
 from __future__ import annotations
@@ -160,7 +169,8 @@ def brdf_errors(capture: Path) -> dict:
 
 
 def run(resolution: tuple[int, int], work: Path, frames: int, texels: int, seed: int,
-        white_shots: int) -> dict:
+        white_shots: int, leds: list[int] | None = None,
+        opencv_cameras: int | None = None) -> dict:
     tag = f"{resolution[0]}x{resolution[1]}"
     result = {"resolution": tag}
     captures = {}
@@ -171,7 +181,7 @@ def run(resolution: tuple[int, int], work: Path, frames: int, texels: int, seed:
             t0 = time.perf_counter()
             run_capture(out, frames=frames, interval_s=1800.0, sim="drying", seed=seed,
                         texels=texels, resolution=resolution, optics=optics,
-                        white_shots=white_shots)
+                        white_shots=white_shots, leds=leds)
             result[f"capture_{name}_s"] = round(time.perf_counter() - t0, 1)
         captures[name] = out
     real = captures["real"]
@@ -179,16 +189,18 @@ def run(resolution: tuple[int, int], work: Path, frames: int, texels: int, seed:
     optics = json.loads((real / "truth" / "optics.json").read_text())
     entry = folder.unit("calibration/response")
     responses = []
-    for cam_truth, cam in zip(optics["cameras"], folder.camera_indices, strict=True):
+    for k, (cam_truth, cam) in enumerate(zip(optics["cameras"], folder.camera_indices,
+                                             strict=True)):
         sensor = folder.manifest["cameras"][cam]["sensor"]
         black, saturation = float(sensor["black_level"]), float(sensor["saturation"])
         truth = ResponseCurve.knee(cam_truth["response"]["strength"], black).linear
         fitted = ResponseCurve.polynomial(entry["response"][str(cam)]["coefficients"], black,
                                           saturation).linear
-        responses.append({"fit": response_error(fitted, truth, black, saturation),
-                          **opencv_responses(folder, cam, entry, truth, black, saturation)})
-    result["response_error_max"] = {k: max(r[k] for r in responses)
-                                    for k in ("fit", "debevec", "robertson")}
+        responses.append({"fit": response_error(fitted, truth, black, saturation)})
+        if opencv_cameras is None or k < opencv_cameras:
+            responses[-1].update(opencv_responses(folder, cam, entry, truth, black, saturation))
+    result["response_error_max"] = {key: max(r[key] for r in responses if key in r)
+                                    for key in ("fit", "debevec", "robertson")}
     # The real-lens capture calibrated as pinholes is fitted from a copy.
     pinhole = work / f"{tag}-real-as-pinholes"
     shutil.rmtree(pinhole, ignore_errors=True)
@@ -208,17 +220,35 @@ def main(argv=None) -> int:
     parser.add_argument("--white-shots", type=int, default=2)
     parser.add_argument("--texels", type=int, default=32)
     parser.add_argument("--seed", type=int, default=4)
-    parser.add_argument("--work", type=Path, default=ROOT / "build" / "bench-calibration")
+    parser.add_argument("--work", type=Path)
+    parser.add_argument("--out", type=Path, default=ROOT / "build" / "bench-calibration")
+    parser.add_argument("--smoke", action="store_true",
+                        help="64x48, 16 LEDs, 8x8 texels, one white shot, 30 spots, "
+                             "OpenCV on 4 cameras")
     args = parser.parse_args(argv)
+    leds, spots, opencv_cameras = None, 300, None
+    if args.smoke:
+        from pipeline.capture.dome import default_dome
+
+        args.resolutions, args.texels, args.white_shots, spots = "64x48", 8, 1, 30
+        opencv_cameras = 4
+        leds = [int(i) for i in default_dome().upper_hemisphere_leds()[::5]]
+    if args.work is None:
+        args.work = args.out / "work" if args.smoke else ROOT / "build" / "bench-calibration"
     args.work.mkdir(parents=True, exist_ok=True)
-    results = {"spot_detection_rms_px": spot_detection(), "resolutions": []}
+    args.out.mkdir(parents=True, exist_ok=True)
+    results = {"spot_detection_rms_px": spot_detection(spots), "resolutions": []}
+    if args.smoke:
+        results["smoke_leds"] = leds
     print(json.dumps(results["spot_detection_rms_px"]), flush=True)
     for text in args.resolutions.split(","):
         w, h = (int(v) for v in text.lower().split("x"))
         results["resolutions"].append(run((w, h), args.work, args.frames, args.texels,
-                                          args.seed, args.white_shots))
+                                          args.seed, args.white_shots, leds,
+                                          opencv_cameras))
         print(json.dumps(results["resolutions"][-1], indent=1), flush=True)
-        (args.work / "bench_calibration.json").write_text(json.dumps(results, indent=1) + "\n")
+        for folder in {args.work, args.out}:
+            (folder / "bench_calibration.json").write_text(json.dumps(results, indent=1) + "\n")
     return 0
 
 

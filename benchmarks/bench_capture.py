@@ -3,7 +3,7 @@
 Usage::
 
     .venv/bin/python benchmarks/bench_capture.py [--resolution 128x96] [--frames 3]
-        [--workers 2] [--json FILE]
+        [--workers 2] [--json FILE] [--out DIR] [--smoke]
 
 One run, the paper's dome (16 cameras, the 80 upper-hemisphere LEDs, 2 and
 82 ms exposures merged to HDR), a drying sample, no wand/mirror-ball units
@@ -28,6 +28,15 @@ One run, the paper's dome (16 cameras, the 80 upper-hemisphere LEDs, 2 and
 
 The paper's hardware took 4,800 photographs in 22 s plus 90 s to save them
 (43 images/s sustained); printed for scale only, it is not measured here.
+
+Writes to ``--out`` (default ``build/bench-capture``): ``capture.json`` (every
+session's figures, the ratio, the Dask run, the memory verdict; ``--json FILE``
+writes the same record there too) and ``capture.md`` (the table printed). Exits 1
+when the memory is not bounded.
+
+``--smoke``: 16x12 cameras, 2 frames, 8 of the upper-hemisphere LEDs (every tenth),
+1 Dask worker: the same sessions (the real driver, the pseudo-terminal and the
+simulated controller; project, baseline, Dask) and the same ratio, in seconds.
 """
 
 from __future__ import annotations
@@ -79,7 +88,7 @@ def _images(folder: Path) -> dict:
 
 
 def run_session(out: Path, frames: int, resolution, *, baseline: bool, trace: bool,
-                client=None):
+                client=None, led_step: int = 1):
     clock = SimulatedClock(SIM_START)
     truth = make_truth("drying", (64, 64))
     world = SimulatedDome(truth, clock, start=SIM_START, duration_s=3600.0 * (frames - 1 or 1),
@@ -89,7 +98,7 @@ def run_session(out: Path, frames: int, resolution, *, baseline: bool, trace: bo
             cam.__class__ = StraightforwardCamera
         world._pool.shutdown()
         world._pool = ThreadPoolExecutor(max_workers=1)
-    leds = tuple(int(i) for i in world.design.upper_hemisphere_leds())
+    leds = tuple(int(i) for i in world.design.upper_hemisphere_leds()[::led_step])
     plan = CapturePlan(frames=frames, interval_s=3600.0, leds=leds, cameras=tuple(range(16)),
                        white_shots=1, mirror_ball=None)
     if trace:
@@ -104,7 +113,8 @@ def run_session(out: Path, frames: int, resolution, *, baseline: bool, trace: bo
         tracemalloc.stop()
     images = sum(u["images"] for u in manifest["units"])
     frame_images = 16 * len(leds) * 3 * resolution[0] * resolution[1] * 4
-    return {"frames": frames, "images": images, "wall_s": wall, "images_per_s": images / wall,
+    return {"frames": frames, "leds": len(leds), "images": images, "wall_s": wall,
+            "images_per_s": images / wall,
             "peak_traced_mb": None if peak is None else peak / 2**20,
             "frame_bytes_mb": frame_images / 2**20}
 
@@ -116,46 +126,60 @@ def main(argv=None) -> int:
     parser.add_argument("--workers", type=int, default=2,
                         help="also time the session merging on N local Dask workers (0: not)")
     parser.add_argument("--json", type=Path)
+    parser.add_argument("--out", type=Path, default=Path("build/bench-capture"))
+    parser.add_argument("--smoke", action="store_true",
+                        help="16x12, 2 frames, 8 LEDs, 1 Dask worker")
     args = parser.parse_args(argv)
+    step = 1
+    if args.smoke:
+        args.resolution, args.frames, args.workers = "16x12", 2, min(args.workers, 1)
+        step = 10
     resolution = tuple(int(v) for v in args.resolution.split("x"))
     root = Path(tempfile.mkdtemp(prefix="bench-capture-"))
     try:
-        one = run_session(root / "one", 1, resolution, baseline=False, trace=True)
-        many = run_session(root / "many", args.frames, resolution, baseline=False, trace=True)
-        fast = run_session(root / "fast", 1, resolution, baseline=False, trace=False)
-        base = run_session(root / "base", 1, resolution, baseline=True, trace=False)
+        one = run_session(root / "one", 1, resolution, baseline=False, trace=True, led_step=step)
+        many = run_session(root / "many", args.frames, resolution, baseline=False, trace=True,
+                           led_step=step)
+        fast = run_session(root / "fast", 1, resolution, baseline=False, trace=False,
+                           led_step=step)
+        base = run_session(root / "base", 1, resolution, baseline=True, trace=False, led_step=step)
         dask = None
         if args.workers:
             from pipeline.core.cluster import dask_client
 
             with dask_client(workers=args.workers) as client:
                 dask = run_session(root / "dask", 1, resolution, baseline=False, trace=False,
-                                   client=client)
+                                   client=client, led_step=step)
             dask["same_bytes"] = _images(root / "dask") == _images(root / "fast")
     finally:
         shutil.rmtree(root, ignore_errors=True)
     ratio = fast["images_per_s"] / base["images_per_s"]
     bounded = many["peak_traced_mb"] < one["peak_traced_mb"] + 0.5 * one["frame_bytes_mb"]
-    print(f"simulated dome: 16 cameras x 80 LEDs x 2 exposures, {args.resolution} RGB")
-    print(f"project   : {fast['images_per_s']:7.0f} images/s "
-          f"({fast['images']} images in {fast['wall_s']:.1f} s: white standard + 1 frame)")
-    print(f"baseline  : {base['images_per_s']:7.0f} images/s "
-          f"({base['wall_s']:.1f} s)   ratio {ratio:.1f}x")
+    lines = [f"simulated dome: 16 cameras x {fast['leds']} LEDs x 2 exposures, "
+             f"{args.resolution} RGB",
+             f"project   : {fast['images_per_s']:7.0f} images/s "
+             f"({fast['images']} images in {fast['wall_s']:.1f} s: white standard + 1 frame)",
+             f"baseline  : {base['images_per_s']:7.0f} images/s "
+             f"({base['wall_s']:.1f} s)   ratio {ratio:.1f}x"]
     if dask is not None:
-        print(f"on {args.workers} Dask workers (HDR merges as tasks): "
-              f"{dask['images_per_s']:7.0f} images/s ({dask['wall_s']:.1f} s), "
-              f"{dask['images_per_s'] / fast['images_per_s']:.2f}x in-process; "
-              f"same bytes: {dask['same_bytes']}")
-    print("paper's hardware, for scale: 4800 images in 22 s + 90 s saving = 43 images/s")
-    print(f"peak traced memory: {one['peak_traced_mb']:.1f} MB (1 frame), "
-          f"{many['peak_traced_mb']:.1f} MB ({args.frames} frames); one frame of float32 "
-          f"images is {one['frame_bytes_mb']:.1f} MB -> "
-          f"{'bounded' if bounded else 'NOT bounded'}")
+        lines.append(f"on {args.workers} Dask workers (HDR merges as tasks): "
+                     f"{dask['images_per_s']:7.0f} images/s ({dask['wall_s']:.1f} s), "
+                     f"{dask['images_per_s'] / fast['images_per_s']:.2f}x in-process; "
+                     f"same bytes: {dask['same_bytes']}")
+    lines += ["paper's hardware, for scale: 4800 images in 22 s + 90 s saving = 43 images/s",
+              f"peak traced memory: {one['peak_traced_mb']:.1f} MB (1 frame), "
+              f"{many['peak_traced_mb']:.1f} MB ({args.frames} frames); one frame of float32 "
+              f"images is {one['frame_bytes_mb']:.1f} MB -> "
+              f"{'bounded' if bounded else 'NOT bounded'}"]
+    print("\n".join(lines))
+    record = json.dumps({"resolution": args.resolution, "smoke": args.smoke,
+                         "project": fast, "baseline": base, "ratio": ratio, "dask": dask,
+                         "memory": {"one": one, "many": many, "bounded": bounded}}, indent=1)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "capture.json").write_text(record + "\n")
+    (args.out / "capture.md").write_text("\n".join(lines) + "\n")
     if args.json:
-        args.json.write_text(json.dumps({"project": fast, "baseline": base, "ratio": ratio,
-                                         "dask": dask,
-                                         "memory": {"one": one, "many": many,
-                                                    "bounded": bounded}}, indent=1))
+        args.json.write_text(record)
     return 0 if bounded else 1
 
 

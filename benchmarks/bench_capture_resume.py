@@ -3,7 +3,8 @@
 Usage::
 
     .venv/bin/python benchmarks/bench_capture_resume.py [--kills 20] [--frames 12]
-        [--fault-rates 0,0.01] [--seed 0] [--kill-seed 1] [--json FILE]
+        [--fault-rates 0,0.01] [--seed 0] [--kill-seed 1] [--json FILE] [--out DIR]
+        [--smoke]
 
 For each fault rate (``staf capture --sim-fault-rate``, the fraction of
 frames damaged on the simulated line in each direction):
@@ -30,13 +31,24 @@ duration of the troubled exchanges. Those record what the line did, which
 depends on how the exchanges fell in time, not on what was captured.
 
 Settings: 16x12 cameras, an 8x8 texel sample, LEDs 80, 84, 95, one white
-shot, with the wand and mirror-ball calibration units (15 units for 12
-frames), seed ``--seed``; ``--kill-seed`` seeds the kill times.
+shot, with the response, wand, board, mirror-ball and white calibration units
+(17 units for 12 frames), seed ``--seed``; ``--kill-seed`` seeds the kill times.
+
+Writes to ``--out`` (default ``build/bench-capture-resume``): ``resume.json`` (the
+full record of every configuration, as ``--json FILE`` writes it too) and
+``resume.md`` (the report printed). Exits 1 on FAIL.
+
+``--smoke``: 2 kills, 1 frame, fault rate 0.01 only, ``--no-calibration`` (the
+response and white units and the frame: 3 units): the same reference, kills,
+resumes and byte-for-byte comparison (a damaged line, so the controller-only
+rule is exercised), in seconds.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import random
 import signal
@@ -52,10 +64,12 @@ SETTINGS = ("--resolution", "16x12", "--texels", "8", "--leds", "80,84,95",
 
 
 def capture_argv(out: Path, frames: int, fault_rate: float, seed: int,
-                 resume: bool = False) -> list[str]:
+                 resume: bool = False, calibration: bool = True) -> list[str]:
     """The ``staf capture`` command line of this benchmark."""
     argv = [sys.executable, "-m", "pipeline", "capture", "--sim", "drying", "--frames",
             str(frames), "--out", str(out), "--seed", str(seed), *SETTINGS, "--json"]
+    if not calibration:
+        argv.append("--no-calibration")
     if fault_rate:
         argv += ["--sim-fault-rate", repr(fault_rate)]
     if resume:
@@ -100,13 +114,14 @@ def watched_run(argv: list[str], out: Path, units: list[str]) -> dict:
 
 
 def kill_and_resume(out: Path, *, frames: int, fault_rate: float, seed: int, kills: int,
-                    timing: dict, rng: random.Random) -> dict:
+                    timing: dict, rng: random.Random, calibration: bool = True) -> dict:
     """Run the session into ``out``, SIGKILLing it ``kills`` times at random moments and
     resuming after each; the final run's summary and the record of every attempt."""
     attempts = []
     landed = 0
     while landed < kills:
-        argv = capture_argv(out, frames, fault_rate, seed, resume=bool(attempts))
+        argv = capture_argv(out, frames, fault_rate, seed, resume=bool(attempts),
+                            calibration=calibration)
         current = folder_state(out).get("units", 0)
         left = timing["unit_s"][current:]
         if rng.random() < 0.2:
@@ -132,7 +147,8 @@ def kill_and_resume(out: Path, *, frames: int, fault_rate: float, seed: int, kil
         landed += killed
         attempts.append({"delay_s": round(delay, 3), "target": target, "killed": killed,
                          "exit": proc.returncode, **folder_state(out)})
-    final = subprocess.run(capture_argv(out, frames, fault_rate, seed, resume=True), cwd=ROOT,
+    final = subprocess.run(capture_argv(out, frames, fault_rate, seed, resume=True,
+                                        calibration=calibration), cwd=ROOT,
                            capture_output=True, text=True, timeout=600)
     if final.returncode != 0:
         raise RuntimeError(f"the last --resume failed ({final.returncode}): {final.stderr}")
@@ -177,15 +193,20 @@ def compare_folders(ref: Path, out: Path) -> dict:
 
 
 def run(kills: int, frames: int, fault_rate: float, seed: int, kill_seed: int,
-        work: Path) -> dict:
+        work: Path, calibration: bool = True) -> dict:
     """One configuration: reference, killed-and-resumed session, comparison."""
     ref, out = work / "ref", work / "run"
-    units = ["calibration/wand", "calibration/mirror_ball", "calibration/white",
+    # The session's units, in the order it captures them (pipeline/capture/session.py).
+    geometric = ["calibration/wand", "calibration/board", "calibration/mirror_ball"]
+    units = ["calibration/response", *(geometric if calibration else []), "calibration/white",
              *(f"frames/{k:04d}" for k in range(frames))]
-    timing = watched_run(capture_argv(ref, frames, fault_rate, seed), ref, units)
+    timing = watched_run(capture_argv(ref, frames, fault_rate, seed, calibration=calibration),
+                         ref, units)
     record = kill_and_resume(out, frames=frames, fault_rate=fault_rate, seed=seed,
-                             kills=kills, timing=timing, rng=random.Random(kill_seed))
+                             kills=kills, timing=timing, rng=random.Random(kill_seed),
+                             calibration=calibration)
     return {"fault_rate": fault_rate, "frames": frames, "seed": seed, "kill_seed": kill_seed,
+            "calibration": calibration,
             "reference_wall_s": round(timing["wall_s"], 2),
             "reference_startup_s": round(timing["startup_s"], 2),
             "reference": timing["summary"], **record,
@@ -228,20 +249,36 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="simulation seed")
     parser.add_argument("--kill-seed", type=int, default=1, help="seed of the kill times")
     parser.add_argument("--json", type=Path, help="write the full record here")
+    parser.add_argument("--out", type=Path, default=Path("build/bench-capture-resume"))
+    parser.add_argument("--smoke", action="store_true",
+                        help="2 kills, 1 frame, fault rate 0.01, no geometric calibration")
     args = parser.parse_args(argv)
-    results = []
+    calibration = not args.smoke
+    if args.smoke:
+        args.kills, args.frames, args.fault_rates = 2, 1, "0.01"
+    results, report = [], io.StringIO()
     for rate in (float(r) for r in args.fault_rates.split(",")):
         with tempfile.TemporaryDirectory(prefix="bench-resume-") as tmp:
-            result = run(args.kills, args.frames, rate, args.seed, args.kill_seed, Path(tmp))
-        _report(result)
+            result = run(args.kills, args.frames, rate, args.seed, args.kill_seed, Path(tmp),
+                         calibration=calibration)
+        one = io.StringIO()
+        with contextlib.redirect_stdout(one):
+            _report(result)
+        print(one.getvalue(), end="", flush=True)
+        report.write(one.getvalue())
         results.append(result)
-    if args.json:
-        args.json.write_text(json.dumps(results, indent=1) + "\n")
     ok = all(not r["comparison"]["differ"] and not r["comparison"]["missing"]
              and not r["comparison"]["extra"]
              and (r["fault_rate"] or not r["comparison"]["differ_in_controller_only"])
              for r in results)
+    record = json.dumps(results, indent=1) + "\n"
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "resume.json").write_text(record)
+    if args.json:
+        args.json.write_text(record)
     print("\nPASS" if ok else "\nFAIL")
+    report.write("\nPASS\n" if ok else "\nFAIL\n")
+    (args.out / "resume.md").write_text(report.getvalue())
     return 0 if ok else 1
 
 

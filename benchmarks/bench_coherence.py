@@ -40,6 +40,10 @@ rows above time one fit each, which a busy machine blurs).
 
 Writes ``bench_coherence.json``, ``timing.json`` and ``table.txt`` /
 ``timing.txt`` to ``--out`` (default ``build/bench-coherence``).
+
+``--smoke``: the four families at 16x16, seed 0, 10 frames, without the timing and the
+captured and Columbia-format samples: the same fits, publish, Mitsuba check and MIP
+errors (seconds each).
 """
 
 from __future__ import annotations
@@ -237,7 +241,13 @@ def main() -> int:
                              "(e.g. 6,10,15,30)")
     parser.add_argument("--synthetic-only", action="store_true",
                         help="leave out the demo capture and the Columbia-format sample")
+    parser.add_argument("--smoke", action="store_true",
+                        help="the four families at 16x16, seed 0, 10 frames, no timing")
     args = parser.parse_args()
+    if args.smoke:
+        args.synthetic_only, args.no_timing, args.frames = True, True, "10"
+    sizes = (16,) if args.smoke else (64,) if args.quick else (64, 400)
+    seeds = (0,) if args.smoke else (0, 1, 2)
     frame_counts = [int(f) for f in args.frames.split(",")]
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -271,10 +281,10 @@ def main() -> int:
         charring = synthesize("charring", (100, 100), 30, noise=0.01, seed=7)
         cave = read_cave_sample(write_columbia(charring.tsv, work / "tvBTF90"))
         record(cave.tsv, "Columbia-format char")
-    for size in (64,) if args.quick else (64, 400):
+    for size in sizes:
         for frames in frame_counts:
             for family in FAMILIES:
-                for seed in (0, 1, 2):
+                for seed in seeds:
                     label = f"{family} s{seed} {size}" + (
                         f" F{frames}" if len(frame_counts) > 1 else "")
                     record(synthesize(family, (size, size), frames, noise=0.01,

@@ -3,7 +3,7 @@
 Usage::
 
     .venv/bin/python benchmarks/bench_eq6.py [--size 400] [--frames 30]
-        [--baseline-pixels 2000] [--process drying] [--json FILE]
+        [--baseline-pixels 2000] [--process drying] [--json FILE] [--out DIR] [--smoke]
 
 One run, one synthetic sample (default: ``drying``, 400x400, 30 frames, 1%
 noise, all five parameters):
@@ -35,17 +35,27 @@ noise, all five parameters):
 The baseline runs in one Python thread; the project's kernels use a thread per
 core (printed). Nothing in the environment is changed. The exit status
 is 0 unless ``--strict`` is given and a floor fails.
+
+Writes to ``--out`` (default ``build/bench-eq6``): ``eq6.json`` (every figure, as
+``--json FILE`` also writes) and ``eq6.txt`` (the printed table, the speed ratio and the
+floors' verdicts).
+
+``--smoke``: the same steps on a 32x32 sample of 12 frames, the baseline on 50 pixels
+per parameter (seconds; the floors, sized for 400x400x30, are printed, not meant to pass).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import os
 import resource
 import sys
 import time
 import tracemalloc
+from pathlib import Path
 
 import numpy as np
 from threadpoolctl import threadpool_limits
@@ -68,6 +78,7 @@ FLOOR_SPEEDUP = 200.0
 FLOOR_RMS_RATIO = 1.02
 FLOOR_SUBSET_S = 1.0
 FLOOR_PEAK_RATIO = 3.0
+SMOKE_SIZE, SMOKE_FRAMES, SMOKE_PIXELS = 32, 12, 50
 
 clock = time.perf_counter
 
@@ -90,7 +101,14 @@ def _parse(argv):
                          "(default 1)")
     ap.add_argument("--json", metavar="FILE", help="write all figures as JSON to FILE")
     ap.add_argument("--strict", action="store_true", help="exit with status 1 if a floor fails")
-    return ap.parse_args(argv)
+    ap.add_argument("--out", type=Path, default=Path("build/bench-eq6"),
+                    help="folder for eq6.json and eq6.txt (default build/bench-eq6)")
+    ap.add_argument("--smoke", action="store_true",
+                    help="32x32 pixels, 12 frames, baseline on 50 pixels (seconds)")
+    args = ap.parse_args(argv)
+    if args.smoke:
+        args.size, args.frames, args.baseline_pixels = SMOKE_SIZE, SMOKE_FRAMES, SMOKE_PIXELS
+    return args
 
 
 def _solve_like_fit_staf(times, values, weights, phi, kwargs, chunk):
@@ -239,7 +257,14 @@ def main(argv=None) -> int:
     out["floors"] = floors
 
     out["loadavg_end"] = os.getloadavg()[0]
-    _print_table(args, out, subset)
+    table = io.StringIO()
+    with contextlib.redirect_stdout(table):
+        _print_table(args, out, subset)
+    print(table.getvalue(), end="")
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "eq6.txt").write_text(table.getvalue())
+    (args.out / "eq6.json").write_text(json.dumps(out, indent=2) + "\n")
+    print(f"\nwrote {args.out / 'eq6.json'}, {args.out / 'eq6.txt'}")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(out, fh, indent=2)

@@ -2,7 +2,7 @@
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_glsl.py [--size N] [--frames N] [--out DIR]
+    .venv/bin/python benchmarks/bench_glsl.py [--size N] [--frames N] [--out DIR] [--smoke]
 
 A synthetic rusting sample (64x64, published) rendered in the built-in lookdev
 scene (``staf render ASSET --renderer glsl``'s path: ``pipeline.render.shot.render``)
@@ -15,7 +15,15 @@ at ``--size`` square over ``--frames`` global times, three ways in the same run:
 - **mitsuba** at 64 spp, the reference renderer, for scale.
 
 Prints seconds per frame (median after the first) and the ratios, and checks that
-both GLSL paths give the same pixels.
+both GLSL paths give the same pixels (exit 1 when they do not). The GL context is the
+renderer's own: an Xvfb display (Mesa llvmpipe) started by :mod:`pipeline.render.display`,
+as the tests get it.
+
+Writes to ``--out`` (default ``build/bench-glsl``): ``bench_glsl.json`` (the seconds,
+the ratio, ``same_pixels``) and ``bench_glsl.md``, the line printed.
+
+``--smoke``: 16 x 16 over 2 global times (``--size`` / ``--frames`` unless given), the
+same three renders and the same check (about 20 s, most of it shader compilation).
 """
 
 from __future__ import annotations
@@ -51,10 +59,16 @@ def _frames(asset: Path, out: Path, renderer: str, times, size: int) -> tuple[fl
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--size", type=int, default=256)
-    parser.add_argument("--frames", type=int, default=5)
+    parser.add_argument("--size", type=int)
+    parser.add_argument("--frames", type=int)
     parser.add_argument("--out", type=Path, default=Path("build/bench-glsl"))
+    parser.add_argument("--smoke", action="store_true",
+                        help="16 x 16 over 2 times (module docstring)")
     args = parser.parse_args(argv)
+    if args.size is None:
+        args.size = 16 if args.smoke else 256
+    if args.frames is None:
+        args.frames = 2 if args.smoke else 5
     from pipeline.core.synthetic import make_truth
     from pipeline.publish.asset import publish
     from pipeline.render import glsl
@@ -81,12 +95,14 @@ def main(argv=None) -> int:
     results["same_pixels"] = bool(all(np.array_equal(a, b) for a, b in zip(fast, slow,
                                                                           strict=True)))
     results["speedup"] = results["glsl_per_pixel_s"] / results["glsl_s"]
-    print(f"{args.size}x{args.size} lookdev frame, median of {args.frames - 1}: GLSL "
+    line = (f"{args.size}x{args.size} lookdev frame, median of {args.frames - 1}: GLSL "
           f"{results['glsl_s']:.3f} s (per-pixel readback {results['glsl_per_pixel_s']:.3f} s, "
           f"{results['speedup']:.1f}x), Mitsuba 64 spp {results['mitsuba_s']:.3f} s; "
-          f"same pixels: {results['same_pixels']}")
+            f"same pixels: {results['same_pixels']}")
+    print(line)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "bench_glsl.json").write_text(json.dumps(results, indent=1) + "\n")
+    (args.out / "bench_glsl.md").write_text(line + "\n")
     return 0 if results["same_pixels"] else 1
 
 

@@ -3,6 +3,7 @@
 Usage::
 
     .venv/bin/python benchmarks/bench_mitsuba.py [--size 256] [--frames 30] [--out DIR]
+                                                 [--smoke]
 
 One run, a synthetic rusting model (64x64 texels) on a plane seen in
 perspective, lit by a directional light and a constant environment (so that
@@ -18,6 +19,12 @@ BSDF sampling matters and there is Monte Carlo noise):
    asset in the lookdev scene (sphere, teapot, ground, key and dome light; the
    USD stage translated once), with EXR + PNG written per frame: seconds per
    frame and kernels compiled after the first frame.
+
+Writes to ``--out`` (default ``build/bench-mitsuba``): ``mitsuba.json`` (frame times,
+kernels compiled, the RMSE rows, the lookdev time-lapse), ``mitsuba.md`` (the RMSE
+table) and ``mitsuba_rmse.png``. Exits 1 if a kernel was compiled after a first frame.
+
+``--smoke``: ``--size 32 --frames 3``, everything else as above (about 12 s).
 """
 
 from __future__ import annotations
@@ -60,7 +67,11 @@ def main(argv=None) -> int:
     parser.add_argument("--size", type=int, default=256)
     parser.add_argument("--frames", type=int, default=30)
     parser.add_argument("--out", type=Path, default=Path("build/bench-mitsuba"))
+    parser.add_argument("--smoke", action="store_true",
+                        help="32x32, 3 frames (seconds; the suite runs it)")
     args = parser.parse_args(argv)
+    if args.smoke:
+        args.size, args.frames = 32, 3
     import drjit as dr
 
     mi, scene, bsdf = build(args.size)
@@ -91,13 +102,14 @@ def main(argv=None) -> int:
         seconds = time.perf_counter() - t0
         rmse = float(np.sqrt(np.mean((image - reference) ** 2)))
         rows.append({"spp": spp, "seconds": seconds, "rmse": rmse})
-    print(f"{'spp':>6}{'time [s]':>10}{'RMSE vs 1024 spp':>18}")
-    for r in rows:
-        print(f"{r['spp']:>6}{r['seconds']:>10.2f}{r['rmse']:>18.5f}")
+    table = [f"{'spp':>6}{'time [s]':>10}{'RMSE vs 1024 spp':>18}"]
+    table += [f"{r['spp']:>6}{r['seconds']:>10.2f}{r['rmse']:>18.5f}" for r in rows]
+    print("\n".join(table))
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "mitsuba.json").write_text(json.dumps(
-        {"frame_seconds": times, "compiled_after_first": compiled_after_first,
-         "rmse": rows}, indent=1))
+    (args.out / "mitsuba.md").write_text("\n".join(table) + "\n")
+    results = {"size": args.size, "frames": args.frames, "frame_seconds": times,
+               "compiled_after_first": compiled_after_first, "rmse": rows}
+    (args.out / "mitsuba.json").write_text(json.dumps(results, indent=1))
     import matplotlib
 
     matplotlib.use("Agg")
@@ -120,6 +132,8 @@ def main(argv=None) -> int:
           f"{lookdev['median']:.2f} s per frame (median); kernels compiled: "
           f"{lookdev['compiled_first']} in the first frame, "
           f"{lookdev['compiled_after_first']} after it")
+    results["lookdev"] = lookdev
+    (args.out / "mitsuba.json").write_text(json.dumps(results, indent=1))
     ok = compiled_after_first == 0 and lookdev["compiled_after_first"] == 0
     return 0 if ok else 1
 
@@ -150,7 +164,8 @@ def lookdev_timelapse(size: int, frames: int, out: Path) -> dict:
     finally:
         dr.set_flag(dr.JitFlag.KernelHistory, False)
     seconds = [f["seconds"] for f in report["frames"]]
-    return {"first": seconds[0], "median": float(np.median(seconds[1:])),
+    return {"frame_seconds": seconds, "first": seconds[0],
+            "median": float(np.median(seconds[1:])),
             "compiled_first": misses[0], "compiled_after_first": sum(misses[1:])}
 
 

@@ -4,7 +4,7 @@ revision, and asset size against evaluation error for the texture encodings.
 Usage::
 
     .venv/bin/python benchmarks/bench_publish.py [--sizes 100,200,400] [--repeats 3]
-        [--baseline REV] [--out DIR]
+        [--baseline REV] [--out DIR] [--smoke]
 
 For each size, a synthetic rusting stack (``staf synth``, 30 frames) is fitted once
 (``staf fit staf``) and the model published with ``python -m pipeline publish`` as a
@@ -19,6 +19,12 @@ publish chooses; each with its bytes and the model's largest evaluation error fr
 the stored values (fraction of each parameter's range over
 :data:`pipeline.publish.encoding.TIMES`); and the chosen encoding under each
 lossless EXR compression.
+
+Writes ``bench_publish.json`` and ``bench_publish.md`` (the lines it prints) to ``--out``
+(default ``build/bench-publish``; the fitted models are kept there and reused).
+
+``--smoke``: ``--sizes 16 --repeats 1``, the same baseline worktree and commands (most
+of its time is the baseline's first publish compiling its numba kernels, about 20 s).
 """
 
 from __future__ import annotations
@@ -143,7 +149,11 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--baseline", default=BASELINE)
     parser.add_argument("--out", type=Path, default=Path("build/bench-publish"))
+    parser.add_argument("--smoke", action="store_true",
+                        help="one 16x16 size, one repeat (the suite runs it)")
     args = parser.parse_args(argv)
+    if args.smoke:
+        args.sizes, args.repeats = "16", 1
     args.out = args.out.resolve()  # the commands run in their own checkout
     args.out.mkdir(parents=True, exist_ok=True)
     sizes = [int(s) for s in args.sizes.split(",")]
@@ -151,7 +161,13 @@ def main(argv=None) -> int:
     baseline = scratch / "baseline"
     subprocess.run(["git", "worktree", "add", "--detach", str(baseline), args.baseline],
                    cwd=ROOT, check=True, capture_output=True)
-    results = {"baseline": args.baseline, "sizes": {}}
+    results = {"baseline": args.baseline, "repeats": args.repeats, "sizes": {}}
+    lines = []
+
+    def say(line: str) -> None:
+        lines.append(line)
+        print(line, flush=True)
+
     try:
         for size in sizes:
             model = _model(args.out, size)
@@ -164,25 +180,25 @@ def main(argv=None) -> int:
             row["ratio_seconds"] = row["baseline"]["seconds"] / row["today"]["seconds"]
             row["ratio_bytes"] = row["baseline"]["bytes"] / row["today"]["bytes"]
             results["sizes"][size] = row
-            print(f"{size}x{size}: publish {row['today']['seconds']:.2f} s "
-                  f"(baseline {row['baseline']['seconds']:.2f} s, "
-                  f"{row['ratio_seconds']:.2f}x); version {row['today']['bytes'] / 1e6:.2f} MB "
-                  f"(baseline {row['baseline']['bytes'] / 1e6:.2f} MB, "
-                  f"{row['ratio_bytes']:.2f}x smaller); a second publish adds "
-                  f"{row['today']['second_publish_adds'] / 1e6:.3f} MB "
-                  f"(baseline {row['baseline']['second_publish_adds'] / 1e6:.2f} MB)",
-                  flush=True)
+            say(f"{size}x{size}: publish {row['today']['seconds']:.2f} s "
+                f"(baseline {row['baseline']['seconds']:.2f} s, "
+                f"{row['ratio_seconds']:.2f}x); version {row['today']['bytes'] / 1e6:.2f} MB "
+                f"(baseline {row['baseline']['bytes'] / 1e6:.2f} MB, "
+                f"{row['ratio_bytes']:.2f}x smaller); a second publish adds "
+                f"{row['today']['second_publish_adds'] / 1e6:.3f} MB "
+                f"(baseline {row['baseline']['second_publish_adds'] / 1e6:.2f} MB)")
         results["encodings"] = _encodings_table(_model(args.out, max(sizes)), scratch)
         for row in results["encodings"][:-1]:
-            print(f"{row['encoding']:<28} {row['gauge']:<8} {row['compression']:<5} "
-                  f"{row['bytes'] / 1e6:6.2f} MB  write {row['write_seconds']:.2f} s  "
-                  f"max error {max(row['max_error'].values()) * 100:.4f}% of range", flush=True)
-        print(f"choosing the encodings: {results['encodings'][-1]['choose_seconds']} s")
+            say(f"{row['encoding']:<28} {row['gauge']:<8} {row['compression']:<5} "
+                f"{row['bytes'] / 1e6:6.2f} MB  write {row['write_seconds']:.2f} s  "
+                f"max error {max(row['max_error'].values()) * 100:.4f}% of range")
+        say(f"choosing the encodings: {results['encodings'][-1]['choose_seconds']} s")
     finally:
         subprocess.run(["git", "worktree", "remove", "--force", str(baseline)], cwd=ROOT,
                        capture_output=True)
         shutil.rmtree(scratch, ignore_errors=True)
     (args.out / "bench_publish.json").write_text(json.dumps(results, indent=1) + "\n")
+    (args.out / "bench_publish.md").write_text("\n".join(lines) + "\n")
     return 0
 
 

@@ -3,7 +3,8 @@
 Usage::
 
     .venv/bin/python benchmarks/bench_scale.py [--size 2048] [--frames 30]
-        [--tsv DIR] [--runs memory,folder,1,2] [--keep DIR] [--json FILE]
+        [--tsv DIR] [--runs memory,folder,1,2] [--keep DIR] [--json FILE] [--out DIR]
+        [--smoke]
 
 One synthetic rusting sample (made here with ``staf synth`` unless ``--tsv``
 names a TSV-BRDF folder), fitted by ``staf fit staf`` in separate processes:
@@ -20,6 +21,15 @@ Each run's wall time and the peak resident memory of every process of its
 tree (client, nanny, workers; sampled every 0.1 s through psutil) are
 printed, with each run's time over the baseline's, and every model is
 compared with the first one (maps and curves must be identical).
+
+Writes to ``--out`` (default ``build/bench-scale``): ``bench_scale.json`` (per
+run: wall time, peak memory per role, identical, time over the baseline) and
+``bench_scale.md``, the lines it prints. ``--json FILE`` also writes the JSON
+there.
+
+``--smoke``: the same four runs (unless ``--runs``) on a 32 x 32 x 8 sample
+(``--size`` / ``--frames`` unless given; about 20 s, most of it the two
+clusters' start-up).
 """
 
 from __future__ import annotations
@@ -97,13 +107,25 @@ def same_model(a, b) -> bool:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--size", type=int, default=2048)
-    ap.add_argument("--frames", type=int, default=30)
+    ap.add_argument("--size", type=int)
+    ap.add_argument("--frames", type=int)
     ap.add_argument("--tsv", type=Path, help="a TSV-BRDF folder to fit (default: synthesized)")
     ap.add_argument("--runs", default="memory,folder,1,2")
     ap.add_argument("--keep", type=Path, help="keep the models in this folder")
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--out", type=Path, default=Path("build/bench-scale"))
+    ap.add_argument("--smoke", action="store_true",
+                    help="a 32 x 32 x 8 sample, the same runs (module docstring)")
     args = ap.parse_args(argv)
+    if args.size is None:
+        args.size = 32 if args.smoke else 2048
+    if args.frames is None:
+        args.frames = 8 if args.smoke else 30
+    lines: list[str] = []
+
+    def say(line: str) -> None:
+        lines.append(line)
+        print(line, flush=True)
 
     from pipeline.core.staf import StafModel
 
@@ -117,8 +139,8 @@ def main(argv=None) -> int:
             subprocess.run([sys.executable, "-m", "pipeline", "synth", "--process", "rusting",
                             "--size", str(args.size), "--frames", str(args.frames),
                             "--out", str(tsv)], check=True, stdout=subprocess.DEVNULL)
-            print(f"synthesized {args.size}x{args.size}x{args.frames} in "
-                  f"{time.perf_counter() - t0:.1f} s")
+            say(f"synthesized {args.size}x{args.size}x{args.frames} in "
+                f"{time.perf_counter() - t0:.1f} s")
         results, reference = {}, None
         for run in args.runs.split(","):
             model_dir = out_dir / f"model_{run}"
@@ -139,15 +161,19 @@ def main(argv=None) -> int:
                 results[run]["identical"] = same_model(model, reference)
             del model
             r = results[run]
-            print(f"{run:>7}: {r['wall_s']:7.1f} s  largest process {r['max_process_gb']:.2f} GB"
-                  f"  {r['peak_gb']}  identical to first: {r['identical']}", flush=True)
+            say(f"{run:>7}: {r['wall_s']:7.1f} s  largest process {r['max_process_gb']:.2f} GB"
+                f"  {r['peak_gb']}  identical to first: {r['identical']}")
         base = results.get("memory") or next(iter(results.values()))
         for run, r in results.items():
             r["time_over_baseline"] = r["wall_s"] / base["wall_s"]
-            print(f"{run:>7}: {r['time_over_baseline']:.2f}x the baseline's time, "
-                  f"{r['max_process_gb'] / base['max_process_gb']:.2f}x its largest process")
+            say(f"{run:>7}: {r['time_over_baseline']:.2f}x the baseline's time, "
+                f"{r['max_process_gb'] / base['max_process_gb']:.2f}x its largest process")
+        text = json.dumps(results, indent=2) + "\n"
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "bench_scale.json").write_text(text)
+        (args.out / "bench_scale.md").write_text("\n".join(lines) + "\n")
         if args.json:
-            args.json.write_text(json.dumps(results, indent=2) + "\n")
+            args.json.write_text(text)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return 0

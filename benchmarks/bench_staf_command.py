@@ -3,7 +3,7 @@
 Usage::
 
     .venv/bin/python benchmarks/bench_staf_command.py [--sizes 100,200,400] [--frames 30]
-        [--repeats 3] [--baseline REV] [--out DIR]
+        [--repeats 3] [--baseline REV] [--out DIR] [--smoke]
 
 Times what a user waits for: ``python -m pipeline fit staf TSV --out MODEL`` as a
 new process, on synthetic rusting stacks of ``--sizes`` squared texels over
@@ -19,6 +19,17 @@ evaluations over texels and frames), and so is each fit's error against the synt
 truth: the RMS over texels and frames of the model's evaluation minus the truth's, per
 parameter (the two codes' fits are the same model when these agree within their noise,
 whether or not the maps are the same bit for bit).
+
+Writes to ``--out`` (default ``build/bench-staf-command``): ``bench_staf_command.json``
+(the baseline and a row per size) and ``bench_staf_command.md``, the line printed per
+size.
+
+``--smoke``: one size, 16 squared texels over 8 frames, one warm repeat (``--sizes``,
+``--frames``, ``--repeats`` unless given): the same cold and warm fits of both
+checkouts, the same comparisons and ratios, but no ``compile-kernels`` and first fit
+after it (that step takes the same ~30 s of CPU at every size; the row has no
+``compile_kernels_s`` / ``today_after_setup_s``). About 20 s of CPU, most of it the
+baseline's cold fit compiling its kernels (40 s of wall time on a busy 2-core machine).
 """
 
 from __future__ import annotations
@@ -64,13 +75,19 @@ def _rms(difference: np.ndarray) -> dict[str, float]:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", default="100,200,400")
-    parser.add_argument("--frames", type=int, default=30)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--sizes")
+    parser.add_argument("--frames", type=int)
+    parser.add_argument("--repeats", type=int)
     parser.add_argument("--baseline", default=BASELINE)
     parser.add_argument("--process", default="rusting", help="synthetic process")
     parser.add_argument("--out", type=Path, default=Path("build/bench-staf-command"))
+    parser.add_argument("--smoke", action="store_true",
+                        help="one 16 x 16 x 8 stack, one repeat (module docstring)")
     args = parser.parse_args(argv)
+    for name, full, smoke in (("sizes", "100,200,400", "16"), ("frames", 30, 8),
+                              ("repeats", 3, 1)):
+        if getattr(args, name) is None:
+            setattr(args, name, smoke if args.smoke else full)
     from pipeline.core.params import PARAMETER_NAMES
     from pipeline.core.staf import StafModel
     from pipeline.core.tsv import TsvBrdf
@@ -80,7 +97,7 @@ def main(argv=None) -> int:
     baseline = work / "baseline"
     subprocess.run(["git", "worktree", "add", "--detach", str(baseline), args.baseline],
                    cwd=ROOT, check=True, capture_output=True)
-    rows = []
+    rows, lines = [], []
     try:
         for size in sizes:
             tsv = work / f"tsv{size}"
@@ -94,14 +111,16 @@ def main(argv=None) -> int:
                 cold = work / f"cache-{name}-{size}"
                 row[f"{name}_cold_s"] = _fit(code, tsv, work / f"m-{name}", cold)
             # A fresh install as make setup leaves it: the kernels compiled, no fit run yet.
-            installed = work / f"cache-setup-{size}"
-            start = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "pipeline", "compile-kernels"], cwd=ROOT,
-                           env={**os.environ, "PYTHONPATH": str(ROOT),
-                                "NUMBA_CACHE_DIR": str(installed)}, check=True,
-                           capture_output=True)
-            row["compile_kernels_s"] = time.perf_counter() - start
-            row["today_after_setup_s"] = _fit(ROOT, tsv, work / "m-today", installed)
+            # (Not in --smoke: compile-kernels takes the same ~30 s at every size.)
+            if not args.smoke:
+                installed = work / f"cache-setup-{size}"
+                start = time.perf_counter()
+                subprocess.run([sys.executable, "-m", "pipeline", "compile-kernels"], cwd=ROOT,
+                               env={**os.environ, "PYTHONPATH": str(ROOT),
+                                    "NUMBA_CACHE_DIR": str(installed)}, check=True,
+                               capture_output=True)
+                row["compile_kernels_s"] = time.perf_counter() - start
+                row["today_after_setup_s"] = _fit(ROOT, tsv, work / "m-today", installed)
             warm = {name: [] for name in ("today", "baseline")}
             for _ in range(args.repeats):
                 for name, code in (("today", ROOT), ("baseline", baseline)):
@@ -124,18 +143,22 @@ def main(argv=None) -> int:
             # evaluates from them differs by this much.
             row["evaluation_difference_rms"] = _rms(evaluated["today"] - evaluated["baseline"])
             rows.append(row)
-            print(f"{size}x{size}x{args.frames}: today {row['today_warm_s']:.2f} s warm "
-                  f"({row['today_cold_s']:.2f} s cold, {row['today_after_setup_s']:.2f} s "
-                  f"first fit after setup), baseline {args.baseline} "
-                  f"{row['baseline_warm_s']:.2f} s ({row['baseline_cold_s']:.2f} s): "
-                  f"{row['speedup_warm']:.2f}x warm, {row['speedup_cold']:.2f}x cold; "
-                  f"largest map difference {max(row['max_difference'].values()):.2e}, "
-                  "evaluations' RMS difference " + ", ".join(
-                      f"{p} {v:.1e}" for p, v in row["evaluation_difference_rms"].items())
-                  + "; "
-                  "error against the truth (RMS) today / baseline: " + ", ".join(
-                      f"{p} {row['today_error_rms'][p]:.2e} / {row['baseline_error_rms'][p]:.2e}"
-                      for p in PARAMETER_NAMES), flush=True)
+            line = (f"{size}x{size}x{args.frames}: today {row['today_warm_s']:.2f} s warm "
+                    f"({row['today_cold_s']:.2f} s cold, " + (
+                        f"{row['today_after_setup_s']:.2f} s first fit after setup"
+                        if "today_after_setup_s" in row else "no fit after setup: --smoke")
+                    + f"), baseline {args.baseline} "
+                    f"{row['baseline_warm_s']:.2f} s ({row['baseline_cold_s']:.2f} s): "
+                    f"{row['speedup_warm']:.2f}x warm, {row['speedup_cold']:.2f}x cold; "
+                    f"largest map difference {max(row['max_difference'].values()):.2e}, "
+                    "evaluations' RMS difference " + ", ".join(
+                        f"{p} {v:.1e}" for p, v in row["evaluation_difference_rms"].items())
+                    + "; "
+                    "error against the truth (RMS) today / baseline: " + ", ".join(
+                        f"{p} {row['today_error_rms'][p]:.2e} / {row['baseline_error_rms'][p]:.2e}"
+                        for p in PARAMETER_NAMES))
+            lines.append(line)
+            print(line, flush=True)
     finally:
         subprocess.run(["git", "worktree", "remove", "--force", str(baseline)], cwd=ROOT,
                        capture_output=True)
@@ -143,6 +166,7 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "bench_staf_command.json").write_text(json.dumps(
         {"baseline": args.baseline, "rows": rows}, indent=1) + "\n")
+    (args.out / "bench_staf_command.md").write_text("\n".join(lines) + "\n")
     return 0
 
 

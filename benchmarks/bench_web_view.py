@@ -13,7 +13,11 @@ WebGL2 on SwiftShader: software GL on the CPU, as on this machine), reporting
   (``staf render --renderer storm --layout sphere``) in the same run, as the baseline;
 * a contact sheet of the page (``--sheet``).
 
-Output: ``bench_web_view.json`` under ``--work`` (default ``build/bench-web-view``).
+Output: ``bench_web_view.json`` under ``--work`` (or ``--out``; default
+``build/bench-web-view``).
+
+``--smoke``: a 32x32 asset, one page load at 64x64, 2 frames timed at 64x64 only, and
+Storm's baseline at 64x64 (the same page, views, timing and ratio; the suite runs it).
 """
 
 from __future__ import annotations
@@ -68,10 +72,15 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--texels", type=int, default=400)
     parser.add_argument("--frames", type=int, default=10)
-    parser.add_argument("--work", type=Path, default=ROOT / "build" / "bench-web-view")
+    parser.add_argument("--work", "--out", type=Path, default=ROOT / "build" / "bench-web-view")
     parser.add_argument("--sheet", type=Path, help="write the page's contact sheet here")
     parser.add_argument("--no-storm", action="store_true", help="skip the Storm baseline")
+    parser.add_argument("--smoke", action="store_true",
+                        help="32x32 texels, 2 frames at 64x64 (seconds; the suite runs it)")
     args = parser.parse_args(argv)
+    sizes, loads, load_size = (256, 512, 1024), 3, 512
+    if args.smoke:
+        args.texels, args.frames, sizes, loads, load_size = 32, 2, (64,), 1, 64
     args.work.mkdir(parents=True, exist_ok=True)
     from playwright.sync_api import sync_playwright
 
@@ -95,17 +104,17 @@ def main(argv=None) -> int:
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path="/usr/bin/chromium",
                                     args=list(web_view.CHROMIUM_ARGS))
-        loads = []
-        for _ in range(3):
-            page, seconds = _page(browser, url + "?width=512&height=512")
+        result["load"] = []
+        for _ in range(loads):
+            page, seconds = _page(browser, url + f"?width={load_size}&height={load_size}")
             steps = page.evaluate("window.stafView.loadSteps")
-            loads.append({"navigation_s": round(seconds, 3),
-                          "page_load_ms": round(page.evaluate("window.stafView.loadMs"), 1),
-                          **{k: round(v, 1) for k, v in steps.items()}})
+            result["load"].append({
+                "navigation_s": round(seconds, 3),
+                "page_load_ms": round(page.evaluate("window.stafView.loadMs"), 1),
+                **{k: round(v, 1) for k, v in steps.items()}})
             page.close()
-        result["load"] = loads
         frames = {}
-        for size in (256, 512, 1024):
+        for size in sizes:
             page, _ = _page(browser, url + f"?width={size}&height={size}")
             for view in ("shaded", "Kd"):
                 page.select_option("#view", view)
@@ -124,16 +133,18 @@ def main(argv=None) -> int:
         from pipeline.render.shot import render
 
         t0 = time.perf_counter()
-        report = render(layer, args.work / "storm", [0.5, 0.5, 0.5], renderer="storm",
-                        resolution=(1024, 1024), layout="sphere", spp=1, overwrite=True)
+        report = render(layer, args.work / "storm", [0.45, 0.5, 0.55], renderer="storm",
+                        resolution=(sizes[-1], sizes[-1]), layout="sphere", spp=1,
+                        overwrite=True)
         per_frame = [f["seconds"] for f in report["frames"]]
-        result["storm_1024"] = {"seconds_per_frame": per_frame,
-                                "total_s": round(time.perf_counter() - t0, 2),
-                                "renderer": report["renderer"]}
-        page_ms = frames["shaded@1024"]["ms_per_frame"]
+        result[f"storm_{sizes[-1]}"] = {"seconds_per_frame": per_frame,
+                                        "total_s": round(time.perf_counter() - t0, 2),
+                                        "renderer": report["renderer"]}
+        page_ms = frames[f"shaded@{sizes[-1]}"]["ms_per_frame"]
         result["storm_over_page"] = round(min(per_frame) * 1000 / page_ms, 2)
     (args.work / "bench_web_view.json").write_text(json.dumps(result, indent=1) + "\n")
-    print(json.dumps({k: result[k] for k in ("storm_1024", "storm_over_page") if k in result},
+    print(json.dumps({k: result[k] for k in (f"storm_{sizes[-1]}", "storm_over_page")
+                      if k in result},
                      indent=1))
     return 0
 
