@@ -69,6 +69,9 @@ def main(argv=None) -> int:
         args.size = 16 if args.smoke else 256
     if args.frames is None:
         args.frames = 2 if args.smoke else 5
+    if args.frames < 2 or args.size < 1:
+        parser.error(f"--frames must be at least 2 (the first is not timed) and --size at "
+                     f"least 1; got {args.frames} and {args.size}")
     from pipeline.core.synthetic import make_truth
     from pipeline.publish.asset import publish
     from pipeline.render import glsl

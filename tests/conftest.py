@@ -62,6 +62,22 @@ def benchmark_smoke(tmp_path):
 
 
 @pytest.fixture
+def require_revision():
+    """``require_revision(REV)`` skips, saying why, when this clone lacks ``REV`` (a
+    shallow clone): the benchmarks measured against an earlier revision check it out as
+    a git worktree."""
+
+    def check(revision: str) -> None:
+        root = Path(__file__).resolve().parents[1]
+        found = subprocess.run(["git", "cat-file", "-e", f"{revision}^{{commit}}"],
+                               cwd=root, capture_output=True)
+        if found.returncode:
+            pytest.skip(f"the baseline revision {revision} is not in this clone (shallow?)")
+
+    return check
+
+
+@pytest.fixture
 def dead_pid() -> str:
     """The process id of a process of this host that has exited (what a SIGKILLed run
     leaves in its staging folders' and temporary files' names)."""

@@ -21,7 +21,9 @@ def _finite_errors(errors, names=("Kd", "Ks", "sigma")) -> bool:
                for n in names)
 
 
-def test_the_brdf_scale_benchmark_runs_in_its_smoke_mode(benchmark_smoke, tmp_path):
+def test_the_brdf_scale_benchmark_runs_in_its_smoke_mode(benchmark_smoke, require_revision,
+                                                         tmp_path):
+    require_revision("7872972")
     done = benchmark_smoke("bench_brdf_scale.py", 300)
     result = json.loads((tmp_path / "bench_brdf_scale.json").read_text())
     assert result["baseline"] and result["paper"] == []  # the revision measured against

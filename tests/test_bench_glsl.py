@@ -25,3 +25,15 @@ def test_the_glsl_benchmark_runs_in_its_smoke_mode(benchmark_smoke, tmp_path):
     assert f"(per-pixel readback {result['glsl_per_pixel_s']:.3f} s, " \
            f"{result['speedup']:.1f}x)" in line
     assert line.endswith("same pixels: True")
+
+
+def test_one_frame_is_refused_before_anything_renders():
+    """The first frame is not timed (shader compilation): one frame leaves no median."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    bench = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_glsl.py"
+    done = subprocess.run([sys.executable, str(bench), "--frames", "1"], capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 2 and "--frames must be at least 2" in done.stderr

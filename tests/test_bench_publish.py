@@ -8,12 +8,15 @@ ratios written and printed; and every texture encoding's bytes and evaluation er
 import json
 import math
 
+import pytest
+
 
 def _positive(value) -> bool:
     return isinstance(value, (int, float)) and math.isfinite(value) and value > 0
 
 
-def test_the_publish_benchmark_runs_in_its_smoke_mode(benchmark_smoke, tmp_path):
+def test_the_publish_benchmark_runs_in_its_smoke_mode(benchmark_smoke, require_revision, tmp_path):
+    require_revision("1adc459")
     done = benchmark_smoke("bench_publish.py", 300)
     result = json.loads((tmp_path / "bench_publish.json").read_text())
     assert result["repeats"] == 1
@@ -37,3 +40,9 @@ def test_the_publish_benchmark_runs_in_its_smoke_mode(benchmark_smoke, tmp_path)
     assert f"{row['ratio_seconds']:.2f}x); version" in table
     assert table.count(" MB  write ") == 10 and "choosing the encodings:" in table
     assert f"{row['ratio_seconds']:.2f}x); version" in done.stdout
+
+
+def test_a_baseline_revision_missing_from_the_clone_skips_with_its_reason(require_revision):
+    with pytest.raises(pytest.skip.Exception, match=r"0{40} is not in this clone"):
+        require_revision("0" * 40)
+    require_revision("HEAD")  # present: nothing happens

@@ -17,7 +17,9 @@ def _finite(value, positive=True):
     return math.isfinite(value) and (value > 0 if positive else value >= 0)
 
 
-def test_the_staf_command_benchmark_runs_in_its_smoke_mode(benchmark_smoke, tmp_path):
+def test_the_staf_command_benchmark_runs_in_its_smoke_mode(benchmark_smoke, require_revision,
+                                                           tmp_path):
+    require_revision("cdf9a4f")
     done = benchmark_smoke("bench_staf_command.py", 300)
     result = json.loads((tmp_path / "bench_staf_command.json").read_text())
     assert result["baseline"] == "cdf9a4f"
