@@ -14,7 +14,7 @@ STAMP  := $(VENV)/.installed
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml $(wildcard pipeline/fit/_*.c)
+$(STAMP): pyproject.toml $(wildcard pipeline/core/_*.c)
 	@if [ "$$(id -u)" = "0" ] && command -v apt-get >/dev/null 2>&1; then \
 	    bash .ci/system-packages.sh; \
 	fi

@@ -142,7 +142,7 @@ def measure(tsv, work: Path, label: str) -> dict:
 def _mip_errors(model, report_path: Path) -> list[dict]:
     """Per published level: its shape and the worst parameter's RMS error relative to
     the range, fitted (the publish report) and box-filtered (computed here)."""
-    from pipeline.fit.downsample import CHECK_TIMES, box_downsampled, downsample_error
+    from pipeline.core.downsample import CHECK_TIMES, box_downsampled, downsample_error
 
     levels = json.loads(report_path.read_text())["mip_levels"]["levels"]
     rows = []

@@ -60,9 +60,10 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from pipeline.core import kernels
+from pipeline.core.eq6 import Eq6Result, solve_eq6
 from pipeline.core.params import PARAMETER_NAMES
 from pipeline.core.synthetic import synthesize
-from pipeline.fit import kernels
 from pipeline.fit.bench import (
     baseline_point,
     parameter_series,
@@ -70,7 +71,6 @@ from pipeline.fit.bench import (
     random_pixels,
     squared_errors,
 )
-from pipeline.fit.eq6 import Eq6Result, solve_eq6
 from pipeline.fit.staf_fit import FitOptions, data_range, fit_staf, full_resolution_settings
 
 FLOOR_FULL_RES_S = 10.0

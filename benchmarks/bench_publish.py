@@ -88,9 +88,9 @@ def _root_growth(code: Path, model: Path, scratch: Path) -> dict:
 
 
 def _encodings_table(model_dir: Path, scratch: Path) -> list[dict]:
+    from pipeline.core.downsample import mip_levels
     from pipeline.core.params import PARAMETER_GROUPS, PARAMETER_NAMES
     from pipeline.core.staf import StafModel
-    from pipeline.fit import mip_levels
     from pipeline.publish.asset import _write_texture
     from pipeline.publish.encoding import TIMES, Encoding, choose_encodings, stored_factors
 

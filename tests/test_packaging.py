@@ -101,8 +101,8 @@ def test_the_installed_package_has_its_schema_and_library_without_a_checkout(ins
     site = _venv_site(venv).resolve()
     probe = subprocess.run(
         [str(venv / "bin" / "python"), "-c",
-         "import json, pipeline, pipeline.publish; from pipeline.core.shading import library,"
-         " schema; from pxr import Usd; print(json.dumps([pipeline.__file__, str(library."
+         "import json, pipeline, pipeline.publish; from pipeline.core.shading import paths,"
+         " schema; from pxr import Usd; print(json.dumps([pipeline.__file__, str(paths."
          "DEFS_FILE), str(schema.SCHEMA_DIR), bool(Usd.SchemaRegistry.GetTypeFromSchemaTypeName("
          "schema.API_NAME))]))"],
         cwd=work, capture_output=True, text=True, timeout=120, env=_outside_env())

@@ -21,6 +21,7 @@ from functools import cached_property
 import numpy as np
 
 from ..core.errors import InputError
+from ..core.geometry import rotation_exp
 
 #: The marker dictionaries a board may use (OpenCV's names, 4x4 bits: the largest
 #: bits for a given marker size, which small camera images need).
@@ -118,8 +119,6 @@ class BoardPose:
         """The board's centre at ``center``, its face up (towards +z) tilted by
         ``tilt_deg`` towards the azimuth ``azimuth_deg`` (from +x towards +y), spun by
         ``spin_deg`` about its normal."""
-        from .calibration import rotation_exp
-
         # Flat and face up: board x along +x, board y along -y, board z (into it) -z.
         flat = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
         az = np.radians(azimuth_deg)

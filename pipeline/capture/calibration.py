@@ -39,7 +39,15 @@ import scipy.sparse as sp
 
 from ..core.capture_folder import CALIBRATION, MANIFEST, CaptureFolder, led_channel
 from ..core.errors import InputError
-from ..core.geometry import GeometricCalibration, PinholeCamera, distort, distortion_jacobian
+from ..core.geometry import (
+    GeometricCalibration,
+    PinholeCamera,
+    distort,
+    distortion_jacobian,
+    left_jacobian,
+    rotation_exp,
+    skew,
+)
 from .dome import STAGE_REPEATABILITY_M, stage_repeatability
 
 
@@ -88,38 +96,6 @@ def detect_spot(image: np.ndarray, *, min_peak: float, radius: int = 4,
     du = (weight.sum(axis=0) * offsets).sum() / total
     dv = (weight.sum(axis=1) * offsets).sum() / total
     return float(c + 0.5 + du), float(r + 0.5 + dv)
-
-
-# --------------------------------------------------------------------- rotations
-def _skew(v: np.ndarray) -> np.ndarray:
-    """``(..., 3)`` -> ``(..., 3, 3)`` cross-product matrices."""
-    z = np.zeros(v.shape[:-1])
-    x, y, w = v[..., 0], v[..., 1], v[..., 2]
-    return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1),
-                     np.stack([-y, x, z], -1)], -2)
-
-
-def rotation_exp(omega: np.ndarray) -> np.ndarray:
-    """Rodrigues: ``(..., 3)`` rotation vectors -> ``(..., 3, 3)`` rotation matrices."""
-    omega = np.asarray(omega, np.float64)
-    theta = np.linalg.norm(omega, axis=-1)[..., None, None]
-    K = _skew(omega)
-    small = theta < 1e-8
-    safe = np.where(small, 1.0, theta)
-    a = np.where(small, 1.0, np.sin(safe) / safe)
-    b = np.where(small, 0.5, (1 - np.cos(safe)) / safe**2)
-    return np.eye(3) + a * K + b * (K @ K)
-
-
-def _left_jacobian(omega: np.ndarray) -> np.ndarray:
-    """``J_l(omega)``: ``Exp(omega + d) = Exp(J_l d) Exp(omega)`` to first order."""
-    theta = np.linalg.norm(omega, axis=-1)[..., None, None]
-    K = _skew(omega)
-    small = theta < 1e-6
-    safe = np.where(small, 1.0, theta)
-    a = np.where(small, 0.5, (1 - np.cos(safe)) / safe**2)
-    b = np.where(small, 1.0 / 6.0, (safe - np.sin(safe)) / safe**3)
-    return np.eye(3) + a * K + b * (K @ K)
 
 
 # ------------------------------------------------------------------ bundle adjustment
@@ -269,7 +245,7 @@ class _Problem:
         dP = f[:, None, None] * distortion_jacobian(xy, lens) @ d_xy
         d_point = dP @ Rc
         block = np.empty((cam_idx.size, 2, CAMERA_PARAMETERS))
-        block[:, :, 0:3] = -dP @ _skew(Xc) @ _left_jacobian(p[:, :3])
+        block[:, :, 0:3] = -dP @ skew(Xc) @ left_jacobian(p[:, :3])
         block[:, :, 3:6] = -d_point
         block[:, :, 6] = xd
         block[:, :, 7:9] = np.eye(2)
@@ -286,7 +262,7 @@ class _Problem:
         block[:, 1, 12] = f * 2 * x * y
         nw = self.w_cam.size
         d_pose = np.empty((self.b_cam.size, 2, 6))
-        d_pose[:, :, :3] = -d_point[nw:] @ _skew(corner) @ _left_jacobian(
+        d_pose[:, :, :3] = -d_point[nw:] @ skew(corner) @ left_jacobian(
             poses6[self.b_pose, :3])
         d_pose[:, :, 3:] = d_point[nw:]
         return uv, block[:, :, self.free], d_point[:nw], d_pose

@@ -28,10 +28,10 @@ import numba
 import numpy as np
 from scipy.ndimage import map_coordinates
 
-from ..core.geometry import GeometricCalibration, PinholeCamera, undistort
+from ..core.geometry import GeometricCalibration, PinholeCamera, rotation_exp, undistort
 from ..core.staf import StafModel
 from .board import BoardPose, BoardSpec
-from .calibration import MirrorBall, rotation_exp
+from .calibration import MirrorBall
 from .camera import FlatSample, Scene, SimulatedCamera, render_spots
 from .clock import SessionClock
 from .dome import STAGE_REPEATABILITY_M, DomeGeometry, default_dome

@@ -15,6 +15,9 @@ import numpy as np
 from .errors import InputError
 
 RENDER_SPACE = "lin_rec709"
+#: Colour spaces of the published textures: Kd's A and D are colour (linear Rec.709),
+#: everything else is raw data.
+COLOR_SPACES = {"colour": RENDER_SPACE, "data": "raw"}
 #: Luminance of linear Rec.709 RGB (ITU-R BT.709's Y weights).
 REC709_LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 

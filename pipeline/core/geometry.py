@@ -1,4 +1,4 @@
-"""Camera and sample geometry shared by the stages: pinhole cameras, the texel grid.
+"""Camera and sample geometry shared by the stages: pinhole cameras, rotations, the texel grid.
 
 Capture produces these (calibration), the BRDF fit consumes them
 (resampling every camera view onto the sample's texel grid, with per-texel
@@ -139,6 +139,39 @@ class PinholeCamera:
         """``(H, W, 3)`` unit ray directions (dome frame) through the pixel centres."""
         v, u = np.mgrid[0:self.height, 0:self.width] + 0.5
         return self.rays(np.stack([u, v], axis=-1))
+
+
+# --------------------------------------------------------------------- rotations
+# (the poses of cameras and boards: capture's calibration, the simulated dome)
+def skew(v: np.ndarray) -> np.ndarray:
+    """``(..., 3)`` -> ``(..., 3, 3)`` cross-product matrices."""
+    z = np.zeros(v.shape[:-1])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1),
+                     np.stack([-y, x, z], -1)], -2)
+
+
+def rotation_exp(omega: np.ndarray) -> np.ndarray:
+    """Rodrigues: ``(..., 3)`` rotation vectors -> ``(..., 3, 3)`` rotation matrices."""
+    omega = np.asarray(omega, np.float64)
+    theta = np.linalg.norm(omega, axis=-1)[..., None, None]
+    K = skew(omega)
+    small = theta < 1e-8
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5, (1 - np.cos(safe)) / safe**2)
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def left_jacobian(omega: np.ndarray) -> np.ndarray:
+    """``J_l(omega)``: ``Exp(omega + d) = Exp(J_l d) Exp(omega)`` to first order."""
+    theta = np.linalg.norm(omega, axis=-1)[..., None, None]
+    K = skew(omega)
+    small = theta < 1e-6
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 0.5, (1 - np.cos(safe)) / safe**2)
+    b = np.where(small, 1.0 / 6.0, (safe - np.sin(safe)) / safe**3)
+    return np.eye(3) + a * K + b * (K @ K)
 
 
 def distort(xy: np.ndarray, distortion) -> np.ndarray:

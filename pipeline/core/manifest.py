@@ -188,7 +188,7 @@ def encapsulation_problems(path: str | os.PathLike) -> list[str]:
     attribute, variants included)."""
     from pxr import Ar, Sdf, UsdUtils
 
-    from .usd_stage import captured_stderr
+    from .stderr import captured_stderr
 
     path = Path(path).absolute()
     with captured_stderr():

@@ -11,34 +11,15 @@ USD's own printing off the user's stderr (one line per failure).
 
 from __future__ import annotations
 
-import contextlib
 import os
 import re
 import sys
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
 from .errors import InputError
 from .manifest import check_published_layers
-
-
-@contextlib.contextmanager
-def captured_stderr() -> Iterator[list[str]]:
-    """What C++ code writes to file descriptor 2 inside the block, as lines (the list is
-    filled on leaving). Python's own ``sys.stderr`` is left alone."""
-    lines: list[str] = []
-    sys.stderr.flush()
-    saved = os.dup(2)
-    with tempfile.TemporaryFile(mode="w+b") as sink:
-        os.dup2(sink.fileno(), 2)
-        try:
-            yield lines
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-            sink.seek(0)
-            lines.extend(sink.read().decode(errors="replace").splitlines())
+from .stderr import captured_stderr
 
 
 def usd_error_reasons(exc: BaseException) -> list[str]:

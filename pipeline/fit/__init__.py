@@ -2,14 +2,14 @@
 
 ``brdf_fit`` (per frame, from a calibrated capture), ``staf_fit`` (the STAF
 factorization), ``multi`` (several temporal curve sets), ``cluster`` (the
-same work on a Dask cluster), ``downsample`` (MIP levels and coarser maps
-fitted to what the fine texels average to).
+same work on a Dask cluster). Eq. 6 given phi (:mod:`pipeline.core.eq6`) and the
+MIP levels fitted to what the fine texels average to
+(:mod:`pipeline.core.downsample`) are in core: publishing uses them too.
 """
 
 from .options import FitOptions
 
-__all__ = ["FitOptions", "FitReport", "ParameterReport", "downsample_error",
-           "fit_downsampled", "fit_staf", "levels_error", "mip_levels"]
+__all__ = ["FitOptions", "FitReport", "ParameterReport", "fit_staf"]
 
 
 def __getattr__(name: str):
@@ -18,8 +18,4 @@ def __getattr__(name: str):
         from . import staf_fit
 
         return getattr(staf_fit, name)
-    if name in ("downsample_error", "fit_downsampled", "levels_error", "mip_levels"):
-        from . import downsample
-
-        return getattr(downsample, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

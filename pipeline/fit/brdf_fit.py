@@ -63,6 +63,7 @@ from ..core.capture_folder import (
     light_columns,
     resample_radiance,
 )
+from ..core.cluster import RETRIES, claim_parts
 from ..core.errors import FitError, InputError, StafError
 from ..core.geometry import GeometricCalibration, TexelGrid, TexelResampler
 from ..core.params import N_PARAMETERS, PARAMETER_NAMES
@@ -971,7 +972,7 @@ def fit_brdf(capture_dir: str | os.PathLike, options: BrdfOptions | None = None,
     client, parts_dir
         A ``distributed.Client``: every frame becomes a task that reads its
         capture unit on the worker and writes its result into ``parts_dir``
-        (:mod:`pipeline.fit.cluster`; finished parts are not redone). The
+        (:func:`run_brdf_frames`; finished parts are not redone). The
         result is the same as in-process.
 
     Returns
@@ -992,6 +993,64 @@ def fit_brdf(capture_dir: str | os.PathLike, options: BrdfOptions | None = None,
         return _fit_frames(obs, capture_dir, options, progress, client, parts_dir, t_start)
 
 
+# ------------------------------------------------------------------ the frames on a cluster
+_OBSERVATIONS: dict = {}  # per worker process: the capture's geometry, built once
+
+
+def _worker_observations(capture_dir: str, options) -> CaptureObservations:
+    key = (capture_dir, json.dumps(asdict(options), sort_keys=True))
+    if key not in _OBSERVATIONS:
+        _OBSERVATIONS.clear()
+        _OBSERVATIONS[key] = CaptureObservations(capture_dir, options)
+    return _OBSERVATIONS[key]
+
+
+def brdf_frame_part(capture_dir: str, options, unit: str, part: str) -> dict:
+    """Fit one frame on a worker into ``part`` (.npz); its report entry. Skips a finished part."""
+    part = Path(part)
+    if part.is_file():
+        with np.load(part, allow_pickle=False) as data:
+            return json.loads(str(data["entry"]))
+    t0 = time.perf_counter()
+    obs = _worker_observations(capture_dir, options)
+    out, ok, channels, entry = obs.estimate(unit)
+    entry["unit"], entry["seconds"] = unit, round(time.perf_counter() - t0, 3)
+    entry["worker_pid"] = os.getpid()
+    tmp = part.with_name(f".{part.stem}.{os.getpid()}.tmp.npz")
+    np.savez(tmp, values=out, valid=ok, entry=json.dumps(entry, default=float),
+             **{f"channel.{name}": arr for name, arr in channels.items()})
+    os.replace(tmp, part)  # a part is there whole or not at all
+    return entry
+
+
+def run_brdf_frames(client, capture_dir, options, frames, parts_dir: Path, progress=None):
+    """Every frame as a task on the cluster of ``client`` (:mod:`pipeline.core.cluster`),
+    each opening the capture folder on its worker and writing one part file; returns
+    ``[(values, valid, channels, entry)]`` in frame order (as :func:`estimate_frame`).
+    A part that exists is not recomputed."""
+    from distributed import as_completed
+
+    claim_parts(parts_dir, {"capture": str(Path(capture_dir).resolve()),
+                             "frames": list(frames), "options": asdict(options)})
+    parts = [str(parts_dir / f"frame_{f:04d}.npz") for f in range(len(frames))]
+    futures = [client.submit(brdf_frame_part, str(capture_dir), options, unit, part,
+                             key=f"staf-brdf-{Path(part).stem}-{abs(hash(str(parts_dir)))}",
+                             retries=RETRIES, pure=False)
+               for unit, part in zip(frames, parts, strict=True)]
+    for done, _future in enumerate(as_completed(futures), start=1):
+        if progress is not None:
+            progress(done, len(frames))
+    client.gather(futures)  # raises the first task error, if any
+    results = []
+    for part in parts:
+        with np.load(part, allow_pickle=False) as data:
+            channels = {key.removeprefix("channel."): data[key] for key in data.files
+                        if key.startswith("channel.")}
+            results.append((data["values"], data["valid"], channels,
+                            json.loads(str(data["entry"]))))
+    return results
+
+
 def _fit_frames(obs, capture_dir, options, progress, client, parts_dir, t_start):
     """:func:`fit_brdf` with its observations set up."""
     folder, frames = obs.folder, obs.frames
@@ -1009,8 +1068,6 @@ def _fit_frames(obs, capture_dir, options, progress, client, parts_dir, t_start)
         frame_report.append(entry)
 
     if client is not None:
-        from .cluster import run_brdf_frames
-
         if parts_dir is None:
             raise InputError("fit_brdf on a cluster needs a parts folder")
         for f, result in enumerate(run_brdf_frames(client, capture_dir, options, frames,

@@ -1,10 +1,10 @@
-"""The fits on a Dask cluster (:mod:`pipeline.core.cluster` gives the client).
+"""The STAF fit on a Dask cluster (:mod:`pipeline.core.cluster` gives the client).
 
-- ``staf fit brdf``: one task per frame (:func:`run_brdf_frames`), each
-  opening the capture folder on its worker and writing one part file;
-- ``staf fit staf``: the bands of pixels (:func:`staged_tiles`): staged from
-  the TSV-BRDF folder by the workers, then screened and solved band by band
-  per parameter (:class:`ClusterRunner`), the image-wide steps on the client.
+``staf fit staf`` runs the bands of pixels (:func:`staged_tiles`): staged from
+the TSV-BRDF folder by the workers, then screened and solved band by band per
+parameter (:class:`ClusterRunner`), the image-wide steps on the client. (The
+BRDF fit's frames go to the cluster from :mod:`pipeline.fit.brdf_fit`:
+:func:`~pipeline.fit.brdf_fit.run_brdf_frames`.)
 
 The client only gathers small reports and per-pixel maps and assembles the
 parts at the end. A part that exists is not recomputed.
@@ -13,75 +13,13 @@ parts at the end. A part that exists is not recomputed.
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import shutil
 from dataclasses import asdict
 from pathlib import Path
 
-import numpy as np
-
 from ..core.cluster import RETRIES, claim_parts
 from ..core.errors import InputError
-
-# ------------------------------------------------------------------ the BRDF fit, per frame
-_OBSERVATIONS: dict = {}  # per worker process: the capture's geometry, built once
-
-
-def _observations(capture_dir: str, options):
-    from .brdf_fit import CaptureObservations
-
-    key = (capture_dir, json.dumps(asdict(options), sort_keys=True))
-    if key not in _OBSERVATIONS:
-        _OBSERVATIONS.clear()
-        _OBSERVATIONS[key] = CaptureObservations(capture_dir, options)
-    return _OBSERVATIONS[key]
-
-
-def brdf_frame_part(capture_dir: str, options, unit: str, part: str) -> dict:
-    """Fit one frame on a worker into ``part`` (.npz); its report entry. Skips a finished part."""
-    import time
-
-    part = Path(part)
-    if part.is_file():
-        with np.load(part, allow_pickle=False) as data:
-            return json.loads(str(data["entry"]))
-    t0 = time.perf_counter()
-    obs = _observations(capture_dir, options)
-    out, ok, channels, entry = obs.estimate(unit)
-    entry["unit"], entry["seconds"] = unit, round(time.perf_counter() - t0, 3)
-    entry["worker_pid"] = os.getpid()
-    tmp = part.with_name(f".{part.stem}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, values=out, valid=ok, entry=json.dumps(entry, default=float),
-             **{f"channel.{name}": arr for name, arr in channels.items()})
-    os.replace(tmp, part)  # a part is there whole or not at all
-    return entry
-
-
-def run_brdf_frames(client, capture_dir, options, frames, parts_dir: Path, progress=None):
-    """Every frame as a task; returns ``[(values, valid, channels, entry)]`` in frame order
-    (as :func:`pipeline.fit.brdf_fit.estimate_frame`)."""
-    from distributed import as_completed
-
-    claim_parts(parts_dir, {"capture": str(Path(capture_dir).resolve()),
-                             "frames": list(frames), "options": asdict(options)})
-    parts = [str(parts_dir / f"frame_{f:04d}.npz") for f in range(len(frames))]
-    futures = [client.submit(brdf_frame_part, str(capture_dir), options, unit, part,
-                             key=f"staf-brdf-{Path(part).stem}-{abs(hash(str(parts_dir)))}",
-                             retries=RETRIES, pure=False)
-               for unit, part in zip(frames, parts, strict=True)]
-    for done, _future in enumerate(as_completed(futures), start=1):
-        if progress is not None:
-            progress(done, len(frames))
-    client.gather(futures)  # raises the first task error, if any
-    results = []
-    for part in parts:
-        with np.load(part, allow_pickle=False) as data:
-            channels = {key.removeprefix("channel."): data[key] for key in data.files
-                        if key.startswith("channel.")}
-            results.append((data["values"], data["valid"], channels,
-                            json.loads(str(data["entry"]))))
-    return results
 
 
 # ------------------------------------------------------------------ the STAF fit, per band
@@ -146,8 +84,7 @@ def staged_tiles(tsv, options, parts_dir: Path | None = None, client=None):
     import tempfile
 
     from ..core.tsv import TsvBrdf
-    from .staf_fit import run_in_process
-    from .tiles import FolderTiles, stage_band, tile_bands
+    from .tiles import FolderTiles, run_in_process, stage_band, tile_bands
 
     if tsv.path is None:
         raise InputError("a fit from bands reads the TSV-BRDF from its folder; this one "

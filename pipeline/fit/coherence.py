@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .eq6 import solve_eq6
+from ..core.eq6 import solve_eq6
 from .grid import median5, nearest_valid, neighbour_mean, regions
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .kernels import call
+from ..core.kernels import call
 
 
 def nearest_valid(valid: np.ndarray) -> np.ndarray:

@@ -30,11 +30,11 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..core.eq6 import solve_eq6
 from ..core.errors import FitError, InputError
 from ..core.params import N_PARAMETERS, PARAMETER_NAMES
 from ..core.staf import StafModel
 from ..core.tsv import TsvBrdf
-from .eq6 import solve_eq6
 from .staf_fit import FitOptions, fit_staf, full_resolution_settings
 
 EXPLAINED = 1.2  # RMS/noise at which one curve set already explains the data

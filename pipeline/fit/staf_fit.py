@@ -39,6 +39,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ..core import interrupts
+from ..core.eq6 import solve_eq6
 from ..core.errors import FitError, InputError
 from ..core.params import N_PARAMETERS, PARAMETER_NAMES, STRICTLY_POSITIVE
 from ..core.phi import PhiCurve
@@ -52,13 +53,12 @@ from .coherence import (
     reference_fields,
     resolve,
 )
-from .eq6 import solve_eq6
 from .grid import box3_count, nearest_valid
 from .options import FitOptions
 from .phi_estimate import fit_smooth_phi, phi_from_curves
 from .smoothing import default_bandwidth, smooth_curves
 from .special import chi2_isf
-from .tiles import MemoryTiles, tile_bands
+from .tiles import MemoryTiles, run_in_process, tile_bands
 
 #: Global times at which the fit report counts values the renderers clamp.
 CLAMP_CHECK_TIMES = (-0.25, 0.0, 1.0, 1.25)
@@ -496,11 +496,6 @@ def cohere_band(source, k, y0, y1, times, scale, phi, settings, noise_var, span,
     if tick:
         tick(int(index.size))
     return out
-
-
-def run_in_process(fn, calls, phase, tick=None, sizes=None):
-    """The band tasks here, one after another (``phase`` names them on a cluster)."""
-    return [fn(*call, tick=tick if sizes else None) for call in calls]
 
 
 def _gather(results: list[dict], key: str) -> np.ndarray:
@@ -1168,7 +1163,7 @@ def compile_kernels() -> float:
     """Compile the BRDF fit's numba kernels into numba's cache (once per machine and
     version: ``make setup`` and ``staf compile-kernels`` run it), so that the first
     real fit does not pay the compilation (~6 s on a 2-core machine), and check the
-    STAF fit's, which are compiled with the package (:mod:`pipeline.fit.eq6`), on a
+    STAF fit's, which are compiled with the package (:mod:`pipeline.core.eq6`), on a
     small synthetic stack. Returns the seconds it took (about 2 when the cache was
     already there)."""
     from ..core.synthetic import synthesize

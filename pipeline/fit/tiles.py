@@ -36,6 +36,12 @@ def tile_bands(shape: tuple[int, int], tile_pixels: int) -> list[tuple[int, int]
     return [(y0, min(y0 + rows, h)) for y0 in range(0, h, rows)]
 
 
+def run_in_process(fn, calls, phase, tick=None, sizes=None):
+    """The band tasks here, one after another: the ``run`` of a fit in memory
+    (:class:`pipeline.fit.cluster.ClusterRunner` is a cluster's; ``phase`` names them there)."""
+    return [fn(*call, tick=tick if sizes else None) for call in calls]
+
+
 #: Share of the machine's memory a TSV-BRDF stack may take to be fitted from memory
 #: (:func:`fits_in_memory`); the fit's own arrays are a few bands on top.
 MEMORY_SHARE = 0.25

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ..core import interrupts
-from ..core.color import ocio_config
+from ..core.color import COLOR_SPACES, ocio_config
 from ..core.errors import InputError, StafError, ValidationError
 from ..core.folders import (
     read_json_object,
@@ -39,7 +39,7 @@ from ..core.folders import (
 )
 from ..core.manifest import MANIFEST, VERSION_RE, check_version, sha256
 from ..core.params import PARAMETER_GROUPS as GROUPS
-from ..core.shading.usd_material import COLOR_SPACES, define_material
+from ..core.shading.usd_material import define_material
 from ..core.staf import StafModel
 from . import preview
 from .encoding import ERROR_BUDGET, EXACT, TIMES, Encoding, choose_encodings
@@ -93,7 +93,7 @@ def _write_texture(path: Path, planes: list[np.ndarray],
     as ``encoding`` says (:mod:`pipeline.publish.encoding`), at least
     :data:`EXR_HEADER_PAGE` bytes long.
 
-    ``levels``: the planes of MIP levels 1, 2 ... (:func:`pipeline.fit.downsample.
+    ``levels``: the planes of MIP levels 1, 2 ... (:func:`pipeline.core.downsample.
     mip_shapes`), written as they are; without them OpenImageIO box-filters the
     levels (``maketx``). A file shorter than a header page (a small curve texture)
     is written again with a ``stafHeaderPadding`` header string making up the rest,
@@ -672,10 +672,10 @@ def integrate(extracted: Extracted) -> Integrated:
 
 def _mip_levels(model: StafModel):
     """The factor maps' MIP levels, fitted so that each predicts what the finer texels
-    average to (:mod:`pipeline.fit.downsample`), and what the report says of them.
+    average to (:mod:`pipeline.core.downsample`), and what the report says of them.
     Several curve sets: none (the texture writer box-filters), as a coarse texel
     would need every set it covers."""
-    from ..fit import levels_error, mip_levels
+    from ..core.downsample import levels_error, mip_levels
 
     if model.n_curves > 1:
         return None, {"method": "box", "reason": f"{model.n_curves} curve sets"}

@@ -32,7 +32,7 @@ from ..core.params import PARAMETER_GROUPS, PARAMETER_MINIMUM, PARAMETER_NAMES
 #: parameter's range over the texels and :data:`TIMES`.
 ERROR_BUDGET = 1e-3
 #: Global times the error is measured at: the window the MIP levels are fitted
-#: over (:data:`pipeline.fit.downsample.FIT_TIMES`), every other time of it.
+#: over (:data:`pipeline.core.downsample.FIT_TIMES`), every other time of it.
 TIMES = np.linspace(-0.25, 1.25, 31)
 #: EXR compression of every texture: lossless, and the smallest on these data.
 COMPRESSION = "zip"

@@ -31,7 +31,8 @@ from ..core.errors import InputError, StafError, ValidationError
 from ..core.folders import atomic_output_file, read_json_object
 from ..core.manifest import encapsulation_problems
 from ..core.shading.usd_material import entry_layer
-from ..core.usd_stage import captured_stderr, usd_error_reason
+from ..core.stderr import captured_stderr
+from ..core.usd_stage import usd_error_reason
 from .asset import MANIFEST, VERSION_RE, _version_dir, check_name, verify
 from .validate import validation_problems
 

@@ -9,7 +9,7 @@ exactly as the full one there), folds parameters whose kept curve is
 constant into plain maps (``A = 0``, ``D`` = the value), and optionally
 brings the maps down to the resolution the shot needs, each coarse texel
 fitted to what its fine texels average to over the shot's times
-(:func:`pipeline.fit.downsample.fit_downsampled`).
+(:func:`pipeline.core.downsample.fit_downsampled`).
 """
 
 from __future__ import annotations
@@ -352,7 +352,7 @@ def trim_model(model: StafModel, times, *, resolution: int | None = None):
 
     With several curve sets, each set keeps what the texels labelled with it reach
     (a set no texel follows keeps nothing); bringing those to a lower
-    ``resolution`` is refused (:func:`pipeline.fit.fit_downsampled` fits one set).
+    ``resolution`` is refused (:func:`pipeline.core.downsample.fit_downsampled` fits one set).
 
     Returns
     -------
@@ -387,8 +387,8 @@ def trim_model(model: StafModel, times, *, resolution: int | None = None):
         factor = int(np.ceil(max(A.shape[:2]) / resolution))
         if factor > 1:
             # Coarse texels fitted to what the fine ones average to over the shot's times
-            # (pipeline.fit.downsample), not averaged factors through the curve.
-            from ..fit import fit_downsampled
+            # (pipeline.core.downsample), not averaged factors through the curve.
+            from ..core.downsample import fit_downsampled
 
             shape = (-(-A.shape[0] // factor), -(-A.shape[1] // factor))
             span = np.linspace(t0, t1, 33) if t1 - t0 > 1e-6 else t0 + np.array([-1e-3, 1e-3])
@@ -409,7 +409,7 @@ def shot_error(model: StafModel, trimmed: StafModel, times) -> dict:
     and largest difference against the full model's average over each trimmed texel
     (itself at full resolution), relative to the parameter's range, at up to
     :data:`ERROR_TIMES` of the distinct ``times``."""
-    from ..fit import downsample_error
+    from ..core.downsample import downsample_error
 
     check = np.unique(np.asarray(times, np.float64))
     if check.size > ERROR_TIMES:

@@ -3,20 +3,18 @@ import pytest
 
 from pipeline.capture.calibration import (
     MirrorBall,
-    _left_jacobian,
     bundle_adjust,
     calibrate_capture,
     detect_spot,
     levenberg_marquardt,
     locate_leds,
-    rotation_exp,
 )
 from pipeline.capture.camera import render_spots
 from pipeline.capture.dome import default_dome
 from pipeline.capture.run import run_capture
 from pipeline.capture.session import wand_positions
 from pipeline.core.errors import InputError
-from pipeline.core.geometry import GeometricCalibration, PinholeCamera
+from pipeline.core.geometry import GeometricCalibration, PinholeCamera, left_jacobian, rotation_exp
 
 
 def unit(v):
@@ -36,7 +34,7 @@ def test_rotation_exp_is_a_rotation_and_its_left_jacobian_is_exact():
         # Exp(omega + d) = Exp(J_l d) Exp(omega) to first order in d.
         d = rng.normal(0, 1e-6, 3)
         lhs = rotation_exp(omega + d)
-        rhs = rotation_exp(_left_jacobian(omega) @ d) @ R
+        rhs = rotation_exp(left_jacobian(omega) @ d) @ R
         assert np.abs(lhs - rhs).max() < 1e-11
 
 

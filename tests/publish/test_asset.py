@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 import pipeline.publish  # noqa: F401  (registers the schema plugin)
+from pipeline.core.downsample import mip_levels, mip_shapes
 from pipeline.core.errors import InputError
 from pipeline.core.synthetic import make_truth
-from pipeline.fit.downsample import mip_levels, mip_shapes
 from pipeline.publish.asset import (
     LATEST_LOCK,
     check_name,

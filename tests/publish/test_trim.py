@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 import pipeline.publish  # noqa: F401
+from pipeline.core.downsample import box_downsampled, downsample_error
 from pipeline.core.errors import InputError
 from pipeline.core.phi import PhiCurve
 from pipeline.core.shading.usd_material import read_asset
 from pipeline.core.staf import StafModel
 from pipeline.core.synthetic import make_truth
-from pipeline.fit.downsample import box_downsampled, downsample_error
 from pipeline.publish.asset import publish, trim, verify, versions
 from pipeline.publish.encoding import encoding_bound
 from pipeline.publish.trim import scene_times, trim_model

@@ -231,7 +231,7 @@ def test_storm_minifies_with_the_published_fitted_mip_levels(asset, storm, tmp_p
     levels hold) would differ by more. The lod crosses 1 between pixels here (it is
     1 +- 1e-4), so the levels' reads also cover pixels of one SIMD group on different
     levels (Mesa's llvmpipe gets textureSize(tex, level) wrong there)."""
-    from pipeline.fit.downsample import box_downsampled, mip_levels
+    from pipeline.core.downsample import box_downsampled, mip_levels
 
     layer, model = asset
     fitted = mip_levels(model)[0]

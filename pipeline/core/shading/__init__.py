@@ -8,8 +8,10 @@ Modules
 ``schema``
     The codeless ``StafTimeVaryingMaterialAPI`` USD schema: generation, registration,
     the environment other tools need to find it and the MaterialX library.
+``paths``
+    Where the ``mtlx/`` MaterialX library's files are.
 ``library``
-    The ``mtlx/`` MaterialX library's files, and the generator of its stdlib nodegraphs.
+    The generator of the library's stdlib nodegraphs.
 ``ggx``
     The sigma -> GGX mapping of the paper's Gaussian lobe (fitted, with its error), for
     the stdlib-only fallback.

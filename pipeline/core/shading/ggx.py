@@ -425,7 +425,7 @@ def lobe_errors(sigma: float, k: float, coefficients=None, pairs=None) -> dict:
 @functools.cache
 def mapping() -> dict:
     """The committed fit (``mtlx/staf_ggx_mapping.json``)."""
-    from .library import LIBRARY_DIR
+    from .paths import LIBRARY_DIR
 
     return json.loads((LIBRARY_DIR / "staf_ggx_mapping.json").read_text())
 
@@ -474,7 +474,7 @@ def fit_prefilter_roughness(sigmas=None) -> tuple[float, float, float]:
 
 
 if __name__ == "__main__":
-    from .library import LIBRARY_DIR
+    from .paths import LIBRARY_DIR
 
     path = LIBRARY_DIR / "staf_ggx_mapping.json"
     report = fit_mapping()

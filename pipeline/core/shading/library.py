@@ -1,4 +1,5 @@
-"""The ``mtlx/`` MaterialX library's files, and the generator of its stdlib parts.
+"""The generator of the ``mtlx/`` MaterialX library's stdlib parts (the files:
+:mod:`pipeline.core.shading.paths`).
 
 ``staf_defs.mtlx`` (nodedefs) and ``genglsl/`` (GLSL source implementations)
 are written by hand. ``staf_ng.mtlx`` (stdlib-only nodegraphs of every
@@ -13,14 +14,7 @@ after changing either.
 
 from __future__ import annotations
 
-from ..resources import resource_dir
-
-LIBRARY_DIR = resource_dir("mtlx")
-DEFS_FILE = LIBRARY_DIR / "staf_defs.mtlx"
-NG_FILE = LIBRARY_DIR / "staf_ng.mtlx"
-GLSL_DIR = LIBRARY_DIR / "genglsl"
-GLSL_IMPL_FILE = GLSL_DIR / "staf_genglsl_impl.mtlx"
-GGX_GLSL_FILE = GLSL_DIR / "mx_staf_ggx.glsl"
+from .paths import GGX_GLSL_FILE, NG_FILE
 
 _HEAD = """<?xml version="1.0"?>
 <materialx version="1.39">

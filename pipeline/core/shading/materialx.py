@@ -22,7 +22,7 @@ from ..errors import InputError, StafError
 from ..exr import write_exr
 from ..params import PARAMETER_GROUPS
 from ..staf import StafModel
-from .library import DEFS_FILE, GLSL_IMPL_FILE, LIBRARY_DIR, NG_FILE
+from .paths import DEFS_FILE, GLSL_IMPL_FILE, LIBRARY_DIR, NG_FILE
 
 TARGETS = ("genglsl", "genosl", "genmdl", "genmsl")
 

@@ -6,7 +6,7 @@ nothing to put on a search path.
 
 - **The factor maps** A, D, R, O are ordinary ``image`` nodes at the geometry's
   texture coordinate (mip-mapped by the renderer as any texture: their levels are
-  fitted, :mod:`pipeline.fit.downsample`).
+  fitted, :mod:`pipeline.core.downsample`).
 - **phi** is evaluated from its breakpoints with math nodes: ``t' = R t - O``,
   ``s = clamp((t' - j_min) / (j_max - j_min), 0, 1)``, then the piecewise-linear
   curve through the breakpoints (:meth:`pipeline.core.phi.PhiCurve.breakpoints`,
@@ -144,7 +144,7 @@ def _curve(b: _Builder, prefix: str, s, knots: dict):
 
 # --------------------------------------------------------------------------- parameters
 def _map(b: _Builder, name: str, nodedef: str, path: str, colour: bool):
-    from .usd_material import COLOR_SPACES
+    from ..color import COLOR_SPACES
 
     node = b.node(nodedef, name, file=path, filtertype="linear", uaddressmode="clamp",
                   vaddressmode="clamp")

@@ -98,7 +98,7 @@ def register() -> None:
 def environment() -> dict[str, str]:
     """Environment variables that let other tools and renderers find the project's
     USD schema plugin and MaterialX library."""
-    from .library import LIBRARY_DIR
+    from .paths import LIBRARY_DIR
 
     def joined(name, path):
         current = os.environ.get(name, "")
@@ -113,7 +113,7 @@ def environment_without(env: dict[str, str]) -> dict[str, str]:
     """``env`` with the project's schema plugin and MaterialX library taken off the paths
     :func:`environment` puts them on (emptied variables removed): what another studio's
     renderer sees."""
-    from .library import LIBRARY_DIR
+    from .paths import LIBRARY_DIR
 
     env = dict(env)
     mine = {str(SCHEMA_DIR), str(LIBRARY_DIR)}

@@ -16,15 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..color import RENDER_SPACE
+from ..color import COLOR_SPACES
 from ..errors import InputError
 from ..params import PARAMETER_GROUPS as GROUPS
 from ..staf import StafModel
 from .schema import API_NAME, CURVE_SET_API, register
 
-#: Colour spaces of the published textures: Kd's A and D are colour (linear Rec.709),
-#: everything else is raw data.
-COLOR_SPACES = {"colour": RENDER_SPACE, "data": "raw"}
 FACTORS = ("A", "D", "R", "O")
 
 _USD_TYPES = {"float": "Float", "color3": "Color3f", "vector4": "Float4", "vector3": "Float3",
@@ -460,5 +457,5 @@ def _read_curve_sets(prim, where: str, shape) -> dict:
     return {"labels": np.round(labels), "extra_phi": extra}
 
 
-__all__ = ["COLOR_SPACES", "NETWORK_VARIANTS", "curve_set_prefix", "define_material",
+__all__ = ["NETWORK_VARIANTS", "curve_set_prefix", "define_material",
            "read_asset", "read_material", "select_network", "texture_color_space"]

@@ -13,7 +13,7 @@ import pytest
 
 from pipeline.core.brdf import rho_normalized
 from pipeline.core.shading import ggx
-from pipeline.core.shading.library import GGX_GLSL_FILE, LIBRARY_DIR
+from pipeline.core.shading.paths import GGX_GLSL_FILE, LIBRARY_DIR
 
 
 @pytest.fixture(scope="module")

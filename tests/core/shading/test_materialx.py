@@ -8,7 +8,8 @@ import pytest
 
 from pipeline.core.exr import read_exr
 from pipeline.core.shading import materialx as mtx
-from pipeline.core.shading.library import DEFS_FILE, GENERATED, NG_FILE
+from pipeline.core.shading.library import GENERATED
+from pipeline.core.shading.paths import DEFS_FILE, NG_FILE
 from pipeline.core.synthetic import make_truth
 
 NODEDEFS = ("ND_staf_float", "ND_staf_color3", "ND_staf_image_float", "ND_staf_image_color3",

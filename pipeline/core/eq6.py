@@ -32,8 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..core.phi import PhiCurve
 from .kernels import run_pixels
+from .phi import PhiCurve
 
 # Columns of the kernel's per-pixel output.
 _A, _D, _LOGR, _O, _COST, _COST_CONST, _NOBS, _VAR_LOGR, _VAR_O = range(9)

@@ -1,7 +1,7 @@
 """The STAF fit's compiled kernels (``_eq6.c``, ``_grid.c``): loading and running them.
 
 They are plain C functions in one library, built with the package (setuptools
-compiles ``pipeline.fit._kernels``; ``make setup`` in a checkout), called through
+compiles ``pipeline.core._kernels``; ``make setup`` in a checkout), called through
 ctypes. ctypes releases the GIL for the call, so a pool of Python threads runs a
 kernel on ranges of pixels on every core; ahead-of-time compiled, they cost a fit
 no JIT start-up or cache load (numba's took 0.6 s of every ``staf fit staf``).
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.errors import StafError
+from .errors import StafError
 
 #: Pixels the threads of a kernel call claim at a time: small enough that threads
 #: which draw slow pixels (several starts) take fewer chunks, large enough that the
@@ -56,7 +56,7 @@ def loaded() -> dict:
         try:
             from . import _kernels
         except ImportError as exc:
-            raise StafError("pipeline.fit._kernels, the STAF fit's compiled kernels, is not "
+            raise StafError("pipeline.core._kernels, the STAF fit's compiled kernels, is not "
                             "built: run `make setup` (or `pip install -e .`) in the "
                             "checkout") from exc
         library = Path(_kernels.__file__)

@@ -3,10 +3,7 @@
 import numpy as np
 import pytest
 
-from pipeline.core.errors import InputError
-from pipeline.core.synthetic import make_truth, static_sample, step_and_bump_truth, synthesize
-from pipeline.fit import fit_staf
-from pipeline.fit.downsample import (
+from pipeline.core.downsample import (
     FIT_TIMES,
     box_downsampled,
     downsample_error,
@@ -15,6 +12,9 @@ from pipeline.fit.downsample import (
     mip_levels,
     mip_shapes,
 )
+from pipeline.core.errors import InputError
+from pipeline.core.synthetic import make_truth, static_sample, step_and_bump_truth, synthesize
+from pipeline.fit import fit_staf
 
 
 def test_mip_shapes_halve_rounding_down_to_one_texel():

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
+from pipeline.core.eq6 import solve_eq6
 from pipeline.core.phi import PhiCurve
-from pipeline.fit.eq6 import solve_eq6
 
 
 def sigmoid_phi():
@@ -127,7 +127,7 @@ def test_the_result_does_not_depend_on_how_the_pixels_are_split_over_threads(mon
     """The compiled kernels' threads claim chunks of pixels: whatever the chunks, each
     pixel's solution is the same, bit for bit (strict IEEE, one pixel's sums in one
     thread in frame order)."""
-    from pipeline.fit import kernels
+    from pipeline.core import kernels
 
     phi, t, p, w = noisy_rust_pixels(7, 3000)
     whole = solve_eq6(t, p, w, phi)
@@ -149,7 +149,7 @@ def test_the_generic_build_of_the_kernels_gives_the_avx2_builds_results(monkeypa
     import subprocess
     from pathlib import Path
 
-    from pipeline.fit import kernels
+    from pipeline.core import kernels
 
     if shutil.which("gcc") is None:
         pytest.skip("gcc is a build requirement of the package; not on this machine")
@@ -177,14 +177,14 @@ def test_kernels_not_built_is_a_clear_error(monkeypatch):
     """A checkout whose compiled kernels were never built says how to build them."""
     import sys
 
+    from pipeline.core import kernels
     from pipeline.core.errors import StafError
-    from pipeline.fit import kernels
 
     monkeypatch.setattr(kernels, "_LOADED", {})
-    import pipeline.fit
+    import pipeline.core
 
-    monkeypatch.setitem(sys.modules, "pipeline.fit._kernels", None)  # the import fails
-    monkeypatch.delattr(pipeline.fit, "_kernels", raising=False)
+    monkeypatch.setitem(sys.modules, "pipeline.core._kernels", None)  # the import fails
+    monkeypatch.delattr(pipeline.core, "_kernels", raising=False)
     with pytest.raises(StafError, match="not built: run `make setup`"):
         solve_eq6(np.linspace(0, 1, 4), np.zeros((1, 4)), np.ones((1, 4)), rust_phi())
 

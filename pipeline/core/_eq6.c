@@ -1,6 +1,6 @@
-/* The compiled kernels of Eq. 6 (pipeline/fit/eq6.py explains the method), called
+/* The compiled kernels of Eq. 6 (pipeline/core/eq6.py explains the method), called
  * through ctypes by every thread of a pool at once, each claiming chunks of the pixels
- * (pipeline/fit/kernels.py).
+ * (pipeline/core/kernels.py).
  *
  * Strict IEEE arithmetic (no -ffast-math, no contraction into FMA: pyproject.toml
  * passes -ffp-contract=off): every sum accumulates in the order written here (the
@@ -27,7 +27,7 @@ static inline double py_max(double a, double b) { return b > a ? b : a; }
 static inline double py_min(double a, double b) { return b < a ? b : a; }
 
 /* The pixels of a kernel call are shared by the threads that run it (one call each,
- * pipeline/fit/kernels.py): each claims the next chunk of [*next, n_pix) until none is
+ * pipeline/core/kernels.py): each claims the next chunk of [*next, n_pix) until none is
  * left, so threads that draw slow pixels take fewer chunks. Returns the chunk's first
  * pixel, and its end in *end; n_pix when none is left. */
 static inline int64_t claim(int64_t *next, int64_t n_pix, int64_t chunk, int64_t *end)

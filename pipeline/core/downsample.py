@@ -27,10 +27,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.errors import InputError
-from ..core.params import N_PARAMETERS, PARAMETER_NAMES
-from ..core.staf import StafModel
 from .eq6 import solve_eq6
+from .errors import InputError
+from .params import N_PARAMETERS, PARAMETER_NAMES
+from .staf import StafModel
 
 #: Times the coarse texels are fitted over by default: the capture and a quarter of it
 #: extrapolated on each side (renderers are asked for both).
