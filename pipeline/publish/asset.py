@@ -292,7 +292,7 @@ def trim(asset: str | os.PathLike, scene: str | os.PathLike, *,
     """Trim a published version for ``scene`` into its shot stream; the entry layer.
 
     ``asset``: a version's entry layer or folder, or the latest pointer
-    ``ROOT/NAME/NAME.usda`` (its current version); the trimmed package is the
+    ``ROOT/NAME/NAME.usda`` or its folder (the current version); the trimmed package is the
     next version of ``ROOT/NAME/shots/SHOT`` (:func:`trim_stream`), as
     ``publish --for-scene`` would have written it from the model.
     """
@@ -329,9 +329,13 @@ def trim_stream(asset_dir: Path, for_scene, resolution) -> Path:
 
 
 def _version_dir(path: Path) -> Path:
-    """The version folder ``path`` names: itself (a folder), the folder of its entry
-    layer, or for the latest pointer ``ROOT/NAME/NAME.usda`` (no manifest beside it) the
-    version it references."""
+    """The version folder ``path`` names: itself (a version folder), the folder of its
+    entry layer, or for the latest pointer ``ROOT/NAME/NAME.usda`` (no manifest beside
+    it), or a stream folder ``ROOT/NAME`` holding it, the version it references."""
+    if path.is_dir() and not VERSION_RE.fullmatch(path.name):
+        pointers = sorted(path.glob("*.usda"))  # a stream holds its latest pointer only
+        if len(pointers) == 1:
+            path = pointers[0]
     if not path.is_file():
         return path
     if not (path.parent / MANIFEST).is_file():

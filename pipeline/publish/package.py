@@ -96,14 +96,10 @@ def package(version: str | os.PathLike, out: str | os.PathLike | None = None) ->
 
 
 def _resolve(path: Path) -> Path:
-    """The version folder ``path`` names (:func:`~pipeline.publish.asset._version_dir`),
-    a stream folder standing for its latest pointer."""
+    """The version folder ``path`` names (:func:`~pipeline.publish.asset._version_dir`:
+    a stream folder stands for its latest pointer)."""
     if not path.exists():
         raise InputError(f"{path}: no such asset")
-    if path.is_dir() and not VERSION_RE.fullmatch(path.name):
-        pointers = sorted(path.glob("*.usda"))  # a stream holds its latest pointer only
-        if len(pointers) == 1:
-            path = pointers[0]
     version_dir = _version_dir(path)
     if not VERSION_RE.fullmatch(version_dir.name):
         raise InputError(f"{path}: is neither a published version nor an asset's latest "

@@ -216,7 +216,8 @@ def test_staf_trim_trims_a_published_version_into_its_shot_stream(model_dir, tmp
     times = np.linspace(0.5, 0.8, 6)
     scene = shot(tmp_path / "sh010.usda", asset_dir / "plank.usda", times)
     from_model = publish(model_dir, "plank", tmp_path / "assets", for_scene=scene)
-    for source in (asset_dir / "plank.usda", full, full.parent):  # pointer, layer, folder
+    # the latest pointer, the asset folder holding it, a version's layer and its folder
+    for source in (asset_dir / "plank.usda", asset_dir, full, full.parent):
         trimmed = trim(source, scene)
         assert trimmed.parents[1] == asset_dir / "shots" / "sh010"
         # From the asset: its published values, trimmed without rounding them again;
@@ -229,11 +230,12 @@ def test_staf_trim_trims_a_published_version_into_its_shot_stream(model_dir, tmp
             assert (np.abs(a.evaluate(t) - expected).max(axis=(0, 1)) <=
                     encoding_bound(StafModel.read(model_dir), t) + 1e-6).all()
     assert [p.parent.name for p in (asset_dir / "shots" / "sh010").glob("v*/plank.usda")] \
-        and versions(asset_dir / "shots" / "sh010") == [1, 2, 3, 4]
+        and versions(asset_dir / "shots" / "sh010") == [1, 2, 3, 4, 5]
     assert versions(asset_dir) == [1]
     assert _latest_reference(asset_dir / "plank.usda") == "./v001/plank.usda"
-    with pytest.raises(InputError, match="trimmed package already"):
-        trim(trimmed, scene)
+    for package in (trimmed, asset_dir / "shots" / "sh010"):
+        with pytest.raises(InputError, match="trimmed package already"):
+            trim(package, scene)
     with pytest.raises(InputError, match="no such asset"):
         trim(tmp_path / "nowhere.usda", scene)
     bad = tmp_path / "sh 020.usda"
