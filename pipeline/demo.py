@@ -220,3 +220,30 @@ def save_fit_picture(model: StafModel, truth: StafModel | None, path: Path) -> P
     plt.close(fig)
     tmp.replace(path)
     return path
+
+
+def demo_command(out: Path, *, frames: int = 12, texels: int = 32,
+                 resolution: tuple[int, int] = (96, 72), process: str = "drying",
+                 seed: int = 0, overwrite: bool = False, gallery: bool = False,
+                 capture_progress: bool = False):
+    """``staf demo``: yields the :class:`~pipeline.core.outcome.Outcome` of
+    :func:`run_demo` (its stage table, picture and frames), then, with ``gallery``,
+    runs every editing application (:func:`pipeline.gallery.run_gallery`) and yields
+    that one's: the table is shown before the gallery's minutes start."""
+    from .core.outcome import Outcome
+    from .fit.commands import fit_progress
+
+    summary = run_demo(Path(out), frames=frames, texels=texels, resolution=resolution,
+                       process=process, seed=seed, overwrite=overwrite,
+                       progress=fit_progress(), capture_progress=capture_progress)
+    yield Outcome(summary, f"{summary['table']}\npicture: {summary['picture']}\n"
+                           f"frames: {summary['frames']} (contact sheet "
+                           f"{summary['contact_sheet']})")
+    if gallery:
+        from .gallery import run_gallery
+
+        shown = run_gallery(Path(out) / "model", Path(out) / "gallery", seed=seed)
+        yield Outcome(shown, "\n".join(
+            [f"gallery {name:<24} {info['seconds']:>6.1f} s  {info['frames']}"
+             for name, info in shown["applications"].items()]
+            + [f"gallery: {shown['sheet']}"]))

@@ -5,8 +5,6 @@ normalized, so a white Lambertian standard reads 1), ``Ks`` the specular
 intensity (HDR, up to ~30) and ``sigma`` the Gaussian lobe width in radians.
 """
 
-import numpy as np
-
 PARAMETER_NAMES: tuple[str, ...] = ("Kd.R", "Kd.G", "Kd.B", "Ks", "sigma")
 N_PARAMETERS = len(PARAMETER_NAMES)
 
@@ -32,6 +30,10 @@ def clamp_parameters(values):
 
     ``values``: ``(..., 5)`` parameters; the counts are a ``(5,)`` int array.
     """
+    # Here, not at the top: the command line's parser reads the names (its fit options'
+    # defaults), and ``staf --help`` must not wait for numpy.
+    import numpy as np
+
     low = np.asarray(PARAMETER_MINIMUM, dtype=values.dtype)
     below = values < low
     counts = below.reshape(-1, len(PARAMETER_NAMES)).sum(axis=0)

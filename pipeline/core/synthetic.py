@@ -35,11 +35,10 @@ import numpy as np
 from .errors import InputError
 from .params import N_PARAMETERS, PARAMETER_NAMES
 from .phi import PhiCurve
+from .processes import PROCESSES
 from .staf import StafModel
 from .times import TimeInfo
 from .tsv import TsvBrdf
-
-PROCESSES = ("drying", "decay", "rusting", "charring")
 
 
 def _sigmoid(center: float, width: float) -> Callable[[np.ndarray], np.ndarray]:

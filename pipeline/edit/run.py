@@ -1,7 +1,8 @@
 """One call per ``staf edit`` command: read the source, apply the edit, write the model.
 
-The command line parses its options into :class:`EditOptions` and calls
-:func:`run_edit`; everything else (which control field, reading the images,
+The command line parses its options and calls
+:func:`pipeline.edit.commands.edit_command`, which makes them an :class:`EditOptions`
+and calls :func:`run_edit`; everything else (which control field, reading the images,
 the report, the output folder) is here.
 """
 

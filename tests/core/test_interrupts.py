@@ -181,12 +181,13 @@ def test_an_error_a_library_makes_of_an_interrupt_exits_as_interrupted(monkeypat
     (seen: Ctrl-C while a publish imported MaterialX): with the interrupt recorded, the
     run exits as interrupted, not as an internal error."""
     from pipeline import cli
+    from pipeline.cli import publish
 
     def command(args):
         interrupts._state["pending"] = signal.SIGTERM  # what the handler records
         raise error
 
-    monkeypatch.setattr(cli, "cmd_verify", command)
+    monkeypatch.setattr(publish, "cmd_verify", command)  # the parser binds it when built
     try:
         assert cli.main(["verify", "anything"]) == 143
     finally:
