@@ -4,6 +4,7 @@ Usage::
 
     .venv/bin/python benchmarks/bench_instances.py [--out DIR] [--count N] [--frames N]
                                                    [--res WxH] [--spp N] [--quick]
+                                                   [--smoke]
 
 Everything runs through the commands a user types, each in its own process:
 
@@ -38,9 +39,16 @@ Everything runs through the commands a user types, each in its own process:
    instance's t' over the frames, and the shot through the trimmed version
    against the full asset (first, middle and last frame; Mitsuba and Storm).
 
-Writes ``bench_instances.json``, ``contact_sheet.png`` (Mitsuba above Storm at
-five frames) and ``animation.gif`` (side by side) to ``--out`` (default
-``build/bench-instances``).
+Writes ``bench_instances.json``, ``bench_instances.md`` (the lines it prints),
+``contact_sheet.png`` (Mitsuba above Storm at five frames) and ``animation.gif`` (side
+by side) to ``--out`` (default ``build/bench-instances``).
+
+``--smoke``: ``--count 20 --frames 3 --res 256x144``, everything else as above (the
+same asset, spp and commands, every section; about 40 s on the 2-core machine; the
+suite runs it). Its camera sees a texel over about 4.5 pixels (the full run's: 3.7)
+and all 20 checked instances are there, so the colour, ramp and trim figures are
+computed as in the full run; the seconds and the instancing ratios mean little at
+20 instances and 256x144.
 """
 
 from __future__ import annotations
@@ -172,7 +180,7 @@ def instance_colours(layer: Path, shot: Path, summary: dict, frames_dir: dict, f
               for r, d in frames_dir.items()}
     errors = {r: [] for r in images}
     plain = {r: [] for r in images}
-    samples = []
+    samples, texel_pixels = [], []
     for i, (r, c) in zip(chosen, texels, strict=True):
         point = positions[i] + [-1 + (c + 0.5) * 2 / cols,
                                 half_height - (r + 0.5) * 2 * half_height / rows, 0.0]
@@ -180,6 +188,7 @@ def instance_colours(layer: Path, shot: Path, summary: dict, frames_dir: dict, f
         x = width / 2 + (point[0] - eye[0]) / depth * scale
         y = height / 2 - (point[1] - eye[1]) / depth * scale
         wo = (eye - point) / np.linalg.norm(eye - point)
+        texel_pixels.append(2 / cols / depth * scale)  # a texel's width on screen
 
         def radiance(params, wo=wo):
             return rho_normalized(params[None, :3], params[None, 3], params[None, 4],
@@ -203,7 +212,8 @@ def instance_colours(layer: Path, shot: Path, summary: dict, frames_dir: dict, f
                 plain[renderer].append(float(np.max(np.abs(shown - at_t) / at_t)))
             samples.append({"instance": int(i), "texel": [int(r), int(c)], "frame": k + 1,
                             "t": t, "t_effective": float(rates[i] * t + offsets[i])})
-    out = {"instances": [int(i) for i in chosen], "samples": len(samples)}
+    out = {"instances": [int(i) for i in chosen], "samples": len(samples),
+           "pixels_per_texel": float(np.median(texel_pixels))}
     for renderer in images:
         e, p = np.array(errors[renderer]), np.array(plain[renderer])
         out[renderer] = {"max": float(e.max()), "mean": float(e.mean()),
@@ -354,22 +364,37 @@ def main(argv=None) -> int:
     parser.add_argument("--spp", type=int, default=16)
     parser.add_argument("--texels", type=int, default=6)
     parser.add_argument("--quick", action="store_true",
-                        help="100 instances over 6 frames at 640x360 (a smoke run)")
+                        help="100 instances over 6 frames at 640x360 (about 100 s)")
+    parser.add_argument("--smoke", action="store_true",
+                        help="20 instances over 3 frames at 256x144 (the suite runs it)")
     args = parser.parse_args(argv)
     if args.quick:
         args.count, args.frames, args.res, args.texels = 100, 6, "640x360", 4
+    if args.smoke:
+        args.count, args.frames, args.res = 20, 3, "256x144"
     resolution = tuple(int(v) for v in args.res.split("x"))
     out = args.out.resolve()
     shutil.rmtree(out, ignore_errors=True)
     work = out / "work"
     work.mkdir(parents=True)
     os.environ.setdefault("PYTHONPATH", str(ROOT))
+    lines = []
+
+    def say(line: str) -> None:
+        lines.append(line)
+        print(line, flush=True)
+
+    if args.smoke:
+        say(f"smoke: {args.count} instances, {args.frames} frames at {args.res}, "
+            f"{args.texels}x{args.texels} texels, {args.spp} spp: every section runs as in "
+            "the full run; the seconds and instancing ratios mean little at this size")
     cut_sample(args.texels).write(work / "model")
     published = staf("publish", work / "model", "--name", "rust", "--root", work / "assets",
                      "--json")
     layer = Path(json.loads(published["stdout"])["entry"])
     results = {"count": args.count, "frames": args.frames, "resolution": list(resolution),
-               "spp": args.spp, "texels": [args.texels, args.texels], "renders": {}}
+               "spp": args.spp, "texels": [args.texels, args.texels], "smoke": args.smoke,
+               "renders": {}}
     shots = {}
     for name, count in (("props", args.count), ("one", 1)):
         shot = work / f"{name}.usda"
@@ -385,10 +410,10 @@ def main(argv=None) -> int:
             report = render_shot(shot, frames_dir, renderer, args.frames, resolution,
                                  args.spp)
             results["renders"][f"{name}/{renderer}"] = report
-            print(f"{name:>5} {renderer:>7}: first frame {report['first_frame_s']:.2f} s, "
-                  f"then {report['frame_s_median']:.2f} s/frame, command "
-                  f"{report['command_s']:.1f} s, peak RSS {report['peak_rss_mb']:.0f} MB "
-                  f"(children {report['children_peak_rss_mb']:.0f} MB)", flush=True)
+            say(f"{name:>5} {renderer:>7}: first frame {report['first_frame_s']:.2f} s, "
+                f"then {report['frame_s_median']:.2f} s/frame, command "
+                f"{report['command_s']:.1f} s, peak RSS {report['peak_rss_mb']:.0f} MB "
+                f"(children {report['children_peak_rss_mb']:.0f} MB)")
             if name == "props":
                 dirs[renderer] = frames_dir
     for renderer in ("mitsuba", "storm"):
@@ -397,36 +422,39 @@ def main(argv=None) -> int:
         shaded = ratio * one["covered"] / many["covered"]
         results[f"instancing_cost_{renderer}"] = {"per_frame": ratio,
                                                   "per_shaded_pixel": shaded}
-        print(f"{renderer}: {args.count} instances / one prop: {ratio:.2f}x per frame, "
-              f"{shaded:.2f}x per shaded pixel (props cover {many['covered']:.0%} of the "
-              f"frame, the one prop {one['covered']:.0%})")
+        say(f"{renderer}: {args.count} instances / one prop: {ratio:.2f}x per frame, "
+            f"{shaded:.2f}x per shaded pixel (props cover {many['covered']:.0%} of the "
+            f"frame, the one prop {one['covered']:.0%})")
     shot, summary = shots["props"]
     results["colours"] = instance_colours(layer, shot, summary, dirs, args.frames,
                                           resolution, work)
     for renderer in ("mitsuba", "storm"):
         c = results["colours"][renderer]
-        print(f"{renderer}: {results['colours']['samples']} (instance, frame) texels against "
-              f"staf eval at t': max {c['max']:.4f}, p95 {c['p95']:.4f}, mean {c['mean']:.4f}; "
-              f"within 1%: {c['within_1pct']:.1%}; at the plain t, beyond 1%: "
-              f"{c['at_plain_t_beyond_1pct']:.1%}")
+        say(f"{renderer}: {results['colours']['samples']} (instance, frame) texels "
+            f"({results['colours']['pixels_per_texel']:.1f} pixels wide) against staf eval "
+            f"at t': max {c['max']:.4f}, p95 {c['p95']:.4f}, mean {c['mean']:.4f}; "
+            f"within 1%: {c['within_1pct']:.1%}; at the plain t, beyond 1%: "
+            f"{c['at_plain_t_beyond_1pct']:.1%}")
     results["ramp"] = ramp_board(layer, work, args.spp)
     for renderer in ("mitsuba", "storm"):
         r = results["ramp"][renderer]
-        print(f"{renderer}: ramp board per pixel against t + ramp(u): mean {r['mean']:.4f}, "
-              f"p95 {r['p95']:.4f}, max {r['max']:.4f}")
+        say(f"{renderer}: ramp board per pixel against t + ramp(u): mean {r['mean']:.4f}, "
+            f"p95 {r['p95']:.4f}, max {r['max']:.4f}")
     results["trim"] = trimmed_window(layer, shot, summary, args.frames, resolution, args.spp,
                                      work)
     trimmed = results["trim"]
-    print(f"trim of the shot over t in {trimmed['window']}: instances reach t' in "
-          f"[{trimmed['t_effective'][0]:.4f}, {trimmed['t_effective'][1]:.4f}], kept "
-          f"[{trimmed['time_range_kept'][0]:.4f}, {trimmed['time_range_kept'][1]:.4f}]; "
-          f"Kd samples {trimmed['samples_kept']['Kd.R']}/{trimmed['samples']['Kd.R']}; "
-          f"trimmed against full, largest difference / peak: Mitsuba "
-          f"{trimmed['mitsuba']['max_difference_of_peak']:.2e}, Storm "
-          f"{trimmed['storm']['max_difference_of_peak']:.2e}")
+    say(f"trim of the shot over t in {trimmed['window']}: instances reach t' in "
+        f"[{trimmed['t_effective'][0]:.4f}, {trimmed['t_effective'][1]:.4f}], kept "
+        f"[{trimmed['time_range_kept'][0]:.4f}, {trimmed['time_range_kept'][1]:.4f}]; "
+        f"Kd samples {trimmed['samples_kept']['Kd.R']}/{trimmed['samples']['Kd.R']}; "
+        f"trimmed against full, largest difference / peak: Mitsuba "
+        f"{trimmed['mitsuba']['max_difference_of_peak']:.2e}, Storm "
+        f"{trimmed['storm']['max_difference_of_peak']:.2e}")
     sheets(dirs, args.frames, out)
     (out / "bench_instances.json").write_text(json.dumps(results, indent=1) + "\n")
-    print(f"wrote {out / 'bench_instances.json'}, contact_sheet.png, animation.gif")
+    (out / "bench_instances.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {out / 'bench_instances.json'}, bench_instances.md, contact_sheet.png, "
+          "animation.gif")
     return 0
 
 
