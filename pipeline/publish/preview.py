@@ -54,15 +54,25 @@ def _write_png(path: Path, pixels: np.ndarray) -> None:
     """An 8-bit PNG of ``(H, W, C)`` values in [0, 1]."""
     from ..core.folders import write_failure_reason
     from ..core.interrupts import native
+    from ..core.stderr import captured_stderr
 
     oiio = native("OpenImageIO")
     data = np.ascontiguousarray(np.round(np.clip(pixels, 0, 1) * 255).astype(np.uint8))
     spec = oiio.ImageSpec(data.shape[1], data.shape[0], data.shape[2], "uint8")
     spec.attribute("DateTime", "")  # no write time: the same maps, the same bytes
     out = oiio.ImageOutput.create(str(path))
-    if out is None or not (out.open(str(path), spec) and out.write_image(data) and out.close()):
+    ok = False
+    # Closed here, whatever happens: a write cut short (Ctrl-C) left the file to the
+    # output's destructor, and libpng said "No IDATs written into file" on stderr then.
+    with captured_stderr() as printed:
+        try:
+            ok = out is not None and out.open(str(path), spec) and out.write_image(data)
+        finally:
+            if out is not None:
+                ok = out.close() and ok
+    if not ok:
         raise StafError(f"{path}: OpenImageIO could not write the preview "
-                        f"({write_failure_reason(path) or oiio.geterror()})")
+                        f"({write_failure_reason(path) or oiio.geterror() or '; '.join(printed)})")
 
 
 def preview_maps(model: StafModel, t: float, size: int = SIZE) -> dict[str, np.ndarray]:
