@@ -17,7 +17,8 @@ faster). Each checkout is checked to import its own ``pipeline.cli``, and the tw
 help texts are compared (the package must show what the module showed).
 
 Writes to ``--out`` (default ``build/bench-cli-help``): ``cli_help.json`` (the
-baseline, both medians and every run, the ratio, whether the help texts are the same)
+baseline, both medians and every run, the ratio, whether the help texts and the commands
+they offer are the same)
 and ``cli_help.md``, the line printed. The worktree is removed afterwards.
 
 ``--smoke``: 3 runs each (``--runs`` unless given): the same processes, checks and
@@ -29,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shutil
 import statistics
 import subprocess
@@ -105,16 +107,21 @@ def main(argv=None) -> int:
     medians = {name: statistics.median(values) for name, values in runs.items()}
     ratio = medians["baseline"] / medians["today"]
     same = texts["today"] == texts["baseline"]
+    # The commands offered, whatever the prose around them says.
+    commands = {name: re.search(r"\{([a-z,-]+)\}", text)[1] for name, text in texts.items()}
+    same_commands = commands["today"] == commands["baseline"]
     line = (f"staf --help: today {medians['today']:.3f} s, baseline {args.baseline} "
             f"{medians['baseline']:.3f} s (medians of {args.runs} runs each, a new process "
             f"each): ratio {ratio:.2f} (baseline / today); today "
             f"{'within' if medians['today'] < BUDGET_S else 'over'} the {BUDGET_S} s budget; "
-            f"help text {'the same' if same else 'DIFFERENT'}")
+            f"help text {'the same' if same else 'changed'}, commands "
+            f"{'the same' if same_commands else 'DIFFERENT'}")
     print(line, flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "cli_help.json").write_text(json.dumps(
         {"baseline": args.baseline, "runs": args.runs, "today_s": medians["today"],
          "baseline_s": medians["baseline"], "ratio": ratio, "same_help": same,
+         "same_commands": same_commands, "commands": commands["today"].split(","),
          "today_runs_s": runs["today"], "baseline_runs_s": runs["baseline"]}, indent=1) + "\n")
     (args.out / "cli_help.md").write_text(line + "\n")
     return 0

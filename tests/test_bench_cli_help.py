@@ -31,7 +31,10 @@ def test_the_cli_help_benchmark_runs_in_its_smoke_mode(benchmark_smoke, require_
         assert len(runs) == 3 and all(math.isfinite(s) and s > 0 for s in runs), (name, runs)
         assert result[f"{name}_s"] == sorted(runs)[1]  # the median of three
     assert result["ratio"] == result["baseline_s"] / result["today_s"]
-    assert result["same_help"] is True  # the package shows what the module showed
+    # The package offers what the module offered (its help says more: what the tool is,
+    # the exit statuses).
+    assert result["same_commands"] is True and result["same_help"] is False
+    assert {"fit", "render", "publish", "view", "demo"} <= set(result["commands"])
     line = (tmp_path / "cli_help.md").read_text().strip()
     assert line in done.stdout
     assert line.startswith(f"staf --help: today {result['today_s']:.3f} s, baseline 7ebb809 "
