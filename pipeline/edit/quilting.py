@@ -43,12 +43,83 @@ def _overlap_cut(error: np.ndarray) -> np.ndarray:
     return keep
 
 
+class _Windows:
+    """Every ``patch x patch`` window of an ``(H, W, C)`` image, and how far each is from
+    a target over the overlap a new patch shares with the quilt so far.
+
+    That distance, the sum of squared differences over the overlap band ``M``, is
+    ``sum_M c^2 - 2 sum_M c t + sum_M t^2`` at every window ``c`` at once: the squares
+    from box sums of the image's squares (an integral image), the cross term as one
+    correlation of the image with the masked target, through the image's spectrum
+    (computed once). A window is then a few FFTs of the image's size, not a pass over
+    every window's pixels: quilting 400^2 into 4096^2 needs ~2400 patches against
+    ~90,000 windows of 100 x 100 x 10 values each.
+    """
+
+    def __init__(self, image: np.ndarray, patch: int, overlap: int):
+        from scipy import fft
+
+        h, w, _ = image.shape
+        self.image, self.patch, self.overlap = image, patch, overlap
+        self.count = (h - patch + 1, w - patch + 1)
+        # Circular correlation of an H x W image with a patch-sized kernel wraps only
+        # past H - patch, beyond every window's position: no padding is needed.
+        self._size = (fft.next_fast_len(h, real=True), fft.next_fast_len(w, real=True))
+        # Conjugated once: the correlation of the image with a kernel is then the
+        # time-reversed convolution, with no conjugate per patch.
+        self._spectrum = fft.rfft2(image.astype(np.float64), s=self._size, axes=(0, 1),
+                                   workers=-1).conj()
+        ny, nx = self.count
+        self._reversed = (-np.arange(ny)[:, None] % self._size[0],
+                          -np.arange(nx)[None, :] % self._size[1])
+        integral = np.zeros((h + 1, w + 1))
+        integral[1:, 1:] = (image.astype(np.float64) ** 2).sum(-1).cumsum(0).cumsum(1)
+        self._squares = {shape: self._box(integral, *shape)
+                         for shape in ((patch, overlap), (overlap, patch), (overlap, overlap))}
+
+    def _box(self, integral: np.ndarray, rows: int, cols: int) -> np.ndarray:
+        """The sum over the ``rows x cols`` box at every window's top left corner."""
+        ny, nx = self.count
+        return (integral[rows:rows + ny, cols:cols + nx] - integral[:ny, cols:cols + nx]
+                - integral[rows:rows + ny, :nx] + integral[:ny, :nx])
+
+    def window(self, index: int) -> np.ndarray:
+        y, x = divmod(int(index), self.count[1])
+        return self.image[y:y + self.patch, x:x + self.patch]
+
+    def errors(self, target: np.ndarray, left: bool, top: bool) -> np.ndarray:
+        """``(n_windows,)`` sum of squared differences to ``target`` (``patch x patch x
+        C``) over its left and/or top overlap band; zeros where there is none."""
+        from scipy import fft
+
+        p, o = self.patch, self.overlap
+        if not (left or top):
+            return np.zeros(self.count[0] * self.count[1])
+        band = np.zeros((p, p), bool)
+        band[:, :o] |= left
+        band[:o] |= top
+        kernel = np.where(band[..., None], target, 0.0).astype(np.float64)
+        # Only the kernel's first ``patch`` rows are non-zero: the row transforms of the
+        # rest are zeros, so those are left out before the column transforms.
+        spectrum = fft.fft(fft.rfft(kernel, n=self._size[1], axis=1, workers=-1),
+                           n=self._size[0], axis=0, workers=-1)
+        convolved = fft.irfft2(np.einsum("yxc,yxc->yx", self._spectrum, spectrum),
+                               s=self._size, workers=-1)
+        cross = convolved[self._reversed]
+        squares = (left * self._squares[(p, o)] + top * self._squares[(o, p)]
+                   - (left and top) * self._squares[(o, o)])
+        # Rounding leaves a perfect match a hair below zero.
+        return np.maximum(squares - 2 * cross + (kernel ** 2).sum(), 0.0).ravel()
+
+
 def quilt(image: np.ndarray, out_shape, *, patch: int, overlap: int, seed: int = 0,
           tolerance: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
-    """Quilt a ``(H, W, C)`` image to ``out_shape``; returns the image and the owner map.
+    """Quilt a ``(H, W, C)`` image to ``out_shape``; returns the image (the input's
+    dtype) and the owner map.
 
-    The owner map is ``(H', W')`` int: which patch each pixel came from (seams
-    lie between pixels of different owners).
+    Each patch is drawn at random among the windows within ``1 + tolerance`` of the
+    smallest overlap error. The owner map is ``(H', W')`` int32: which patch each pixel
+    came from (seams lie between pixels of different owners).
     """
     h, w, c = image.shape
     if patch > min(h, w) or overlap >= patch or overlap < 1:
@@ -59,26 +130,18 @@ def quilt(image: np.ndarray, out_shape, *, patch: int, overlap: int, seed: int =
     oh, ow = out_shape
     ny = int(np.ceil(max(oh - overlap, 1) / step))
     nx = int(np.ceil(max(ow - overlap, 1) / step))
-    canvas = np.zeros((ny * step + overlap, nx * step + overlap, c))
-    owner = np.full(canvas.shape[:2], -1)
-    windows = np.lib.stride_tricks.sliding_window_view(image, (patch, patch), axis=(0, 1))
-    windows = windows.transpose(0, 1, 3, 4, 2)  # (ny', nx', patch, patch, C)
-    cand = windows.reshape(-1, patch, patch, c)
+    canvas = np.zeros((ny * step + overlap, nx * step + overlap, c), image.dtype)
+    owner = np.full(canvas.shape[:2], -1, np.int32)
+    windows = _Windows(image, patch, overlap)
+    # The rounding of the FFT's cross term, well below any difference that matters.
+    slack = 1e-9 * float((image.astype(np.float64) ** 2).sum(-1).max() * patch * overlap)
     for iy in range(ny):
         for ix in range(nx):
             y, x = iy * step, ix * step
             target = canvas[y:y + patch, x:x + patch]
-            err = np.zeros(len(cand))
-            if ix:
-                err += ((cand[:, :, :overlap] - target[None, :, :overlap]) ** 2).sum((1, 2, 3))
-            if iy:
-                err += ((cand[:, :overlap] - target[None, :overlap]) ** 2).sum((1, 2, 3))
-                if ix:  # the corner was counted twice
-                    err -= ((cand[:, :overlap, :overlap] -
-                             target[None, :overlap, :overlap]) ** 2).sum((1, 2, 3))
-            best = err.min()
-            choices = np.flatnonzero(err <= best * (1 + tolerance) + 1e-12)
-            chosen = cand[rng.choice(choices)]
+            err = windows.errors(target, left=ix > 0, top=iy > 0)
+            choices = np.flatnonzero(err <= err.min() * (1 + tolerance) + slack)
+            chosen = windows.window(rng.choice(choices))
             keep = np.ones((patch, patch), bool)
             if ix:
                 band = ((chosen[:, :overlap] - target[:, :overlap]) ** 2).sum(-1)
@@ -114,30 +177,15 @@ def synthesize(model: StafModel, out_shape, *, patch: int | None = None,
         raise InputError(f"synthesize: output size must be positive, got {ow}x{oh}")
     patch = patch or max(8, min(h, w) // 4)
     overlap = overlap or max(2, patch // 6)
-    i0, i1 = model.evaluate(0.0).astype(np.float64), model.evaluate(1.0).astype(np.float64)
+    # float32 throughout at the output's size (what the model stores): a 4096^2 quilt of
+    # both frames is 670 MB in float32, 1.3 GB in float64.
+    i0, i1 = model.evaluate(0.0), model.evaluate(1.0)
     both = np.concatenate([i0, i1], -1)
-    spread = both.reshape(-1, 2 * N_PARAMETERS).std(0)
-    scale = np.where(spread > 0, spread, 1.0)
+    spread = both.reshape(-1, 2 * N_PARAMETERS).std(0, dtype=np.float64)
+    scale = np.where(spread > 0, spread, 1.0).astype(np.float32)
     quilted, owner = quilt(both / scale, (oh, ow), patch=patch, overlap=overlap, seed=seed)
     quilted *= scale
     q0, q1 = quilted[..., :N_PARAMETERS], quilted[..., N_PARAMETERS:]
-    zoom = (oh / h, ow / w)
-    R = np.stack([ndimage.zoom(model.R[..., k].astype(np.float64), zoom, order=1,
-                               mode="nearest", grid_mode=True)[:oh, :ow]
-                  for k in range(N_PARAMETERS)], -1)
-    O = np.stack([ndimage.zoom(model.O[..., k].astype(np.float64), zoom, order=1,
-                               mode="nearest", grid_mode=True)[:oh, :ow]
-                  for k in range(N_PARAMETERS)], -1)
-    R = np.maximum(R, np.float64(model.R.min()))  # bilinear of positive rates stays positive
-    A = np.zeros((oh, ow, N_PARAMETERS))
-    D = np.zeros_like(A)
-    for k in range(N_PARAMETERS):
-        phi = model.phi[k]
-        p0, p1 = phi(-O[..., k]), phi(R[..., k] - O[..., k])
-        span = np.abs(np.diff(phi.samples)).sum() if len(phi.samples) > 1 else 0.0
-        moves = np.abs(p1 - p0) > 1e-6 * max(span, 1e-12)
-        A[..., k] = np.where(moves, (q1[..., k] - q0[..., k]) / np.where(moves, p1 - p0, 1), 0)
-        D[..., k] = q0[..., k] - A[..., k] * p0
     # Seams: the jump between neighbours of different patches, against the input's
     # jump between any neighbours (each parameter relative to its spread).
     across, within = [], []
@@ -146,8 +194,23 @@ def synthesize(model: StafModel, out_shape, *, patch: int | None = None,
         cut = np.diff(owner, axis=axis) != 0
         across.append(jump[cut])
         within.append((np.abs(np.diff(i0, axis=axis)) / scale[:N_PARAMETERS]).mean(-1).ravel())
-    across = np.concatenate(across)
-    base = float(np.concatenate(within).mean())
+    across = np.concatenate(across).astype(np.float64)
+    base = float(np.concatenate(within).astype(np.float64).mean())
+    zoom = (oh / h, ow / w)
+    R, O, A, D = (np.empty((oh, ow, N_PARAMETERS), np.float32) for _ in range(4))
+    for k in range(N_PARAMETERS):
+        for out, factor in ((R, model.R), (O, model.O)):
+            out[..., k] = ndimage.zoom(factor[..., k].astype(np.float64), zoom, order=1,
+                                       mode="nearest", grid_mode=True)[:oh, :ow]
+    np.maximum(R, model.R.min(), out=R)  # bilinear of positive rates stays positive
+    for k in range(N_PARAMETERS):
+        phi = model.phi[k]
+        p0, p1 = phi(-O[..., k]), phi(R[..., k] - O[..., k])
+        span = np.abs(np.diff(phi.samples)).sum() if len(phi.samples) > 1 else 0.0
+        moves = np.abs(p1 - p0) > 1e-6 * max(span, 1e-12)
+        A[..., k] = np.where(moves, (q1[..., k] - q0[..., k]) / np.where(moves, p1 - p0, 1), 0)
+        D[..., k] = q0[..., k] - A[..., k] * p0
+    del quilted, q0, q1, owner  # the model's maps take their place
     report = {"size": [ow, oh], "patch": patch, "overlap": overlap, "seed": seed,
               "seam_jump_ratio": float(across.mean() / base) if across.size and base else 0.0,
               "seam_pairs": int(across.size)}
