@@ -68,20 +68,41 @@ def footprint_weights(n_fine: int, n_coarse: int):
 
 def footprint_average(maps: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """``(H, W, ...)`` maps averaged over the footprints of a ``shape`` grid: ``(h, w, ...)``."""
+    H, W = np.shape(maps)[:2]
+    return _weighted_average(maps, footprint_weights(H, shape[0]),
+                             footprint_weights(W, shape[1]))
+
+
+def _weighted_average(maps: np.ndarray, rows_weights, cols_weights) -> np.ndarray:
+    """``(H, W, ...)`` maps through ``(h, H)`` row and ``(w, W)`` column footprint weights:
+    ``(h, w, ...)`` (float64)."""
     maps = np.asarray(maps, np.float64)
     H, W = maps.shape[:2]
     rest = maps.shape[2:]
-    h, w = shape
-    rows = footprint_weights(H, h) @ maps.reshape(H, -1)                 # (h, W * rest)
+    h, w = rows_weights.shape[0], cols_weights.shape[0]
+    rows = rows_weights @ maps.reshape(H, -1)                            # (h, W * rest)
     cols = rows.reshape(h, W, -1).transpose(1, 0, 2).reshape(W, -1)      # (W, h * rest)
-    out = footprint_weights(W, w) @ cols                                 # (w, h * rest)
+    out = cols_weights @ cols                                            # (w, h * rest)
     return out.reshape(w, h, *rest).swapaxes(0, 1)
 
 
-def _parameter_at(model: StafModel, k: int, t: float) -> np.ndarray:
-    """``(H, W)`` parameter ``k`` of ``model`` at time ``t``, not clamped."""
-    tp = model.R[..., k] * np.float32(t) - model.O[..., k]
-    return model.A[..., k] * model.phi_values(k, tp) + model.D[..., k]
+def _parameter_at(model: StafModel, k: int, t: float, rows=slice(None)) -> np.ndarray:
+    """``(H, W)`` parameter ``k`` of ``model`` at time ``t`` (of its ``rows`` only), not
+    clamped."""
+    tp = model.R[rows, :, k] * np.float32(t) - model.O[rows, :, k]
+    return model.A[rows, :, k] * model.phi_values(k, tp) + model.D[rows, :, k]
+
+
+#: Coarse texels x times a band of Eq. 6 solves reads at most (float64): a 4096^2
+#: model's level 1 at 61 times, whole, was 2 GB of targets in one solve.
+BAND_VALUES = 1 << 23
+
+
+def _bands(n_rows: int, values_per_row: int):
+    """Slices of rows in bands of at most :data:`BAND_VALUES` values (one row at least)."""
+    step = max(1, BAND_VALUES // max(values_per_row, 1))
+    for r0 in range(0, n_rows, step):
+        yield slice(r0, min(n_rows, r0 + step))
 
 
 def fit_downsampled(model: StafModel, shapes, times=FIT_TIMES, *,
@@ -121,27 +142,40 @@ def fit_downsampled(model: StafModel, shapes, times=FIT_TIMES, *,
                              f"{model.shape[0]} model")
     maps = [{key: np.empty((h, w, N_PARAMETERS), np.float32) for key in "ADRO"}
             for h, w in shapes]
+    H, W = model.shape
+    weights = [(footprint_weights(H, h), footprint_weights(W, w)) for h, w in shapes]
     for k in range(N_PARAMETERS):
-        fine = np.stack([_parameter_at(model, k, float(t)) for t in times], -1)
-        targets = [footprint_average(fine, shape).reshape(-1, times.size) for shape in shapes]
+        # The footprint averages of every level, a time at a time from one evaluation of
+        # the fine model: the fine stack of every time (8 GB in float64 at 4096^2) is
+        # never held, only the coarse targets, in float32 (what the model evaluates in).
+        targets = [np.empty((h * w, times.size), np.float32) for h, w in shapes]
+        for j, t in enumerate(times):
+            fine = _parameter_at(model, k, float(t))
+            for target, level_weights in zip(targets, weights, strict=True):
+                target[:, j] = _weighted_average(fine, *level_weights).reshape(-1)
         del fine
-        spread = float(np.ptp(targets[0])) or 1.0
-        for level, (target, shape) in enumerate(zip(targets, shapes, strict=True)):
-            log_r = footprint_average(np.log(model.R[..., k]), shape).reshape(-1)
-            offset = footprint_average(model.O[..., k], shape).reshape(-1)
-            ref_r = np.exp(log_r)
-            w = prior_weight * spread**2
-            # Starts: the footprint's mean, and the texels at its quarters' centres (the
-            # average of texels that change at different times may follow one of them).
-            starts = [(ref_r, offset)] + [
-                (model.R[..., k][iy][:, ix].reshape(-1), model.O[..., k][iy][:, ix].reshape(-1))
-                for iy in _quarter_texels(model.shape[0], shape[0])
-                for ix in _quarter_texels(model.shape[1], shape[1])]
-            res = solve_eq6(times, target, np.ones(target.shape, np.float32), model.phi[k],
-                            grid=0, starts=len(starts), init=starts,
-                            prior=(ref_r, offset, w, w))
-            for key, v in (("A", res.A), ("D", res.D), ("R", res.R), ("O", res.O)):
-                maps[level][key][..., k] = v.reshape(shape)
+        spread = float(targets[0].max() - targets[0].min()) or 1.0
+        w_prior = prior_weight * spread**2
+        for level, (shape, (rows_w, cols_w)) in enumerate(zip(shapes, weights, strict=True)):
+            ref_r = np.exp(_weighted_average(np.log(model.R[..., k]), rows_w, cols_w))
+            ref_o = _weighted_average(model.O[..., k], rows_w, cols_w)
+            quarters_y = _quarter_texels(H, shape[0])
+            quarters_x = _quarter_texels(W, shape[1])
+            for rows in _bands(shape[0], shape[1] * times.size):
+                texels = slice(rows.start * shape[1], rows.stop * shape[1])
+                target = targets[level][texels]
+                # Starts: the footprint's mean, and the texels at its quarters' centres (the
+                # average of texels that change at different times may follow one of them).
+                starts = [(ref_r[rows].reshape(-1), ref_o[rows].reshape(-1))] + [
+                    (model.R[..., k][iy[rows]][:, ix].reshape(-1),
+                     model.O[..., k][iy[rows]][:, ix].reshape(-1))
+                    for iy in quarters_y for ix in quarters_x]
+                res = solve_eq6(times, target, np.ones(target.shape, np.float32), model.phi[k],
+                                grid=0, starts=len(starts), init=starts,
+                                prior=(*starts[0], w_prior, w_prior))
+                for key, v in (("A", res.A), ("D", res.D), ("R", res.R), ("O", res.O)):
+                    maps[level][key][rows, :, k] = v.reshape(-1, shape[1])
+        del targets
     out = []
     for level, shape in enumerate(shapes):
         out.append(StafModel(
@@ -188,17 +222,19 @@ def downsample_error(model: StafModel, coarse: StafModel, times=CHECK_TIMES) -> 
 def levels_error(model: StafModel, levels, times=CHECK_TIMES) -> list[dict]:
     """:func:`downsample_error` of each coarse model of ``levels`` (the fine model
     evaluated once for all)."""
-    fine = [np.stack([_parameter_at(model, k, float(t)) for t in times])
-            for k in range(N_PARAMETERS)]
-    spans = [float(np.ptp(f)) or 1.0 for f in fine]
-    out = []
-    for coarse in levels:
-        errors = {}
-        for k, name in enumerate(PARAMETER_NAMES):
-            err = np.stack([_parameter_at(coarse, k, float(t)) -
-                            footprint_average(f, coarse.shape)
-                            for t, f in zip(times, fine[k], strict=True)])
-            errors[name] = {"rms": float(np.sqrt(np.mean(err**2)) / spans[k]),
-                            "max": float(np.abs(err).max() / spans[k])}
-        out.append(errors)
+    out = [{} for _ in levels]
+    H, W = model.shape
+    for k, name in enumerate(PARAMETER_NAMES):  # a parameter at a time: 4K fits in memory
+        fine = [_parameter_at(model, k, float(t)) for t in times]
+        span = max(float(f.max()) for f in fine) - min(float(f.min()) for f in fine) or 1.0
+        for errors, coarse in zip(out, levels, strict=True):
+            weights = (footprint_weights(H, coarse.shape[0]),
+                       footprint_weights(W, coarse.shape[1]))
+            sq, worst = 0.0, 0.0
+            for t, f in zip(times, fine, strict=True):
+                err = _parameter_at(coarse, k, float(t)) - _weighted_average(f, *weights)
+                sq += float(np.sum(err**2))
+                worst = max(worst, float(np.abs(err).max()))
+            errors[name] = {"rms": float(np.sqrt(sq / (len(fine) * err.size)) / span),
+                            "max": worst / span}
     return out

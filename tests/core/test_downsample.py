@@ -105,6 +105,24 @@ def test_odd_sizes_and_extrapolated_times(rust):
             assert ends[name]["rms"] <= 0.05, (lv.shape, name)
 
 
+@pytest.mark.parametrize("shape", [(64, 48), (13, 7)])
+def test_levels_fitted_in_bands_are_the_levels_fitted_whole(monkeypatch, shape):
+    """Bands of a few coarse rows (what keeps a 4K model's solves within memory) give the
+    same maps, bit for bit, as one band of the whole level: every texel's fit is its own."""
+    import pipeline.core.downsample as downsample
+
+    model = make_truth("rusting", shape, seed=4)
+    whole = mip_levels(model)
+    # A band of one coarse row of level 1 (half the rows), fewer texels deeper down.
+    monkeypatch.setattr(downsample, "BAND_VALUES", (shape[1] // 2) * FIT_TIMES.size)
+    assert len(list(downsample._bands(shape[0] // 2, (shape[1] // 2) * FIT_TIMES.size))) \
+        == shape[0] // 2
+    banded = mip_levels(model)
+    for a, b in zip(whole, banded, strict=True):
+        for key in "ADRO":
+            np.testing.assert_array_equal(getattr(a, key), getattr(b, key), err_msg=key)
+
+
 def test_several_curve_sets_are_refused_with_a_reason():
     with pytest.raises(InputError, match="curve sets"):
         mip_levels(step_and_bump_truth((8, 8)))
