@@ -81,6 +81,32 @@ def test_an_output_made_while_a_run_wrote_its_own_is_kept_and_the_run_fails(tmp_
     assert [p.name for p in empty.iterdir()] == ["b"]
 
 
+def test_a_folder_claim_that_gives_way_to_another_commit_is_refused(tmp_path, monkeypatch):
+    """Without renameat2 a folder is committed as mkdir (the claim), then a rename onto
+    it. An empty folder at an output gives way to a commit (``swap_in``: a user's), so a
+    racer may take the name while the claim is empty (seen in CI): the rename then
+    meets a full folder, and the loser is refused as a claim on a taken name is, its
+    staging and the winner's output left alone."""
+    monkeypatch.setattr(folders, "_renameat2", None)
+    staging, out = tmp_path / ".out.staging", tmp_path / "out"
+    staging.mkdir()
+    (staging / "who").write_text("loser")
+    rename = os.rename
+
+    def raced(src, dst):  # the other run's commit lands between our mkdir and rename
+        Path(os.fsdecode(dst)).rmdir()
+        winner = tmp_path / ".out.staging-winner"
+        winner.mkdir()
+        (winner / "who").write_text("winner")
+        rename(winner, dst)
+        rename(src, dst)
+
+    monkeypatch.setattr(folders.os, "rename", raced)
+    with pytest.raises(FileExistsError):
+        rename_new(staging, out)
+    assert (out / "who").read_text() == "winner" and (staging / "who").read_text() == "loser"
+
+
 RACER = textwrap.dedent("""
     import sys, time
     from pathlib import Path
