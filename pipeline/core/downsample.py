@@ -224,15 +224,15 @@ def levels_error(model: StafModel, levels, times=CHECK_TIMES) -> list[dict]:
     evaluated once for all)."""
     out = [{} for _ in levels]
     H, W = model.shape
+    weights = [(footprint_weights(H, coarse.shape[0]), footprint_weights(W, coarse.shape[1]))
+               for coarse in levels]
     for k, name in enumerate(PARAMETER_NAMES):  # a parameter at a time: 4K fits in memory
         fine = [_parameter_at(model, k, float(t)) for t in times]
         span = max(float(f.max()) for f in fine) - min(float(f.min()) for f in fine) or 1.0
-        for errors, coarse in zip(out, levels, strict=True):
-            weights = (footprint_weights(H, coarse.shape[0]),
-                       footprint_weights(W, coarse.shape[1]))
+        for errors, coarse, level_weights in zip(out, levels, weights, strict=True):
             sq, worst = 0.0, 0.0
             for t, f in zip(times, fine, strict=True):
-                err = _parameter_at(coarse, k, float(t)) - _weighted_average(f, *weights)
+                err = _parameter_at(coarse, k, float(t)) - _weighted_average(f, *level_weights)
                 sq += float(np.sum(err**2))
                 worst = max(worst, float(np.abs(err).max()))
             errors[name] = {"rms": float(np.sqrt(sq / (len(fine) * err.size)) / span),

@@ -133,17 +133,13 @@ def rename_new(src: str | os.PathLike, dst: str | os.PathLike) -> None:
         os.mkdir(dst)  # FileExistsError: taken
         try:
             os.rename(src, dst)
-        except OSError as exc:
-            if exc.errno in (errno.ENOTEMPTY, errno.EEXIST):
+        except BaseException as exc:
+            if isinstance(exc, OSError) and exc.errno in (errno.ENOTEMPTY, errno.EEXIST):
                 # Our claim, empty for an instant, gave way to another run's commit (an
                 # empty folder at an output is a user's, and gives way: swap_in): the
-                # name is theirs now.
+                # name is theirs now, and so is what is in it.
                 raise FileExistsError(errno.EEXIST, os.strerror(errno.EEXIST),
                                       os.fsdecode(dst)) from None
-            with contextlib.suppress(OSError):
-                os.rmdir(dst)
-            raise
-        except BaseException:
             with contextlib.suppress(OSError):
                 os.rmdir(dst)
             raise

@@ -72,8 +72,11 @@ class _Windows:
         ny, nx = self.count
         self._reversed = (-np.arange(ny)[:, None] % self._size[0],
                           -np.arange(nx)[None, :] % self._size[1])
+        squares = (image.astype(np.float64) ** 2).sum(-1)
+        #: The largest squared norm of a pixel: the scale of the FFT's rounding.
+        self.peak = float(squares.max())
         integral = np.zeros((h + 1, w + 1))
-        integral[1:, 1:] = (image.astype(np.float64) ** 2).sum(-1).cumsum(0).cumsum(1)
+        integral[1:, 1:] = squares.cumsum(0).cumsum(1)
         self._squares = {shape: self._box(integral, *shape)
                          for shape in ((patch, overlap), (overlap, patch), (overlap, overlap))}
 
@@ -134,7 +137,7 @@ def quilt(image: np.ndarray, out_shape, *, patch: int, overlap: int, seed: int =
     owner = np.full(canvas.shape[:2], -1, np.int32)
     windows = _Windows(image, patch, overlap)
     # The rounding of the FFT's cross term, well below any difference that matters.
-    slack = 1e-9 * float((image.astype(np.float64) ** 2).sum(-1).max() * patch * overlap)
+    slack = 1e-9 * windows.peak * patch * overlap
     for iy in range(ny):
         for ix in range(nx):
             y, x = iy * step, ix * step
