@@ -16,7 +16,7 @@ from .common import common, int_in, parameter_list, show, size
 #: The options each edit may take, as :class:`~pipeline.edit.run.EditOptions` names them.
 _PLAIN_OPTIONS = ("clamp_map", "mask", "scale", "rate_image", "mesh", "mesh_prim",
                   "offset_image", "min_rate", "max_rate", "photo", "align", "absolute",
-                  "size", "patch", "overlap", "seed")
+                  "size", "patch", "overlap", "seed", "timing")
 
 
 def cmd_edit(args) -> int:
@@ -92,3 +92,7 @@ def add_edit(sub) -> None:
     q.add_argument("--overlap", type=int_in(0, S.MAX_SIDE),
                    help="patch overlap (default a sixth of the patch)")
     q.add_argument("--seed", type=int_in(0, S.MAX_SEED), default=0)
+    q.add_argument("--timing", choices=("enlarge", "quilt"), default="enlarge",
+                   help="R and O: enlarged smoothly, keeping the sample's overall pattern "
+                        "(the paper's; default), or quilted with the same patches, every "
+                        "texel changing as an input texel does")

@@ -3,14 +3,29 @@
 Efros and Freeman's quilting runs on the first and last frames together,
 ``I_0 = A phi(-O) + D`` and ``I_1 = A phi(R - O) + D`` (all five parameters,
 each scaled by its spread so that none dominates the patch distance): the
-same patches and seams make both larger images. R and O, which vary slowly,
-are enlarged smoothly (bilinear), and A and D are recovered per pixel from
-the two frames::
+same patches and seams make both larger images. Quilting cuts, it does not
+blend, so every output texel is a copy of one input texel (its *source*).
 
-    A = (I_1 - I_0) / (phi(R - O) - phi(-O)),   D = I_0 - A phi(-O)
+The texels' timing (R and O) is, per ``timing``:
 
-Where the curve barely moves between the two effective times (the pixel does
-not change) ``A = 0`` and ``D = I_0``. Deterministic for a given seed.
+- ``"enlarge"`` (the paper's choice for its drying rock, whose overall drying
+  pattern it keeps): R and O are enlarged smoothly (bilinear), and A and D are
+  recovered per texel from the two frames::
+
+      A = (I_1 - I_0) / (phi(R - O) - phi(-O)),   D = I_0 - A phi(-O)
+
+  Where the enlarged timing cannot explain the quilted change (the curve barely
+  moves between the two effective times, or the amplitude it needs is beyond
+  the input's largest ``|A|``) the texel keeps its source's timing and factors
+  instead: a near-zero denominator otherwise makes ``A`` and ``D`` huge and
+  opposite, exact at t = 0 and 1 and wild everywhere else (a 1024^2 rusting
+  synthesis had ``|A|`` up to 2e5). The report counts those texels.
+- ``"quilt"`` (the paper's alternative, "texture synthesis of the rate and
+  offset ... in a similar fashion"): every factor is its source's, so each
+  texel changes exactly as an input texel does, at every time; what a sample
+  with no overall pattern (rust spots, a uniform drying) tiles as.
+
+Deterministic for a given seed.
 """
 
 from __future__ import annotations
@@ -18,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.errors import InputError
-from ..core.params import N_PARAMETERS
+from ..core.params import N_PARAMETERS, PARAMETER_NAMES
 from ..core.staf import StafModel
 
 
@@ -116,13 +131,15 @@ class _Windows:
 
 
 def quilt(image: np.ndarray, out_shape, *, patch: int, overlap: int, seed: int = 0,
-          tolerance: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+          tolerance: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Quilt a ``(H, W, C)`` image to ``out_shape``; returns the image (the input's
-    dtype) and the owner map.
+    dtype), the owner map and the source map.
 
     Each patch is drawn at random among the windows within ``1 + tolerance`` of the
     smallest overlap error. The owner map is ``(H', W')`` int32: which patch each pixel
-    came from (seams lie between pixels of different owners).
+    came from (seams lie between pixels of different owners). The source map is
+    ``(H', W')`` int32: the flat index (``row * W + col``) of the input pixel each
+    output pixel copies (``image.reshape(-1, C)[source]`` is the quilt).
     """
     h, w, c = image.shape
     if patch > min(h, w) or overlap >= patch or overlap < 1:
@@ -135,6 +152,8 @@ def quilt(image: np.ndarray, out_shape, *, patch: int, overlap: int, seed: int =
     nx = int(np.ceil(max(ow - overlap, 1) / step))
     canvas = np.zeros((ny * step + overlap, nx * step + overlap, c), image.dtype)
     owner = np.full(canvas.shape[:2], -1, np.int32)
+    source = np.full(canvas.shape[:2], -1, np.int32)
+    pixel_index = np.arange(h * w, dtype=np.int32).reshape(h, w)
     windows = _Windows(image, patch, overlap)
     # The rounding of the FFT's cross term, well below any difference that matters.
     slack = 1e-9 * windows.peak * patch * overlap
@@ -144,7 +163,9 @@ def quilt(image: np.ndarray, out_shape, *, patch: int, overlap: int, seed: int =
             target = canvas[y:y + patch, x:x + patch]
             err = windows.errors(target, left=ix > 0, top=iy > 0)
             choices = np.flatnonzero(err <= err.min() * (1 + tolerance) + slack)
-            chosen = windows.window(rng.choice(choices))
+            index = int(rng.choice(choices))
+            chosen = windows.window(index)
+            wy, wx = divmod(index, windows.count[1])
             keep = np.ones((patch, patch), bool)
             if ix:
                 band = ((chosen[:, :overlap] - target[:, :overlap]) ** 2).sum(-1)
@@ -155,20 +176,24 @@ def quilt(image: np.ndarray, out_shape, *, patch: int, overlap: int, seed: int =
             region = canvas[y:y + patch, x:x + patch]
             region[keep] = chosen[keep]
             owner[y:y + patch, x:x + patch][keep] = iy * nx + ix
-    return canvas[:oh, :ow], owner[:oh, :ow]
+            source[y:y + patch, x:x + patch][keep] = \
+                pixel_index[wy:wy + patch, wx:wx + patch][keep]
+    return canvas[:oh, :ow], owner[:oh, :ow], source[:oh, :ow]
 
 
 def synthesize(model: StafModel, out_shape, *, patch: int | None = None,
-               overlap: int | None = None, seed: int = 0) -> tuple[StafModel, dict]:
+               overlap: int | None = None, seed: int = 0,
+               timing: str = "enlarge") -> tuple[StafModel, dict]:
     """A larger time-varying texture of the same material; returns the model and a report.
 
     ``patch`` defaults to a quarter of the input's smaller side (at least 8),
-    ``overlap`` to a sixth of the patch. The report holds the seam statistic:
-    the mean absolute jump between neighbouring pixels across patch seams,
-    relative to the input's mean absolute jump between neighbours.
+    ``overlap`` to a sixth of the patch. ``timing``: ``"enlarge"`` (R and O enlarged,
+    the paper's) or ``"quilt"`` (R and O by the same patches), as the module says.
+    The report holds the seam statistic (the mean absolute jump between neighbouring
+    pixels across patch seams, relative to the input's mean absolute jump between
+    neighbours) and, enlarging, ``source_timing_texels``: per parameter, the texels
+    that kept their source's timing.
     """
-    from scipy import ndimage
-
     from .edits import _edited
 
     oh, ow = map(int, out_shape)
@@ -178,6 +203,8 @@ def synthesize(model: StafModel, out_shape, *, patch: int | None = None,
                          "their labels is not supported yet")
     if oh < 1 or ow < 1:
         raise InputError(f"synthesize: output size must be positive, got {ow}x{oh}")
+    if timing not in TIMINGS:
+        raise InputError(f"synthesize: timing must be one of {TIMINGS}, got {timing!r}")
     patch = patch or max(8, min(h, w) // 4)
     overlap = overlap or max(2, patch // 6)
     # float32 throughout at the output's size (what the model stores): a 4096^2 quilt of
@@ -186,9 +213,10 @@ def synthesize(model: StafModel, out_shape, *, patch: int | None = None,
     both = np.concatenate([i0, i1], -1)
     spread = both.reshape(-1, 2 * N_PARAMETERS).std(0, dtype=np.float64)
     scale = np.where(spread > 0, spread, 1.0).astype(np.float32)
-    quilted, owner = quilt(both / scale, (oh, ow), patch=patch, overlap=overlap, seed=seed)
-    quilted *= scale
-    q0, q1 = quilted[..., :N_PARAMETERS], quilted[..., N_PARAMETERS:]
+    quilted, owner, source = quilt(both / scale, (oh, ow), patch=patch, overlap=overlap,
+                                   seed=seed)
+    del quilted  # every texel is its source's: the frames are gathered from the input
+    q0 = i0.reshape(-1, N_PARAMETERS)[source]
     # Seams: the jump between neighbours of different patches, against the input's
     # jump between any neighbours (each parameter relative to its spread).
     across, within = [], []
@@ -197,26 +225,56 @@ def synthesize(model: StafModel, out_shape, *, patch: int | None = None,
         cut = np.diff(owner, axis=axis) != 0
         across.append(jump[cut])
         within.append((np.abs(np.diff(i0, axis=axis)) / scale[:N_PARAMETERS]).mean(-1).ravel())
+    del owner, jump
     across = np.concatenate(across).astype(np.float64)
     base = float(np.concatenate(within).astype(np.float64).mean())
-    zoom = (oh / h, ow / w)
-    R, O, A, D = (np.empty((oh, ow, N_PARAMETERS), np.float32) for _ in range(4))
-    for k in range(N_PARAMETERS):
-        for out, factor in ((R, model.R), (O, model.O)):
-            out[..., k] = ndimage.zoom(factor[..., k].astype(np.float64), zoom, order=1,
-                                       mode="nearest", grid_mode=True)[:oh, :ow]
-    np.maximum(R, model.R.min(), out=R)  # bilinear of positive rates stays positive
-    for k in range(N_PARAMETERS):
-        phi = model.phi[k]
-        p0, p1 = phi(-O[..., k]), phi(R[..., k] - O[..., k])
-        span = np.abs(np.diff(phi.samples)).sum() if len(phi.samples) > 1 else 0.0
-        moves = np.abs(p1 - p0) > 1e-6 * max(span, 1e-12)
-        A[..., k] = np.where(moves, (q1[..., k] - q0[..., k]) / np.where(moves, p1 - p0, 1), 0)
-        D[..., k] = q0[..., k] - A[..., k] * p0
-    del quilted, q0, q1, owner  # the model's maps take their place
+    copied = {key: getattr(model, key).reshape(-1, N_PARAMETERS)[source]
+              for key in ("A", "D", "R", "O")}
     report = {"size": [ow, oh], "patch": patch, "overlap": overlap, "seed": seed,
+              "timing": timing,
               "seam_jump_ratio": float(across.mean() / base) if across.size and base else 0.0,
               "seam_pairs": int(across.size)}
-    edited = _edited(model, {"edit": "synthesize", **report}, A=A, D=D, R=R, O=O,
-                     confidence=None, valid=None, identifiable=None)
+    if timing == "enlarge":
+        q1 = i1.reshape(-1, N_PARAMETERS)[source]
+        kept = _enlarged_timing(model, copied, q0, q1, (oh / h, ow / w))
+        report["source_timing_texels"] = dict(zip(PARAMETER_NAMES, kept, strict=True))
+        del q1
+    del q0
+    per_texel = {key: getattr(model, key).reshape(h * w, *getattr(model, key).shape[2:])
+                 [source] for key in ("confidence", "valid", "identifiable")} \
+        if timing == "quilt" else dict.fromkeys(("confidence", "valid", "identifiable"))
+    edited = _edited(model, {"edit": "synthesize", **report}, **copied, **per_texel)
     return edited, report
+
+
+#: How :func:`synthesize` times the output's texels.
+TIMINGS = ("enlarge", "quilt")
+
+
+def _enlarged_timing(model: StafModel, copied: dict, q0: np.ndarray, q1: np.ndarray,
+                     zoom: tuple[float, float]) -> list[int]:
+    """Put the enlarged R and O, and the A and D that reproduce the quilted frames
+    ``q0``, ``q1`` with them, into ``copied`` (``{factor: (H', W', 5)}``, the source
+    texels' factors), wherever the enlarged timing can explain the change; returns,
+    per parameter, how many texels keep their source's."""
+    from scipy import ndimage
+
+    oh, ow = q0.shape[:2]
+    kept = []
+    for k in range(N_PARAMETERS):
+        R, O = (np.maximum(ndimage.zoom(factor[..., k].astype(np.float64), zoom, order=1,
+                                        mode="nearest", grid_mode=True)[:oh, :ow],
+                           floor).astype(np.float32)
+                for factor, floor in ((model.R, model.R[..., k].min()), (model.O, -np.inf)))
+        phi = model.phi[k]
+        p0, p1 = phi(-O), phi(R - O)
+        span = np.abs(np.diff(phi.samples)).sum() if len(phi.samples) > 1 else 0.0
+        moves = np.abs(p1 - p0) > 1e-6 * max(span, 1e-12)
+        A = np.where(moves, (q1[..., k] - q0[..., k]) / np.where(moves, p1 - p0, 1), 0)
+        # An amplitude the sample never has: the enlarged timing cannot make this change.
+        largest = float(np.abs(model.A[..., k]).max())
+        explained = moves & (np.abs(A) <= largest) | ~moves & (q1[..., k] == q0[..., k])
+        for key, value in (("R", R), ("O", O), ("A", A), ("D", q0[..., k] - A * p0)):
+            copied[key][..., k] = np.where(explained, value, copied[key][..., k])
+        kept.append(int(explained.size - explained.sum()))
+    return kept

@@ -46,6 +46,7 @@ class EditOptions:
     patch: int | None = None
     overlap: int | None = None
     seed: int = 0
+    timing: str = "enlarge"
 
 
 def run_edit(edit: str, source, out, options: EditOptions, *, overwrite: bool = False
@@ -117,7 +118,8 @@ def run_edit(edit: str, source, out, options: EditOptions, *, overwrite: bool = 
             raise InputError("synthesize: needs --size WxH")
         width, height = options.size
         edited, report = synthesize(model, (height, width), patch=options.patch,
-                                    overlap=options.overlap, seed=options.seed)
+                                    overlap=options.overlap, seed=options.seed,
+                                    timing=options.timing)
     report = {"edit": edit, "source": str(source), **report}
     text = json.dumps(report, indent=2, default=_json_default)
     edited.write(out, overwrite=overwrite, extra_files={"edit_report.json": text + "\n"})

@@ -1,9 +1,12 @@
 """The section 6 edits, each by its defining property (issue 8)."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from pipeline.core.errors import InputError
+from pipeline.core.params import PARAMETER_NAMES
 from pipeline.core.phi import PhiCurve
 from pipeline.core.staf import StafModel
 from pipeline.core.synthetic import make_truth
@@ -180,6 +183,54 @@ def test_synthesis_matches_the_input_statistics_with_bounded_seams():
     assert not np.array_equal(other.A, out.A)
     with pytest.raises(InputError, match="patch"):
         synthesize(model, (96, 112), patch=100)
+
+
+def test_quilted_timing_copies_every_texel_of_the_input():
+    """``timing="quilt"``: every output texel is an input texel, factors and all, so it
+    evolves as that texel does at every time, not only at t = 0 and 1."""
+    model = _stationary_model()
+    out, report = synthesize(model, (80, 72), seed=5, timing="quilt")
+    assert report["timing"] == "quilt" and "source_timing_texels" not in report
+    flat = {key: getattr(model, key).reshape(-1, 5) for key in "ADRO"}
+    texels = out.A.reshape(-1, 5)
+    source = np.array([np.flatnonzero((flat["A"] == a).all(-1))[0] for a in texels])
+    for key in "ADRO":
+        np.testing.assert_array_equal(getattr(out, key).reshape(-1, 5), flat[key][source])
+    for t in (-0.25, 0.3, 1.25):
+        np.testing.assert_array_equal(out.evaluate(t).reshape(-1, 5),
+                                      model.evaluate(t).reshape(-1, 5)[source])
+    # The same patches as enlarging: the frames at t = 0 and 1 are the same.
+    enlarged, _ = synthesize(model, (80, 72), seed=5)
+    for t in (0.0, 1.0):
+        np.testing.assert_allclose(enlarged.evaluate(t), out.evaluate(t), atol=1e-5)
+    with pytest.raises(InputError, match="timing"):
+        synthesize(model, (80, 72), timing="smooth")
+
+
+def test_enlarged_timing_never_needs_an_amplitude_the_sample_lacks():
+    """Enlarged R and O under a texel whose own curve barely moves between its two
+    effective times: the quilted change then needs a huge A (and an opposite D) that is
+    exact at t = 0 and 1 and wild in between and beyond. Such texels keep their source's
+    timing and factors, so no amplitude exceeds the input's, and t = 0 and 1 stay exact."""
+    model = _stationary_model()
+    # Half the sample changes early (its curve is flat, clamped at 1, by t = 0), half late:
+    # the enlarged offsets near the boundary mix the two.
+    O = model.O.copy()
+    O[:, :24] = -1.5
+    model = replace(model, O=O)
+    out, report = synthesize(model, (96, 112), seed=7)
+    kept = report["source_timing_texels"]
+    assert set(kept) == set(PARAMETER_NAMES) and kept["Kd.R"] > 0
+    for k in range(5):
+        assert np.abs(out.A[..., k]).max() <= np.abs(model.A[..., k]).max()
+    quilted, _ = synthesize(model, (96, 112), seed=7, timing="quilt")
+    for t in (0.0, 1.0):
+        np.testing.assert_allclose(out.evaluate(t), quilted.evaluate(t), atol=1e-5)
+    # Between the frames every value stays within the input's range at that time.
+    for t in (-0.25, 0.5, 1.25):
+        a, b = model.evaluate(t).reshape(-1, 5), out.evaluate(t).reshape(-1, 5)
+        span = a.max(0) - a.min(0)
+        assert (b.max(0) <= a.max(0) + span).all() and (b.min(0) >= a.min(0) - span).all()
 
 
 def test_edits_keep_each_pixels_own_curve_set():

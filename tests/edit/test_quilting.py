@@ -34,8 +34,11 @@ def test_quilting_a_tiling_image_reproduces_its_tiles():
     rng = np.random.default_rng(3)
     tile = rng.random((6, 6, 2)).astype(np.float32)
     image = np.tile(tile, (5, 5, 1))
-    out, owner = quilt(image, (40, 44), patch=12, overlap=6, seed=2)
+    out, owner, source = quilt(image, (40, 44), patch=12, overlap=6, seed=2)
     assert out.dtype == np.float32 and out.shape == (40, 44, 2) and owner.min() >= 0
+    # Quilting cuts and never blends: each pixel is the input pixel its source names.
+    assert source.shape == (40, 44) and 0 <= source.min() and source.max() < 30 * 30
+    np.testing.assert_array_equal(out, image.reshape(-1, 2)[source])
     period = [out[i:i + 6, j:j + 6] for i in range(0, 30, 6) for j in range(0, 36, 6)]
     np.testing.assert_allclose(period, np.broadcast_to(period[0], np.shape(period)),
                                atol=1e-6)
