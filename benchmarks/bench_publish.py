@@ -100,7 +100,7 @@ def _encodings_table(model_dir: Path, scratch: Path) -> list[dict]:
     gauged = paper.texture_gauge()
     levels = {"paper": mip_levels(paper), "texture": mip_levels(gauged)}
     t0 = time.perf_counter()
-    chosen, _ = choose_encodings(gauged)
+    chosen, _, _ = choose_encodings(gauged, lossy=False)  # what stored_factors can hold
     choose_seconds = time.perf_counter() - t0
 
     def everywhere(encoding):
@@ -111,7 +111,7 @@ def _encodings_table(model_dir: Path, scratch: Path) -> list[dict]:
                 ("half", "paper", everywhere(Encoding("half", 10))),
                 ("half", "texture", everywhere(Encoding("half", 10))),
                 ("float32, mantissa 11 bits", "texture", everywhere(Encoding("float", 11))),
-                ("chosen by publish", "texture", chosen)]
+                ("chosen by publish (lossless)", "texture", chosen)]
     variants += [(f"chosen, {c}", "texture",
                   {g: {f: dataclasses.replace(e, compression=c) for f, e in d.items()}
                    for g, d in chosen.items()}) for c in ("zips", "piz", "rle", "none")]

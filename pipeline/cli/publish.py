@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..core import sizes as S
-from .common import int_in, json_option, show, times
+from .common import int_in, json_option, real_in, show, times
 
 
 def cmd_publish(args) -> int:
@@ -20,7 +20,8 @@ def cmd_publish(args) -> int:
     return show(args, publish_command(
         args.model_dir, args.name, args.root, for_scene=args.for_scene,
         resolution=args.resolution, usdz=args.usdz,
-        preview_keyframes=args.preview_keyframes, preview_size=args.preview_size))
+        preview_keyframes=args.preview_keyframes, preview_size=args.preview_size,
+        display_budget=args.display_budget, lossy=not args.lossless))
 
 
 def cmd_trim(args) -> int:
@@ -63,6 +64,14 @@ def add_publish(sub) -> None:
                         "0,0.25,0.5,0.75,1; the preview time 0.5 is always among them)")
     p.add_argument("--preview-size", type=int_in(1, S.MAX_SIDE), default=256,
                    help="largest side of the fallback's maps, in texels (default 256)")
+    p.add_argument("--display-budget", metavar="STEPS", type=real_in(0, 255, open_low=True),
+                   default=0.5,
+                   help="largest error the textures' encodings may cause in the image: 8-bit "
+                        "display steps at the 99.9th percentile over texels, times, lights and "
+                        "views (default 0.5)")
+    p.add_argument("--lossless", action="store_true",
+                   help="lossless textures only (half or rounded float, zip), chosen by the "
+                        "error in the parameters alone")
     p.set_defaults(func=cmd_publish)
 
 

@@ -42,7 +42,16 @@ from ..core.params import PARAMETER_GROUPS as GROUPS
 from ..core.shading.usd_material import define_material
 from ..core.staf import StafModel
 from . import preview
-from .encoding import ERROR_BUDGET, EXACT, TIMES, Encoding, choose_encodings
+from .encoding import (
+    DISPLAY_BUDGET,
+    ERROR_BUDGET,
+    EXACT,
+    EXR_HEADER_PAGE,
+    TIMES,
+    Encoding,
+    choose_encodings,
+    write_tiled,
+)
 from .validate import validation_problems
 
 NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
@@ -79,11 +88,6 @@ def versions(asset_dir: Path) -> list[int]:
     return sorted(int(m.group(1)) for p in asset_dir.iterdir()
                   if p.is_dir() and (m := VERSION_RE.fullmatch(p.name)))
 
-
-#: Hio's OpenEXR reader (Storm's) reads a header in pages of this many bytes, and a
-#: file inside a ``.usdz`` gives nothing for a read past its end (OpenUSD 26's
-#: ``usdzResolver``), so Storm cannot open a packaged EXR shorter than a page.
-EXR_HEADER_PAGE = 4096
 
 
 def _write_texture(path: Path, planes: list[np.ndarray],
@@ -132,30 +136,7 @@ def _write_texture_once(path: Path, planes, levels, encoding: Encoding,
             raise StafError(f"{path}: OpenImageIO could not write the texture "
                             f"({write_failure_reason(path) or oiio.geterror()})")
         return
-    out = oiio.ImageOutput.create(str(path))
-    if out is None:
-        raise StafError(f"{path}: OpenImageIO cannot write it ({oiio.geterror()})")
-    try:
-        for i, level in enumerate([planes, *levels]):
-            data = pixels(level)
-            spec = oiio.ImageSpec(data.shape[1], data.shape[0], data.shape[2],
-                                  encoding.pixel_type)
-            spec.tile_width = spec.tile_height = 64
-            spec.attribute("compression", encoding.compression)
-            spec.attribute("textureformat", "Plain Texture")
-            spec.attribute("wrapmodes", "black,black")
-            spec.attribute("DateTime", "")  # no write time: the same texture, the same bytes
-            if padding and i == 0:
-                spec.attribute("stafHeaderPadding", padding)
-            if not (out.open(str(path), spec, "Create" if i == 0 else "AppendMIPLevel")
-                    and out.write_image(data)):
-                raise StafError(f"{path}: OpenImageIO could not write MIP level {i} "
-                                f"({write_failure_reason(path) or out.geterror()})")
-        if not out.close():
-            raise StafError(f"{path}: OpenImageIO could not write the texture "
-                            f"({write_failure_reason(path) or out.geterror()})")
-    finally:
-        del out  # the file is complete only once the writer is gone
+    write_tiled(path, [pixels(level) for level in [planes, *levels]], encoding, padding)
 
 
 #: The root prim beside an asset's own that holds its preview card: ``/NAME_preview``.
@@ -246,7 +227,8 @@ def _preview_geometry(stage, path: str, model: StafModel) -> None:
 
 def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
             for_scene: str | os.PathLike | None = None, resolution: int | None = None,
-            preview_keyframes=preview.KEYFRAMES, preview_size: int = preview.SIZE) -> Path:
+            preview_keyframes=preview.KEYFRAMES, preview_size: int = preview.SIZE,
+            display_budget: float = DISPLAY_BUDGET, lossy: bool = True) -> Path:
     """Publish a model folder as the next version of ``ROOT/NAME``; the entry layer.
 
     The steps of a studio publish, each testable alone: :func:`collect` (the model,
@@ -266,6 +248,8 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
 
     ``preview_keyframes`` and ``preview_size``: the global times and the largest side
     (texels) of the UsdPreviewSurface fallback's maps (:mod:`pipeline.publish.preview`).
+    ``display_budget`` and ``lossy``: what the textures' encodings may cost in the
+    image, and whether lossy ones are tried (:mod:`pipeline.publish.encoding`).
 
     Raises
     ------
@@ -279,7 +263,8 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
     return _run_steps(collect(model, Path(model_dir), Path(root) / name, name,
                               for_scene=for_scene, resolution=resolution,
                               preview_keyframes=preview_keyframes,
-                              preview_size=preview_size))
+                              preview_size=preview_size, display_budget=display_budget,
+                              lossy=lossy))
 
 
 def _run_steps(collected: Collected) -> Path:
@@ -361,6 +346,8 @@ class Collected:
     in_texture_gauge: bool = False
     preview_keyframes: tuple = preview.KEYFRAMES
     preview_size: int = preview.SIZE
+    display_budget: float = DISPLAY_BUDGET
+    lossy: bool = True
 
 
 @dataclass
@@ -388,8 +375,8 @@ class Integrated:
 
 def collect(model: StafModel, source: Path, asset_dir: Path, name: str, *, for_scene=None,
             resolution=None, in_texture_gauge: bool = False,
-            preview_keyframes=preview.KEYFRAMES, preview_size: int = preview.SIZE
-            ) -> Collected:
+            preview_keyframes=preview.KEYFRAMES, preview_size: int = preview.SIZE,
+            display_budget: float = DISPLAY_BUDGET, lossy: bool = True) -> Collected:
     """The first step: trim ``model`` for the shot if asked (:func:`trim_stream`) and check
     the destination and the preview's options; nothing is written."""
     preview_keyframes = tuple(float(t) for t in preview_keyframes)
@@ -397,6 +384,8 @@ def collect(model: StafModel, source: Path, asset_dir: Path, name: str, *, for_s
         raise InputError(f"--preview-keyframes: times must be finite, got {preview_keyframes}")
     if int(preview_size) < 1:
         raise InputError(f"--preview-size must be at least 1 texel, got {preview_size}")
+    if not float(display_budget) > 0:
+        raise InputError(f"--display-budget must be positive, got {display_budget} steps")
     t0 = time.time()
     check_color_spaces()
     trim_report = None
@@ -424,7 +413,7 @@ def collect(model: StafModel, source: Path, asset_dir: Path, name: str, *, for_s
     if stream != asset_dir:
         _check_destination(stream.parent, stream)
     return Collected(model, Path(source), name, stream, trim_report, t0, in_texture_gauge,
-                     preview_keyframes, int(preview_size))
+                     preview_keyframes, int(preview_size), float(display_budget), bool(lossy))
 
 
 @contextlib.contextmanager
@@ -494,7 +483,8 @@ def extract(collected: Collected, staging: Path) -> Extracted:
     tex_dir.mkdir()
     textures: dict[str, dict[str, str]] = {}
     mips, mip_report = _mip_levels(model)
-    encodings, error = choose_encodings(model)
+    encodings, error, display = choose_encodings(
+        model, display_budget=collected.display_budget, lossy=collected.lossy)
     encoded = {}
     for group, ks in GROUPS.items():
         textures[group] = {}
@@ -526,6 +516,7 @@ def extract(collected: Collected, staging: Path) -> Extracted:
         "gauge": "texture_gauge: phi over [0, 1], largest rate below a power of two",
         "error_budget": ERROR_BUDGET, "times": [float(TIMES[0]), float(TIMES[-1]), TIMES.size],
         "textures": encoded, "evaluation_error": {k: round(v, 7) for k, v in error.items()},
+        "display_error": display,
         "shared": _link_unchanged(tex_dir, _asset_root(collected.stream))}
     extracted = Extracted(collected, staging, max(versions(collected.stream), default=0) + 1,
                           model, textures, mip_report, encoding_report)

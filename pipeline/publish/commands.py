@@ -19,7 +19,8 @@ from ..core.outcome import Outcome
 def publish_command(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
                     for_scene: str | os.PathLike | None = None, resolution: int | None = None,
                     usdz: bool = False, preview_keyframes=(0.0, 0.25, 0.5, 0.75, 1.0),
-                    preview_size: int = 256) -> Outcome:
+                    preview_size: int = 256, display_budget: float = 0.5,
+                    lossy: bool = True) -> Outcome:
     """``staf publish``: the model folder as the next version of asset ``name`` under
     ``root`` (:func:`pipeline.publish.asset.publish`), then with ``usdz`` packaged
     (:func:`pipeline.publish.package.package`).
@@ -38,7 +39,8 @@ def publish_command(model_dir: str | os.PathLike, name: str, root: str | os.Path
     from .asset import publish
 
     entry = publish(model_dir, name, root, for_scene=for_scene, resolution=resolution,
-                    preview_keyframes=preview_keyframes, preview_size=preview_size)
+                    preview_keyframes=preview_keyframes, preview_size=preview_size,
+                    display_budget=display_budget, lossy=lossy)
     packaged = None
     if usdz:
         from .package import package

@@ -31,6 +31,14 @@ def test_round_mantissa_is_half_or_a_float_with_the_low_bits_zero():
         # Round to nearest: at most half a step of the kept bits, relative.
         assert (np.abs(rounded - values) <= np.abs(values) * 2.0 ** -(bits + 1)).all()
     np.testing.assert_array_equal(round_mantissa(values, 23), values)
+    for bits in (4, 8):  # half with the low mantissa bits zero
+        rounded = round_mantissa(values, bits)
+        np.testing.assert_array_equal(rounded, rounded.astype(np.float16).astype(np.float32))
+        low = np.uint16((1 << (10 - bits)) - 1)
+        assert not (rounded.astype(np.float16).view(np.uint16) & low).any()
+        normal = np.abs(values) > 2.0**-14
+        assert (np.abs(rounded - values)[normal]
+                <= np.abs(values[normal]) * 2.0 ** -(bits + 1)).all()
     edge = np.array([np.inf, -np.inf, np.nan, 0.0, 1e30], np.float32)
     out = round_mantissa(edge, 12)
     assert np.isinf(out[:2]).all() and np.isnan(out[2]) and out[3] == 0
@@ -38,6 +46,8 @@ def test_round_mantissa_is_half_or_a_float_with_the_low_bits_zero():
     assert np.isinf(round_mantissa(np.float32([7e4]), 10)).all()  # past half's range
     with pytest.raises(ValueError, match="mantissa bits"):
         round_mantissa(values, 24)
+    with pytest.raises(ValueError, match="mantissa bits"):
+        round_mantissa(values, 0)
 
 
 #: How far the module's float32 evaluation and StafModel's float64 one may differ, as a
@@ -57,7 +67,7 @@ def _measured(model, encodings):
 @pytest.mark.parametrize("process", ["rusting", "drying", "charring"])
 def test_encodings_keep_every_texture_within_the_budget(process):
     model = make_truth(process, (24, 20), seed=3).texture_gauge()
-    encodings, error = choose_encodings(model)
+    encodings, error, _ = choose_encodings(model, lossy=False)
     from pipeline.core.params import PARAMETER_GROUPS
 
     for group, ks in PARAMETER_GROUPS.items():
@@ -81,7 +91,7 @@ def test_encodings_keep_every_texture_within_the_budget(process):
 
 def test_a_tight_budget_keeps_floats_with_enough_bits():
     model = make_truth("rusting", (16, 16), seed=2).texture_gauge()
-    encodings, _ = choose_encodings(model, budget=1e-6)
+    encodings, _, _ = choose_encodings(model, budget=1e-6, lossy=False)
     chosen = [e for group in encodings.values() for e in group.values()]
     assert {e.pixel_type for e in chosen} == {"float"}
     assert all(e.max_error <= 1e-6 for e in chosen)
@@ -102,7 +112,7 @@ def test_hdr_and_constant_factors_stay_float():
     D[..., 4], A[..., 4] = 0.3, 0.0  # sigma constant (0.3 is no half value)
     model = dataclasses.replace(truth, A=A, D=D).texture_gauge()
     assert np.abs(model.A[..., 0]).max() > np.finfo(np.float16).max
-    encodings, error = choose_encodings(model)
+    encodings, error, _ = choose_encodings(model)
     assert encodings["Kd"]["A"].pixel_type == "float"
     assert encodings["sigma"]["D"].mantissa_bits == 23 and error["sigma"] == 0
     assert encodings["Ks"]["A"].pixel_type == "half"
@@ -131,7 +141,7 @@ def test_the_texture_gauge_keeps_every_prediction_and_is_its_own_gauge(make):
 def test_encoding_bound_holds_outside_the_window():
     model = make_truth("charring", (12, 12), seed=5)
     gauged = model.texture_gauge()
-    encodings, _ = choose_encodings(gauged)
+    encodings, _, _ = choose_encodings(gauged, lossy=False)
     back = dataclasses.replace(gauged, **stored_factors(gauged, encodings))
     for t in (-1.5, 0.5, 2.5):
         difference = np.abs(back.evaluate(t) - model.evaluate(t)).max(axis=(0, 1))
@@ -190,3 +200,80 @@ def test_a_new_version_links_the_textures_it_shares_and_none_can_change(model_di
     shared = json.loads((v4 / "report.json").read_text())["encoding"]["shared"]
     assert "Ks_A.exr" not in shared and "Ks_D.exr" in shared
     assert verify(v4)
+
+
+@pytest.fixture(scope="module")
+def rusting_128(tmp_path_factory):
+    """A 128^2 rusting model: large enough that lossy encodings save bytes (a smaller map's
+    textures are mostly their header page)."""
+    folder = tmp_path_factory.mktemp("lossy") / "model"
+    make_truth("rusting", (128, 128), seed=3).write(folder)
+    return folder
+
+
+def _display_error_of_asset(model_dir, version_dir):
+    """The published textures, as read back, against the exact model: rendered display
+    error (steps) of every texel at the display times (independent of the sample)."""
+    from pipeline.core.shading.usd_material import read_asset
+    from pipeline.core.staf import StafModel
+    from pipeline.publish.display_error import display_error
+    from pipeline.publish.encoding import DISPLAY_TIMES
+
+    exact = StafModel.read(model_dir).evaluate_frames(DISPLAY_TIMES)
+    stored = read_asset(version_dir / f"{version_dir.parent.name}.usda").evaluate_frames(
+        DISPLAY_TIMES)
+    return display_error(exact, stored)
+
+
+def test_lossy_encodings_keep_the_image_within_the_display_budget(rusting_128, tmp_path):
+    """Published with the default display budget, the asset takes lossy encodings (fewer
+    half mantissa bits, DWAB) and is smaller than the lossless one, while every texel
+    of it, read back from the files and rendered, stays within the budget at the 99.9th
+    percentile: the sample the choice measured on is the whole 128^2 map, so the report's
+    figure is the asset's own."""
+    from pipeline.publish.display_error import summary
+    from pipeline.publish.encoding import DISPLAY_BUDGET
+
+    lossy = publish(rusting_128, "rust", tmp_path / "a").parent
+    lossless = publish(rusting_128, "rust", tmp_path / "b", lossy=False).parent
+    report = json.loads((lossy / "report.json").read_text())["encoding"]
+    chosen = report["textures"]
+    assert any(e["compression"].startswith("dwab") for e in chosen.values())
+    assert any(e["pixel_type"] == "half" and e["mantissa_bits"] < 10 for e in chosen.values())
+    plain = json.loads((lossless / "report.json").read_text())["encoding"]["textures"]
+    assert all(e["compression"] == "zip" and e["mantissa_bits"] >= 10 for e in plain.values())
+    assert sum(e["bytes"] for e in chosen.values()) < \
+        0.9 * sum(e["bytes"] for e in plain.values())
+    display = report["display_error"]
+    assert display["budget"] == DISPLAY_BUDGET and display["texels"] == 128 * 128
+    measured = summary(_display_error_of_asset(rusting_128, lossy))
+    assert measured["p99.9"] <= DISPLAY_BUDGET
+    np.testing.assert_allclose(measured["p99.9"], display["p99.9"], rtol=0.05)
+    assert summary(_display_error_of_asset(rusting_128, lossless))["p99.9"] < \
+        measured["p99.9"]
+    # Each texture's trials are recorded, the chosen one marked, errors growing along
+    # each ladder.
+    for stem, trials in display["trials"].items():
+        assert sum(chosen for *_, chosen in trials) == 1, stem
+        names = [t[0] for t in trials]
+        assert report["textures"][f"{stem}.exr"]["compression"] in " ".join(names)
+
+
+def test_a_tighter_display_budget_costs_bytes_and_holds(rusting_128, tmp_path):
+    from pipeline.publish.display_error import summary
+
+    tight = publish(rusting_128, "rust", tmp_path / "a", display_budget=0.1).parent
+    loose = publish(rusting_128, "rust", tmp_path / "b", display_budget=2.0).parent
+
+    def size(v):
+        return sum(e["bytes"] for e in json.loads((v / "report.json").read_text())
+                   ["encoding"]["textures"].values())
+
+    assert size(tight) > size(loose)
+    for version, budget in ((tight, 0.1), (loose, 2.0)):
+        assert summary(_display_error_of_asset(rusting_128, version))["p99.9"] <= budget
+    with pytest.raises(InputError, match="display-budget"):
+        publish(rusting_128, "rust", tmp_path / "c", display_budget=0)
+    model = make_truth("rusting", (8, 8), seed=1)
+    with pytest.raises(ValueError, match="display budget"):
+        choose_encodings(model, display_budget=-1)

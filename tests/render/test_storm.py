@@ -224,6 +224,25 @@ def test_storm_shows_the_model_per_texel_without_driver_filtering(asset, storm, 
             np.testing.assert_allclose(got, expected, rtol=0, atol=tolerance)
 
 
+def test_storm_decodes_lossy_textures_as_publish_measured_them(tmp_path, storm):
+    """An asset whose textures took lossy encodings (DWAB, half floats with fewer bits):
+    Storm's own OpenEXR decodes them to what OpenImageIO read back when publish measured
+    their error (``read_asset``), per texel to half-float precision."""
+    model = make_truth("rusting", (4 * ROWS, 4 * COLS), seed=3)
+    model.write(tmp_path / "model")
+    layer = publish(tmp_path / "model", "rust", tmp_path / "assets", display_budget=4.0)
+    report = json.loads((layer.parent / "report.json").read_text())["encoding"]["textures"]
+    assert any(e["compression"].startswith("dwab") for e in report.values())
+    stored = read_asset(layer)
+    shots = _unlit_shots(tmp_path, layer, "{ 0: 0, 10: 1 }")
+    for group, (path, channels) in shots.items():
+        for code, t in ((0.0, 0.0), (10.0, 1.0)):
+            got = storm.render(path, "/World/Camera", (8 * COLS, 8 * ROWS), code)[..., :channels]
+            expected = interpolated_parameters(stored, t, 2)[..., GROUPS[group]]
+            tolerance = 2.0**-10 * np.abs(expected).max() + 1e-4  # half-float frames
+            np.testing.assert_allclose(got, expected, rtol=0, atol=tolerance)
+
+
 def test_storm_minifies_with_the_published_fitted_mip_levels(asset, storm, tmp_path):
     """Seen at 2 texels per pixel, Storm reads MIP level 1 as published (Hgi keeps authored
     levels whose sizes follow its chain): each pixel shows the fitted level's texel
