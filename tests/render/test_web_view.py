@@ -166,6 +166,8 @@ def test_the_page_matches_storm_and_mitsuba_as_its_slider_moves(browser, server,
 
     out, _report = references
     page, errors = _open(browser, server, width=RES, height=RES, display="srgb")
+    # The GPU's own limits hold the asset whole: its published maps, level 0 first.
+    assert [p["level"] for p in page.evaluate("window.stafView.textures")] == [0, 0]
     reference = {name: [_read_rgba(f) for f in rendered_frames(out / name)]
                  for name in ("mitsuba", "storm")}
     peak = max(float(m[..., :3].max()) for m in reference["mitsuba"])
@@ -317,6 +319,301 @@ def test_exported_page_is_the_served_page(published, browser, tmp_path):
         for srv in (static, live):
             srv.shutdown()
             srv.server_close()
+
+
+def _gpu_bytes(info, levels) -> int:
+    """What the page counts a texture's levels as on the GPU: RGB held as RGBA."""
+    texel = (4 if info["channels"] == 3 else info["channels"]) * (2 if info["type"] == "half"
+                                                                 else 4)
+    return sum(w * h * texel for w, h, *_ in levels)
+
+
+def _texture_bytes(manifest, level: int) -> int:
+    """The bytes the page uploads with its maps from MIP ``level``: the maps' levels from
+    there down, a labels map's one level, the N x 1 curves, the environment and OCIO's
+    tables whole."""
+    labels = {u["value"] for view in manifest["views"].values() for u in view["uniforms"]
+              if u["type"] == "filename" and u["path"].endswith("/labels")}
+    total = 0
+    for key, info in manifest["textures"].items():
+        (w, h, *_), curve = info["levels"][0], info["levels"][0][1] == 1
+        total += _gpu_bytes(info, [(max(1, w >> level), max(1, h >> level))] if key in labels
+                            else info["levels"] if curve else info["levels"][level:])
+    whole = [*manifest["environment"].values(), *manifest["display"]["textures"]]
+    return total + sum(_gpu_bytes(info, info["levels"]) for info in whole)
+
+
+def _mib(count: int | float) -> str:
+    """Bytes as the page writes MiB: whole from 100, one decimal from 1, else two digits."""
+    m = count / 2**20
+    if m >= 100:
+        return f"{m:.0f}"
+    return f"{m:.1f}" if m >= 1 else np.format_float_positional(float(f"{m:.2g}"), trim="-")
+
+
+def _bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """GL's bilinear filter of ``image`` (``(h, w, c)``, clamped at the edges) at the
+    normalized coordinates ``u`` (across) by ``v`` (down): ``(len(v), len(u), c)``."""
+    h, w = image.shape[:2]
+
+    def taps(x, n):
+        p = np.clip(x * n - 0.5, 0, n - 1)
+        i0 = np.minimum(np.floor(p).astype(int), n - 1)
+        return i0, np.minimum(i0 + 1, n - 1), p - i0
+
+    x0, x1, fx = taps(u, w)
+    y0, y1, fy = taps(v, h)
+    fx, fy = fx[None, :, None], fy[:, None, None]
+    top = image[y0][:, x0] * (1 - fx) + image[y0][:, x1] * fx
+    bottom = image[y1][:, x0] * (1 - fx) + image[y1][:, x1] * fx
+    return top * (1 - fy) + bottom * fy
+
+
+def _coarser_level_bound(levels) -> float:
+    """The largest difference a map's view can show drawn from MIP level 1 instead of 0.
+
+    GL's trilinear filter blends the bilinear images B_l, B_l+1 of two neighbouring
+    levels; with level 1 as the first, a pixel that blended B_0 and B_1 gets B_1 and
+    one at lod >= 1 the very same blend, so a pixel changes by at most max |B_0 - B_1|.
+    B_0 - B_1 is bilinear between the texel centres of both levels, so its largest
+    value is at those centres (and the edges): evaluated there, exactly."""
+    fine, coarse = levels[0], levels[1]
+
+    def knots(n0, n1):
+        return np.unique(np.concatenate([(np.arange(n0) + 0.5) / n0,
+                                         (np.arange(n1) + 0.5) / n1, [0.0, 1.0]]))
+
+    u = knots(fine.shape[1], coarse.shape[1])
+    v = knots(fine.shape[0], coarse.shape[0])
+    return float(np.abs(_bilinear(fine, u, v) - _bilinear(coarse, u, v)).max())
+
+
+def test_the_page_holds_the_finest_mip_level_that_fits(published, browser, server):
+    """Must show: the page's maps start at the finest MIP level within MAX_TEXTURE_SIZE
+    and the texture budget, and the page says which and why. With the GPU's own limits
+    (or a ?max-texture-size above them: it never raises) level 0, pixel for pixel the
+    image the other tests compare with Storm and Mitsuba; ?texture-memory-mib below
+    level 0's bytes gives level 1 (16x12 of 32x24), a render within the bound of the two
+    levels' bilinear images; limits nothing fits are an error in the page."""
+    from pipeline.render.web_view import texture_levels
+
+    def read(page):
+        return np.array(page.evaluate("Array.from(window.stafView.renderers[0].readLinear())"),
+                        np.float32).reshape(-1, 4)
+
+    def draw(page, view):
+        page.select_option("#view", view)
+        page.fill("#time", "0.6")
+        return read(page)
+
+    page, errors = _open(browser, server, width=64, height=64)
+    gpu = page.evaluate("window.stafView.renderers[0].gl.getParameter("
+                        "window.stafView.renderers[0].gl.MAX_TEXTURE_SIZE)")
+    manifest = page.evaluate("window.stafView.manifest")
+    plans = page.evaluate("window.stafView.textures")
+    full = _texture_bytes(manifest, 0)
+    assert len(plans) == 2  # the compared version chooses too
+    for plan in plans:
+        assert (plan["level"], plan["width"], plan["height"]) == (0, 32, 24), plan
+        assert plan["limitedBy"] is None and plan["bytes"] == full
+        assert plan["maxTextureSize"] == gpu and plan["budgetBytes"] == 1536 * 2**20 / 2
+        text = (f"full resolution 32x24 (fits: GPU MAX_TEXTURE_SIZE {gpu}, "
+                f"{_mib(full)} MiB of 768 MiB (1536 MiB for 2 versions))")
+        assert plan["text"] == text
+    # The same for both versions: said once.
+    assert page.inner_text("#status").endswith(f"; textures: {text}")
+    print(page.inner_text("#status"))
+    shaded, factor = draw(page, "shaded"), draw(page, "Kd.A")
+    page.close()
+    # Limits at or above what the page holds: the same level, the same pixels.
+    for limit, held in ((gpu * 4, gpu), (1024, 1024)):  # 1024: the curves' width
+        page, more = _open(browser, server, width=64, height=64, **{"max-texture-size": limit})
+        errors += more
+        plan = page.evaluate("window.stafView.textures[0]")
+        assert plan["level"] == 0 and plan["maxTextureSize"] == held
+        np.testing.assert_array_equal(draw(page, "shaded"), shaded)
+        np.testing.assert_array_equal(draw(page, "Kd.A"), factor)
+        page.close()
+    # A budget between level 1's bytes and level 0's (two versions: twice that).
+    half = _texture_bytes(manifest, 1)
+    assert half < full
+    budget = (half + full) / 2**20
+    page, more = _open(browser, server, width=64, height=64, **{"texture-memory-mib": budget})
+    errors += more
+    plan = page.evaluate("window.stafView.textures[0]")
+    assert (plan["level"], plan["width"], plan["height"], plan["fullWidth"],
+            plan["fullHeight"]) == (1, 16, 12, 32, 24)
+    assert plan["limitedBy"] == "memory" and plan["bytes"] == half
+    assert plan["text"] == (
+        f"MIP level 1 (16x12) of 32x24: level 0 would take {_mib(full)} MiB, over "
+        f"the texture budget of {_mib(budget * 2**19)} MiB ({_mib(budget * 2**20)} MiB for "
+        f"2 versions; ?texture-memory-mib); this level takes {_mib(half)} MiB")
+    print(page.inner_text("#status"))
+    assert plan["text"] in page.inner_text("#status")
+    levels = [np.frombuffer(raw, np.float16).reshape(h, w, 3).astype(np.float64)
+              for w, h, raw in texture_levels(published[0].parent / "textures"
+                                              / "Kd_A.exr")["levels"][:2]]
+    bound = _coarser_level_bound(levels)
+    coarse_factor, coarse_shaded = draw(page, "Kd.A"), draw(page, "shaded")
+    covered = factor[:, 3] > 0
+    assert covered.sum() > 1000 and np.array_equal(coarse_factor[:, 3] > 0, covered)
+    change = np.abs(coarse_factor[covered, :3] - factor[covered, :3])
+    # The filter's own rounding (8-bit weights are allowed): 2^-8 of the map's range.
+    slack = 2.0**-8 * float(levels[0].max() - levels[0].min())
+    print("Kd.A", change.max(), change.mean(), "bound", bound, "slack", slack)
+    assert change.max() <= bound + slack
+    assert change.max() > 0  # level 1 drawn, not level 0 again
+    # Shaded, through phi and the lobe: close on average, not bounded pixel by pixel.
+    change = np.abs(coarse_shaded[covered, :3] - shaded[covered, :3]).mean()
+    print("shaded", change, shaded[covered, :3].mean())
+    assert 0 < change < 0.05 * shaded[covered, :3].mean()
+    assert page.evaluate("window.stafView.error") is None
+    page.close()
+    # Nothing fits: the budget below what the coarsest level takes, the curves (1024 x 1,
+    # read at level 0 only) wider than MAX_TEXTURE_SIZE, a limit that is no number.
+    for query, message in (
+            ({"texture-memory-mib": 0.0001}, "rust v001: no MIP level of its textures fits: "
+             "even the coarsest, with the curves and the environment whole, takes 0.39 MiB, "
+             "over the texture budget of 0.00005 MiB (0.0001 MiB for 2 versions; "
+             "?texture-memory-mib)"),
+            ({"max-texture-size": 512}, "textures/Kd_phi.exr: 1024x1 texels, more than "
+             f"MAX_TEXTURE_SIZE 512 (?max-texture-size; the GPU's {gpu}); it is not a map "
+             "the page can draw from a coarser MIP level"),
+            ({"max-texture-size": "abc"}, "?max-texture-size=abc: not a positive number")):
+        page, more = _open(browser, server, **query)
+        errors += more
+        print(page.inner_text("#error"))
+        assert page.inner_text("#error") == message
+        assert page.evaluate("window.stafView.error") == message
+        assert page.inner_text("#status") == "error"
+        page.close()
+    assert not errors
+
+
+def test_a_coarser_level_is_the_stored_one_and_labels_keep_their_sets(browser, tmp_path):
+    """From MIP level 1, a map's first level on the GPU is the stored level 1, bit for bit,
+    and a curve-set labels map (two sets: an apple's core) is level 0's nearest texels,
+    every one a set's label, not the stored level's averages of neighbouring labels."""
+    from pipeline.core.synthetic import two_process_truth
+    from pipeline.publish.asset import publish
+    from pipeline.render.web_view import make_server, serve_in_thread, texture_levels
+
+    two_process_truth((24, 32), seed=3).write(tmp_path / "model")
+    layer = publish(tmp_path / "model", "apple", tmp_path / "assets")
+    srv = make_server(layer)
+    serve_in_thread(srv)
+    url = f"http://127.0.0.1:{srv.server_address[1]}/"
+    try:
+        page, errors = _open(browser, url, width=16, height=16, view="Kd")
+        full = _texture_bytes(page.evaluate("window.stafView.manifest"), 0)
+        assert page.evaluate("window.stafView.textures[0].bytes") == full
+        page.close()
+        page, more = _open(browser, url, width=16, height=16, view="Kd",
+                           **{"texture-memory-mib": (full - 1) / 2**20})
+        errors += more
+        plan = page.evaluate("window.stafView.textures[0]")
+        assert (plan["level"], plan["roles"]["textures/curve_labels.exr"]) == (1, "labels")
+
+        def held(key, w, h):  # the texture's level 0 on the GPU, rows as uploaded
+            return np.array(page.evaluate("""([key, w, h]) => {
+              const r = window.stafView.renderers[0];
+              const gl = r.gl;
+              const fb = gl.createFramebuffer();
+              gl.bindFramebuffer(gl.FRAMEBUFFER, fb);
+              gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D,
+                r.textures[key], 0);
+              const out = new Float32Array(w * h * 4);
+              gl.readPixels(0, 0, w, h, gl.RGBA, gl.FLOAT, out);
+              gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+              gl.deleteFramebuffer(fb);
+              return Array.from(out);
+            }""", [key, w, h]), np.float32).reshape(h, w, 4)[..., 0]
+
+        def stored(name):
+            return [np.frombuffer(raw, np.float16 if len(raw) == 2 * w * h else np.float32)
+                    .reshape(h, w) for w, h, raw in texture_levels(layer.parent / "textures"
+                                                                   / name)["levels"]]
+
+        ks = stored("Ks_A.exr")  # one channel: a float render target (RGB is none)
+        np.testing.assert_array_equal(held("textures/Ks_A.exr", 16, 12), ks[1])
+        labels = stored("curve_labels.exr")
+        assert set(np.unique(labels[0])) == {0, 1}
+        assert not set(np.unique(labels[1])) <= {0, 1}  # the stored level averages them
+        page_labels = held("textures/curve_labels.exr", 16, 12)
+        np.testing.assert_array_equal(page_labels, labels[0][1::2, 1::2])
+        assert page.evaluate("window.stafView.error") is None and not errors
+        page.close()
+    finally:
+        srv.shutdown()
+        srv.server_close()
+
+
+def test_the_level_choice_at_studio_size(browser, server):
+    """The page's choice for a studio asset (12 factor maps of 4096^2 half floats with
+    their MIP chains, three 1024 x 1 float curves), by its own function: whole within the
+    default 1536 MiB (1024.04 MiB: RGB counts as RGBA); level 1 (2048^2) under a
+    MAX_TEXTURE_SIZE of 2048, under a 1024 MiB budget, beside a second version, and as
+    float maps; a MAX_TEXTURE_SIZE under the curves' 1024 is an error."""
+    page, errors = _open(browser, server, width=16, height=16)
+    size, chain = 4096, []
+    while True:
+        chain.append([size, size, 0, 0])
+        if size == 1:
+            break
+        size //= 2
+    curve = [[1024 >> k, 1, 0, 0] for k in range(11)]
+    views = {"shaded": {"uniforms": []}}
+    textures = {}
+    for group, channels in (("Kd", 3), ("Ks", 1), ("sigma", 1)):
+        for factor in ("A", "D", "R", "O", "phi"):
+            key = f"textures/{group}_{factor}.exr"
+            textures[key] = {"channels": channels, "type": "float" if factor == "phi"
+                             else "half", "levels": curve if factor == "phi" else chain}
+            views["shaded"]["uniforms"].append({"name": key, "type": "filename", "value": key,
+                                                "path": f"{group}_staf/{factor}"})
+    manifest = {"asset": "studio", "asset_version": "v001", "textures": textures,
+                "views": views, "environment": {}, "display": None}
+    maps = sum(_gpu_bytes(t, t["levels"]) for k, t in textures.items() if "phi" not in k)
+    curves = sum(_gpu_bytes(t, t["levels"]) for k, t in textures.items() if "phi" in k)
+
+    def plan(gpu=16384, mib=1536, shared=1, limit=None, kind="half"):
+        for key, info in textures.items():
+            if "phi" not in key:
+                info["type"] = kind
+        return page.evaluate(
+            "([m, l]) => { const {roles, ...p} = window.stafView.planTextures(m, l); "
+            "return p; }",
+            [manifest, {"maxTextureSize": limit or gpu, "gpuMaxTextureSize": gpu,
+                        "budgetMiB": mib, "budgetBytes": mib * 2**20 / shared,
+                        "shared": shared}])
+
+    whole = plan()
+    assert whole["level"] == 0 and whole["bytes"] == maps + curves
+    assert 2**30 < whole["bytes"] < 1.001 * 2**30
+    assert whole["text"] == ("full resolution 4096x4096 (fits: GPU MAX_TEXTURE_SIZE 16384, "
+                             "1024 MiB of 1536 MiB)")
+    small = plan(limit=2048)
+    assert (small["level"], small["width"], small["limitedBy"]) == (1, 2048, "MAX_TEXTURE_SIZE")
+    assert small["text"] == ("MIP level 1 (2048x2048) of 4096x4096: MAX_TEXTURE_SIZE 2048 "
+                             "(?max-texture-size; the GPU's 16384); this level takes 256 MiB")
+    assert plan(gpu=2048)["text"].startswith("MIP level 1 (2048x2048) of 4096x4096: GPU "
+                                             "MAX_TEXTURE_SIZE 2048;")
+    lean = plan(mib=1024)
+    assert (lean["level"], lean["limitedBy"]) == (1, "memory")
+    assert lean["text"] == ("MIP level 1 (2048x2048) of 4096x4096: level 0 would take 1024 "
+                            "MiB, over the texture budget of 1024 MiB (?texture-memory-mib); "
+                            "this level takes 256 MiB")
+    assert plan(shared=2)["level"] == 1
+    assert plan(kind="float")["level"] == 1
+    assert plan(mib=4096, kind="float")["level"] == 0
+    message = page.evaluate(
+        "(m) => { try { window.stafView.planTextures(m, {maxTextureSize: 512, "
+        "gpuMaxTextureSize: 16384, budgetMiB: 1536, budgetBytes: 2 ** 30, shared: 1}); } "
+        "catch (exc) { return exc.message; } }", manifest)
+    assert message.startswith("textures/Kd_phi.exr: 1024x1 texels, more than MAX_TEXTURE_SIZE "
+                              "512 (?max-texture-size; the GPU's 16384)")
+    assert not errors
+    page.close()
 
 
 def test_errors_a_user_can_hit(published, browser, tmp_path):

@@ -7,7 +7,8 @@
 // handle for scripts and tests: `ready` (a promise), `draw()`, `state`, `timing()`,
 // `loadMs` (to the first frame finished) and `loadSteps`: asset.json fetched and parsed,
 // the GL contexts and display passes, the binary files fetched and uploaded, the first
-// view's program compiled and linked, its first frame drawn.
+// view's program compiled and linked, its first frame drawn; `textures`: per version
+// the MIP level its maps start at and why (planTextures, itself there for scripts).
 "use strict";
 
 const $ = (id) => document.getElementById(id);
@@ -141,27 +142,197 @@ const FORMATS = {
   float: { 1: ["R32F", "RED"], 2: ["RG32F", "RG"], 3: ["RGB32F", "RGB"], 4: ["RGBA32F", "RGBA"] },
 };
 
-// A texture entry of asset.json (every level as stored), filtered linearly when `linear`
-// (else nearest: float textures without OES_texture_float_linear, OCIO's nearest tables).
-function uploadTexture(gl, info, bytes, linear) {
+// A texture's levels as typed arrays of its file's bytes: `[w, h, data]` each.
+function storedLevels(info, bytes) {
+  return info.levels.map(([w, h, offset, length]) => [w, h, info.type === "half"
+    ? new Uint16Array(bytes, offset, length / 2) : new Float32Array(bytes, offset, length / 4)]);
+}
+
+// Level `k` of a labels map as the nearest texel of level 0: the stored coarser levels
+// average neighbouring labels into a label of neither set.
+function nearestLevel(info, [w, h, data], k) {
+  const lw = Math.max(1, w >> k);
+  const lh = Math.max(1, h >> k);
+  const c = info.channels;
+  const mid = (1 << k) >> 1;
+  const out = new data.constructor(lw * lh * c);
+  for (let y = 0; y < lh; y++) {
+    const row = Math.min((y << k) + mid, h - 1) * w;
+    for (let x = 0; x < lw; x++) {
+      const from = (row + Math.min((x << k) + mid, w - 1)) * c;
+      for (let ch = 0; ch < c; ch++) out[(y * lw + x) * c + ch] = data[from + ch];
+    }
+  }
+  return [lw, lh, out];
+}
+
+// `levels` (`[w, h, data]`, the finest first) as one texture, its level 0 the first: the
+// STAF nodes take a level's size from level 0's, so a chain that starts lower stays
+// consistent. Filtered linearly when `linear` (else nearest: float textures without
+// OES_texture_float_linear, OCIO's nearest tables).
+function uploadLevels(gl, info, levels, linear) {
   const texture = gl.createTexture();
   gl.bindTexture(gl.TEXTURE_2D, texture);
   gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
   const [internal, format] = FORMATS[info.type][info.channels];
   const type = info.type === "half" ? gl.HALF_FLOAT : gl.FLOAT;
-  info.levels.forEach(([w, h, offset, length], level) => {
-    const data = info.type === "half" ? new Uint16Array(bytes, offset, length / 2)
-      : new Float32Array(bytes, offset, length / 4);
+  levels.forEach(([w, h, data], level) => {
     gl.texImage2D(gl.TEXTURE_2D, level, gl[internal], w, h, 0, gl[format], type, data);
   });
-  const mips = info.levels.length > 1;
-  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAX_LEVEL, info.levels.length - 1);
+  const mips = levels.length > 1;
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAX_LEVEL, levels.length - 1);
   gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, linear
     ? (mips ? gl.LINEAR_MIPMAP_LINEAR : gl.LINEAR) : (mips ? gl.NEAREST_MIPMAP_NEAREST : gl.NEAREST));
   gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, linear ? gl.LINEAR : gl.NEAREST);
   gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
   gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
   return texture;
+}
+
+// A texture entry of asset.json, every level as stored.
+function uploadTexture(gl, info, bytes, linear) {
+  return uploadLevels(gl, info, storedLevels(info, bytes), linear);
+}
+
+// ------------------------------------------------------------------ texture level choice
+// GPU memory the page lets textures take, in MiB, shared evenly by the versions drawn
+// (each a WebGL context of its own on the same GPU). WebGL cannot ask how much memory a
+// GPU has, and a browser that runs out loses the context (a blank canvas) rather than
+// failing an upload; 1536 MiB holds a studio asset (4096^2 half-float maps, 1024 MiB with
+// their MIP chains) whole and leaves a 4 GiB GPU room for the browser and the desktop.
+// ?texture-memory-mib=N lowers it, never raises it.
+const TEXTURE_MEMORY_MIB = 1536;
+
+// Bytes a texel takes on the GPU: 3-channel float formats are held as 4 (D3D11 and
+// Metal, under ANGLE, have no 3-channel float formats; most native drivers pad too).
+function texelBytes(info) {
+  return (info.channels === 3 ? 4 : info.channels) * (info.type === "half" ? 2 : 4);
+}
+
+function levelsBytes(info, levels) {
+  return levels.reduce((sum, [w, h]) => sum + w * h * texelBytes(info), 0);
+}
+
+function mib(bytes) {
+  const m = bytes / 2 ** 20;
+  return m >= 100 ? m.toFixed(0) : m >= 1 ? m.toFixed(1) : String(Number(m.toPrecision(2)));
+}
+
+// How the network reads each of the asset's textures: "map" (a factor map, filtered
+// across its MIP chain: it may start at a coarser level), "curve" (phi, N x 1 samples
+// read at level 0 only: a coarser level would move them in time) or "labels" (curve-set
+// labels: level 0's nearest texel).
+function textureRoles(manifest) {
+  const roles = {};
+  for (const [key, info] of Object.entries(manifest.textures)) {
+    roles[key] = info.levels[0][1] === 1 ? "curve" : "map";
+  }
+  for (const view of Object.values(manifest.views)) {
+    for (const u of view.uniforms) {
+      if (u.type !== "filename" || !(u.value in roles)) continue;
+      const input = (u.path || "").split("/").pop();
+      if (input === "phi") roles[u.value] = "curve";
+      else if (input === "labels") roles[u.value] = "labels";
+    }
+  }
+  return roles;
+}
+
+// The sizes of a map's levels uploaded from level `k` down: the stored chain's, or one
+// level of level 0's nearest texels for labels (and a map stored without a chain).
+function mapLevels(info, role, k) {
+  if (role === "labels" || info.levels.length === 1) {
+    return [[Math.max(1, info.levels[0][0] >> k), Math.max(1, info.levels[0][1] >> k)]];
+  }
+  return info.levels.slice(Math.min(k, info.levels.length - 1));
+}
+
+// The finest MIP level at which all of an asset's maps are at most `maxTextureSize` on a
+// side and every texture the renderer uploads fits `budgetBytes`; one level for all the
+// maps, so that they keep one resolution (the STAF nodes read A, D, R and O at one
+// coordinate). Curves, the environment and OCIO's tables go whole. Limits: `{
+// maxTextureSize, gpuMaxTextureSize, budgetBytes, budgetMiB, shared }`.
+function planTextures(manifest, limits) {
+  const { maxTextureSize, gpuMaxTextureSize, budgetBytes } = limits;
+  const roles = textureRoles(manifest);
+  const sizeText = maxTextureSize < gpuMaxTextureSize
+    ? `MAX_TEXTURE_SIZE ${maxTextureSize} (?max-texture-size; the GPU's ${gpuMaxTextureSize})`
+    : `GPU MAX_TEXTURE_SIZE ${gpuMaxTextureSize}`;
+  const notes = [];
+  if (limits.shared > 1) {
+    notes.push(`${mib(limits.budgetMiB * 2 ** 20)} MiB for ${limits.shared} versions`);
+  }
+  if (limits.budgetMiB < TEXTURE_MEMORY_MIB) notes.push("?texture-memory-mib");
+  const budgetText = `${mib(budgetBytes)} MiB${notes.length ? ` (${notes.join("; ")})` : ""}`;
+  const whole = [
+    ...Object.entries(manifest.textures).filter(([key]) => roles[key] === "curve"),
+    ...Object.entries(manifest.environment).map(([key, info]) => [`environment ${key}`, info]),
+    ...(manifest.display ? manifest.display.textures : []).map((t) => [`OCIO ${t.sampler}`, t]),
+  ];
+  let fixed = 0;
+  for (const [name, info] of whole) {
+    const [w, h] = info.levels[0];
+    if (Math.max(w, h) > maxTextureSize) {
+      throw new ViewError(`${name}: ${w}x${h} texels, more than ${sizeText}; it is not ` +
+        "a map the page can draw from a coarser MIP level");
+    }
+    fixed += levelsBytes(info, info.levels);
+  }
+  const maps = Object.entries(manifest.textures).filter(([key]) => roles[key] !== "curve");
+  const count = Math.max(1, ...maps.map(([, info]) => info.levels.length));
+  const levels = (key, k) => mapLevels(manifest.textures[key], roles[key], k);
+  // The largest map names the resolution said (the asset's maps share one size).
+  const area = ([, info]) => info.levels[0][0] * info.levels[0][1];
+  const reference = maps.reduce((a, b) => (!a || area(b) > area(a) ? b : a), null);
+  const [fullWidth, fullHeight] = reference ? reference[1].levels[0] : [0, 0];
+  let previous = null;
+  for (let k = 0; k < count; k++) {
+    let bytes = fixed;
+    let fits = true;
+    for (const [key, info] of maps) {
+      const chain = levels(key, k);
+      if (Math.max(chain[0][0], chain[0][1]) > maxTextureSize) fits = false;
+      bytes += levelsBytes(info, chain);
+    }
+    const [width, height] = reference ? levels(reference[0], k)[0] : [0, 0];
+    const plan = { level: k, width, height, fullWidth, fullHeight, bytes, budgetBytes,
+      maxTextureSize, gpuMaxTextureSize, roles, limitedBy: previous && previous.by };
+    if (!fits) {
+      previous = { by: "MAX_TEXTURE_SIZE", level: k, bytes };
+      continue;
+    }
+    if (bytes > budgetBytes) {
+      previous = { by: "memory", level: k, bytes };
+      continue;
+    }
+    if (k === 0) {
+      plan.text = `full resolution ${width}x${height} (fits: ${sizeText}, ${mib(bytes)} MiB ` +
+        `of ${budgetText})`;
+    } else {
+      plan.text = `MIP level ${k} (${width}x${height}) of ${fullWidth}x${fullHeight}: ` +
+        (previous.by === "MAX_TEXTURE_SIZE" ? sizeText
+          : `level ${previous.level} would take ${mib(previous.bytes)} MiB, over the ` +
+            `texture budget of ${budgetText}`) + `; this level takes ${mib(bytes)} MiB`;
+    }
+    return plan;
+  }
+  throw new ViewError(`${manifest.asset} ${manifest.asset_version}: no MIP level of its ` +
+    "textures fits: even the coarsest, with the curves and the environment whole, " +
+    (previous.by === "MAX_TEXTURE_SIZE" ? `is larger than ${sizeText}`
+      : `takes ${mib(previous.bytes)} MiB, over the texture budget of ${budgetText}`));
+}
+
+// The URL's lower limits: ?max-texture-size=N (texels) and ?texture-memory-mib=N, for
+// a GPU smaller than it says and for tests; neither raises what the GPU or the page allow.
+function textureLimits(params) {
+  const limit = (name) => {
+    const text = params.get(name);
+    if (text === null) return Infinity;
+    const value = Number(text);
+    if (!(value > 0)) throw new ViewError(`?${name}=${text}: not a positive number`);
+    return value;
+  };
+  return { maxTextureSize: limit("max-texture-size"), budgetMiB: limit("texture-memory-mib") };
 }
 
 function numbers(text) { return text.split(",").map(Number); }
@@ -191,13 +362,30 @@ class Renderer {
     }
   }
 
+  // Which MIP level the asset's maps start at on this GPU (planTextures), before any
+  // file is fetched: a page that cannot hold the asset says so without downloading it.
+  planTextures(limits, shared) {
+    const gpu = this.gl.getParameter(this.gl.MAX_TEXTURE_SIZE);
+    const budgetMiB = Math.min(TEXTURE_MEMORY_MIB, limits.budgetMiB);
+    this.plan = planTextures(this.manifest, {
+      maxTextureSize: Math.min(gpu, limits.maxTextureSize), gpuMaxTextureSize: gpu, budgetMiB,
+      budgetBytes: (budgetMiB * 2 ** 20) / shared, shared,
+    });
+    return this.plan;
+  }
+
   async load() {
     const gl = this.gl;
     const m = this.manifest;
     const url = (u) => this.base + u;
+    const { level, roles } = this.plan;
     this.textures = {};
     const loads = Object.entries(m.textures).map(async ([key, info]) => {
-      this.textures[key] = uploadTexture(gl, info, await fetchBytes(url(info.url)),
+      const stored = storedLevels(info, await fetchBytes(url(info.url)));
+      const levels = roles[key] === "curve" ? stored
+        : roles[key] === "labels" || stored.length === 1 ? [nearestLevel(info, stored[0], level)]
+          : stored.slice(Math.min(level, stored.length - 1));
+      this.textures[key] = uploadLevels(gl, info, levels,
         info.type === "half" || this.floatLinear);
     });
     const env = Object.entries(m.environment).map(async ([key, info]) => {
@@ -455,6 +643,12 @@ async function main() {
       `${manifest.compare.asset_version}`;
     renderers.push(new Renderer($("compare-canvas"), manifest.compare, ""));
   }
+  const limits = textureLimits(params);
+  window.stafView.textures = renderers.map((r) => r.planTextures(limits, renderers.length));
+  const texts = window.stafView.textures.map((plan) => plan.text);
+  const texturesText = `textures: ${texts.every((t) => t === texts[0]) ? texts[0]
+    : texts.map((t, k) => `${[manifest, manifest.compare][k].asset_version}: ${t}`).join("; ")}`;
+  $("status").textContent = `loading… ${texturesText}`;
   const prepared = performance.now() - started;
   await Promise.all(renderers.map((r) => r.load()));
   const uploaded = performance.now() - started;
@@ -567,10 +761,10 @@ async function main() {
     manifestMs: fetched, contextMs: prepared - fetched, filesMs: uploaded - prepared,
     shaderMs: compiled - uploaded, firstFrameMs: loaded - compiled,
   };
-  $("status").textContent = `loaded in ${(loaded / 1000).toFixed(2)} s`;
+  $("status").textContent = `loaded in ${(loaded / 1000).toFixed(2)} s; ${texturesText}`;
 }
 
-window.stafView = { frames: 0, error: null };
+window.stafView = { frames: 0, error: null, planTextures };
 window.stafView.ready = main().catch((exc) => {
   showError(exc instanceof ViewError ? exc.message : `the page failed: ${exc.message}`);
 });
