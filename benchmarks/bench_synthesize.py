@@ -31,35 +31,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _process import run_staf
+
 ROOT = Path(__file__).resolve().parents[1]
 BASELINE = "7ebb809"
-
-
-def _staf(code: Path, *args: str) -> tuple[float, float]:
-    """Run ``python -m pipeline ARGS`` from checkout ``code``: wall seconds and peak RSS
-    (MiB) of that process."""
-    env = {**os.environ, "PYTHONPATH": str(code)}
-    start = time.perf_counter()
-    child = subprocess.Popen([sys.executable, "-m", "pipeline", *args], cwd=code, env=env,
-                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(child.pid, 0)
-    seconds = time.perf_counter() - start
-    stderr = child.stderr.read().decode()
-    child.stderr.close()
-    child.returncode = os.waitstatus_to_exitcode(status)
-    if child.returncode:
-        raise SystemExit(f"staf {' '.join(args)} from {code} failed:\n{stderr[-2000:]}")
-    return seconds, usage.ru_maxrss / 1024
 
 
 def _statistics(model_dir: Path) -> dict:
@@ -121,9 +105,9 @@ def main(argv=None) -> int:
         for size_in, size_out in cases:
             tsv, model = work / f"tsv{size_in}", work / f"model{size_in}"
             if not model.exists():
-                _staf(ROOT, "synth", "--process", "rusting", "--size", str(size_in),
-                      "--frames", str(args.frames), "--out", str(tsv))
-                _staf(ROOT, "fit", "staf", str(tsv), "--out", str(model))
+                run_staf(ROOT, "synth", "--process", "rusting", "--size", str(size_in),
+                         "--frames", str(args.frames), "--out", str(tsv))
+                run_staf(ROOT, "fit", "staf", str(tsv), "--out", str(model))
             reference = _statistics(model)
             row = {"input": size_in, "output": size_out, "frames": args.frames}
             codes = [("today", ROOT)]
@@ -132,9 +116,9 @@ def main(argv=None) -> int:
             for name, code in codes:
                 out = work / f"synth-{name}"
                 shutil.rmtree(out, ignore_errors=True)
-                seconds, peak = _staf(code, "edit", "synthesize", str(model), "--size",
-                                      f"{size_out}x{size_out}", "--seed", "1", "--out",
-                                      str(out))
+                seconds, peak = run_staf(code, "edit", "synthesize", str(model),
+                                         "--size", f"{size_out}x{size_out}", "--seed", "1",
+                                         "--out", str(out))
                 report = json.loads((out / "edit_report.json").read_text())
                 row[name] = {"seconds": seconds, "peak_rss_mib": peak,
                              "seam_jump_ratio": report["seam_jump_ratio"],
@@ -144,8 +128,8 @@ def main(argv=None) -> int:
                 if args.publish:
                     root = work / f"assets-{name}"
                     shutil.rmtree(root, ignore_errors=True)
-                    seconds, peak = _staf(code, "publish", str(out), "--name", "synth",
-                                          "--root", str(root))
+                    seconds, peak = run_staf(code, "publish", str(out), "--name",
+                                             "synth", "--root", str(root))
                     version = root / "synth" / "v001"
                     row[name]["publish"] = {
                         "seconds": seconds, "peak_rss_mib": peak,
