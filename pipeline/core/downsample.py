@@ -93,9 +93,12 @@ def _parameter_at(model: StafModel, k: int, t: float, rows=slice(None)) -> np.nd
     return model.A[rows, :, k] * model.phi_values(k, tp) + model.D[rows, :, k]
 
 
-#: Coarse texels x times a band of Eq. 6 solves reads at most (float64): a 4096^2
-#: model's level 1 at 61 times, whole, was 2 GB of targets in one solve.
-BAND_VALUES = 1 << 23
+#: Coarse texels x times a band of Eq. 6 solves reads at most: a 4096^2 model's level 1
+#: at 61 times, whole, was 2 GB of targets in one solve (and a band's work arrays are
+#: several times its targets).
+BAND_VALUES = 1 << 21
+#: Fine rows evaluated at once when averaging into the levels.
+FINE_ROWS = 256
 
 
 def _bands(n_rows: int, values_per_row: int):
@@ -144,16 +147,24 @@ def fit_downsampled(model: StafModel, shapes, times=FIT_TIMES, *,
             for h, w in shapes]
     H, W = model.shape
     weights = [(footprint_weights(H, h), footprint_weights(W, w)) for h, w in shapes]
+    # The fine rows a time is evaluated in at once, and each level's row weights on them.
+    chunks = [slice(r0, min(H, r0 + FINE_ROWS)) for r0 in range(0, H, FINE_ROWS)]
+    chunk_weights = [[rows_w[:, rows] for rows in chunks] for rows_w, _ in weights]
     for k in range(N_PARAMETERS):
         # The footprint averages of every level, a time at a time from one evaluation of
-        # the fine model: the fine stack of every time (8 GB in float64 at 4096^2) is
-        # never held, only the coarse targets, in float32 (what the model evaluates in).
+        # the fine model, in chunks of rows: the fine stack of every time (8 GB in float64
+        # at 4096^2) is never held, nor one time's whole map and its temporaries, only
+        # the coarse targets, in float32 (what the model evaluates in).
         targets = [np.empty((h * w, times.size), np.float32) for h, w in shapes]
         for j, t in enumerate(times):
-            fine = _parameter_at(model, k, float(t))
-            for target, level_weights in zip(targets, weights, strict=True):
-                target[:, j] = _weighted_average(fine, *level_weights).reshape(-1)
-        del fine
+            across = [np.zeros((h, W)) for h, _ in shapes]  # row-weighted sums, (h, W)
+            for c, rows in enumerate(chunks):
+                fine = _parameter_at(model, k, float(t), rows).astype(np.float64)
+                for total, level in zip(across, chunk_weights, strict=True):
+                    total += level[c] @ fine
+            for target, total, (_, cols_w) in zip(targets, across, weights, strict=True):
+                target[:, j] = (cols_w @ total.T).T.reshape(-1)
+        del across, fine
         spread = float(targets[0].max() - targets[0].min()) or 1.0
         w_prior = prior_weight * spread**2
         for level, (shape, (rows_w, cols_w)) in enumerate(zip(shapes, weights, strict=True)):
@@ -226,15 +237,21 @@ def levels_error(model: StafModel, levels, times=CHECK_TIMES) -> list[dict]:
     H, W = model.shape
     weights = [(footprint_weights(H, coarse.shape[0]), footprint_weights(W, coarse.shape[1]))
                for coarse in levels]
-    for k, name in enumerate(PARAMETER_NAMES):  # a parameter at a time: 4K fits in memory
-        fine = [_parameter_at(model, k, float(t)) for t in times]
-        span = max(float(f.max()) for f in fine) - min(float(f.min()) for f in fine) or 1.0
-        for errors, coarse, level_weights in zip(out, levels, weights, strict=True):
-            sq, worst = 0.0, 0.0
-            for t, f in zip(times, fine, strict=True):
-                err = _parameter_at(coarse, k, float(t)) - _weighted_average(f, *level_weights)
-                sq += float(np.sum(err**2))
-                worst = max(worst, float(np.abs(err).max()))
-            errors[name] = {"rms": float(np.sqrt(sq / (len(fine) * err.size)) / span),
-                            "max": worst / span}
+    for k, name in enumerate(PARAMETER_NAMES):
+        # A time at a time, the range too: a 4096^2 model's fine evaluations at a shot's
+        # 64 times were 4 GB held at once.
+        low, high = np.inf, -np.inf
+        sq, worst = [0.0] * len(levels), [0.0] * len(levels)
+        for t in times:
+            fine = _parameter_at(model, k, float(t))
+            low, high = min(low, float(fine.min())), max(high, float(fine.max()))
+            for i, (coarse, level_weights) in enumerate(zip(levels, weights, strict=True)):
+                err = _parameter_at(coarse, k, float(t)) - _weighted_average(fine, *level_weights)
+                sq[i] += float(np.sum(err**2))
+                worst[i] = max(worst[i], float(np.abs(err).max()))
+        span = high - low or 1.0
+        for i, (errors, coarse) in enumerate(zip(out, levels, strict=True)):
+            errors[name] = {"rms": float(np.sqrt(sq[i] / (len(times) * coarse.A[..., k].size))
+                                         / span),
+                            "max": worst[i] / span}
     return out

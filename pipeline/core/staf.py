@@ -246,27 +246,32 @@ class StafModel:
         parameter is shared by all sets. The gauge of a model in this gauge is
         itself, bit for bit.
         """
-        A, D = self.A.astype(np.float64), self.D.astype(np.float64)
-        R, O = self.R.astype(np.float64), self.O.astype(np.float64)
+        maps = {key: np.empty_like(getattr(self, key)) for key in "ADRO"}
         sets = [list(c) for c in self.curve_sets]
         labels = self.label_map()
+        # A parameter at a time in float64, stored in float32 as it goes: the whole maps
+        # in float64 beside the model's were 4 GB at 4096^2.
         for k in range(N_PARAMETERS):
-            top = float(R[..., k].max())
+            A, D = self.A[..., k].astype(np.float64), self.D[..., k].astype(np.float64)
+            R, O = self.R[..., k].astype(np.float64), self.O[..., k].astype(np.float64)
+            top = float(R.max())
             scale = 2.0 ** np.ceil(np.log2(top)) * (1 - 2.0**-11) / top
-            R[..., k] *= scale
-            O[..., k] *= scale
+            R *= scale
+            O *= scale
             for c, curves in enumerate(sets):
-                member = labels == c
+                member = labels == c if len(sets) > 1 else slice(None)
                 samples = curves[k].samples
                 lo, hi = float(samples.min()), float(samples.max())
                 if hi > lo:
-                    D[member, k] += A[member, k] * lo
-                    A[member, k] *= hi - lo
+                    D[member] += A[member] * lo
+                    A[member] *= hi - lo
                     # clipped: rounding leaves -1e-17 where the curve is lowest
                     samples = np.clip((samples - lo) / (hi - lo), 0.0, 1.0)
                 j0, j1 = curves[k].domain
                 curves[k] = PhiCurve((j0 * scale, j1 * scale), samples)
-        return replace(self, A=A, D=D, R=R, O=O, phi=tuple(sets[0]),
+            for key, value in (("A", A), ("D", D), ("R", R), ("O", O)):
+                maps[key][..., k] = value
+        return replace(self, **maps, phi=tuple(sets[0]),
                        extra_phi=tuple(tuple(c) for c in sets[1:]))
 
     # ------------------------------------------------------------------ I/O

@@ -259,8 +259,9 @@ def publish(model_dir: str | os.PathLike, name: str, root: str | os.PathLike, *,
         The staged version does not validate (no version; a failure report).
     """
     check_name(name)
-    model = StafModel.read(model_dir)  # validates the model before anything is written
-    return _run_steps(collect(model, Path(model_dir), Path(root) / name, name,
+    # Read (and so validated) before anything is written; held by the steps alone.
+    return _run_steps(collect(StafModel.read(model_dir), Path(model_dir), Path(root) / name,
+                              name,
                               for_scene=for_scene, resolution=resolution,
                               preview_keyframes=preview_keyframes,
                               preview_size=preview_size, display_budget=display_budget,
@@ -479,6 +480,9 @@ def extract(collected: Collected, staging: Path) -> Extracted:
     and manifest."""
     model = collected.model if collected.in_texture_gauge else \
         collected.model.texture_gauge()
+    # The gauge predicts what the paper's did, which no later step needs: both at once
+    # were 1.3 GB more at 4096^2.
+    collected.model, collected.in_texture_gauge = model, True
     tex_dir = staging / "textures"
     tex_dir.mkdir()
     textures: dict[str, dict[str, str]] = {}

@@ -441,7 +441,8 @@ class _Trials:
                       and t.bytes <= LOSSY_SHARE * lossless.bytes]
             if within:
                 out[group, factor] = min(within, key=lambda t: t.bytes)
-            elif lossless.encoding.display_error <= share or lossless.encoding == EXACT:
+            elif lossless.encoding.display_error <= share or \
+                    lossless.encoding.mantissa_bits == FLOAT_BITS:
                 out[group, factor] = lossless
             else:  # the parameter budget's rounding shows: keep every bit
                 exact = [t for t in trials if t.encoding.mantissa_bits == FLOAT_BITS]
@@ -502,10 +503,9 @@ def choose_encodings(model, *, budget: float = ERROR_BUDGET,
                 stored[factor][:, list(PARAMETER_GROUPS[group])] = trial.values
             whole = de.summary(sensitivity.rendered_error(ref.parameters(stored)))
             # Over the budget (errors that add rather than cancel): smaller shares, down
-            # to where every texture is lossless.
-            if whole[f"p{de.PERCENTILE:g}"] <= display_budget or not any(
-                    t.encoding.lossy or t.encoding.mantissa_bits < HALF_BITS
-                    for t in chosen.values()):
+            # to where every texture is exact if need be.
+            if whole[f"p{de.PERCENTILE:g}"] <= display_budget or all(
+                    t.encoding.mantissa_bits == FLOAT_BITS for t in chosen.values()):
                 break
             share /= 2
         error = {name: ref.error(k, {f: stored[f][:, k] for f in FACTORS})

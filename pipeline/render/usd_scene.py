@@ -18,6 +18,7 @@ column-vector (``p' = M p``), the transpose, as Mitsuba and numpy use.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 
@@ -44,17 +45,28 @@ GREY = (0.18, 0.18, 0.18)  # unbound or unsupported surfaces: a mid grey diffuse
 @dataclasses.dataclass
 class Material:
     """A bound material. ``kind``: ``"staf"`` (the exact time-varying BRDF,
-    ``model`` set), ``"preview"`` (UsdPreviewSurface, ``params``) or ``"default"``.
+    :attr:`model`), ``"preview"`` (UsdPreviewSurface, ``params``) or ``"default"``.
 
     ``time_attribute`` is the ``Usd.Attribute`` that produces the material's
     ``inputs:staf:time`` (through connections), or None when nothing authors it.
+    ``reader``: reads the model from the material's textures, on first use of
+    :attr:`model`.
     """
 
     path: str
     kind: str
-    model: StafModel | None = None
     time_attribute: object = None
     params: dict = dataclasses.field(default_factory=dict)
+    reader: Callable[[], StafModel] | None = dataclasses.field(default=None, repr=False)
+    _model: StafModel | None = dataclasses.field(default=None, repr=False)
+
+    @property
+    def model(self) -> StafModel | None:
+        """The STAF model, read when first asked for: Storm reads the textures itself,
+        and a 4096^2 asset's were 12 s of its first frame read here for nothing."""
+        if self._model is None and self.reader is not None:
+            self._model = self.reader()
+        return self._model
 
     def staf_time(self, code: float) -> float:
         """The material's global time at USD time ``code`` (0 when unauthored)."""
@@ -331,7 +343,7 @@ def _read_light(prim, code, world, warnings, packaged) -> Light | None:
 def _read_material(material_prim, code, warnings, packaged) -> Material:
     from pxr import UsdShade
 
-    from ..core.shading.usd_material import read_material
+    from ..core.shading.usd_material import material_textures, read_material
 
     where = str(material_prim.GetPath())
     material = UsdShade.Material(material_prim)
@@ -341,8 +353,9 @@ def _read_material(material_prim, code, warnings, packaged) -> Material:
         if time_input:
             producing = time_input.GetValueProducingAttributes()
             source = producing[0] if producing else None
-        return Material(where, "staf", model=read_material(material_prim),
-                        time_attribute=source)
+        material_textures(material_prim)  # a texture that does not resolve: refused now
+        return Material(where, "staf", time_attribute=source,
+                        reader=lambda: read_material(material_prim))
     shader = material.ComputeSurfaceSource()[0]
     if shader and shader.GetIdAttr().Get() == "UsdPreviewSurface":
         params = {}

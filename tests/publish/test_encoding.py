@@ -277,3 +277,16 @@ def test_a_tighter_display_budget_costs_bytes_and_holds(rusting_128, tmp_path):
     model = make_truth("rusting", (8, 8), seed=1)
     with pytest.raises(ValueError, match="display budget"):
         choose_encodings(model, display_budget=-1)
+
+
+def test_a_budget_half_floats_cannot_keep_stores_floats_with_more_bits():
+    """Below what rounding to half costs in the image, the lossless choice itself is over
+    the budget: the shares halve until the textures that show it keep every bit."""
+    model = make_truth("rusting", (64, 64), seed=3).texture_gauge()
+    _, _, loose = choose_encodings(model, lossy=False)
+    assert loose["p99.9"] > 0.004  # what half floats cost here
+    encodings, _, tight = choose_encodings(model, display_budget=0.004)
+    assert tight["p99.9"] <= 0.004 and tight["share"] <= 0.002
+    chosen = [e for group in encodings.values() for e in group.values()]
+    assert any(e.mantissa_bits == 23 for e in chosen)
+    assert not any(e.lossy for e in chosen)

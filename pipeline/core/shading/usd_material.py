@@ -380,6 +380,34 @@ def open_asset(path: str | os.PathLike):
     return layer, stage, prim
 
 
+def _where(prim) -> str:
+    return f"{prim.GetStage().GetRootLayer().identifier}:{prim.GetPath()}"
+
+
+def material_textures(prim) -> dict[tuple[str, str], str]:
+    """``{(group, factor): resolved path}`` of one material's factor textures, read
+    from nothing but the stage: what a renderer that reads the textures itself (Storm)
+    checks before it draws.
+
+    Raises
+    ------
+    InputError
+        When the prim lacks the API or a texture does not resolve.
+    """
+    where = _where(prim)
+    if not prim.HasAPI(API_NAME):
+        raise InputError(f"{where}: not a material with {API_NAME}")
+    paths = {}
+    for group in GROUPS:
+        for factor in FACTORS:
+            asset = prim.GetAttribute(f"staf:{group}:{factor}").Get()
+            if asset is None or not asset.resolvedPath:
+                raise InputError(f"{where}: staf:{group}:{factor} does not resolve "
+                                 f"({asset.path if asset else 'unset'})")
+            paths[group, factor] = asset.resolvedPath
+    return paths
+
+
 def read_material(prim, *, source: str | None = None) -> StafModel:
     """The STAF model of one material prim with the TimeVaryingMaterial API.
 
@@ -393,17 +421,10 @@ def read_material(prim, *, source: str | None = None) -> StafModel:
     """
     from ..times import TimeInfo
 
-    where = f"{prim.GetStage().GetRootLayer().identifier}:{prim.GetPath()}"
-    if not prim.HasAPI(API_NAME):
-        raise InputError(f"{where}: not a material with {API_NAME}")
-    maps = {f: [] for f in FACTORS}
-    for group, ks in GROUPS.items():
-        for factor in maps:
-            asset = prim.GetAttribute(f"staf:{group}:{factor}").Get()
-            if asset is None or not asset.resolvedPath:
-                raise InputError(f"{where}: staf:{group}:{factor} does not resolve "
-                                 f"({asset.path if asset else 'unset'})")
-            maps[factor].append(_read_texture(asset.resolvedPath, len(ks)))
+    where = _where(prim)
+    paths = material_textures(prim)
+    maps = {f: [_read_texture(paths[group, f], len(ks)) for group, ks in GROUPS.items()]
+            for f in FACTORS}
     phi = _read_curves(prim, "staf:")
     shapes = {a.shape[:2] for m in maps.values() for a in m}
     if len(shapes) != 1:
@@ -458,4 +479,5 @@ def _read_curve_sets(prim, where: str, shape) -> dict:
 
 
 __all__ = ["NETWORK_VARIANTS", "curve_set_prefix", "define_material",
-           "read_asset", "read_material", "select_network", "texture_color_space"]
+           "material_textures", "read_asset", "read_material", "select_network",
+           "texture_color_space"]
