@@ -663,3 +663,35 @@ staf_eq6_screen(int64_t *next, int64_t n_pix, int64_t chunk, const double *value
     free(work);
     return 0;
 }
+
+/* One parameter of a STAF model at global time t, A phi(R t - O) + D (phi clamps its
+ * argument to J, as phi_eval4; the value itself is not clamped), for the pixels this
+ * thread claims of [0, n_pix) (claim). The factors are float32 rows of `stride` values,
+ * the parameter's first: pixel i's at [i * stride]; out (P,) double. In double from the
+ * factors on, for the sums of footprint averages it feeds (pipeline/core/downsample.py):
+ * NumPy's float32 lookup and its float64 copy were most of a 4096^2 MIP fit's time
+ * outside the solves. */
+int staf_evaluate(int64_t *next, int64_t n_pix, int64_t chunk, const float *A, const float *D,
+                  const float *R, const float *O, int64_t stride, double t,
+                  const double *samples, int64_t n_samples, double j0, double step,
+                  double *out)
+{
+    const double inv_step = 1.0 / step;
+    const int64_t last = n_samples - 1;
+    int64_t end;
+    for (int64_t first; (first = claim(next, n_pix, chunk, &end)) < n_pix;)
+        for (int64_t i = first; i < end; i++) {
+            const int64_t at = i * stride;
+            double x = ((double)R[at] * t - (double)O[at] - j0) * inv_step;
+            x = x > 0.0 ? x : 0.0; /* NaN to 0, as phi_eval4 */
+            double value;
+            if (x < (double)last) {
+                int64_t k = (int64_t)x;
+                value = samples[k] + (x - (double)k) * (samples[k + 1] - samples[k]);
+            } else {
+                value = samples[last];
+            }
+            out[i] = (double)A[at] * value + (double)D[at];
+        }
+    return 0;
+}

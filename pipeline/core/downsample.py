@@ -29,6 +29,7 @@ import numpy as np
 
 from .eq6 import solve_eq6
 from .errors import InputError
+from .kernels import run_pixels
 from .params import N_PARAMETERS, PARAMETER_NAMES
 from .staf import StafModel
 
@@ -67,10 +68,18 @@ def footprint_weights(n_fine: int, n_coarse: int):
 
 
 def footprint_average(maps: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """``(H, W, ...)`` maps averaged over the footprints of a ``shape`` grid: ``(h, w, ...)``."""
-    H, W = np.shape(maps)[:2]
-    return _weighted_average(maps, footprint_weights(H, shape[0]),
-                             footprint_weights(W, shape[1]))
+    """``(H, W, ...)`` maps (any real or boolean type) averaged over the footprints of a
+    ``shape`` grid: ``(h, w, ...)`` float32, each channel summed in float64 on its own
+    (a 4096^2 model's five-channel map whole in float64, with its transposes, was 1.4 GB
+    at the end of its MIP fit)."""
+    maps = np.asarray(maps)
+    H, W = maps.shape[:2]
+    weights = footprint_weights(H, shape[0]), footprint_weights(W, shape[1])
+    channels = maps.reshape(H, W, -1)
+    out = np.empty((*shape, channels.shape[2]), np.float32)
+    for c in range(channels.shape[2]):
+        out[..., c] = _weighted_average(channels[..., c], *weights)
+    return out.reshape(*shape, *maps.shape[2:])
 
 
 def _weighted_average(maps: np.ndarray, rows_weights, cols_weights) -> np.ndarray:
@@ -87,10 +96,21 @@ def _weighted_average(maps: np.ndarray, rows_weights, cols_weights) -> np.ndarra
 
 
 def _parameter_at(model: StafModel, k: int, t: float, rows=slice(None)) -> np.ndarray:
-    """``(H, W)`` parameter ``k`` of ``model`` at time ``t`` (of its ``rows`` only), not
-    clamped."""
-    tp = model.R[rows, :, k] * np.float32(t) - model.O[rows, :, k]
-    return model.A[rows, :, k] * model.phi_values(k, tp) + model.D[rows, :, k]
+    """``(H, W)`` float64 parameter ``k`` of ``model`` at time ``t`` (of its ``rows``, a
+    slice, only), not clamped: the compiled kernel for one curve set."""
+    if model.n_curves > 1:
+        tp = model.R[rows, :, k] * np.float32(t) - model.O[rows, :, k]
+        return (model.A[rows, :, k] * model.phi_values(k, tp)
+                + model.D[rows, :, k]).astype(np.float64)
+    # Rows of the (H, W, P) maps are contiguous: the kernel reads parameter k of each
+    # texel at a stride of P, from the k-th value on.
+    A, D, R, O = (getattr(model, key)[rows].reshape(-1)[k:] for key in "ADRO")
+    out = np.empty(model.A[rows].shape[:2])
+    curve = model.phi[k]
+    samples = np.ascontiguousarray(curve.samples, np.float64)
+    run_pixels("staf_evaluate", out.size, A, D, R, O, N_PARAMETERS, float(t), samples,
+               samples.size, float(curve.domain[0]), float(curve.step), out)
+    return out
 
 
 #: Coarse texels x times a band of Eq. 6 solves reads at most: a 4096^2 model's level 1
@@ -99,6 +119,12 @@ def _parameter_at(model: StafModel, k: int, t: float, rows=slice(None)) -> np.nd
 BAND_VALUES = 1 << 21
 #: Fine rows evaluated at once when averaging into the levels.
 FINE_ROWS = 256
+#: Levenberg-Marquardt runs per coarse texel: from the best of its five starts (the
+#: footprint's mean and its quarters' texels), ranked by their cost before any step.
+#: On a 256^2 rusting model with noisy R and O, three instead of five left every
+#: level's worst RMS error within 1.5% of itself (2.35e-2 against 2.32e-2 of the
+#: range at level 1) and its largest error the same, in 60% of the time.
+LM_STARTS = 3
 
 
 def _bands(n_rows: int, values_per_row: int):
@@ -147,56 +173,99 @@ def fit_downsampled(model: StafModel, shapes, times=FIT_TIMES, *,
             for h, w in shapes]
     H, W = model.shape
     weights = [(footprint_weights(H, h), footprint_weights(W, w)) for h, w in shapes]
-    # The fine rows a time is evaluated in at once, and each level's row weights on them.
     chunks = [slice(r0, min(H, r0 + FINE_ROWS)) for r0 in range(0, H, FINE_ROWS)]
-    chunk_weights = [[rows_w[:, rows] for rows in chunks] for rows_w, _ in weights]
     for k in range(N_PARAMETERS):
-        # The footprint averages of every level, a time at a time from one evaluation of
-        # the fine model, in chunks of rows: the fine stack of every time (8 GB in float64
-        # at 4096^2) is never held, nor one time's whole map and its temporaries, only
-        # the coarse targets, in float32 (what the model evaluates in).
-        targets = [np.empty((h * w, times.size), np.float32) for h, w in shapes]
-        for j, t in enumerate(times):
-            across = [np.zeros((h, W)) for h, _ in shapes]  # row-weighted sums, (h, W)
-            for c, rows in enumerate(chunks):
-                fine = _parameter_at(model, k, float(t), rows).astype(np.float64)
-                for total, level in zip(across, chunk_weights, strict=True):
-                    total += level[c] @ fine
-            for target, total, (_, cols_w) in zip(targets, across, weights, strict=True):
-                target[:, j] = (cols_w @ total.T).T.reshape(-1)
-        del across, fine
-        spread = float(targets[0].max() - targets[0].min()) or 1.0
-        w_prior = prior_weight * spread**2
-        for level, (shape, (rows_w, cols_w)) in enumerate(zip(shapes, weights, strict=True)):
-            ref_r = np.exp(_weighted_average(np.log(model.R[..., k]), rows_w, cols_w))
-            ref_o = _weighted_average(model.O[..., k], rows_w, cols_w)
-            quarters_y = _quarter_texels(H, shape[0])
-            quarters_x = _quarter_texels(W, shape[1])
-            for rows in _bands(shape[0], shape[1] * times.size):
-                texels = slice(rows.start * shape[1], rows.stop * shape[1])
-                target = targets[level][texels]
-                # Starts: the footprint's mean, and the texels at its quarters' centres (the
-                # average of texels that change at different times may follow one of them).
-                starts = [(ref_r[rows].reshape(-1), ref_o[rows].reshape(-1))] + [
-                    (model.R[..., k][iy[rows]][:, ix].reshape(-1),
-                     model.O[..., k][iy[rows]][:, ix].reshape(-1))
-                    for iy in quarters_y for ix in quarters_x]
-                res = solve_eq6(times, target, np.ones(target.shape, np.float32), model.phi[k],
-                                grid=0, starts=len(starts), init=starts,
-                                prior=(*starts[0], w_prior, w_prior))
-                for key, v in (("A", res.A), ("D", res.D), ("R", res.R), ("O", res.O)):
-                    maps[level][key][rows, :, k] = v.reshape(-1, shape[1])
-        del targets
+        # The weak prior's scale: the range the parameter's texels can take at any time
+        # (phi is clamped to its samples' range), known before any coarse row is solved.
+        low, high = model.phi[k].samples.min(), model.phi[k].samples.max()
+        a, d = model.A[..., k], model.D[..., k]
+        spread = float((d + np.maximum(a * low, a * high)).max()
+                       - (d + np.minimum(a * low, a * high)).min()) or 1.0
+        levels = [_Level(model, k, shape, level_weights, times, prior_weight * spread**2,
+                         maps[i]) for i, (shape, level_weights)
+                  in enumerate(zip(shapes, weights, strict=True))]
+        # The fine model a chunk of rows and a time at a time: the fine stack of every
+        # time (8 GB in float64 at 4096^2) is never held, nor a level's targets at every
+        # time (1 GB for level 1), only the rows that a chunk's footprints reach; each
+        # coarse row is solved once its footprint's last fine row has been averaged in.
+        for c, rows in enumerate(chunks):
+            for level in levels:
+                level.reach(rows)
+            for j, t in enumerate(times):
+                fine = _parameter_at(model, k, float(t), rows)
+                for level in levels:
+                    level.add(fine, j)
+            for level in levels:
+                level.solve_until(chunks[c + 1].start if c + 1 < len(chunks) else H)
     out = []
     for level, shape in enumerate(shapes):
         out.append(StafModel(
             **maps[level], phi=model.phi, time=model.time,
-            confidence=footprint_average(model.confidence, shape).astype(np.float32),
-            valid=footprint_average(model.valid.astype(np.float32), shape) > 0.5,
-            identifiable=footprint_average(model.identifiable.astype(np.float32), shape)
-            > 1 - 1e-6,
+            confidence=footprint_average(model.confidence, shape),
+            valid=footprint_average(model.valid, shape) > 0.5,
+            identifiable=footprint_average(model.identifiable, shape) > 1 - 1e-6,
             metadata={**(model.metadata or {}), "downsampled_from": list(model.shape)}))
     return out
+
+
+class _Level:
+    """One coarse level of :func:`fit_downsampled` for one parameter: the footprint
+    averages, at every time, of the coarse rows that the fine rows seen so far reach,
+    each row solved (Eq. 6) into ``maps`` once its footprint is complete."""
+
+    def __init__(self, model, k, shape, weights, times, w_prior, maps):
+        self.model, self.k, self.shape, self.times = model, k, shape, times
+        rows_w, self.cols_w = weights
+        self.rows_w = rows_w.copy()
+        self.rows_w.eliminate_zeros()
+        self.rows_w.sort_indices()
+        indptr, indices = self.rows_w.indptr, self.rows_w.indices
+        # The first and last fine row of each coarse row's footprint (both increasing).
+        self.first_fine, self.last_fine = indices[indptr[:-1]], indices[indptr[1:] - 1]
+        self.w_prior, self.maps = w_prior, maps
+        self.ref_r = np.exp(_weighted_average(np.log(model.R[..., k]), *weights))
+        self.ref_o = _weighted_average(model.O[..., k], *weights)
+        self.quarters = (_quarter_texels(model.shape[0], shape[0]),
+                         _quarter_texels(model.shape[1], shape[1]))
+        self.base = 0  # the first coarse row not solved yet; targets hold rows base..
+        self.targets = np.zeros((0, shape[1], times.size))  # summed in float64
+
+    def reach(self, fine_rows: slice) -> None:
+        """The coarse rows whose footprints ``fine_rows`` reach, with room for them."""
+        self.lo = int(np.searchsorted(self.last_fine, fine_rows.start))
+        self.hi = int(np.searchsorted(self.first_fine, fine_rows.stop))
+        self.chunk_w = self.rows_w[self.lo:self.hi, fine_rows]
+        more = self.hi - self.base - self.targets.shape[0]
+        if more > 0:
+            self.targets = np.concatenate(
+                [self.targets, np.zeros((more, *self.targets.shape[1:]))])
+
+    def add(self, fine: np.ndarray, j: int) -> None:
+        """Average a chunk's ``(rows, W)`` fine values at time ``j`` into its rows."""
+        part = self.cols_w @ (self.chunk_w @ fine).T                # (w, rows reached)
+        self.targets[self.lo - self.base:self.hi - self.base, :, j] += part.T
+
+    def solve_until(self, fine_row: int) -> None:
+        """Solve the coarse rows whose footprints end before fine row ``fine_row``."""
+        model, k, (_, w), times = self.model, self.k, self.shape, self.times
+        complete = int(np.searchsorted(self.last_fine, fine_row))
+        (qy0, qy1), quarters_x = self.quarters
+        for band in _bands(complete - self.base, w * times.size):
+            rows = slice(self.base + band.start, self.base + band.stop)
+            target = self.targets[band].reshape(-1, times.size).astype(np.float32)
+            # Starts: the footprint's mean, and the texels at its quarters' centres (the
+            # average of texels that change at different times may follow one of them).
+            starts = [(self.ref_r[rows].reshape(-1), self.ref_o[rows].reshape(-1))] + [
+                (model.R[..., k][iy[rows]][:, ix].reshape(-1),
+                 model.O[..., k][iy[rows]][:, ix].reshape(-1))
+                for iy in (qy0, qy1) for ix in quarters_x]
+            res = solve_eq6(times, target, np.ones(target.shape, np.float32), model.phi[k],
+                            grid=0, starts=min(LM_STARTS, len(starts)), init=starts,
+                            prior=(*starts[0], self.w_prior, self.w_prior))
+            for key, v in (("A", res.A), ("D", res.D), ("R", res.R), ("O", res.O)):
+                self.maps[key][rows, :, k] = v.reshape(-1, w)
+        self.targets = self.targets[complete - self.base:]
+        self.base = complete
 
 
 def _quarter_texels(n_fine: int, n_coarse: int) -> tuple[np.ndarray, np.ndarray]:
@@ -209,8 +278,7 @@ def _quarter_texels(n_fine: int, n_coarse: int) -> tuple[np.ndarray, np.ndarray]
 def box_downsampled(model: StafModel, shape) -> StafModel:
     """The model with each factor map averaged over the footprints (what box-filtered
     texture levels hold): the baseline :func:`fit_downsampled` is measured against."""
-    maps = {key: footprint_average(getattr(model, key), shape).astype(np.float32)
-            for key in "ADRO"}
+    maps = {key: footprint_average(getattr(model, key), shape) for key in "ADRO"}
     return StafModel(**maps, phi=model.phi, time=model.time, extra_phi=model.extra_phi)
 
 

@@ -368,7 +368,9 @@ def trim_model(model: StafModel, times, *, resolution: int | None = None):
                          "to a lower resolution is not supported yet (trim without "
                          "--resolution)")
     t0, t1 = float(times.min()), float(times.max())
-    A, D, R, O = (np.array(m, np.float64) for m in (model.A, model.D, model.R, model.O))
+    # Copies in float32, what the model stores (the folds below sum in float64): four
+    # float64 maps were 2.7 GB beside a 4096^2 model's 1.3 GB.
+    A, D, R, O = (np.array(m, np.float32) for m in (model.A, model.D, model.R, model.O))
     sets = [list(model.phi), *(list(curves) for curves in model.extra_phi)]
     labels = model.labels if model.n_curves > 1 else np.zeros(A.shape[:2])
     entries = []
@@ -378,19 +380,24 @@ def trim_model(model: StafModel, times, *, resolution: int | None = None):
     report = {"time_range": [t0, t1], "parameters": entries[0]}
     if model.n_curves > 1:
         report["curve_sets"] = entries[1:]
+    # The model's own confidence and masks (shared, not copied), and no other reference
+    # to the copies: a 4096^2 model brought to a shot's 1024^2 frees them once fitted.
     trimmed = StafModel(A, D, R, O, tuple(sets[0]), model.time,
+                        confidence=model.confidence, valid=model.valid,
+                        identifiable=model.identifiable,
                         metadata={**(model.metadata or {}), "trimmed_for": [t0, t1]},
                         labels=model.labels, extra_phi=tuple(tuple(c) for c in sets[1:]))
+    del A, D, R, O
     if resolution is not None:
         if resolution < 1:
             raise InputError(f"trim: resolution must be positive, got {resolution}")
-        factor = int(np.ceil(max(A.shape[:2]) / resolution))
+        factor = int(np.ceil(max(model.shape) / resolution))
         if factor > 1:
             # Coarse texels fitted to what the fine ones average to over the shot's times
             # (pipeline.core.downsample), not averaged factors through the curve.
             from ..core.downsample import fit_downsampled
 
-            shape = (-(-A.shape[0] // factor), -(-A.shape[1] // factor))
+            shape = (-(-model.shape[0] // factor), -(-model.shape[1] // factor))
             span = np.linspace(t0, t1, 33) if t1 - t0 > 1e-6 else t0 + np.array([-1e-3, 1e-3])
             trimmed = fit_downsampled(trimmed, [shape], span)[0]
             report["downsampled_by"] = factor
@@ -448,7 +455,7 @@ def _trim_set(curves: list, texels, A, D, R, O, t0: float, t1: float) -> dict:
             entry = {"J": [j0, j1], "samples": n}
             if constant:
                 # Constant over what the shot reaches: the value is A phi + D, a plain map.
-                D[texels, k] = A[texels, k] * float(kept[k].mean()) + D[texels, k]
+                D[texels, k] = A[texels, k] * np.float64(kept[k].mean()) + D[texels, k]
                 A[texels, k], R[texels, k], O[texels, k] = 0.0, 1.0, 0.0
                 curves[k] = PhiCurve((0.0, 1.0), np.zeros(2))
                 entry.update(folded=True, kept_samples=2)

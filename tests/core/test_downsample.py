@@ -107,8 +107,10 @@ def test_odd_sizes_and_extrapolated_times(rust):
 
 @pytest.mark.parametrize("shape", [(64, 48), (13, 7)])
 def test_levels_fitted_in_bands_are_the_levels_fitted_whole(monkeypatch, shape):
-    """Bands of a few coarse rows (what keeps a 4K model's solves within memory) give the
-    same maps, bit for bit, as one band of the whole level: every texel's fit is its own."""
+    """Bands of a few coarse rows, from the fine model a few rows at a time (what keeps a
+    4K model's fit within memory), give the same maps, bit for bit, as one band of the
+    whole level from the whole fine model: every texel's fit is its own, and a coarse
+    row's footprint average is the same sum wherever its fine rows are cut."""
     import pipeline.core.downsample as downsample
 
     model = make_truth("rusting", shape, seed=4)
@@ -117,6 +119,9 @@ def test_levels_fitted_in_bands_are_the_levels_fitted_whole(monkeypatch, shape):
     monkeypatch.setattr(downsample, "BAND_VALUES", (shape[1] // 2) * FIT_TIMES.size)
     assert len(list(downsample._bands(shape[0] // 2, (shape[1] // 2) * FIT_TIMES.size))) \
         == shape[0] // 2
+    # Three fine rows at a time: footprints cut across chunks at every level (odd ones
+    # partly, 13 rows into 6).
+    monkeypatch.setattr(downsample, "FINE_ROWS", 3)
     banded = mip_levels(model)
     for a, b in zip(whole, banded, strict=True):
         for key in "ADRO":
