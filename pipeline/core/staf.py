@@ -37,6 +37,16 @@ MODEL_VERSION = 1
 MAPS = ("A", "D", "R", "O")
 
 
+#: Texels a band of rows holds in the model's whole-map passes.
+BAND_TEXELS = 1 << 20
+
+
+def _row_bands(shape: tuple[int, int]):
+    """Slices of the rows of a ``shape`` map, bands of about :data:`BAND_TEXELS` texels."""
+    step = max(1, BAND_TEXELS // max(shape[1], 1))
+    return [slice(r0, min(shape[0], r0 + step)) for r0 in range(0, shape[0], step)]
+
+
 @dataclass
 class StafModel:
     """STAF factors of all five parameters.
@@ -249,28 +259,34 @@ class StafModel:
         maps = {key: np.empty_like(getattr(self, key)) for key in "ADRO"}
         sets = [list(c) for c in self.curve_sets]
         labels = self.label_map()
-        # A parameter at a time in float64, stored in float32 as it goes: the whole maps
-        # in float64 beside the model's were 4 GB at 4096^2.
         for k in range(N_PARAMETERS):
-            A, D = self.A[..., k].astype(np.float64), self.D[..., k].astype(np.float64)
-            R, O = self.R[..., k].astype(np.float64), self.O[..., k].astype(np.float64)
-            top = float(R.max())
+            top = float(self.R[..., k].max())
             scale = 2.0 ** np.ceil(np.log2(top)) * (1 - 2.0**-11) / top
-            R *= scale
-            O *= scale
-            for c, curves in enumerate(sets):
-                member = labels == c if len(sets) > 1 else slice(None)
+            ranges = []  # (lo, hi) of each set's curve, None where it is flat
+            for curves in sets:
                 samples = curves[k].samples
                 lo, hi = float(samples.min()), float(samples.max())
+                ranges.append((lo, hi) if hi > lo else None)
                 if hi > lo:
-                    D[member] += A[member] * lo
-                    A[member] *= hi - lo
                     # clipped: rounding leaves -1e-17 where the curve is lowest
                     samples = np.clip((samples - lo) / (hi - lo), 0.0, 1.0)
                 j0, j1 = curves[k].domain
                 curves[k] = PhiCurve((j0 * scale, j1 * scale), samples)
-            for key, value in (("A", A), ("D", D), ("R", R), ("O", O)):
-                maps[key][..., k] = value
+            # In float64 a band of rows at a time, stored in float32 as it goes: a
+            # parameter's four maps in float64 beside the two models were 0.5 GB at
+            # 4096^2, the whole maps 4 GB.
+            for rows in _row_bands(self.shape):
+                A, D = self.A[rows, :, k].astype(np.float64), self.D[rows, :, k].astype(np.float64)
+                R, O = self.R[rows, :, k].astype(np.float64), self.O[rows, :, k].astype(np.float64)
+                R *= scale
+                O *= scale
+                for c, span in enumerate(ranges):
+                    if span is not None:
+                        member = labels[rows] == c if len(sets) > 1 else slice(None)
+                        D[member] += A[member] * span[0]
+                        A[member] *= span[1] - span[0]
+                for key, value in (("A", A), ("D", D), ("R", R), ("O", O)):
+                    maps[key][rows, :, k] = value
         return replace(self, **maps, phi=tuple(sets[0]),
                        extra_phi=tuple(tuple(c) for c in sets[1:]))
 

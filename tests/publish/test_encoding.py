@@ -138,6 +138,22 @@ def test_the_texture_gauge_keeps_every_prediction_and_is_its_own_gauge(make):
         np.testing.assert_array_equal(getattr(again, f), getattr(gauged, f))
 
 
+@pytest.mark.parametrize("make", [lambda: make_truth("rusting", (10, 12), seed=7),
+                                  lambda: step_and_bump_truth((8, 10))])
+def test_the_texture_gauge_in_bands_of_rows_is_the_gauge_of_the_whole(make, monkeypatch):
+    """A 4K model's gauge works a band of rows at a time (memory): the same maps, bit for
+    bit, whatever the bands (here three rows a band, the last one shorter)."""
+    import pipeline.core.staf as staf
+
+    model = make()
+    whole = model.texture_gauge()
+    monkeypatch.setattr(staf, "BAND_TEXELS", 3 * model.shape[1] + 1)
+    assert len(staf._row_bands(model.shape)) == -(-model.shape[0] // 3)
+    banded = model.texture_gauge()
+    for f in "ADRO":
+        np.testing.assert_array_equal(getattr(banded, f), getattr(whole, f), err_msg=f)
+
+
 def test_encoding_bound_holds_outside_the_window():
     model = make_truth("charring", (12, 12), seed=5)
     gauged = model.texture_gauge()
