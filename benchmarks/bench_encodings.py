@@ -96,6 +96,7 @@ def _plot(rows, lossless, default_budget, trials, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.8))
     errors = [r["p99.9"] for r in rows]
@@ -112,6 +113,9 @@ def _plot(rows, lossless, default_budget, trials, path: Path) -> None:
     a.set(xscale="log", xlabel="asset's display error (8-bit steps, 99.9th percentile)",
           ylabel="factor textures, level 0 (MiB)", title="bytes against image error")
     a.grid(True, which="both", alpha=0.3)
+    # Labels on the decades only: a span of under two decades labels every minor tick,
+    # and they overlap.
+    a.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     a.legend(fontsize=8)
     for stem, candidates in trials.items():
         err = [max(c[2], 1e-3) for c in candidates]

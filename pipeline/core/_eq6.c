@@ -664,34 +664,36 @@ staf_eq6_screen(int64_t *next, int64_t n_pix, int64_t chunk, const double *value
     return 0;
 }
 
-/* One parameter of a STAF model at global time t, A phi(R t - O) + D (phi clamps its
- * argument to J, as phi_eval4; the value itself is not clamped), for the pixels this
- * thread claims of [0, n_pix) (claim). The factors are float32 rows of `stride` values,
- * the parameter's first: pixel i's at [i * stride]; out (P,) double. In double from the
- * factors on, for the sums of footprint averages it feeds (pipeline/core/downsample.py):
- * NumPy's float32 lookup and its float64 copy were most of a 4096^2 MIP fit's time
- * outside the solves. */
+/* One parameter of a STAF model at global time t, A phi(R t - O) + D, not clamped, for
+ * the pixels this thread claims of [0, n_pix) (claim), in the operations of
+ * StafModel.evaluate and PhiCurve.__call__ (pipeline/core/staf.py, phi.py), so the
+ * value is theirs bit for bit: the effective time in float32, the curve's clamped
+ * linear interpolant and A phi + D in double. The factors are float32 rows of `stride`
+ * values, the parameter's first: pixel i's at [i * stride]; out (P,) double. NumPy's
+ * passes over the maps were most of a 4096^2 MIP fit's time outside the solves. */
 int staf_evaluate(int64_t *next, int64_t n_pix, int64_t chunk, const float *A, const float *D,
-                  const float *R, const float *O, int64_t stride, double t,
+                  const float *R, const float *O, int64_t stride, float t,
                   const double *samples, int64_t n_samples, double j0, double step,
                   double *out)
 {
-    const double inv_step = 1.0 / step;
-    const int64_t last = n_samples - 1;
+    const double last = (double)(n_samples - 1);
     int64_t end;
     for (int64_t first; (first = claim(next, n_pix, chunk, &end)) < n_pix;)
         for (int64_t i = first; i < end; i++) {
             const int64_t at = i * stride;
-            double x = ((double)R[at] * t - (double)O[at] - j0) * inv_step;
-            x = x > 0.0 ? x : 0.0; /* NaN to 0, as phi_eval4 */
-            double value;
-            if (x < (double)last) {
-                int64_t k = (int64_t)x;
-                value = samples[k] + (x - (double)k) * (samples[k + 1] - samples[k]);
-            } else {
-                value = samples[last];
+            const float effective = R[at] * t - O[at];
+            double x = ((double)effective - j0) / step;
+            if (isnan(x)) {
+                out[i] = NAN;
+                continue;
             }
-            out[i] = (double)A[at] * value + (double)D[at];
+            x = py_min(py_max(x, 0.0), last); /* np.clip */
+            int64_t k = (int64_t)x;
+            if (k > n_samples - 2)
+                k = n_samples - 2;
+            const double frac = x - (double)k;
+            out[i] = (double)A[at] * (samples[k] + frac * (samples[k + 1] - samples[k]))
+                     + (double)D[at];
         }
     return 0;
 }

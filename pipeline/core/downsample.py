@@ -29,7 +29,6 @@ import numpy as np
 
 from .eq6 import solve_eq6
 from .errors import InputError
-from .kernels import run_pixels
 from .params import N_PARAMETERS, PARAMETER_NAMES
 from .staf import StafModel
 
@@ -96,21 +95,9 @@ def _weighted_average(maps: np.ndarray, rows_weights, cols_weights) -> np.ndarra
 
 
 def _parameter_at(model: StafModel, k: int, t: float, rows=slice(None)) -> np.ndarray:
-    """``(H, W)`` float64 parameter ``k`` of ``model`` at time ``t`` (of its ``rows``, a
-    slice, only), not clamped: the compiled kernel for one curve set."""
-    if model.n_curves > 1:
-        tp = model.R[rows, :, k] * np.float32(t) - model.O[rows, :, k]
-        return (model.A[rows, :, k] * model.phi_values(k, tp)
-                + model.D[rows, :, k]).astype(np.float64)
-    # Rows of the (H, W, P) maps are contiguous: the kernel reads parameter k of each
-    # texel at a stride of P, from the k-th value on.
-    A, D, R, O = (getattr(model, key)[rows].reshape(-1)[k:] for key in "ADRO")
-    out = np.empty(model.A[rows].shape[:2])
-    curve = model.phi[k]
-    samples = np.ascontiguousarray(curve.samples, np.float64)
-    run_pixels("staf_evaluate", out.size, A, D, R, O, N_PARAMETERS, float(t), samples,
-               samples.size, float(curve.domain[0]), float(curve.step), out)
-    return out
+    """``(H, W)`` float64 parameter ``k`` of ``model`` at time ``t`` (of its ``rows``
+    only), not clamped."""
+    return model.parameter(k, float(t), rows)
 
 
 #: Coarse texels x times a band of Eq. 6 solves reads at most: a 4096^2 model's level 1

@@ -33,8 +33,8 @@ _SIGNATURES = {
                                       _PTR]),
     "staf_eq6_screen": (ctypes.c_int, [_PTR, _I64, _I64, _PTR, _I64, _PTR, _I64, _PTR, _I64,
                                        _PTR, _PTR]),
-    "staf_evaluate": (ctypes.c_int, [_PTR, _I64, _I64, _PTR, _PTR, _PTR, _PTR, _I64, _F64,
-                                     _PTR, _I64, _F64, _F64, _PTR]),
+    "staf_evaluate": (ctypes.c_int, [_PTR, _I64, _I64, _PTR, _PTR, _PTR, _PTR, _I64,
+                                     ctypes.c_float, _PTR, _I64, _F64, _F64, _PTR]),
     "staf_nearest_valid": (ctypes.c_int, [_I64, _I64, _PTR, _PTR]),
     "staf_regions": (ctypes.c_int64, [_I64, _I64, _PTR, _PTR, _PTR]),
 }

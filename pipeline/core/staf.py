@@ -186,11 +186,36 @@ class StafModel:
         """
         if not np.isfinite(t):
             raise InputError(f"global time must be finite, got {t}")
-        tp = self.effective_time(t)
         out = np.empty_like(self.A)
         for k in range(N_PARAMETERS):
-            out[..., k] = self.A[..., k] * self.phi_values(k, tp[..., k]) + self.D[..., k]
+            out[..., k] = self.parameter(k, t)
         return clamp_parameters(out)[0] if clamp else out
+
+    def parameter(self, k: int, t: float, rows: slice = slice(None)) -> np.ndarray:
+        """``(h, W)`` float64 parameter ``k`` at global time ``t`` over ``rows`` (a slice)
+        of the maps, not clamped: the effective time ``R t - O`` in float32, phi and
+        ``A phi + D`` in float64 (:meth:`evaluate` stores it in float32).
+
+        One curve set runs the compiled kernel (``staf_evaluate``, the same operations,
+        on every core): NumPy's passes were most of a 4096^2 evaluation.
+        """
+        from .kernels import run_pixels
+
+        if self.n_curves > 1:
+            tp = self.R[rows, :, k] * np.float32(t) - self.O[rows, :, k]
+            phi = np.choose(self.labels[rows],
+                            [curves[k](tp) for curves in self.curve_sets])
+            return self.A[rows, :, k] * phi + self.D[rows, :, k]
+        # A band of rows of the (H, W, P) maps is contiguous: the kernel reads parameter
+        # k of each texel at a stride of P, from the k-th value on.
+        A, D, R, O = (np.ascontiguousarray(getattr(self, key)[rows]).reshape(-1)[k:]
+                      for key in MAPS)
+        out = np.empty(self.A[rows].shape[:2])
+        curve = self.phi[k]
+        samples = np.ascontiguousarray(curve.samples, np.float64)
+        run_pixels("staf_evaluate", out.size, A, D, R, O, N_PARAMETERS, float(np.float32(t)),
+                   samples, samples.size, float(curve.domain[0]), float(curve.step), out)
+        return out
 
     def clamped(self, t: float) -> np.ndarray:
         """``(5,)`` texels per parameter whose value at ``t`` is below its minimum."""
