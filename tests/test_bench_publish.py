@@ -30,7 +30,7 @@ def test_the_publish_benchmark_runs_in_its_smoke_mode(benchmark_smoke, require_r
     assert _positive(row["ratio_seconds"]) and _positive(row["ratio_bytes"])
     *encodings, choose = result["encodings"]
     assert len(encodings) == 10 and _positive(choose["choose_seconds"])
-    assert sum(e["encoding"] == "chosen by publish" for e in encodings) == 1
+    assert sum(e["encoding"] == "chosen by publish (lossless)" for e in encodings) == 1
     for e in encodings:
         assert _positive(e["bytes"])
         assert all(math.isfinite(v) and 0 <= v < 0.01 for v in e["max_error"].values())
