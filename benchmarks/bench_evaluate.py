@@ -17,7 +17,7 @@ maps publish bakes (seven evaluations), ``staf eval``, the fitted MIP levels' fi
 evaluations (:mod:`pipeline.core.downsample`).
 
 Writes ``bench_evaluate.json`` and ``bench_evaluate.md`` (the lines printed) to
-``--out``. ``--smoke``: 64^2, one repeat.
+``--out``. ``--smoke``: 160^2 (above ``KERNEL_TEXELS``, so the kernel runs), one repeat.
 """
 
 from __future__ import annotations
@@ -64,7 +64,7 @@ def main(argv=None) -> int:
     parser.add_argument("--smoke", action="store_true")
     args = parser.parse_args(argv)
     if args.smoke:
-        args.size, args.repeat = 64, 1
+        args.size, args.repeat = 160, 1  # above KERNEL_TEXELS: the kernel runs
     from pipeline.core.synthetic import make_truth
 
     model = make_truth("rusting", (args.size, args.size), seed=1).texture_gauge()

@@ -37,6 +37,9 @@ MODEL_VERSION = 1
 MAPS = ("A", "D", "R", "O")
 
 
+#: Fewest texels :meth:`StafModel.parameter` hands the compiled kernel: below, its
+#: threads cost more than they save (a 32^2 model's evaluation took 3x NumPy's).
+KERNEL_TEXELS = 1 << 14
 #: Texels a band of rows holds in the model's whole-map passes.
 BAND_TEXELS = 1 << 20
 
@@ -201,10 +204,10 @@ class StafModel:
         """
         from .kernels import run_pixels
 
-        if self.n_curves > 1:
+        if self.n_curves > 1 or self.A[rows].shape[0] * self.shape[1] < KERNEL_TEXELS:
             tp = self.R[rows, :, k] * np.float32(t) - self.O[rows, :, k]
-            phi = np.choose(self.labels[rows],
-                            [curves[k](tp) for curves in self.curve_sets])
+            phi = self.phi[k](tp) if self.n_curves == 1 else np.choose(
+                self.labels[rows], [curves[k](tp) for curves in self.curve_sets])
             return self.A[rows, :, k] * phi + self.D[rows, :, k]
         # A band of rows of the (H, W, P) maps is contiguous: the kernel reads parameter
         # k of each texel at a stride of P, from the k-th value on.
