@@ -94,12 +94,6 @@ def _weighted_average(maps: np.ndarray, rows_weights, cols_weights) -> np.ndarra
     return out.reshape(w, h, *rest).swapaxes(0, 1)
 
 
-def _parameter_at(model: StafModel, k: int, t: float, rows=slice(None)) -> np.ndarray:
-    """``(H, W)`` float64 parameter ``k`` of ``model`` at time ``t`` (of its ``rows``
-    only), not clamped."""
-    return model.parameter(k, float(t), rows)
-
-
 #: Coarse texels x times a band of Eq. 6 solves reads at most: a 4096^2 model's level 1
 #: at 61 times, whole, was 2 GB of targets in one solve (and a band's work arrays are
 #: several times its targets).
@@ -179,7 +173,7 @@ def fit_downsampled(model: StafModel, shapes, times=FIT_TIMES, *,
             for level in levels:
                 level.reach(rows)
             for j, t in enumerate(times):
-                fine = _parameter_at(model, k, float(t), rows)
+                fine = model.parameter(k, float(t), rows)
                 for level in levels:
                     level.add(fine, j)
             for level in levels:
@@ -298,10 +292,10 @@ def levels_error(model: StafModel, levels, times=CHECK_TIMES) -> list[dict]:
         low, high = np.inf, -np.inf
         sq, worst = [0.0] * len(levels), [0.0] * len(levels)
         for t in times:
-            fine = _parameter_at(model, k, float(t))
+            fine = model.parameter(k, float(t))
             low, high = min(low, float(fine.min())), max(high, float(fine.max()))
             for i, (coarse, level_weights) in enumerate(zip(levels, weights, strict=True)):
-                err = _parameter_at(coarse, k, float(t)) - _weighted_average(fine, *level_weights)
+                err = coarse.parameter(k, float(t)) - _weighted_average(fine, *level_weights)
                 sq[i] += float(np.sum(err**2))
                 worst[i] = max(worst[i], float(np.abs(err).max()))
         span = high - low or 1.0

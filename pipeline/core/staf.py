@@ -199,8 +199,9 @@ class StafModel:
         of the maps, not clamped: the effective time ``R t - O`` in float32, phi and
         ``A phi + D`` in float64 (:meth:`evaluate` stores it in float32).
 
-        One curve set runs the compiled kernel (``staf_evaluate``, the same operations,
-        on every core): NumPy's passes were most of a 4096^2 evaluation.
+        One curve set over at least :data:`KERNEL_TEXELS` texels runs the compiled
+        kernel (``staf_evaluate``, the same operations, on every core): NumPy's passes
+        were most of a 4096^2 evaluation.
         """
         from .kernels import run_pixels
 
